@@ -1,0 +1,193 @@
+"""The protocol every backend implements, and the base class that times and packages solves.
+
+A persistent solver is made by :func:`solvers.make_solver`, then::
+
+    solver.setup(qp)                 # QP or StagedQP; factorizations, caches, etc.
+    solver.update(q=..., u=...)      # new values, same sparsity
+    sol = solver.solve()             # warm-started from the previous solution if enabled
+
+Backends subclass :class:`BaseSolver` and implement ``_setup``, ``_update`` and ``_solve``;
+the base class validates input, measures ``setup_time`` and ``solve_time`` the same way for
+every backend (``time.perf_counter`` around the backend's own call) and builds the
+:class:`~solvers.solution.QPSolution`.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from dataclasses import dataclass
+from typing import ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+
+from solvers.errors import InvalidProblemError, SolverUsageError
+from solvers.problem import QP, Matrix, StagedQP
+from solvers.settings import SolverSettings
+from solvers.solution import QPSolution, SolveStatus
+
+
+@dataclass(frozen=True)
+class RawResult:
+    """What a backend's ``_solve`` hands back to the base class."""
+
+    x: np.ndarray | None
+    y: np.ndarray | None
+    status: SolveStatus
+    iterations: int = 0
+
+
+@runtime_checkable
+class Solver(Protocol):
+    """A persistent QP solver."""
+
+    name: str
+    settings: SolverSettings
+
+    def setup(self, problem: QP | StagedQP) -> None: ...
+
+    def update(
+        self,
+        *,
+        q: np.ndarray | None = None,
+        l: np.ndarray | None = None,
+        u: np.ndarray | None = None,
+        P: Matrix | None = None,
+        A: Matrix | None = None,
+    ) -> None: ...
+
+    def update_problem(self, problem: QP | StagedQP) -> None: ...
+
+    def solve(self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None = None) -> QPSolution: ...
+
+
+class BaseSolver(abc.ABC):
+    """Common machinery of the backends (see the module docstring)."""
+
+    name: ClassVar[str] = "base"
+    #: Backend option names accepted in ``SolverSettings.options``.
+    known_options: ClassVar[frozenset[str]] = frozenset()
+
+    def __init__(self, settings: SolverSettings | None = None) -> None:
+        self.settings = SolverSettings() if settings is None else settings
+        self.settings.check_options(self.name, self.known_options)
+        self._qp: QP | None = None
+        self._staged: StagedQP | None = None
+        self._setup_time = 0.0
+        self._last: QPSolution | None = None
+
+    # -- public API -----------------------------------------------------------------------
+
+    @property
+    def qp(self) -> QP:
+        """The canonical problem currently set up."""
+        if self._qp is None:
+            raise SolverUsageError(f"{self.name}: call setup(problem) before using the solver")
+        return self._qp
+
+    def setup(self, problem: QP | StagedQP) -> None:
+        """Set the solver up for ``problem`` (a :class:`QP` or a :class:`StagedQP`)."""
+        if isinstance(problem, StagedQP):
+            self._staged = problem
+            qp = problem.to_qp()
+        elif isinstance(problem, QP):
+            self._staged = None
+            qp = problem
+        else:
+            raise TypeError(f"setup expects a QP or StagedQP, got {type(problem).__name__}")
+        self._qp = qp
+        self._last = None
+        t0 = time.perf_counter()
+        self._setup(qp)
+        self._setup_time = time.perf_counter() - t0
+
+    def update(
+        self,
+        *,
+        q: np.ndarray | None = None,
+        l: np.ndarray | None = None,
+        u: np.ndarray | None = None,
+        P: Matrix | None = None,
+        A: Matrix | None = None,
+    ) -> None:
+        """Replace problem data by new values; ``P`` and ``A`` must keep their sparsity."""
+        new = self.qp.with_values(P=P, q=q, A=A, l=l, u=u)
+        self._qp = new
+        self._staged = None
+        self._update(new, changed={
+            "P": P is not None, "q": q is not None, "A": A is not None,
+            "l": l is not None, "u": u is not None,
+        })
+
+    def update_problem(self, problem: QP | StagedQP) -> None:
+        """Replace the whole problem by one of the same structure (same dimensions, pattern)."""
+        old = self.qp
+        if isinstance(problem, StagedQP):
+            qp = problem.to_qp()
+            staged: StagedQP | None = problem
+        elif isinstance(problem, QP):
+            qp, staged = problem, None
+        else:
+            raise TypeError(f"update_problem expects a QP or StagedQP, got {type(problem).__name__}")
+        if qp.n != old.n or qp.m != old.m:
+            raise InvalidProblemError(
+                f"update_problem: dimensions changed from (n={old.n}, m={old.m}) to (n={qp.n}, m={qp.m});"
+                " call setup() for a new structure"
+            )
+        self._qp = old.with_values(P=qp.P, q=qp.q, A=qp.A, l=qp.l, u=qp.u)
+        self._staged = staged
+        self._update(self._qp, changed=dict.fromkeys(("P", "q", "A", "l", "u"), True))
+
+    def solve(self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None = None) -> QPSolution:
+        """Solve the current problem; never raises for a solver failure (see ``status``).
+
+        ``warm_start`` is a previous solution or an ``(x, y)`` pair; without it, and with
+        ``settings.warm_start``, the previous solution of this solver is used.
+        """
+        qp = self.qp
+        if warm_start is None and self.settings.warm_start and self._last is not None and self._last.status.ok:
+            guess: tuple[np.ndarray, np.ndarray] | None = (self._last.x, self._last.y)
+        elif isinstance(warm_start, QPSolution):
+            guess = (warm_start.x, warm_start.y) if warm_start.status.ok else None
+        elif warm_start is not None:
+            x0, y0 = (np.asarray(v, dtype=float).reshape(-1) for v in warm_start)
+            if x0.size != qp.n or y0.size != qp.m:
+                raise InvalidProblemError(
+                    f"warm_start sizes ({x0.size}, {y0.size}) do not match (n={qp.n}, m={qp.m})"
+                )
+            guess = (x0, y0)
+        else:
+            guess = None
+        self._warm_start(guess)
+        t0 = time.perf_counter()
+        try:
+            raw = self._solve()
+        except (ArithmeticError, np.linalg.LinAlgError):
+            # A numerical breakdown inside the backend is a solver failure, not bad input:
+            # the input was validated before this point. Backends map their own library's
+            # failure exceptions to a status in ``_solve``.
+            raw = RawResult(None, None, SolveStatus.NUMERICAL_ERROR)
+        solve_time = time.perf_counter() - t0
+        sol = QPSolution.build(
+            qp, raw.x, raw.y, raw.status, iterations=raw.iterations,
+            setup_time=self._setup_time, solve_time=solve_time, solver=self.name,
+        )
+        self._last = sol
+        return sol
+
+    # -- what a backend implements --------------------------------------------------------
+
+    @abc.abstractmethod
+    def _setup(self, qp: QP) -> None:
+        """Build the backend's data for ``qp``."""
+
+    @abc.abstractmethod
+    def _update(self, qp: QP, changed: dict[str, bool]) -> None:
+        """Push new values of ``qp`` (flags say which fields changed) to the backend."""
+
+    def _warm_start(self, guess: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Hand a primal-dual guess to the backend before the timed solve (default: ignore)."""
+
+    @abc.abstractmethod
+    def _solve(self) -> RawResult:
+        """Run the backend once on the current data (this call is what ``solve_time`` measures)."""

@@ -1,0 +1,99 @@
+"""The table of backends, imported lazily.
+
+Names: ``osqp``, ``clarabel``, ``cvxpy``, ``kkt`` (the project's interior-point method,
+dense LU of the KKT matrix), ``kkt-riccati`` (the same for :class:`~solvers.problem.StagedQP`,
+Newton systems by a Riccati recursion), and ``qpsolvers:<name>`` for each solver that
+qpsolvers finds installed (``qpsolvers:daqp``, ``qpsolvers:proxqp``, ...).
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+
+from solvers.base import BaseSolver
+from solvers.errors import SolverUnavailableError, UnknownSolverError
+from solvers.problem import QP, StagedQP
+from solvers.settings import SolverSettings
+from solvers.solution import QPSolution
+
+
+@dataclass(frozen=True)
+class BackendEntry:
+    module: str
+    cls: str
+    requires: str | None  # the package to import for availability, None for our own
+    install: str
+
+
+_BACKENDS: dict[str, BackendEntry] = {
+    "osqp": BackendEntry("solvers.backends.osqp_", "OSQPSolver", "osqp", "pip install osqp"),
+    "clarabel": BackendEntry("solvers.backends.clarabel_", "ClarabelSolver", "clarabel", "pip install clarabel"),
+    "cvxpy": BackendEntry("solvers.backends.cvxpy_", "CvxpySolver", "cvxpy", "pip install cvxpy"),
+    "kkt": BackendEntry("solvers.kkt.dense", "KKTSolver", None, ""),
+    "kkt-riccati": BackendEntry("solvers.kkt.riccati", "RiccatiKKTSolver", None, ""),
+}
+QPSOLVERS_PREFIX = "qpsolvers:"
+
+
+def _qpsolvers_installed() -> list[str]:
+    try:
+        import qpsolvers
+    except ImportError:
+        return []
+    return sorted(qpsolvers.available_solvers)
+
+
+def _importable(module: str) -> bool:
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        return False
+    return True
+
+
+def known_solvers() -> list[str]:
+    """Every backend name this package knows (installed or not, qpsolvers' installed ones)."""
+    return list(_BACKENDS) + [QPSOLVERS_PREFIX + s for s in _qpsolvers_installed()]
+
+
+def available_solvers() -> list[str]:
+    """Backend names whose packages are installed here."""
+    names = [n for n, e in _BACKENDS.items() if e.requires is None or _importable(e.requires)]
+    return names + [QPSOLVERS_PREFIX + s for s in _qpsolvers_installed()]
+
+
+def make_solver(name: str, settings: SolverSettings | None = None) -> BaseSolver:
+    """A persistent solver of backend ``name`` (see the module docstring for names)."""
+    if not isinstance(name, str):
+        raise UnknownSolverError(f"solver name must be a string, got {name!r}")
+    if name.startswith(QPSOLVERS_PREFIX):
+        inner = name[len(QPSOLVERS_PREFIX):]
+        installed = _qpsolvers_installed()
+        if inner not in installed:
+            raise UnknownSolverError(
+                f"unknown or uninstalled qpsolvers backend {inner!r}; installed: {installed}"
+                " (install more with pip install 'qpsolvers[<name>]')"
+            )
+        from solvers.backends.qpsolvers_ import QpsolversSolver
+
+        return QpsolversSolver(inner, settings)
+    entry = _BACKENDS.get(name)
+    if entry is None:
+        raise UnknownSolverError(f"unknown solver {name!r}; known: {known_solvers()}")
+    if entry.requires is not None and not _importable(entry.requires):
+        raise SolverUnavailableError(f"solver {name!r} needs the package {entry.requires!r}: {entry.install}")
+    module = importlib.import_module(entry.module)
+    cls = getattr(module, entry.cls)
+    return cls(settings)
+
+
+def solve(
+    problem: QP | StagedQP,
+    solver: str = "clarabel",
+    settings: SolverSettings | None = None,
+) -> QPSolution:
+    """Solve once: make a solver, set it up, solve."""
+    s = make_solver(solver, settings)
+    s.setup(problem)
+    return s.solve()
