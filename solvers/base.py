@@ -85,11 +85,16 @@ class BaseSolver(abc.ABC):
             raise SolverUsageError(f"{self.name}: call setup(problem) before using the solver")
         return self._qp
 
+    @property
+    def problem(self) -> QP | StagedQP:
+        """The problem as it was given (a ``StagedQP`` if one was set up or updated)."""
+        return self._staged if self._staged is not None else self.qp
+
     def setup(self, problem: QP | StagedQP) -> None:
         """Set the solver up for ``problem`` (a :class:`QP` or a :class:`StagedQP`)."""
         if isinstance(problem, StagedQP):
             self._staged = problem
-            qp = problem.to_qp()
+            qp = problem.canonical
         elif isinstance(problem, QP):
             self._staged = None
             qp = problem
@@ -123,7 +128,7 @@ class BaseSolver(abc.ABC):
         """Replace the whole problem by one of the same structure (same dimensions, pattern)."""
         old = self.qp
         if isinstance(problem, StagedQP):
-            qp = problem.to_qp()
+            qp = problem.canonical
             staged: StagedQP | None = problem
         elif isinstance(problem, QP):
             qp, staged = problem, None
@@ -169,7 +174,7 @@ class BaseSolver(abc.ABC):
             raw = RawResult(None, None, SolveStatus.NUMERICAL_ERROR)
         solve_time = time.perf_counter() - t0
         sol = QPSolution.build(
-            qp, raw.x, raw.y, raw.status, iterations=raw.iterations,
+            self.problem, raw.x, raw.y, raw.status, iterations=raw.iterations,
             setup_time=self._setup_time, solve_time=solve_time, solver=self.name,
         )
         self._last = sol

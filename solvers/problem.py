@@ -301,6 +301,16 @@ class StagedQP:
         """Number of variables of the canonical conversion."""
         return (self.N + 1) * self.nx + self.N * self.nw
 
+    @property
+    def m(self) -> int:
+        """Number of rows of the canonical conversion."""
+        return self.N * self.nx + (self.N + 1) * self.nx + self.N * self.nw + (self.N + 1) * self.nc
+
+    @cached_property
+    def canonical(self) -> QP:
+        """``to_qp()``, computed once per instance."""
+        return self.to_qp()
+
     # -- index maps of the canonical conversion -------------------------------------------
 
     @cached_property

@@ -1,19 +1,25 @@
 """The typed result every backend returns.
 
+Objective, residuals and the active set are computed from ``(x, y)`` and the problem in
+this one place, on first access (a per-sample estimator that only reads ``x`` pays
+nothing for them).
+
 Active set (decided here, the same way for every backend): row ``i`` is active when its
 slack to the nearer finite bound is at most ``ACTIVE_TOL * (1 + |bound|)``, or when its
-multiplier is larger than ``ACTIVE_TOL * (1 + max|y|)`` in magnitude. Equality rows are
-always active. ``active_upper`` / ``active_lower`` say which side (an equality row is both).
+multiplier is larger than ``ACTIVE_TOL * (1 + max|y|)`` in magnitude on that bound's side
+(``y > 0`` upper, ``y < 0`` lower). Equality rows are always active. ``active_upper`` /
+``active_lower`` say which side (an equality row is both).
 """
 
 from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
-from solvers.problem import QP
+from solvers.problem import QP, StagedQP
 
 ACTIVE_TOL = 1e-6
 
@@ -38,10 +44,12 @@ class SolveStatus(enum.Enum):
 
 @dataclass(frozen=True, eq=False)
 class QPSolution:
-    """Solution of a :class:`~solvers.problem.QP`.
+    """Solution of a :class:`~solvers.problem.QP` (or of a :class:`StagedQP`'s conversion).
 
     Attributes
     ----------
+    problem
+        The problem solved (a ``StagedQP``'s vectors are in its canonical ordering).
     x, y
         Primal and dual vectors (NaN when the status is not ``ok``); ``y`` follows the sign
         convention of :mod:`solvers.problem` (``P x + q + A'y = 0``, ``y >= 0`` at upper
@@ -53,36 +61,27 @@ class QPSolution:
     setup_time, solve_time
         Wall time in seconds around the backend's own setup and solve calls, measured with
         ``time.perf_counter`` in the common base class.
-    objective
-        ``1/2 x'Px + q'x`` (NaN when not ``ok``).
-    primal_residual
-        ``max_i dist((A x)_i, [l_i, u_i])``.
-    dual_residual
-        ``||P x + q + A'y||_inf``.
-    active, active_lower, active_upper
-        Boolean per constraint row (see the module docstring).
     solver
         Backend name.
+
+    Derived on access: ``objective`` (``1/2 x'Px + q'x``, NaN when not ``ok``),
+    ``primal_residual`` (``max_i dist((A x)_i, [l_i, u_i])``), ``dual_residual``
+    (``||P x + q + A'y||_inf``), ``active``, ``active_lower``, ``active_upper`` (bool per row).
     """
 
+    problem: QP | StagedQP
     x: np.ndarray
     y: np.ndarray
     status: SolveStatus
     iterations: int
     setup_time: float
     solve_time: float
-    objective: float
-    primal_residual: float
-    dual_residual: float
-    active: np.ndarray
-    active_lower: np.ndarray
-    active_upper: np.ndarray
     solver: str
 
     @classmethod
     def build(
         cls,
-        qp: QP,
+        problem: QP | StagedQP,
         x: np.ndarray | None,
         y: np.ndarray | None,
         status: SolveStatus,
@@ -92,36 +91,73 @@ class QPSolution:
         solve_time: float,
         solver: str,
     ) -> QPSolution:
-        """Compute objective, residuals and active set from ``(x, y)`` in one place."""
-        n, m = qp.n, qp.m
+        """Package a backend's answer; a non-finite answer is reported as a failure."""
+        n, m = problem.n, problem.m
         usable = (
             status.ok
             and x is not None
             and y is not None
-            and np.all(np.isfinite(x))
-            and np.all(np.isfinite(y))
+            and bool(np.all(np.isfinite(x)))
+            and bool(np.all(np.isfinite(y)))
         )
         if not usable:
-            nan_x, nan_y = np.full(n, np.nan), np.full(m, np.nan)
-            none = np.zeros(m, dtype=bool)
             bad = status if not status.ok else SolveStatus.NUMERICAL_ERROR
-            return cls(nan_x, nan_y, bad, iterations, setup_time, solve_time, np.nan,
-                       np.nan, np.nan, none, none, none.copy(), solver)
+            return cls(problem, np.full(n, np.nan), np.full(m, np.nan), bad, iterations,
+                       setup_time, solve_time, solver)
         x = np.asarray(x, dtype=float).reshape(n)
         y = np.asarray(y, dtype=float).reshape(m)
-        Ax = qp.A @ x
-        l, u = qp.l, qp.u
-        primal = float(np.max(np.maximum(l - Ax, 0) + np.maximum(Ax - u, 0), initial=0.0))
-        dual = float(np.max(np.abs(qp.P @ x + qp.q + qp.A.T @ y), initial=0.0))
-        ymax = float(np.max(np.abs(y), initial=0.0))
+        return cls(problem, x, y, status, iterations, setup_time, solve_time, solver)
+
+    @cached_property
+    def qp(self) -> QP:
+        """The canonical problem."""
+        return self.problem.canonical if isinstance(self.problem, StagedQP) else self.problem
+
+    @cached_property
+    def objective(self) -> float:
+        return self.qp.objective(self.x) if self.status.ok else float("nan")
+
+    @cached_property
+    def primal_residual(self) -> float:
+        if not self.status.ok:
+            return float("nan")
+        qp = self.qp
+        Ax = qp.A @ self.x
+        return float(np.max(np.maximum(qp.l - Ax, 0) + np.maximum(Ax - qp.u, 0), initial=0.0))
+
+    @cached_property
+    def dual_residual(self) -> float:
+        if not self.status.ok:
+            return float("nan")
+        qp = self.qp
+        r = qp.P @ self.x + qp.q + qp.A.T @ self.y  # type: ignore[union-attr]
+        return float(np.max(np.abs(r), initial=0.0))
+
+    @cached_property
+    def _sides(self) -> tuple[np.ndarray, np.ndarray]:
+        qp = self.qp
+        m = qp.m
+        if not self.status.ok:
+            return np.zeros(m, dtype=bool), np.zeros(m, dtype=bool)
+        Ax = qp.A @ self.x
+        l, u, y = qp.l, qp.u, self.y
+        big_y = ACTIVE_TOL * (1 + float(np.max(np.abs(y), initial=0.0)))
         with np.errstate(invalid="ignore"):
             near_u = (u - Ax) <= ACTIVE_TOL * (1 + np.abs(u))
             near_l = (Ax - l) <= ACTIVE_TOL * (1 + np.abs(l))
-        big_y = ACTIVE_TOL * (1 + ymax)
-        active_upper = np.isfinite(u) & (near_u | (y > big_y))
-        active_lower = np.isfinite(l) & (near_l | (y < -big_y))
+        upper = np.isfinite(u) & (near_u | (y > big_y))
+        lower = np.isfinite(l) & (near_l | (y < -big_y))
         eq = qp.equality_rows
-        active_upper |= eq
-        active_lower |= eq
-        return cls(x, y, status, iterations, setup_time, solve_time, qp.objective(x),
-                   primal, dual, active_upper | active_lower, active_lower, active_upper, solver)
+        return lower | eq, upper | eq
+
+    @property
+    def active_lower(self) -> np.ndarray:
+        return self._sides[0]
+
+    @property
+    def active_upper(self) -> np.ndarray:
+        return self._sides[1]
+
+    @property
+    def active(self) -> np.ndarray:
+        return self._sides[0] | self._sides[1]
