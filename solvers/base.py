@@ -119,10 +119,16 @@ class BaseSolver(abc.ABC):
         new = self.qp.with_values(P=P, q=q, A=A, l=l, u=u)
         self._qp = new
         self._staged = None
-        self._update(new, changed={
-            "P": P is not None, "q": q is not None, "A": A is not None,
-            "l": l is not None, "u": u is not None,
-        })
+        self._update(
+            new,
+            changed={
+                "P": P is not None,
+                "q": q is not None,
+                "A": A is not None,
+                "l": l is not None,
+                "u": u is not None,
+            },
+        )
 
     def update_problem(self, problem: QP | StagedQP) -> None:
         """Replace the whole problem by one of the same structure (same dimensions, pattern)."""
@@ -150,7 +156,12 @@ class BaseSolver(abc.ABC):
         ``settings.warm_start``, the previous solution of this solver is used.
         """
         qp = self.qp
-        if warm_start is None and self.settings.warm_start and self._last is not None and self._last.status.ok:
+        if (
+            warm_start is None
+            and self.settings.warm_start
+            and self._last is not None
+            and self._last.status.ok
+        ):
             guess: tuple[np.ndarray, np.ndarray] | None = (self._last.x, self._last.y)
         elif isinstance(warm_start, QPSolution):
             guess = (warm_start.x, warm_start.y) if warm_start.status.ok else None
@@ -174,8 +185,14 @@ class BaseSolver(abc.ABC):
             raw = RawResult(None, None, SolveStatus.NUMERICAL_ERROR)
         solve_time = time.perf_counter() - t0
         sol = QPSolution.build(
-            self.problem, raw.x, raw.y, raw.status, iterations=raw.iterations,
-            setup_time=self._setup_time, solve_time=solve_time, solver=self.name,
+            self.problem,
+            raw.x,
+            raw.y,
+            raw.status,
+            iterations=raw.iterations,
+            setup_time=self._setup_time,
+            solve_time=solve_time,
+            solver=self.name,
         )
         self._last = sol
         return sol
@@ -190,7 +207,7 @@ class BaseSolver(abc.ABC):
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
         """Push new values of ``qp`` (flags say which fields changed) to the backend."""
 
-    def _warm_start(self, guess: tuple[np.ndarray, np.ndarray] | None) -> None:
+    def _warm_start(self, guess: tuple[np.ndarray, np.ndarray] | None) -> None:  # noqa: B027
         """Hand a primal-dual guess to the backend before the timed solve (default: ignore)."""
 
     @abc.abstractmethod

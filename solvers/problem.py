@@ -35,13 +35,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from solvers.errors import InvalidProblemError
 
-Matrix = np.ndarray | sp.spmatrix | sp.sparray
+Matrix = Any  # dense array-like or scipy.sparse matrix
 
 SYMMETRY_RTOL = 1e-10
 
@@ -83,11 +84,12 @@ class QP:
     module docstring for the dual sign convention.
     """
 
-    P: sp.csc_matrix
-    q: np.ndarray
-    A: sp.csc_matrix | None = None
-    l: np.ndarray | None = None
-    u: np.ndarray | None = None
+    # Array-likes on input; after construction P and A are CSC, q, l, u float vectors.
+    P: Any
+    q: Any
+    A: Any = None
+    l: Any = None
+    u: Any = None
 
     def __post_init__(self) -> None:
         q = _as_vector("q", self.q, np.size(self.q), allow_inf=False)
@@ -96,9 +98,7 @@ class QP:
         asym = abs(P - P.T)
         scale = max(1.0, float(abs(P).max()) if P.nnz else 1.0)
         if asym.nnz and float(asym.max()) > SYMMETRY_RTOL * scale:
-            raise InvalidProblemError(
-                f"P is not symmetric: max |P - P'| = {float(asym.max()):.3g}"
-            )
+            raise InvalidProblemError(f"P is not symmetric: max |P - P'| = {float(asym.max()):.3g}")
         if self.A is None:
             if self.l is not None or self.u is not None:
                 raise InvalidProblemError("l and u given without A")
@@ -133,7 +133,7 @@ class QP:
     @property
     def m(self) -> int:
         """Number of constraint rows."""
-        return int(self.l.size)  # type: ignore[union-attr]
+        return int(self.l.size)
 
     @cached_property
     def P_dense(self) -> np.ndarray:
@@ -141,7 +141,7 @@ class QP:
 
     @cached_property
     def A_dense(self) -> np.ndarray:
-        return self.A.toarray()  # type: ignore[union-attr]
+        return self.A.toarray()
 
     @cached_property
     def P_upper(self) -> sp.csc_matrix:
@@ -170,7 +170,7 @@ class QP:
             P = _as_csc("P", P, self.P.shape)
             _check_same_pattern("P", self.P, P)
         if A is not None:
-            A = _as_csc("A", A, self.A.shape)  # type: ignore[union-attr]
+            A = _as_csc("A", A, self.A.shape)
             _check_same_pattern("A", self.A, A)  # type: ignore[arg-type]
         return QP(
             P=self.P if P is None else P,
@@ -219,20 +219,21 @@ class StagedQP:
     Each ``Q_k`` and ``R_k`` must be symmetric; convexity is the caller's responsibility.
     """
 
-    A: np.ndarray
-    B: np.ndarray
-    c: np.ndarray
-    Q: np.ndarray
-    q: np.ndarray
-    R: np.ndarray
-    r: np.ndarray
-    x_lb: np.ndarray | None = None
-    x_ub: np.ndarray | None = None
-    w_lb: np.ndarray | None = None
-    w_ub: np.ndarray | None = None
-    C: np.ndarray | None = None
-    d_lb: np.ndarray | None = None
-    d_ub: np.ndarray | None = None
+    # Array-likes on input (bounds broadcast); stacked float arrays after construction.
+    A: Any
+    B: Any
+    c: Any
+    Q: Any
+    q: Any
+    R: Any
+    r: Any
+    x_lb: Any = None
+    x_ub: Any = None
+    w_lb: Any = None
+    w_ub: Any = None
+    C: Any = None
+    d_lb: Any = None
+    d_ub: Any = None
 
     def __post_init__(self) -> None:
         Q = np.asarray(self.Q, dtype=float)
@@ -268,7 +269,9 @@ class StagedQP:
         }
         for name in ("Q", "R"):
             M = fields[name]
-            if M.size and np.max(np.abs(M - M.transpose(0, 2, 1))) > SYMMETRY_RTOL * max(1.0, np.max(np.abs(M))):
+            if M.size and np.max(np.abs(M - M.transpose(0, 2, 1))) > SYMMETRY_RTOL * max(
+                1.0, np.max(np.abs(M))
+            ):
                 raise InvalidProblemError(f"{name}_k must be symmetric for every stage")
         for lo, hi in (("x_lb", "x_ub"), ("w_lb", "w_ub"), ("d_lb", "d_ub")):
             bad = np.argwhere(fields[lo] > fields[hi])
@@ -294,7 +297,7 @@ class StagedQP:
 
     @property
     def nc(self) -> int:
-        return int(self.C.shape[1])  # type: ignore[union-attr]
+        return int(self.C.shape[1])
 
     @property
     def n(self) -> int:
@@ -334,7 +337,12 @@ class StagedQP:
         N, nx, nw, nc = self.N, self.nx, self.nw, self.nc
         start = 0
         groups = {}
-        for name, shape in (("dynamics", (N, nx)), ("x", (N + 1, nx)), ("w", (N, nw)), ("C", (N + 1, nc))):
+        for name, shape in (
+            ("dynamics", (N, nx)),
+            ("x", (N + 1, nx)),
+            ("w", (N, nw)),
+            ("C", (N + 1, nc)),
+        ):
             size = shape[0] * shape[1]
             groups[name] = np.arange(start, start + size).reshape(shape)
             start += size
@@ -394,10 +402,24 @@ class StagedQP:
             crow = groups["C"][k]
             rows.append(np.repeat(crow, nx))
             cols.append(np.tile(xi[k], nc))
-            vals.append(self.C[k].reshape(-1))  # type: ignore[union-attr]
+            vals.append(self.C[k].reshape(-1))
         A = _coo(rows, cols, vals, (m, n))
-        l = np.concatenate([-self.c.reshape(-1), self.x_lb.reshape(-1), self.w_lb.reshape(-1), self.d_lb.reshape(-1)])  # type: ignore[union-attr]
-        u = np.concatenate([-self.c.reshape(-1), self.x_ub.reshape(-1), self.w_ub.reshape(-1), self.d_ub.reshape(-1)])  # type: ignore[union-attr]
+        l = np.concatenate(
+            [
+                -self.c.reshape(-1),
+                self.x_lb.reshape(-1),
+                self.w_lb.reshape(-1),
+                self.d_lb.reshape(-1),
+            ]
+        )
+        u = np.concatenate(
+            [
+                -self.c.reshape(-1),
+                self.x_ub.reshape(-1),
+                self.w_ub.reshape(-1),
+                self.d_ub.reshape(-1),
+            ]
+        )
         return QP(P=P, q=qv, A=A, l=l, u=u)
 
 

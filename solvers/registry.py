@@ -28,7 +28,9 @@ class BackendEntry:
 
 _BACKENDS: dict[str, BackendEntry] = {
     "osqp": BackendEntry("solvers.backends.osqp_", "OSQPSolver", "osqp", "pip install osqp"),
-    "clarabel": BackendEntry("solvers.backends.clarabel_", "ClarabelSolver", "clarabel", "pip install clarabel"),
+    "clarabel": BackendEntry(
+        "solvers.backends.clarabel_", "ClarabelSolver", "clarabel", "pip install clarabel"
+    ),
     "cvxpy": BackendEntry("solvers.backends.cvxpy_", "CvxpySolver", "cvxpy", "pip install cvxpy"),
     "kkt": BackendEntry("solvers.kkt.dense", "KKTSolver", None, ""),
     "kkt-riccati": BackendEntry("solvers.kkt.riccati", "RiccatiKKTSolver", None, ""),
@@ -68,7 +70,7 @@ def make_solver(name: str, settings: SolverSettings | None = None) -> BaseSolver
     if not isinstance(name, str):
         raise UnknownSolverError(f"solver name must be a string, got {name!r}")
     if name.startswith(QPSOLVERS_PREFIX):
-        inner = name[len(QPSOLVERS_PREFIX):]
+        inner = name[len(QPSOLVERS_PREFIX) :]
         installed = _qpsolvers_installed()
         if inner not in installed:
             raise UnknownSolverError(

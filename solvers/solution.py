@@ -102,8 +102,16 @@ class QPSolution:
         )
         if not usable:
             bad = status if not status.ok else SolveStatus.NUMERICAL_ERROR
-            return cls(problem, np.full(n, np.nan), np.full(m, np.nan), bad, iterations,
-                       setup_time, solve_time, solver)
+            return cls(
+                problem,
+                np.full(n, np.nan),
+                np.full(m, np.nan),
+                bad,
+                iterations,
+                setup_time,
+                solve_time,
+                solver,
+            )
         x = np.asarray(x, dtype=float).reshape(n)
         y = np.asarray(y, dtype=float).reshape(m)
         return cls(problem, x, y, status, iterations, setup_time, solve_time, solver)
