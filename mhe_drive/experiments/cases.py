@@ -1,0 +1,118 @@
+"""What an experiment case is: its declared parameters and its result.
+
+An experiment file (TOML) names a case kind (``kind = "paper001.horizon_sweep"``: module
+``mhe_drive.experiments.paper001``, entry ``"horizon_sweep"`` of its ``CASE_KINDS``), fixed
+parameters and sweep axes. The runner validates every parameter against the kind's
+declaration *before anything runs*, expands the sweep into cases, and calls
+``kind.run(seed=..., **params)`` once per case and seed.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mhe_drive.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Param:
+    """Declaration of one case parameter.
+
+    Attributes
+    ----------
+    types
+        Accepted Python types (``bool`` is never accepted for ``int``/``float``; an ``int``
+        is accepted where ``float`` is).
+    default
+        Value when the experiment file does not set it.
+    choices
+        Allowed values, or ``None`` for any value of the right type; may be a callable that
+        returns them (e.g. the solvers installed here).
+    low, high
+        Inclusive numeric limits, or ``None``.
+    doc
+        One line, with the unit.
+    """
+
+    types: tuple[type, ...]
+    default: Any
+    doc: str
+    choices: tuple[Any, ...] | Callable[[], tuple[Any, ...]] | None = None
+    low: float | None = None
+    high: float | None = None
+
+    def allowed(self) -> tuple[Any, ...] | None:
+        return self.choices() if callable(self.choices) else self.choices
+
+    def check(self, key: str, value: Any) -> Any:
+        """Return ``value`` (ints widened to float where float is expected) or raise ConfigError."""
+        types = self.types
+        ok_type = isinstance(value, types) and not (isinstance(value, bool) and bool not in types)
+        if not ok_type and float in types and isinstance(value, int) and not isinstance(value, bool):
+            value, ok_type = float(value), True
+        if not ok_type:
+            names = " or ".join(t.__name__ for t in types)
+            raise ConfigError(f"{key} = {value!r}: expected {names}")
+        allowed = self.allowed()
+        if allowed is not None and value not in allowed:
+            raise ConfigError(f"{key} = {value!r}: allowed values are {list(allowed)}")
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            if not np.isfinite(value):
+                raise ConfigError(f"{key} = {value!r}: must be finite")
+            if self.low is not None and value < self.low:
+                raise ConfigError(f"{key} = {value!r}: must be >= {self.low}")
+            if self.high is not None and value > self.high:
+                raise ConfigError(f"{key} = {value!r}: must be <= {self.high}")
+        return value
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """Outcome of one case: scalar metrics (one row each in the long table) and optional series.
+
+    ``series`` are per-sample arrays (saved as NPZ on request, used by figures), all of one
+    length, with ``t`` among them when present.
+    """
+
+    metrics: Mapping[str, float]
+    series: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class CaseKind:
+    """A named kind of case: the function that runs one and its declared parameters."""
+
+    run: Callable[..., CaseResult]
+    parameters: Mapping[str, Param]
+    doc: str
+
+    def validate(self, params: Mapping[str, Any]) -> dict[str, Any]:
+        """Complete ``params`` with defaults and check each; unknown keys are errors."""
+        unknown = sorted(set(params) - set(self.parameters))
+        if unknown:
+            raise ConfigError(f"unknown parameter {unknown[0]!r}; allowed: {sorted(self.parameters)}")
+        out = {}
+        for key, spec in self.parameters.items():
+            out[key] = spec.check(key, params[key]) if key in params else spec.default
+        return out
+
+
+def find_case_kind(kind: str) -> CaseKind:
+    """``"module.entry"`` -> the :class:`CaseKind` ``CASE_KINDS[entry]`` of
+    ``mhe_drive.experiments.<module>``."""
+    if not isinstance(kind, str) or kind.count(".") != 1:
+        raise ConfigError(f"kind = {kind!r}: expected 'module.entry', e.g. 'paper001.horizon_sweep'")
+    module_name, entry = kind.split(".")
+    try:
+        module = importlib.import_module(f"mhe_drive.experiments.{module_name}")
+    except ModuleNotFoundError as exc:
+        raise ConfigError(f"kind = {kind!r}: no experiment module {module_name!r}") from exc
+    kinds: Mapping[str, CaseKind] = getattr(module, "CASE_KINDS", {})
+    if entry not in kinds:
+        raise ConfigError(f"kind = {kind!r}: allowed entries of {module_name!r} are {sorted(kinds)}")
+    return kinds[entry]
