@@ -111,6 +111,8 @@ def find_case_kind(kind: str) -> CaseKind:
     try:
         module = importlib.import_module(f"mhe_drive.experiments.{module_name}")
     except ModuleNotFoundError as exc:
+        if exc.name != f"mhe_drive.experiments.{module_name}":
+            raise  # the module exists but one of its own imports is missing
         raise ConfigError(f"kind = {kind!r}: no experiment module {module_name!r}") from exc
     kinds: Mapping[str, CaseKind] = getattr(module, "CASE_KINDS", {})
     if entry not in kinds:
