@@ -145,7 +145,11 @@ class QP:
 
     @cached_property
     def P_upper(self) -> sp.csc_matrix:
-        """Upper triangle of ``P`` (what OSQP and Clarabel take)."""
+        """Upper triangle of ``P`` (what OSQP and Clarabel take), explicit zeros kept.
+
+        Its pattern depends only on ``P``'s pattern, so ``P_upper.data`` of an updated
+        problem lines up with the one a solver was set up with.
+        """
         return sp.triu(self.P, format="csc")
 
     @cached_property
@@ -165,13 +169,16 @@ class QP:
         l: np.ndarray | None = None,
         u: np.ndarray | None = None,
     ) -> QP:
-        """A copy with some data replaced; ``P`` and ``A`` must keep their sparsity pattern."""
+        """A copy with some data replaced; ``P`` and ``A`` must keep their sparsity pattern.
+
+        The copy stores new ``P`` and ``A`` values on the pattern of this problem (entries
+        that became zero stay as explicit zeros), so a persistent solver can pass ``.data``
+        arrays to its backend and a later update may fill those entries again.
+        """
         if P is not None:
-            P = _as_csc("P", P, self.P.shape)
-            _check_same_pattern("P", self.P, P)
+            P = _on_pattern("P", self.P, _as_csc("P", P, self.P.shape))
         if A is not None:
-            A = _as_csc("A", A, self.A.shape)
-            _check_same_pattern("A", self.A, A)  # type: ignore[arg-type]
+            A = _on_pattern("A", self.A, _as_csc("A", A, self.A.shape))  # type: ignore[arg-type]
         return QP(
             P=self.P if P is None else P,
             q=self.q if q is None else q,
@@ -181,14 +188,34 @@ class QP:
         )
 
 
-def _check_same_pattern(name: str, old: sp.csc_matrix, new: sp.csc_matrix) -> None:
-    """A new matrix may drop explicit entries, but not add entries outside the old pattern."""
-    outside = abs(new) - abs(new).multiply(old != 0)
-    outside.eliminate_zeros()
-    if outside.nnz:
+def _pattern_keys(mat: sp.csc_matrix) -> np.ndarray:
+    """Column-major linear index ``j * nrows + i`` of every stored entry (sorted for sorted CSC)."""
+    cols = np.repeat(np.arange(mat.shape[1], dtype=np.int64), np.diff(mat.indptr))
+    return cols * mat.shape[0] + mat.indices.astype(np.int64)
+
+
+def _on_pattern(name: str, old: sp.csc_matrix, new: sp.csc_matrix) -> sp.csc_matrix:
+    """``new``'s values stored on ``old``'s pattern; nonzeros outside that pattern are an error."""
+    if (
+        new.nnz == old.nnz
+        and np.array_equal(new.indptr, old.indptr)
+        and np.array_equal(new.indices, old.indices)
+    ):
+        return new
+    data = np.zeros(old.nnz)
+    old_keys = _pattern_keys(old)
+    new_keys = _pattern_keys(new)
+    pos = np.searchsorted(old_keys, new_keys)
+    pos_ok = np.minimum(pos, max(old.nnz - 1, 0))
+    inside = (pos < old.nnz) & (old_keys[pos_ok] == new_keys) if old.nnz else np.zeros(new.nnz, dtype=bool)
+    outside = ~inside & (new.data != 0)
+    if outside.any():
         raise InvalidProblemError(
-            f"{name} has {outside.nnz} nonzeros outside the sparsity pattern the solver was set up with"
+            f"{name} has {int(outside.sum())} nonzeros outside the sparsity pattern"
+            " the solver was set up with"
         )
+    data[pos[inside]] = new.data[inside]
+    return sp.csc_matrix((data, old.indices.copy(), old.indptr.copy()), shape=old.shape)
 
 
 def _stack(name: str, value: object, shape: tuple[int, ...], *, allow_inf: bool = False) -> np.ndarray:

@@ -9,6 +9,7 @@ qpsolvers finds installed (``qpsolvers:daqp``, ``qpsolvers:proxqp``, ...).
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from dataclasses import dataclass
 
 from solvers.base import BaseSolver
@@ -59,9 +60,16 @@ def known_solvers() -> list[str]:
     return list(_BACKENDS) + [QPSOLVERS_PREFIX + s for s in _qpsolvers_installed()]
 
 
+def _present(entry: BackendEntry) -> bool:
+    """The backend's package is installed (or, for the project's own, its module exists)."""
+    if entry.requires is not None:
+        return _importable(entry.requires)
+    return importlib.util.find_spec(entry.module) is not None
+
+
 def available_solvers() -> list[str]:
-    """Backend names whose packages are installed here."""
-    names = [n for n, e in _BACKENDS.items() if e.requires is None or _importable(e.requires)]
+    """Backend names whose packages are installed here (and whose modules exist)."""
+    names = [n for n, e in _BACKENDS.items() if _present(e)]
     return names + [QPSOLVERS_PREFIX + s for s in _qpsolvers_installed()]
 
 

@@ -1,0 +1,60 @@
+"""Helpers shared by the backend modules: row classification and option translation."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from solvers.problem import QP
+from solvers.settings import SolverSettings
+
+
+@dataclass(frozen=True, eq=False)
+class RowSides:
+    """Which rows of ``l <= A x <= u`` are equalities and which have a finite upper / lower side.
+
+    ``upper`` and ``lower`` exclude equality rows; a two-sided row is in both; a row with
+    both sides infinite is in neither (it constrains nothing and is dropped by conic forms).
+    """
+
+    eq: np.ndarray
+    upper: np.ndarray
+    lower: np.ndarray
+
+    @classmethod
+    def of(cls, qp: QP) -> RowSides:
+        eq = np.asarray(qp.l == qp.u)
+        return cls(eq=eq, upper=np.isfinite(qp.u) & ~eq, lower=np.isfinite(qp.l) & ~eq)
+
+    def same_as(self, other: RowSides) -> bool:
+        return (
+            np.array_equal(self.eq, other.eq)
+            and np.array_equal(self.upper, other.upper)
+            and np.array_equal(self.lower, other.lower)
+        )
+
+
+#: How a ``SolverSettings`` field becomes backend options: field -> list of
+#: ``(native name, converter)``; the converter maps the field's value to the native value.
+SettingsTable = Mapping[str, tuple[tuple[str, Callable[[Any], Any]], ...]]
+
+
+def translate_settings(settings: SolverSettings, table: SettingsTable) -> dict[str, Any]:
+    """Native options from ``settings`` through ``table``, then ``settings.options`` on top."""
+    native: dict[str, Any] = {}
+    for field_name, targets in table.items():
+        value = getattr(settings, field_name)
+        for native_name, convert in targets:
+            converted = convert(value)
+            if converted is not None:
+                native[native_name] = converted
+    native.update(settings.options)
+    return native
+
+
+def same(value: Any) -> Any:
+    """Identity converter for settings tables."""
+    return value

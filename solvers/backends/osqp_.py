@@ -1,0 +1,138 @@
+"""OSQP 1.x behind :class:`~solvers.base.BaseSolver`.
+
+OSQP solves ``l <= A x <= u`` directly, with the project's dual convention
+(``P x + q + A'y = 0``, ``y >= 0`` at upper bounds), so ``x`` and ``y`` pass through
+unchanged. The solver is set up once; :meth:`update` pushes new ``q, l, u`` and the values
+of ``P`` (upper triangle) and ``A`` on the sparsity pattern of the setup (OSQP's
+``update(q, l, u, Px, Ax)``), which keeps the factorization's symbolic analysis. Infinite
+bounds are clipped to OSQP's infinity (``OSQP_INFTY``, 1e30).
+
+Warm start: the previous solution, or the ``(x, y)`` given to ``solve``, is handed to
+``warm_start``; without a guess the iterate is reset to zero so that a solve never
+depends on a hidden earlier iterate. Solution polishing is on by default (option
+``polishing``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import osqp
+
+from solvers.backends._common import SettingsTable, same, translate_settings
+from solvers.base import BaseSolver, RawResult
+from solvers.errors import InvalidSettingsError
+from solvers.problem import QP
+from solvers.settings import SolverSettings
+from solvers.solution import SolveStatus
+
+_S = osqp.SolverStatus
+
+#: OSQP status -> SolveStatus (anything else: ERROR).
+STATUS: dict[int, SolveStatus] = {
+    int(_S.OSQP_SOLVED): SolveStatus.SOLVED,
+    int(_S.OSQP_SOLVED_INACCURATE): SolveStatus.SOLVED_INACCURATE,
+    int(_S.OSQP_PRIMAL_INFEASIBLE): SolveStatus.PRIMAL_INFEASIBLE,
+    int(_S.OSQP_PRIMAL_INFEASIBLE_INACCURATE): SolveStatus.PRIMAL_INFEASIBLE,
+    int(_S.OSQP_DUAL_INFEASIBLE): SolveStatus.DUAL_INFEASIBLE,
+    int(_S.OSQP_DUAL_INFEASIBLE_INACCURATE): SolveStatus.DUAL_INFEASIBLE,
+    int(_S.OSQP_MAX_ITER_REACHED): SolveStatus.MAX_ITER,
+    int(_S.OSQP_TIME_LIMIT_REACHED): SolveStatus.TIME_LIMIT,
+    int(_S.OSQP_NON_CVX): SolveStatus.NUMERICAL_ERROR,
+}
+
+#: SolverSettings field -> OSQP option names (no time limit: OSQP's default, 1e10 s).
+SETTINGS: SettingsTable = {
+    "eps_abs": (("eps_abs", same),),
+    "eps_rel": (("eps_rel", same),),
+    "max_iter": (("max_iter", same),),
+    "time_limit": (("time_limit", lambda t: None if t is None else float(t)),),
+    "warm_start": (("warm_starting", bool),),
+    "verbose": (("verbose", bool),),
+}
+
+_E = osqp.OSQP().ext.osqp_error_type
+
+#: OSQP setup errors that are not bad settings -> SolveStatus of the following solves.
+SETUP_ERRORS: dict[int, SolveStatus] = {
+    int(_E.OSQP_NONCVX_ERROR): SolveStatus.NUMERICAL_ERROR,
+    int(_E.OSQP_LINSYS_SOLVER_INIT_ERROR): SolveStatus.NUMERICAL_ERROR,
+}
+
+#: Defaults of this backend that differ from OSQP's own.
+DEFAULTS: dict[str, Any] = {"polishing": True}
+
+OSQP_INFTY = float(osqp.constant("OSQP_INFTY"))
+
+
+def _native_names() -> frozenset[str]:
+    settings_type = osqp.OSQP().ext.OSQPSettings
+    return frozenset(k for k in dir(settings_type) if not k.startswith("_"))
+
+
+class OSQPSolver(BaseSolver):
+    """Persistent OSQP solver (see the module docstring)."""
+
+    name: ClassVar[str] = "osqp"
+    known_options: ClassVar[frozenset[str]] = _native_names()
+
+    def __init__(self, settings: SolverSettings | None = None) -> None:
+        super().__init__(settings)
+        self._options = {**DEFAULTS, **translate_settings(self.settings, SETTINGS)}
+        self._solver: Any = None
+        #: Status of a setup OSQP refused (e.g. P not positive semidefinite), else None.
+        self._setup_failure: SolveStatus | None = None
+
+    def _setup(self, qp: QP) -> None:
+        self._solver = osqp.OSQP()
+        self._setup_failure = None
+        try:
+            self._solver.setup(
+                P=qp.P_upper,
+                q=qp.q,
+                A=qp.A,
+                l=np.maximum(qp.l, -OSQP_INFTY),
+                u=np.minimum(qp.u, OSQP_INFTY),
+                **self._options,
+            )
+        except osqp.OSQPException as exc:
+            code = exc.args[0] if exc.args else None
+            if code == int(_E.OSQP_SETTINGS_VALIDATION_ERROR):
+                raise InvalidSettingsError(f"osqp rejected the settings {self._options}") from exc
+            self._setup_failure = (
+                SETUP_ERRORS.get(code, SolveStatus.ERROR) if isinstance(code, int) else SolveStatus.ERROR
+            )
+
+    def _update(self, qp: QP, changed: dict[str, bool]) -> None:
+        if self._setup_failure is not None:
+            self._setup(qp)
+            return
+        kwargs: dict[str, np.ndarray] = {}
+        if changed["q"]:
+            kwargs["q"] = qp.q
+        if changed["l"] or changed["u"]:
+            kwargs["l"] = np.maximum(qp.l, -OSQP_INFTY)
+            kwargs["u"] = np.minimum(qp.u, OSQP_INFTY)
+        if changed["P"]:
+            kwargs["Px"] = qp.P_upper.data
+        if changed["A"]:
+            kwargs["Ax"] = qp.A.data
+        if kwargs:
+            self._solver.update(**kwargs)
+
+    def _warm_start(self, guess: tuple[np.ndarray, np.ndarray] | None) -> None:
+        if self._setup_failure is not None:
+            return
+        qp = self.qp
+        if guess is None:
+            self._solver.warm_start(x=np.zeros(qp.n), y=np.zeros(qp.m))
+        else:
+            self._solver.warm_start(x=guess[0], y=guess[1])
+
+    def _solve(self) -> RawResult:
+        if self._setup_failure is not None:
+            return RawResult(None, None, self._setup_failure)
+        res = self._solver.solve(raise_error=False)
+        status = STATUS.get(int(res.info.status_val), SolveStatus.ERROR)
+        return RawResult(res.x, res.y, status, int(res.info.iter))
