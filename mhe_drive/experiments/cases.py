@@ -5,11 +5,16 @@ An experiment file (TOML) names a case kind (``kind = "paper001.horizon_sweep"``
 parameters and sweep axes. The runner validates every parameter against the kind's
 declaration *before anything runs*, expands the sweep into cases, and calls
 ``kind.run(seed=..., **params)`` once per case and seed.
+
+Metric names: wall-clock measurements (which differ from run to run) carry ``solve_time``,
+``turnaround`` or ``wall_time`` in their name (see :func:`is_timing_metric`); every other
+metric is a deterministic function of the case's parameters and seed.
 """
 
 from __future__ import annotations
 
 import importlib
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from mhe_drive.errors import ConfigError
+
+_KIND = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*")
 
 
 @dataclass(frozen=True)
@@ -83,13 +90,40 @@ class CaseResult:
     series: Mapping[str, np.ndarray] = field(default_factory=dict)
 
 
+TIMING_MARKERS = ("solve_time", "turnaround", "wall_time")
+
+
+def is_timing_metric(name: str) -> bool:
+    """True for a wall-clock metric (its value changes from run to run)."""
+    return any(marker in name for marker in TIMING_MARKERS)
+
+
 @dataclass(frozen=True)
 class CaseKind:
-    """A named kind of case: the function that runs one and its declared parameters."""
+    """A named kind of case: the function that runs one and its declared parameters.
+
+    Attributes
+    ----------
+    run
+        ``run(*, seed, **params) -> CaseResult``.
+    parameters
+        Declared parameters (name -> :class:`Param`).
+    doc
+        One paragraph shown by ``mhe-drive list``.
+    check
+        Optional cross-parameter check of a validated parameter set (e.g. that the estimator
+        options are ones the estimator knows), called before anything runs; raises
+        :class:`~mhe_drive.errors.ConfigError`. Must be cheap: no simulation.
+    metrics
+        Names of the metrics ``run`` returns, in table order, when known in advance (an
+        experiment's ``metrics`` selection is then checked before anything runs).
+    """
 
     run: Callable[..., CaseResult]
     parameters: Mapping[str, Param]
     doc: str
+    check: Callable[[Mapping[str, Any]], None] | None = None
+    metrics: tuple[str, ...] = ()
 
     def validate(self, params: Mapping[str, Any]) -> dict[str, Any]:
         """Complete ``params`` with defaults and check each; unknown keys are errors."""
@@ -99,13 +133,15 @@ class CaseKind:
         out = {}
         for key, spec in self.parameters.items():
             out[key] = spec.check(key, params[key]) if key in params else spec.default
+        if self.check is not None:
+            self.check(out)
         return out
 
 
 def find_case_kind(kind: str) -> CaseKind:
     """``"module.entry"`` -> the :class:`CaseKind` ``CASE_KINDS[entry]`` of
     ``mhe_drive.experiments.<module>``."""
-    if not isinstance(kind, str) or kind.count(".") != 1:
+    if not isinstance(kind, str) or not _KIND.fullmatch(kind):
         raise ConfigError(f"kind = {kind!r}: expected 'module.entry', e.g. 'paper001.horizon_sweep'")
     module_name, entry = kind.split(".")
     try:

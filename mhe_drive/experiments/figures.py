@@ -1,0 +1,227 @@
+"""Figures every experiment gets, drawn from a results folder alone (PNG, Agg canvas).
+
+- ``metrics*.png``: every metric per case, mean over seeds with the min-max range.
+- ``errors_time.png``: angle [electrical deg], speed [rad/s] and current [A] errors against
+  time, one line per case (each case's first seed).
+- ``solve_time.png``: distribution of the per-sample solver time [us] per case.
+- ``constraint_activity.png``: when each reported constraint was active, per case.
+- then the figures of the kind's paper module (its ``FIGURES``: name -> function
+  ``(table: pandas.DataFrame, series_by_case, out_dir) -> list[Path]``).
+
+Series names understood here (per sample, all of one length): ``t`` [s], ``theta_err_deg``,
+``omega_err`` [rad/s], ``i_err`` [A], ``solve_time`` [s], ``ok`` (bool), and
+``active_<name>`` (bool: constraint ``<name>`` active at that sample). Other series are kept
+for the paper modules' own figures.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from matplotlib.figure import Figure
+
+from mhe_drive.experiments.results import ResultsDir, table_as_dataframe
+
+MAX_LINES = 8  # cases drawn in one time-series axes
+METRICS_PER_PAGE = 12
+ERROR_SERIES = (
+    ("theta_err_deg", "angle error [el. deg]"),
+    ("omega_err", "speed error [el. rad/s]"),
+    ("i_err", "current error [A]"),
+)
+
+
+@dataclass
+class FigureSet:
+    """Figures drawn (title, path relative to the results folder) and the ones that failed."""
+
+    figures: list[tuple[str, Path]] = field(default_factory=list)
+    failures: list[tuple[str, str]] = field(default_factory=list)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def summarize(table: pa.Table) -> dict[tuple[str, str], np.ndarray]:
+    """(case, metric) -> the values over seeds, in table order."""
+    groups: dict[tuple[str, str], list[float]] = {}
+    cases = table.column("case").to_pylist()
+    metrics = table.column("metric").to_pylist()
+    values = table.column("value").to_pylist()
+    for case, metric, value in zip(cases, metrics, values):
+        groups.setdefault((case, metric), []).append(value)
+    return {k: np.asarray(v, dtype=float) for k, v in groups.items()}
+
+
+def ordered_unique(items: Sequence[Any]) -> list[Any]:
+    return list(dict.fromkeys(items))
+
+
+def metric_figures(table: pa.Table, out_dir: Path) -> list[tuple[str, Path]]:
+    """One subplot per metric: mean over seeds per case, bars spanning min to max."""
+    if table.num_rows == 0:
+        return []
+    groups = summarize(table)
+    cases = ordered_unique(table.column("case").to_pylist())
+    metrics = ordered_unique(table.column("metric").to_pylist())
+    pages = [metrics[i : i + METRICS_PER_PAGE] for i in range(0, len(metrics), METRICS_PER_PAGE)]
+    out = []
+    for page_no, page in enumerate(pages, start=1):
+        cols = min(3, len(page))
+        rows = math.ceil(len(page) / cols)
+        fig = Figure(figsize=(4.2 * cols, 2.2 + 2.4 * rows + 0.08 * max(len(c) for c in cases)))
+        axes = fig.subplots(rows, cols, squeeze=False)
+        x = np.arange(len(cases))
+        for ax, metric in zip(axes.flat, page):
+            stats = [groups.get((c, metric), np.array([np.nan])) for c in cases]
+            mean = np.array([np.mean(v) for v in stats])
+            low = np.array([np.min(v) for v in stats])
+            high = np.array([np.max(v) for v in stats])
+            ax.errorbar(x, mean, yerr=[mean - low, high - mean], fmt="o", capsize=3)
+            ax.set_title(metric, fontsize=9)
+            ax.set_xticks(x, cases, rotation=60, ha="right", fontsize=7)
+            ax.grid(True, alpha=0.3)
+        for ax in list(axes.flat)[len(page) :]:
+            ax.set_visible(False)
+        fig.tight_layout()
+        name = "metrics.png" if len(pages) == 1 else f"metrics-{page_no}.png"
+        title = "Metrics per case (mean, min-max over seeds)"
+        out.append((title if len(pages) == 1 else f"{title}, page {page_no}", _save(fig, out_dir / name)))
+    return out
+
+
+def _time_axis(series: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+    t = series.get("t")
+    return np.asarray(t, dtype=float) if t is not None and len(t) == n else np.arange(n, dtype=float)
+
+
+def error_figure(
+    series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
+) -> list[tuple[str, Path]]:
+    present = [(k, label) for k, label in ERROR_SERIES if any(k in s for s in series_by_case.values())]
+    if not present:
+        return []
+    fig = Figure(figsize=(9, 2.4 * len(present) + 0.6))
+    axes = fig.subplots(len(present), 1, squeeze=False, sharex=True)[:, 0]
+    for ax, (key, label) in zip(axes, present):
+        for case, series in list(series_by_case.items())[:MAX_LINES]:
+            if key in series:
+                y = np.asarray(series[key], dtype=float)
+                ax.plot(_time_axis(series, len(y)), y, lw=0.8, label=case)
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("t [s]")
+    extra = len(series_by_case) - MAX_LINES
+    if extra > 0:
+        axes[0].set_title(f"first {MAX_LINES} cases shown ({extra} more in the table)", fontsize=8)
+    fig.tight_layout()
+    return [
+        ("Estimation errors against time (first seed of each case)", _save(fig, out_dir / "errors_time.png"))
+    ]
+
+
+def solve_time_figure(
+    series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
+) -> list[tuple[str, Path]]:
+    data = {
+        case: 1e6 * np.asarray(s["solve_time"], dtype=float)
+        for case, s in series_by_case.items()
+        if "solve_time" in s and np.any(np.asarray(s["solve_time"]) > 0)
+    }
+    if not data:
+        return []
+    fig = Figure(figsize=(max(5.0, 0.9 * len(data) + 2), 4.2))
+    ax = fig.subplots()
+    ax.boxplot(list(data.values()), showfliers=True, whis=(5, 95))
+    ax.set_xticks(np.arange(1, len(data) + 1), list(data), rotation=45, ha="right", fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylabel("solver time per sample [us]")
+    ax.set_title("whiskers 5-95 %", fontsize=8)
+    ax.grid(True, alpha=0.3, which="both")
+    fig.tight_layout()
+    return [("Solver time per sample (first seed of each case)", _save(fig, out_dir / "solve_time.png"))]
+
+
+def activity_figure(
+    series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
+) -> list[tuple[str, Path]]:
+    rows: list[tuple[str, np.ndarray, np.ndarray]] = []
+    for case, series in series_by_case.items():
+        for key in sorted(k for k in series if k.startswith("active_")):
+            active = np.asarray(series[key], dtype=bool)
+            rows.append((f"{case}: {key[len('active_') :]}", _time_axis(series, len(active)), active))
+    if not rows:
+        return []
+    fig = Figure(figsize=(9, 1.0 + 0.35 * len(rows)))
+    ax = fig.subplots()
+    for y, (_, t, active) in enumerate(rows):
+        ax.plot(t[active], np.full(int(active.sum()), y), "|", ms=8, color="C3")
+    ax.set_yticks(np.arange(len(rows)), [r[0] for r in rows], fontsize=7)
+    ax.set_ylim(-0.5, len(rows) - 0.5)
+    ax.set_xlabel("t [s]")
+    ax.grid(True, axis="x", alpha=0.3)
+    fig.tight_layout()
+    return [
+        (
+            "Constraint activity (a mark where a bound is active)",
+            _save(fig, out_dir / "constraint_activity.png"),
+        )
+    ]
+
+
+def paper_figures(
+    kind: str, table: pa.Table, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
+) -> FigureSet:
+    """The figures of the kind's module (``FIGURES``), each one's failure recorded, not raised."""
+    done = FigureSet()
+    module = importlib.import_module(f"mhe_drive.experiments.{kind.split('.')[0]}")
+    functions: Mapping[str, Callable[..., Sequence[Path]]] = getattr(module, "FIGURES", {})
+    if not functions:
+        return done
+    try:
+        frame = table_as_dataframe(table)
+    except ImportError:
+        done.failures.append(("paper figures", "pandas is not installed (pip install pandas)"))
+        return done
+    for name, function in functions.items():
+        try:
+            paths = function(frame, dict(series_by_case), out_dir)
+        except Exception as exc:  # one broken figure must not cost the report the others
+            done.failures.append((name, f"{type(exc).__name__}: {exc}"))
+            continue
+        done.figures.extend((name, Path(p)) for p in paths)
+    return done
+
+
+def draw_all(results: ResultsDir) -> FigureSet:
+    """Every figure of a results folder into its ``figures/`` (paths returned relative to it)."""
+    out_dir = results.path / "figures"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = results.load_config()
+    table = results.load_table()
+    series_by_case = results.series_by_case()
+    figures = FigureSet()
+    figures.figures += metric_figures(table, out_dir)
+    figures.figures += error_figure(series_by_case, out_dir)
+    figures.figures += solve_time_figure(series_by_case, out_dir)
+    figures.figures += activity_figure(series_by_case, out_dir)
+    paper = paper_figures(config.kind, table, series_by_case, out_dir)
+    figures.figures += paper.figures
+    figures.failures += paper.failures
+    base = results.path.resolve()
+    figures.figures = [
+        (title, p.resolve().relative_to(base) if p.resolve().is_relative_to(base) else p)
+        for title, p in figures.figures
+    ]
+    return figures

@@ -1,0 +1,138 @@
+"""The Markdown report of a results folder, rebuilt from the folder alone (``mhe-drive report``).
+
+Sections: what ran (kind, seeds, cases, versions, commit), the fixed parameters and sweep
+axes, one table per group of metrics (rows: cases; cells: mean over seeds, with the standard
+deviation and the number of seeds when there are several), the figures, and the cases that
+failed or have not run yet.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mhe_drive.experiments.figures import FigureSet, draw_all, ordered_unique, summarize
+from mhe_drive.experiments.results import ResultsDir
+
+METRICS_PER_TABLE = 6
+
+
+@dataclass(frozen=True)
+class ReportOutcome:
+    path: Path
+    figures: FigureSet
+    missing: int
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def _cell(values: np.ndarray) -> str:
+    if values.size == 0:
+        return ""
+    if values.size == 1:
+        return _fmt(float(values[0]))
+    return f"{_fmt(float(np.mean(values)))} ± {_fmt(float(np.std(values, ddof=1)))} (n={values.size})"
+
+
+def _value(v: Any) -> str:
+    return f"`{v}`" if isinstance(v, str) else f"`{json.dumps(v, default=str)}`"
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    def esc(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    lines = ["| " + " | ".join(esc(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(esc(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def build_report(results: ResultsDir) -> ReportOutcome:
+    """Draw the figures and write ``report.md``; returns what was drawn and how many tasks are missing."""
+    config = results.load_config()
+    meta = results.load_metadata()
+    table = results.load_table()
+    figures = draw_all(results)
+    stored = results.stored_cases()
+    missing = [
+        (entry["case"], seed)
+        for entry in stored
+        for seed in config.seeds
+        if not results.is_done(entry["key"], seed)
+    ]
+    lines = [f"# {config.name}", ""]
+    if config.description:
+        lines += [config.description, ""]
+    git = meta.get("git", {})
+    commit = git.get("commit") or "unknown"
+    if git.get("modified"):
+        commit += " (with uncommitted changes)"
+    seeds = list(config.seeds)
+    seed_text = f"{len(seeds)} ({seeds[0]}..{seeds[-1]})" if seeds == list(range(len(seeds))) else str(seeds)
+    lines += [
+        f"- case kind: `{config.kind}`" + (" (quick form)" if config.quick else ""),
+        f"- cases: {len(stored)}, seeds: {seed_text}, finished: {len(stored) * len(seeds) - len(missing)}"
+        f" of {len(stored) * len(seeds)}",
+        f"- created: {meta.get('created_utc', 'unknown')}, commit: `{commit}`",
+        "- versions: " + ", ".join(f"{k} {v}" for k, v in meta.get("versions", {}).items() if v is not None),
+        "",
+        "## Configuration",
+        "",
+    ]
+    if config.parameters:
+        lines += markdown_table(
+            ["parameter", "value"], [[k, _value(v)] for k, v in config.parameters.items()]
+        )
+        lines.append("")
+    if config.sweep:
+        lines += markdown_table(
+            ["sweep axis", "values"],
+            [[k, ", ".join(_value(v) for v in vs)] for k, vs in config.sweep.items()],
+        )
+        lines.append("")
+    lines += ["## Results", ""]
+    if table.num_rows == 0:
+        lines += ["No case has finished.", ""]
+    else:
+        groups = summarize(table)
+        cases = ordered_unique(table.column("case").to_pylist())
+        metrics = ordered_unique(table.column("metric").to_pylist())
+        for start in range(0, len(metrics), METRICS_PER_TABLE):
+            chunk = metrics[start : start + METRICS_PER_TABLE]
+            rows = [[case] + [_cell(groups.get((case, m), np.array([]))) for m in chunk] for case in cases]
+            lines += markdown_table(["case", *chunk], rows)
+            lines.append("")
+        lines += [
+            "Cells: mean ± sample standard deviation over seeds (n seeds). The full long table is "
+            "`results.csv` / `results.parquet`.",
+            "",
+        ]
+    if figures.figures:
+        lines += ["## Figures", ""]
+        for title, path in figures.figures:
+            lines += [f"### {title}", "", f"![{title}]({path.as_posix()})", ""]
+    if figures.failures:
+        lines += ["## Figures that failed", ""]
+        lines += [f"- {name}: {message}" for name, message in figures.failures]
+        lines.append("")
+    errors = results.errors()
+    if errors:
+        lines += ["## Failed cases", ""]
+        lines += [f"- {p.read_text().splitlines()[0]}: see `errors/{p.name}`" for p in errors]
+        lines.append("")
+    if missing:
+        lines += [
+            "## Not finished",
+            "",
+            f"{len(missing)} (case, seed) pairs have no result; `mhe-drive run --resume <this folder>` runs them.",
+            "",
+        ]
+    path = results.path / "report.md"
+    path.write_text("\n".join(lines))
+    return ReportOutcome(path, figures, len(missing))

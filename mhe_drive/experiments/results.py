@@ -1,0 +1,361 @@
+"""The results folder of one run, and the long-format table assembled from it.
+
+Layout::
+
+    experiment.toml        the experiment file as given
+    config.json            the resolved configuration (quick form applied) and its cases
+    metadata.json          package versions, git commit, seeds, creation time (no host names, no paths)
+    cases/KEY-seedS.json   one file per finished (case, seed): its metrics, renamed into place
+    series/KEY-seedS.npz   per-sample series of a case (the first seed of each case; all with
+                           --save-series)
+    errors/KEY-seedS.txt   traceback of a case that raised (removed when it later succeeds)
+    results.csv            the long table: case, sweep/parameter columns, seed, metric, value
+    results.parquet        the same table
+    figures/*.png          figures (rebuilt by ``mhe-drive report``)
+    report.md              the Markdown report
+
+Each finished case is written atomically (temporary file, ``fsync``, ``os.replace``), so a
+run killed at any instant leaves only whole case files, and the table is always assembled
+from them in the experiment's case and seed order: a resumed run gives the same table as an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import subprocess
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from mhe_drive.errors import ConfigError
+from mhe_drive.experiments.cases import CaseResult
+from mhe_drive.experiments.config import Case, ExperimentConfig
+
+VERSIONED_PACKAGES = (
+    "mhe-drive",
+    "numpy",
+    "scipy",
+    "numba",
+    "osqp",
+    "clarabel",
+    "qpsolvers",
+    "cvxpy",
+    "matplotlib",
+    "pyarrow",
+    "dask",
+    "distributed",
+    "tqdm",
+)
+TABLE_CSV = "results.csv"
+TABLE_PARQUET = "results.parquet"
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see either nothing or the whole file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def git_commit() -> dict[str, Any]:
+    """Commit of the package's source checkout (``None`` outside one) and whether it was modified."""
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():
+        return {"commit": None, "modified": None}
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "modified": None}
+    return {"commit": commit, "modified": bool(status.strip())}
+
+
+def package_versions() -> dict[str, str | None]:
+    versions: dict[str, str | None] = {"python": platform.python_version()}
+    for name in VERSIONED_PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def run_metadata(config: ExperimentConfig, *, save_series: bool) -> dict[str, Any]:
+    """Host-independent description of a run: versions, commit, seeds, options, creation time."""
+    return {
+        "experiment": config.name,
+        "kind": config.kind,
+        "quick": config.quick,
+        "seeds": list(config.seeds),
+        "save_series": save_series,
+        "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "versions": package_versions(),
+        "git": git_commit(),
+    }
+
+
+def _column_type(values: Sequence[Any]) -> pa.DataType:
+    if all(isinstance(v, bool) for v in values):
+        return pa.bool_()
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+        return pa.int64()
+    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        return pa.float64()
+    return pa.string()
+
+
+def _cell(value: Any, dtype: pa.DataType) -> Any:
+    if dtype == pa.string():
+        return value if isinstance(value, str) else json.dumps(value, sort_keys=True, default=str)
+    if dtype == pa.float64():
+        return float(value)
+    return value
+
+
+@dataclass(frozen=True)
+class CaseRecord:
+    """A finished (case, seed) as stored in ``cases/``."""
+
+    case_id: str
+    key: str
+    seed: int
+    metrics: dict[str, float]
+
+
+class ResultsDir:
+    """One run's folder (see the module docstring)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    # -- creation and reopening -------------------------------------------------------------
+
+    @classmethod
+    def create(
+        cls, path: str | Path, config: ExperimentConfig, cases: Sequence[Case], *, save_series: bool
+    ) -> ResultsDir:
+        """Start a new results folder; refuses a folder that already holds a run."""
+        out = cls(path)
+        if out.config_file.exists():
+            raise ConfigError(
+                f"--out {str(out.path)!r} already holds a run; resume it with --resume "
+                "or choose another folder"
+            )
+        out.path.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out.path / "experiment.toml", config.source)
+        payload = {
+            "config": config.to_dict(),
+            "cases": [
+                {"index": c.index, "case": c.case_id, "key": c.key, "axes": dict(c.axes)} for c in cases
+            ],
+        }
+        atomic_write_text(out.config_file, json.dumps(payload, indent=2, default=str) + "\n")
+        meta = run_metadata(config, save_series=save_series)
+        atomic_write_text(out.path / "metadata.json", json.dumps(meta, indent=2) + "\n")
+        return out
+
+    @property
+    def config_file(self) -> Path:
+        return self.path / "config.json"
+
+    def load_config(self) -> ExperimentConfig:
+        """The stored configuration (raises :class:`ConfigError` if this is no results folder)."""
+        if not self.config_file.is_file():
+            raise ConfigError(f"{str(self.path)!r} is not a results folder (no config.json)")
+        payload = json.loads(self.config_file.read_text())
+        source_file = self.path / "experiment.toml"
+        source = source_file.read_text() if source_file.is_file() else ""
+        return ExperimentConfig.from_dict(payload["config"], source=source)
+
+    def stored_cases(self) -> list[dict[str, Any]]:
+        return list(json.loads(self.config_file.read_text())["cases"])
+
+    def load_metadata(self) -> dict[str, Any]:
+        return dict(json.loads((self.path / "metadata.json").read_text()))
+
+    # -- per-case files ---------------------------------------------------------------------
+
+    def case_file(self, key: str, seed: int) -> Path:
+        return self.path / "cases" / f"{key}-seed{seed}.json"
+
+    def series_file(self, key: str, seed: int) -> Path:
+        return self.path / "series" / f"{key}-seed{seed}.npz"
+
+    def error_file(self, key: str, seed: int) -> Path:
+        return self.path / "errors" / f"{key}-seed{seed}.txt"
+
+    def is_done(self, key: str, seed: int) -> bool:
+        return self.case_file(key, seed).is_file()
+
+    def write_case(self, case: Case, seed: int, result: CaseResult, *, keep_series: bool) -> None:
+        """Store a finished case: series first, then the metrics file that marks it finished."""
+        metrics = {str(name): float(value) for name, value in result.metrics.items()}
+        if keep_series and result.series:
+            buf = io.BytesIO()
+            arrays = {name: np.asarray(v) for name, v in result.series.items()}
+            np.savez(buf, **arrays)  # type: ignore[arg-type]  # numpy stubs take **kwds for allow_pickle
+            atomic_write_bytes(self.series_file(case.key, seed), buf.getvalue())
+        record = {"case": case.case_id, "key": case.key, "seed": seed, "metrics": metrics}
+        atomic_write_text(self.case_file(case.key, seed), json.dumps(record) + "\n")
+        self.error_file(case.key, seed).unlink(missing_ok=True)
+
+    def write_error(self, case: Case, seed: int, text: str) -> Path:
+        path = self.error_file(case.key, seed)
+        atomic_write_text(path, f"case {case.case_id}, seed {seed}\n{text}")
+        return path
+
+    def errors(self) -> list[Path]:
+        folder = self.path / "errors"
+        return sorted(folder.glob("*.txt")) if folder.is_dir() else []
+
+    def read_case(self, key: str, seed: int) -> CaseRecord:
+        data = json.loads(self.case_file(key, seed).read_text())
+        return CaseRecord(data["case"], data["key"], int(data["seed"]), dict(data["metrics"]))
+
+    def load_series(self, key: str, seed: int) -> dict[str, np.ndarray] | None:
+        path = self.series_file(key, seed)
+        if not path.is_file():
+            return None
+        with np.load(path) as npz:
+            return {name: npz[name] for name in npz.files}
+
+    def series_by_case(self) -> dict[str, dict[str, np.ndarray]]:
+        """Case id -> the series of that case's lowest seed that has them saved."""
+        config = self.load_config()
+        out: dict[str, dict[str, np.ndarray]] = {}
+        for entry in self.stored_cases():
+            for seed in sorted(config.seeds):
+                series = self.load_series(entry["key"], seed)
+                if series is not None:
+                    out[entry["case"]] = series
+                    break
+        return out
+
+    # -- the long table ---------------------------------------------------------------------
+
+    def assemble_table(self) -> pa.Table:
+        """The long table of every finished case, in case then seed order.
+
+        Columns: ``case``, one per sweep axis and per scalar fixed parameter of the file,
+        ``seed``, ``metric``, ``value``. Metrics are in the order the case kind returned them
+        (filtered by the experiment's ``metrics`` list when it has one).
+        """
+        config = self.load_config()
+        cases = self.stored_cases()
+        axis_names = list(config.sweep)
+        fixed = {k: v for k, v in config.parameters.items() if isinstance(v, str | int | float | bool)}
+        columns: dict[str, list[Any]] = {"case": []}
+        for name in axis_names + list(fixed):
+            columns[name] = []
+        columns.update({"seed": [], "metric": [], "value": []})
+        wanted = set(config.metrics)
+        for entry in cases:
+            for seed in config.seeds:
+                if not self.is_done(entry["key"], seed):
+                    continue
+                record = self.read_case(entry["key"], seed)
+                for metric, value in record.metrics.items():
+                    if wanted and metric not in wanted:
+                        continue
+                    columns["case"].append(entry["case"])
+                    for name in axis_names:
+                        columns[name].append(entry["axes"][name])
+                    for name, v in fixed.items():
+                        columns[name].append(v)
+                    columns["seed"].append(seed)
+                    columns["metric"].append(metric)
+                    columns["value"].append(value)
+        fields = [pa.field("case", pa.string())]
+        for name in axis_names:
+            fields.append(pa.field(name, _column_type(config.sweep[name])))
+        for name, v in fixed.items():
+            fields.append(pa.field(name, _column_type([v])))
+        fields += [
+            pa.field("seed", pa.int64()),
+            pa.field("metric", pa.string()),
+            pa.field("value", pa.float64()),
+        ]
+        schema = pa.schema(fields)
+        arrays = [pa.array([_cell(v, f.type) for v in columns[f.name]], type=f.type) for f in schema]
+        return pa.Table.from_arrays(arrays, schema=schema)
+
+    def write_table(self, table: pa.Table) -> None:
+        """``results.parquet`` and ``results.csv`` (floats written so that they read back exactly)."""
+        buf = pa.BufferOutputStream()
+        pq.write_table(table, buf)
+        atomic_write_bytes(self.path / TABLE_PARQUET, buf.getvalue().to_pybytes())
+        atomic_write_text(self.path / TABLE_CSV, table_to_csv(table))
+
+    def load_table(self) -> pa.Table:
+        path = self.path / TABLE_PARQUET
+        if not path.is_file():
+            return self.assemble_table()
+        return pq.read_table(path)
+
+
+def _csv_cell(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else str(value)
+    return str(value)
+
+
+def table_to_csv(table: pa.Table) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(table.column_names)
+    columns = [table.column(name).to_pylist() for name in table.column_names]
+    for row in zip(*columns):
+        writer.writerow([_csv_cell(v) for v in row])
+    return out.getvalue()
+
+
+def table_rows(table: pa.Table) -> Iterable[dict[str, Any]]:
+    """The table as row dicts (for the small tables of figures and reports)."""
+    return table.to_pylist()
+
+
+def table_as_dataframe(table: pa.Table) -> Any:
+    """The table as a pandas DataFrame (what the paper modules' figure functions take).
+
+    Raises :class:`ImportError` when pandas is not installed.
+    """
+    import pandas  # noqa: F401  (imported to fail early with a clear ImportError)
+
+    return table.to_pandas()

@@ -1,0 +1,258 @@
+"""Run an experiment's cases: in this process, in local worker processes, or on a Dask cluster.
+
+A task is one (case, seed). Tasks whose result file already exists in the results folder are
+skipped, which is all that resuming needs: every finished task is written atomically the
+moment its result reaches this process (see :mod:`mhe_drive.experiments.results`), so an
+interrupt (Ctrl-C, SIGTERM) or a kill loses only the tasks still running.
+
+Parallel runs give the same table as serial ones: a task's result depends only on its
+parameters and seed, and the table is assembled in case and seed order, not completion order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import signal
+import sys
+import traceback
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from tqdm import tqdm
+
+from mhe_drive.errors import ConfigError
+from mhe_drive.experiments.cases import CaseResult, find_case_kind
+from mhe_drive.experiments.config import Case, ExperimentConfig
+from mhe_drive.experiments.results import ResultsDir
+
+EXECUTORS = ("local", "dask")
+#: (task index, case kind, parameters, seed, keep the series)
+Payload = tuple[int, str, Mapping[str, Any], int, bool]
+
+
+@dataclass(frozen=True)
+class TaskOutcome:
+    """What a worker sends back: a result, or the error it raised.
+
+    ``config_error`` is the message of a :class:`ConfigError` (a user mistake found only when
+    the case ran: the run stops); ``error`` is the traceback of any other exception (the task
+    is recorded as failed and the run goes on).
+    """
+
+    index: int
+    result: CaseResult | None = None
+    config_error: str | None = None
+    error: str | None = None
+
+
+def execute_task(
+    index: int, kind: str, params: Mapping[str, Any], seed: int, keep_series: bool
+) -> TaskOutcome:
+    """Run one (case, seed) of case kind ``kind`` (in whichever process or worker runs it)."""
+    try:
+        result = find_case_kind(kind).run(seed=seed, **params)
+        if not isinstance(result, CaseResult):
+            raise TypeError(f"case kind {kind!r} returned {type(result).__name__}, expected CaseResult")
+    except ConfigError as exc:
+        return TaskOutcome(index, config_error=str(exc))
+    except Exception:  # a failing case must not stop the others; its traceback is kept
+        return TaskOutcome(index, error=traceback.format_exc())
+    if not keep_series:
+        result = CaseResult(metrics=dict(result.metrics))
+    return TaskOutcome(index, result=result)
+
+
+def _execute_packed(args: Payload) -> TaskOutcome:
+    return execute_task(*args)
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@dataclass
+class RunSummary:
+    """Counts of a run: ``total`` tasks, ``done`` finished (before and now), ``ran`` now."""
+
+    total: int
+    done: int = 0
+    ran: int = 0
+    failed: list[tuple[str, int, Path]] = field(default_factory=list)
+    interrupted: bool = False
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """Treat SIGTERM like Ctrl-C while the run is in progress (main thread only)."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def pending_tasks(
+    config: ExperimentConfig, cases: Sequence[Case], results: ResultsDir, *, save_series: bool
+) -> list[tuple[Case, int, bool]]:
+    """The (case, seed, keep_series) tasks without a result file, in case then seed order.
+
+    Series are kept for every seed with ``save_series``, otherwise for each case's first seed
+    (for the figures).
+    """
+    first = min(config.seeds)
+    return [
+        (case, seed, save_series or seed == first)
+        for case in cases
+        for seed in config.seeds
+        if not results.is_done(case.key, seed)
+    ]
+
+
+def _local_outcomes(payloads: Sequence[Payload], jobs: int) -> Iterator[TaskOutcome]:
+    if jobs == 1 or len(payloads) <= 1:
+        for payload in payloads:
+            yield _execute_packed(payload)
+        return
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(processes=min(jobs, len(payloads)), initializer=_ignore_sigint) as pool:
+        yield from pool.imap_unordered(_execute_packed, payloads, chunksize=1)
+
+
+def _dask_outcomes(payloads: Sequence[Payload], scheduler: str) -> Iterator[TaskOutcome]:
+    from distributed import Client, as_completed
+
+    try:
+        client = Client(scheduler, timeout="20s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ConfigError(f"--scheduler {scheduler!r}: cannot connect to a Dask scheduler ({exc})") from exc
+    try:
+        futures = [client.submit(_execute_packed, payload, pure=False) for payload in payloads]
+        for future in as_completed(futures):
+            yield future.result()
+    finally:
+        client.close()
+
+
+def run_tasks(
+    config: ExperimentConfig,
+    cases: Sequence[Case],
+    results: ResultsDir,
+    *,
+    jobs: int = 1,
+    executor: str = "local",
+    scheduler: str | None = None,
+    save_series: bool = False,
+    progress: bool = True,
+    stream: TextIO | None = None,
+    on_result: Callable[[Case, int], None] | None = None,
+) -> RunSummary:
+    """Run every unfinished task and store each result as it arrives.
+
+    Parameters
+    ----------
+    jobs
+        Local worker processes (``executor="local"``); 1 runs in this process.
+    executor
+        ``"local"`` or ``"dask"`` (then ``scheduler`` is the scheduler's address,
+        e.g. ``"tcp://127.0.0.1:8786"``).
+    save_series
+        Keep every seed's series, not only each case's first seed.
+    progress
+        Show a progress bar with ETA on ``stream`` (stderr by default).
+    on_result
+        Called after each stored result (tests use it to interrupt a run).
+
+    Returns
+    -------
+    RunSummary
+        ``interrupted`` is set when Ctrl-C or SIGTERM stopped the run; the tasks stored
+        until then are kept.
+
+    Raises
+    ------
+    ConfigError
+        Bad ``jobs``/``executor``/``scheduler``, or a case raised ConfigError while running
+        (the tasks finished before it are kept).
+    """
+    if executor not in EXECUTORS:
+        raise ConfigError(f"--executor {executor!r}: allowed values are {list(EXECUTORS)}")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ConfigError(f"--jobs {jobs!r}: expected an int >= 1")
+    if executor == "dask" and not scheduler:
+        raise ConfigError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+    stream = sys.stderr if stream is None else stream
+    tasks = pending_tasks(config, cases, results, save_series=save_series)
+    total = len(cases) * len(config.seeds)
+    summary = RunSummary(total=total, done=total - len(tasks))
+    payloads = [(i, config.kind, dict(case.params), seed, keep) for i, (case, seed, keep) in enumerate(tasks)]
+    bar = tqdm(
+        total=total,
+        initial=summary.done,
+        desc=config.name,
+        unit="case",
+        file=stream,
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+    if scheduler and executor == "dask":
+        outcomes = _dask_outcomes(payloads, scheduler)
+    else:
+        outcomes = _local_outcomes(payloads, jobs)
+    try:
+        with _sigterm_as_interrupt():
+            for outcome in outcomes:
+                case, seed, keep = tasks[outcome.index]
+                if outcome.config_error is not None:
+                    raise ConfigError(f"{outcome.config_error} (case {case.case_id}, seed {seed})")
+                if outcome.result is None:
+                    path = results.write_error(case, seed, outcome.error or "no result")
+                    summary.failed.append((case.case_id, seed, path))
+                    bar.set_postfix(failed=len(summary.failed))
+                else:
+                    results.write_case(case, seed, outcome.result, keep_series=keep)
+                    summary.done += 1
+                    summary.ran += 1
+                    if on_result is not None:
+                        on_result(case, seed)
+                bar.update(1)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+    finally:
+        close = getattr(outcomes, "close", None)
+        if close is not None:
+            close()
+        bar.close()
+    return summary
+
+
+def run_experiment(
+    config: ExperimentConfig,
+    out: str | Path,
+    *,
+    resume: bool = False,
+    **options: Any,
+) -> tuple[ResultsDir, RunSummary]:
+    """Expand and validate ``config``, create (or reopen) the results folder and run.
+
+    With ``resume`` the folder must hold a run of the same configuration.
+    """
+    cases = config.expand()
+    results = ResultsDir(out)
+    if resume:
+        stored = results.load_config()
+        if stored != config:
+            raise ConfigError(f"--resume {str(results.path)!r}: that folder holds a different configuration")
+    else:
+        results = ResultsDir.create(out, config, cases, save_series=bool(options.get("save_series", False)))
+    return results, run_tasks(config, cases, results, **options)
