@@ -1,0 +1,479 @@
+r"""The active-flux MHE window as a stage-wise QP, with its Kalman arrival cost (paper 001).
+
+Model (001 eq. 15), for the window ``k = T-N .. T``::
+
+    x_{k+1} = A_d,k x_k + B_d,k u_k + w_k + L_k (y_k - C x_k) = F_k x_k + w_k + c_k
+    F_k = A_d,k - L_k C,      c_k = B_d,k u_k + L_k y_k,      v_k = y_k - C x_k
+
+with ``A_d, B_d, L`` from :mod:`formulations.active_flux` at the speed estimate of sample
+``k``. Cost (001 eq. 19, halved, which leaves the minimizer unchanged)::
+
+    1/2 ||x_{T-N} - xbar||^2_{Pi^-1} + 1/2 sum_{k=T-N}^{T} ||y_k - C x_k||^2_{R_v^-1}
+                                     + 1/2 sum_{k=T-N}^{T-1} ||w_k||^2_{Q_w^-1}
+
+subject to boxes ``x_lb <= x_k <= x_ub``, ``w_lb <= w_k <= w_ub`` and ``v_lb <= v_k <= v_ub``,
+the last written as bounds on ``C x_k``: ``y_k - v_ub <= C x_k <= y_k - v_lb``; optionally a
+polygon bound on the active-flux states, ``|cos(phi_j) x_3 + sin(phi_j) x_4| <= psi_max``
+for ``phi_j = pi j / M`` (a ``2M``-gon around the circle of radius ``psi_max``).
+
+As a :class:`~solvers.problem.StagedQP` (stages ``0..N`` are samples ``T-N..T``):
+``A_k = F_k``, ``B_k = I``, ``c_k``, ``Q_k = C' R_v^-1 C`` (plus ``Pi^-1`` at stage 0),
+``q_k = -C' R_v^-1 y_k`` (plus ``-Pi^-1 xbar`` at stage 0), ``R_k = Q_w^-1``, ``r_k = 0``;
+the rows of ``C_k`` are ``[C; polygon]``.
+
+Arrival cost (001 eq. 20): ``Pi`` is the Kalman prior covariance of ``x_{T-N}``,
+
+    Pi_{k+1} = Q_w + F Pi_k F' - F Pi_k C' (R_v + C Pi_k C')^-1 C Pi_k F',
+
+run alongside on the same model. The prior mean ``xbar`` is either the Kalman filter's
+prediction of ``x_{T-N}`` (``prior="kalman"``; the unconstrained window then returns the
+Kalman filter's estimate exactly) or the previous window's estimate of ``x_{T-N}``
+(``prior="window"``, the usual practical choice; the Kalman prediction is used when the
+previous window failed or did not exist yet).
+
+A sample without a measurement (``valid = False``) has no output cost, no residual bound
+and no Luenberger term at that stage (``L_k = 0``), and the Kalman filter skips its update.
+
+Units: currents and flux states in A, ``w`` in A per sample, weights in 1/A^2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numba
+import numpy as np
+
+from solvers import QPSolution, StagedQP
+
+NX = 4
+NW = 4
+NY = 2
+PRIORS = ("kalman", "window")
+C_OUT = np.hstack([np.eye(NY), np.zeros((NY, NX - NY))])
+
+
+@dataclass(frozen=True, eq=False)
+class MHEWeights:
+    """Covariances of the MHE (001 eq. 16-20).
+
+    Attributes
+    ----------
+    Q_w : ndarray (4, 4)
+        Process-noise covariance of ``w_k`` [A^2].
+    R_v : ndarray (2, 2)
+        Measurement-noise covariance of ``v_k`` [A^2].
+    Pi_0 : ndarray (4, 4)
+        Covariance of the initial state [A^2].
+    """
+
+    Q_w: np.ndarray
+    R_v: np.ndarray
+    Pi_0: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name, n in (("Q_w", NX), ("R_v", NY), ("Pi_0", NX)):
+            M = np.array(getattr(self, name), dtype=float)
+            if M.shape != (n, n):
+                raise ValueError(f"MHEWeights.{name} must have shape ({n}, {n}), got {M.shape}")
+            if not np.all(np.isfinite(M)) or np.max(np.abs(M - M.T)) > 1e-12 * max(1.0, np.max(np.abs(M))):
+                raise ValueError(f"MHEWeights.{name} must be finite and symmetric")
+            if np.min(np.linalg.eigvalsh(M)) <= 0:
+                raise ValueError(f"MHEWeights.{name} must be positive definite")
+            M.setflags(write=False)
+            object.__setattr__(self, name, M)
+
+    @classmethod
+    def from_noise(
+        cls, sigma_i: float, sigma_w_i: float, sigma_w_psi: float, sigma0_i: float, sigma0_psi: float
+    ) -> MHEWeights:
+        """Diagonal covariances from standard deviations [A]: sensor noise ``sigma_i``, process
+        noise of the current and flux states per sample ``sigma_w_i, sigma_w_psi``, initial
+        uncertainty ``sigma0_i, sigma0_psi``."""
+        return cls(
+            Q_w=np.diag([sigma_w_i**2, sigma_w_i**2, sigma_w_psi**2, sigma_w_psi**2]),
+            R_v=np.eye(NY) * sigma_i**2,
+            Pi_0=np.diag([sigma0_i**2, sigma0_i**2, sigma0_psi**2, sigma0_psi**2]),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class MHEBounds:
+    """Constraint sets X, W, V of 001 eq. 15 (boxes; ``inf`` for no bound).
+
+    Attributes
+    ----------
+    x_lb, x_ub : ndarray (4,)
+        State box [A].
+    w_lb, w_ub : ndarray (4,)
+        Process-noise box [A per sample].
+    v_lb, v_ub : ndarray (2,)
+        Residual box ``v = y - C x`` [A].
+    psi_max : float
+        Radius of the polygon bound on ``(x_3, x_4)`` [A] (``inf``: none).
+    n_polygon : int
+        ``M``: the polygon has ``2M`` sides (``0``: none).
+    """
+
+    x_lb: np.ndarray = field(default_factory=lambda: np.full(NX, -np.inf))
+    x_ub: np.ndarray = field(default_factory=lambda: np.full(NX, np.inf))
+    w_lb: np.ndarray = field(default_factory=lambda: np.full(NW, -np.inf))
+    w_ub: np.ndarray = field(default_factory=lambda: np.full(NW, np.inf))
+    v_lb: np.ndarray = field(default_factory=lambda: np.full(NY, -np.inf))
+    v_ub: np.ndarray = field(default_factory=lambda: np.full(NY, np.inf))
+    psi_max: float = np.inf
+    n_polygon: int = 0
+
+    def __post_init__(self) -> None:
+        for lo, hi, n in (("x_lb", "x_ub", NX), ("w_lb", "w_ub", NW), ("v_lb", "v_ub", NY)):
+            a = np.broadcast_to(np.asarray(getattr(self, lo), dtype=float), (n,)).copy()
+            b = np.broadcast_to(np.asarray(getattr(self, hi), dtype=float), (n,)).copy()
+            if np.isnan(a).any() or np.isnan(b).any() or np.any(a > b) or np.any(a == np.inf):
+                raise ValueError(f"MHEBounds.{lo} <= MHEBounds.{hi} must hold (no NaN), got {a}, {b}")
+            a.setflags(write=False)
+            b.setflags(write=False)
+            object.__setattr__(self, lo, a)
+            object.__setattr__(self, hi, b)
+        if not (self.psi_max > 0):
+            raise ValueError(f"MHEBounds.psi_max must be > 0, got {self.psi_max!r}")
+        if isinstance(self.n_polygon, bool) or not isinstance(self.n_polygon, int) or self.n_polygon < 0:
+            raise ValueError(f"MHEBounds.n_polygon must be an int >= 0, got {self.n_polygon!r}")
+
+    @property
+    def has_v(self) -> bool:
+        """Whether any residual bound is finite (then ``C_k`` carries the two output rows)."""
+        return bool(np.isfinite(self.v_lb).any() or np.isfinite(self.v_ub).any())
+
+    @property
+    def n_poly_rows(self) -> int:
+        return self.n_polygon if np.isfinite(self.psi_max) else 0
+
+    @property
+    def constrained(self) -> bool:
+        return bool(
+            np.isfinite(self.x_lb).any()
+            or np.isfinite(self.x_ub).any()
+            or np.isfinite(self.w_lb).any()
+            or np.isfinite(self.w_ub).any()
+            or self.has_v
+            or self.n_poly_rows > 0
+        )
+
+
+# -- compiled kernels ------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def kalman_predict(F: np.ndarray, c: np.ndarray, x: np.ndarray, P: np.ndarray, Q_w: np.ndarray) -> tuple:
+    """``(F x + c, F P F' + Q_w)``: with ``(x, P)`` the filtered pair this is 001 eq. 20."""
+    return F @ x + c, F @ P @ F.T + Q_w
+
+
+@numba.njit(cache=True)
+def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarray) -> tuple:
+    """Measurement update with ``C = [I_2, 0]``: ``K = Pi C' (C Pi C' + R_v)^-1``."""
+    CP = np.ascontiguousarray(Pi[:2, :])
+    S = CP[:, :2] + R_v
+    K = np.ascontiguousarray(np.linalg.solve(S, CP).T)  # Pi C' S^-1 (S and Pi symmetric)
+    x = xbar + K @ (y - xbar[:2])
+    P = Pi - K @ CP
+    P = 0.5 * (P + P.T)
+    return x, P
+
+
+@numba.njit(cache=True)
+def _shift_and_fill(
+    F_new, c_new, y_new, valid_new, xbar0, Pi0,
+    A, c, Q, q, d_lb, d_ub, y_win, valid_win,
+    R_inv, v_lb, v_ub, has_v, full,
+):  # fmt: skip
+    """Shift the window one sample and rewrite the stage data that depend on it (in place)."""
+    N = A.shape[0]
+    if N > 0:
+        for k in range(N - 1):
+            A[k] = A[k + 1]
+            c[k] = c[k + 1]
+        A[N - 1] = F_new
+        c[N - 1] = c_new
+    for k in range(N):
+        y_win[k] = y_win[k + 1]
+        valid_win[k] = valid_win[k + 1]
+    y_win[N] = y_new
+    valid_win[N] = valid_new
+    for k in range(N + 1):
+        Q[k] = 0.0
+        q[k] = 0.0
+        if valid_win[k]:
+            Q[k, :2, :2] = R_inv
+            q[k, :2] = -(R_inv @ y_win[k])
+        if has_v:
+            for j in range(2):
+                if valid_win[k]:
+                    d_lb[k, j] = y_win[k, j] - v_ub[j]
+                    d_ub[k, j] = y_win[k, j] - v_lb[j]
+                else:
+                    d_lb[k, j] = -np.inf
+                    d_ub[k, j] = np.inf
+    if full:
+        Pi_inv = np.linalg.inv(Pi0)
+        Pi_inv = 0.5 * (Pi_inv + Pi_inv.T)
+        Q[0] += Pi_inv
+        q[0] -= Pi_inv @ xbar0
+
+
+class MHEWindow:
+    r"""The MHE window of 001 eq. 15-20 kept as preallocated stage arrays, with its Kalman filter.
+
+    Per sample ``T`` the caller hands the transition of the previous step and the new
+    measurement to :meth:`advance`; the stage arrays (``A, c, Q, q, d_lb, d_ub``; ``B, R, r``
+    and the boxes are constant) are shifted and rewritten in place by a compiled kernel.
+    Until ``N + 1`` samples have been seen the window is not ``full`` and the estimate is
+    the Kalman filter's (the unconstrained MHE over the samples seen so far).
+
+    Parameters
+    ----------
+    N
+        Horizon: decisions ``x_{T-N..T}``, ``w_{T-N..T-1}`` (``N >= 1``).
+    weights
+        :class:`MHEWeights`.
+    bounds
+        :class:`MHEBounds`.
+    prior
+        ``"kalman"`` or ``"window"`` (see the module docstring).
+    """
+
+    def __init__(self, N: int, weights: MHEWeights, bounds: MHEBounds, prior: Literal["kalman", "window"]):
+        if isinstance(N, bool) or not isinstance(N, int) or N < 1:
+            raise ValueError(f"N must be an int >= 1, got {N!r}")
+        if prior not in PRIORS:
+            raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
+        self.N = N
+        self.weights = weights
+        self.bounds = bounds
+        self.prior = prior
+        self.R_inv = np.linalg.inv(weights.R_v)
+        nv = NY if bounds.has_v else 0
+        M = bounds.n_poly_rows
+        self.nc = nv + M
+        self.n_v = nv
+        C = np.zeros((N + 1, self.nc, NX))
+        if nv:
+            C[:, :NY, :NY] = np.eye(NY)
+        phi = np.pi * np.arange(M) / max(M, 1)
+        C[:, nv:, 2] = np.cos(phi)
+        C[:, nv:, 3] = np.sin(phi)
+        self.C = C
+        self.A = np.zeros((N, NX, NX))
+        self.B = np.broadcast_to(np.eye(NX), (N, NX, NW)).copy()
+        self.c = np.zeros((N, NX))
+        self.Q = np.zeros((N + 1, NX, NX))
+        self.q = np.zeros((N + 1, NX))
+        self.R = np.broadcast_to(np.linalg.inv(weights.Q_w), (N, NW, NW)).copy()
+        self.R = 0.5 * (self.R + self.R.transpose(0, 2, 1))
+        self.r = np.zeros((N, NW))
+        self.x_lb = np.broadcast_to(bounds.x_lb, (N + 1, NX)).copy()
+        self.x_ub = np.broadcast_to(bounds.x_ub, (N + 1, NX)).copy()
+        self.w_lb = np.broadcast_to(bounds.w_lb, (N, NW)).copy()
+        self.w_ub = np.broadcast_to(bounds.w_ub, (N, NW)).copy()
+        self.d_lb = np.zeros((N + 1, self.nc))
+        self.d_ub = np.zeros((N + 1, self.nc))
+        self.d_lb[:, nv:] = -bounds.psi_max
+        self.d_ub[:, nv:] = bounds.psi_max
+        self.y_win = np.zeros((N + 1, NY))
+        self.valid_win = np.zeros(N + 1, dtype=np.bool_)
+        self._template = self.staged()
+        self.reset(np.zeros(NX))
+
+    # -- state ---------------------------------------------------------------------------
+
+    def reset(self, x0: np.ndarray, Pi_0: np.ndarray | None = None) -> None:
+        """Start over from the prior ``x0`` [A] with covariance ``Pi_0`` (default ``weights.Pi_0``)."""
+        self.count = 0
+        self.x_filt = np.asarray(x0, dtype=float).copy()
+        self.P_filt = np.array(self.weights.Pi_0 if Pi_0 is None else Pi_0, dtype=float)
+        self._first = True
+        # Kalman priors (xbar_k, Pi_k) of the samples in the window, oldest first.
+        self.prior_x = np.zeros((self.N + 1, NX))
+        self.prior_P = np.zeros((self.N + 1, NX, NX))
+        self.prev_solution: np.ndarray | None = None
+        self.valid_win[:] = False
+        self.A[:] = 0.0
+        self.c[:] = 0.0
+
+    @property
+    def full(self) -> bool:
+        """Whether ``N + 1`` samples have been seen (the window QP is defined)."""
+        return self.count >= self.N + 1
+
+    def advance(self, F_prev: np.ndarray, c_prev: np.ndarray, y: np.ndarray, valid: bool) -> None:
+        """Move to the next sample.
+
+        Parameters
+        ----------
+        F_prev, c_prev
+            Transition ``x_T = F x_{T-1} + c + w`` of the step just ended, ``(4, 4)`` and
+            ``(4,)`` (ignored at the first sample, whose prior is the initial state).
+        y
+            Measurement ``i_ab`` at ``t_T`` [A] (ignored if not ``valid``).
+        valid
+            Whether ``y`` is a measurement.
+        """
+        y = np.asarray(y, dtype=float) if valid else np.zeros(NY)
+        if self._first:
+            xbar, Pi = self.x_filt, self.P_filt
+            self._first = False
+        else:
+            xbar, Pi = kalman_predict(F_prev, c_prev, self.x_filt, self.P_filt, self.weights.Q_w)
+        self.prior_x[:-1] = self.prior_x[1:]
+        self.prior_P[:-1] = self.prior_P[1:]
+        self.prior_x[-1] = xbar
+        self.prior_P[-1] = Pi
+        if valid:
+            self.x_filt, self.P_filt = kalman_update(xbar, Pi, y, self.weights.R_v)
+        else:
+            self.x_filt, self.P_filt = xbar, Pi
+        self.count += 1
+        full = self.full
+        x0 = self.prior_x[0]
+        if full and self.prior == "window" and self.prev_solution is not None:
+            x0 = self.prev_solution[1]
+        _shift_and_fill(
+            np.ascontiguousarray(F_prev, dtype=float),
+            np.ascontiguousarray(c_prev, dtype=float),
+            y,
+            bool(valid),
+            x0,
+            self.prior_P[0],
+            self.A,
+            self.c,
+            self.Q,
+            self.q,
+            self.d_lb,
+            self.d_ub,
+            self.y_win,
+            self.valid_win,
+            self.R_inv,
+            self.bounds.v_lb,
+            self.bounds.v_ub,
+            self.n_v > 0,
+            full,
+        )
+
+    def record_solution(self, x: np.ndarray | None) -> None:
+        """Remember this sample's window states ``(N+1, 4)`` (``None`` when the solve failed)."""
+        self.prev_solution = None if x is None else np.array(x)
+
+    # -- views of the QP -----------------------------------------------------------------
+
+    def staged(self) -> StagedQP:
+        """The current window as a :class:`StagedQP` (copies of the stage arrays)."""
+        return StagedQP(
+            A=self.A,
+            B=self.B,
+            c=self.c,
+            Q=self.Q,
+            q=self.q,
+            R=self.R,
+            r=self.r,
+            x_lb=self.x_lb,
+            x_ub=self.x_ub,
+            w_lb=self.w_lb,
+            w_ub=self.w_ub,
+            C=self.C,
+            d_lb=self.d_lb,
+            d_ub=self.d_ub,
+        )
+
+    @property
+    def row_groups(self) -> dict[str, np.ndarray]:
+        """Canonical row indices by group (``StagedQP.row_groups`` of this window's shape)."""
+        return self._template.row_groups
+
+    @property
+    def template(self) -> StagedQP:
+        """A window of this shape (for index maps)."""
+        return self._template
+
+
+@dataclass(frozen=True, eq=False)
+class ConstraintActivity:
+    """Which bounds of one window solution are active, with their multipliers.
+
+    Boolean arrays by stage: ``x_lower/x_upper (N+1, 4)``, ``w_lower/w_upper (N, 4)``,
+    ``v_lower/v_upper (N+1, 2)`` (``v = y - C x`` at its lower / upper bound, i.e. the row
+    ``C x`` at its upper / lower bound), ``poly (N+1, M)``; multipliers in the convention of
+    :mod:`solvers.problem` (``y >= 0`` at an upper bound of the row): ``y_x, y_w, y_v`` (the
+    multiplier of the ``C x`` row), ``y_poly``.
+    """
+
+    x_lower: np.ndarray
+    x_upper: np.ndarray
+    w_lower: np.ndarray
+    w_upper: np.ndarray
+    v_lower: np.ndarray
+    v_upper: np.ndarray
+    poly: np.ndarray
+    y_x: np.ndarray
+    y_w: np.ndarray
+    y_v: np.ndarray
+    y_poly: np.ndarray
+
+    @classmethod
+    def of(cls, window: MHEWindow, sol: QPSolution) -> ConstraintActivity:
+        """Activity of ``sol`` (a solution of ``window``'s QP, canonical row ordering)."""
+        g = window.row_groups
+        lo, up, y = sol.active_lower, sol.active_upper, sol.y
+        nv = window.n_v
+        gc = g["C"]
+        gv = gc[:, :nv]
+        gp = gc[:, nv:]
+        N = window.N
+        if nv:
+            v_lower, v_upper, y_v = up[gv], lo[gv], y[gv]
+        else:
+            v_lower = v_upper = np.zeros((N + 1, NY), dtype=bool)
+            y_v = np.zeros((N + 1, NY))
+        return cls(
+            x_lower=lo[g["x"]],
+            x_upper=up[g["x"]],
+            w_lower=lo[g["w"]],
+            w_upper=up[g["w"]],
+            v_lower=v_lower,
+            v_upper=v_upper,
+            poly=lo[gp] | up[gp],
+            y_x=y[g["x"]],
+            y_w=y[g["w"]],
+            y_v=y_v,
+            y_poly=y[gp],
+        )
+
+    def groups(self) -> dict[str, np.ndarray]:
+        """Per bound group and state (summed over sides), a bool ``(stages,)`` array.
+
+        Keys ``x1..x4``, ``w1..w4``, ``v1, v2``, ``poly``; entry ``k`` says whether that
+        group is active at stage ``k`` of the window (``N`` is the newest sample).
+        """
+        out: dict[str, np.ndarray] = {}
+        for j in range(NX):
+            out[f"x{j + 1}"] = self.x_lower[:, j] | self.x_upper[:, j]
+        for j in range(NW):
+            out[f"w{j + 1}"] = self.w_lower[:, j] | self.w_upper[:, j]
+        for j in range(NY):
+            out[f"v{j + 1}"] = self.v_lower[:, j] | self.v_upper[:, j]
+        out["poly"] = np.asarray(self.poly.any(axis=1))
+        return out
+
+    @property
+    def is_active(self) -> bool:
+        """Whether any bound of the window is active."""
+        return bool(np.any([a.any() for a in self.groups().values()]))
+
+
+def summarize_activity(timeline: dict[str, np.ndarray]) -> dict[str, float]:
+    """Fraction of samples at which each group is active anywhere in the window.
+
+    ``timeline[group]`` is a bool ``(samples, stages)`` array (one row per sample, as
+    stacked from :meth:`ConstraintActivity.groups`).
+    """
+    return {name: float(np.mean(a.any(axis=1))) if a.size else 0.0 for name, a in timeline.items()}

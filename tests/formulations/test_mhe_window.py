@@ -1,0 +1,170 @@
+"""The MHE window (001 eq. 15-19) as a StagedQP and its Riccati arrival cost (eq. 20)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from formulations.active_flux import discrete_model, luenberger_gain
+from formulations.mhe import ConstraintActivity, MHEBounds, MHEWeights, MHEWindow, summarize_activity
+from solvers import SolverSettings, make_solver
+
+R, L_q = 13.2e-3, 416e-6
+h = 125e-6
+C = np.hstack([np.eye(2), np.zeros((2, 2))])
+WEIGHTS = MHEWeights.from_noise(sigma_i=0.5, sigma_w_i=0.2, sigma_w_psi=0.05, sigma0_i=5.0, sigma0_psi=20.0)
+
+
+def transitions(rng: np.random.Generator, n: int, omega0: float = 800.0, missing: int | None = None):
+    """Synthetic data on the MHE's own model: speeds, inputs, measurements and (F_k, c_k).
+
+    Sample ``missing`` has no measurement (no Luenberger term in its transition)."""
+    omega = omega0 + 300.0 * np.sin(np.arange(n) * 2e-3)
+    x = np.array([3.0, -2.0, 110.0, 20.0])
+    ys, Fs, cs = [], [], []
+    for k in range(n):
+        y = C @ x + 0.5 * rng.standard_normal(2)
+        u = 15.0 * np.array([math.cos(omega[k] * k * h), math.sin(omega[k] * k * h)])
+        A_d, B_d, _ = discrete_model(omega[k], R, L_q, h)
+        L = luenberger_gain(omega[k] * 1.05, R, L_q, h)  # gain at a slightly wrong speed
+        if k == missing:
+            L = np.zeros((4, 2))
+        Fs.append(A_d - L @ C)
+        cs.append(B_d @ u + L @ y)
+        ys.append(y)
+        x = A_d @ x + B_d @ u + np.array([0.2, 0.2, 0.05, 0.05]) * rng.standard_normal(4)
+    return np.array(ys), np.array(Fs), np.array(cs)
+
+
+def reference_kalman(ys, Fs, cs, x0, P0, Q, Rv):
+    """Textbook Kalman filter on x+ = F x + c + w, y = C x + v (filtered estimates)."""
+    xp, Pp = x0.copy(), P0.copy()
+    out = []
+    for k in range(len(ys)):
+        K = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + Rv)
+        xf = xp + K @ (ys[k] - C @ xp)
+        Pf = (np.eye(4) - K @ C) @ Pp
+        out.append(xf)
+        xp, Pp = Fs[k] @ xf + cs[k], Fs[k] @ Pf @ Fs[k].T + Q
+    return np.array(out)
+
+
+def run_window(window: MHEWindow, ys, Fs, cs, solver_name: str, *, valid=None, settings=None):
+    """Estimates x_T of each full window, solved by ``solver_name`` (persistent solver)."""
+    solver = make_solver(solver_name, settings)
+    est, sols = [], []
+    set_up = False
+    for k in range(len(ys)):
+        ok = True if valid is None else bool(valid[k])
+        window.advance(Fs[k - 1] if k else np.eye(4), cs[k - 1] if k else np.zeros(4), ys[k], ok)
+        if not window.full:
+            est.append(window.x_filt.copy())
+            continue
+        qp = window.staged()
+        if set_up:
+            solver.update_problem(qp)
+        else:
+            solver.setup(qp)
+            set_up = True
+        sol = solver.solve()
+        assert sol.status.ok, sol.status
+        xs, _ = qp.split(sol.x)
+        window.record_solution(xs)
+        est.append(xs[-1])
+        sols.append(sol)
+    return np.array(est), sols
+
+
+@pytest.mark.parametrize("N", range(1, 11))
+def test_unconstrained_mhe_with_kalman_prior_equals_kalman_filter(N: int) -> None:
+    rng = np.random.default_rng(100 + N)
+    ys, Fs, cs = transitions(rng, 60)
+    x0 = np.array([0.0, 0.0, 100.0, 0.0])
+    window = MHEWindow(N, WEIGHTS, MHEBounds(), prior="kalman")
+    window.reset(x0)
+    est, _ = run_window(window, ys, Fs, cs, "kkt")
+    ref = reference_kalman(ys, Fs, cs, x0, WEIGHTS.Pi_0, WEIGHTS.Q_w, WEIGHTS.R_v)
+    np.testing.assert_allclose(est, ref, rtol=0, atol=1e-9)
+
+
+def test_riccati_recursion_converges_to_the_dare() -> None:
+    """Constant speed: the arrival-cost covariance tends to the stabilizing DARE solution."""
+    omega = 1000.0
+    A_d, B_d, _ = discrete_model(omega, R, L_q, h)
+    F = A_d - luenberger_gain(omega, R, L_q, h) @ C
+    window = MHEWindow(3, WEIGHTS, MHEBounds(), prior="kalman")
+    for _ in range(20000):
+        window.advance(F, np.zeros(4), np.zeros(2), True)
+    P_dare = scipy.linalg.solve_discrete_are(F.T, C.T, WEIGHTS.Q_w, WEIGHTS.R_v)
+    np.testing.assert_allclose(window.prior_P[-1], P_dare, rtol=1e-7, atol=1e-9)
+
+
+def test_stage_data_follow_the_cost() -> None:
+    """Stage 0 carries Pi^-1 and the prior; 'window' prior takes the previous window's stage 1."""
+    rng = np.random.default_rng(7)
+    ys, Fs, cs = transitions(rng, 12)
+    for prior in ("kalman", "window"):
+        window = MHEWindow(4, WEIGHTS, MHEBounds(), prior=prior)
+        est, _ = run_window(window, ys[:-1], Fs, cs, "clarabel")
+        prev = window.prev_solution
+        window.advance(Fs[-2], cs[-2], ys[-1], True)
+        R_inv = np.linalg.inv(WEIGHTS.R_v)
+        Pi_inv = np.linalg.inv(window.prior_P[0])
+        xbar = prev[1] if prior == "window" else window.prior_x[0]
+        np.testing.assert_allclose(window.Q[0], C.T @ R_inv @ C + Pi_inv, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(window.q[0], -C.T @ R_inv @ ys[-5] - Pi_inv @ xbar, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(window.q[-1], -C.T @ R_inv @ ys[-1], rtol=1e-12)
+        np.testing.assert_allclose(window.A, Fs[-5:-1], rtol=1e-15)
+
+
+def test_missing_sample_drops_its_output_cost() -> None:
+    rng = np.random.default_rng(8)
+    ys, Fs, cs = transitions(rng, 30, missing=20)
+    valid = np.ones(30, dtype=bool)
+    valid[20] = False
+    window = MHEWindow(3, WEIGHTS, MHEBounds(), prior="kalman")
+    est, _ = run_window(window, ys[:22], Fs, cs, "kkt", valid=valid)
+    assert np.all(window.Q[2] == 0.0) and np.all(window.q[2] == 0.0)  # sample 20 is stage 2 of 18..21
+    ys2 = ys.copy()
+    ys2[20] = 1e6  # whatever is there is ignored
+    window2 = MHEWindow(3, WEIGHTS, MHEBounds(), prior="kalman")
+    est2, _ = run_window(window2, ys2[:22], Fs, cs, "kkt", valid=valid)
+    np.testing.assert_allclose(est2, est, atol=1e-9)
+
+
+def test_bounds_hold_and_activity_is_reported() -> None:
+    """A tight w box binds; two backends agree; the active groups and multiplier signs are right."""
+    rng = np.random.default_rng(9)
+    ys, Fs, cs = transitions(rng, 40)
+    ys[25] += np.array([30.0, 0.0])  # an outlier: the unconstrained window would follow it
+    w_max = np.array([0.3, 0.3, 0.08, 0.08])
+    bounds = MHEBounds(
+        w_lb=-w_max, w_ub=w_max, v_lb=-np.full(2, 40.0), v_ub=np.full(2, 40.0), psi_max=200.0, n_polygon=4
+    )
+    results = {}
+    for name in ("clarabel", "kkt"):
+        window = MHEWindow(4, WEIGHTS, bounds, prior="kalman")
+        settings = SolverSettings(eps_abs=1e-10, eps_rel=1e-10)
+        est, sols = run_window(window, ys, Fs, cs, name, settings=settings)
+        results[name] = (est, sols, window)
+    np.testing.assert_allclose(results["kkt"][0], results["clarabel"][0], rtol=1e-6, atol=1e-5)
+    est, sols, window = results["kkt"]
+    timeline: dict[str, list[np.ndarray]] = {}
+    for sol in sols:
+        qp = window.template
+        x, w = qp.split(sol.x)
+        assert np.all(np.abs(w) <= w_max + 1e-7)
+        act = ConstraintActivity.of(window, sol)
+        # an active upper bound has a nonnegative multiplier, an active lower one nonpositive
+        assert np.all(act.y_w[act.w_upper & ~act.w_lower] >= -1e-8)
+        assert np.all(act.y_w[act.w_lower & ~act.w_upper] <= 1e-8)
+        at_ub = np.abs(w - w_max) < 1e-7
+        assert np.all(act.w_upper[at_ub])
+        for key, val in act.groups().items():
+            timeline.setdefault(key, []).append(val)
+    summary = summarize_activity({k: np.array(v) for k, v in timeline.items()})
+    assert summary["w1"] > 0  # the outlier drives w against its bound
+    assert summary["x1"] == 0 and summary["poly"] == 0  # these boxes are infinite / loose
