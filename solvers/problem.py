@@ -417,7 +417,7 @@ class StagedQP:
         for k in range(N):
             dyn = groups["dynamics"][k]
             rows += [np.repeat(dyn, nx), np.repeat(dyn, nw), dyn]
-            cols += [np.tile(xi[k], nx), np.tile(wi[k], nw), xi[k + 1]]
+            cols += [np.tile(xi[k], nx), np.tile(wi[k], nx), xi[k + 1]]
             vals += [self.A[k].reshape(-1), self.B[k].reshape(-1), -np.ones(nx)]
         rows.append(groups["x"].reshape(-1))
         cols.append(xi.reshape(-1))

@@ -7,12 +7,14 @@ and later solves only substitute values (Disciplined Parametrized Programming)::
     subject to  A_eq x == u_eq,   A_up x <= u_up,   A_lo x >= l_lo
 
 ``F`` is a dense ``(n, n)`` Parameter (``quad_form(x, P)`` with a parameter ``P`` is not
-DPP), ``q`` and the bound vectors are Parameters, and each block of ``A`` is a sparse
-Parameter on the block's pattern. The structure is ``(n, m)``, the patterns of ``P`` and
-``A`` and the row layout (equalities, finite upper and lower sides); the compiled problem
-for a structure is cached in this module (a bounded table shared by the instances of this
-process), so ``update`` and a new solver on a same-structure problem only set values.
-A cached problem holds the values of the last solve: use one solver per thread.
+DPP), ``q`` and the bound vectors are Parameters, and each block of ``A`` is a dense
+Parameter (cvxpy 1.9's sparse Parameters, ``Parameter(shape, sparsity=...)``, made the
+solve fail together with the Parameter ``F``, so they are not used). The structure is
+``(n, m)``, the patterns of ``P`` and ``A`` and the row layout (equalities, finite upper
+and lower sides); the compiled problem for a structure is cached in this module (a bounded
+table shared by the instances of this process), so ``update`` and a new solver on a
+same-structure problem only set values. A cached problem holds the values of the last
+solve: use one solver per thread.
 
 The inner solver is the option ``solver`` (a cvxpy solver name, default ``"CLARABEL"``);
 ``solver_options`` passes native keyword arguments to it. Duals: cvxpy's ``dual_value`` of
@@ -25,14 +27,12 @@ supports it, e.g. OSQP and SCS); cvxpy takes no explicit guess, so one given to
 
 from __future__ import annotations
 
-import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import cvxpy as cp
 import numpy as np
-import scipy.sparse as sp
 
 from solvers.backends._common import RowSides, SettingsTable, same, translate_settings
 from solvers.base import BaseSolver, RawResult
@@ -92,13 +92,6 @@ DEFAULT_SOLVER = "CLARABEL"
 CACHE_SIZE = 16
 
 
-def _sparse_param(block: sp.csr_matrix) -> cp.Parameter:
-    coo = block.tocoo()
-    if coo.nnz == 0:
-        return cp.Parameter(block.shape)
-    return cp.Parameter(block.shape, sparsity=(coo.row, coo.col))
-
-
 @dataclass(eq=False)
 class _Compiled:
     """One parametrized cvxpy problem and its Parameters."""
@@ -133,7 +126,6 @@ def _compile(qp: QP, sides: RowSides) -> _Compiled:
     if qp.P.nnz:
         F = cp.Parameter((qp.n, qp.n))
         objective = 0.5 * cp.sum_squares(F @ x) + objective
-    A = qp.A.tocsr()
     blocks = []
     constraints = []
     signs = []
@@ -141,7 +133,7 @@ def _compile(qp: QP, sides: RowSides) -> _Compiled:
         rows = np.flatnonzero(mask)
         if not rows.size:
             continue
-        A_k = _sparse_param(A[rows])
+        A_k = cp.Parameter((rows.size, qp.n))
         bound = cp.Parameter(rows.size)
         if kind == "eq":
             con = A_k @ x == bound
@@ -219,11 +211,7 @@ class CvxpySolver(BaseSolver):
             c.F.value = _factor(qp.P_dense)
         A = qp.A.tocsr()
         for (rows, A_k, bound, _), sign in zip(c.blocks, c.signs, strict=True):
-            block = A[rows].tocoo()
-            if A_k.sparse_idx is not None:
-                A_k.value_sparse = sp.coo_array(block)
-            else:
-                A_k.value = block.toarray()
+            A_k.value = A[rows].toarray()
             bound.value = qp.l[rows] if sign < 0 else qp.u[rows]
 
     def _solve(self) -> RawResult:
@@ -232,15 +220,12 @@ class CvxpySolver(BaseSolver):
         qp = self.qp
         self._set_values(qp, c)
         try:
-            with warnings.catch_warnings():
-                # cvxpy reads sparse Parameters through ``.value`` internally and warns.
-                warnings.filterwarnings("ignore", message="Reading from a sparse CVXPY expression")
-                c.problem.solve(
-                    solver=self.inner,
-                    warm_start=self.settings.warm_start,
-                    verbose=self.settings.verbose,
-                    **self._kwargs,
-                )
+            c.problem.solve(
+                solver=self.inner,
+                warm_start=self.settings.warm_start,
+                verbose=self.settings.verbose,
+                **self._kwargs,
+            )
         except cp.error.SolverError:
             return RawResult(None, None, SolveStatus.NUMERICAL_ERROR)
         status = STATUS.get(c.problem.status, SolveStatus.ERROR)

@@ -25,8 +25,12 @@ Statuses: ``solution.found`` means solved; otherwise the inner solver's own code
 ``solution.extras`` is mapped where qpsolvers keeps it (Clarabel, OSQP, ProxQP, PIQP, SCS).
 quadprog fails only on inconsistent constraints (its P must be positive definite, so it
 cannot be unbounded): PRIMAL_INFEASIBLE. DAQP and HiGHS give no code through qpsolvers:
-ERROR, the honest answer. An exception raised by qpsolvers or the inner solver (e.g.
-quadprog's "P is not positive definite") is a failure of that solver: ERROR.
+ERROR, the honest answer. HiGHS reports an unbounded QP as optimal with a capped,
+non-stationary ``x`` (e.g. ``x_j = 1e7``), so for it a "found" answer whose stationarity
+residual ``||P x + q + A'y||_inf`` exceeds ``max(1e-6, 1e3 eps) (1 + ||q||_inf + ||P x||_inf)``
+is reported as ERROR (table flag ``check_stationarity``). An exception raised by qpsolvers
+or the inner solver (e.g. quadprog's "P is not positive definite") is a failure of that
+solver: ERROR.
 """
 
 from __future__ import annotations
@@ -144,6 +148,8 @@ class InnerSolver:
     #: The inner solver's own code from ``solution.extras`` -> SolveStatus (None: unknown).
     status: Callable[[qpsolvers.Solution], SolveStatus | None] = _no_code
     iterations: Callable[[qpsolvers.Solution], int] = _iter_none
+    #: Check stationarity of a "found" answer (the inner solver may call a failure optimal).
+    check_stationarity: bool = False
 
 
 _CLARABEL_SETTINGS: SettingsTable = {
@@ -177,6 +183,7 @@ INNER: dict[str, InnerSolver] = {
             "time_limit": (("time_limit", lambda t: None if t is None else float(t)),),
         },
         options=frozenset({"presolve", "qp_regularization_value"}),
+        check_stationarity=True,
     ),
     "osqp": InnerSolver(
         settings={
@@ -364,4 +371,16 @@ class QpsolversSolver(BaseSolver):
                 status = SolveStatus.SOLVED_INACCURATE
         if not status.ok or sol.x is None:
             return RawResult(None, None, status if not status.ok else SolveStatus.ERROR, iterations)
-        return RawResult(np.asarray(sol.x, dtype=float), conv.y(sol, self.qp.m), status, iterations)
+        x = np.asarray(sol.x, dtype=float)
+        y = conv.y(sol, self.qp.m)
+        if self.inner.check_stationarity and y is not None and not self._stationary(x, y):
+            return RawResult(None, None, SolveStatus.ERROR, iterations)
+        return RawResult(x, y, status, iterations)
+
+    def _stationary(self, x: np.ndarray, y: np.ndarray) -> bool:
+        qp = self.qp
+        Px = qp.P @ x
+        residual = float(np.max(np.abs(Px + qp.q + qp.A.T @ y), initial=0.0))
+        eps = max(self.settings.eps_abs, self.settings.eps_rel)
+        scale = 1.0 + float(np.max(np.abs(qp.q), initial=0.0)) + float(np.max(np.abs(Px), initial=0.0))
+        return residual <= max(1e-6, 1e3 * eps) * scale
