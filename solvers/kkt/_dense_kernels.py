@@ -41,10 +41,10 @@ EPS_INFEASIBLE = 1e-8
 #: A solve that stalls with residuals below sqrt of the tolerances is "inaccurate".
 STALL_STEP = 1e-10
 
-_JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+_jit = njit(cache=True, nogil=True, error_model="numpy")
 
 
-@njit(**_JIT)
+@_jit
 def lu_factor(M: np.ndarray, piv: np.ndarray) -> bool:
     """In-place LU with partial pivoting, ``M[piv] = L U``; False on a zero pivot."""
     n = M.shape[0]
@@ -74,7 +74,7 @@ def lu_factor(M: np.ndarray, piv: np.ndarray) -> bool:
     return True
 
 
-@njit(**_JIT)
+@_jit
 def lu_solve(LU: np.ndarray, piv: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Solve with a factor from :func:`lu_factor` (returns a new vector)."""
     n = LU.shape[0]
@@ -98,7 +98,7 @@ def lu_solve(LU: np.ndarray, piv: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
-@njit(**_JIT)
+@_jit
 def _norm_inf(v: np.ndarray) -> float:
     out = 0.0
     for i in range(v.size):
@@ -108,10 +108,8 @@ def _norm_inf(v: np.ndarray) -> float:
     return out
 
 
-@njit(**_JIT)
-def _solve_refined(
-    K0: np.ndarray, LU: np.ndarray, piv: np.ndarray, rhs: np.ndarray
-) -> np.ndarray:
+@_jit
+def _solve_refined(K0: np.ndarray, LU: np.ndarray, piv: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve ``K0 v = rhs`` with the factor of the regularized matrix and refinement."""
     v = lu_solve(LU, piv, rhs)
     res = rhs - K0 @ v
@@ -131,7 +129,7 @@ def _solve_refined(
     return v
 
 
-@njit(**_JIT)
+@_jit
 def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
     """Largest ``alpha <= 1`` with ``v + alpha dv >= 0``."""
     a = 1.0
@@ -143,10 +141,8 @@ def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
     return a
 
 
-@njit(**_JIT)
-def _build_reduced(
-    P: np.ndarray, E: np.ndarray, G: np.ndarray, W: np.ndarray, K0: np.ndarray
-) -> None:
+@_jit
+def _build_reduced(P: np.ndarray, E: np.ndarray, G: np.ndarray, W: np.ndarray, K0: np.ndarray) -> None:
     """``K0 = [[P + G'WG, E'], [E, 0]]`` in place."""
     n = P.shape[0]
     me = E.shape[0]
@@ -173,7 +169,7 @@ def _build_reduced(
             K0[n + a, n + c] = 0.0
 
 
-@njit(**_JIT)
+@_jit
 def _factor(K0: np.ndarray, n: int, rho: float, delta: float, LU: np.ndarray, piv: np.ndarray) -> bool:
     LU[:, :] = K0
     for i in range(n):
@@ -183,7 +179,7 @@ def _factor(K0: np.ndarray, n: int, rho: float, delta: float, LU: np.ndarray, pi
     return lu_factor(LU, piv)
 
 
-@njit(**_JIT)
+@_jit
 def _newton(
     K0: np.ndarray,
     LU: np.ndarray,
@@ -213,7 +209,7 @@ def _newton(
     return dx, dyE, dz, ds
 
 
-@njit(**_JIT)
+@_jit
 def ipm_dense(
     P: np.ndarray,
     q: np.ndarray,

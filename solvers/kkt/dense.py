@@ -58,7 +58,9 @@ DEFAULT_SCALING_ITERATIONS = 10
 SCALE_LIMIT = 1e4
 
 
-def ruiz_scaling(P: np.ndarray, q: np.ndarray, A: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray, float]:
+def ruiz_scaling(
+    P: np.ndarray, q: np.ndarray, A: np.ndarray, iterations: int
+) -> tuple[np.ndarray, np.ndarray, float]:
     r"""Modified Ruiz equilibration of ``[[P, A'], [A, 0]]`` and a cost scaling.
 
     Returns ``(D, E, c)`` such that the scaled problem ``P_s = c D P D``, ``q_s = c D q``,

@@ -1,0 +1,849 @@
+r"""Numba kernels of the stage-wise interior-point method (solver ``kkt-riccati``).
+
+Problem (the :class:`~solvers.problem.StagedQP`), with the inequalities of stage ``k``
+written as ``Gx x_k + sx_k = hx_k`` and ``Gw w_k + sw_k = hw_k``, ``s >= 0``::
+
+    Gx = [I; -I; C_k; -C_k],  hx_k = [x_ub; -x_lb; d_ub; -d_lb]      (rows of width mx = 2 nx + 2 nc)
+    Gw = [I; -I],             hw_k = [w_ub; -w_lb]                   (rows of width mw = 2 nw)
+
+Rows with an infinite bound are masked out (mask 0: ``s = 1``, ``z = 0`` and never move).
+The dynamics ``A_k x_k + B_k w_k - x_{k+1} = -c_k`` have multipliers ``lam_k`` in the
+canonical dual convention, so stationarity reads
+
+    Q_k x_k + q_k + Gx' zx_k + A_k' lam_k - lam_{k-1} = 0,   R_k w_k + r_k + Gw' zw_k + B_k' lam_k = 0.
+
+Each Newton system, after eliminating ``ds`` and ``dz`` (``W = Z/S``), is the equality
+constrained LQ problem
+
+    min sum 1/2 dx_k' Qt_k dx_k + g_k' dx_k + 1/2 dw_k' Rt_k dw_k + h_k' dw_k
+    s.t. dx_{k+1} = A_k dx_k + B_k dw_k + e_k,      Qt_k = Q_k + Gx' W Gx,  Rt_k = R_k + Gw' W Gw,
+
+solved in O(N) by the Riccati recursion (backward, ``V_k(x) = 1/2 x'P_k x + p_k'x``)::
+
+    H_ww = Rt_k + B'P_{k+1}B,  H_wx = B'P_{k+1}A,  H_xx = Qt_k + A'P_{k+1}A
+    K_k = -H_ww^{-1} H_wx,     P_k = H_xx + H_wx' K_k
+    u = P_{k+1} e_k + p_{k+1}, kff_k = -H_ww^{-1}(h_k + B'u),  p_k = g_k + A'u + K_k'(h_k + B'u)
+
+then ``dx_0 = -P_0^{-1} p_0`` and forward ``dw_k = K_k dx_k + kff_k``,
+``dx_{k+1} = A_k dx_k + B_k dw_k + e_k``, ``dlam_k = P_{k+1} dx_{k+1} + p_{k+1}`` (the costate
+is the gradient of the cost-to-go). ``H_ww`` and ``P_0`` are factored by Cholesky; the
+factorization depends on ``W`` only and is shared by the predictor and the corrector.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from solvers.kkt._dense_kernels import (
+    DUAL_INFEASIBLE,
+    EPS_INFEASIBLE,
+    MAX_ITER,
+    NUMERICAL_ERROR,
+    PRIMAL_INFEASIBLE,
+    SOLVED,
+    SOLVED_INACCURATE,
+    STALL_STEP,
+    STEP_FRACTION,
+)
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+# -- small dense linear algebra -----------------------------------------------------------
+
+
+@_jit
+def _cholesky(M: np.ndarray, L: np.ndarray) -> bool:
+    """``M = L L'`` (lower ``L``); False when ``M`` is not numerically positive definite."""
+    n = M.shape[0]
+    for j in range(n):
+        d = M[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return False
+        ljj = np.sqrt(d)
+        L[j, j] = ljj
+        for i in range(j + 1, n):
+            acc = M[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / ljj
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@_jit
+def _chol_solve(L: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """``out = (L L')^{-1} b``."""
+    n = L.shape[0]
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc -= L[i, k] * out[k]
+        out[i] = acc / L[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = out[i]
+        for k in range(i + 1, n):
+            acc -= L[k, i] * out[k]
+        out[i] = acc / L[i, i]
+
+
+# -- stage inequality maps ----------------------------------------------------------------
+
+
+@_jit
+def _gx(C: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
+    """``out = Gx x = [x; -x; C x; -C x]``."""
+    nx = x.size
+    nc = C.shape[0]
+    for i in range(nx):
+        out[i] = x[i]
+        out[nx + i] = -x[i]
+    for j in range(nc):
+        acc = 0.0
+        for i in range(nx):
+            acc += C[j, i] * x[i]
+        out[2 * nx + j] = acc
+        out[2 * nx + nc + j] = -acc
+    return
+
+
+@_jit
+def _gxT_add(C: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    """``out += Gx' v``."""
+    nx = out.size
+    nc = C.shape[0]
+    for i in range(nx):
+        out[i] += v[i] - v[nx + i]
+    for j in range(nc):
+        d = v[2 * nx + j] - v[2 * nx + nc + j]
+        if d != 0.0:
+            for i in range(nx):
+                out[i] += C[j, i] * d
+
+
+@_jit
+def _gw(w: np.ndarray, out: np.ndarray) -> None:
+    nw = w.size
+    for i in range(nw):
+        out[i] = w[i]
+        out[nw + i] = -w[i]
+
+
+@_jit
+def _gwT_add(v: np.ndarray, out: np.ndarray) -> None:
+    nw = out.size
+    for i in range(nw):
+        out[i] += v[i] - v[nw + i]
+
+
+# -- Riccati factorization and solve --------------------------------------------------------
+
+
+@_jit
+def riccati_factor(
+    A: np.ndarray,
+    B: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    C: np.ndarray,
+    Wx: np.ndarray,
+    Ww: np.ndarray,
+    Pm: np.ndarray,
+    Kg: np.ndarray,
+    Lww: np.ndarray,
+    L0: np.ndarray,
+    F: np.ndarray,
+    Gm: np.ndarray,
+    H: np.ndarray,
+) -> bool:
+    """Backward pass: ``P_k`` into ``Pm``, ``K_k`` into ``Kg``, Cholesky factors of ``H_ww``
+    into ``Lww`` and of ``P_0`` into ``L0``. ``F (nx, nx)``, ``Gm (nx, nw)``, ``H (nw, nw)``
+    are work arrays. False when a pivot is not positive (the LQ problem is not convex)."""
+    N = A.shape[0]
+    nx = Q.shape[1]
+    nw = B.shape[2]
+    nc = C.shape[1]
+    # P_N = Qt_N
+    for k in range(N, -1, -1):
+        # Qt_k into Pm[k] (H_xx), then add A'P_{k+1}A
+        Pk = Pm[k]
+        Qk = Q[k]
+        Wk = Wx[k]
+        Ck = C[k]
+        for i in range(nx):
+            for j in range(nx):
+                Pk[i, j] = Qk[i, j]
+            Pk[i, i] += Wk[i] + Wk[nx + i]
+        for c in range(nc):
+            wc = Wk[2 * nx + c] + Wk[2 * nx + nc + c]
+            if wc != 0.0:
+                for i in range(nx):
+                    f = wc * Ck[c, i]
+                    for j in range(nx):
+                        Pk[i, j] += f * Ck[c, j]
+        if k == N:
+            continue
+        P1 = Pm[k + 1]
+        Ak = A[k]
+        Bk = B[k]
+        # F = P1 A, Gm = P1 B
+        for i in range(nx):
+            for j in range(nx):
+                acc = 0.0
+                for l in range(nx):
+                    acc += P1[i, l] * Ak[l, j]
+                F[i, j] = acc
+            for j in range(nw):
+                acc = 0.0
+                for l in range(nx):
+                    acc += P1[i, l] * Bk[l, j]
+                Gm[i, j] = acc
+        # H_ww = Rt + B'Gm
+        Rk = R[k]
+        Wwk = Ww[k]
+        for i in range(nw):
+            for j in range(nw):
+                acc = Rk[i, j]
+                for l in range(nx):
+                    acc += Bk[l, i] * Gm[l, j]
+                H[i, j] = acc
+            H[i, i] += Wwk[i] + Wwk[nw + i]
+        for i in range(nw):
+            for j in range(i):
+                v = 0.5 * (H[i, j] + H[j, i])
+                H[i, j] = v
+                H[j, i] = v
+        if not _cholesky(H, Lww[k]):
+            return False
+        # H_xx += A'F ; H_wx = B'F stored temporarily in Kg[k] then K = -H_ww^-1 H_wx
+        Kk = Kg[k]
+        for i in range(nx):
+            for j in range(nx):
+                acc = 0.0
+                for l in range(nx):
+                    acc += Ak[l, i] * F[l, j]
+                Pk[i, j] += acc
+        for i in range(nw):
+            for j in range(nx):
+                acc = 0.0
+                for l in range(nx):
+                    acc += Bk[l, i] * F[l, j]
+                Kk[i, j] = acc
+        L = Lww[k]
+        # columns of K: solve L L' K = -H_wx
+        for j in range(nx):
+            for i in range(nw):
+                acc = -Kk[i, j]
+                for l in range(i):
+                    acc -= L[i, l] * Kk[l, j]
+                Kk[i, j] = acc / L[i, i]
+            for i in range(nw - 1, -1, -1):
+                acc = Kk[i, j]
+                for l in range(i + 1, nw):
+                    acc -= L[l, i] * Kk[l, j]
+                Kk[i, j] = acc / L[i, i]
+        # P_k = H_xx + H_wx' K = H_xx - K' H_ww K  (use the symmetric form)
+        for i in range(nw):
+            for j in range(nx):
+                acc = 0.0
+                for l in range(i, nw):
+                    acc += L[l, i] * Kk[l, j]
+                Gm[j, i] = acc  # Gm[:, :nw] reused: (L'K)' = K'L
+        for i in range(nx):
+            for j in range(i + 1):
+                acc = 0.0
+                for l in range(nw):
+                    acc += Gm[i, l] * Gm[j, l]
+                v = 0.5 * (Pk[i, j] + Pk[j, i]) - acc
+                Pk[i, j] = v
+                Pk[j, i] = v
+    return _cholesky(Pm[0], L0)
+
+
+@_jit
+def riccati_solve(
+    A: np.ndarray,
+    B: np.ndarray,
+    Pm: np.ndarray,
+    Kg: np.ndarray,
+    Lww: np.ndarray,
+    L0: np.ndarray,
+    g: np.ndarray,
+    h: np.ndarray,
+    e: np.ndarray,
+    pv: np.ndarray,
+    kff: np.ndarray,
+    dx: np.ndarray,
+    dw: np.ndarray,
+    dlam: np.ndarray,
+    u: np.ndarray,
+    hw: np.ndarray,
+) -> None:
+    """Solve the LQ problem of the module docstring with a factorization from
+    :func:`riccati_factor`; ``pv (N+1, nx)``, ``kff (N, nw)``, ``u (nx)``, ``hw (nw)`` are
+    work arrays."""
+    N = A.shape[0]
+    nx = Pm.shape[1]
+    nw = B.shape[2]
+    for i in range(nx):
+        pv[N, i] = g[N, i]
+    for k in range(N - 1, -1, -1):
+        P1 = Pm[k + 1]
+        Ak = A[k]
+        Bk = B[k]
+        Kk = Kg[k]
+        for i in range(nx):
+            acc = pv[k + 1, i]
+            for j in range(nx):
+                acc += P1[i, j] * e[k, j]
+            u[i] = acc
+        for i in range(nw):
+            acc = h[k, i]
+            for l in range(nx):
+                acc += Bk[l, i] * u[l]
+            hw[i] = acc
+        _chol_solve(Lww[k], hw, kff[k])
+        for i in range(nw):
+            kff[k, i] = -kff[k, i]
+        for i in range(nx):
+            acc = g[k, i]
+            for l in range(nx):
+                acc += Ak[l, i] * u[l]
+            for l in range(nw):
+                acc += Kk[l, i] * hw[l]
+            pv[k, i] = acc
+    _chol_solve(L0, pv[0], dx[0])
+    for i in range(nx):
+        dx[0, i] = -dx[0, i]
+    for k in range(N):
+        Ak = A[k]
+        Bk = B[k]
+        Kk = Kg[k]
+        for i in range(nw):
+            acc = kff[k, i]
+            for j in range(nx):
+                acc += Kk[i, j] * dx[k, j]
+            dw[k, i] = acc
+        for i in range(nx):
+            acc = e[k, i]
+            for j in range(nx):
+                acc += Ak[i, j] * dx[k, j]
+            for j in range(nw):
+                acc += Bk[i, j] * dw[k, j]
+            dx[k + 1, i] = acc
+        P1 = Pm[k + 1]
+        for i in range(nx):
+            acc = pv[k + 1, i]
+            for j in range(nx):
+                acc += P1[i, j] * dx[k + 1, j]
+            dlam[k, i] = acc
+
+
+# -- the interior-point method ------------------------------------------------------------
+
+
+@_jit
+def _residuals(
+    A, B, c, Q, q, R, r, C, hx, hw, mx, mw, x, w, lam, sx, zx, sw, zw,
+    rx, rw, re, rgx, rgw, vx, vw,
+):  # fmt: skip
+    """Stationarity ``rx, rw``, dynamics ``re`` and inequality ``rgx, rgw`` residuals."""
+    N = A.shape[0]
+    nx = Q.shape[1]
+    nw = B.shape[2]
+    for k in range(N + 1):
+        for i in range(nx):
+            acc = q[k, i]
+            for j in range(nx):
+                acc += Q[k, i, j] * x[k, j]
+            if k < N:
+                for j in range(nx):
+                    acc += A[k, j, i] * lam[k, j]
+            if k > 0:
+                acc -= lam[k - 1, i]
+            rx[k, i] = acc
+        _gxT_add(C[k], zx[k] * mx[k], rx[k])
+        _gx(C[k], x[k], vx)
+        for i in range(vx.size):
+            rgx[k, i] = mx[k, i] * (vx[i] + sx[k, i] - hx[k, i])
+    for k in range(N):
+        for i in range(nw):
+            acc = r[k, i]
+            for j in range(nw):
+                acc += R[k, i, j] * w[k, j]
+            for j in range(nx):
+                acc += B[k, j, i] * lam[k, j]
+            rw[k, i] = acc
+        _gwT_add(zw[k] * mw[k], rw[k])
+        _gw(w[k], vw)
+        for i in range(vw.size):
+            rgw[k, i] = mw[k, i] * (vw[i] + sw[k, i] - hw[k, i])
+        for i in range(nx):
+            acc = c[k, i] - x[k + 1, i]
+            for j in range(nx):
+                acc += A[k, i, j] * x[k, j]
+            for j in range(nw):
+                acc += B[k, i, j] * w[k, j]
+            re[k, i] = acc
+
+
+@_jit
+def _max_step(v: np.ndarray, dv: np.ndarray, a: float) -> float:
+    for i in range(v.size):
+        if dv.flat[i] < 0.0:
+            t = -v.flat[i] / dv.flat[i]
+            if t < a:
+                a = t
+    return a
+
+
+@_jit
+def _inf(v: np.ndarray) -> float:
+    out = 0.0
+    for i in range(v.size):
+        a = abs(v.flat[i])
+        if a > out:
+            out = a
+    return out
+
+
+@_jit
+def _newton_step(
+    A, B, C, Pm, Kg, Lww, L0, sx, zx, sw, zw, mx, mw, rx, rw, re, rgx, rgw, rcx, rcw,
+    g, hh, tx, tw, pv, kff, dx, dw, dlam, dsx, dzx, dsw, dzw, u, hwv, vx, vw,
+):  # fmt: skip
+    """Newton step for the complementarity right-hand sides ``rcx, rcw``.
+
+    ``t = S^-1 (Z r_g - r_c)``, LQ linear terms ``g = r_x + Gx't``, ``h = r_w + Gw't``,
+    ``e = r_e``; then ``dz = W G d + t`` and ``ds = -r_g - G d``.
+    """
+    N = A.shape[0]
+    nx = g.shape[1]
+    nw = hh.shape[1]
+    for k in range(N + 1):
+        for i in range(tx.shape[1]):
+            tx[k, i] = mx[k, i] * (zx[k, i] * rgx[k, i] - rcx[k, i]) / sx[k, i]
+        for i in range(nx):
+            g[k, i] = rx[k, i]
+        _gxT_add(C[k], tx[k], g[k])
+    for k in range(N):
+        for i in range(tw.shape[1]):
+            tw[k, i] = mw[k, i] * (zw[k, i] * rgw[k, i] - rcw[k, i]) / sw[k, i]
+        for i in range(nw):
+            hh[k, i] = rw[k, i]
+        _gwT_add(tw[k], hh[k])
+    riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, re, pv, kff, dx, dw, dlam, u, hwv)
+    for k in range(N + 1):
+        _gx(C[k], dx[k], vx)
+        for i in range(vx.size):
+            m = mx[k, i]
+            dzx[k, i] = m * (zx[k, i] / sx[k, i] * vx[i] + tx[k, i])
+            dsx[k, i] = m * (-rgx[k, i] - vx[i])
+    for k in range(N):
+        _gw(dw[k], vw)
+        for i in range(vw.size):
+            m = mw[k, i]
+            dzw[k, i] = m * (zw[k, i] / sw[k, i] * vw[i] + tw[k, i])
+            dsw[k, i] = m * (-rgw[k, i] - vw[i])
+
+
+#: Names and shapes of the arrays in the solver's flat buffer, in order (see ``layout``).
+LAYOUT = (
+    ("A", "N nx nx"), ("B", "N nx nw"), ("c", "N nx"), ("Q", "N1 nx nx"), ("q", "N1 nx"),
+    ("R", "N nw nw"), ("r", "N nw"), ("C", "N1 nc nx"), ("hx", "N1 mx"), ("hw", "N mw"),
+    ("mx", "N1 mx"), ("mw", "N mw"),
+    ("x", "N1 nx"), ("w", "N nw"), ("lam", "N nx"),
+    ("sx", "N1 mx"), ("zx", "N1 mx"), ("sw", "N mw"), ("zw", "N mw"),
+    ("Wx", "N1 mx"), ("Ww", "N mw"), ("Pm", "N1 nx nx"), ("Kg", "N nw nx"), ("Lww", "N nw nw"),
+    ("L0", "nx nx"), ("F", "nx nx"), ("Gm", "nx nw"), ("H", "nw nw"),
+    ("rx", "N1 nx"), ("rw", "N nw"), ("re", "N nx"), ("rgx", "N1 mx"), ("rgw", "N mw"),
+    ("rcx", "N1 mx"), ("rcw", "N mw"), ("g", "N1 nx"), ("hh", "N nw"), ("tx", "N1 mx"),
+    ("tw", "N mw"), ("pv", "N1 nx"), ("kff", "N nw"),
+    ("dx", "N1 nx"), ("dw", "N nw"), ("dlam", "N nx"),
+    ("dsx", "N1 mx"), ("dzx", "N1 mx"), ("dsw", "N mw"), ("dzw", "N mw"),
+    ("dsx_a", "N1 mx"), ("dzx_a", "N1 mx"), ("dsw_a", "N mw"), ("dzw_a", "N mw"),
+    ("u", "nx"), ("hwv", "nw"), ("vx", "mx"), ("vw", "mw"),
+)  # fmt: skip
+
+
+def layout(N: int, nx: int, nw: int, nc: int) -> tuple[dict[str, tuple[int, ...]], np.ndarray]:
+    """Shapes of the buffer's arrays and their offsets (``len(LAYOUT) + 1`` entries)."""
+    dims = {"N": N, "N1": N + 1, "nx": nx, "nw": nw, "nc": nc, "mx": 2 * nx + 2 * nc, "mw": 2 * nw}
+    shapes = {name: tuple(dims[d] for d in spec.split()) for name, spec in LAYOUT}
+    sizes = [int(np.prod(shapes[name])) for name, _ in LAYOUT]
+    return shapes, np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+
+@_jit
+def _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw) -> bool:
+    """Is ``(dx, dw)`` (normalized) a ray of unbounded descent: ``Q dx, R dw ~ 0``,
+    ``q'dx + r'dw < 0``, ``A dx + B dw - dx_{k+1} ~ 0``, ``G d <= 0``?"""
+    N = A.shape[0]
+    nx = Q.shape[1]
+    nw = B.shape[2]
+    dn = max(_inf(dx), _inf(dw))
+    if not dn > 0.0:
+        return False
+    tol = EPS_INFEASIBLE * dn
+    lin = 0.0
+    for k in range(N + 1):
+        for i in range(nx):
+            lin += q[k, i] * dx[k, i]
+            acc = 0.0
+            for j in range(nx):
+                acc += Q[k, i, j] * dx[k, j]
+            if abs(acc) > tol:
+                return False
+        _gx(C[k], dx[k], vx)
+        for i in range(vx.size):
+            if mx[k, i] != 0.0 and vx[i] > tol:
+                return False
+    for k in range(N):
+        for i in range(nw):
+            lin += r[k, i] * dw[k, i]
+            acc = 0.0
+            for j in range(nw):
+                acc += R[k, i, j] * dw[k, j]
+            if abs(acc) > tol:
+                return False
+        _gw(dw[k], vw)
+        for i in range(vw.size):
+            if mw[k, i] != 0.0 and vw[i] > tol:
+                return False
+        for i in range(nx):
+            acc = -dx[k + 1, i]
+            for j in range(nx):
+                acc += A[k, i, j] * dx[k, j]
+            for j in range(nw):
+                acc += B[k, i, j] * dw[k, j]
+            if abs(acc) > tol:
+                return False
+    return lin < -tol
+
+
+@_jit
+def _v1(buf, off, i, a):
+    return buf[off[i] : off[i + 1]].reshape((a,))
+
+
+@_jit
+def _v2(buf, off, i, a, b):
+    return buf[off[i] : off[i + 1]].reshape((a, b))
+
+
+@_jit
+def _v3(buf, off, i, a, b, c):
+    return buf[off[i] : off[i + 1]].reshape((a, b, c))
+
+
+@_jit
+def ipm_staged(
+    buf: np.ndarray,
+    off: np.ndarray,
+    N: int,
+    nx: int,
+    nw: int,
+    nc: int,
+    eps_abs: float,
+    eps_rel: float,
+    max_iter: int,
+    warm: bool,
+    margin: float,
+) -> tuple[int, int]:
+    """Mehrotra predictor-corrector on the staged QP held in ``buf`` (arrays at ``off`` in
+    the order of :data:`LAYOUT`). The iterate ``x, w, lam, sx, zx, sw, zw`` is read as the
+    warm start when ``warm`` (slacks and duals floored at ``margin``) and holds the answer
+    on return. Returns ``(status, iterations)``; stopping test and infeasibility
+    certificates as in :func:`solvers.kkt._dense_kernels.ipm_dense` (unscaled data)."""
+    N1 = N + 1
+    mxw = 2 * nx + 2 * nc
+    mww = 2 * nw
+    A = _v3(buf, off, 0, N, nx, nx)
+    B = _v3(buf, off, 1, N, nx, nw)
+    c = _v2(buf, off, 2, N, nx)
+    Q = _v3(buf, off, 3, N1, nx, nx)
+    q = _v2(buf, off, 4, N1, nx)
+    R = _v3(buf, off, 5, N, nw, nw)
+    r = _v2(buf, off, 6, N, nw)
+    C = _v3(buf, off, 7, N1, nc, nx)
+    hx = _v2(buf, off, 8, N1, mxw)
+    hw = _v2(buf, off, 9, N, mww)
+    mx = _v2(buf, off, 10, N1, mxw)
+    mw = _v2(buf, off, 11, N, mww)
+    x = _v2(buf, off, 12, N1, nx)
+    w = _v2(buf, off, 13, N, nw)
+    lam = _v2(buf, off, 14, N, nx)
+    sx = _v2(buf, off, 15, N1, mxw)
+    zx = _v2(buf, off, 16, N1, mxw)
+    sw = _v2(buf, off, 17, N, mww)
+    zw = _v2(buf, off, 18, N, mww)
+    Wx = _v2(buf, off, 19, N1, mxw)
+    Ww = _v2(buf, off, 20, N, mww)
+    Pm = _v3(buf, off, 21, N1, nx, nx)
+    Kg = _v3(buf, off, 22, N, nw, nx)
+    Lww = _v3(buf, off, 23, N, nw, nw)
+    L0 = _v2(buf, off, 24, nx, nx)
+    F = _v2(buf, off, 25, nx, nx)
+    Gm = _v2(buf, off, 26, nx, nw)
+    H = _v2(buf, off, 27, nw, nw)
+    rx = _v2(buf, off, 28, N1, nx)
+    rw = _v2(buf, off, 29, N, nw)
+    re = _v2(buf, off, 30, N, nx)
+    rgx = _v2(buf, off, 31, N1, mxw)
+    rgw = _v2(buf, off, 32, N, mww)
+    rcx = _v2(buf, off, 33, N1, mxw)
+    rcw = _v2(buf, off, 34, N, mww)
+    g = _v2(buf, off, 35, N1, nx)
+    hh = _v2(buf, off, 36, N, nw)
+    tx = _v2(buf, off, 37, N1, mxw)
+    tw = _v2(buf, off, 38, N, mww)
+    pv = _v2(buf, off, 39, N1, nx)
+    kff = _v2(buf, off, 40, N, nw)
+    dx = _v2(buf, off, 41, N1, nx)
+    dw = _v2(buf, off, 42, N, nw)
+    dlam = _v2(buf, off, 43, N, nx)
+    dsx = _v2(buf, off, 44, N1, mxw)
+    dzx = _v2(buf, off, 45, N1, mxw)
+    dsw = _v2(buf, off, 46, N, mww)
+    dzw = _v2(buf, off, 47, N, mww)
+    dsx_a = _v2(buf, off, 48, N1, mxw)
+    dzx_a = _v2(buf, off, 49, N1, mxw)
+    dsw_a = _v2(buf, off, 50, N, mww)
+    dzw_a = _v2(buf, off, 51, N, mww)
+    u = _v1(buf, off, 52, nx)
+    hwv = _v1(buf, off, 53, nw)
+    vx = _v1(buf, off, 54, mxw)
+    vw = _v1(buf, off, 55, mww)
+
+    mi = 0.0
+    for v in mx.flat:
+        mi += v
+    for v in mw.flat:
+        mi += v
+
+    if not warm or mi == 0.0:
+        # Cold start (CVXOPT's point): min 1/2 z'Pz + q'z + 1/2 ||G z - h||^2 s.t. dynamics,
+        # i.e. W = mask, linear terms q - G'h, e = c. Without finite bounds this one
+        # Riccati solve is the KKT solution.
+        Wx[:, :] = mx
+        Ww[:, :] = mw
+        if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+            return NUMERICAL_ERROR, 0
+        for k in range(N1):
+            g[k] = q[k]
+            tx[k] = -hx[k] * mx[k]
+            _gxT_add(C[k], tx[k], g[k])
+        for k in range(N):
+            hh[k] = r[k]
+            tw[k] = -hw[k] * mw[k]
+            _gwT_add(tw[k], hh[k])
+        riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, c, pv, kff, x, w, lam, u, hwv)
+        a_p = -np.inf
+        a_d = -np.inf
+        for k in range(N1):
+            _gx(C[k], x[k], vx)
+            for i in range(mxw):
+                if mx[k, i] != 0.0:
+                    sx[k, i] = hx[k, i] - vx[i]
+                    zx[k, i] = -sx[k, i]
+                    a_p = max(a_p, -sx[k, i])
+                    a_d = max(a_d, -zx[k, i])
+                else:
+                    sx[k, i] = 1.0
+                    zx[k, i] = 0.0
+        for k in range(N):
+            _gw(w[k], vw)
+            for i in range(mww):
+                if mw[k, i] != 0.0:
+                    sw[k, i] = hw[k, i] - vw[i]
+                    zw[k, i] = -sw[k, i]
+                    a_p = max(a_p, -sw[k, i])
+                    a_d = max(a_d, -zw[k, i])
+                else:
+                    sw[k, i] = 1.0
+                    zw[k, i] = 0.0
+        if a_p >= 0.0:
+            sx += (1.0 + a_p) * mx
+            sw += (1.0 + a_p) * mw
+        if a_d >= 0.0:
+            zx += (1.0 + a_d) * mx
+            zw += (1.0 + a_d) * mw
+    else:
+        for k in range(N1):
+            _gx(C[k], x[k], vx)
+            for i in range(mxw):
+                if mx[k, i] != 0.0:
+                    sx[k, i] = max(hx[k, i] - vx[i], margin)
+                    zx[k, i] = max(zx[k, i], margin)
+                else:
+                    sx[k, i] = 1.0
+                    zx[k, i] = 0.0
+        for k in range(N):
+            _gw(w[k], vw)
+            for i in range(mww):
+                if mw[k, i] != 0.0:
+                    sw[k, i] = max(hw[k, i] - vw[i], margin)
+                    zw[k, i] = max(zw[k, i], margin)
+                else:
+                    sw[k, i] = 1.0
+                    zw[k, i] = 0.0
+
+    inaccurate = False
+    stalls = 0
+    it = 0
+    while True:
+        _residuals(
+            A, B, c, Q, q, R, r, C, hx, hw, mx, mw, x, w, lam, sx, zx, sw, zw,
+            rx, rw, re, rgx, rgw, vx, vw,
+        )  # fmt: skip
+        # -- scales of the stopping test --------------------------------------------------
+        xPx = 0.0
+        qx = 0.0
+        Px_n = 0.0
+        Ey_n = 0.0
+        for k in range(N1):
+            for i in range(nx):
+                acc = 0.0
+                for j in range(nx):
+                    acc += Q[k, i, j] * x[k, j]
+                xPx += x[k, i] * acc
+                qx += q[k, i] * x[k, i]
+                Px_n = max(Px_n, abs(acc))
+                Ey_n = max(Ey_n, abs(rx[k, i] - acc - q[k, i]))
+        for k in range(N):
+            for i in range(nw):
+                acc = 0.0
+                for j in range(nw):
+                    acc += R[k, i, j] * w[k, j]
+                xPx += w[k, i] * acc
+                qx += r[k, i] * w[k, i]
+                Px_n = max(Px_n, abs(acc))
+                Ey_n = max(Ey_n, abs(rw[k, i] - acc - r[k, i]))
+        sz = 0.0
+        hz = 0.0
+        Gx_n = 0.0
+        h_n = 0.0
+        for k in range(N1):
+            for i in range(mxw):
+                if mx[k, i] != 0.0:
+                    sz += sx[k, i] * zx[k, i]
+                    hz += hx[k, i] * zx[k, i]
+                    Gx_n = max(Gx_n, abs(rgx[k, i] - sx[k, i] + hx[k, i]))
+                    h_n = max(h_n, abs(hx[k, i]))
+        for k in range(N):
+            for i in range(mww):
+                if mw[k, i] != 0.0:
+                    sz += sw[k, i] * zw[k, i]
+                    hz += hw[k, i] * zw[k, i]
+                    Gx_n = max(Gx_n, abs(rgw[k, i] - sw[k, i] + hw[k, i]))
+                    h_n = max(h_n, abs(hw[k, i]))
+        cl = 0.0
+        for k in range(N):
+            for i in range(nx):
+                cl += c[k, i] * lam[k, i]
+                Gx_n = max(Gx_n, abs(re[k, i] - c[k, i]))
+                h_n = max(h_n, abs(c[k, i]))
+        pres = max(_inf(re), _inf(rgx), _inf(rgw))
+        dres = max(_inf(rx), _inf(rw))
+        pobj = 0.5 * xPx + qx
+        dobj = -0.5 * xPx + cl - hz
+        p_tol = eps_abs + eps_rel * max(Gx_n, h_n)
+        d_tol = eps_abs + eps_rel * max(Px_n, _inf(q), _inf(r), Ey_n)
+        o_scale = max(1.0, min(abs(pobj), abs(dobj)))
+        if not (np.isfinite(pres) and np.isfinite(dres) and np.isfinite(sz)):
+            return NUMERICAL_ERROR, it
+        if mi == 0.0:
+            # Equality-only: the single Riccati solve above is the answer (or a certificate).
+            if pres > p_tol:
+                return PRIMAL_INFEASIBLE, 1
+            if dres > d_tol:
+                return DUAL_INFEASIBLE, 1
+            return SOLVED, 1
+        if pres <= p_tol and dres <= d_tol and sz <= eps_abs + eps_rel * o_scale:
+            return SOLVED, it
+        lo_abs = np.sqrt(eps_abs) if eps_abs > 0 else 1e-5
+        lo_rel = np.sqrt(eps_rel) if eps_rel > 0 else 1e-5
+        inaccurate = (
+            pres <= lo_abs + lo_rel * max(Gx_n, h_n)
+            and dres <= lo_abs + lo_rel * max(Px_n, _inf(q), _inf(r), Ey_n)
+            and sz <= lo_abs + lo_rel * o_scale
+        )
+        if it >= max_iter:
+            return MAX_ITER, it
+        # -- primal infeasibility (Farkas on the normalized duals) ------------------------
+        ynorm = max(_inf(lam), _inf(zx), _inf(zw))
+        if ynorm > 0.0 and pres > p_tol:
+            if Ey_n / ynorm <= EPS_INFEASIBLE and (hz - cl) / ynorm < -EPS_INFEASIBLE:
+                return PRIMAL_INFEASIBLE, it
+        # -- factor once, predictor and corrector -----------------------------------------
+        mu = sz / mi
+        for k in range(N1):
+            for i in range(mxw):
+                Wx[k, i] = mx[k, i] * zx[k, i] / sx[k, i]
+                rcx[k, i] = mx[k, i] * sx[k, i] * zx[k, i]
+        for k in range(N):
+            for i in range(mww):
+                Ww[k, i] = mw[k, i] * zw[k, i] / sw[k, i]
+                rcw[k, i] = mw[k, i] * sw[k, i] * zw[k, i]
+        if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+            return SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR, it
+        _newton_step(
+            A, B, C, Pm, Kg, Lww, L0, sx, zx, sw, zw, mx, mw, rx, rw, re, rgx, rgw, rcx, rcw,
+            g, hh, tx, tw, pv, kff, dx, dw, dlam, dsx, dzx, dsw, dzw, u, hwv, vx, vw,
+        )  # fmt: skip
+        a = _max_step(sx, dsx, 1.0)
+        a = _max_step(sw, dsw, a)
+        a = _max_step(zx, dzx, a)
+        a = _max_step(zw, dzw, a)
+        mu_aff = 0.0
+        for k in range(N1):
+            for i in range(mxw):
+                mu_aff += (sx[k, i] + a * dsx[k, i]) * (zx[k, i] + a * dzx[k, i]) * mx[k, i]
+        for k in range(N):
+            for i in range(mww):
+                mu_aff += (sw[k, i] + a * dsw[k, i]) * (zw[k, i] + a * dzw[k, i]) * mw[k, i]
+        mu_aff /= mi
+        sigma = min(max((mu_aff / mu) ** 3, 0.0), 1.0)
+        dsx_a[:, :] = dsx
+        dzx_a[:, :] = dzx
+        dsw_a[:, :] = dsw
+        dzw_a[:, :] = dzw
+        for k in range(N1):
+            for i in range(mxw):
+                rcx[k, i] = mx[k, i] * (sx[k, i] * zx[k, i] + dsx_a[k, i] * dzx_a[k, i] - sigma * mu)
+        for k in range(N):
+            for i in range(mww):
+                rcw[k, i] = mw[k, i] * (sw[k, i] * zw[k, i] + dsw_a[k, i] * dzw_a[k, i] - sigma * mu)
+        _newton_step(
+            A, B, C, Pm, Kg, Lww, L0, sx, zx, sw, zw, mx, mw, rx, rw, re, rgx, rgw, rcx, rcw,
+            g, hh, tx, tw, pv, kff, dx, dw, dlam, dsx, dzx, dsw, dzw, u, hwv, vx, vw,
+        )  # fmt: skip
+        # -- dual infeasibility (a ray of unbounded descent in the step or the iterate) ---
+        if dres > d_tol and (
+            _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw)
+            or _dual_certificate(Q, q, R, r, A, B, C, mx, mw, x, w, vx, vw)
+        ):
+            return DUAL_INFEASIBLE, it
+        a = _max_step(sx, dsx, 1.0)
+        a = _max_step(sw, dsw, a)
+        a = _max_step(zx, dzx, a)
+        a = _max_step(zw, dzw, a)
+        alpha = min(1.0, STEP_FRACTION * a)
+        if alpha < STALL_STEP:
+            stalls += 1
+            if stalls >= 3:
+                return SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR, it
+        else:
+            stalls = 0
+        x += alpha * dx
+        w += alpha * dw
+        lam += alpha * dlam
+        sx += alpha * dsx
+        zx += alpha * dzx
+        sw += alpha * dsw
+        zw += alpha * dzw
+        it += 1

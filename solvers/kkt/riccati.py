@@ -1,0 +1,439 @@
+r"""The project's interior-point method for a :class:`~solvers.problem.StagedQP`: ``kkt-riccati``.
+
+The same primal-dual interior-point method as ``kkt`` (Mehrotra's predictor-corrector;
+stopping test and infeasibility certificates as documented in :mod:`solvers.kkt.dense`,
+on the unscaled data), whose Newton systems are solved in O(N) by a Riccati recursion: the
+barrier terms of the box and ``C_k`` bounds are condensed into the stage Hessians and the
+resulting LQ problem is solved backward/forward (:mod:`solvers.kkt._riccati_kernels`
+states the recursion). A window without finite bounds takes one Riccati solve.
+
+Requirements: ``R_k + B_k' P_{k+1} B_k`` and ``P_0`` must be positive definite along the
+iterations (``R_k`` positive definite and an arrival cost on ``x_0`` suffice); otherwise the
+status is ``NUMERICAL_ERROR``.
+
+Two ways to use it:
+
+* the common protocol (``setup``, ``update_problem``, ``update``, ``solve``) with a
+  ``StagedQP``; the returned :class:`~solvers.solution.QPSolution` is in the canonical
+  ordering of ``StagedQP.canonical`` and its ``problem`` is the ``StagedQP``;
+* the hot path of a per-sample estimator, which skips building a ``StagedQP`` and the
+  canonical solution::
+
+      solver.setup(first_window)                  # compiles / loads the kernels
+      solver.update_stages(A=A_k, q=q_k, w_lb=..)  # copy new stage arrays into the buffers
+      res = solver.solve_fast()                   # StagedResult: x (N+1, nx), w (N, nw), ...
+
+  ``solve()`` after ``update_stages`` still returns the full ``QPSolution`` of the updated
+  window (the ``StagedQP`` is rebuilt from the buffers then).
+
+Warm start: with ``settings.warm_start`` the previous iterate (primal, multipliers, slacks)
+is the starting point, slacks and duals floored at the option ``warm_start_margin``
+(default 1e-3) to move it back inside the cone; a guess may also be given. When a warm
+started solve fails, it is retried once from the cold starting point.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from numba import njit
+
+from solvers.base import BaseSolver, RawResult
+from solvers.errors import InvalidProblemError, InvalidSettingsError, SolverUsageError
+from solvers.kkt import _riccati_kernels as K
+from solvers.kkt.dense import STATUS
+from solvers.problem import QP, StagedQP
+from solvers.settings import SolverSettings
+from solvers.solution import QPSolution, SolveStatus
+
+DEFAULT_WARM_START_MARGIN = 1e-3
+
+_STAGE_FIELDS = ("A", "B", "c", "Q", "q", "R", "r", "C")
+_BOUND_FIELDS = ("x_lb", "x_ub", "w_lb", "w_ub", "d_lb", "d_ub")
+
+
+@njit(cache=True, nogil=True)
+def _set_bound(h: np.ndarray, m: np.ndarray, src: np.ndarray, col: int, sign: float) -> None:
+    """``h[:, col:col+n] = sign * src`` where finite (else 0), mask 1 where finite."""
+    for k in range(src.shape[0]):
+        for i in range(src.shape[1]):
+            v = src[k, i]
+            if np.isfinite(v):
+                h[k, col + i] = sign * v
+                m[k, col + i] = 1.0
+            else:
+                h[k, col + i] = 0.0
+                m[k, col + i] = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class StagedResult:
+    """What :meth:`RiccatiKKTSolver.solve_fast` returns.
+
+    ``x (N+1, nx)``, ``w (N, nw)`` and the multipliers are copies (NaN-free only when
+    ``status.ok``). Multipliers follow the canonical convention (``y >= 0`` at an upper
+    bound): ``lam (N, nx)`` of the dynamics rows ``A_k x_k + B_k w_k - x_{k+1} = -c_k``,
+    ``y_x (N+1, nx)``, ``y_w (N, nw)``, ``y_d (N+1, nc)`` of the bounds.
+    """
+
+    x: np.ndarray
+    w: np.ndarray
+    status: SolveStatus
+    iterations: int
+    lam: np.ndarray
+    y_x: np.ndarray
+    y_w: np.ndarray
+    y_d: np.ndarray
+
+
+class RiccatiKKTSolver(BaseSolver):
+    """Stage-wise interior-point QP solver (see the module docstring)."""
+
+    name: ClassVar[str] = "kkt-riccati"
+    known_options: ClassVar[frozenset[str]] = frozenset({"warm_start_margin"})
+
+    def __init__(self, settings: SolverSettings | None = None) -> None:
+        super().__init__(settings)
+        margin = self.settings.options.get("warm_start_margin", DEFAULT_WARM_START_MARGIN)
+        if not isinstance(margin, int | float) or not np.isfinite(margin) or margin <= 0:
+            raise InvalidSettingsError(
+                f"option warm_start_margin must be a finite number > 0, got {margin!r}"
+            )
+        self._margin = float(margin)
+        self._dims: tuple[int, int, int, int] | None = None
+        self._v: dict[str, np.ndarray] = {}
+        self._have_iterate = False
+        self._guess = False
+        self._stale = False
+        st = self.settings
+        self._args = (float(st.eps_abs), float(st.eps_rel), int(st.max_iter))
+
+    # -- protocol -----------------------------------------------------------------------
+
+    @property
+    def qp(self) -> QP:
+        """The canonical problem (built from the stages on first access after an update)."""
+        return self.problem.canonical  # type: ignore[union-attr]
+
+    @property
+    def problem(self) -> StagedQP:
+        """The window currently set up (rebuilt from the buffers after ``update_stages``)."""
+        if self._staged is None:
+            raise SolverUsageError(f"{self.name}: call setup(problem) before using the solver")
+        if self._stale:
+            self._staged = self._stages_from_buffers()
+            self._stale = False
+        return self._staged
+
+    def setup(self, problem: QP | StagedQP) -> None:
+        """Set up for a ``StagedQP`` (a plain ``QP`` raises ``TypeError``); compiles the kernels."""
+        super().setup(_require_staged(problem, "setup"))
+        self._stale = False
+
+    def update_problem(self, problem: QP | StagedQP) -> None:
+        """Replace the window by one of the same dimensions (``N, nx, nw, nc``)."""
+        staged = _require_staged(problem, "update_problem")
+        self._check_dims(staged)
+        self._load(staged)
+        self._staged = staged
+        self._stale = False
+
+    def _setup(self, qp: QP) -> None:
+        staged = self.problem
+        self._have_iterate = False
+        self._guess = False
+        self._allocate(staged)
+        self._load(staged)
+        # Compile (or load the cached machine code) and run once on a copy of the buffers,
+        # so that the first timed solve is not a compile.
+        N, nx, nw, nc = self._dims  # type: ignore[misc]
+        K.ipm_staged(self._buf.copy(), self._off, N, nx, nw, nc, *self._args, False, self._margin)
+
+    def _update(self, qp: QP, changed: dict[str, bool]) -> None:
+        """Canonical ``update(q=, l=, u=, P=, A=)``: map the new values back to the stages."""
+        staged = _stages_from_canonical(qp, self._template)
+        self._load(staged)
+        self._staged = staged
+        self._stale = False
+
+    def _warm_start(self, guess: tuple[np.ndarray, np.ndarray] | None) -> None:
+        if guess is None:
+            self._guess = False
+            return
+        staged = self.problem
+        z, y = guess
+        v = self._v
+        v["x"][:], v["w"][:] = staged.split(z)
+        groups = staged.row_groups
+        v["lam"][:] = y[groups["dynamics"]]
+        nx, nc = staged.nx, staged.nc
+        for rows, zk, col, n in ((groups["x"], v["zx"], 0, nx), (groups["C"], v["zx"], 2 * nx, nc)):
+            yy = y[rows]
+            zk[:, col : col + n] = np.maximum(yy, 0.0)
+            zk[:, col + n : col + 2 * n] = np.maximum(-yy, 0.0)
+        yw = y[groups["w"]]
+        nw = staged.nw
+        v["zw"][:, :nw] = np.maximum(yw, 0.0)
+        v["zw"][:, nw:] = np.maximum(-yw, 0.0)
+        self._guess = True
+
+    def solve(self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None = None) -> QPSolution:
+        """Solve the window; the solution is in the canonical ordering of the ``StagedQP``."""
+        staged = self.problem
+        if isinstance(warm_start, QPSolution):
+            guess = (warm_start.x, warm_start.y) if warm_start.status.ok else None
+        elif warm_start is not None:
+            x0, y0 = (np.asarray(a, dtype=float).reshape(-1) for a in warm_start)
+            if x0.size != staged.n or y0.size != staged.m:
+                raise InvalidProblemError(
+                    f"warm_start sizes ({x0.size}, {y0.size}) do not match (n={staged.n}, m={staged.m})"
+                )
+            guess = (x0, y0)
+        else:
+            guess = None
+        self._warm_start(guess)
+        t0 = time.perf_counter()
+        raw = self._solve()
+        solve_time = time.perf_counter() - t0
+        sol = QPSolution.build(
+            staged,
+            raw.x,
+            raw.y,
+            raw.status,
+            iterations=raw.iterations,
+            setup_time=self._setup_time,
+            solve_time=solve_time,
+            solver=self.name,
+        )
+        self._last = sol
+        return sol
+
+    def _solve(self) -> RawResult:
+        status, iters = self._run(self._guess or (self.settings.warm_start and self._have_iterate))
+        self._guess = False
+        if not status.ok:
+            return RawResult(None, None, status, iters)
+        staged = self.problem
+        v = self._v
+        nx, nc = staged.nx, staged.nc
+        zx, zw = v["zx"], v["zw"]
+        y = np.concatenate(
+            [
+                v["lam"].reshape(-1),
+                (zx[:, :nx] - zx[:, nx : 2 * nx]).reshape(-1),
+                (zw[:, : staged.nw] - zw[:, staged.nw :]).reshape(-1),
+                (zx[:, 2 * nx : 2 * nx + nc] - zx[:, 2 * nx + nc :]).reshape(-1),
+            ]
+        )
+        return RawResult(staged.join(v["x"], v["w"]), y, status, iters)
+
+    # -- fast path ------------------------------------------------------------------------
+
+    def update_stages(
+        self,
+        A: np.ndarray | None = None,
+        B: np.ndarray | None = None,
+        c: np.ndarray | None = None,
+        Q: np.ndarray | None = None,
+        q: np.ndarray | None = None,
+        R: np.ndarray | None = None,
+        r: np.ndarray | None = None,
+        x_lb: np.ndarray | None = None,
+        x_ub: np.ndarray | None = None,
+        w_lb: np.ndarray | None = None,
+        w_ub: np.ndarray | None = None,
+        C: np.ndarray | None = None,
+        d_lb: np.ndarray | None = None,
+        d_ub: np.ndarray | None = None,
+    ) -> None:
+        """Copy new stage arrays into the solver's buffers (the hot path's update).
+
+        Each given array must have exactly the stacked shape of the ``StagedQP`` field of
+        the same name (``A (N, nx, nx)``, ``x_lb (N+1, nx)``, ...; no broadcasting) and be
+        float; bounds may hold ``-inf`` / ``+inf``. Only shapes are checked (the values are
+        the caller's responsibility: symmetric ``Q_k``, ``R_k``, no NaN, ``lb <= ub``).
+        Unchanged fields keep their values.
+        """
+        if self._dims is None:
+            raise SolverUsageError(f"{self.name}: call setup(problem) before update_stages")
+        v = self._v
+        shapes = self._shapes
+        for name, val in (("A", A), ("B", B), ("c", c), ("Q", Q), ("q", q), ("R", R), ("r", r), ("C", C)):
+            if val is not None:
+                if val.shape != shapes[name]:
+                    raise InvalidProblemError(f"{name} has shape {val.shape}, expected {shapes[name]}")
+                v[name][...] = val
+        nx, nw, nc = self._dims[1], self._dims[2], self._dims[3]
+        for name, val, h, m, col, sign in (
+            ("x_ub", x_ub, "hx", "mx", 0, 1.0),
+            ("x_lb", x_lb, "hx", "mx", nx, -1.0),
+            ("d_ub", d_ub, "hx", "mx", 2 * nx, 1.0),
+            ("d_lb", d_lb, "hx", "mx", 2 * nx + nc, -1.0),
+            ("w_ub", w_ub, "hw", "mw", 0, 1.0),
+            ("w_lb", w_lb, "hw", "mw", nw, -1.0),
+        ):
+            if val is not None:
+                if val.shape != shapes[name]:
+                    raise InvalidProblemError(f"{name} has shape {val.shape}, expected {shapes[name]}")
+                _set_bound(v[h], v[m], val, col, sign)
+        self._stale = True
+
+    def solve_fast(
+        self,
+        x0: np.ndarray | None = None,
+        w0: np.ndarray | None = None,
+        lam0: np.ndarray | None = None,
+    ) -> StagedResult:
+        """Solve the window in the buffers and return the stacked :class:`StagedResult`.
+
+        ``x0 (N+1, nx)``, ``w0 (N, nw)``, ``lam0 (N, nx)`` are an optional initial guess
+        (e.g. the previous window shifted by one stage); multipliers of the bounds start
+        from the previous solve's. Without a guess the previous iterate is used when
+        ``settings.warm_start`` (else the cold starting point).
+        """
+        if self._dims is None:
+            raise SolverUsageError(f"{self.name}: call setup(problem) before solve_fast")
+        v = self._v
+        warm = self.settings.warm_start and self._have_iterate
+        if x0 is not None or w0 is not None or lam0 is not None:
+            for name, val in (("x", x0), ("w", w0), ("lam", lam0)):
+                if val is not None:
+                    if val.shape != v[name].shape:
+                        raise InvalidProblemError(f"{name}0 has shape {val.shape}, expected {v[name].shape}")
+                    v[name][...] = val
+            warm = True
+        status, iters = self._run(warm)
+        nx, nw, nc = self._dims[1], self._dims[2], self._dims[3]
+        zx, zw = v["zx"], v["zw"]
+        if status.ok:
+            return StagedResult(
+                v["x"].copy(),
+                v["w"].copy(),
+                status,
+                iters,
+                v["lam"].copy(),
+                zx[:, :nx] - zx[:, nx : 2 * nx],
+                zw[:, :nw] - zw[:, nw:],
+                zx[:, 2 * nx : 2 * nx + nc] - zx[:, 2 * nx + nc :],
+            )
+        nan = np.nan
+        N = self._dims[0]
+        return StagedResult(
+            np.full((N + 1, nx), nan),
+            np.full((N, nw), nan),
+            status,
+            iters,
+            np.full((N, nx), nan),
+            np.full((N + 1, nx), nan),
+            np.full((N, nw), nan),
+            np.full((N + 1, nc), nan),
+        )
+
+    # -- internals ------------------------------------------------------------------------
+
+    def _run(self, warm: bool) -> tuple[SolveStatus, int]:
+        N, nx, nw, nc = self._dims  # type: ignore[misc]
+        code, iters = K.ipm_staged(self._buf, self._off, N, nx, nw, nc, *self._args, warm, self._margin)
+        status = STATUS[code]
+        if warm and not status.ok:
+            code, more = K.ipm_staged(self._buf, self._off, N, nx, nw, nc, *self._args, False, self._margin)
+            status = STATUS[code]
+            iters += more
+        self._have_iterate = status.ok
+        return status, iters
+
+    def _allocate(self, staged: StagedQP) -> None:
+        dims = (staged.N, staged.nx, staged.nw, staged.nc)
+        shapes, off = K.layout(*dims)
+        self._dims = dims
+        self._off = off
+        self._buf = np.zeros(int(off[-1]))
+        self._v = {
+            name: self._buf[off[i] : off[i + 1]].reshape(shapes[name]) for i, (name, _) in enumerate(K.LAYOUT)
+        }
+        N, nx, nw, nc = dims
+        self._shapes: dict[str, tuple[int, ...]] = {name: shapes[name] for name in _STAGE_FIELDS}
+        self._shapes.update(
+            x_lb=(N + 1, nx), x_ub=(N + 1, nx), w_lb=(N, nw), w_ub=(N, nw), d_lb=(N + 1, nc), d_ub=(N + 1, nc)
+        )
+        self._template = staged
+
+    def _check_dims(self, staged: StagedQP) -> None:
+        dims = (staged.N, staged.nx, staged.nw, staged.nc)
+        if self._dims is None:
+            raise SolverUsageError(f"{self.name}: call setup(problem) before update_problem")
+        if dims != self._dims:
+            raise InvalidProblemError(
+                f"update_problem: dimensions (N, nx, nw, nc) changed from {self._dims} to {dims};"
+                " call setup() for a new structure"
+            )
+
+    def _load(self, staged: StagedQP) -> None:
+        fields: dict[str, Any] = {name: getattr(staged, name) for name in _STAGE_FIELDS + _BOUND_FIELDS}
+        self.update_stages(**fields)
+        self._stale = False
+
+    def _stages_from_buffers(self) -> StagedQP:
+        v = self._v
+        nx, nw, nc = self._dims[1], self._dims[2], self._dims[3]  # type: ignore[index]
+        hx, mx, hw, mw = v["hx"], v["mx"], v["hw"], v["mw"]
+
+        def bound(h: np.ndarray, m: np.ndarray, col: int, n: int, sign: float) -> np.ndarray:
+            mm = m[:, col : col + n] != 0
+            return np.where(mm, sign * h[:, col : col + n], sign * np.inf)
+
+        return StagedQP(
+            **{name: v[name].copy() for name in _STAGE_FIELDS},
+            x_ub=bound(hx, mx, 0, nx, 1.0),
+            x_lb=bound(hx, mx, nx, nx, -1.0),
+            d_ub=bound(hx, mx, 2 * nx, nc, 1.0),
+            d_lb=bound(hx, mx, 2 * nx + nc, nc, -1.0),
+            w_ub=bound(hw, mw, 0, nw, 1.0),
+            w_lb=bound(hw, mw, nw, nw, -1.0),
+        )
+
+
+def _require_staged(problem: object, method: str) -> StagedQP:
+    if isinstance(problem, StagedQP):
+        return problem
+    raise TypeError(
+        f"kkt-riccati.{method} takes a StagedQP, got {type(problem).__name__};"
+        " build the window as solvers.StagedQP(...) or use the dense solver 'kkt' for a plain QP"
+    )
+
+
+def _stages_from_canonical(qp: QP, template: StagedQP) -> StagedQP:
+    """The ``StagedQP`` whose canonical form is ``qp`` (same structure as ``template``).
+
+    Raises ``InvalidProblemError`` when ``qp`` is not such a conversion (e.g. a changed
+    ``-1`` coefficient of ``x_{k+1}`` or an inequality on a dynamics row).
+    """
+    N, nw = template.N, template.nw
+    xi, wi, groups = template.x_index, template.w_index, template.row_groups
+    Pd, Ad = qp.P_dense, qp.A_dense
+    dyn = groups["dynamics"]
+    if not np.array_equal(qp.l[dyn], qp.u[dyn]):
+        raise InvalidProblemError("update: the dynamics rows must stay equalities (l == u)")
+    staged = StagedQP(
+        A=np.array([Ad[np.ix_(dyn[k], xi[k])] for k in range(N)]).reshape(template.A.shape),
+        B=np.array([Ad[np.ix_(dyn[k], wi[k])] for k in range(N)]).reshape(template.B.shape),
+        c=-qp.l[dyn],
+        Q=np.array([Pd[np.ix_(xi[k], xi[k])] for k in range(N + 1)]),
+        q=qp.q[xi],
+        R=np.array([Pd[np.ix_(wi[k], wi[k])] for k in range(N)]).reshape((N, nw, nw)),
+        r=qp.q[wi],
+        x_lb=qp.l[groups["x"]],
+        x_ub=qp.u[groups["x"]],
+        w_lb=qp.l[groups["w"]],
+        w_ub=qp.u[groups["w"]],
+        C=np.array([Ad[np.ix_(groups["C"][k], xi[k])] for k in range(N + 1)]).reshape(template.C.shape),
+        d_lb=qp.l[groups["C"]],
+        d_ub=qp.u[groups["C"]],
+    )
+    back = staged.canonical
+    if abs(back.A - qp.A).max() > 0 or abs(back.P - qp.P).max() > 0:
+        raise InvalidProblemError("update: the new P or A is not the canonical form of a staged window")
+    return staged
