@@ -1,0 +1,354 @@
+r"""Direct position and speed estimation: the per-sample nonlinear least squares of paper 002.
+
+Model (002 eq. 4-5) in the stationary frame, linear flux map::
+
+    lambda_ab(theta, i_ab) = P(theta)' (L P(theta) i_ab + psi_r)
+                           = (L_S I + L_D Qm(2 theta)) i_ab + psi_f [cos theta, sin theta]
+
+with ``L_S = (L_d + L_q)/2``, ``L_D = (L_d - L_q)/2``, ``Qm(a) = [[cos a, sin a], [sin a, -cos a]]``
+(the paper's ``Pbar(2 theta)``). Its time derivative at constant speed ``omega`` equals the
+compensated voltage ``v_bar = v - R i - dv``, so the residual (002 eq. 6) is::
+
+    r(theta, omega) = (L_S I + L_D Qm(2 theta)) di_ab + 2 L_D omega Qm'(2 theta) i_ab
+                      + omega psi_f [-sin theta, cos theta] - v_bar            [V]
+
+with ``Qm'(a) = dQm/da = [[-sin a, cos a], [cos a, sin a]]`` (``Qm'' = -Qm``, ``Qm''' = -Qm'``).
+
+Unknowns are normalized (002 section II-C): ``z = [theta / Theta, omega / Omega]`` with
+``Theta = pi`` and ``Omega`` a base speed [rad/s, electrical]. The cost is ``c(z) = r' r``
+(002 eq. 2) [V^2], its gradient ``2 J' r`` and Hessian ``2 (J' J + sum_i r_i Hess r_i)``,
+``J = dr/dz``. Newton's method is invariant under the scaling of ``z``, so ``Omega`` changes
+only the meaning of the stopping tolerance and the scale of the robustness factor
+``rho = sqrt(lambda_min(Hess c)) / 2`` (002 section III-A): a linearized estimation error
+obeys ``||z_err|| <= ||w|| / rho`` for a disturbance ``w`` [V] in the residual.
+
+Everything here takes plain numbers and arrays (SI units); the stateful estimator with the
+selective and output filters lives in :mod:`mhe_drive.estimators.direct`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from solvers.errors import InvalidProblemError
+
+THETA_BASE = math.pi  #: position normalization ``Theta`` (002 section II-C) [rad]
+
+
+def _positive(name: str, value: float) -> float:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise InvalidProblemError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class DirectModel:
+    """Parameters of the residual (002 eq. 6).
+
+    Attributes
+    ----------
+    L_d, L_q : float
+        d- and q-axis inductances [H].
+    psi_f : float
+        Permanent-magnet flux linkage [Wb].
+    Omega : float
+        Base speed of the normalization ``z_2 = omega / Omega`` [rad/s, electrical].
+    """
+
+    L_d: float
+    L_q: float
+    psi_f: float
+    Omega: float
+
+    def __post_init__(self) -> None:
+        for name in ("L_d", "L_q", "psi_f", "Omega"):
+            _positive(f"DirectModel.{name}", getattr(self, name))
+
+    @property
+    def L_S(self) -> float:
+        """Sum inductance ``(L_d + L_q) / 2`` [H]."""
+        return 0.5 * (self.L_d + self.L_q)
+
+    @property
+    def L_D(self) -> float:
+        """Difference inductance ``(L_d - L_q) / 2`` [H]."""
+        return 0.5 * (self.L_d - self.L_q)
+
+    def normalize(self, theta: float, omega: float) -> tuple[float, float]:
+        """``(theta, omega)`` [rad, rad/s] -> ``z = (theta / pi, omega / Omega)``."""
+        return theta / THETA_BASE, omega / self.Omega
+
+    def denormalize(self, z1: float, z2: float) -> tuple[float, float]:
+        """``z`` -> ``(theta, omega)`` [rad, rad/s]."""
+        return z1 * THETA_BASE, z2 * self.Omega
+
+
+@dataclass(frozen=True)
+class CostDerivatives:
+    """Residual, cost and its derivatives at one point ``z``.
+
+    Attributes
+    ----------
+    r : ndarray, shape (2,)
+        Residual (002 eq. 6) [V].
+    J : ndarray, shape (2, 2)
+        ``dr/dz`` [V per normalized unit], columns ``d/dz_1``, ``d/dz_2``.
+    cost : float
+        ``c = r' r`` [V^2].
+    grad : ndarray, shape (2,)
+        ``dc/dz = 2 J' r``.
+    hess : ndarray, shape (2, 2)
+        ``d^2 c/dz^2 = 2 (J' J + sum_i r_i d^2 r_i/dz^2)``.
+    """
+
+    r: np.ndarray
+    J: np.ndarray
+    cost: float
+    grad: np.ndarray
+    hess: np.ndarray
+
+
+def _terms(
+    model: DirectModel, theta: float, omega: float, i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
+) -> tuple[float, ...]:
+    """Residual and its theta/omega partial derivatives, all as scalars (the hot path)."""
+    L_S, L_D, psi = model.L_S, model.L_D, model.psi_f
+    ia, ib = float(i_ab[0]), float(i_ab[1])
+    da, db = float(di_ab[0]), float(di_ab[1])
+    c1, s1 = math.cos(theta), math.sin(theta)
+    c2, s2 = math.cos(2.0 * theta), math.sin(2.0 * theta)
+    # Qm(2th) x and Qm'(2th) x for x = di and x = i
+    Qd_a, Qd_b = c2 * da + s2 * db, s2 * da - c2 * db
+    Qi_a, Qi_b = c2 * ia + s2 * ib, s2 * ia - c2 * ib
+    Pd_a, Pd_b = -s2 * da + c2 * db, c2 * da + s2 * db
+    Pi_a, Pi_b = -s2 * ia + c2 * ib, c2 * ia + s2 * ib
+    r_a = L_S * da + L_D * Qd_a + 2.0 * L_D * omega * Pi_a - omega * psi * s1 - float(v_bar[0])
+    r_b = L_S * db + L_D * Qd_b + 2.0 * L_D * omega * Pi_b + omega * psi * c1 - float(v_bar[1])
+    # first derivatives
+    rt_a = 2.0 * L_D * Pd_a - 4.0 * L_D * omega * Qi_a - omega * psi * c1
+    rt_b = 2.0 * L_D * Pd_b - 4.0 * L_D * omega * Qi_b - omega * psi * s1
+    rw_a = 2.0 * L_D * Pi_a - psi * s1
+    rw_b = 2.0 * L_D * Pi_b + psi * c1
+    # second derivatives (d^2 r / d omega^2 = 0)
+    rtt_a = -4.0 * L_D * Qd_a - 8.0 * L_D * omega * Pi_a + omega * psi * s1
+    rtt_b = -4.0 * L_D * Qd_b - 8.0 * L_D * omega * Pi_b - omega * psi * c1
+    rtw_a = -4.0 * L_D * Qi_a - psi * c1
+    rtw_b = -4.0 * L_D * Qi_b - psi * s1
+    return r_a, r_b, rt_a, rt_b, rw_a, rw_b, rtt_a, rtt_b, rtw_a, rtw_b
+
+
+def residual(
+    model: DirectModel, theta: float, omega: float, i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
+) -> np.ndarray:
+    r"""Residual of the dynamic model (002 eq. 6).
+
+    Parameters
+    ----------
+    model
+        Inductances, flux and normalization.
+    theta, omega
+        Candidate electrical angle [rad] and speed [rad/s].
+    i_ab, di_ab, v_bar
+        Current [A], its time derivative [A/s] and the compensated voltage [V], alpha-beta.
+
+    Returns
+    -------
+    ndarray, shape (2,)
+        ``(L_S I + L_D Qm(2 th)) di + 2 L_D w Qm'(2 th) i + w psi_f [-sin th, cos th] - v_bar`` [V].
+    """
+    t = _terms(model, theta, omega, i_ab, di_ab, v_bar)
+    return np.array([t[0], t[1]])
+
+
+def _derivatives_at(
+    model: DirectModel, z1: float, z2: float, i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """``(r_a, r_b, g1, g2, h11, h12, h22, cost)`` in normalized units, as scalars."""
+    Th, Om = THETA_BASE, model.Omega
+    r_a, r_b, rt_a, rt_b, rw_a, rw_b, rtt_a, rtt_b, rtw_a, rtw_b = _terms(
+        model, z1 * Th, z2 * Om, i_ab, di_ab, v_bar
+    )
+    J11, J21 = rt_a * Th, rt_b * Th
+    J12, J22 = rw_a * Om, rw_b * Om
+    g1 = 2.0 * (J11 * r_a + J21 * r_b)
+    g2 = 2.0 * (J12 * r_a + J22 * r_b)
+    h11 = 2.0 * (J11 * J11 + J21 * J21 + Th * Th * (r_a * rtt_a + r_b * rtt_b))
+    h12 = 2.0 * (J11 * J12 + J21 * J22 + Th * Om * (r_a * rtw_a + r_b * rtw_b))
+    h22 = 2.0 * (J12 * J12 + J22 * J22)
+    cost = r_a * r_a + r_b * r_b
+    return r_a, r_b, g1, g2, h11, h12, h22, cost
+
+
+def cost_derivatives(
+    model: DirectModel, z: np.ndarray, i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
+) -> CostDerivatives:
+    r"""Residual, Jacobian, cost ``c = r'r``, analytic gradient and Hessian at normalized ``z``.
+
+    Parameters
+    ----------
+    model
+        Inductances, flux and normalization.
+    z : array_like, shape (2,)
+        ``[theta / pi, omega / Omega]``.
+    i_ab, di_ab, v_bar
+        Current [A], current derivative [A/s], compensated voltage [V] (alpha-beta).
+
+    Returns
+    -------
+    CostDerivatives
+        ``grad = 2 J'r`` and ``hess = 2 (J'J + sum_i r_i d^2 r_i/dz^2)`` (002 eq. 2, 6).
+    """
+    z1, z2 = float(z[0]), float(z[1])
+    Th, Om = THETA_BASE, model.Omega
+    t = _terms(model, z1 * Th, z2 * Om, i_ab, di_ab, v_bar)
+    r_a, r_b, rt_a, rt_b, rw_a, rw_b = t[:6]
+    J = np.array([[rt_a * Th, rw_a * Om], [rt_b * Th, rw_b * Om]])
+    _, _, g1, g2, h11, h12, h22, cost = _derivatives_at(model, z1, z2, i_ab, di_ab, v_bar)
+    return CostDerivatives(
+        r=np.array([r_a, r_b]),
+        J=J,
+        cost=cost,
+        grad=np.array([g1, g2]),
+        hess=np.array([[h11, h12], [h12, h22]]),
+    )
+
+
+def lambda_min_2x2(h11: float, h12: float, h22: float) -> float:
+    """Smallest eigenvalue of the symmetric matrix ``[[h11, h12], [h12, h22]]`` (closed form)."""
+    mean = 0.5 * (h11 + h22)
+    return mean - math.hypot(0.5 * (h11 - h22), h12)
+
+
+def robustness_factor(hess: np.ndarray) -> float:
+    r"""Robustness factor ``rho = sqrt(lambda_min(Hess c)) / 2`` (002 section III-A).
+
+    Zero when the Hessian is not positive definite (the cost is not strictly convex there).
+    Units: V per normalized unit of ``z``.
+    """
+    H = np.asarray(hess, dtype=float)
+    if H.shape != (2, 2):
+        raise InvalidProblemError(f"hess must have shape (2, 2), got {H.shape}")
+    m = lambda_min_2x2(float(H[0, 0]), 0.5 * float(H[0, 1] + H[1, 0]), float(H[1, 1]))
+    return 0.5 * math.sqrt(m) if m > 0.0 else 0.0
+
+
+class NewtonStatus(enum.Enum):
+    """Outcome of :func:`solve_newton`."""
+
+    CONVERGED = "converged"  #: ``||grad c|| <= eps``
+    MAX_ITER = "max_iter"  #: ``M`` Newton steps taken; the last iterate is returned
+    NOT_CONVEX = "not_convex"  #: a Hessian was not positive definite; the guess is returned
+
+
+@dataclass(frozen=True)
+class NewtonSettings:
+    """Settings of the Newton solver (002 section II-C).
+
+    Attributes
+    ----------
+    max_iter : int
+        Iteration cap ``M`` (the paper: 1..5).
+    eps : float
+        Stopping tolerance on ``||grad c||`` [V^2 per normalized unit] (the paper: 1e-5..1e-2).
+    step : float
+        Step size ``gamma`` in ``z <- z - gamma H^-1 grad c``, ``0 < gamma <= 1``.
+    """
+
+    max_iter: int = 5
+    eps: float = 1e-4
+    step: float = 1.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
+            raise InvalidProblemError(f"NewtonSettings.max_iter must be an int >= 1, got {self.max_iter!r}")
+        _positive("NewtonSettings.eps", self.eps)
+        step = _positive("NewtonSettings.step", self.step)
+        if step > 1.0:
+            raise InvalidProblemError(f"NewtonSettings.step must be in (0, 1], got {self.step!r}")
+
+
+@dataclass(frozen=True)
+class NewtonResult:
+    """Result of :func:`solve_newton`.
+
+    Attributes
+    ----------
+    theta, omega : float
+        Estimate [rad, rad/s]; the guess when ``status`` is ``NOT_CONVEX``. ``theta`` is not
+        wrapped.
+    status : NewtonStatus
+    iterations : int
+        Newton steps taken.
+    rho : float
+        Robustness factor at the returned point (0 when ``NOT_CONVEX``).
+    cost : float
+        ``c = r'r`` at the returned point [V^2].
+    grad_norm : float
+        ``||grad c||`` at the returned point.
+    """
+
+    theta: float
+    omega: float
+    status: NewtonStatus
+    iterations: int
+    rho: float
+    cost: float
+    grad_norm: float
+
+
+def solve_newton(
+    model: DirectModel,
+    theta_g: float,
+    omega_g: float,
+    i_ab: np.ndarray,
+    di_ab: np.ndarray,
+    v_bar: np.ndarray,
+    settings: NewtonSettings | None = None,
+) -> NewtonResult:
+    r"""Minimize ``c = ||r||^2`` (002 eq. 2, 6) by Newton's method from the guess.
+
+    ``z <- z - gamma H_c^-1 grad c`` from ``z_g = (theta_g / pi, omega_g / Omega)``, at most
+    ``M`` steps, stopping when ``||grad c|| <= eps``. Every Hessian is checked (closed-form
+    eigenvalue of the 2x2 matrix): when one is not positive definite the guess is returned
+    with status ``NOT_CONVEX`` (002: "the solver returns the initial guess"). The robustness
+    factor is evaluated at the returned point.
+
+    Parameters
+    ----------
+    model
+        Inductances, flux and normalization.
+    theta_g, omega_g
+        Guess [rad, rad/s], e.g. the previous estimate extrapolated by one sample.
+    i_ab, di_ab, v_bar
+        Current [A], current derivative [A/s], compensated voltage [V] (alpha-beta).
+    settings
+        Iteration cap, tolerance, step size.
+    """
+    s = NewtonSettings() if settings is None else settings
+    z1_g, z2_g = model.normalize(theta_g, omega_g)
+    z1, z2 = z1_g, z2_g
+    n = 0
+    while True:
+        _, _, g1, g2, h11, h12, h22, cost = _derivatives_at(model, z1, z2, i_ab, di_ab, v_bar)
+        grad_norm = math.hypot(g1, g2)
+        lam = lambda_min_2x2(h11, h12, h22)
+        if not lam > 0.0:  # also catches NaN
+            _, _, g1, g2, _, _, _, cost_g = _derivatives_at(model, z1_g, z2_g, i_ab, di_ab, v_bar)
+            return NewtonResult(theta_g, omega_g, NewtonStatus.NOT_CONVEX, n, 0.0, cost_g, math.hypot(g1, g2))
+        if grad_norm <= s.eps or n == s.max_iter:
+            status = NewtonStatus.CONVERGED if grad_norm <= s.eps else NewtonStatus.MAX_ITER
+            theta, omega = model.denormalize(z1, z2)
+            return NewtonResult(theta, omega, status, n, 0.5 * math.sqrt(lam), cost, grad_norm)
+        det = h11 * h22 - h12 * h12
+        z1 -= s.step * (h22 * g1 - h12 * g2) / det
+        z2 -= s.step * (h11 * g2 - h12 * g1) / det
+        n += 1

@@ -1,0 +1,361 @@
+r"""Direct position and speed estimation with selective and output filters (paper 002).
+
+Every sample the estimator solves the two-unknown nonlinear least squares of 002 eq. 2 and 6
+(:mod:`formulations.direct`) by Newton's method, then
+
+1. **selective filter** (002 section III-A): when the robustness factor
+   ``rho = sqrt(lambda_min(Hess c)) / 2`` of the solution is below ``rho_min`` the estimate is
+   replaced by the guess (the previous output extrapolated by the speed);
+2. **output filter** (002 Fig. 3 and section III-B/C): none, the FIR least squares over the
+   last ``N + 1`` estimates (:mod:`formulations.fir`, closed form, or a QP with acceleration
+   and speed bounds), or the dual PLL (:mod:`mhe_drive.estimators.dual_pll`).
+
+Sample timing. At sample ``k`` the estimator has ``i_{k-1}``, ``i_k`` and the voltage
+``v_{k-1}`` averaged over ``[t_{k-1}, t_k)``. The residual is evaluated at the midpoint of
+that interval, where the difference quotient ``(i_k - i_{k-1}) / Ts`` is a second-order
+approximation of ``di/dt``: ``i = (i_{k-1} + i_k)/2``, ``v_bar = v_{k-1} - R i`` (the
+resistive drop is compensated unless ``compensate_resistance=False``; the paper's results
+use no compensation). The unknown angle is the midpoint angle; the raw estimate at ``t_k``
+is that angle plus ``omega Ts / 2``. The guess is the previous output extrapolated by half a
+sample to the next midpoint.
+
+Suffixes: ``_ab`` stationary frame, ``_raw`` the selective-filtered direct estimate before
+the output filter. Angles electrical [rad], speeds electrical [rad/s].
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from formulations.direct import DirectModel, NewtonSettings, NewtonStatus, solve_newton
+from formulations.fir import BoundedFIRFilter, FIRFilter
+from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.errors import ConfigError, ParameterError
+from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.dual_pll import DualPLL, DualPLLParameters, wrap_angle
+from solvers import SolverSettings, available_solvers
+
+OUTPUT_FILTERS = ("none", "fir", "dual-pll")
+SQRT3 = math.sqrt(3.0)
+
+
+def clarke_measured(i_abc: np.ndarray) -> np.ndarray:
+    """Alpha-beta current from the sensed phases (amplitude-invariant Clarke, SPEC section 0).
+
+    With three sensed phases ``i_ab = T i_abc``; with two, the third follows from
+    ``i_a + i_b + i_c = 0``. Fewer than two sensed phases raise :class:`ParameterError`.
+    """
+    ia, ib, ic = (float(x) for x in i_abc)
+    nan = (math.isnan(ia), math.isnan(ib), math.isnan(ic))
+    if sum(nan) > 1:
+        raise ParameterError(f"i_abc: direct estimation needs at least two sensed phases, got {i_abc!r}")
+    if nan[0]:
+        ia = -ib - ic
+    elif nan[1]:
+        ib = -ia - ic
+    elif nan[2]:
+        ic = -ia - ib
+    return np.array([(2.0 * ia - ib - ic) / 3.0, (ib - ic) / SQRT3])
+
+
+class _PassThrough:
+    """No output filter: the output is the raw estimate."""
+
+    def reset(self, theta0: float, omega0: float) -> None:
+        self.theta, self.omega = wrap_angle(theta0), float(omega0)
+
+    def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
+        self.theta, self.omega = theta, omega
+        return theta, omega, True
+
+    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
+        self.theta, self.omega = wrap_angle(self.theta + d_theta), self.omega + d_omega
+        return self.theta, self.omega
+
+
+class _FIROutput:
+    """FIR least-squares output filter over the last ``N + 1`` raw estimates (002 eq. 7-11).
+
+    Angles are stored unwrapped (each new angle is placed within pi of the previous one) and
+    handed to the fit relative to the newest, so the numbers stay small.
+    """
+
+    def __init__(self, fir: FIRFilter, bounded: BoundedFIRFilter | None, Ts: float) -> None:
+        self.fir = fir
+        self.bounded = bounded
+        self.Ts = Ts
+        self.theta_buf: deque[float] = deque(maxlen=fir.N + 1)
+        self.omega_buf: deque[float] = deque(maxlen=fir.N + 1)
+
+    def reset(self, theta0: float, omega0: float) -> None:
+        """Fill the window with the history of a constant-speed motion ending at ``theta0``."""
+        self.theta_buf.clear()
+        self.omega_buf.clear()
+        for j in range(self.fir.N, -1, -1):
+            self.theta_buf.appendleft(theta0 - j * self.Ts * omega0)
+            self.omega_buf.appendleft(float(omega0))
+        self.theta, self.omega = wrap_angle(theta0), float(omega0)
+
+    def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
+        last = self.theta_buf[0]
+        self.theta_buf.appendleft(last + wrap_angle(theta - last))
+        self.omega_buf.appendleft(omega)
+        ref = self.theta_buf[0]
+        th = np.fromiter(self.theta_buf, float, len(self.theta_buf)) - ref
+        om = np.fromiter(self.omega_buf, float, len(self.omega_buf))
+        ok = True
+        if self.bounded is None:
+            xi = self.fir.fit(th, om)
+        else:
+            sol = self.bounded.solve(th, om)
+            ok = sol.status.ok
+            xi = sol.x if ok else np.array([0.0, omega, 0.0])  # failed solve: pass the raw estimate
+        if abs(ref) > 64.0 * math.pi:  # rebase the stored angles by whole turns
+            shift = 2.0 * math.pi * round(ref / (2.0 * math.pi))
+            for j in range(len(self.theta_buf)):
+                self.theta_buf[j] -= shift
+        self.theta, self.omega = wrap_angle(ref + float(xi[2])), float(xi[1])
+        return self.theta, self.omega, ok
+
+    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
+        for j in range(len(self.theta_buf)):
+            self.theta_buf[j] += d_theta
+            self.omega_buf[j] += d_omega
+        self.theta, self.omega = wrap_angle(self.theta + d_theta), self.omega + d_omega
+        return self.theta, self.omega
+
+
+class _PLLOutput:
+    """Dual-PLL output filter (002 Fig. 3)."""
+
+    def __init__(self, pll: DualPLL) -> None:
+        self.pll = pll
+
+    def reset(self, theta0: float, omega0: float) -> None:
+        self.pll.reset(theta0, omega0)
+
+    def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
+        th, om = self.pll.update(theta, omega)
+        return th, om, True
+
+    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
+        return self.pll.offset(d_theta, d_omega)
+
+    @property
+    def theta(self) -> float:
+        return self.pll.theta_f
+
+    @property
+    def omega(self) -> float:
+        return self.pll.omega_f
+
+
+@dataclass(frozen=True)
+class DirectEstimatorConfig:
+    """Options of :class:`DirectEstimator` (see :func:`make_estimator` for their meaning)."""
+
+    omega_base: float
+    max_iter: int = 5
+    eps: float = 1e-4
+    step: float = 1.0
+    rho_min: float = 0.0
+    output_filter: str = "fir"
+    fir_N: int = 10
+    alpha_max: float = math.inf
+    omega_max: float = math.inf
+    fir_solver: str = "clarabel"
+    pll_bandwidth: float = 1000.0
+    pll_k2_ratio: float = 1e-2
+    pll_k3_ratio: float = 1.0
+    compensate_resistance: bool = True
+
+    def __post_init__(self) -> None:
+        def number(name: str, *, low: float, strict: bool, allow_inf: bool = False) -> None:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
+                raise ConfigError(f"{name} = {value!r}: expected a number")
+            if not allow_inf and math.isinf(value):
+                raise ConfigError(f"{name} = {value!r}: must be finite")
+            if value < low or (strict and value == low):
+                raise ConfigError(f"{name} = {value!r}: must be {'>' if strict else '>='} {low}")
+
+        number("omega_base", low=0.0, strict=True)
+        number("eps", low=0.0, strict=True)
+        number("step", low=0.0, strict=True)
+        if self.step > 1.0:
+            raise ConfigError(f"step = {self.step!r}: must be in (0, 1]")
+        number("rho_min", low=0.0, strict=False)
+        number("alpha_max", low=0.0, strict=True, allow_inf=True)
+        number("omega_max", low=0.0, strict=True, allow_inf=True)
+        number("pll_bandwidth", low=0.0, strict=True)
+        number("pll_k2_ratio", low=0.0, strict=True)
+        number("pll_k3_ratio", low=0.0, strict=True)
+        for name, low in (("max_iter", 1), ("fir_N", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ConfigError(f"{name} = {value!r}: expected an int >= {low}")
+        if self.output_filter not in OUTPUT_FILTERS:
+            raise ConfigError(
+                f"output_filter = {self.output_filter!r}: allowed values are {list(OUTPUT_FILTERS)}"
+            )
+        if not isinstance(self.compensate_resistance, bool):
+            raise ConfigError(f"compensate_resistance = {self.compensate_resistance!r}: expected a bool")
+        if self.output_filter == "fir" and (math.isfinite(self.alpha_max) or math.isfinite(self.omega_max)):
+            solvers = available_solvers()
+            if self.fir_solver not in solvers:
+                raise ConfigError(f"fir_solver = {self.fir_solver!r}: allowed values are {solvers}")
+
+
+class DirectEstimator:
+    """Direct position/speed estimator (002) implementing the :class:`Estimator` protocol.
+
+    Parameters
+    ----------
+    motor : MotorParameters
+        The estimator's own copy of the motor model (``L_d``, ``L_q``, ``psi_f``, ``R``).
+    Ts : float
+        Sample period [s].
+    config : DirectEstimatorConfig
+        Options.
+
+    Diagnostics in ``Estimate.info``: ``rho`` (robustness factor of this sample's solution),
+    ``theta_raw``/``omega_raw`` (after the selective filter), ``rejected`` (selective filter
+    fired), ``newton`` (:class:`~formulations.direct.NewtonStatus` value), ``filter_ok``.
+    ``Estimate.ok`` is False when the sample's estimate is the guess (Hessian not positive
+    definite, or rejected by the selective filter) or the bounded FIR's QP failed.
+    """
+
+    provides = frozenset({"theta", "omega"})
+
+    def __init__(self, motor: MotorParameters, Ts: float, config: DirectEstimatorConfig) -> None:
+        if not isinstance(motor, MotorParameters):
+            raise ParameterError(f"motor must be a MotorParameters, got {type(motor).__name__}")
+        if isinstance(Ts, bool) or not isinstance(Ts, int | float) or not (math.isfinite(Ts) and Ts > 0):
+            raise ParameterError(f"Ts must be a finite number > 0, got {Ts!r}")
+        self.motor = motor
+        self.Ts = float(Ts)
+        self.config = config
+        self.model = DirectModel(L_d=motor.L_d, L_q=motor.L_q, psi_f=motor.psi_f, Omega=config.omega_base)
+        self.newton = NewtonSettings(max_iter=config.max_iter, eps=config.eps, step=config.step)
+        self.filter: _PassThrough | _FIROutput | _PLLOutput
+        if config.output_filter == "none":
+            self.filter = _PassThrough()
+        elif config.output_filter == "fir":
+            bounded = None
+            if math.isfinite(config.alpha_max) or math.isfinite(config.omega_max):
+                bounded = BoundedFIRFilter(
+                    config.fir_N,
+                    self.Ts,
+                    alpha_max=config.alpha_max,
+                    omega_max=config.omega_max,
+                    solver=config.fir_solver,
+                    settings=SolverSettings(eps_abs=1e-9, eps_rel=1e-9),
+                )
+            self.filter = _FIROutput(FIRFilter(config.fir_N, self.Ts), bounded, self.Ts)
+        else:
+            pll = DualPLLParameters(config.pll_bandwidth, config.pll_k2_ratio, config.pll_k3_ratio)
+            self.filter = _PLLOutput(DualPLL(pll, self.Ts))
+        self.reset()
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        """Forget the past; start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s]."""
+        self._i_prev: np.ndarray | None = None
+        self.filter.reset(theta0, omega0)
+
+    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
+        """Shift the estimator's state by an estimation error, as in 002 Fig. 6.
+
+        The current outputs, the guess of the next sample and the output filter's state
+        (the FIR window, the PLL outputs) all move by ``d_theta`` [rad] and ``d_omega``
+        [rad/s]. Returns the shifted outputs ``(theta, omega)``.
+        """
+        return self.filter.offset(d_theta, d_omega)
+
+    def step(self, meas: Measurement) -> Estimate:
+        """Process sample ``k``: Newton, selective filter, output filter (module docstring)."""
+        i_ab = clarke_measured(meas.i_abc)
+        i_prev = self._i_prev
+        self._i_prev = i_ab
+        theta_out, omega_out = self.filter.theta, self.filter.omega
+        if i_prev is None:  # first sample: no current derivative yet
+            return Estimate(theta=theta_out, omega=omega_out, ok=True, info={"startup": True})
+        Ts = self.Ts
+        half = 0.5 * Ts
+        i_mid = 0.5 * (i_prev + i_ab)
+        di_ab = (i_ab - i_prev) / Ts
+        v_bar = np.asarray(meas.v_ab_prev, dtype=float)
+        if self.config.compensate_resistance:
+            v_bar = v_bar - self.motor.R * i_mid
+        theta_g = theta_out + half * omega_out  # midpoint of [t_{k-1}, t_k)
+        t0 = time.perf_counter()
+        res = solve_newton(self.model, theta_g, omega_out, i_mid, di_ab, v_bar, self.newton)
+        solve_time = time.perf_counter() - t0
+        rejected = res.status is not NewtonStatus.NOT_CONVEX and res.rho < self.config.rho_min
+        if rejected or res.status is NewtonStatus.NOT_CONVEX:
+            theta_raw, omega_raw = wrap_angle(theta_g + half * omega_out), omega_out
+        else:
+            theta_raw, omega_raw = wrap_angle(res.theta + half * res.omega), res.omega
+        theta_f, omega_f, filter_ok = self.filter.update(theta_raw, omega_raw)
+        info: dict[str, Any] = {
+            "rho": res.rho,
+            "theta_raw": theta_raw,
+            "omega_raw": omega_raw,
+            "rejected": rejected,
+            "newton": res.status.value,
+            "filter_ok": filter_ok,
+        }
+        ok = filter_ok and not rejected and res.status is not NewtonStatus.NOT_CONVEX
+        return Estimate(
+            theta=theta_f, omega=omega_f, ok=ok, solve_time=solve_time, iterations=res.iterations, info=info
+        )
+
+
+def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectEstimator:
+    r"""Direct position/speed estimator of paper 002 for ``motor`` sampled every ``Ts`` s.
+
+    Options (all optional; defaults need only the nameplate parameters in ``motor``):
+
+    omega_base : float
+        Speed normalization ``Omega`` of ``z = [theta/pi, omega/Omega]`` [rad/s, electrical].
+        Newton's iterates do not depend on it; it sets the scale of ``eps`` and of ``rho``.
+        Default: the electrical speed of 1500 rpm, ``n_p 2 pi 25``.
+    max_iter : int
+        Newton iteration cap ``M`` (default 5).
+    eps : float
+        Newton tolerance on ``||grad c||`` (default 1e-4).
+    step : float
+        Newton step size ``gamma`` in (0, 1] (default 1).
+    rho_min : float
+        Selective-filter threshold on the robustness factor (default 0: off; the paper: 50
+        with its base speed).
+    output_filter : {"none", "fir", "dual-pll"}
+        Output filter (default "fir").
+    fir_N : int
+        FIR window ``N`` (``N + 1`` estimates; default 10).
+    alpha_max, omega_max : float
+        Bounds of the FIR fit on acceleration [rad/s^2] and speed [rad/s]; when either is
+        finite the fit is a QP solved by ``fir_solver`` (default inf: closed form).
+    fir_solver : str
+        Solver-layer backend for the bounded FIR (default "clarabel").
+    pll_bandwidth : float
+        Dual-PLL position bandwidth ``f_bw`` [Hz] (default 1000).
+    pll_k2_ratio, pll_k3_ratio : float
+        ``k2/k1`` and ``k3/k1`` (defaults 1e-2 and 1).
+    compensate_resistance : bool
+        Subtract ``R i`` from the voltage (default True).
+    """
+    if not isinstance(motor, MotorParameters):
+        raise ParameterError(f"motor must be a MotorParameters, got {type(motor).__name__}")
+    allowed = set(DirectEstimatorConfig.__dataclass_fields__)
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise ConfigError(f"unknown option {unknown[0]!r} for estimator 'direct'; allowed: {sorted(allowed)}")
+    options = dict(options)
+    options.setdefault("omega_base", motor.n_p * 2.0 * math.pi * 25.0)
+    return DirectEstimator(motor, Ts, DirectEstimatorConfig(**options))
