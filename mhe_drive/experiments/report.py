@@ -130,7 +130,8 @@ def build_report(results: ResultsDir) -> ReportOutcome:
         lines += [
             "## Not finished",
             "",
-            f"{len(missing)} (case, seed) pairs have no result; `mhe-drive run --resume <this folder>` runs them.",
+            f"{len(missing)} (case, seed) pairs have no result; "
+            "`mhe-drive run --resume <this folder>` runs them.",
             "",
         ]
     path = results.path / "report.md"

@@ -1,0 +1,174 @@
+"""The runner: tables in case/seed order, atomic per-case files, resume, failures, parallel runs."""
+
+from __future__ import annotations
+
+import json
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from mhe_drive.errors import ConfigError
+from mhe_drive.experiments.cases import CaseKind, CaseResult, Param, is_timing_metric
+from mhe_drive.experiments.config import parse_experiment
+from mhe_drive.experiments.report import build_report
+from mhe_drive.experiments.results import ResultsDir, table_to_csv
+from mhe_drive.experiments.runner import run_experiment
+
+MODULE = "mhe_drive.experiments.runnertest_kinds"
+CALLS: list[tuple[int, int]] = []
+
+
+def _run(*, seed: int, a: float, b: int, fail_on: int) -> CaseResult:
+    CALLS.append((b, seed))
+    if b == fail_on:
+        raise RuntimeError(f"case b={b} is broken")
+    if b < 0:
+        raise ConfigError(f"b = {b}: found only when running")
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(size=50)
+    t = np.arange(50) * 1e-3
+    return CaseResult(
+        metrics={"y": a * b + float(noise.mean()), "y_max": float(noise.max()), "solve_time_median_us": 1.0},
+        series={"t": t, "theta_err_deg": noise, "solve_time": np.full(50, 1e-6), "active_bound": noise > 1},
+    )
+
+
+KIND = CaseKind(
+    run=_run,
+    parameters={
+        "a": Param((float,), 1.0, "gain"),
+        "b": Param((int,), 1, "index"),
+        "fail_on": Param((int,), -99, "b value whose case raises"),
+    },
+    doc="test kind",
+)
+
+TEXT = """
+[experiment]
+name = "runner-test"
+kind = "runnertest_kinds.k"
+seeds = 3
+[parameters]
+a = 0.5
+[sweep]
+b = [1, 2, 3, 4]
+"""
+
+
+@pytest.fixture(autouse=True)
+def kinds(monkeypatch: pytest.MonkeyPatch) -> None:
+    module = types.ModuleType(MODULE)
+    module.CASE_KINDS = {"k": KIND}  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, MODULE, module)
+    CALLS.clear()
+
+
+def test_table_is_long_format_in_case_then_seed_order(tmp_path: Path) -> None:
+    config = parse_experiment(TEXT)
+    results, summary = run_experiment(config, tmp_path / "r", progress=False)
+    assert (summary.total, summary.done, summary.ran, summary.failed) == (12, 12, 12, [])
+    table = results.assemble_table()
+    assert table.column_names == ["case", "b", "a", "seed", "metric", "value"]
+    rows = table.to_pylist()
+    assert len(rows) == 4 * 3 * 3
+    assert [(r["case"], r["seed"], r["metric"]) for r in rows[:4]] == [
+        ("b=1", 0, "y"),
+        ("b=1", 0, "y_max"),
+        ("b=1", 0, "solve_time_median_us"),
+        ("b=1", 1, "y"),
+    ]
+    # each value is what the kind computes from the case's parameters and seed
+    expected = 0.5 * 3 + float(np.random.default_rng(2).normal(size=50).mean())
+    assert [r["value"] for r in rows if r["case"] == "b=3" and r["seed"] == 2 and r["metric"] == "y"] == [
+        expected
+    ]
+    results.write_table(table)
+    assert pq.read_table(results.path / "results.parquet").equals(table)
+    csv_rows = (results.path / "results.csv").read_text().splitlines()
+    assert csv_rows[0] == "case,b,a,seed,metric,value" and len(csv_rows) == 37
+    assert float(csv_rows[1].split(",")[-1]) == rows[0]["value"]  # CSV floats read back exactly
+    # series kept for each case's first seed only (figures); metadata is host-independent
+    assert sorted(p.name.split("-")[1] for p in (results.path / "series").iterdir()) == ["seed0.npz"] * 4
+    meta = json.loads((results.path / "metadata.json").read_text())
+    assert meta["seeds"] == [0, 1, 2] and meta["versions"]["numpy"] == np.__version__
+    assert str(tmp_path) not in (results.path / "metadata.json").read_text()
+
+
+def test_interrupted_run_resumes_to_the_same_table(tmp_path: Path) -> None:
+    config = parse_experiment(TEXT)
+    full, _ = run_experiment(config, tmp_path / "full", progress=False)
+    CALLS.clear()
+
+    def stop_after_five(case, seed) -> None:
+        if len(CALLS) == 5:
+            raise KeyboardInterrupt
+
+    part, summary = run_experiment(config, tmp_path / "part", progress=False, on_result=stop_after_five)
+    assert summary.interrupted and summary.done == 5
+    assert len(list((tmp_path / "part" / "cases").glob("*.json"))) == 5
+    CALLS.clear()
+    resumed, summary = run_experiment(config, tmp_path / "part", resume=True, progress=False)
+    assert len(CALLS) == 7 and summary.ran == 7 and summary.done == 12
+    assert resumed.assemble_table().equals(full.assemble_table())
+    assert table_to_csv(resumed.assemble_table()) == table_to_csv(full.assemble_table())
+
+
+def test_resume_refuses_another_configuration(tmp_path: Path) -> None:
+    run_experiment(parse_experiment(TEXT), tmp_path / "r", progress=False)
+    other = parse_experiment(TEXT.replace("a = 0.5", "a = 0.7"))
+    with pytest.raises(ConfigError, match="holds a different configuration"):
+        run_experiment(other, tmp_path / "r", resume=True, progress=False)
+    with pytest.raises(ConfigError, match="already holds a run"):
+        run_experiment(other, tmp_path / "r", progress=False)
+
+
+def test_a_failing_case_is_recorded_and_retried_on_resume(tmp_path: Path) -> None:
+    config = parse_experiment(TEXT.replace("a = 0.5", "a = 0.5\nfail_on = 2"))
+    results, summary = run_experiment(config, tmp_path / "r", progress=False)
+    assert summary.done == 9 and [(c, s) for c, s, _ in summary.failed] == [
+        ("b=2", 0),
+        ("b=2", 1),
+        ("b=2", 2),
+    ]
+    assert "RuntimeError: case b=2 is broken" in summary.failed[0][2].read_text()
+    report = build_report(results).path.read_text()
+    assert "## Failed cases" in report and "## Not finished" in report
+    assert {r["case"] for r in results.assemble_table().to_pylist()} == {"b=1", "b=3", "b=4"}
+    CALLS.clear()
+    _, summary = run_experiment(config, tmp_path / "r", resume=True, progress=False)
+    assert sorted(CALLS) == [(2, 0), (2, 1), (2, 2)] and len(summary.failed) == 3
+
+
+def test_config_error_found_while_running_stops_the_run(tmp_path: Path) -> None:
+    config = parse_experiment(TEXT.replace("b = [1, 2, 3, 4]", "b = [1, -1, 2]"))
+    with pytest.raises(ConfigError, match=r"b = -1: found only when running \(case b=-1, seed 0\)"):
+        run_experiment(config, tmp_path / "r", progress=False)
+    assert len(list((tmp_path / "r" / "cases").glob("*.json"))) == 3  # b=1's seeds are kept
+
+
+def test_metrics_selection_and_report(tmp_path: Path) -> None:
+    config = parse_experiment(TEXT.replace("seeds = 3", 'seeds = [4, 9]\nmetrics = ["y"]'))
+    results, _ = run_experiment(config, tmp_path / "r", progress=False, save_series=True)
+    table = results.assemble_table()
+    assert set(table.column("metric").to_pylist()) == {"y"}
+    assert len(list((results.path / "series").glob("*.npz"))) == 8
+    outcome = build_report(results)
+    text = outcome.path.read_text()
+    assert "| b=1 |" in text and "(n=2)" in text
+    names = {p.name for _, p in outcome.figures.figures}
+    assert {"metrics.png", "errors_time.png", "solve_time.png", "constraint_activity.png"} <= names
+    assert all((results.path / p).is_file() for _, p in outcome.figures.figures)
+
+
+def test_results_dir_reopens_and_rejects_non_results(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="is not a results folder"):
+        ResultsDir(tmp_path).load_config()
+
+
+def test_timing_metric_names() -> None:
+    assert is_timing_metric("solve_time_median_us") and is_timing_metric("turnaround_p95_us")
+    assert not is_timing_metric("theta_err_rms_deg")
