@@ -27,6 +27,7 @@ supports it, e.g. OSQP and SCS); cvxpy takes no explicit guess, so one given to
 
 from __future__ import annotations
 
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -220,12 +221,15 @@ class CvxpySolver(BaseSolver):
         qp = self.qp
         self._set_values(qp, c)
         try:
-            c.problem.solve(
-                solver=self.inner,
-                warm_start=self.settings.warm_start,
-                verbose=self.settings.verbose,
-                **self._kwargs,
-            )
+            with warnings.catch_warnings():
+                # cvxpy warns on inaccurate answers; the status says it.
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+                c.problem.solve(
+                    solver=self.inner,
+                    warm_start=self.settings.warm_start,
+                    verbose=self.settings.verbose,
+                    **self._kwargs,
+                )
         except cp.error.SolverError:
             return RawResult(None, None, SolveStatus.NUMERICAL_ERROR)
         status = STATUS.get(c.problem.status, SolveStatus.ERROR)

@@ -36,7 +36,7 @@ solver: ERROR.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -150,6 +150,8 @@ class InnerSolver:
     iterations: Callable[[qpsolvers.Solution], int] = _iter_none
     #: Check stationarity of a "found" answer (the inner solver may call a failure optimal).
     check_stationarity: bool = False
+    #: Keyword arguments this backend always passes (before the translated settings).
+    defaults: Mapping[str, Any] = field(default_factory=dict)
 
 
 _CLARABEL_SETTINGS: SettingsTable = {
@@ -209,11 +211,13 @@ INNER: dict[str, InnerSolver] = {
     ),
     "proxqp": InnerSolver(
         settings={
-            "eps_abs": (("eps_abs", same),),
-            "eps_rel": (("eps_rel", same),),
+            "eps_abs": (("eps_abs", same), ("eps_duality_gap_abs", same)),
+            "eps_rel": (("eps_rel", same), ("eps_duality_gap_rel", same)),
             "max_iter": (("max_iter", same),),
         },
-        options=frozenset({"backend", "rho", "mu_eq", "mu_in", "check_duality_gap", "eps_duality_gap_abs"}),
+        options=frozenset({"backend", "rho", "mu_eq", "mu_in", "check_duality_gap"}),
+        # without the duality-gap check ProxQP stops on residuals alone, 1e-6 off at eps 1e-10
+        defaults={"check_duality_gap": True},
         warm=True,
         status=_proxqp_status,
         iterations=_iter_info,
@@ -331,7 +335,7 @@ class QpsolversSolver(BaseSolver):
         self.name = f"qpsolvers:{inner_name}"  # type: ignore[misc]
         self.known_options = frozenset(self.inner.options)  # type: ignore[misc]
         super().__init__(settings)
-        self._kwargs = translate_settings(self.settings, self.inner.settings)
+        self._kwargs = {**self.inner.defaults, **translate_settings(self.settings, self.inner.settings)}
         self._conv: _Conversion | None = None
         self._initvals: np.ndarray | None = None
 
