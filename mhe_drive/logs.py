@@ -1,0 +1,237 @@
+r"""The recorded-log format: a test bench's (or a simulation's) samples, CSV or NPZ.
+
+Columns (one row per sample ``k``):
+
+- ``t`` [s], uniform;
+- ``v_alpha``, ``v_beta`` [V]: average voltage commanded over ``[t_k, t_{k+1})``;
+- ``i_a``, ``i_b``, ``i_c`` [A]: currents measured at ``t_k``; a missing column means the
+  phase is not sensed (at least one is required);
+- optional ``theta`` [rad, electrical] and ``omega`` [rad/s, electrical] from a position sensor.
+
+CSV has a header row with these names; NPZ holds one array per name. :func:`measurements`
+turns a log into the :class:`~mhe_drive.estimators.base.Measurement` sequence an estimator
+sees in simulation: row ``k``'s voltage is ``v_ab``, row ``k-1``'s is ``v_ab_prev`` (zero at
+``k = 0``), unsensed phases are NaN.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mhe_drive.errors import LogFormatError
+from mhe_drive.estimators.base import Measurement
+
+REQUIRED = ("t", "v_alpha", "v_beta")
+CURRENTS = ("i_a", "i_b", "i_c")
+OPTIONAL = ("theta", "omega")
+COLUMNS = REQUIRED + CURRENTS + OPTIONAL
+
+#: Relative tolerance on the spacing of ``t``.
+UNIFORM_RTOL = 1e-6
+
+
+@dataclass(frozen=True)
+class RecordedLog:
+    """A validated log.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+        Sample times [s].
+    Ts : float
+        Sample period [s]: the mean spacing of ``t`` rounded to 12 significant digits.
+    v_ab : ndarray, shape (n, 2)
+        Commanded voltage over ``[t_k, t_{k+1})`` [V].
+    i_abc : ndarray, shape (n, 3)
+        Measured currents [A]; NaN columns for unsensed phases.
+    theta, omega : ndarray or None
+        Position-sensor angle [rad] and speed [rad/s], if recorded.
+    """
+
+    t: np.ndarray
+    Ts: float
+    v_ab: np.ndarray
+    i_abc: np.ndarray
+    theta: np.ndarray | None = None
+    omega: np.ndarray | None = None
+
+    @property
+    def sensed(self) -> tuple[int, ...]:
+        """Sensed phases (0, 1, 2 = a, b, c)."""
+        return tuple(int(s) for s in np.flatnonzero(~np.isnan(self.i_abc[0])))
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+
+def _format(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".npz"):
+        raise LogFormatError(f"log file {path.name!r}: suffix must be .csv or .npz, got {suffix!r}")
+    return suffix[1:]
+
+
+def write_log(
+    path: str | Path,
+    *,
+    t: np.ndarray,
+    v_ab: np.ndarray,
+    i_abc: np.ndarray,
+    theta: np.ndarray | None = None,
+    omega: np.ndarray | None = None,
+) -> None:
+    """Write a log (CSV or NPZ by the suffix of ``path``).
+
+    Parameters
+    ----------
+    t : (n,) sample times [s].
+    v_ab : (n, 2) commanded voltage [V].
+    i_abc : (n, 3) measured currents [A]; a column that is entirely NaN is not written
+        (phase not sensed); NaN elsewhere is an error.
+    theta, omega : (n,) optional position-sensor readings [rad], [rad/s].
+    """
+    path = Path(path)
+    kind = _format(path)
+    t = np.asarray(t, dtype=float)
+    v_ab = np.asarray(v_ab, dtype=float)
+    i_abc = np.asarray(i_abc, dtype=float)
+    n = t.size
+    if v_ab.shape != (n, 2):
+        raise LogFormatError(f"write_log: v_ab must have shape ({n}, 2), got {v_ab.shape}")
+    if i_abc.shape != (n, 3):
+        raise LogFormatError(f"write_log: i_abc must have shape ({n}, 3), got {i_abc.shape}")
+    cols: dict[str, np.ndarray] = {"t": t, "v_alpha": v_ab[:, 0], "v_beta": v_ab[:, 1]}
+    for s, name in enumerate(CURRENTS):
+        if not np.all(np.isnan(i_abc[:, s])):
+            cols[name] = i_abc[:, s]
+    for name, arr in (("theta", theta), ("omega", omega)):
+        if arr is not None:
+            a = np.asarray(arr, dtype=float)
+            if a.shape != (n,):
+                raise LogFormatError(f"write_log: {name} must have shape ({n},), got {a.shape}")
+            cols[name] = a
+    _validate(cols, path.name)
+    if kind == "npz":
+        np.savez(path, **cols)  # type: ignore[arg-type]
+        return
+    names = list(cols)
+    data = np.column_stack([cols[c] for c in names])
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(names)
+        writer.writerows([[repr(float(v)) for v in row] for row in data])
+
+
+def _validate(cols: dict[str, np.ndarray], where: str) -> None:
+    for name in REQUIRED:
+        if name not in cols:
+            raise LogFormatError(f"{where}: required column {name!r} is missing (columns: {sorted(cols)})")
+    unknown = sorted(set(cols) - set(COLUMNS))
+    if unknown:
+        raise LogFormatError(f"{where}: unknown column(s) {unknown}; allowed: {list(COLUMNS)}")
+    if not any(c in cols for c in CURRENTS):
+        raise LogFormatError(f"{where}: no current column; at least one of {list(CURRENTS)} is required")
+    n = cols["t"].size
+    if n < 2:
+        raise LogFormatError(f"{where}: column 't' needs at least 2 rows, got {n}")
+    for name, arr in cols.items():
+        if arr.shape != (n,):
+            raise LogFormatError(f"{where}: column {name!r} has {arr.size} rows, 't' has {n}")
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            raise LogFormatError(f"{where}: column {name!r} is not finite (NaN/inf) at row {int(bad[0])}")
+    t = cols["t"]
+    dt = np.diff(t)
+    Ts = (t[-1] - t[0]) / (n - 1)
+    if not Ts > 0:
+        raise LogFormatError(f"{where}: column 't' must increase, got t[0] = {t[0]!r}, t[-1] = {t[-1]!r}")
+    off = np.flatnonzero(np.abs(dt - Ts) > UNIFORM_RTOL * Ts)
+    if off.size:
+        r = int(off[0]) + 1
+        raise LogFormatError(
+            f"{where}: column 't' is not uniform at row {r} "
+            f"(t[{r}] - t[{r - 1}] = {dt[r - 1]!r}, mean spacing {Ts!r})"
+        )
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise LogFormatError(f"{path.name}: empty file, expected a header row") from None
+        if len(set(header)) != len(header):
+            raise LogFormatError(f"{path.name}: duplicate column names in header {header}")
+        rows = []
+        for r, line in enumerate(reader, start=1):
+            if not line:
+                continue
+            if len(line) != len(header):
+                raise LogFormatError(
+                    f"{path.name}: row {r - 1} has {len(line)} fields, header has {len(header)}"
+                )
+            try:
+                rows.append([float(v) for v in line])
+            except ValueError as exc:
+                raise LogFormatError(f"{path.name}: row {r - 1} has a non-numeric field: {exc}") from exc
+    data = np.array(rows, dtype=float).reshape(len(rows), len(header))
+    return {name: data[:, j].copy() for j, name in enumerate(header)}
+
+
+def read_log(path: str | Path) -> RecordedLog:
+    """Read and validate a log.
+
+    Raises
+    ------
+    LogFormatError
+        Missing ``t`` / ``v_alpha`` / ``v_beta``, no current column, an unknown column, a
+        non-uniform ``t`` (names the row), a NaN or infinite value (names the column and row).
+    """
+    path = Path(path)
+    kind = _format(path)
+    if not path.exists():
+        raise LogFormatError(f"log file {path.name!r} does not exist")
+    if kind == "npz":
+        with np.load(path, allow_pickle=False) as z:
+            cols = {name: np.asarray(z[name], dtype=float).ravel() for name in z.files}
+    else:
+        cols = _read_csv(path)
+    _validate(cols, path.name)
+    t = cols["t"]
+    n = t.size
+    Ts = float(f"{(t[-1] - t[0]) / (n - 1):.12g}")
+    i_abc = np.full((n, 3), np.nan)
+    for s, name in enumerate(CURRENTS):
+        if name in cols:
+            i_abc[:, s] = cols[name]
+    return RecordedLog(
+        t=t,
+        Ts=Ts,
+        v_ab=np.column_stack((cols["v_alpha"], cols["v_beta"])),
+        i_abc=i_abc,
+        theta=cols.get("theta"),
+        omega=cols.get("omega"),
+    )
+
+
+def measurements(log: RecordedLog) -> Iterator[Measurement]:
+    """The :class:`Measurement` of each row, as an estimator sees it in simulation."""
+    zero = np.zeros(2)
+    for k in range(len(log)):
+        yield Measurement(
+            k=k,
+            t=float(log.t[k]),
+            Ts=log.Ts,
+            i_abc=log.i_abc[k].copy(),
+            v_ab_prev=log.v_ab[k - 1].copy() if k > 0 else zero.copy(),
+            v_ab=log.v_ab[k].copy(),
+            theta=float(log.theta[k]) if log.theta is not None else math.nan,
+            omega=float(log.omega[k]) if log.omega is not None else math.nan,
+        )

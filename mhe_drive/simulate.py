@@ -1,0 +1,592 @@
+r"""The closed-loop drive simulation: one function owns the sample loop.
+
+At each sample ``k`` (``t_k = k Ts``, SPEC section 0):
+
+1. the sensors read the plant at ``t_k`` (currents, encoder);
+2. an estimator, if any, receives a :class:`~mhe_drive.estimators.base.Measurement`
+   (currents at ``t_k``, ``v_ab_prev`` = command over ``[t_{k-1}, t_k)`` (zero at ``k = 0``),
+   ``v_ab`` = command over ``[t_k, t_{k+1})``, encoder angle and speed) and returns an
+   :class:`~mhe_drive.estimators.base.Estimate`;
+3. the controller computes, from the selected feedback, the command for ``[t_{k+1}, t_{k+2})``;
+4. the plant is integrated over ``[t_k, t_{k+1})`` with the command computed one sample earlier.
+
+Without an estimator the whole loop runs in one compiled kernel; with one, a Python loop calls
+the compiled measurement and control/plant steps and ``estimator.step`` once per sample. Both
+paths share the compiled steps and the pre-drawn sensor noise, so they give the same run.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from mhe_drive.drive.control import REF_ID, REF_IQ, REF_OMEGA, REF_T, control_step, pack_control
+from mhe_drive.drive.events import EstimateOffset, Event, Feedback, FeedbackSwitch, SensorLoss
+from mhe_drive.drive.inverter import pack_inverter
+from mhe_drive.drive.magnetics import magnetic_energy, pack_flux
+from mhe_drive.drive.parameters import DriveParameters
+from mhe_drive.drive.plant import (
+    E_CU,
+    E_IN,
+    E_MECH,
+    N_STATE,
+    OMEGA,
+    THETA,
+    advance,
+    initial_state,
+    pack_plant,
+    phase_currents,
+    table_segment,
+    table_value,
+    torque,
+)
+from mhe_drive.drive.profiles import Profile
+from mhe_drive.drive.sensors import encoder_angle, measure_current, pack_sensors, wrap_angle
+from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
+from mhe_drive.estimators.base import Estimate, Estimator, Measurement
+
+# Columns of the per-sample record of the compiled steps.
+(
+    C_T,
+    C_THETA,
+    C_OMEGA,
+    C_IA,
+    C_IB,
+    C_IC,
+    C_IAM,
+    C_IBM,
+    C_ICM,
+    C_ID,
+    C_IQ,
+    C_VA,
+    C_VB,
+    C_VAA,
+    C_VBA,
+    C_IDREF,
+    C_IQREF,
+    C_WREF,
+    C_TREF,
+    C_TE,
+    C_TL,
+    C_EIN,
+    C_ECU,
+    C_EMECH,
+    C_WMAG,
+    C_THM,
+    C_WM,
+    C_VDC,
+    C_VQC,
+    C_THFB,
+    C_WFB,
+    C_IDFB,
+    C_IQFB,
+) = range(33)
+N_COL = 33
+
+_SQRT3 = math.sqrt(3.0)
+
+
+@numba.njit(cache=True)
+def _measure(k, Ts, pl, fx, se, x, lost_k, noise, enc, tl_t, tl_y, row) -> None:
+    """Record the plant at ``t_k`` and the sensor readings into ``row``."""
+    t = k * Ts
+    i_d, i_q, i_a, i_b, i_c = phase_currents(fx, x)
+    row[C_T] = t
+    row[C_THETA] = wrap_angle(x[THETA])
+    row[C_OMEGA] = x[OMEGA]
+    row[C_IA] = i_a
+    row[C_IB] = i_b
+    row[C_IC] = i_c
+    row[C_ID] = i_d
+    row[C_IQ] = i_q
+    row[C_IAM] = measure_current(se, 0, i_a, k < lost_k[0], noise[0])
+    row[C_IBM] = measure_current(se, 1, i_b, k < lost_k[1], noise[1])
+    row[C_ICM] = measure_current(se, 2, i_c, k < lost_k[2], noise[2])
+    if se.encoder:
+        th = encoder_angle(se, x[THETA])
+        if se.counts == 0.0:
+            w = x[OMEGA]
+        else:
+            w = (th - enc[0]) / Ts
+        enc[0] = th
+        row[C_THM] = wrap_angle(th)
+        row[C_WM] = w
+    else:
+        row[C_THM] = math.nan
+        row[C_WM] = math.nan
+    row[C_TE] = torque(pl, fx, x)
+    row[C_TL] = table_value(tl_t, tl_y, table_segment(tl_t, t), t)
+    row[C_EIN] = x[E_IN]
+    row[C_ECU] = x[E_CU]
+    row[C_EMECH] = x[E_MECH]
+    row[C_WMAG] = 1.5 * magnetic_energy(fx, x[0], x[1])
+
+
+@numba.njit(cache=True)
+def _sensed_i_ab(row) -> tuple[float, float]:
+    """Alpha-beta current from the sensed phases (the third from ``i_a + i_b + i_c = 0``)."""
+    a = row[C_IAM]
+    b = row[C_IBM]
+    c = row[C_ICM]
+    if math.isnan(a):
+        a = -b - c
+    elif math.isnan(b):
+        b = -a - c
+    elif math.isnan(c):
+        c = -a - b
+    return (2.0 * a - b - c) / 3.0, (b - c) / _SQRT3
+
+
+@numba.njit(cache=True)
+def _act(
+    k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, ref, th, w, i_a, i_b, tl_t, tl_y, ws_t, ws_y, work, out, row
+):
+    """Control at ``t_k`` from the feedback, then integrate the plant over ``[t_k, t_{k+1})``."""
+    t = k * Ts
+    v_a, v_b = control_step(cp, xs, t, th, w, i_a, i_b, ref, out)
+    row[C_VA] = vc[0]
+    row[C_VB] = vc[1]
+    row[C_IDREF] = out[0]
+    row[C_IQREF] = out[1]
+    row[C_WREF] = ref[REF_OMEGA]
+    row[C_TREF] = out[2]
+    row[C_VDC] = out[3]
+    row[C_VQC] = out[4]
+    row[C_THFB] = th
+    row[C_WFB] = w
+    row[C_IDFB] = out[5]
+    row[C_IQFB] = out[6]
+    ua, ub = advance(pl, fx, inv, x, vc[0], vc[1], t, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work)
+    row[C_VAA] = ua
+    row[C_VBA] = ub
+    vc[0] = v_a
+    vc[1] = v_b
+
+
+@numba.njit(cache=True)
+def _run_sensor_loop(
+    Ts, n_sub, pl, fx, se, inv, cp, x, xs, vc, enc, lost_k, noise, refs, tl_t, tl_y, ws_t, ws_y, rec
+):
+    """The whole run with sensor feedback, compiled."""
+    work = np.empty((5, N_STATE))
+    out = np.empty(7)
+    for k in range(rec.shape[0]):
+        row = rec[k]
+        _measure(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
+        i_a, i_b = _sensed_i_ab(row)
+        _act(
+            k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, refs[k], row[C_THM], row[C_WM], i_a, i_b,
+            tl_t, tl_y, ws_t, ws_y, work, out, row,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Every signal of a run, one row per sample ``t_k = k Ts``.
+
+    Attributes
+    ----------
+    t : (n,) sample times [s].
+    theta, omega : (n,) true electrical angle (wrapped to ``[-pi, pi)``) [rad] and speed [rad/s].
+    i_abc : (n, 3) true phase currents at ``t_k`` [A].
+    i_abc_meas : (n, 3) measured phase currents [A], NaN for unsensed or lost phases.
+    i_dq : (n, 2) true rotor-frame currents [A].
+    theta_meas, omega_meas : (n,) encoder angle [rad] and speed [rad/s] (NaN without encoder).
+    v_ab : (n, 2) commanded voltage, average over ``[t_k, t_{k+1})`` [V].
+    v_ab_applied : (n, 2) applied voltage (after hexagon limit, dead time, on-state drop),
+        averaged over ``[t_k, t_{k+1})`` [V].
+    v_dq_ctrl : (n, 2) the controller's dq output computed at ``t_k`` (applied over
+        ``[t_{k+1}, t_{k+2})``, without HF injection) [V].
+    i_dq_ref : (n, 2) current references [A]; omega_ref (n,) [rad/s]; T_ref (n,) [N m].
+    theta_fb, omega_fb : (n,) feedback angle [rad] and speed [rad/s] the controller used.
+    i_dq_fb : (n, 2) feedback currents in the feedback frame [A].
+    fb_position_estimated, fb_current_estimated : (n,) bool, whether the feedback came from the estimator.
+    T_e, T_L : (n,) electromagnetic and load torque at ``t_k`` [N m].
+    E_in, E_cu, E_mech : (n,) cumulative input, copper and electromechanical energy [J].
+    W_mag : (n,) stored magnetic energy ``3/2 W(lambda)`` [J].
+    theta_hat, omega_hat : (n,) estimator angle [rad] and speed [rad/s] (NaN if none).
+    i_ab_hat : (n, 2) estimator currents [A] (NaN if none).
+    ok : (n,) bool, solve_time : (n,) [s], iterations : (n,) int — from the estimator.
+    Ts : float; drive, profile : str names; seed : int.
+    """
+
+    t: np.ndarray
+    theta: np.ndarray
+    omega: np.ndarray
+    i_abc: np.ndarray
+    i_abc_meas: np.ndarray
+    i_dq: np.ndarray
+    theta_meas: np.ndarray
+    omega_meas: np.ndarray
+    v_ab: np.ndarray
+    v_ab_applied: np.ndarray
+    v_dq_ctrl: np.ndarray
+    i_dq_ref: np.ndarray
+    omega_ref: np.ndarray
+    T_ref: np.ndarray
+    theta_fb: np.ndarray
+    omega_fb: np.ndarray
+    i_dq_fb: np.ndarray
+    fb_position_estimated: np.ndarray
+    fb_current_estimated: np.ndarray
+    T_e: np.ndarray
+    T_L: np.ndarray
+    E_in: np.ndarray
+    E_cu: np.ndarray
+    E_mech: np.ndarray
+    W_mag: np.ndarray
+    theta_hat: np.ndarray
+    omega_hat: np.ndarray
+    i_ab_hat: np.ndarray
+    ok: np.ndarray
+    solve_time: np.ndarray
+    iterations: np.ndarray
+    Ts: float
+    drive: str
+    profile: str
+    seed: int
+
+    @property
+    def i_ab(self) -> np.ndarray:
+        """True alpha-beta currents at ``t_k`` [A], shape (n, 2)."""
+        a, b, c = self.i_abc.T
+        return np.column_stack(((2.0 * a - b - c) / 3.0, (b - c) / _SQRT3))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-sample arrays by field name."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if isinstance(getattr(self, f.name), np.ndarray)
+        }
+
+    def save_npz(self, path: str | Path) -> None:
+        """Write every array and the metadata (``Ts``, ``drive``, ``profile``, ``seed``) to ``path``."""
+        data: dict[str, np.ndarray] = dict(self.arrays())
+        data["Ts"] = np.array(self.Ts)
+        data["drive"] = np.array(self.drive)
+        data["profile"] = np.array(self.profile)
+        data["seed"] = np.array(self.seed)
+        np.savez(path, **data)  # type: ignore[arg-type]
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Flat one-dimensional columns.
+
+        ``i_abc`` -> ``i_abc_a``, ``i_abc_b``, ``i_abc_c``; two-column arrays get ``_d``/``_q``
+        (dq quantities) or ``_alpha``/``_beta``.
+        """
+        out: dict[str, np.ndarray] = {}
+        for name, arr in self.arrays().items():
+            if arr.ndim == 1:
+                out[name] = arr
+                continue
+            suffixes = (
+                ("a", "b", "c") if arr.shape[1] == 3 else (("d", "q") if "dq" in name else ("alpha", "beta"))
+            )
+            for j, s in enumerate(suffixes):
+                out[f"{name}_{s}"] = arr[:, j]
+        return out
+
+    def save_csv(self, path: str | Path) -> None:
+        """Write the flat columns as CSV (full precision, header row)."""
+        cols = self.columns()
+        names = list(cols)
+        data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names])
+        with open(path, "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(names)
+            writer.writerows([[repr(float(v)) for v in row] for row in data])
+
+    def to_log(self, path: str | Path) -> None:
+        """Write the run in the recorded-log format (:mod:`mhe_drive.logs`; CSV or NPZ by suffix).
+
+        Columns: ``t``, commanded ``v_alpha``, ``v_beta``, the measured currents of the phases
+        sensed during the whole run (a phase lost mid-run is left out, the format has no
+        NaN), and the encoder's ``theta``, ``omega`` when the drive has one.
+        """
+        from mhe_drive.logs import write_log
+
+        i_abc = self.i_abc_meas.copy()
+        i_abc[:, np.any(np.isnan(i_abc), axis=0)] = np.nan
+        has_encoder = bool(np.all(np.isfinite(self.theta_meas)))
+        write_log(
+            path,
+            t=self.t,
+            v_ab=self.v_ab,
+            i_abc=i_abc,
+            theta=self.theta_meas if has_encoder else None,
+            omega=self.omega_meas if has_encoder else None,
+        )
+
+
+def _event_sample(t: float, Ts: float) -> int:
+    """First sample index with ``t_k >= t`` (to within 1e-9 Ts)."""
+    return max(0, int(math.ceil(t / Ts - 1e-9)))
+
+
+def _check_feedback(
+    fb: Feedback, sensed: Iterable[int], has_encoder: bool, est: Estimator | None, when: str
+) -> None:
+    if fb.needs and est is None:
+        raise ConfigError(
+            f"feedback {fb} {when} takes {sorted(fb.needs)} from an estimator, but estimator is None"
+        )
+    if est is not None and not fb.needs <= frozenset(est.provides):
+        raise ConfigError(
+            f"feedback {fb} {when} needs {sorted(fb.needs)} but the estimator provides {sorted(est.provides)}"
+        )
+    if fb.position == "sensor" and not has_encoder:
+        raise ConfigError(
+            f"feedback.position = 'sensor' {when} but the drive has no encoder (sensors.encoder)"
+        )
+    if fb.current == "sensor" and len(set(sensed)) < 2:
+        raise ConfigError(
+            f"feedback.current = 'sensor' {when} needs >= 2 sensed phases, sensed: {sorted(set(sensed))}"
+        )
+
+
+def simulate(
+    drive: DriveParameters,
+    profile: Profile,
+    *,
+    duration: float | None = None,
+    estimator: Estimator | None = None,
+    feedback: Feedback = Feedback.SENSORS,
+    seed: int | np.random.Generator = 0,
+    events: Iterable[Event] = (),
+    reset_estimator: bool = True,
+) -> SimulationResult:
+    """Run ``profile`` on ``drive`` and return every signal per sample.
+
+    Parameters
+    ----------
+    drive : DriveParameters
+        The drive (e.g. :func:`mhe_drive.drive.sets.drive_parameters` ``("preindl2020")``).
+    profile : Profile
+        References, load or imposed speed, initial state and the profile's own events.
+    duration : float, optional
+        Run length [s]; default ``profile.duration``. ``n = round(duration / Ts)`` samples.
+    estimator : Estimator, optional
+        Stepped once per sample; fed back according to ``feedback`` or run alongside
+        (``Feedback.SENSORS``).
+    feedback : Feedback
+        Initial feedback sources; :class:`FeedbackSwitch` events change them.
+    seed : int or numpy.random.Generator
+        Sensor noise source (``numpy.random.default_rng(seed)`` for an int).
+    events : iterable of SensorLoss, FeedbackSwitch, EstimateOffset
+        Added to ``profile.events``.
+    reset_estimator : bool
+        Call ``estimator.reset(theta0, omega0)`` with the true initial angle and speed first.
+    """
+    if not isinstance(drive, DriveParameters):
+        raise ConfigError(f"drive must be a DriveParameters, got {type(drive).__name__}")
+    if not isinstance(profile, Profile):
+        raise ConfigError(f"profile must be a Profile, got {type(profile).__name__}")
+    if not isinstance(feedback, Feedback):
+        raise ConfigError(f"feedback must be a Feedback, got {feedback!r}")
+    if estimator is not None and not isinstance(estimator, Estimator):
+        raise ConfigError(f"estimator must implement the Estimator protocol, got {type(estimator).__name__}")
+    T_run = profile.duration if duration is None else duration
+    if not (isinstance(T_run, int | float) and math.isfinite(T_run) and T_run > 0):
+        raise ParameterError(f"simulate: duration must be a finite time > 0 [s], got {duration!r}")
+    Ts = drive.Ts
+    n = int(round(T_run / Ts))
+    if n < 1:
+        raise ParameterError(f"simulate: duration {T_run!r} s is shorter than one sample Ts = {Ts!r} s")
+    all_events = tuple(profile.events) + tuple(events)
+    for ev in all_events:
+        if not isinstance(ev, SensorLoss | FeedbackSwitch | EstimateOffset):
+            raise ConfigError(f"unknown event {ev!r}; allowed: SensorLoss, FeedbackSwitch, EstimateOffset")
+    if estimator is None and any(isinstance(ev, EstimateOffset) for ev in all_events):
+        raise ConfigError("EstimateOffset events need an estimator")
+
+    # sensor availability per phase: sensed for k < lost_k[s]
+    lost_k = np.zeros(3, dtype=np.int64)
+    for s in drive.sensors.phases:
+        lost_k[s] = n + 1
+    for ev in all_events:
+        if isinstance(ev, SensorLoss):
+            for s in ev.phases:
+                lost_k[s] = min(lost_k[s], _event_sample(ev.t, Ts))
+    switches = sorted(
+        ((_event_sample(ev.t, Ts), ev.feedback) for ev in all_events if isinstance(ev, FeedbackSwitch)),
+        key=lambda p: p[0],
+    )
+    offsets: dict[int, list[EstimateOffset]] = {}
+    for ev in all_events:
+        if isinstance(ev, EstimateOffset):
+            offsets.setdefault(_event_sample(ev.t, Ts), []).append(ev)
+    # every feedback in force must be feasible with the sensors present then
+    checkpoints = sorted({0, *(int(k) for k in lost_k if k < n), *(k for k, _ in switches if k < n)})
+    for k0 in checkpoints:
+        fb = feedback
+        for ks, f in switches:
+            if ks <= k0:
+                fb = f
+        sensed = [s for s in range(3) if k0 < lost_k[s]]
+        _check_feedback(fb, sensed, drive.sensors.encoder, estimator, f"at t = {k0 * Ts:.6g} s")
+
+    # packed parameters
+    imposed = profile.speed is not None
+    pl = pack_plant(drive, imposed)[0]
+    fx = pack_flux(drive.motor, drive.saturation)[0]
+    se = pack_sensors(drive.sensors, drive.motor.n_p)[0]
+    inv = pack_inverter(drive.inverter)[0]
+    cp_arr = pack_control(drive, profile.mode)
+    cp = cp_arr[0]
+    omega0 = profile.initial_speed
+    theta0 = profile.theta0
+    x = initial_state(drive, (0.0, 0.0), omega0, theta0)
+    xs = np.zeros(3)
+    # the command over [t_0, t_1): the back-EMF that keeps the initial (zero) current
+    m = drive.controller_motor
+    th_mid = theta0 + (0.5 * omega0 * Ts if drive.control.delay_compensation else 0.0)
+    vc = np.array([-math.sin(th_mid) * omega0 * m.psi_f, math.cos(th_mid) * omega0 * m.psi_f])
+    enc = np.array([encoder_angle(se, theta0 - omega0 * Ts)])
+    t_k = np.arange(n) * Ts
+    t_eval = t_k + 1e-9 * Ts
+    refs = np.zeros((n, 4))
+    refs[:, REF_OMEGA] = profile.speed_ref(t_eval)
+    refs[:, REF_T] = profile.torque_ref(t_eval)
+    refs[:, REF_ID] = profile.i_d_ref(t_eval)
+    refs[:, REF_IQ] = profile.i_q_ref(t_eval)
+    tl_t, tl_y = profile.load.arrays()
+    if profile.speed is not None:
+        ws_t, ws_y = profile.speed.arrays()
+    else:
+        ws_t, ws_y = np.zeros(1), np.zeros(1)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    noise = rng.standard_normal((n, 3))
+    rec = np.zeros((n, N_COL))
+
+    theta_hat = np.full(n, np.nan)
+    omega_hat = np.full(n, np.nan)
+    i_ab_hat = np.full((n, 2), np.nan)
+    ok = np.ones(n, dtype=bool)
+    solve_time = np.zeros(n)
+    iterations = np.zeros(n, dtype=np.int64)
+    fb_pos = np.zeros(n, dtype=bool)
+    fb_cur = np.zeros(n, dtype=bool)
+
+    if estimator is None:
+        _run_sensor_loop(
+            Ts,
+            drive.n_sub,
+            pl,
+            fx,
+            se,
+            inv,
+            cp,
+            x,
+            xs,
+            vc,
+            enc,
+            lost_k,
+            noise,
+            refs,
+            tl_t,
+            tl_y,
+            ws_t,
+            ws_y,
+            rec,
+        )
+    else:
+        if reset_estimator:
+            estimator.reset(theta0, omega0)
+        work = np.empty((5, N_STATE))
+        out = np.empty(7)
+        fb = feedback
+        switch_at = dict(switches)
+        v_prev = np.zeros(2)
+        for k in range(n):
+            row = rec[k]
+            _measure(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
+            fb = switch_at.get(k, fb)
+            for ev in offsets.get(k, ()):
+                estimator.reset(row[C_THETA] + ev.d_theta, row[C_OMEGA] + ev.d_omega)
+            meas = Measurement(
+                k=k,
+                t=row[C_T],
+                Ts=Ts,
+                i_abc=row[C_IAM : C_ICM + 1].copy(),
+                v_ab_prev=v_prev.copy(),
+                v_ab=vc.copy(),
+                theta=float(row[C_THM]),
+                omega=float(row[C_WM]),
+            )
+            est = estimator.step(meas)
+            if not isinstance(est, Estimate):
+                raise MheDriveError(
+                    f"estimator.step must return an Estimate, got {type(est).__name__} at k = {k}"
+                )
+            theta_hat[k] = est.theta
+            omega_hat[k] = est.omega
+            if est.i_ab is not None:
+                i_ab_hat[k] = est.i_ab
+            ok[k] = est.ok
+            solve_time[k] = est.solve_time
+            iterations[k] = est.iterations
+            if fb.position == "estimator":
+                th, w = est.theta, est.omega
+                fb_pos[k] = True
+            else:
+                th, w = row[C_THM], row[C_WM]
+            if fb.current == "estimator":
+                i_a, i_b = i_ab_hat[k]
+                fb_cur[k] = True
+            else:
+                i_a, i_b = _sensed_i_ab(row)
+            if not all(math.isfinite(v) for v in (th, w, i_a, i_b)):
+                raise MheDriveError(
+                    f"non-finite feedback at k = {k} (theta {th!r}, omega {w!r}, i_ab ({i_a!r}, {i_b!r})); "
+                    "an estimator must return finite values for what it provides"
+                )
+            v_prev[:] = vc
+            _act(
+                k, Ts, drive.n_sub, pl, fx, inv, cp, x, xs, vc, refs[k], th, w, i_a, i_b,
+                tl_t, tl_y, ws_t, ws_y, work, out, row,
+            )  # fmt: skip
+
+    return SimulationResult(
+        t=rec[:, C_T].copy(),
+        theta=rec[:, C_THETA].copy(),
+        omega=rec[:, C_OMEGA].copy(),
+        i_abc=rec[:, C_IA : C_IC + 1].copy(),
+        i_abc_meas=rec[:, C_IAM : C_ICM + 1].copy(),
+        i_dq=rec[:, C_ID : C_IQ + 1].copy(),
+        theta_meas=rec[:, C_THM].copy(),
+        omega_meas=rec[:, C_WM].copy(),
+        v_ab=rec[:, C_VA : C_VB + 1].copy(),
+        v_ab_applied=rec[:, C_VAA : C_VBA + 1].copy(),
+        v_dq_ctrl=rec[:, C_VDC : C_VQC + 1].copy(),
+        i_dq_ref=rec[:, C_IDREF : C_IQREF + 1].copy(),
+        omega_ref=rec[:, C_WREF].copy(),
+        T_ref=rec[:, C_TREF].copy(),
+        theta_fb=rec[:, C_THFB].copy(),
+        omega_fb=rec[:, C_WFB].copy(),
+        i_dq_fb=rec[:, C_IDFB : C_IQFB + 1].copy(),
+        fb_position_estimated=fb_pos,
+        fb_current_estimated=fb_cur,
+        T_e=rec[:, C_TE].copy(),
+        T_L=rec[:, C_TL].copy(),
+        E_in=rec[:, C_EIN].copy(),
+        E_cu=rec[:, C_ECU].copy(),
+        E_mech=rec[:, C_EMECH].copy(),
+        W_mag=rec[:, C_WMAG].copy(),
+        theta_hat=theta_hat,
+        omega_hat=omega_hat,
+        i_ab_hat=i_ab_hat,
+        ok=ok,
+        solve_time=solve_time,
+        iterations=iterations,
+        Ts=Ts,
+        drive=drive.name,
+        profile=profile.name,
+        seed=seed if isinstance(seed, int) else -1,
+    )
