@@ -208,6 +208,32 @@ def fill_real_model(
         L[2 * r + 1, 1] = v.real
 
 
+@numba.njit(cache=True)
+def luenberger_transition(
+    omega: float, R: float, L_q: float, h: float, terms: int, kappa: float, zeta: float, omega_c: float,
+    u: np.ndarray, y: np.ndarray, feedback: bool, F: np.ndarray, c: np.ndarray,
+) -> None:  # fmt: skip
+    """The MHE's transition ``x_{k+1} = F x_k + c + w_k`` (001 eq. 15), written into ``F (4, 4)``, ``c (4,)``.
+
+    ``F = A_d - L C``, ``c = B_d u + L y`` with ``A_d, B_d`` of eq. 14 at speed ``omega``
+    [rad/s] and the speed-scheduled gain ``L`` (``L = 0`` when ``feedback`` is False, e.g. for
+    a sample without a measurement); ``u`` [V], ``y`` [A].
+    """
+    a11, a12, a22, b1 = af_discrete_complex(omega, R, L_q, h, terms)
+    if feedback:
+        l1, l2 = af_gain_complex(omega, R, a11, a12, a22, L_q, h, kappa, zeta, omega_c)
+    else:
+        l1 = 0.0j
+        l2 = 0.0j
+    B_d = np.empty((4, 2))
+    L = np.empty((4, 2))
+    fill_real_model(a11, a12, a22, b1, l1, l2, F, B_d, L)
+    for i in range(4):
+        F[i, 0] -= L[i, 0]
+        F[i, 1] -= L[i, 1]
+        c[i] = B_d[i, 0] * u[0] + B_d[i, 1] * u[1] + L[i, 0] * y[0] + L[i, 1] * y[1]
+
+
 def discrete_model(
     omega: float, R: float, L_q: float, h: float, terms: int = 3
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -45,7 +45,7 @@ from typing import Literal
 import numba
 import numpy as np
 
-from solvers import QPSolution, StagedQP
+from solvers import ACTIVE_TOL, QPSolution, StagedQP
 
 NX = 4
 NW = 4
@@ -183,24 +183,40 @@ def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarr
 
 
 @numba.njit(cache=True)
-def _shift_and_fill(
-    F_new, c_new, y_new, valid_new, xbar0, Pi0,
-    A, c, Q, q, d_lb, d_ub, y_win, valid_win,
-    R_inv, v_lb, v_ub, has_v, full,
+def _advance(
+    F_prev, c_prev, y, valid, first, Q_w, R_v, R_inv, x_filt, P_filt, prior_x, prior_P,
+    A, c, Q, q, d_lb, d_ub, y_win, valid_win, v_lb, v_ub, has_v, full, prev1, use_prev1,
 ):  # fmt: skip
-    """Shift the window one sample and rewrite the stage data that depend on it (in place)."""
+    """One sample of :meth:`MHEWindow.advance`, in place: Kalman prediction and update (the
+    arrival cost, 001 eq. 20), shift of the window and rewrite of its sample-dependent data."""
+    if first:
+        xbar = x_filt.copy()
+        Pi = P_filt.copy()
+    else:
+        xbar, Pi = kalman_predict(F_prev, c_prev, x_filt, P_filt, Q_w)
     N = A.shape[0]
-    if N > 0:
-        for k in range(N - 1):
-            A[k] = A[k + 1]
-            c[k] = c[k + 1]
-        A[N - 1] = F_new
-        c[N - 1] = c_new
+    for k in range(N):
+        prior_x[k] = prior_x[k + 1]
+        prior_P[k] = prior_P[k + 1]
+    prior_x[N] = xbar
+    prior_P[N] = Pi
+    if valid:
+        xf, Pf = kalman_update(xbar, Pi, y, R_v)
+        x_filt[:] = xf
+        P_filt[:] = Pf
+    else:
+        x_filt[:] = xbar
+        P_filt[:] = Pi
+    for k in range(N - 1):
+        A[k] = A[k + 1]
+        c[k] = c[k + 1]
+    A[N - 1] = F_prev
+    c[N - 1] = c_prev
     for k in range(N):
         y_win[k] = y_win[k + 1]
         valid_win[k] = valid_win[k + 1]
-    y_win[N] = y_new
-    valid_win[N] = valid_new
+    y_win[N] = y
+    valid_win[N] = valid
     for k in range(N + 1):
         Q[k] = 0.0
         q[k] = 0.0
@@ -216,10 +232,13 @@ def _shift_and_fill(
                     d_lb[k, j] = -np.inf
                     d_ub[k, j] = np.inf
     if full:
-        Pi_inv = np.linalg.inv(Pi0)
+        Pi_inv = np.linalg.inv(prior_P[0])
         Pi_inv = 0.5 * (Pi_inv + Pi_inv.T)
         Q[0] += Pi_inv
-        q[0] -= Pi_inv @ xbar0
+        if use_prev1:
+            q[0] -= Pi_inv @ prev1
+        else:
+            q[0] -= Pi_inv @ prior_x[0]
 
 
 class MHEWindow:
@@ -282,6 +301,8 @@ class MHEWindow:
         self.d_ub[:, nv:] = bounds.psi_max
         self.y_win = np.zeros((N + 1, NY))
         self.valid_win = np.zeros(N + 1, dtype=np.bool_)
+        self._zero_x = np.zeros(NX)
+        self._zero_y = np.zeros(NY)
         self._template = self.staged()
         self.reset(np.zeros(NX))
 
@@ -313,38 +334,27 @@ class MHEWindow:
         ----------
         F_prev, c_prev
             Transition ``x_T = F x_{T-1} + c + w`` of the step just ended, ``(4, 4)`` and
-            ``(4,)`` (ignored at the first sample, whose prior is the initial state).
+            ``(4,)`` float arrays (ignored at the first sample, whose prior is the initial state).
         y
             Measurement ``i_ab`` at ``t_T`` [A] (ignored if not ``valid``).
         valid
             Whether ``y`` is a measurement.
         """
-        y = np.asarray(y, dtype=float) if valid else np.zeros(NY)
-        if self._first:
-            xbar, Pi = self.x_filt, self.P_filt
-            self._first = False
-        else:
-            xbar, Pi = kalman_predict(F_prev, c_prev, self.x_filt, self.P_filt, self.weights.Q_w)
-        self.prior_x[:-1] = self.prior_x[1:]
-        self.prior_P[:-1] = self.prior_P[1:]
-        self.prior_x[-1] = xbar
-        self.prior_P[-1] = Pi
-        if valid:
-            self.x_filt, self.P_filt = kalman_update(xbar, Pi, y, self.weights.R_v)
-        else:
-            self.x_filt, self.P_filt = xbar, Pi
         self.count += 1
-        full = self.full
-        x0 = self.prior_x[0]
-        if full and self.prior == "window" and self.prev_solution is not None:
-            x0 = self.prev_solution[1]
-        _shift_and_fill(
-            np.ascontiguousarray(F_prev, dtype=float),
-            np.ascontiguousarray(c_prev, dtype=float),
-            y,
+        use_prev1 = self.prior == "window" and self.prev_solution is not None
+        _advance(
+            F_prev,
+            c_prev,
+            y if valid else self._zero_y,
             bool(valid),
-            x0,
-            self.prior_P[0],
+            self._first,
+            self.weights.Q_w,
+            self.weights.R_v,
+            self.R_inv,
+            self.x_filt,
+            self.P_filt,
+            self.prior_x,
+            self.prior_P,
             self.A,
             self.c,
             self.Q,
@@ -353,16 +363,18 @@ class MHEWindow:
             self.d_ub,
             self.y_win,
             self.valid_win,
-            self.R_inv,
             self.bounds.v_lb,
             self.bounds.v_ub,
             self.n_v > 0,
-            full,
+            self.count >= self.N + 1,
+            self.prev_solution[1] if use_prev1 else self._zero_x,  # type: ignore[index]
+            use_prev1,
         )
+        self._first = False
 
     def record_solution(self, x: np.ndarray | None) -> None:
         """Remember this sample's window states ``(N+1, 4)`` (``None`` when the solve failed)."""
-        self.prev_solution = None if x is None else np.array(x)
+        self.prev_solution = None if x is None else np.ascontiguousarray(x, dtype=float)
 
     # -- views of the QP -----------------------------------------------------------------
 
@@ -446,6 +458,52 @@ class ConstraintActivity:
             y_w=y[g["w"]],
             y_v=y_v,
             y_poly=y[gp],
+        )
+
+    @classmethod
+    def from_stages(
+        cls,
+        window: MHEWindow,
+        x: np.ndarray,
+        w: np.ndarray,
+        y_x: np.ndarray,
+        y_w: np.ndarray,
+        y_d: np.ndarray,
+    ) -> ConstraintActivity:
+        """Activity from stage-wise values (``x (N+1, 4)``, ``w (N, 4)``, multipliers of the x,
+        w and ``C x`` bounds), decided by the rule of :mod:`solvers.solution`."""
+        ymax = max(float(np.max(np.abs(a), initial=0.0)) for a in (y_x, y_w, y_d))
+        big = ACTIVE_TOL * (1 + ymax)
+
+        def sides(
+            val: np.ndarray, lb: np.ndarray, ub: np.ndarray, y: np.ndarray
+        ) -> tuple[np.ndarray, np.ndarray]:
+            with np.errstate(invalid="ignore"):
+                near_u = (ub - val) <= ACTIVE_TOL * (1 + np.abs(ub))
+                near_l = (val - lb) <= ACTIVE_TOL * (1 + np.abs(lb))
+            return np.isfinite(lb) & (near_l | (y < -big)), np.isfinite(ub) & (near_u | (y > big))
+
+        xl, xu = sides(x, window.x_lb, window.x_ub, y_x)
+        wl, wu = sides(w, window.w_lb, window.w_ub, y_w)
+        dl, du = sides(np.einsum("kij,kj->ki", window.C, x), window.d_lb, window.d_ub, y_d)
+        nv = window.n_v
+        if nv:
+            v_lower, v_upper, y_v = du[:, :nv], dl[:, :nv], y_d[:, :nv]
+        else:
+            v_lower = v_upper = np.zeros((window.N + 1, NY), dtype=bool)
+            y_v = np.zeros((window.N + 1, NY))
+        return cls(
+            x_lower=xl,
+            x_upper=xu,
+            w_lower=wl,
+            w_upper=wu,
+            v_lower=v_lower,
+            v_upper=v_upper,
+            poly=dl[:, nv:] | du[:, nv:],
+            y_x=y_x,
+            y_w=y_w,
+            y_v=y_v,
+            y_poly=y_d[:, nv:],
         )
 
     def groups(self) -> dict[str, np.ndarray]:

@@ -1,0 +1,342 @@
+r"""Constrained active-flux MHE with Luenberger feedback and Q-PLL (paper 001), estimator ``mhe``.
+
+Per sample ``T`` (see :mod:`mhe_drive.estimators.base` for the timing):
+
+1. ``y_T = i_ab`` from the phase currents (Clarke; a missing third phase is completed by
+   ``i_a + i_b + i_c = 0``; fewer than two sensed phases, or NaN readings, make the sample
+   a missing measurement: no output cost, no Luenberger term);
+2. the window (:class:`formulations.mhe.MHEWindow`) takes the transition ``T-1 -> T``
+   formed at the previous sample and ``y_T``; its Kalman filter runs alongside (001 eq. 20);
+3. the window QP (001 eq. 15-19) is updated in a persistent solver of the chosen backend
+   and solved, warm-started; on ``kkt-riccati`` the stage arrays go straight into the
+   solver's buffers (``update_stages`` / ``solve_fast``), on every other backend through
+   ``update_problem``. Until ``N + 1`` samples exist the estimate is the Kalman filter's.
+   A failed solve keeps the model prediction ``F_{T-1} x_{T-1} + c_{T-1}`` and flags the
+   sample (``Estimate.ok = False``);
+4. the Q-PLL (001 eq. 8-9) turns the active-flux states ``x_3, x_4`` into angle and speed;
+5. the transition ``T -> T+1`` is formed at the new speed estimate (001 eq. 7, 14 and the
+   speed-scheduled Luenberger gain) with ``u_T = v_ab``.
+
+Defaults from the nameplate (:class:`~mhe_drive.drive.parameters.MotorParameters` alone),
+with the characteristic current ``I_c = psi_f / L_q`` (the size of the flux states):
+sensor noise ``sigma_i = 0.5 % I_c``; voltage error ``sigma_v = R I_c`` [V] (the current
+states' process noise is ``Ts sigma_v / L_q`` per sample); speed uncertainty
+``sigma_omega = 10 R / L_q`` [rad/s] (the flux states' process noise is
+``Ts sigma_omega I_c``); bounds ``|i_a|, |i_b| <= 1.5 psi_f / L_d`` (1.5 times the
+short-circuit current), flux states within ``psi_max`` (an octagon) with
+``psi_max L_q = 1.5 (psi_f + |L_d - L_q| 1.5 psi_f / L_d)``, and ``|w_j| <= 5 sigma_w,j``;
+no residual bound unless ``v_max`` is given.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from formulations.active_flux import KAPPA, ZETA, luenberger_transition
+from formulations.mhe import NX, PRIORS, ConstraintActivity, MHEBounds, MHEWeights, MHEWindow
+from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.errors import ConfigError
+from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.pll import QuadraturePLL
+from solvers import SolverSettings, available_solvers, make_solver
+from solvers.solution import SolveStatus
+
+SQRT3 = math.sqrt(3.0)
+#: Backends whose iterations are cheap first-order (ADMM-type) steps: they need many more.
+FIRST_ORDER = frozenset({"osqp", "qpsolvers:osqp", "qpsolvers:scs", "qpsolvers:proxqp"})
+
+
+@dataclass(frozen=True)
+class MHEConfig:
+    """Options of the ``mhe`` estimator (the keyword options of :func:`make_estimator`).
+
+    Attributes
+    ----------
+    N : int
+        Horizon (001 eq. 17), ``>= 1``.
+    solver : str
+        Backend name (:func:`solvers.available_solvers`).
+    prior : str
+        Arrival-cost prior mean: ``"window"`` (previous window) or ``"kalman"``.
+    constrained : bool
+        Whether the boxes X, W (and V if ``v_max``) are imposed; ``False`` solves the
+        unconstrained window.
+    pll_bandwidth : float
+        Q-PLL bandwidth ``f_b`` [Hz] (001 uses 20 Hz).
+    sigma_i, sigma_v, sigma_omega : float or None
+        Current-sensor noise [A], voltage error [V], speed uncertainty [rad/s]; ``None``
+        for the nameplate defaults (module docstring).
+    sigma0_i, sigma0_psi : float or None
+        Initial uncertainty of the current and flux states [A]; defaults ``0.1 I_c``, ``0.5 I_c``.
+    i_max, psi_max : float or None
+        State bounds [A] (``inf`` for none); defaults in the module docstring.
+    n_polygon : int
+        The flux bound is a ``2 n_polygon``-gon (0: the box only).
+    w_sigmas : float
+        ``|w_j| <= w_sigmas sigma_w,j`` (``inf`` for no bound).
+    v_max : float
+        Residual bound ``|v_j| <= v_max`` [A] (``inf``: none).
+    kappa, zeta : float
+        Luenberger pole placement (:mod:`formulations.active_flux`).
+    terms : int
+        Terms of the discretization series (001 eq. 14 uses 3).
+    eps : float
+        Solver tolerance (``eps_abs = eps_rel``).
+    max_iter : int or None
+        Solver iteration cap; ``None``: 4000 for the first-order backends
+        (:data:`FIRST_ORDER`), 100 for the others.
+    activity : bool
+        Record the constraint activity of every solve in ``Estimate.info["activity"]``.
+    """
+
+    N: int = 5
+    solver: str = "kkt-riccati"
+    prior: str = "window"
+    constrained: bool = True
+    pll_bandwidth: float = 20.0
+    sigma_i: float | None = None
+    sigma_v: float | None = None
+    sigma_omega: float | None = None
+    sigma0_i: float | None = None
+    sigma0_psi: float | None = None
+    i_max: float | None = None
+    psi_max: float | None = None
+    n_polygon: int = 4
+    w_sigmas: float = 5.0
+    v_max: float = math.inf
+    kappa: float = KAPPA
+    zeta: float = ZETA
+    terms: int = 3
+    eps: float = 1e-7
+    max_iter: int | None = None
+    activity: bool = False
+
+    def __post_init__(self) -> None:
+        def positive(name: str, allow_inf: bool = False, allow_none: bool = False) -> None:
+            v = getattr(self, name)
+            if v is None and allow_none:
+                return
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and v > 0
+            ok = ok and (math.isfinite(v) or (allow_inf and v == math.inf))
+            if not ok:
+                raise ConfigError(f"mhe option {name} = {v!r}: expected a number > 0")
+
+        def integer(name: str, low: int) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ConfigError(f"mhe option {name} = {v!r}: expected an int >= {low}")
+
+        integer("N", 1)
+        integer("n_polygon", 0)
+        integer("terms", 1)
+        if self.max_iter is not None:
+            integer("max_iter", 1)
+        for name in ("pll_bandwidth", "kappa", "zeta", "eps"):
+            positive(name)
+        for name in ("sigma_i", "sigma_v", "sigma_omega", "sigma0_i", "sigma0_psi"):
+            positive(name, allow_none=True)
+        for name in ("i_max", "psi_max"):
+            positive(name, allow_inf=True, allow_none=True)
+        for name in ("w_sigmas", "v_max"):
+            positive(name, allow_inf=True)
+        if self.prior not in PRIORS:
+            raise ConfigError(f"mhe option prior = {self.prior!r}: allowed values are {list(PRIORS)}")
+        if not isinstance(self.constrained, bool) or not isinstance(self.activity, bool):
+            raise ConfigError("mhe options constrained and activity must be bool")
+        solvers = available_solvers()
+        if self.solver not in solvers:
+            raise ConfigError(f"mhe option solver = {self.solver!r}: allowed values are {solvers}")
+
+
+OPTION_NAMES = tuple(f.name for f in fields(MHEConfig))
+
+
+def clarke_currents(i_abc: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``(i_ab, valid)`` from phase currents with NaN for unsensed phases (amplitude invariant).
+
+    Two sensed phases are completed by ``i_a + i_b + i_c = 0``; fewer give ``valid = False``.
+    """
+    a, b, c = float(i_abc[0]), float(i_abc[1]), float(i_abc[2])
+    na, nb, nc = math.isnan(a), math.isnan(b), math.isnan(c)
+    if na + nb + nc > 1:
+        return np.zeros(2), False
+    if na:
+        a = -b - c
+    elif nb:
+        b = -a - c
+    elif nc:
+        c = -a - b
+    return np.array([(2.0 * a - b - c) / 3.0, (b - c) / SQRT3]), True
+
+
+class MHEEstimator:
+    """The ``mhe`` estimator (see the module docstring). Build it with :func:`make_estimator`.
+
+    Parameters
+    ----------
+    motor
+        The estimator's own motor parameters (only ``R`` and ``L_q`` enter the model;
+        ``psi_f`` and ``L_d`` set the default weights and bounds).
+    Ts
+        Sample period [s].
+    config
+        :class:`MHEConfig`.
+    """
+
+    provides = frozenset({"theta", "omega", "i_ab"})
+
+    def __init__(self, motor: MotorParameters, Ts: float, config: MHEConfig) -> None:
+        if not (isinstance(Ts, int | float) and math.isfinite(Ts) and Ts > 0):
+            raise ConfigError(f"Ts = {Ts!r}: expected a number > 0 [s]")
+        if not isinstance(motor, MotorParameters):
+            raise ConfigError(f"motor must be MotorParameters, got {type(motor).__name__}")
+        self.motor = motor
+        self.Ts = float(Ts)
+        self.config = config
+        cfg = config
+        I_c = motor.psi_f / motor.L_q
+        if motor.R == 0 and (cfg.sigma_v is None or cfg.sigma_omega is None):
+            raise ConfigError("mhe options sigma_v and sigma_omega must be given for a motor with R = 0")
+        sigma_i = cfg.sigma_i if cfg.sigma_i is not None else 0.005 * I_c
+        sigma_v = cfg.sigma_v if cfg.sigma_v is not None else motor.R * I_c
+        sigma_omega = cfg.sigma_omega if cfg.sigma_omega is not None else 10.0 * motor.R / motor.L_q
+        sigma_w_i = self.Ts * sigma_v / motor.L_q
+        sigma_w_psi = self.Ts * sigma_omega * I_c
+        self.weights = MHEWeights.from_noise(
+            sigma_i=sigma_i,
+            sigma_w_i=sigma_w_i,
+            sigma_w_psi=sigma_w_psi,
+            sigma0_i=cfg.sigma0_i if cfg.sigma0_i is not None else 0.1 * I_c,
+            sigma0_psi=cfg.sigma0_psi if cfg.sigma0_psi is not None else 0.5 * I_c,
+        )
+        i_max = cfg.i_max if cfg.i_max is not None else 1.5 * motor.psi_f / motor.L_d
+        lam_max = motor.psi_f + abs(motor.L_d - motor.L_q) * (1.5 * motor.psi_f / motor.L_d)
+        psi_max = cfg.psi_max if cfg.psi_max is not None else 1.5 * lam_max / motor.L_q
+        if cfg.constrained:
+            x_max = np.array([i_max, i_max, psi_max, psi_max])
+            w_max = cfg.w_sigmas * np.array([sigma_w_i, sigma_w_i, sigma_w_psi, sigma_w_psi])
+            self.bounds = MHEBounds(
+                x_lb=-x_max,
+                x_ub=x_max,
+                w_lb=-w_max,
+                w_ub=w_max,
+                v_lb=np.full(2, -cfg.v_max),
+                v_ub=np.full(2, cfg.v_max),
+                psi_max=psi_max,
+                n_polygon=cfg.n_polygon,
+            )
+        else:
+            self.bounds = MHEBounds()
+        self.window = MHEWindow(cfg.N, self.weights, self.bounds, prior=cfg.prior)  # type: ignore[arg-type]
+        self.pll = QuadraturePLL(self.Ts, cfg.pll_bandwidth)
+        max_iter = cfg.max_iter if cfg.max_iter is not None else 4000 if cfg.solver in FIRST_ORDER else 100
+        settings = SolverSettings(eps_abs=cfg.eps, eps_rel=cfg.eps, max_iter=max_iter, warm_start=True)
+        self.solver = make_solver(cfg.solver, settings)
+        self._fast = hasattr(self.solver, "solve_fast") and hasattr(self.solver, "update_stages")
+        self._omega_c = cfg.kappa * motor.R / motor.L_q
+        self.reset()
+
+    # -- protocol ------------------------------------------------------------------------
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        """Start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s], zero current."""
+        I_c = self.motor.psi_f / self.motor.L_q
+        x0 = np.array([0.0, 0.0, I_c * math.cos(theta0), I_c * math.sin(theta0)])
+        self.window.reset(x0)
+        self.pll.reset(theta0, omega0)
+        self._F = np.eye(NX)
+        self._c = np.zeros(NX)
+        self._x = x0.copy()
+        self._set_up = False
+        self.k = 0
+
+    def step(self, meas: Measurement) -> Estimate:
+        """Process sample ``k`` (see the module docstring) and return the estimate at ``t_k``."""
+        y, valid = clarke_currents(meas.i_abc)
+        win = self.window
+        win.advance(self._F, self._c, y, valid)
+        ok = True
+        solve_time = 0.0
+        iterations = 0
+        info: dict[str, Any] = {"full": win.full}
+        if win.full:
+            x_win, status, iterations, solve_time, activity = self._solve()
+            ok = status.ok
+            info["status"] = status.value
+            if ok:
+                x_T = x_win[-1]
+                win.record_solution(x_win)
+                if activity is not None:
+                    info["activity"] = activity
+            else:
+                x_T = self._F @ self._x + self._c  # F, c still hold the step T-1 -> T
+                win.record_solution(None)
+        else:
+            x_T = win.x_filt.copy()
+        theta, omega = self.pll.update(float(x_T[2]), float(x_T[3]))
+        self._x = x_T
+        self._form_transition(omega, meas.v_ab, y, valid)
+        self.k += 1
+        return Estimate(
+            theta=theta,
+            omega=omega,
+            i_ab=x_T[:2].copy(),
+            ok=ok,
+            solve_time=solve_time,
+            iterations=iterations,
+            info=info,
+        )
+
+    # -- internals -----------------------------------------------------------------------
+
+    def _form_transition(self, omega: float, u: np.ndarray, y: np.ndarray, valid: bool) -> None:
+        m, cfg = self.motor, self.config
+        luenberger_transition(
+            omega, m.R, m.L_q, self.Ts, cfg.terms, cfg.kappa, cfg.zeta, self._omega_c,
+            np.asarray(u, dtype=float), y, valid, self._F, self._c,
+        )  # fmt: skip
+
+    def _solve(self) -> tuple[np.ndarray, SolveStatus, int, float, ConstraintActivity | None]:
+        win, solver = self.window, self.solver
+        if not self._set_up:
+            solver.setup(win.staged())
+            self._set_up = True
+        elif self._fast:
+            if win.n_v:
+                solver.update_stages(A=win.A, c=win.c, Q=win.Q, q=win.q, d_lb=win.d_lb, d_ub=win.d_ub)  # type: ignore[attr-defined]
+            else:  # the polygon rows' bounds are constant
+                solver.update_stages(A=win.A, c=win.c, Q=win.Q, q=win.q)  # type: ignore[attr-defined]
+        else:
+            solver.update_problem(win.staged())
+        activity = None
+        if self._fast:
+            t0 = time.perf_counter()
+            res = solver.solve_fast()  # type: ignore[attr-defined]
+            solve_time = time.perf_counter() - t0
+            if res.status.ok and self.config.activity:
+                activity = ConstraintActivity.from_stages(win, res.x, res.w, res.y_x, res.y_w, res.y_d)
+            return res.x, res.status, res.iterations, solve_time, activity
+        sol = solver.solve()
+        if not sol.status.ok:
+            return np.empty((0, NX)), sol.status, sol.iterations, sol.solve_time, None
+        x, _ = win.template.split(sol.x)
+        if self.config.activity:
+            activity = ConstraintActivity.of(win, sol)
+        return x, sol.status, sol.iterations, sol.solve_time, activity
+
+
+def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> MHEEstimator:
+    """The ``mhe`` estimator for ``motor`` sampled every ``Ts`` seconds.
+
+    Options are the fields of :class:`MHEConfig`; an unknown one raises
+    :class:`~mhe_drive.errors.ConfigError` naming it and the allowed ones.
+    """
+    unknown = sorted(set(options) - set(OPTION_NAMES))
+    if unknown:
+        raise ConfigError(f"unknown mhe option {unknown[0]!r}; allowed: {sorted(OPTION_NAMES)}")
+    return MHEEstimator(motor, Ts, MHEConfig(**options))
