@@ -175,6 +175,13 @@ class QP:
         that became zero stay as explicit zeros), so a persistent solver can pass ``.data``
         arrays to its backend and a later update may fill those entries again.
         """
+        n, m = self.n, self.m
+        if q is not None:
+            q = _as_vector("q", q, n, allow_inf=False)
+        if l is not None:
+            l = _as_vector("l", l, m, allow_inf=True)
+        if u is not None:
+            u = _as_vector("u", u, m, allow_inf=True)
         if P is not None:
             P = _on_pattern("P", self.P, _as_csc("P", P, self.P.shape))
         if A is not None:

@@ -99,10 +99,12 @@ def _piqp_status(sol: qpsolvers.Solution) -> SolveStatus | None:
     return None if info is None else table.get(info.status)
 
 
-#: SCS exit flags (https://www.cvxgrp.org/scs/api/exit_flags.html) -> SolveStatus.
+#: SCS exit flags (https://www.cvxgrp.org/scs/api/exit_flags.html) -> SolveStatus. SCS
+#: says "solved/inaccurate" (2) when it stops at its iteration or time limit, whatever the
+#: iterate (after one iteration too): that is MAX_ITER, not a usable answer.
 _SCS_STATUS = {
     1: SolveStatus.SOLVED,
-    2: SolveStatus.SOLVED_INACCURATE,
+    2: SolveStatus.MAX_ITER,
     -1: SolveStatus.DUAL_INFEASIBLE,
     -6: SolveStatus.DUAL_INFEASIBLE,
     -2: SolveStatus.PRIMAL_INFEASIBLE,

@@ -36,6 +36,7 @@ SEEDS = (0, 1)
 HYPOTHESIS = settings(
     max_examples=6,
     derandomize=True,
+    database=None,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
