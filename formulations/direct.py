@@ -37,6 +37,7 @@ import numpy as np
 from solvers.errors import InvalidProblemError
 
 THETA_BASE = math.pi  #: position normalization ``Theta`` (002 section II-C) [rad]
+HESSIANS = ("exact", "gauss-newton")
 
 
 def _positive(name: str, value: float) -> float:
@@ -108,6 +109,9 @@ class CostDerivatives:
         ``dc/dz = 2 J' r``.
     hess : ndarray, shape (2, 2)
         ``d^2 c/dz^2 = 2 (J' J + sum_i r_i d^2 r_i/dz^2)``.
+    hess_gn : ndarray, shape (2, 2)
+        Gauss-Newton Hessian ``2 J' J``: the Hessian of the cost of the residual linearized
+        at ``z`` (the one 002's error bound ``||z_err|| <= ||w|| / rho`` is derived from).
     """
 
     r: np.ndarray
@@ -115,6 +119,7 @@ class CostDerivatives:
     cost: float
     grad: np.ndarray
     hess: np.ndarray
+    hess_gn: np.ndarray
 
 
 def _terms(
@@ -170,9 +175,18 @@ def residual(
 
 
 def _derivatives_at(
-    model: DirectModel, z1: float, z2: float, i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
+    model: DirectModel,
+    z1: float,
+    z2: float,
+    i_ab: np.ndarray,
+    di_ab: np.ndarray,
+    v_bar: np.ndarray,
+    exact: bool = True,
 ) -> tuple[float, float, float, float, float, float, float, float]:
-    """``(r_a, r_b, g1, g2, h11, h12, h22, cost)`` in normalized units, as scalars."""
+    """``(r_a, r_b, g1, g2, h11, h12, h22, cost)`` in normalized units, as scalars.
+
+    ``exact=False`` drops the second-order residual terms: ``h = 2 J'J`` (Gauss-Newton).
+    """
     Th, Om = THETA_BASE, model.Omega
     r_a, r_b, rt_a, rt_b, rw_a, rw_b, rtt_a, rtt_b, rtw_a, rtw_b = _terms(
         model, z1 * Th, z2 * Om, i_ab, di_ab, v_bar
@@ -181,8 +195,13 @@ def _derivatives_at(
     J12, J22 = rw_a * Om, rw_b * Om
     g1 = 2.0 * (J11 * r_a + J21 * r_b)
     g2 = 2.0 * (J12 * r_a + J22 * r_b)
-    h11 = 2.0 * (J11 * J11 + J21 * J21 + Th * Th * (r_a * rtt_a + r_b * rtt_b))
-    h12 = 2.0 * (J11 * J12 + J21 * J22 + Th * Om * (r_a * rtw_a + r_b * rtw_b))
+    h11 = J11 * J11 + J21 * J21
+    h12 = J11 * J12 + J21 * J22
+    if exact:
+        h11 += Th * Th * (r_a * rtt_a + r_b * rtt_b)
+        h12 += Th * Om * (r_a * rtw_a + r_b * rtw_b)
+    h11 *= 2.0
+    h12 *= 2.0
     h22 = 2.0 * (J12 * J12 + J22 * J22)
     cost = r_a * r_a + r_b * r_b
     return r_a, r_b, g1, g2, h11, h12, h22, cost
@@ -219,6 +238,7 @@ def cost_derivatives(
         cost=cost,
         grad=np.array([g1, g2]),
         hess=np.array([[h11, h12], [h12, h22]]),
+        hess_gn=2.0 * J.T @ J,
     )
 
 
@@ -247,6 +267,7 @@ class NewtonStatus(enum.Enum):
     CONVERGED = "converged"  #: ``||grad c|| <= eps``
     MAX_ITER = "max_iter"  #: ``M`` Newton steps taken; the last iterate is returned
     NOT_CONVEX = "not_convex"  #: a Hessian was not positive definite; the guess is returned
+    OUT_OF_DOMAIN = "out_of_domain"  #: the solution left the search domain; the guess is returned
 
 
 @dataclass(frozen=True)
@@ -261,11 +282,26 @@ class NewtonSettings:
         Stopping tolerance on ``||grad c||`` [V^2 per normalized unit] (the paper: 1e-5..1e-2).
     step : float
         Step size ``gamma`` in ``z <- z - gamma H^-1 grad c``, ``0 < gamma <= 1``.
+    hessian : {"exact", "gauss-newton"}
+        ``H`` of the step, the eigenvalue check and the robustness factor: the exact Hessian
+        of ``c`` or its Gauss-Newton part ``2 J'J`` (positive semidefinite by construction;
+        with noisy data, where ``r`` at the optimum is not small, the exact Hessian can be
+        indefinite near the minimizer and the guess would be returned).
+    theta_domain, omega_domain : float
+        Search domain ``D`` of 002 eq. 2 around the guess: a solution with
+        ``|theta - theta_g| > theta_domain`` [rad] or ``|omega - omega_g| > omega_domain``
+        [rad/s] is discarded and the guess returned (``inf``: no domain). At standstill the
+        model cannot tell ``theta`` from ``theta + pi`` (both give the same residual at
+        ``omega = 0``); a domain narrower than ``pi/2`` keeps one noisy sample from jumping
+        to the other minimum.
     """
 
     max_iter: int = 5
     eps: float = 1e-4
     step: float = 1.0
+    hessian: str = "exact"
+    theta_domain: float = math.inf
+    omega_domain: float = math.inf
 
     def __post_init__(self) -> None:
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
@@ -274,6 +310,14 @@ class NewtonSettings:
         step = _positive("NewtonSettings.step", self.step)
         if step > 1.0:
             raise InvalidProblemError(f"NewtonSettings.step must be in (0, 1], got {self.step!r}")
+        for name in ("theta_domain", "omega_domain"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+                raise InvalidProblemError(f"NewtonSettings.{name} must be > 0 (inf: none), got {value!r}")
+        if self.hessian not in HESSIANS:
+            raise InvalidProblemError(
+                f"NewtonSettings.hessian must be one of {HESSIANS}, got {self.hessian!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -283,13 +327,13 @@ class NewtonResult:
     Attributes
     ----------
     theta, omega : float
-        Estimate [rad, rad/s]; the guess when ``status`` is ``NOT_CONVEX``. ``theta`` is not
-        wrapped.
+        Estimate [rad, rad/s]; the guess when ``status`` is ``NOT_CONVEX`` or
+        ``OUT_OF_DOMAIN``. ``theta`` is not wrapped.
     status : NewtonStatus
     iterations : int
         Newton steps taken.
     rho : float
-        Robustness factor at the returned point (0 when ``NOT_CONVEX``).
+        Robustness factor at the returned point (0 when the guess is returned).
     cost : float
         ``c = r'r`` at the returned point [V^2].
     grad_norm : float
@@ -317,10 +361,12 @@ def solve_newton(
     r"""Minimize ``c = ||r||^2`` (002 eq. 2, 6) by Newton's method from the guess.
 
     ``z <- z - gamma H_c^-1 grad c`` from ``z_g = (theta_g / pi, omega_g / Omega)``, at most
-    ``M`` steps, stopping when ``||grad c|| <= eps``. Every Hessian is checked (closed-form
+    ``M`` steps, stopping when ``||grad c|| <= eps``; ``H_c`` is the exact Hessian or its
+    Gauss-Newton part (``settings.hessian``). Every Hessian is checked (closed-form
     eigenvalue of the 2x2 matrix): when one is not positive definite the guess is returned
-    with status ``NOT_CONVEX`` (002: "the solver returns the initial guess"). The robustness
-    factor is evaluated at the returned point.
+    with status ``NOT_CONVEX`` (002: "the solver returns the initial guess"); so is a solution
+    outside the search domain around the guess (``OUT_OF_DOMAIN``). The robustness factor is
+    evaluated at the returned point (0 when the guess is returned).
 
     Parameters
     ----------
@@ -336,17 +382,22 @@ def solve_newton(
     s = NewtonSettings() if settings is None else settings
     z1_g, z2_g = model.normalize(theta_g, omega_g)
     z1, z2 = z1_g, z2_g
+    exact = s.hessian == "exact"
     n = 0
     while True:
-        _, _, g1, g2, h11, h12, h22, cost = _derivatives_at(model, z1, z2, i_ab, di_ab, v_bar)
+        _, _, g1, g2, h11, h12, h22, cost = _derivatives_at(model, z1, z2, i_ab, di_ab, v_bar, exact)
         grad_norm = math.hypot(g1, g2)
         lam = lambda_min_2x2(h11, h12, h22)
         if not lam > 0.0:  # also catches NaN
-            _, _, g1, g2, _, _, _, cost_g = _derivatives_at(model, z1_g, z2_g, i_ab, di_ab, v_bar)
+            _, _, g1, g2, _, _, _, cost_g = _derivatives_at(model, z1_g, z2_g, i_ab, di_ab, v_bar, exact)
             return NewtonResult(theta_g, omega_g, NewtonStatus.NOT_CONVEX, n, 0.0, cost_g, math.hypot(g1, g2))
         if grad_norm <= s.eps or n == s.max_iter:
             status = NewtonStatus.CONVERGED if grad_norm <= s.eps else NewtonStatus.MAX_ITER
             theta, omega = model.denormalize(z1, z2)
+            if abs(theta - theta_g) > s.theta_domain or abs(omega - omega_g) > s.omega_domain:
+                _, _, g1, g2, _, _, _, cost_g = _derivatives_at(model, z1_g, z2_g, i_ab, di_ab, v_bar, exact)
+                status = NewtonStatus.OUT_OF_DOMAIN
+                return NewtonResult(theta_g, omega_g, status, n, 0.0, cost_g, math.hypot(g1, g2))
             return NewtonResult(theta, omega, status, n, 0.5 * math.sqrt(lam), cost, grad_norm)
         det = h11 * h22 - h12 * h12
         z1 -= s.step * (h22 * g1 - h12 * g2) / det

@@ -14,8 +14,9 @@ Sample timing. At sample ``k`` the estimator has ``i_{k-1}``, ``i_k`` and the vo
 ``v_{k-1}`` averaged over ``[t_{k-1}, t_k)``. The residual is evaluated at the midpoint of
 that interval, where the difference quotient ``(i_k - i_{k-1}) / Ts`` is a second-order
 approximation of ``di/dt``: ``i = (i_{k-1} + i_k)/2``, ``v_bar = v_{k-1} - R i`` (the
-resistive drop is compensated unless ``compensate_resistance=False``; the paper's results
-use no compensation). The unknown angle is the midpoint angle; the raw estimate at ``t_k``
+resistive drop is compensated unless ``compensate_resistance=False``, the inverter's
+dead-time and on-state drop when ``inverter_drop`` is given; the paper's results use no
+compensation). The unknown angle is the midpoint angle; the raw estimate at ``t_k``
 is that angle plus ``omega Ts / 2``. The guess is the previous output extrapolated by half a
 sample to the next midpoint.
 
@@ -33,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from formulations.direct import DirectModel, NewtonSettings, NewtonStatus, solve_newton
+from formulations.direct import HESSIANS, DirectModel, NewtonSettings, NewtonStatus, solve_newton
 from formulations.fir import BoundedFIRFilter, FIRFilter
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
@@ -62,6 +63,12 @@ def clarke_measured(i_abc: np.ndarray) -> np.ndarray:
     elif nan[2]:
         ic = -ia - ib
     return np.array([(2.0 * ia - ib - ic) / 3.0, (ib - ic) / SQRT3])
+
+
+def inverse_clarke(i_ab: np.ndarray) -> np.ndarray:
+    """Phase quantities ``x_abc = T^+ x_ab`` without zero sequence (SPEC section 0)."""
+    a, b = float(i_ab[0]), float(i_ab[1])
+    return np.array([a, -0.5 * a + 0.5 * SQRT3 * b, -0.5 * a - 0.5 * SQRT3 * b])
 
 
 class _PassThrough:
@@ -164,6 +171,9 @@ class DirectEstimatorConfig:
     max_iter: int = 5
     eps: float = 1e-4
     step: float = 1.0
+    hessian: str = "exact"
+    theta_domain: float = math.pi / 4
+    omega_domain: float = math.inf
     rho_min: float = 0.0
     output_filter: str = "fir"
     fir_N: int = 10
@@ -174,6 +184,7 @@ class DirectEstimatorConfig:
     pll_k2_ratio: float = 1e-2
     pll_k3_ratio: float = 1.0
     compensate_resistance: bool = True
+    inverter_drop: float = 0.0
 
     def __post_init__(self) -> None:
         def number(name: str, *, low: float, strict: bool, allow_inf: bool = False) -> None:
@@ -191,6 +202,9 @@ class DirectEstimatorConfig:
         if self.step > 1.0:
             raise ConfigError(f"step = {self.step!r}: must be in (0, 1]")
         number("rho_min", low=0.0, strict=False)
+        number("inverter_drop", low=0.0, strict=False)
+        number("theta_domain", low=0.0, strict=True, allow_inf=True)
+        number("omega_domain", low=0.0, strict=True, allow_inf=True)
         number("alpha_max", low=0.0, strict=True, allow_inf=True)
         number("omega_max", low=0.0, strict=True, allow_inf=True)
         number("pll_bandwidth", low=0.0, strict=True)
@@ -200,6 +214,8 @@ class DirectEstimatorConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"{name} = {value!r}: expected an int >= {low}")
+        if self.hessian not in HESSIANS:
+            raise ConfigError(f"hessian = {self.hessian!r}: allowed values are {list(HESSIANS)}")
         if self.output_filter not in OUTPUT_FILTERS:
             raise ConfigError(
                 f"output_filter = {self.output_filter!r}: allowed values are {list(OUTPUT_FILTERS)}"
@@ -242,7 +258,14 @@ class DirectEstimator:
         self.Ts = float(Ts)
         self.config = config
         self.model = DirectModel(L_d=motor.L_d, L_q=motor.L_q, psi_f=motor.psi_f, Omega=config.omega_base)
-        self.newton = NewtonSettings(max_iter=config.max_iter, eps=config.eps, step=config.step)
+        self.newton = NewtonSettings(
+            max_iter=config.max_iter,
+            eps=config.eps,
+            step=config.step,
+            hessian=config.hessian,
+            theta_domain=config.theta_domain,
+            omega_domain=config.omega_domain,
+        )
         self.filter: _PassThrough | _FIROutput | _PLLOutput
         if config.output_filter == "none":
             self.filter = _PassThrough()
@@ -292,12 +315,15 @@ class DirectEstimator:
         v_bar = np.asarray(meas.v_ab_prev, dtype=float)
         if self.config.compensate_resistance:
             v_bar = v_bar - self.motor.R * i_mid
+        if self.config.inverter_drop > 0.0:
+            v_bar = v_bar - self.config.inverter_drop * clarke_measured(np.sign(inverse_clarke(i_mid)))
         theta_g = theta_out + half * omega_out  # midpoint of [t_{k-1}, t_k)
         t0 = time.perf_counter()
         res = solve_newton(self.model, theta_g, omega_out, i_mid, di_ab, v_bar, self.newton)
         solve_time = time.perf_counter() - t0
-        rejected = res.status is not NewtonStatus.NOT_CONVEX and res.rho < self.config.rho_min
-        if rejected or res.status is NewtonStatus.NOT_CONVEX:
+        guessed = res.status in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN)
+        rejected = not guessed and res.rho < self.config.rho_min
+        if rejected or guessed:
             theta_raw, omega_raw = wrap_angle(theta_g + half * omega_out), omega_out
         else:
             theta_raw, omega_raw = wrap_angle(res.theta + half * res.omega), res.omega
@@ -310,7 +336,7 @@ class DirectEstimator:
             "newton": res.status.value,
             "filter_ok": filter_ok,
         }
-        ok = filter_ok and not rejected and res.status is not NewtonStatus.NOT_CONVEX
+        ok = filter_ok and not rejected and not guessed
         return Estimate(
             theta=theta_f, omega=omega_f, ok=ok, solve_time=solve_time, iterations=res.iterations, info=info
         )
@@ -331,6 +357,12 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectE
         Newton tolerance on ``||grad c||`` (default 1e-4).
     step : float
         Newton step size ``gamma`` in (0, 1] (default 1).
+    hessian : {"exact", "gauss-newton"}
+        Hessian of the Newton step, eigenvalue check and robustness factor (default "exact").
+    theta_domain, omega_domain : float
+        Search domain ``D`` (002 eq. 2) around the guess [rad], [rad/s]; a solution outside
+        it is discarded (defaults pi/4 and inf). At standstill ``theta`` and ``theta + pi``
+        fit equally well; the angle domain keeps a noisy sample from jumping between them.
     rho_min : float
         Selective-filter threshold on the robustness factor (default 0: off; the paper: 50
         with its base speed).
@@ -349,6 +381,10 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectE
         ``k2/k1`` and ``k3/k1`` (defaults 1e-2 and 1).
     compensate_resistance : bool
         Subtract ``R i`` from the voltage (default True).
+    inverter_drop : float
+        Per-phase inverter voltage error ``dv = (T_i / T_sw) V_dc + V_on`` [V] to compensate:
+        ``v_bar -= dv T sign(i_abc)`` with the interval's mean current (default 0: none, as
+        in the paper's results).
     """
     if not isinstance(motor, MotorParameters):
         raise ParameterError(f"motor must be a MotorParameters, got {type(motor).__name__}")

@@ -226,3 +226,33 @@ def test_options_are_validated() -> None:
         make_estimator(MOTOR, Ts, rho_min=-1.0)
     with pytest.raises(ParameterError, match="Ts"):
         make_estimator(MOTOR, 0.0)
+
+
+def test_inverter_drop_compensation_removes_the_dead_time_bias() -> None:
+    """The plant gets the command plus the dead-time error ``-dv T sign(i_abc)``; the estimator
+    sees the command. Compensating ``dv`` removes the resulting error."""
+    from mhe_drive.estimators.direct import inverse_clarke
+
+    dv = 2.4  # (T_i / T_sw) V_dc of preindl2020 [V]
+    t, theta, omega, i_ab, v_applied = synthetic(200, omega0=200.0)
+    v_cmd = v_applied.copy()
+    for k in range(200):
+        i_mean = 0.5 * (i_ab[k] + i_ab[k + 1])
+        v_cmd[k] += dv * clarke_measured(np.sign(inverse_clarke(i_mean)))  # what was commanded
+    data = (t, theta, omega, i_ab, v_cmd)
+    plain = make_estimator(MOTOR, Ts, output_filter="fir", omega_base=OMEGA_BASE)
+    comp = make_estimator(MOTOR, Ts, output_filter="fir", omega_base=OMEGA_BASE, inverter_drop=dv)
+    e_plain, _ = run(plain, data, 200)
+    e_comp, _ = run(comp, data, 200)
+    worst_plain = np.abs(e_plain[20:]).max(axis=0)
+    worst_comp = np.abs(e_comp[20:]).max(axis=0)
+    assert worst_plain[0] > 10 * worst_comp[0]
+    assert worst_comp[0] < 2e-3 and worst_comp[1] < 1.0
+
+
+def test_gauss_newton_option_tracks_exact_data(data_600) -> None:
+    est = make_estimator(MOTOR, Ts, output_filter="none", hessian="gauss-newton", omega_base=OMEGA_BASE)
+    err, ests = run(est, data_600, 100)
+    assert np.abs(err[1:, 0]).max() < 1e-3 and all(e.ok for e in ests[1:])
+    with pytest.raises(ConfigError, match="hessian"):
+        make_estimator(MOTOR, Ts, hessian="bfgs")

@@ -203,3 +203,37 @@ def test_bad_parameters_raise() -> None:
         NewtonSettings(max_iter=0)
     with pytest.raises(InvalidProblemError, match="step"):
         NewtonSettings(step=1.5)
+
+
+def test_gauss_newton_hessian_is_two_jtj_and_reaches_the_same_minimum() -> None:
+    rng = np.random.default_rng(13)
+    z, i_ab, di_ab, v_bar = random_point(rng)
+    d = cost_derivatives(MODEL, z, i_ab, di_ab, v_bar)
+    np.testing.assert_allclose(d.hess_gn, 2 * d.J.T @ d.J, rtol=1e-12)
+    theta, omega = 0.8, -500.0
+    v_bar = residual(MODEL, theta, omega, i_ab, di_ab, np.zeros(2))
+    s = NewtonSettings(max_iter=30, eps=1e-9, hessian="gauss-newton")
+    res = solve_newton(MODEL, theta + 0.2, omega - 50.0, i_ab, di_ab, v_bar, s)
+    assert res.status is NewtonStatus.CONVERGED
+    assert res.theta == pytest.approx(theta, abs=1e-9) and res.omega == pytest.approx(omega, abs=1e-6)
+
+
+def test_solution_outside_the_search_domain_returns_the_guess() -> None:
+    rng = np.random.default_rng(21)
+    theta, phi = 0.2, 0.7
+    i_ab = rng.normal(size=2)
+    di_ab = 1e4 * np.array([math.cos(phi), math.sin(phi)])
+    v_bar = residual(MODEL, theta, 0.0, i_ab, di_ab, np.zeros(2))
+    # at standstill theta + pi fits as well as theta (the reason for a domain narrower than pi/2)
+    other = solve_newton(MODEL, theta + math.pi - 0.3, 0.0, i_ab, di_ab, v_bar, NewtonSettings(30, 1e-9))
+    assert other.status is NewtonStatus.CONVERGED and other.cost < 1e-12
+    assert other.theta == pytest.approx(theta + math.pi, abs=1e-9)
+    narrow = solve_newton(
+        MODEL, theta + 0.3, 0.0, i_ab, di_ab, v_bar, NewtonSettings(30, 1e-9, theta_domain=0.1)
+    )
+    assert narrow.status is NewtonStatus.OUT_OF_DOMAIN
+    assert (narrow.theta, narrow.omega, narrow.rho) == (theta + 0.3, 0.0, 0.0)
+    wide = solve_newton(
+        MODEL, theta + 0.3, 0.0, i_ab, di_ab, v_bar, NewtonSettings(30, 1e-9, theta_domain=0.5)
+    )
+    assert wide.status is NewtonStatus.CONVERGED and wide.theta == pytest.approx(theta, abs=1e-9)
