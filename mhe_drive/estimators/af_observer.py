@@ -1,0 +1,127 @@
+r"""Active-flux observer with Q-PLL, the MHE's benchmark (paper 001 eq. 24), estimator ``af-observer``.
+
+Voltage model with a current-model correction (001 eq. 24, after Kalluf et al. [16]),
+stationary frame, per sample ``k`` (``Ts`` [s])::
+
+    lambda_s,k = lambda_s,k-1 + Ts (v_{k-1} - R (i_{k-1} + i_k) / 2 + u_comp,k-1)
+    lambda_a,k = lambda_s,k - L_q i_k                          (active flux, on the d axis)
+    (theta_k, omega_k) = Q-PLL(lambda_a,k / L_q)               (001 eq. 8-9)
+    lambda_cm,k = P(theta_k)' (L P(theta_k) i_k + psi_r)         (current model)
+    u_comp,k = K_p (lambda_cm,k - lambda_s,k) + K_i sum_j Ts (lambda_cm,j - lambda_s,j)
+
+``v`` [V] is the commanded voltage (inverter errors enter as a drift that ``u_comp``
+removes), ``i`` [A] the measured currents, ``L = diag(L_d, L_q)`` [H], ``psi_r = [psi_f, 0]``
+[Wb]. With the current model exact, the voltage-model error obeys
+``s^2 + K_p s + K_i = 0``; ``K_p = sqrt(2) w_c``, ``K_i = w_c^2`` put its poles at
+``(-1 +- j) w_c / sqrt(2)``: below ``w_c = 2 pi f_c`` the current model dominates (its flux
+is built at the estimated angle, so it stabilizes the integrator but carries no position
+information), above it the voltage model. A sample with fewer than two sensed phases keeps
+the previous currents.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.errors import ConfigError
+from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.mhe import clarke_currents
+from mhe_drive.estimators.pll import QuadraturePLL
+
+
+@dataclass(frozen=True)
+class AFObserverConfig:
+    """Options of the ``af-observer`` estimator.
+
+    Attributes
+    ----------
+    pll_bandwidth : float
+        Q-PLL bandwidth [Hz] (001 uses 20 Hz).
+    comp_bandwidth : float
+        ``f_c`` [Hz] of the voltage compensation ``u_comp`` (the voltage/current model
+        crossover); default 5 Hz.
+    """
+
+    pll_bandwidth: float = 20.0
+    comp_bandwidth: float = 5.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"af-observer option {f.name} = {v!r}: expected a number > 0 [Hz]")
+
+
+OPTION_NAMES = tuple(f.name for f in fields(AFObserverConfig))
+
+
+class AFObserver:
+    """The ``af-observer`` estimator (see the module docstring); build it with :func:`make_estimator`."""
+
+    provides = frozenset({"theta", "omega"})
+
+    def __init__(self, motor: MotorParameters, Ts: float, config: AFObserverConfig) -> None:
+        if not (isinstance(Ts, int | float) and math.isfinite(Ts) and Ts > 0):
+            raise ConfigError(f"Ts = {Ts!r}: expected a number > 0 [s]")
+        if not isinstance(motor, MotorParameters):
+            raise ConfigError(f"motor must be MotorParameters, got {type(motor).__name__}")
+        self.motor = motor
+        self.Ts = float(Ts)
+        self.config = config
+        w_c = 2.0 * math.pi * config.comp_bandwidth
+        if w_c * self.Ts > 0.5:
+            raise ConfigError(
+                f"af-observer option comp_bandwidth = {config.comp_bandwidth} Hz is too high for Ts"
+            )
+        self.K_p = math.sqrt(2.0) * w_c
+        self.K_i = w_c * w_c
+        self.pll = QuadraturePLL(self.Ts, config.pll_bandwidth)
+        self.reset()
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        """Start at angle ``theta0`` [rad] and speed ``omega0`` [rad/s] with zero current."""
+        psi_f = self.motor.psi_f
+        self.lambda_s = np.array([psi_f * math.cos(theta0), psi_f * math.sin(theta0)])
+        self.comp_I = np.zeros(2)
+        self.u_comp = np.zeros(2)
+        self.i_prev: np.ndarray | None = None
+        self.pll.reset(theta0, omega0)
+
+    def step(self, meas: Measurement) -> Estimate:
+        """Process sample ``k`` and return the angle and speed at ``t_k``."""
+        m, Ts = self.motor, self.Ts
+        i_ab, valid = clarke_currents(meas.i_abc)
+        if not valid:
+            i_ab = self.i_prev if self.i_prev is not None else np.zeros(2)
+        if self.i_prev is not None:
+            v = np.asarray(meas.v_ab_prev, dtype=float)
+            self.lambda_s = self.lambda_s + Ts * (v - m.R * 0.5 * (self.i_prev + i_ab) + self.u_comp)
+        self.i_prev = i_ab
+        lam_a = self.lambda_s - m.L_q * i_ab
+        theta, omega = self.pll.update(float(lam_a[0]) / m.L_q, float(lam_a[1]) / m.L_q)
+        c, s = math.cos(theta), math.sin(theta)
+        i_d = c * i_ab[0] + s * i_ab[1]
+        i_q = -s * i_ab[0] + c * i_ab[1]
+        lam_d, lam_q = m.L_d * i_d + m.psi_f, m.L_q * i_q
+        lam_cm = np.array([c * lam_d - s * lam_q, s * lam_d + c * lam_q])
+        err = lam_cm - self.lambda_s
+        self.comp_I = self.comp_I + Ts * self.K_i * err
+        self.u_comp = self.K_p * err + self.comp_I
+        return Estimate(theta=theta, omega=omega, info={"lambda_a": lam_a})
+
+
+def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> AFObserver:
+    """The ``af-observer`` estimator for ``motor`` sampled every ``Ts`` seconds.
+
+    Options are the fields of :class:`AFObserverConfig`; an unknown one raises
+    :class:`~mhe_drive.errors.ConfigError` naming it and the allowed ones.
+    """
+    unknown = sorted(set(options) - set(OPTION_NAMES))
+    if unknown:
+        raise ConfigError(f"unknown af-observer option {unknown[0]!r}; allowed: {sorted(OPTION_NAMES)}")
+    return AFObserver(motor, Ts, AFObserverConfig(**options))
