@@ -847,3 +847,277 @@ def ipm_staged(
         sw += alpha * dsw
         zw += alpha * dzw
         it += 1
+
+
+# -- primal-dual active-set method ----------------------------------------------------------
+
+#: Status of :func:`active_set_staged` asking the caller to fall back to the interior point.
+FALLBACK = -1
+#: Passes that update every row of the working set at once; later passes change one row.
+FULL_PASSES = 4
+
+
+@_jit
+def _row_dot(r, N, nx, nw, nc, C, X, Wv):
+    """Value of bound row ``r`` (canonical order x, w, C rows) at the point ``(X, Wv)``."""
+    nX = (N + 1) * nx
+    nW = N * nw
+    if r < nX:
+        return X[r // nx, r % nx]
+    if r < nX + nW:
+        j = r - nX
+        return Wv[j // nw, j % nw]
+    j = r - nX - nW
+    k = j // nc
+    i = j % nc
+    acc = 0.0
+    for l in range(nx):
+        acc += C[k, i, l] * X[k, l]
+    return acc
+
+
+@_jit
+def _row_bounds(r, N, nx, nw, nc, hx, mx, hw, mw):
+    """``(lb, ub)`` of bound row ``r`` (infinite where the mask is 0)."""
+    nX = (N + 1) * nx
+    nW = N * nw
+    if r < nX:
+        k, i = r // nx, r % nx
+        ub = hx[k, i] if mx[k, i] != 0.0 else np.inf
+        lb = -hx[k, nx + i] if mx[k, nx + i] != 0.0 else -np.inf
+        return lb, ub
+    if r < nX + nW:
+        j = r - nX
+        k, i = j // nw, j % nw
+        ub = hw[k, i] if mw[k, i] != 0.0 else np.inf
+        lb = -hw[k, nw + i] if mw[k, nw + i] != 0.0 else -np.inf
+        return lb, ub
+    j = r - nX - nW
+    k, i = j // nc, j % nc
+    ub = hx[k, 2 * nx + i] if mx[k, 2 * nx + i] != 0.0 else np.inf
+    lb = -hx[k, 2 * nx + nc + i] if mx[k, 2 * nx + nc + i] != 0.0 else -np.inf
+    return lb, ub
+
+
+@_jit
+def active_set_staged(
+    buf: np.ndarray,
+    off: np.ndarray,
+    N: int,
+    nx: int,
+    nw: int,
+    nc: int,
+    eps_abs: float,
+    eps_rel: float,
+    max_iter: int,
+    max_active: int,
+    act: np.ndarray,
+    y: np.ndarray,
+) -> tuple[int, int]:
+    r"""Primal-dual active-set method on the staged QP in ``buf`` (see ``ipm_staged``).
+
+    ``act`` (one entry per bound row, canonical order: x rows, w rows, C rows) is the
+    working set on entry (the warm start: +1 held at the upper bound, -1 at the lower,
+    0 free) and the optimal active set on return; ``y`` receives the bound rows'
+    multipliers, ``lam`` (in ``buf``) those of the dynamics, ``x, w`` the solution.
+
+    The LQ problem without bounds is factored once (barrier-free Riccati, ``W = 0``) and
+    solved for ``z_0``; each bound row ``j`` held in the working set adds one Riccati solve
+    ``c_j = -M F_j'`` (``M`` the inverse of the reduced KKT matrix; cached for the call),
+    and the working-set solution is ``z = z_0 + sum_j nu_j c_j`` with the Schur complement
+    ``S nu = F z_0 - f``, ``S = F M F'`` (Cholesky). The working set is then updated as in
+    the primal-dual active-set (semismooth Newton) method: a held row whose multiplier has
+    the wrong sign is released, a free row that is violated is added (all at once for the
+    first ``FULL_PASSES`` passes, then one row per pass -- the worst multiplier, else the
+    most violated row -- which breaks the cycles the all-at-once rule can fall into); no
+    change means the KKT conditions hold exactly. Returns ``(SOLVED, iterations)`` or ``(FALLBACK, it)``
+    when the Riccati or Schur factorization fails, more than ``max_active`` rows are held,
+    or ``max_iter`` passes do not settle (the caller then runs the interior point).
+    """
+    N1 = N + 1
+    mxw = 2 * nx + 2 * nc
+    mww = 2 * nw
+    A = _v3(buf, off, 0, N, nx, nx)
+    B = _v3(buf, off, 1, N, nx, nw)
+    c = _v2(buf, off, 2, N, nx)
+    Q = _v3(buf, off, 3, N1, nx, nx)
+    q = _v2(buf, off, 4, N1, nx)
+    R = _v3(buf, off, 5, N, nw, nw)
+    r = _v2(buf, off, 6, N, nw)
+    C = _v3(buf, off, 7, N1, nc, nx)
+    hx = _v2(buf, off, 8, N1, mxw)
+    hw = _v2(buf, off, 9, N, mww)
+    mx = _v2(buf, off, 10, N1, mxw)
+    mw = _v2(buf, off, 11, N, mww)
+    x = _v2(buf, off, 12, N1, nx)
+    w = _v2(buf, off, 13, N, nw)
+    lam = _v2(buf, off, 14, N, nx)
+    Wx = _v2(buf, off, 19, N1, mxw)
+    Ww = _v2(buf, off, 20, N, mww)
+    Pm = _v3(buf, off, 21, N1, nx, nx)
+    Kg = _v3(buf, off, 22, N, nw, nx)
+    Lww = _v3(buf, off, 23, N, nw, nw)
+    L0 = _v2(buf, off, 24, nx, nx)
+    F = _v2(buf, off, 25, nx, nx)
+    Gm = _v2(buf, off, 26, nx, nw)
+    H = _v2(buf, off, 27, nw, nw)
+    g = _v2(buf, off, 35, N1, nx)
+    hh = _v2(buf, off, 36, N, nw)
+    e0 = _v2(buf, off, 30, N, nx)  # the residual array ``re`` doubles as a zero rhs
+    pv = _v2(buf, off, 39, N1, nx)
+    kff = _v2(buf, off, 40, N, nw)
+    x0 = _v2(buf, off, 41, N1, nx)  # z_0 in the step arrays dx, dw, dlam
+    w0 = _v2(buf, off, 42, N, nw)
+    l0 = _v2(buf, off, 43, N, nx)
+    u = _v1(buf, off, 52, nx)
+    hwv = _v1(buf, off, 53, nw)
+
+    mr = act.size
+    Wx[:, :] = 0.0
+    Ww[:, :] = 0.0
+    if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+        return FALLBACK, 0
+    riccati_solve(A, B, Pm, Kg, Lww, L0, q, r, c, pv, kff, x0, w0, l0, u, hwv)
+
+    cap = min(max_active, act.size)
+    col_of = np.full(mr, -1, dtype=np.int64)
+    cx = np.empty((cap, N1, nx))
+    cw = np.empty((cap, N, nw))
+    cl = np.empty((cap, N, nx))
+    ncol = 0
+    work = np.empty(cap)
+    S = np.empty((cap, cap))
+    Ls = np.empty((cap, cap))
+    nu = np.empty(cap)
+    rows = np.empty(cap, dtype=np.int64)
+    lbs = np.empty(mr)
+    ubs = np.empty(mr)
+    for j in range(mr):
+        lb, ub = _row_bounds(j, N, nx, nw, nc, hx, mx, hw, mw)
+        lbs[j] = lb
+        ubs[j] = ub
+        if lb == ub:
+            act[j] = 1  # an equality row is always held; its multiplier has either sign
+        elif (act[j] > 0 and ub == np.inf) or (act[j] < 0 and lb == -np.inf):
+            act[j] = 0
+    e0[:, :] = 0.0
+    nX = N1 * nx
+    nW = N * nw
+    for it in range(max_iter):
+        na = 0
+        for j in range(mr):
+            if act[j] != 0:
+                if na >= cap:
+                    return FALLBACK, it
+                rows[na] = j
+                na += 1
+        # columns c_j = -M F_j' of the newly held rows (one Riccati solve each)
+        for a in range(na):
+            j = rows[a]
+            if col_of[j] >= 0:
+                continue
+            if ncol >= cap:
+                return FALLBACK, it
+            g[:, :] = 0.0
+            hh[:, :] = 0.0
+            if j < nX:
+                g[j // nx, j % nx] = 1.0
+            elif j < nX + nW:
+                jj = j - nX
+                hh[jj // nw, jj % nw] = 1.0
+            else:
+                jj = j - nX - nW
+                k = jj // nc
+                for l in range(nx):
+                    g[k, l] = C[k, jj % nc, l]
+            riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, e0, pv, kff, cx[ncol], cw[ncol], cl[ncol], u, hwv)
+            col_of[j] = ncol
+            ncol += 1
+        # Schur complement S nu = F z_0 - f,  S_ab = -F_a c_b
+        for a in range(na):
+            ja = rows[a]
+            fz0 = _row_dot(ja, N, nx, nw, nc, C, x0, w0)
+            nu[a] = fz0 - (ubs[ja] if act[ja] > 0 else lbs[ja])
+            for b in range(na):
+                cb = col_of[rows[b]]
+                S[a, b] = -_row_dot(ja, N, nx, nw, nc, C, cx[cb], cw[cb])
+        for a in range(na):
+            for b in range(a):
+                v = 0.5 * (S[a, b] + S[b, a])
+                S[a, b] = v
+                S[b, a] = v
+        if na > 0:
+            if not _cholesky(S[:na, :na], Ls[:na, :na]):
+                return FALLBACK, it
+            work[:na] = nu[:na]
+            _chol_solve(Ls[:na, :na], work[:na], nu[:na])
+        # z = z_0 + sum nu_b c_b
+        x[:, :] = x0
+        w[:, :] = w0
+        lam[:, :] = l0
+        for b in range(na):
+            cb = col_of[rows[b]]
+            nb = nu[b]
+            for k in range(N1):
+                for i in range(nx):
+                    x[k, i] += nb * cx[cb, k, i]
+            for k in range(N):
+                for i in range(nw):
+                    w[k, i] += nb * cw[cb, k, i]
+                for i in range(nx):
+                    lam[k, i] += nb * cl[cb, k, i]
+        # working-set update: all rows at once for the first passes, then (against cycling)
+        # one row per pass, the worst multiplier first, else the most violated row
+        ymax = 0.0
+        for a in range(na):
+            ymax = max(ymax, abs(nu[a]))
+        y_tol = eps_abs + eps_rel * ymax
+        single = it >= FULL_PASSES
+        changed = False
+        worst = 0.0
+        worst_row = -1
+        y[:] = 0.0
+        for a in range(na):
+            j = rows[a]
+            y[j] = nu[a]
+            if lbs[j] == ubs[j]:
+                continue
+            wrong = -nu[a] if act[j] > 0 else nu[a]
+            if wrong > y_tol:
+                if single:
+                    if wrong > worst:
+                        worst = wrong
+                        worst_row = j
+                else:
+                    act[j] = 0
+                    changed = True
+        if single and worst_row >= 0:
+            act[worst_row] = 0
+            changed = True
+        if not (single and changed):
+            worst = 0.0
+            worst_row = -1
+            worst_side = 0
+            for j in range(mr):
+                if act[j] != 0:
+                    continue
+                v = _row_dot(j, N, nx, nw, nc, C, x, w)
+                over = v - ubs[j] - eps_abs - eps_rel * abs(ubs[j])
+                under = lbs[j] - eps_abs - eps_rel * abs(lbs[j]) - v
+                if over > 0.0 or under > 0.0:
+                    side = 1 if over > 0.0 else -1
+                    viol = over if over > 0.0 else under
+                    if single:
+                        if viol > worst:
+                            worst = viol
+                            worst_row = j
+                            worst_side = side
+                    else:
+                        act[j] = side
+                        changed = True
+            if single and worst_row >= 0:
+                act[worst_row] = worst_side
+                changed = True
+        if not changed:
+            return SOLVED, it + 1
+    return FALLBACK, max_iter

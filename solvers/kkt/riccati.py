@@ -30,6 +30,18 @@ Warm start: with ``settings.warm_start`` the previous iterate (primal, multiplie
 is the starting point, slacks and duals floored at the option ``warm_start_margin``
 (default 1e-3) to move it back inside the cone; a guess may also be given. When a warm
 started solve fails, it is retried once from the cold starting point.
+
+Option ``method="active-set"`` (default ``"ipm"``): a primal-dual active-set method for the
+hot path of the MHE, where a window differs little from the previous one. Each pass is
+one Riccati solve per newly held bound on one barrier-free Riccati factorization per
+solve, plus a Schur complement of the size of the working set
+(:func:`~solvers.kkt._riccati_kernels.active_set_staged`); it ends on an exact KKT point,
+warm started from the previous solve's active set (or one given to ``solve_fast``). When
+it cannot settle (more than ``max_active`` rows held, option, default 128; more than
+``ACTIVE_SET_PASSES`` passes; a singular working set; a non-convex stage) the
+interior-point method solves the window instead, and its active set seeds the next solve.
+The ``iterations`` reported are active-set passes, plus interior-point iterations after a
+fallback.
 """
 
 from __future__ import annotations
@@ -50,6 +62,10 @@ from solvers.settings import SolverSettings
 from solvers.solution import QPSolution, SolveStatus
 
 DEFAULT_WARM_START_MARGIN = 1e-3
+DEFAULT_MAX_ACTIVE = 128
+#: Passes of the active-set method before it hands the window to the interior point.
+ACTIVE_SET_PASSES = 40
+METHODS = ("ipm", "active-set")
 
 _STAGE_FIELDS = ("A", "B", "c", "Q", "q", "R", "r", "C")
 _BOUND_FIELDS = ("x_lb", "x_ub", "w_lb", "w_ub", "d_lb", "d_ub")
@@ -93,7 +109,7 @@ class RiccatiKKTSolver(BaseSolver):
     """Stage-wise interior-point QP solver (see the module docstring)."""
 
     name: ClassVar[str] = "kkt-riccati"
-    known_options: ClassVar[frozenset[str]] = frozenset({"warm_start_margin"})
+    known_options: ClassVar[frozenset[str]] = frozenset({"warm_start_margin", "method", "max_active"})
 
     def __init__(self, settings: SolverSettings | None = None) -> None:
         super().__init__(settings)
@@ -103,6 +119,14 @@ class RiccatiKKTSolver(BaseSolver):
                 f"option warm_start_margin must be a finite number > 0, got {margin!r}"
             )
         self._margin = float(margin)
+        method = self.settings.options.get("method", "ipm")
+        if method not in METHODS:
+            raise InvalidSettingsError(f"option method must be one of {METHODS}, got {method!r}")
+        max_active = self.settings.options.get("max_active", DEFAULT_MAX_ACTIVE)
+        if isinstance(max_active, bool) or not isinstance(max_active, int) or max_active < 1:
+            raise InvalidSettingsError(f"option max_active must be an int >= 1, got {max_active!r}")
+        self._active_set = method == "active-set"
+        self._max_active = max_active
         self._dims: tuple[int, int, int, int] | None = None
         self._v: dict[str, np.ndarray] = {}
         self._have_iterate = False
@@ -151,6 +175,11 @@ class RiccatiKKTSolver(BaseSolver):
         # so that the first timed solve is not a compile.
         N, nx, nw, nc = self._dims  # type: ignore[misc]
         K.ipm_staged(self._buf.copy(), self._off, N, nx, nw, nc, *self._args, False, self._margin)
+        if self._active_set:
+            K.active_set_staged(
+                self._buf.copy(), self._off, N, nx, nw, nc, *self._args[:2], ACTIVE_SET_PASSES,
+                self._max_active, self._act.copy(), self._y.copy(),
+            )  # fmt: skip
 
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
         """Canonical ``update(q=, l=, u=, P=, A=)``: map the new values back to the stages."""
@@ -218,16 +247,7 @@ class RiccatiKKTSolver(BaseSolver):
             return RawResult(None, None, status, iters)
         staged = self.problem
         v = self._v
-        nx, nc = staged.nx, staged.nc
-        zx, zw = v["zx"], v["zw"]
-        y = np.concatenate(
-            [
-                v["lam"].reshape(-1),
-                (zx[:, :nx] - zx[:, nx : 2 * nx]).reshape(-1),
-                (zw[:, : staged.nw] - zw[:, staged.nw :]).reshape(-1),
-                (zx[:, 2 * nx : 2 * nx + nc] - zx[:, 2 * nx + nc :]).reshape(-1),
-            ]
-        )
+        y = np.concatenate([v["lam"].reshape(-1), self._y])
         return RawResult(staged.join(v["x"], v["w"]), y, status, iters)
 
     # -- fast path ------------------------------------------------------------------------
@@ -286,13 +306,16 @@ class RiccatiKKTSolver(BaseSolver):
         x0: np.ndarray | None = None,
         w0: np.ndarray | None = None,
         lam0: np.ndarray | None = None,
+        active: np.ndarray | None = None,
     ) -> StagedResult:
         """Solve the window in the buffers and return the stacked :class:`StagedResult`.
 
-        ``x0 (N+1, nx)``, ``w0 (N, nw)``, ``lam0 (N, nx)`` are an optional initial guess
-        (e.g. the previous window shifted by one stage); multipliers of the bounds start
-        from the previous solve's. Without a guess the previous iterate is used when
-        ``settings.warm_start`` (else the cold starting point).
+        ``x0 (N+1, nx)``, ``w0 (N, nw)``, ``lam0 (N, nx)`` are an optional initial guess of
+        the interior point (e.g. the previous window shifted by one stage); multipliers of
+        the bounds start from the previous solve's. ``active`` (int, one entry per bound
+        row in the canonical order x, w, C rows: +1 upper, -1 lower, 0 free; see
+        :attr:`active_set`) seeds the active-set method. Without a guess the previous
+        iterate / active set is used when ``settings.warm_start`` (else a cold start).
         """
         if self._dims is None:
             raise SolverUsageError(f"{self.name}: call setup(problem) before solve_fast")
@@ -305,22 +328,27 @@ class RiccatiKKTSolver(BaseSolver):
                         raise InvalidProblemError(f"{name}0 has shape {val.shape}, expected {v[name].shape}")
                     v[name][...] = val
             warm = True
+        if active is not None:
+            if active.shape != self._act.shape:
+                raise InvalidProblemError(f"active has shape {active.shape}, expected {self._act.shape}")
+            self._act[:] = active
+            warm = True
         status, iters = self._run(warm)
-        nx, nw, nc = self._dims[1], self._dims[2], self._dims[3]
-        zx, zw = v["zx"], v["zw"]
+        N, nx, nw, nc = self._dims
         if status.ok:
+            y = self._y
+            nX, nW = (N + 1) * nx, N * nw
             return StagedResult(
                 v["x"].copy(),
                 v["w"].copy(),
                 status,
                 iters,
                 v["lam"].copy(),
-                zx[:, :nx] - zx[:, nx : 2 * nx],
-                zw[:, :nw] - zw[:, nw:],
-                zx[:, 2 * nx : 2 * nx + nc] - zx[:, 2 * nx + nc :],
+                y[:nX].reshape(N + 1, nx).copy(),
+                y[nX : nX + nW].reshape(N, nw).copy(),
+                y[nX + nW :].reshape(N + 1, nc).copy(),
             )
         nan = np.nan
-        N = self._dims[0]
         return StagedResult(
             np.full((N + 1, nx), nan),
             np.full((N, nw), nan),
@@ -332,18 +360,62 @@ class RiccatiKKTSolver(BaseSolver):
             np.full((N + 1, nc), nan),
         )
 
+    @property
+    def active_set(self) -> np.ndarray:
+        """The last solve's active set (a copy): one int per bound row in the canonical
+        order (x rows, w rows, C rows), +1 at the upper bound, -1 at the lower, 0 free."""
+        return self._act.copy()
+
     # -- internals ------------------------------------------------------------------------
 
     def _run(self, warm: bool) -> tuple[SolveStatus, int]:
         N, nx, nw, nc = self._dims  # type: ignore[misc]
-        code, iters = K.ipm_staged(self._buf, self._off, N, nx, nw, nc, *self._args, warm, self._margin)
+        eps_abs, eps_rel, max_iter = self._args
+        iters = 0
+        if self._active_set:
+            if not warm:
+                self._act[:] = 0
+            code, iters = K.active_set_staged(
+                self._buf, self._off, N, nx, nw, nc, eps_abs, eps_rel, ACTIVE_SET_PASSES,
+                self._max_active, self._act, self._y,
+            )  # fmt: skip
+            if code == K.SOLVED:
+                self._have_iterate = True
+                return SolveStatus.SOLVED, iters
+        code, more = K.ipm_staged(self._buf, self._off, N, nx, nw, nc, *self._args, warm, self._margin)
         status = STATUS[code]
         if warm and not status.ok:
+            iters += more
             code, more = K.ipm_staged(self._buf, self._off, N, nx, nw, nc, *self._args, False, self._margin)
             status = STATUS[code]
-            iters += more
+        iters += more
         self._have_iterate = status.ok
+        if status.ok:
+            self._multipliers_from_slacks()
         return status, iters
+
+    def _multipliers_from_slacks(self) -> None:
+        """Bound multipliers ``y = z_upper - z_lower`` and the active set of an IPM answer."""
+        nx, nw, nc = self._dims[1], self._dims[2], self._dims[3]  # type: ignore[index]
+        v = self._v
+        zx, zw, sx, sw = v["zx"], v["zw"], v["sx"], v["sw"]
+        y = self._y
+        nX, nW = zx.shape[0] * nx, zw.shape[0] * nw
+        y[:nX] = (zx[:, :nx] - zx[:, nx : 2 * nx]).reshape(-1)
+        y[nX : nX + nW] = (zw[:, :nw] - zw[:, nw:]).reshape(-1)
+        y[nX + nW :] = (zx[:, 2 * nx : 2 * nx + nc] - zx[:, 2 * nx + nc :]).reshape(-1)
+        # held rows: a multiplier clearly above the complementarity level of its row
+        up = np.concatenate(
+            [
+                (zx[:, :nx] > sx[:, :nx]).reshape(-1),
+                (zw[:, :nw] > sw[:, :nw]).reshape(-1),
+                (zx[:, 2 * nx : 2 * nx + nc] > sx[:, 2 * nx : 2 * nx + nc]).reshape(-1),
+            ]
+        )
+        lo = np.concatenate([(zx[:, nx : 2 * nx] > sx[:, nx : 2 * nx]).reshape(-1),
+                             (zw[:, nw:] > sw[:, nw:]).reshape(-1),
+                             (zx[:, 2 * nx + nc :] > sx[:, 2 * nx + nc :]).reshape(-1)])  # fmt: skip
+        self._act[:] = np.where(up, 1, np.where(lo, -1, 0))
 
     def _allocate(self, staged: StagedQP) -> None:
         dims = (staged.N, staged.nx, staged.nw, staged.nc)
@@ -360,6 +432,9 @@ class RiccatiKKTSolver(BaseSolver):
             x_lb=(N + 1, nx), x_ub=(N + 1, nx), w_lb=(N, nw), w_ub=(N, nw), d_lb=(N + 1, nc), d_ub=(N + 1, nc)
         )
         self._template = staged
+        n_rows = (N + 1) * nx + N * nw + (N + 1) * nc
+        self._act = np.zeros(n_rows, dtype=np.int64)
+        self._y = np.zeros(n_rows)
 
     def _check_dims(self, staged: StagedQP) -> None:
         dims = (staged.N, staged.nx, staged.nw, staged.nc)
