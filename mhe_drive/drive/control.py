@@ -8,7 +8,11 @@ so the dq command is rotated to the middle of that interval, ``theta + 1.5 omega
   at ``i_max``).
 - References: MTPA ``i_d = (psi_f - sqrt(psi_f^2 + 8 (L_q - L_d)^2 i_s^2)) / (4 (L_q - L_d))``
   with ``i_s`` solving ``T(i_s) = T_ref``, or ``i_d = 0``, ``i_q = T_ref / (3/2 n_p psi_f)``.
-- Current PI (IMC): ``K_p = 2 pi f_i L``, ``K_i = 2 pi f_i R`` per axis, decoupling
+- Current PI, internal model control designed for the one-sample delay: per axis
+  ``K_p = (L/Ts) z_1 (1 - z_1)`` with ``z_1 = exp(-2 pi f_i Ts)`` and ``K_i = K_p R / L``. The
+  delayed P loop ``i_{k+1} = i_k + (K_p Ts / L)(i_ref - i_{k-1})`` then has its dominant pole
+  at ``z_1`` (the design bandwidth) and a fast one at ``1 - z_1``; as ``Ts -> 0`` the gains
+  tend to the continuous IMC ``K_p = 2 pi f_i L``, ``K_i = 2 pi f_i R``. Decoupling
   ``v_d += -omega L_q i_q``, ``v_q += omega (L_d i_d + psi_f)``, vector limit
   ``V_dc/sqrt(3) - V_hf(omega)``, anti-windup by the realizable reference: the integrators
   integrate ``e + (v_sat - v)/K_p`` (likewise the speed PI with ``(T_sat - T)/K_p``).
@@ -25,7 +29,7 @@ import numba
 import numpy as np
 
 from mhe_drive.drive.parameters import DriveParameters
-from mhe_drive.errors import ConfigError
+from mhe_drive.errors import ConfigError, ParameterError
 
 MODE_CURRENT, MODE_TORQUE, MODE_SPEED = 0, 1, 2
 MODES = {"current": MODE_CURRENT, "torque": MODE_TORQUE, "speed": MODE_SPEED}
@@ -115,7 +119,13 @@ def pack_control(drive: DriveParameters, mode: str) -> np.ndarray:
         raise ConfigError(f"control mode {mode!r} unknown; allowed: {sorted(MODES)}")
     m = drive.controller_motor
     c = drive.control
-    w_i = 2.0 * math.pi * c.f_i
+    if 2.0 * math.pi * c.f_i * drive.Ts >= math.log(2.0):
+        raise ParameterError(
+            f"ControlParameters.f_i = {c.f_i!r} Hz is too high for Ts = {drive.Ts!r} s: the delayed current "
+            f"loop needs 2 pi f_i Ts < ln 2 (f_i < {math.log(2.0) / (2.0 * math.pi * drive.Ts):.6g} Hz)"
+        )
+    z_1 = math.exp(-2.0 * math.pi * c.f_i * drive.Ts)
+    g = z_1 * (1.0 - z_1) / drive.Ts
     w_w = 2.0 * math.pi * c.f_w
     rec = np.zeros(1, dtype=CONTROL_DTYPE)
     rec["Ts"] = drive.Ts
@@ -123,10 +133,10 @@ def pack_control(drive: DriveParameters, mode: str) -> np.ndarray:
     rec["L_d"] = m.L_d
     rec["L_q"] = m.L_q
     rec["psi_f"] = m.psi_f
-    rec["Kp_d"] = w_i * m.L_d
-    rec["Ki_d"] = w_i * m.R
-    rec["Kp_q"] = w_i * m.L_q
-    rec["Ki_q"] = w_i * m.R
+    rec["Kp_d"] = g * m.L_d
+    rec["Ki_d"] = g * m.R
+    rec["Kp_q"] = g * m.L_q
+    rec["Ki_q"] = g * m.R
     rec["Kp_w"] = w_w * drive.mechanics.J_m
     rec["Ki_w"] = w_w * drive.mechanics.J_m * w_w / 4.0
     rec["i_max"] = c.i_max

@@ -233,8 +233,9 @@ class SensorParameters:
 class ControlParameters:
     r"""Field-oriented control (SPEC section 2).
 
-    Current PI in dq by internal model control: ``K_p = 2 pi f_i L_{d,q}``,
-    ``K_i = 2 pi f_i R`` (closed loop ``~ 1/(1 + s/(2 pi f_i))``), with decoupling
+    Current PI in dq by internal model control, designed for the one-sample computation delay
+    (:mod:`mhe_drive.drive.control`; ``K_p -> 2 pi f_i L_{d,q}``, ``K_i -> 2 pi f_i R`` for
+    ``Ts -> 0``, closed loop ``~ 1/(1 + s/(2 pi f_i))``), with decoupling
     ``-omega L_q i_q`` / ``omega (L_d i_d + psi_f)``, realizable-reference anti-windup and the
     voltage limit ``V_dc/sqrt(3)``. Speed PI on the mechanical speed:
     ``K_p = 2 pi f_w J_m``, ``K_i = K_p 2 pi f_w / 4`` (integrator zero at a quarter of the
