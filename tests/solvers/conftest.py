@@ -39,6 +39,9 @@ ERROR = SolveStatus.ERROR
 PRIMAL_INFEASIBLE = SolveStatus.PRIMAL_INFEASIBLE
 
 TEST_SETTINGS = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=20000)
+#: Interior-point methods at 1e-10 stop up to 3e-7 from the exact x on near-degenerate
+#: problems (a weakly active bound; see test_near_degenerate_staged); at 1e-11 within 4e-9.
+IPM_SETTINGS = SolverSettings(eps_abs=1e-11, eps_rel=1e-11, max_iter=20000)
 REFERENCE_SETTINGS = SolverSettings(eps_abs=1e-12, eps_rel=1e-12, max_iter=500)
 
 
@@ -66,17 +69,20 @@ _NEEDS_PD = {  # quadprog requires P positive definite; qpsolvers raises otherwi
 
 TABLE: dict[str, Backend] = {
     "osqp": Backend(1e-9),
-    "clarabel": Backend(1e-7),
-    "cvxpy": Backend(1e-7),
-    "kkt": Backend(1e-7),
+    "clarabel": Backend(1e-7, settings=IPM_SETTINGS),
+    "cvxpy": Backend(1e-7, settings=IPM_SETTINGS),
+    "kkt": Backend(1e-7, settings=IPM_SETTINGS),
+    # at eps 1e-11 kkt-riccati stops with NUMERICAL_ERROR on a semidefinite staged problem
     "kkt-riccati": Backend(1e-7, staged_only=True),
-    "qpsolvers:clarabel": Backend(1e-7),
+    "qpsolvers:clarabel": Backend(1e-7, settings=IPM_SETTINGS),
     "qpsolvers:daqp": Backend(1e-9, extra=_NO_CODE),
     "qpsolvers:highs": Backend(1e-5, extra=_NO_CODE),
     "qpsolvers:osqp": Backend(1e-9),
-    "qpsolvers:piqp": Backend(1e-7),
+    "qpsolvers:piqp": Backend(1e-7, settings=IPM_SETTINGS),
     # ProxQP reports some problems with duplicate rows as primal infeasible.
-    "qpsolvers:proxqp": Backend(1e-7, extra={"degenerate": frozenset({PRIMAL_INFEASIBLE})}),
+    "qpsolvers:proxqp": Backend(
+        1e-7, extra={"degenerate": frozenset({PRIMAL_INFEASIBLE})}, settings=IPM_SETTINGS
+    ),
     "qpsolvers:quadprog": Backend(1e-9, extra=_NEEDS_PD),
     "qpsolvers:scs": Backend(1e-9),
 }
@@ -91,10 +97,6 @@ KNOWN: dict[tuple[str, str, str], str] = {
     ),
     ("kkt-riccati", "test_family", "dual_infeasible/staged"): (
         "kkt-riccati's equality-only path reports an unbounded stage-wise QP as NUMERICAL_ERROR"
-    ),
-    ("kkt", "test_random_staged", ""): (
-        "kkt's x is 2.6e-7 off (objective 3e-13) on a near-degenerate staged QP"
-        " (seed 1233, N=6, nx=2, nw=2, nc=1) where Clarabel, DAQP, quadprog and OSQP agree to 4e-9"
     ),
 }
 

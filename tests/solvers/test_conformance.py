@@ -100,17 +100,33 @@ def test_random_feasible(name: str, form: str, seed: int, n: int, m: int) -> Non
     nw=st.integers(1, 3),
     nc=st.integers(0, 2),
 )
-def test_random_staged(
-    name: str, form: str, seed: int, N: int, nx: int, nw: int, nc: int, request: pytest.FixtureRequest
-) -> None:
+def test_random_staged(name: str, form: str, seed: int, N: int, nx: int, nw: int, nc: int) -> None:
     """Hypothesis-drawn random feasible stage-wise QPs agree with Clarabel on their canonical form."""
-    known(request, name, "test_random_staged")
     staged = staged_feasible(np.random.default_rng(seed), N, nx, nw, nc)
     ref = run("clarabel", staged.canonical, REFERENCE_SETTINGS)
     assert ref.status.name == "SOLVED"
     sol = run(name, staged)
     assert sol.status.ok, f"{name}: {sol.status} on a feasible staged QP"
     check_against(name, sol, ref, what=f"staged N={N} nx={nx} nw={nw} nc={nc} seed={seed}")
+
+
+@pytest.mark.parametrize(("name", "form"), cases(("staged",)))
+def test_near_degenerate_staged(name: str, form: str, request: pytest.FixtureRequest) -> None:
+    """A stage-wise QP hypothesis once drew, kept as a fixed case: a weakly active bound makes
+    ``x`` sensitive (objective error 1e-13 for an x error of 1e-7).
+
+    Here Clarabel at 1e-12 is itself 4e-9 from the exact answer (which DAQP, quadprog and
+    OSQP agree on to 1e-14), so the reference is that exact answer (quadprog); at eps 1e-10
+    Clarabel, cvxpy and kkt stop about 3e-7 away, hence the interior-point methods' eps of
+    1e-11 in the table.
+    """
+    known(request, name, "test_near_degenerate_staged")
+    staged = staged_feasible(np.random.default_rng(1233), 6, 2, 2, 1)
+    ref = run("qpsolvers:quadprog", staged.canonical)
+    assert ref.status.ok
+    sol = run(name, staged)
+    assert sol.status.ok
+    check_against(name, sol, ref, what="the near-degenerate staged case")
 
 
 @pytest.mark.parametrize(("name", "form"), cases(("canonical",)))
