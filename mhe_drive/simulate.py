@@ -23,167 +23,58 @@ from collections.abc import Iterable
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-import numba
 import numpy as np
 
-from mhe_drive.drive.control import REF_ID, REF_IQ, REF_OMEGA, REF_T, control_step, pack_control
+from mhe_drive.drive.control import REF_ID, REF_IQ, REF_OMEGA, REF_T, pack_control
 from mhe_drive.drive.events import EstimateOffset, Event, Feedback, FeedbackSwitch, SensorLoss
 from mhe_drive.drive.inverter import pack_inverter
-from mhe_drive.drive.magnetics import magnetic_energy, pack_flux
-from mhe_drive.drive.parameters import DriveParameters
-from mhe_drive.drive.plant import (
-    E_CU,
-    E_IN,
-    E_MECH,
-    N_STATE,
-    OMEGA,
-    THETA,
-    advance,
-    initial_state,
-    pack_plant,
-    phase_currents,
-    table_segment,
-    table_value,
-    torque,
+from mhe_drive.drive.kernels import (
+    C_ECU,
+    C_EIN,
+    C_EMECH,
+    C_IA,
+    C_IAM,
+    C_IC,
+    C_ICM,
+    C_ID,
+    C_IDFB,
+    C_IDREF,
+    C_IQ,
+    C_IQFB,
+    C_IQREF,
+    C_OMEGA,
+    C_T,
+    C_TE,
+    C_THETA,
+    C_THFB,
+    C_THM,
+    C_TL,
+    C_TREF,
+    C_VA,
+    C_VAA,
+    C_VB,
+    C_VBA,
+    C_VDC,
+    C_VQC,
+    C_WFB,
+    C_WM,
+    C_WMAG,
+    C_WREF,
+    N_COL,
+    act_sample,
+    measure_sample,
+    run_sensor_loop,
+    sensed_i_ab,
 )
+from mhe_drive.drive.magnetics import pack_flux
+from mhe_drive.drive.parameters import DriveParameters
+from mhe_drive.drive.plant import N_STATE, initial_state, pack_plant
 from mhe_drive.drive.profiles import Profile
-from mhe_drive.drive.sensors import encoder_angle, measure_current, pack_sensors, wrap_angle
+from mhe_drive.drive.sensors import encoder_angle, pack_sensors
 from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
 
-# Columns of the per-sample record of the compiled steps.
-(
-    C_T,
-    C_THETA,
-    C_OMEGA,
-    C_IA,
-    C_IB,
-    C_IC,
-    C_IAM,
-    C_IBM,
-    C_ICM,
-    C_ID,
-    C_IQ,
-    C_VA,
-    C_VB,
-    C_VAA,
-    C_VBA,
-    C_IDREF,
-    C_IQREF,
-    C_WREF,
-    C_TREF,
-    C_TE,
-    C_TL,
-    C_EIN,
-    C_ECU,
-    C_EMECH,
-    C_WMAG,
-    C_THM,
-    C_WM,
-    C_VDC,
-    C_VQC,
-    C_THFB,
-    C_WFB,
-    C_IDFB,
-    C_IQFB,
-) = range(33)
-N_COL = 33
-
 _SQRT3 = math.sqrt(3.0)
-
-
-@numba.njit(cache=True)
-def _measure(k, Ts, pl, fx, se, x, lost_k, noise, enc, tl_t, tl_y, row) -> None:
-    """Record the plant at ``t_k`` and the sensor readings into ``row``."""
-    t = k * Ts
-    i_d, i_q, i_a, i_b, i_c = phase_currents(fx, x)
-    row[C_T] = t
-    row[C_THETA] = wrap_angle(x[THETA])
-    row[C_OMEGA] = x[OMEGA]
-    row[C_IA] = i_a
-    row[C_IB] = i_b
-    row[C_IC] = i_c
-    row[C_ID] = i_d
-    row[C_IQ] = i_q
-    row[C_IAM] = measure_current(se, 0, i_a, k < lost_k[0], noise[0])
-    row[C_IBM] = measure_current(se, 1, i_b, k < lost_k[1], noise[1])
-    row[C_ICM] = measure_current(se, 2, i_c, k < lost_k[2], noise[2])
-    if se.encoder:
-        th = encoder_angle(se, x[THETA])
-        if se.counts == 0.0:
-            w = x[OMEGA]
-        else:
-            w = (th - enc[0]) / Ts
-        enc[0] = th
-        row[C_THM] = wrap_angle(th)
-        row[C_WM] = w
-    else:
-        row[C_THM] = math.nan
-        row[C_WM] = math.nan
-    row[C_TE] = torque(pl, fx, x)
-    row[C_TL] = table_value(tl_t, tl_y, table_segment(tl_t, t), t)
-    row[C_EIN] = x[E_IN]
-    row[C_ECU] = x[E_CU]
-    row[C_EMECH] = x[E_MECH]
-    row[C_WMAG] = 1.5 * magnetic_energy(fx, x[0], x[1])
-
-
-@numba.njit(cache=True)
-def _sensed_i_ab(row) -> tuple[float, float]:
-    """Alpha-beta current from the sensed phases (the third from ``i_a + i_b + i_c = 0``)."""
-    a = row[C_IAM]
-    b = row[C_IBM]
-    c = row[C_ICM]
-    if math.isnan(a):
-        a = -b - c
-    elif math.isnan(b):
-        b = -a - c
-    elif math.isnan(c):
-        c = -a - b
-    return (2.0 * a - b - c) / 3.0, (b - c) / _SQRT3
-
-
-@numba.njit(cache=True)
-def _act(
-    k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, ref, th, w, i_a, i_b, tl_t, tl_y, ws_t, ws_y, work, out, row
-):
-    """Control at ``t_k`` from the feedback, then integrate the plant over ``[t_k, t_{k+1})``."""
-    t = k * Ts
-    v_a, v_b = control_step(cp, xs, t, th, w, i_a, i_b, ref, out)
-    row[C_VA] = vc[0]
-    row[C_VB] = vc[1]
-    row[C_IDREF] = out[0]
-    row[C_IQREF] = out[1]
-    row[C_WREF] = ref[REF_OMEGA]
-    row[C_TREF] = out[2]
-    row[C_VDC] = out[3]
-    row[C_VQC] = out[4]
-    row[C_THFB] = th
-    row[C_WFB] = w
-    row[C_IDFB] = out[5]
-    row[C_IQFB] = out[6]
-    ua, ub = advance(pl, fx, inv, x, vc[0], vc[1], t, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work)
-    row[C_VAA] = ua
-    row[C_VBA] = ub
-    vc[0] = v_a
-    vc[1] = v_b
-
-
-@numba.njit(cache=True)
-def _run_sensor_loop(
-    Ts, n_sub, pl, fx, se, inv, cp, x, xs, vc, enc, lost_k, noise, refs, tl_t, tl_y, ws_t, ws_y, rec
-):
-    """The whole run with sensor feedback, compiled."""
-    work = np.empty((5, N_STATE))
-    out = np.empty(7)
-    for k in range(rec.shape[0]):
-        row = rec[k]
-        _measure(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
-        i_a, i_b = _sensed_i_ab(row)
-        _act(
-            k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, refs[k], row[C_THM], row[C_WM], i_a, i_b,
-            tl_t, tl_y, ws_t, ws_y, work, out, row,
-        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -475,7 +366,7 @@ def simulate(
     fb_cur = np.zeros(n, dtype=bool)
 
     if estimator is None:
-        _run_sensor_loop(
+        run_sensor_loop(
             Ts,
             drive.n_sub,
             pl,
@@ -506,7 +397,7 @@ def simulate(
         v_prev = np.zeros(2)
         for k in range(n):
             row = rec[k]
-            _measure(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
+            measure_sample(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
             fb = switch_at.get(k, fb)
             for ev in offsets.get(k, ()):
                 estimator.reset(row[C_THETA] + ev.d_theta, row[C_OMEGA] + ev.d_omega)
@@ -541,14 +432,14 @@ def simulate(
                 i_a, i_b = i_ab_hat[k]
                 fb_cur[k] = True
             else:
-                i_a, i_b = _sensed_i_ab(row)
+                i_a, i_b = sensed_i_ab(row)
             if not all(math.isfinite(v) for v in (th, w, i_a, i_b)):
                 raise MheDriveError(
                     f"non-finite feedback at k = {k} (theta {th!r}, omega {w!r}, i_ab ({i_a!r}, {i_b!r})); "
                     "an estimator must return finite values for what it provides"
                 )
             v_prev[:] = vc
-            _act(
+            act_sample(
                 k, Ts, drive.n_sub, pl, fx, inv, cp, x, xs, vc, refs[k], th, w, i_a, i_b,
                 tl_t, tl_y, ws_t, ws_y, work, out, row,
             )  # fmt: skip

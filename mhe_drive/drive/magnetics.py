@@ -14,11 +14,21 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from mhe_drive.drive.kernels import current_from_flux, flux_from_current, magnetic_energy
 from mhe_drive.drive.parameters import MotorParameters, SaturationParameters
 from mhe_drive.errors import ParameterError
+
+__all__ = [
+    "FLUX_DTYPE",
+    "FluxMap",
+    "current_from_flux",
+    "flux_from_current",
+    "magnetic_energy",
+    "pack_flux",
+    "saturation_from_targets",
+]
 
 #: Packed flux-map record for the compiled code.
 FLUX_DTYPE = np.dtype(
@@ -92,80 +102,6 @@ def saturation_from_targets(
     a_dd = (i_ref - lam_d / motor.L_d) / lam_d ** (S + 1.0)
     a_qq = (i_ref - lam_q / motor.L_q) / lam_q ** (T + 1.0)
     return SaturationParameters(a_dd=a_dd, a_qq=a_qq, a_dq=a_dq, S=S, T=T, U=U, V=V)
-
-
-@numba.njit(cache=True)
-def current_from_flux(fx, lam_d: float, lam_q: float) -> tuple[float, float]:
-    r"""``i_dq = grad W(lambda_dq)`` [A] for the packed flux map ``fx`` (a :data:`FLUX_DTYPE` record).
-
-    Linear: ``i_d = (lambda_d - psi_f)/L_d``, ``i_q = lambda_q/L_q``.
-    """
-    x = lam_d - fx.psi_f
-    if fx.saturated == 0:
-        return fx.a_d0 * x, fx.a_q0 * lam_q
-    ax = abs(x)
-    aq = abs(lam_q)
-    g_d = fx.a_d0 + fx.a_dd * ax**fx.S + fx.a_dq / (fx.V + 2.0) * ax**fx.U * aq ** (fx.V + 2.0)
-    g_q = fx.a_q0 + fx.a_qq * aq**fx.T + fx.a_dq / (fx.U + 2.0) * ax ** (fx.U + 2.0) * aq**fx.V
-    return g_d * x, g_q * lam_q
-
-
-@numba.njit(cache=True)
-def magnetic_energy(fx, lam_d: float, lam_q: float) -> float:
-    r"""Magnetic energy ``W(lambda_dq)`` per (amplitude-invariant) dq unit [J]; stored energy is ``3/2 W``.
-
-    Linear: ``W = (lambda - psi_r)^T L^{-1} (lambda - psi_r) / 2``.
-    """
-    x = lam_d - fx.psi_f
-    w = 0.5 * fx.a_d0 * x * x + 0.5 * fx.a_q0 * lam_q * lam_q
-    if fx.saturated == 0:
-        return w
-    ax = abs(x)
-    aq = abs(lam_q)
-    w += fx.a_dd / (fx.S + 2.0) * ax ** (fx.S + 2.0) + fx.a_qq / (fx.T + 2.0) * aq ** (fx.T + 2.0)
-    w += fx.a_dq / ((fx.U + 2.0) * (fx.V + 2.0)) * ax ** (fx.U + 2.0) * aq ** (fx.V + 2.0)
-    return w
-
-
-@numba.njit(cache=True)
-def _hessian(fx, lam_d: float, lam_q: float) -> tuple[float, float, float]:
-    """Second derivatives ``(W_dd, W_dq, W_qq)`` of the magnetic energy (incremental inverse inductances)."""
-    x = lam_d - fx.psi_f
-    if fx.saturated == 0:
-        return fx.a_d0, 0.0, fx.a_q0
-    ax = abs(x)
-    aq = abs(lam_q)
-    S, T, U, V = fx.S, fx.T, fx.U, fx.V
-    c = fx.a_dq / ((U + 2.0) * (V + 2.0))
-    W_dd = fx.a_d0 + fx.a_dd * (S + 1.0) * ax**S + c * (U + 2.0) * (U + 1.0) * ax**U * aq ** (V + 2.0)
-    W_qq = fx.a_q0 + fx.a_qq * (T + 1.0) * aq**T + c * (V + 2.0) * (V + 1.0) * ax ** (U + 2.0) * aq**V
-    W_dq = c * (U + 2.0) * (V + 2.0) * ax ** (U + 1.0) * aq ** (V + 1.0) * np.sign(x) * np.sign(lam_q)
-    return W_dd, W_dq, W_qq
-
-
-@numba.njit(cache=True)
-def flux_from_current(fx, i_d: float, i_q: float) -> tuple[float, float]:
-    r"""Inverse map ``lambda_dq = l(i_dq)`` [Wb]: the minimizer of the convex ``W(lambda) - i^T lambda``.
-
-    Closed form for the linear map; damped Newton otherwise (converges to round-off).
-    """
-    lam_d = fx.psi_f + i_d / fx.a_d0
-    lam_q = i_q / fx.a_q0
-    if fx.saturated == 0:
-        return lam_d, lam_q
-    for _ in range(100):
-        c_d, c_q = current_from_flux(fx, lam_d, lam_q)
-        r_d = c_d - i_d
-        r_q = c_q - i_q
-        W_dd, W_dq, W_qq = _hessian(fx, lam_d, lam_q)
-        det = W_dd * W_qq - W_dq * W_dq
-        s_d = (W_qq * r_d - W_dq * r_q) / det
-        s_q = (W_dd * r_q - W_dq * r_d) / det
-        lam_d -= s_d
-        lam_q -= s_q
-        if abs(s_d) + abs(s_q) <= 1e-15 * (abs(lam_d) + abs(lam_q) + 1e-300):
-            break
-    return lam_d, lam_q
 
 
 class FluxMap:

@@ -20,25 +20,54 @@ segment that contains the sub-step's midpoint, so breakpoints on the sub-step gr
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
-from mhe_drive.drive.inverter import applied_voltage, limit_hexagon, pack_inverter
-from mhe_drive.drive.magnetics import current_from_flux, flux_from_current, magnetic_energy, pack_flux
+from mhe_drive.drive.inverter import pack_inverter
+from mhe_drive.drive.kernels import (
+    E_CU,
+    E_IN,
+    E_MECH,
+    LAM_D,
+    LAM_Q,
+    N_STATE,
+    OMEGA,
+    THETA,
+    advance,
+    open_loop,
+    phase_currents,
+    table_segment,
+    table_value,
+    torque,
+)
+from mhe_drive.drive.magnetics import flux_from_current, magnetic_energy, pack_flux
 from mhe_drive.drive.parameters import DriveParameters
 from mhe_drive.errors import ParameterError
 
-#: State indices.
-LAM_D, LAM_Q, OMEGA, THETA, E_IN, E_CU, E_MECH = range(7)
-N_STATE = 7
+__all__ = [
+    "E_CU",
+    "E_IN",
+    "E_MECH",
+    "LAM_D",
+    "LAM_Q",
+    "N_STATE",
+    "OMEGA",
+    "PLANT_DTYPE",
+    "THETA",
+    "PlantResponse",
+    "advance",
+    "initial_state",
+    "pack_plant",
+    "phase_currents",
+    "plant_response",
+    "table_segment",
+    "table_value",
+    "torque",
+]
 
 #: Packed plant record for the compiled code.
 PLANT_DTYPE = np.dtype([("n_p", "f8"), ("R", "f8"), ("J_m", "f8"), ("B", "f8"), ("imposed", "i8")])
-
-_SQRT3 = math.sqrt(3.0)
 
 
 def pack_plant(drive: DriveParameters, imposed_speed: bool) -> np.ndarray:
@@ -50,123 +79,6 @@ def pack_plant(drive: DriveParameters, imposed_speed: bool) -> np.ndarray:
     rec["B"] = drive.mechanics.B
     rec["imposed"] = int(imposed_speed)
     return rec
-
-
-@numba.njit(cache=True)
-def table_segment(tt: np.ndarray, t: float) -> int:
-    """Index ``j`` with ``tt[j] <= t < tt[j+1]`` (``-1`` before the first breakpoint)."""
-    return int(np.searchsorted(tt, t, side="right")) - 1
-
-
-@numba.njit(cache=True)
-def table_value(tt: np.ndarray, yy: np.ndarray, j: int, t: float) -> float:
-    """Value at ``t`` of the linear piece ``j`` of a piecewise-linear table (constant outside)."""
-    if j < 0:
-        return yy[0]
-    if j >= tt.size - 1:
-        return yy[-1]
-    return yy[j] + (yy[j + 1] - yy[j]) * (t - tt[j]) / (tt[j + 1] - tt[j])
-
-
-@numba.njit(cache=True)
-def phase_currents(fx, x: np.ndarray) -> tuple[float, float, float, float, float]:
-    """``(i_d, i_q, i_a, i_b, i_c)`` [A] of the plant state ``x``."""
-    i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
-    c = math.cos(x[THETA])
-    s = math.sin(x[THETA])
-    i_al = c * i_d - s * i_q
-    i_be = s * i_d + c * i_q
-    return i_d, i_q, i_al, -0.5 * i_al + 0.5 * _SQRT3 * i_be, -0.5 * i_al - 0.5 * _SQRT3 * i_be
-
-
-@numba.njit(cache=True)
-def torque(pl, fx, x: np.ndarray) -> float:
-    """Electromagnetic torque ``T_e = 3/2 n_p (lambda_d i_q - lambda_q i_d)`` [N m] (000 eq. 19)."""
-    i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
-    return 1.5 * pl.n_p * (x[LAM_D] * i_q - x[LAM_Q] * i_d)
-
-
-@numba.njit(cache=True)
-def _derivative(pl, fx, x, v_a, v_b, omega_imp, T_L, out) -> None:
-    i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
-    c = math.cos(x[THETA])
-    s = math.sin(x[THETA])
-    v_d = c * v_a + s * v_b
-    v_q = -s * v_a + c * v_b
-    omega = omega_imp if pl.imposed else x[OMEGA]
-    T_e = 1.5 * pl.n_p * (x[LAM_D] * i_q - x[LAM_Q] * i_d)
-    out[LAM_D] = v_d - pl.R * i_d + omega * x[LAM_Q]
-    out[LAM_Q] = v_q - pl.R * i_q - omega * x[LAM_D]
-    if pl.imposed:
-        out[OMEGA] = 0.0
-    else:
-        out[OMEGA] = pl.n_p / pl.J_m * (T_e - T_L - pl.B * omega / pl.n_p)
-    out[THETA] = omega
-    out[E_IN] = 1.5 * (v_d * i_d + v_q * i_q)
-    out[E_CU] = 1.5 * pl.R * (i_d * i_d + i_q * i_q)
-    out[E_MECH] = T_e * omega / pl.n_p
-
-
-@numba.njit(cache=True)
-def advance(pl, fx, inv, x, v_a, v_b, t0, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work) -> tuple[float, float]:
-    """Integrate ``x`` in place over ``[t0, t0 + Ts)`` for the command ``v_ab`` [V].
-
-    Returns the applied alpha-beta voltage averaged over the interval [V]. ``work`` is a
-    ``(5, N_STATE)`` scratch array.
-    """
-    v_a, v_b = limit_hexagon(inv, v_a, v_b)
-    h = Ts / n_sub
-    k1 = work[0]
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    xs = work[4]
-    sum_a = 0.0
-    sum_b = 0.0
-    for j in range(n_sub):
-        ts = t0 + j * h
-        tm = ts + 0.5 * h
-        te = ts + h
-        _, _, i_a, i_b, i_c = phase_currents(fx, x)
-        u_a, u_b = applied_voltage(inv, v_a, v_b, i_a, i_b, i_c)
-        sum_a += u_a
-        sum_b += u_b
-        jl = table_segment(tl_t, tm)
-        jw = table_segment(ws_t, tm)
-        TL0 = table_value(tl_t, tl_y, jl, ts)
-        TLm = table_value(tl_t, tl_y, jl, tm)
-        TL1 = table_value(tl_t, tl_y, jl, te)
-        w0 = table_value(ws_t, ws_y, jw, ts)
-        wm = table_value(ws_t, ws_y, jw, tm)
-        w1 = table_value(ws_t, ws_y, jw, te)
-        _derivative(pl, fx, x, u_a, u_b, w0, TL0, k1)
-        for n in range(N_STATE):
-            xs[n] = x[n] + 0.5 * h * k1[n]
-        _derivative(pl, fx, xs, u_a, u_b, wm, TLm, k2)
-        for n in range(N_STATE):
-            xs[n] = x[n] + 0.5 * h * k2[n]
-        _derivative(pl, fx, xs, u_a, u_b, wm, TLm, k3)
-        for n in range(N_STATE):
-            xs[n] = x[n] + h * k3[n]
-        _derivative(pl, fx, xs, u_a, u_b, w1, TL1, k4)
-        for n in range(N_STATE):
-            x[n] += h / 6.0 * (k1[n] + 2.0 * k2[n] + 2.0 * k3[n] + k4[n])
-        if pl.imposed:
-            x[OMEGA] = w1
-    return sum_a / n_sub, sum_b / n_sub
-
-
-@numba.njit(cache=True)
-def _open_loop(pl, fx, inv, x, v_ab, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, states, v_applied) -> None:
-    work = np.empty((5, N_STATE))
-    for k in range(v_ab.shape[0]):
-        states[k] = x
-        va, vb = advance(
-            pl, fx, inv, x, v_ab[k, 0], v_ab[k, 1], k * Ts, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work
-        )
-        v_applied[k, 0] = va
-        v_applied[k, 1] = vb
-    states[v_ab.shape[0]] = x
 
 
 @dataclass(frozen=True)
@@ -257,9 +169,7 @@ def plant_response(
     n = v_ab.shape[0]
     states = np.empty((n + 1, N_STATE))
     v_applied = np.empty((n, 2))
-    _open_loop(
-        pl[0], fx[0], inv[0], x, v_ab, drive.Ts, drive.n_sub, tl_t, tl_y, ws_t, ws_y, states, v_applied
-    )
+    open_loop(pl[0], fx[0], inv[0], x, v_ab, drive.Ts, drive.n_sub, tl_t, tl_y, ws_t, ws_y, states, v_applied)
     f = fx[0]
     cur = np.array([phase_currents(f, s) for s in states])
     return PlantResponse(

@@ -10,12 +10,12 @@ quantized angle, or the true speed for an ideal encoder.
 
 from __future__ import annotations
 
-import math
-
-import numba
 import numpy as np
 
+from mhe_drive.drive.kernels import encoder_angle, measure_current, wrap_angle
 from mhe_drive.drive.parameters import SensorParameters
+
+__all__ = ["SENSOR_DTYPE", "encoder_angle", "measure_current", "pack_sensors", "wrap_angle"]
 
 #: Packed sensor record for the compiled code.
 SENSOR_DTYPE = np.dtype(
@@ -31,8 +31,6 @@ SENSOR_DTYPE = np.dtype(
     ]
 )
 
-_TWO_PI = 2.0 * math.pi
-
 
 def pack_sensors(sensors: SensorParameters, n_p: int) -> np.ndarray:
     """Pack ``sensors`` into a ``(1,)`` :data:`SENSOR_DTYPE` array."""
@@ -46,30 +44,3 @@ def pack_sensors(sensors: SensorParameters, n_p: int) -> np.ndarray:
     rec["counts"] = float(sensors.encoder_counts)
     rec["n_p"] = float(n_p)
     return rec
-
-
-@numba.njit(cache=True)
-def wrap_angle(theta: float) -> float:
-    """Angle wrapped to ``[-pi, pi)`` [rad]."""
-    return (theta + math.pi) % _TWO_PI - math.pi
-
-
-@numba.njit(cache=True)
-def measure_current(se, s: int, i_true: float, sensed: bool, noise: float) -> float:
-    """Reading [A] of phase ``s`` for the true current ``i_true`` [A] and a standard normal ``noise``."""
-    if not sensed:
-        return math.nan
-    y = se.gain[s] * i_true + se.offset[s] + se.noise_std[s] * noise
-    if se.lsb > 0.0:
-        y = se.lsb * math.floor(y / se.lsb + 0.5)
-        y = min(max(y, -se.full_scale), se.full_scale)
-    return y
-
-
-@numba.njit(cache=True)
-def encoder_angle(se, theta: float) -> float:
-    """Unwrapped electrical angle [rad] as the encoder resolves it (``theta`` unwrapped)."""
-    if se.counts == 0.0:
-        return theta
-    step = _TWO_PI / se.counts
-    return se.n_p * step * math.floor(theta / se.n_p / step)

@@ -1,0 +1,533 @@
+r"""Every compiled (numba) function of the drive and the sample loop, in one module.
+
+numba's on-disk cache is invalidated per source file: a cached function that calls compiled
+code from another file keeps running the old code after that file changes. Keeping all
+compiled code of the simulator here makes the cache exact. The per-concept modules
+(:mod:`~mhe_drive.drive.magnetics`, :mod:`~mhe_drive.drive.inverter`,
+:mod:`~mhe_drive.drive.plant`, :mod:`~mhe_drive.drive.sensors`,
+:mod:`~mhe_drive.drive.control`, :mod:`mhe_drive.simulate`) document the models, pack their
+parameters into the records these functions take, and re-export them.
+
+Records (``fx``, ``inv``, ``pl``, ``se``, ``cp``) are elements of the structured arrays built
+by ``pack_flux``, ``pack_inverter``, ``pack_plant``, ``pack_sensors`` and ``pack_control``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_SQRT3 = math.sqrt(3.0)
+_TWO_PI = 2.0 * math.pi
+
+#: Plant state indices: flux [Wb], electrical speed [rad/s], unwrapped angle [rad], energies [J].
+LAM_D, LAM_Q, OMEGA, THETA, E_IN, E_CU, E_MECH = range(7)
+N_STATE = 7
+
+#: Control modes.
+MODE_CURRENT, MODE_TORQUE, MODE_SPEED = 0, 1, 2
+#: Reference columns: electrical speed [rad/s], torque [N m], i_d, i_q [A].
+REF_OMEGA, REF_T, REF_ID, REF_IQ = range(4)
+#: Controller state: the current and speed PI integrators.
+X_D, X_Q, X_W = range(3)
+
+#: Columns of the per-sample record written by :func:`measure_sample` and :func:`act_sample`.
+(
+    C_T,
+    C_THETA,
+    C_OMEGA,
+    C_IA,
+    C_IB,
+    C_IC,
+    C_IAM,
+    C_IBM,
+    C_ICM,
+    C_ID,
+    C_IQ,
+    C_VA,
+    C_VB,
+    C_VAA,
+    C_VBA,
+    C_IDREF,
+    C_IQREF,
+    C_WREF,
+    C_TREF,
+    C_TE,
+    C_TL,
+    C_EIN,
+    C_ECU,
+    C_EMECH,
+    C_WMAG,
+    C_THM,
+    C_WM,
+    C_VDC,
+    C_VQC,
+    C_THFB,
+    C_WFB,
+    C_IDFB,
+    C_IQFB,
+) = range(33)
+N_COL = 33
+
+
+# ---- magnetics -----------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def current_from_flux(fx, lam_d: float, lam_q: float) -> tuple[float, float]:
+    r"""``i_dq = grad W(lambda_dq)`` [A] for the packed flux map ``fx`` (a :data:`FLUX_DTYPE` record).
+
+    Linear: ``i_d = (lambda_d - psi_f)/L_d``, ``i_q = lambda_q/L_q``.
+    """
+    x = lam_d - fx.psi_f
+    if fx.saturated == 0:
+        return fx.a_d0 * x, fx.a_q0 * lam_q
+    ax = abs(x)
+    aq = abs(lam_q)
+    g_d = fx.a_d0 + fx.a_dd * ax**fx.S + fx.a_dq / (fx.V + 2.0) * ax**fx.U * aq ** (fx.V + 2.0)
+    g_q = fx.a_q0 + fx.a_qq * aq**fx.T + fx.a_dq / (fx.U + 2.0) * ax ** (fx.U + 2.0) * aq**fx.V
+    return g_d * x, g_q * lam_q
+
+
+@numba.njit(cache=True)
+def magnetic_energy(fx, lam_d: float, lam_q: float) -> float:
+    r"""Magnetic energy ``W(lambda_dq)`` per (amplitude-invariant) dq unit [J]; stored energy is ``3/2 W``.
+
+    Linear: ``W = (lambda - psi_r)^T L^{-1} (lambda - psi_r) / 2``.
+    """
+    x = lam_d - fx.psi_f
+    w = 0.5 * fx.a_d0 * x * x + 0.5 * fx.a_q0 * lam_q * lam_q
+    if fx.saturated == 0:
+        return w
+    ax = abs(x)
+    aq = abs(lam_q)
+    w += fx.a_dd / (fx.S + 2.0) * ax ** (fx.S + 2.0) + fx.a_qq / (fx.T + 2.0) * aq ** (fx.T + 2.0)
+    w += fx.a_dq / ((fx.U + 2.0) * (fx.V + 2.0)) * ax ** (fx.U + 2.0) * aq ** (fx.V + 2.0)
+    return w
+
+
+@numba.njit(cache=True)
+def _hessian(fx, lam_d: float, lam_q: float) -> tuple[float, float, float]:
+    """Second derivatives ``(W_dd, W_dq, W_qq)`` of the magnetic energy (incremental inverse inductances)."""
+    x = lam_d - fx.psi_f
+    if fx.saturated == 0:
+        return fx.a_d0, 0.0, fx.a_q0
+    ax = abs(x)
+    aq = abs(lam_q)
+    S, T, U, V = fx.S, fx.T, fx.U, fx.V
+    c = fx.a_dq / ((U + 2.0) * (V + 2.0))
+    W_dd = fx.a_d0 + fx.a_dd * (S + 1.0) * ax**S + c * (U + 2.0) * (U + 1.0) * ax**U * aq ** (V + 2.0)
+    W_qq = fx.a_q0 + fx.a_qq * (T + 1.0) * aq**T + c * (V + 2.0) * (V + 1.0) * ax ** (U + 2.0) * aq**V
+    W_dq = c * (U + 2.0) * (V + 2.0) * ax ** (U + 1.0) * aq ** (V + 1.0) * np.sign(x) * np.sign(lam_q)
+    return W_dd, W_dq, W_qq
+
+
+@numba.njit(cache=True)
+def flux_from_current(fx, i_d: float, i_q: float) -> tuple[float, float]:
+    r"""Inverse map ``lambda_dq = l(i_dq)`` [Wb]: the minimizer of the convex ``W(lambda) - i^T lambda``.
+
+    Closed form for the linear map; damped Newton otherwise (converges to round-off).
+    """
+    lam_d = fx.psi_f + i_d / fx.a_d0
+    lam_q = i_q / fx.a_q0
+    if fx.saturated == 0:
+        return lam_d, lam_q
+    for _ in range(100):
+        c_d, c_q = current_from_flux(fx, lam_d, lam_q)
+        r_d = c_d - i_d
+        r_q = c_q - i_q
+        W_dd, W_dq, W_qq = _hessian(fx, lam_d, lam_q)
+        det = W_dd * W_qq - W_dq * W_dq
+        s_d = (W_qq * r_d - W_dq * r_q) / det
+        s_q = (W_dd * r_q - W_dq * r_d) / det
+        lam_d -= s_d
+        lam_q -= s_q
+        if abs(s_d) + abs(s_q) <= 1e-15 * (abs(lam_d) + abs(lam_q) + 1e-300):
+            break
+    return lam_d, lam_q
+
+
+# ---- inverter ------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def limit_hexagon(inv, v_a: float, v_b: float) -> tuple[float, float]:
+    """Scale the commanded ``v_ab`` [V] into the inverter's voltage hexagon (direction kept)."""
+    p_a = v_a
+    p_b = -0.5 * v_a + 0.5 * _SQRT3 * v_b
+    p_c = -0.5 * v_a - 0.5 * _SQRT3 * v_b
+    span = max(p_a, p_b, p_c) - min(p_a, p_b, p_c)
+    if span > inv.V_dc:
+        scale = inv.V_dc / span
+        return v_a * scale, v_b * scale
+    return v_a, v_b
+
+
+@numba.njit(cache=True)
+def applied_voltage(inv, v_a: float, v_b: float, i_a: float, i_b: float, i_c: float) -> tuple[float, float]:
+    r"""Applied ``v_ab`` [V] for the (hexagon-limited) command and the phase currents [A].
+
+    ``v_applied = v_ab + T e_abc``, ``e_s = -dv sign(i_s)``.
+    """
+    if inv.dv == 0.0:
+        return v_a, v_b
+    e_a = -inv.dv * np.sign(i_a)
+    e_b = -inv.dv * np.sign(i_b)
+    e_c = -inv.dv * np.sign(i_c)
+    return v_a + (2.0 * e_a - e_b - e_c) / 3.0, v_b + (e_b - e_c) / _SQRT3
+
+
+# ---- plant ---------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def table_segment(tt: np.ndarray, t: float) -> int:
+    """Index ``j`` with ``tt[j] <= t < tt[j+1]`` (``-1`` before the first breakpoint)."""
+    return int(np.searchsorted(tt, t, side="right")) - 1
+
+
+@numba.njit(cache=True)
+def table_value(tt: np.ndarray, yy: np.ndarray, j: int, t: float) -> float:
+    """Value at ``t`` of the linear piece ``j`` of a piecewise-linear table (constant outside)."""
+    if j < 0:
+        return yy[0]
+    if j >= tt.size - 1:
+        return yy[-1]
+    return yy[j] + (yy[j + 1] - yy[j]) * (t - tt[j]) / (tt[j + 1] - tt[j])
+
+
+@numba.njit(cache=True)
+def phase_currents(fx, x: np.ndarray) -> tuple[float, float, float, float, float]:
+    """``(i_d, i_q, i_a, i_b, i_c)`` [A] of the plant state ``x``."""
+    i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
+    c = math.cos(x[THETA])
+    s = math.sin(x[THETA])
+    i_al = c * i_d - s * i_q
+    i_be = s * i_d + c * i_q
+    return i_d, i_q, i_al, -0.5 * i_al + 0.5 * _SQRT3 * i_be, -0.5 * i_al - 0.5 * _SQRT3 * i_be
+
+
+@numba.njit(cache=True)
+def torque(pl, fx, x: np.ndarray) -> float:
+    """Electromagnetic torque ``T_e = 3/2 n_p (lambda_d i_q - lambda_q i_d)`` [N m] (000 eq. 19)."""
+    i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
+    return 1.5 * pl.n_p * (x[LAM_D] * i_q - x[LAM_Q] * i_d)
+
+
+@numba.njit(cache=True)
+def _derivative(pl, fx, x, v_a, v_b, omega_imp, T_L, out) -> None:
+    i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
+    c = math.cos(x[THETA])
+    s = math.sin(x[THETA])
+    v_d = c * v_a + s * v_b
+    v_q = -s * v_a + c * v_b
+    omega = omega_imp if pl.imposed else x[OMEGA]
+    T_e = 1.5 * pl.n_p * (x[LAM_D] * i_q - x[LAM_Q] * i_d)
+    out[LAM_D] = v_d - pl.R * i_d + omega * x[LAM_Q]
+    out[LAM_Q] = v_q - pl.R * i_q - omega * x[LAM_D]
+    if pl.imposed:
+        out[OMEGA] = 0.0
+    else:
+        out[OMEGA] = pl.n_p / pl.J_m * (T_e - T_L - pl.B * omega / pl.n_p)
+    out[THETA] = omega
+    out[E_IN] = 1.5 * (v_d * i_d + v_q * i_q)
+    out[E_CU] = 1.5 * pl.R * (i_d * i_d + i_q * i_q)
+    out[E_MECH] = T_e * omega / pl.n_p
+
+
+@numba.njit(cache=True)
+def advance(pl, fx, inv, x, v_a, v_b, t0, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work) -> tuple[float, float]:
+    """Integrate ``x`` in place over ``[t0, t0 + Ts)`` for the command ``v_ab`` [V].
+
+    Returns the applied alpha-beta voltage averaged over the interval [V]. ``work`` is a
+    ``(5, N_STATE)`` scratch array.
+    """
+    v_a, v_b = limit_hexagon(inv, v_a, v_b)
+    h = Ts / n_sub
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    xs = work[4]
+    sum_a = 0.0
+    sum_b = 0.0
+    for j in range(n_sub):
+        ts = t0 + j * h
+        tm = ts + 0.5 * h
+        te = ts + h
+        _, _, i_a, i_b, i_c = phase_currents(fx, x)
+        u_a, u_b = applied_voltage(inv, v_a, v_b, i_a, i_b, i_c)
+        sum_a += u_a
+        sum_b += u_b
+        jl = table_segment(tl_t, tm)
+        jw = table_segment(ws_t, tm)
+        TL0 = table_value(tl_t, tl_y, jl, ts)
+        TLm = table_value(tl_t, tl_y, jl, tm)
+        TL1 = table_value(tl_t, tl_y, jl, te)
+        w0 = table_value(ws_t, ws_y, jw, ts)
+        wm = table_value(ws_t, ws_y, jw, tm)
+        w1 = table_value(ws_t, ws_y, jw, te)
+        _derivative(pl, fx, x, u_a, u_b, w0, TL0, k1)
+        for n in range(N_STATE):
+            xs[n] = x[n] + 0.5 * h * k1[n]
+        _derivative(pl, fx, xs, u_a, u_b, wm, TLm, k2)
+        for n in range(N_STATE):
+            xs[n] = x[n] + 0.5 * h * k2[n]
+        _derivative(pl, fx, xs, u_a, u_b, wm, TLm, k3)
+        for n in range(N_STATE):
+            xs[n] = x[n] + h * k3[n]
+        _derivative(pl, fx, xs, u_a, u_b, w1, TL1, k4)
+        for n in range(N_STATE):
+            x[n] += h / 6.0 * (k1[n] + 2.0 * k2[n] + 2.0 * k3[n] + k4[n])
+        if pl.imposed:
+            x[OMEGA] = w1
+    return sum_a / n_sub, sum_b / n_sub
+
+
+@numba.njit(cache=True)
+def open_loop(pl, fx, inv, x, v_ab, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, states, v_applied) -> None:
+    work = np.empty((5, N_STATE))
+    for k in range(v_ab.shape[0]):
+        states[k] = x
+        va, vb = advance(
+            pl, fx, inv, x, v_ab[k, 0], v_ab[k, 1], k * Ts, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work
+        )
+        v_applied[k, 0] = va
+        v_applied[k, 1] = vb
+    states[v_ab.shape[0]] = x
+
+
+# ---- sensors -------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def wrap_angle(theta: float) -> float:
+    """Angle wrapped to ``[-pi, pi)`` [rad]."""
+    return (theta + math.pi) % _TWO_PI - math.pi
+
+
+@numba.njit(cache=True)
+def measure_current(se, s: int, i_true: float, sensed: bool, noise: float) -> float:
+    """Reading [A] of phase ``s`` for the true current ``i_true`` [A] and a standard normal ``noise``."""
+    if not sensed:
+        return math.nan
+    y = se.gain[s] * i_true + se.offset[s] + se.noise_std[s] * noise
+    if se.lsb > 0.0:
+        y = se.lsb * math.floor(y / se.lsb + 0.5)
+        y = min(max(y, -se.full_scale), se.full_scale)
+    return y
+
+
+@numba.njit(cache=True)
+def encoder_angle(se, theta: float) -> float:
+    """Unwrapped electrical angle [rad] as the encoder resolves it (``theta`` unwrapped)."""
+    if se.counts == 0.0:
+        return theta
+    step = _TWO_PI / se.counts
+    return se.n_p * step * math.floor(theta / se.n_p / step)
+
+
+# ---- control -------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def mtpa_d_current(L_d: float, L_q: float, psi_f: float, i_s: float) -> float:
+    """MTPA d current [A] for the current magnitude ``i_s`` [A] (linear machine)."""
+    dL = L_q - L_d
+    if abs(dL) < 1e-12 * (L_d + L_q):
+        return 0.0
+    return (psi_f - math.sqrt(psi_f * psi_f + 8.0 * dL * dL * i_s * i_s)) / (4.0 * dL)
+
+
+@numba.njit(cache=True)
+def mtpa_torque(n_p: float, L_d: float, L_q: float, psi_f: float, i_s: float) -> float:
+    """Torque [N m] on the MTPA curve at current magnitude ``i_s`` [A]."""
+    i_d = mtpa_d_current(L_d, L_q, psi_f, i_s)
+    i_q = math.sqrt(max(i_s * i_s - i_d * i_d, 0.0))
+    return 1.5 * n_p * (psi_f + (L_d - L_q) * i_d) * i_q
+
+
+@numba.njit(cache=True)
+def current_reference(cp, T_ref: float) -> tuple[float, float]:
+    """``(i_d, i_q)`` [A] producing ``T_ref`` [N m] (MTPA by bisection on ``i_s``, or ``i_d = 0``)."""
+    if cp.mtpa == 0:
+        i_q = T_ref / (1.5 * cp.n_p * cp.psi_f)
+        return 0.0, min(max(i_q, -cp.i_max), cp.i_max)
+    target = abs(T_ref)
+    lo = 0.0
+    hi = cp.i_max
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if mtpa_torque(cp.n_p, cp.L_d, cp.L_q, cp.psi_f, mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    i_s = 0.5 * (lo + hi)
+    i_d = mtpa_d_current(cp.L_d, cp.L_q, cp.psi_f, i_s)
+    i_q = math.sqrt(max(i_s * i_s - i_d * i_d, 0.0))
+    return i_d, i_q if T_ref >= 0.0 else -i_q
+
+
+@numba.njit(cache=True)
+def control_step(cp, xs, t_k, theta, omega, i_a, i_b, ref, out) -> tuple[float, float]:
+    """One FOC computation at ``t_k`` [s]; returns ``v_ab`` [V] to apply over ``[t_{k+1}, t_{k+2})``.
+
+    ``xs`` holds the integrators (updated in place); ``ref`` is the reference row of this
+    sample; ``out`` receives ``(i_d_ref, i_q_ref, T_ref, v_d, v_q, i_d_fb, i_q_fb)``.
+    """
+    if cp.mode == MODE_SPEED:
+        e_w = (ref[REF_OMEGA] - omega) / cp.n_p
+        T_u = cp.Kp_w * e_w + xs[X_W]
+        T_ref = min(max(T_u, -cp.T_max), cp.T_max)
+        xs[X_W] += cp.Ki_w * cp.Ts * (e_w + (T_ref - T_u) / cp.Kp_w)
+        i_d_ref, i_q_ref = current_reference(cp, T_ref)
+    elif cp.mode == MODE_TORQUE:
+        T_ref = min(max(ref[REF_T], -cp.T_max), cp.T_max)
+        i_d_ref, i_q_ref = current_reference(cp, T_ref)
+    else:
+        i_d_ref = ref[REF_ID]
+        i_q_ref = ref[REF_IQ]
+        mag = math.hypot(i_d_ref, i_q_ref)
+        if mag > cp.i_max:
+            i_d_ref *= cp.i_max / mag
+            i_q_ref *= cp.i_max / mag
+        T_ref = 1.5 * cp.n_p * (cp.psi_f + (cp.L_d - cp.L_q) * i_d_ref) * i_q_ref
+    c = math.cos(theta)
+    s = math.sin(theta)
+    i_d = c * i_a + s * i_b
+    i_q = -s * i_a + c * i_b
+    e_d = i_d_ref - i_d
+    e_q = i_q_ref - i_q
+    v_d = cp.Kp_d * e_d + xs[X_D]
+    v_q = cp.Kp_q * e_q + xs[X_Q]
+    if cp.decoupling:
+        v_d -= omega * cp.L_q * i_q
+        v_q += omega * (cp.L_d * i_d + cp.psi_f)
+    V_hf = 0.0
+    if cp.V_hf > 0.0:
+        V_hf = cp.V_hf * max(0.0, 1.0 - abs(omega) / cp.omega_hf0)
+    V_lim = max(cp.V_max - V_hf, 0.0)
+    mag = math.hypot(v_d, v_q)
+    v_d_s = v_d
+    v_q_s = v_q
+    if mag > V_lim:
+        v_d_s = v_d * V_lim / mag
+        v_q_s = v_q * V_lim / mag
+    xs[X_D] += cp.Ki_d * cp.Ts * (e_d + (v_d_s - v_d) / cp.Kp_d)
+    xs[X_Q] += cp.Ki_q * cp.Ts * (e_q + (v_q_s - v_q) / cp.Kp_q)
+    th = theta + 1.5 * omega * cp.Ts if cp.delay else theta
+    c = math.cos(th)
+    s = math.sin(th)
+    v_a = c * v_d_s - s * v_q_s
+    v_b = s * v_d_s + c * v_q_s
+    if V_hf > 0.0:
+        t_mid = t_k + 1.5 * cp.Ts
+        v_a += V_hf * math.cos(cp.w_hf * t_mid)
+        v_b += V_hf * math.sin(cp.w_hf * t_mid)
+    out[0] = i_d_ref
+    out[1] = i_q_ref
+    out[2] = T_ref
+    out[3] = v_d_s
+    out[4] = v_q_s
+    out[5] = i_d
+    out[6] = i_q
+    return v_a, v_b
+
+
+# ---- simulate ------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def measure_sample(k, Ts, pl, fx, se, x, lost_k, noise, enc, tl_t, tl_y, row) -> None:
+    """Record the plant at ``t_k`` and the sensor readings into ``row``."""
+    t = k * Ts
+    i_d, i_q, i_a, i_b, i_c = phase_currents(fx, x)
+    row[C_T] = t
+    row[C_THETA] = wrap_angle(x[THETA])
+    row[C_OMEGA] = x[OMEGA]
+    row[C_IA] = i_a
+    row[C_IB] = i_b
+    row[C_IC] = i_c
+    row[C_ID] = i_d
+    row[C_IQ] = i_q
+    row[C_IAM] = measure_current(se, 0, i_a, k < lost_k[0], noise[0])
+    row[C_IBM] = measure_current(se, 1, i_b, k < lost_k[1], noise[1])
+    row[C_ICM] = measure_current(se, 2, i_c, k < lost_k[2], noise[2])
+    if se.encoder:
+        th = encoder_angle(se, x[THETA])
+        if se.counts == 0.0:
+            w = x[OMEGA]
+        else:
+            w = (th - enc[0]) / Ts
+        enc[0] = th
+        row[C_THM] = wrap_angle(th)
+        row[C_WM] = w
+    else:
+        row[C_THM] = math.nan
+        row[C_WM] = math.nan
+    row[C_TE] = torque(pl, fx, x)
+    row[C_TL] = table_value(tl_t, tl_y, table_segment(tl_t, t), t)
+    row[C_EIN] = x[E_IN]
+    row[C_ECU] = x[E_CU]
+    row[C_EMECH] = x[E_MECH]
+    row[C_WMAG] = 1.5 * magnetic_energy(fx, x[0], x[1])
+
+
+@numba.njit(cache=True)
+def sensed_i_ab(row) -> tuple[float, float]:
+    """Alpha-beta current from the sensed phases (the third from ``i_a + i_b + i_c = 0``)."""
+    a = row[C_IAM]
+    b = row[C_IBM]
+    c = row[C_ICM]
+    if math.isnan(a):
+        a = -b - c
+    elif math.isnan(b):
+        b = -a - c
+    elif math.isnan(c):
+        c = -a - b
+    return (2.0 * a - b - c) / 3.0, (b - c) / _SQRT3
+
+
+@numba.njit(cache=True)
+def act_sample(
+    k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, ref, th, w, i_a, i_b, tl_t, tl_y, ws_t, ws_y, work, out, row
+):
+    """Control at ``t_k`` from the feedback, then integrate the plant over ``[t_k, t_{k+1})``."""
+    t = k * Ts
+    v_a, v_b = control_step(cp, xs, t, th, w, i_a, i_b, ref, out)
+    row[C_VA] = vc[0]
+    row[C_VB] = vc[1]
+    row[C_IDREF] = out[0]
+    row[C_IQREF] = out[1]
+    row[C_WREF] = ref[REF_OMEGA]
+    row[C_TREF] = out[2]
+    row[C_VDC] = out[3]
+    row[C_VQC] = out[4]
+    row[C_THFB] = th
+    row[C_WFB] = w
+    row[C_IDFB] = out[5]
+    row[C_IQFB] = out[6]
+    ua, ub = advance(pl, fx, inv, x, vc[0], vc[1], t, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work)
+    row[C_VAA] = ua
+    row[C_VBA] = ub
+    vc[0] = v_a
+    vc[1] = v_b
+
+
+@numba.njit(cache=True)
+def run_sensor_loop(
+    Ts, n_sub, pl, fx, se, inv, cp, x, xs, vc, enc, lost_k, noise, refs, tl_t, tl_y, ws_t, ws_y, rec
+):
+    """The whole run with sensor feedback, compiled."""
+    work = np.empty((5, N_STATE))
+    out = np.empty(7)
+    for k in range(rec.shape[0]):
+        row = rec[k]
+        measure_sample(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
+        i_a, i_b = sensed_i_ab(row)
+        act_sample(
+            k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, refs[k], row[C_THM], row[C_WM], i_a, i_b,
+            tl_t, tl_y, ws_t, ws_y, work, out, row,
+        )  # fmt: skip
