@@ -27,10 +27,11 @@ quadprog fails only on inconsistent constraints (its P must be positive definite
 cannot be unbounded): PRIMAL_INFEASIBLE. DAQP and HiGHS give no code through qpsolvers:
 ERROR, the honest answer. HiGHS reports an unbounded QP as optimal with a capped,
 non-stationary ``x`` (e.g. ``x_j = 1e7``), so for it a "found" answer whose stationarity
-residual ``||P x + q + A'y||_inf`` exceeds ``max(1e-6, 1e3 eps) (1 + ||q||_inf + ||P x||_inf)``
-is reported as ERROR (table flag ``check_stationarity``). An exception raised by qpsolvers
-or the inner solver (e.g. quadprog's "P is not positive definite") is a failure of that
-solver: ERROR.
+residual ``||P x + q + A'y||_inf`` exceeds ``max(1e-4, 1e3 eps) (1 + ||q||_inf + ||P x||_inf)``
+is reported as ERROR (table flag ``check_stationarity``; HiGHS's correct answers have
+residuals up to 1e-5, e.g. 7.7e-6 on Maros-Meszaros HS118, the capped ones about 1).
+An exception raised by qpsolvers or the inner solver (e.g. quadprog's "P is not positive
+definite") is a failure of that solver: ERROR.
 """
 
 from __future__ import annotations
@@ -389,4 +390,4 @@ class QpsolversSolver(BaseSolver):
         residual = float(np.max(np.abs(Px + qp.q + qp.A.T @ y), initial=0.0))
         eps = max(self.settings.eps_abs, self.settings.eps_rel)
         scale = 1.0 + float(np.max(np.abs(qp.q), initial=0.0)) + float(np.max(np.abs(Px), initial=0.0))
-        return residual <= max(1e-6, 1e3 * eps) * scale
+        return residual <= max(1e-4, 1e3 * eps) * scale
