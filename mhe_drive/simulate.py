@@ -74,6 +74,8 @@ from mhe_drive.drive.sensors import encoder_angle, pack_sensors
 from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
 
+__all__ = ["EstimateOffset", "Feedback", "FeedbackSwitch", "SensorLoss", "SimulationResult", "simulate"]
+
 _SQRT3 = math.sqrt(3.0)
 
 

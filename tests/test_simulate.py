@@ -160,3 +160,31 @@ def test_save_npz_and_csv(tmp_path, drive, profile) -> None:
     data = np.genfromtxt(tmp_path / "run.csv", delimiter=",", names=True)
     np.testing.assert_array_equal(data["i_abc_b"], r.i_abc[:, 1])
     np.testing.assert_array_equal(data["v_ab_beta"], r.v_ab[:, 1])
+
+
+def test_preindl2020_speed_profile_is_followed_with_sensor_feedback(drive, profile) -> None:
+    r = simulate(drive, profile, seed=0)
+    W = drive.rated.omega(drive.motor.n_p)
+
+    def at(t: float) -> int:
+        return int(round(t / drive.Ts))
+
+    assert r.omega[at(0.095)] / W == pytest.approx(-0.6, abs=0.02)
+    assert r.omega[at(0.195)] / W == pytest.approx(0.6, abs=0.01)
+    assert r.omega[at(0.395)] / W == pytest.approx(0.6, abs=0.01)
+    # the speed loop rejects the load steps: the speed recovers and the torque balances the load
+    for t in (0.245, 0.295):
+        k = at(t)
+        assert r.omega[k] / W == pytest.approx(0.6, abs=0.01)
+        assert r.T_e[k] == pytest.approx(r.T_L[k], abs=1.0)
+    assert np.max(np.abs(r.omega[at(0.2) : at(0.3)] / W - 0.6)) < 0.1
+    assert np.max(np.hypot(*r.i_dq.T)) <= 1.1 * drive.control.i_max
+
+
+def test_bad_duration_is_a_parameter_error(drive, profile) -> None:
+    from mhe_drive.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="duration"):
+        simulate(drive, profile, duration=-1.0)
+    with pytest.raises(ParameterError, match="duration"):
+        simulate(drive, profile, duration=1e-6)

@@ -4,8 +4,11 @@ Computed at ``t_k`` from the feedback ``(theta, omega, i_ab)`` (sensors or an es
 output is applied over ``[t_{k+1}, t_{k+2})`` (one-sample computation delay, SPEC section 0),
 so the dq command is rotated to the middle of that interval, ``theta + 1.5 omega Ts``.
 
-- Speed PI on ``omega_m`` [rad/s] -> torque reference, clamped to ``+-T_max`` (the MTPA torque
-  at ``i_max``).
+- Two-degree-of-freedom speed PI on ``omega_m`` [rad/s]:
+  ``T = k_t w_ref - k_p w + k_i int(w_ref - w)``, ``k_t = a J_m``, ``k_p = 2 a J_m``,
+  ``k_i = a^2 J_m``, ``a = 2 pi f_w``: the reference response is ``a / (s + a)`` (no overshoot)
+  and a load step is rejected with a double pole at ``-a``. Clamped to ``+-T_max`` (the MTPA
+  torque at ``i_max``), anti-windup by the realizable reference (``(T_sat - T)/k_t``).
 - References: MTPA ``i_d = (psi_f - sqrt(psi_f^2 + 8 (L_q - L_d)^2 i_s^2)) / (4 (L_q - L_d))``
   with ``i_s`` solving ``T(i_s) = T_ref``, or ``i_d = 0``, ``i_q = T_ref / (3/2 n_p psi_f)``.
 - Current PI, internal model control designed for the one-sample delay: per axis
@@ -77,6 +80,7 @@ CONTROL_DTYPE = np.dtype(
         ("Ki_d", "f8"),
         ("Kp_q", "f8"),
         ("Ki_q", "f8"),
+        ("Kt_w", "f8"),
         ("Kp_w", "f8"),
         ("Ki_w", "f8"),
         ("i_max", "f8"),
@@ -125,8 +129,9 @@ def pack_control(drive: DriveParameters, mode: str) -> np.ndarray:
     rec["Ki_d"] = g * m.R
     rec["Kp_q"] = g * m.L_q
     rec["Ki_q"] = g * m.R
-    rec["Kp_w"] = w_w * drive.mechanics.J_m
-    rec["Ki_w"] = w_w * drive.mechanics.J_m * w_w / 4.0
+    rec["Kt_w"] = w_w * drive.mechanics.J_m
+    rec["Kp_w"] = 2.0 * w_w * drive.mechanics.J_m
+    rec["Ki_w"] = w_w * w_w * drive.mechanics.J_m
     rec["i_max"] = c.i_max
     if c.mtpa:
         rec["T_max"] = mtpa_torque(m.n_p, m.L_d, m.L_q, m.psi_f, c.i_max)

@@ -378,10 +378,11 @@ def control_step(cp, xs, t_k, theta, omega, i_a, i_b, ref, out) -> tuple[float, 
     sample; ``out`` receives ``(i_d_ref, i_q_ref, T_ref, v_d, v_q, i_d_fb, i_q_fb)``.
     """
     if cp.mode == MODE_SPEED:
-        e_w = (ref[REF_OMEGA] - omega) / cp.n_p
-        T_u = cp.Kp_w * e_w + xs[X_W]
+        w_ref = ref[REF_OMEGA] / cp.n_p
+        w_m = omega / cp.n_p
+        T_u = cp.Kt_w * w_ref - cp.Kp_w * w_m + xs[X_W]
         T_ref = min(max(T_u, -cp.T_max), cp.T_max)
-        xs[X_W] += cp.Ki_w * cp.Ts * (e_w + (T_ref - T_u) / cp.Kp_w)
+        xs[X_W] += cp.Ki_w * cp.Ts * (w_ref - w_m + (T_ref - T_u) / cp.Kt_w)
         i_d_ref, i_q_ref = current_reference(cp, T_ref)
     elif cp.mode == MODE_TORQUE:
         T_ref = min(max(ref[REF_T], -cp.T_max), cp.T_max)

@@ -237,11 +237,11 @@ class ControlParameters:
     (:mod:`mhe_drive.drive.control`; ``K_p -> 2 pi f_i L_{d,q}``, ``K_i -> 2 pi f_i R`` for
     ``Ts -> 0``, closed loop ``~ 1/(1 + s/(2 pi f_i))``), with decoupling
     ``-omega L_q i_q`` / ``omega (L_d i_d + psi_f)``, realizable-reference anti-windup and the
-    voltage limit ``V_dc/sqrt(3)``. Speed PI on the mechanical speed:
-    ``K_p = 2 pi f_w J_m``, ``K_i = K_p 2 pi f_w / 4`` (integrator zero at a quarter of the
-    bandwidth). References by MTPA or ``i_d = 0``. Rotating HF injection (002 section IV):
-    amplitude ``V_hf`` at standstill, scaled linearly to zero at ``hf_speed_fraction`` of rated
-    speed, frequency ``f_hf``.
+    voltage limit ``V_dc/sqrt(3)``. Two-degree-of-freedom speed PI on the mechanical speed
+    designed from ``J_m`` for a first-order reference response of bandwidth ``f_w``
+    (:mod:`mhe_drive.drive.control`). References by MTPA or ``i_d = 0``. Rotating HF
+    injection (002 section IV): amplitude ``V_hf`` at standstill, scaled linearly to zero at
+    ``hf_speed_fraction`` of rated speed, frequency ``f_hf``.
 
     Attributes
     ----------

@@ -27,15 +27,15 @@ def eull2020() -> DriveParameters:
     Given: motor (Table I), V_dc = 700 V, rated 1800 rpm, ``i_q = 10 A`` -> 26 Nm, ``i_d = 0``
     control. *Chosen* (the paper is silent; same laboratory and DSP as paper 002):
     Ts = 50 us, T_sw = 100 us, T_i = 0.3 us, current bandwidth 1 kHz, speed bandwidth
-    20 Hz, i_max = 10 A, inertia 0.025 kg m^2 (PMSM coupled to an induction-machine
-    dynamometer), friction 5e-3 N m s, three current sensors with 0.5 % (0.05 A) noise and
-    a 12-bit +-25 A ADC, an ideal encoder.
+    20 Hz, i_max = 10 A, inertia 0.008 kg m^2 (rotor and coupling; small enough for the
+    profiles' speed steps at the current limit), friction 5e-3 N m s, three current sensors
+    with 0.5 % (0.05 A) noise and a 12-bit +-25 A ADC, an ideal encoder.
     """
     motor = MotorParameters(n_p=5, R=0.4, L_d=10.5e-3, L_q=12.9e-3, psi_f=0.3491)
     return DriveParameters(
         name="eull2020",
         motor=motor,
-        mechanics=MechanicalParameters(J_m=0.025, B=5e-3),
+        mechanics=MechanicalParameters(J_m=0.008, B=5e-3),
         inverter=InverterParameters(V_dc=700.0, T_sw=100e-6, T_i=0.3e-6),
         sensors=SensorParameters(noise_std=(0.05, 0.05, 0.05), adc_bits=12, adc_full_scale=25.0),
         control=ControlParameters(f_i=1.0e3, f_w=20.0, i_max=10.0, mtpa=False),
@@ -74,13 +74,14 @@ def preindl2020() -> DriveParameters:
     1800 rpm, 29.7 Nm, 10 A, current bandwidth 1 kHz, ``i_d = 0``, rotating injection 120 V
     at 5 kHz scaled to zero at 15 % of rated speed. *Chosen*: speed bandwidth 20 Hz,
     i_max = 15 A (1.5 pu, for the +-0.75 pu load steps with speed transients), inertia
-    0.025 kg m^2, friction 5e-3 N m s, a 12-bit +-25 A ADC, an ideal encoder.
+    0.008 kg m^2 (the 1.2 pu reversal then takes about 46 ms at the current limit, within
+    the profile's 90 ms), friction 5e-3 N m s, a 12-bit +-25 A ADC, an ideal encoder.
     """
     motor = MotorParameters(n_p=5, R=0.4, L_d=10.5e-3, L_q=12.9e-3, psi_f=0.3491)
     return DriveParameters(
         name="preindl2020",
         motor=motor,
-        mechanics=MechanicalParameters(J_m=0.025, B=5e-3),
+        mechanics=MechanicalParameters(J_m=0.008, B=5e-3),
         inverter=InverterParameters(V_dc=800.0, T_sw=100e-6, T_i=0.3e-6),
         sensors=SensorParameters(noise_std=(0.05, 0.05, 0.05), adc_bits=12, adc_full_scale=25.0),
         control=ControlParameters(f_i=1.0e3, f_w=20.0, i_max=15.0, mtpa=False, V_hf=120.0, f_hf=5.0e3),
