@@ -45,7 +45,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mhe_drive.errors import ConfigError, MheDriveError
+from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
 from mhe_drive.experiments.cases import CaseKind, find_case_kind
 from solvers.errors import SolversError
 
@@ -334,3 +335,47 @@ def expand_cases(config: ExperimentConfig) -> list[Case]:
         key = hashlib.sha256(f"{config.kind}\n{canonical}".encode()).hexdigest()[:16]
         cases.append(Case(index, case_id, key, dict(zip(axes, point)), validated))
     return cases
+
+
+MOTOR_KEYS = ("n_p", "R", "L_d", "L_q", "psi_f")
+
+
+def load_motor(path: str | Path) -> MotorParameters:
+    """A motor file (TOML, SI units): ``n_p`` (int), ``R`` [ohm], ``L_d``, ``L_q`` [H], ``psi_f`` [Wb].
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, invalid TOML, a missing or unknown key, or a value of the wrong type
+        or range (the message names the key).
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read motor file {str(path)!r}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"motor file {str(path)!r} is not UTF-8 text") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"motor file {path.name!r} is not valid TOML: {exc}") from exc
+    _check_keys("motor key ", data, MOTOR_KEYS)
+    missing = [key for key in MOTOR_KEYS if key not in data]
+    if missing:
+        raise ConfigError(f"motor file {path.name!r}: missing key {missing[0]!r} (needs {list(MOTOR_KEYS)})")
+    values: dict[str, Any] = {}
+    for key in MOTOR_KEYS:
+        value = data[key]
+        if key == "n_p":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"motor n_p = {value!r}: expected an int >= 1")
+        elif isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"motor {key} = {value!r}: expected a number (SI units)")
+        else:
+            value = float(value)
+        values[key] = value
+    try:
+        return MotorParameters(**values)
+    except ParameterError as exc:
+        raise ConfigError(f"motor file {path.name!r}: {exc}") from exc

@@ -114,10 +114,10 @@ def error_figure(
     fig = Figure(figsize=(9, 2.4 * len(present) + 0.6))
     axes = fig.subplots(len(present), 1, squeeze=False, sharex=True)[:, 0]
     for ax, (key, label) in zip(axes, present):
-        for case, series in list(series_by_case.items())[:MAX_LINES]:
+        for i, (case, series) in enumerate(list(series_by_case.items())[:MAX_LINES]):
             if key in series:
                 y = np.asarray(series[key], dtype=float)
-                ax.plot(_time_axis(series, len(y)), y, lw=0.8, label=case)
+                ax.plot(_time_axis(series, len(y)), y, lw=0.8, label=case, color=f"C{i}")
         ax.set_ylabel(label, fontsize=8)
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7, loc="upper right")

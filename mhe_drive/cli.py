@@ -1,0 +1,492 @@
+"""The ``mhe-drive`` console script: list, run, report, estimate, bench.
+
+Every user mistake (a bad experiment file, option, log or motor file) ends with exit code 2
+and one line on stderr; a run whose cases raised ends with 1 (their tracebacks are kept in
+the results folder); an interrupted run ends with 130 and can be resumed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib
+import pkgutil
+import sys
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+
+from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.errors import MheDriveError
+from solvers.errors import InvalidSettingsError, SolverUnavailableError, UnknownSolverError
+
+#: errors that are the user's mistake: one line, exit code 2
+USER_ERRORS: tuple[type[Exception], ...] = (
+    MheDriveError,
+    UnknownSolverError,
+    SolverUnavailableError,
+    InvalidSettingsError,
+)
+EXIT_USAGE = 2
+EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (and exit code 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+RUN_EXAMPLES = """\
+examples:
+  mhe-drive run experiments/quickstart.toml
+  mhe-drive run experiments/solver_comparison.toml --quick --jobs 2
+  mhe-drive run experiments/paper001_horizon.toml --check
+  mhe-drive run experiments/paper001_horizon.toml --out results/horizon --save-series
+  mhe-drive run --resume results/horizon            # after Ctrl-C or a kill: only the missing cases
+  mhe-drive run experiments/quickstart.toml --executor dask --scheduler tcp://10.0.0.5:8786
+"""
+
+ESTIMATE_EXAMPLES = """\
+examples:
+  mhe-drive estimate bench_log.csv --motor motor.toml --estimator mhe --out est.csv
+  mhe-drive estimate run.npz --motor motor.toml --estimator mhe --solver osqp --set N=3 --out est.csv
+  mhe-drive estimate run.csv --motor motor.toml --estimator direct --init-from-truth --out est.csv
+
+log (CSV or NPZ): t [s, uniform], v_alpha, v_beta [V, average over [t_k, t_k+1)],
+  i_a, i_b, i_c [A at t_k; leave out the column of a phase without a sensor],
+  optional theta [rad, electrical] and omega [rad/s, electrical] (ground truth).
+motor file (TOML): n_p = 5, R = 0.4, L_d = 10.5e-3, L_q = 12.9e-3, psi_f = 0.3491 (SI).
+"""
+
+REPORT_EXAMPLES = """\
+examples:
+  mhe-drive report results/quickstart-20260101-120000
+"""
+
+LIST_EXAMPLES = """\
+examples:
+  mhe-drive list
+  mhe-drive list --experiments path/to/experiments
+"""
+
+BENCH_EXAMPLES = """\
+examples:
+  mhe-drive bench                       # every available estimator, default solvers
+  mhe-drive bench --estimator mhe --solver osqp --solver clarabel --N 1 3 5
+  mhe-drive bench --samples 4000 --repeats 5
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="mhe-drive",
+        description="Optimization-based state estimation for PMSM drives: experiments, offline "
+        "estimation on recorded logs, benchmarks.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    fmt = argparse.RawDescriptionHelpFormatter
+
+    p = sub.add_parser(
+        "list",
+        help="estimators, solvers and experiments available here",
+        epilog=LIST_EXAMPLES,
+        formatter_class=fmt,
+    )
+    p.add_argument(
+        "--experiments", default="experiments", help="folder of experiment files (default: %(default)s)"
+    )
+
+    p = sub.add_parser(
+        "run",
+        help="run an experiment file (sweeps, seeds, parallel, resumable)",
+        description="Run every case and seed of an experiment file and write a results folder: "
+        "config, metadata, the long table (CSV, Parquet), figures and a Markdown report.",
+        epilog=RUN_EXAMPLES,
+        formatter_class=fmt,
+    )
+    p.add_argument("experiment", nargs="?", help="experiment file (TOML); optional with --resume")
+    p.add_argument("--quick", action="store_true", help="the file's quick form ([quick] overrides)")
+    p.add_argument("--check", action="store_true", help="validate every case and exit, run nothing")
+    p.add_argument("--out", help="results folder (default: results/<name>-<UTC timestamp>)")
+    p.add_argument(
+        "--resume", metavar="DIR", help="finish an interrupted run in DIR (only missing cases run)"
+    )
+    p.add_argument("--jobs", type=int, default=1, help="local worker processes (default: %(default)s)")
+    p.add_argument("--executor", choices=("local", "dask"), default="local", help="where cases run")
+    p.add_argument("--scheduler", help="Dask scheduler address for --executor dask, e.g. tcp://host:8786")
+    p.add_argument("--save-series", action="store_true", help="keep every seed's time series (NPZ)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-report", action="store_true", help="write the table but no figures or report")
+
+    p = sub.add_parser(
+        "report",
+        help="rebuild the table, figures and report of a results folder",
+        epilog=REPORT_EXAMPLES,
+        formatter_class=fmt,
+    )
+    p.add_argument("results", help="results folder written by mhe-drive run")
+
+    p = sub.add_parser(
+        "estimate",
+        help="run an estimator on a recorded log",
+        description="Run an estimator offline on a recorded log and write its estimates as CSV "
+        "(t, theta_hat, omega_hat or i_alpha_hat, i_beta_hat, status, solve_time); with ground "
+        "truth in the log, print the error metrics.",
+        epilog=ESTIMATE_EXAMPLES,
+        formatter_class=fmt,
+    )
+    p.add_argument("log", help="recorded log, .csv or .npz")
+    p.add_argument("--motor", required=True, help="motor parameters (TOML: n_p, R, L_d, L_q, psi_f)")
+    p.add_argument(
+        "--estimator", required=True, help="mhe, af-observer, virtual-flux, linear-observer, direct"
+    )
+    p.add_argument("--solver", help="QP backend for optimization-based estimators (see mhe-drive list)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="estimator option (TOML value: N=3, rho=0.01, mode='fir'); repeatable",
+    )
+    p.add_argument("--init-from-truth", action="store_true", help="start from the log's first theta/omega")
+    p.add_argument("--out", required=True, help="output CSV")
+
+    p = sub.add_parser(
+        "bench",
+        help="per-sample turnaround of the estimators and solvers",
+        description="Time each estimator's step on one simulated run (open loop, sensor feedback), "
+        "median and 95th percentile per sample, and the ratio to the active-flux observer timed in "
+        "the same process.",
+        epilog=BENCH_EXAMPLES,
+        formatter_class=fmt,
+    )
+    p.add_argument(
+        "--estimator", action="append", help="estimator to time (repeatable; default: all available)"
+    )
+    p.add_argument("--solver", action="append", help="QP backend (repeatable; default: the estimator's own)")
+    p.add_argument("--N", type=int, nargs="*", help="MHE horizons (default: the MHE's default)")
+    p.add_argument("--samples", type=int, default=2000, help="samples per run (default: %(default)s)")
+    p.add_argument("--repeats", type=int, default=3, help="runs per configuration (default: %(default)s)")
+    p.add_argument("--drive", default="andersson2018", help="drive parameter set (default: %(default)s)")
+    return parser
+
+
+# -- list ----------------------------------------------------------------------------------
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from mhe_drive.estimators.registry import ESTIMATORS, available_estimators
+    from mhe_drive.experiments import config as config_module
+    from solvers import available_solvers
+
+    print("estimators:")
+    available = set(available_estimators())
+    for name, (_, _, doc) in ESTIMATORS.items():
+        state = "" if name in available else "  [not available in this checkout]"
+        print(f"  {name:16s} {doc}{state}")
+    print("\nsolvers available here:")
+    print("  " + ", ".join(available_solvers()))
+    print("\ncase kinds:")
+    import mhe_drive.experiments as package
+
+    for info in pkgutil.iter_modules(package.__path__):
+        try:
+            module = importlib.import_module(f"mhe_drive.experiments.{info.name}")
+        except ImportError as exc:  # a module that cannot import here is listed, not fatal
+            print(f"  {info.name}.*  [does not import: {_one_line(exc)}]")
+            continue
+        for entry, kind in getattr(module, "CASE_KINDS", {}).items():
+            first = kind.doc.strip().splitlines()[0] if kind.doc.strip() else ""
+            print(f"  {info.name}.{entry:24s} {first}")
+    folder = Path(args.experiments)
+    print(f"\nexperiments in {folder}/:")
+    files = sorted(folder.glob("*.toml")) if folder.is_dir() else []
+    if not files:
+        print("  (none)")
+    for path in files:
+        try:
+            cfg = config_module.load_experiment(path)
+        except MheDriveError as exc:
+            print(f"  {path.name:32s} [invalid: {_one_line(exc)}]")
+            continue
+        print(
+            f"  {path.name:32s} {cfg.kind:28s} {cfg.description.splitlines()[0] if cfg.description else ''}"
+        )
+    return 0
+
+
+# -- run and report ------------------------------------------------------------------------
+
+
+def _default_out(name: str, quick: bool) -> Path:
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    return Path("results") / f"{name}{'-quick' if quick else ''}-{stamp}"
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from mhe_drive.errors import ConfigError
+    from mhe_drive.experiments.config import load_experiment
+    from mhe_drive.experiments.report import build_report
+    from mhe_drive.experiments.results import ResultsDir
+    from mhe_drive.experiments.runner import run_experiment
+
+    if args.experiment is None and args.resume is None:
+        raise ConfigError("give an experiment file, or --resume DIR")
+    if args.resume is not None and args.out is not None:
+        raise ConfigError("--resume DIR writes into DIR; leave out --out")
+    if args.experiment is not None:
+        config = load_experiment(args.experiment, quick=args.quick)
+    else:
+        config = ResultsDir(args.resume).load_config()
+        if args.quick and not config.quick:
+            raise ConfigError(f"--quick: the run in {args.resume!r} is the full form")
+    if args.check:
+        cases = config.expand()
+        print(
+            f"{config.name}: ok, {len(cases)} case(s) x {len(config.seeds)} seed(s) = "
+            f"{len(cases) * len(config.seeds)} run(s) of {config.kind}"
+        )
+        return 0
+    out = (
+        Path(args.resume)
+        if args.resume is not None
+        else Path(args.out or _default_out(config.name, config.quick))
+    )
+    results, summary = run_experiment(
+        config,
+        out,
+        resume=args.resume is not None,
+        jobs=args.jobs,
+        executor=args.executor,
+        scheduler=args.scheduler,
+        save_series=args.save_series,
+        progress=not args.no_progress,
+    )
+    results.write_table(results.assemble_table())
+    if summary.interrupted:
+        print(
+            f"interrupted: {summary.done} of {summary.total} runs finished and kept in {out}; "
+            f"finish with: mhe-drive run --resume {out}",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    if not args.no_report:
+        outcome = build_report(results)
+        for name, message in outcome.figures.failures:
+            print(f"warning: figure {name!r} failed: {message}", file=sys.stderr)
+    print(f"{config.name}: {summary.done} of {summary.total} runs finished ({summary.ran} now) -> {out}")
+    print(f"  table: {out / 'results.csv'}, {out / 'results.parquet'}")
+    if not args.no_report:
+        print(f"  report: {out / 'report.md'}")
+    if summary.failed:
+        for case_id, seed, path in summary.failed:
+            print(f"failed: case {case_id}, seed {seed}: traceback in {path}", file=sys.stderr)
+        return EXIT_FAILED
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from mhe_drive.experiments.report import build_report
+    from mhe_drive.experiments.results import ResultsDir
+
+    results = ResultsDir(args.results)
+    results.load_config()  # a clear error if this is not a results folder
+    results.write_table(results.assemble_table())
+    outcome = build_report(results)
+    for name, message in outcome.figures.failures:
+        print(f"warning: figure {name!r} failed: {message}", file=sys.stderr)
+    print(f"{outcome.path} ({len(outcome.figures.figures)} figures, {outcome.missing} runs missing)")
+    return EXIT_FAILED if outcome.figures.failures else 0
+
+
+# -- estimate ------------------------------------------------------------------------------
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """``"key=value"`` -> ``(key, value)``; the value is read as TOML, else kept as a string."""
+    from mhe_drive.errors import ConfigError
+
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
+
+
+#: estimators that read the position sensor (theta, omega columns of the log)
+NEEDS_POSITION_SENSOR = frozenset({"virtual-flux", "linear-observer"})
+
+
+@dataclass(frozen=True)
+class OfflineRun:
+    """Estimates of one estimator over a recorded log, and error metrics against its truth."""
+
+    t: np.ndarray
+    columns: dict[str, np.ndarray]
+    ok: np.ndarray
+    solve_time: np.ndarray
+    metrics: dict[str, float]
+
+    @property
+    def n(self) -> int:
+        return int(self.t.size)
+
+
+def estimate_log(
+    log_path: str | Path,
+    motor: MotorParameters,
+    name: str,
+    options: dict[str, Any],
+    *,
+    init_from_truth: bool = False,
+) -> OfflineRun:
+    """Run estimator ``name`` on a recorded log (:mod:`mhe_drive.logs`), sample by sample.
+
+    The estimator sees exactly the :class:`~mhe_drive.estimators.base.Measurement` sequence
+    it would see in simulation. With ``init_from_truth`` it starts from the log's first
+    ``theta``/``omega``; otherwise from its own default state.
+    """
+    from mhe_drive.errors import ConfigError
+    from mhe_drive.estimators.registry import ESTIMATORS, make_estimator
+    from mhe_drive.logs import measurements, read_log
+
+    if name not in ESTIMATORS:
+        raise ConfigError(f"--estimator {name!r}: allowed values are {sorted(ESTIMATORS)}")
+    log = read_log(log_path)
+    has_truth = log.theta is not None and log.omega is not None
+    if name in NEEDS_POSITION_SENSOR and not has_truth:
+        raise ConfigError(
+            f"--estimator {name!r} reads the position sensor: the log needs columns theta and omega"
+        )
+    if init_from_truth and not has_truth:
+        raise ConfigError("--init-from-truth needs the log's theta and omega columns")
+    estimator = make_estimator(name, motor, log.Ts, **options)
+    if init_from_truth and log.theta is not None and log.omega is not None:
+        estimator.reset(float(log.theta[0]), float(log.omega[0]))
+    n = len(log)
+    theta_hat = np.full(n, np.nan)
+    omega_hat = np.full(n, np.nan)
+    i_ab_hat = np.full((n, 2), np.nan)
+    ok = np.ones(n, dtype=bool)
+    solve_time = np.zeros(n)
+    for meas in measurements(log):
+        est = estimator.step(meas)
+        k = meas.k
+        theta_hat[k], omega_hat[k] = est.theta, est.omega
+        if est.i_ab is not None:
+            i_ab_hat[k] = est.i_ab
+        ok[k] = est.ok
+        solve_time[k] = est.solve_time
+    columns: dict[str, np.ndarray] = {}
+    metrics: dict[str, float] = {}
+    if {"theta", "omega"} <= estimator.provides:
+        columns.update(theta_hat=theta_hat, omega_hat=omega_hat)
+        if log.theta is not None and log.omega is not None:
+            err = np.degrees((theta_hat - log.theta + np.pi) % (2 * np.pi) - np.pi)
+            metrics["theta_err_rms_deg"] = float(np.sqrt(np.mean(err**2)))
+            metrics["theta_err_max_deg"] = float(np.max(np.abs(err)))
+            metrics["omega_err_rms"] = float(np.sqrt(np.mean((omega_hat - log.omega) ** 2)))
+    if "i_ab" in estimator.provides:
+        columns.update(i_alpha_hat=i_ab_hat[:, 0], i_beta_hat=i_ab_hat[:, 1])
+        if len(log.sensed) == 3:
+            a, b, c = log.i_abc.T
+            i_ab = np.column_stack(((2 * a - b - c) / 3, (b - c) / np.sqrt(3.0)))
+            metrics["i_err_rms_vs_measured"] = float(np.sqrt(np.mean(np.sum((i_ab_hat - i_ab) ** 2, axis=1))))
+    metrics["flagged_fraction"] = float(np.mean(~ok))
+    metrics["solve_time_median_us"] = float(1e6 * np.median(solve_time))
+    return OfflineRun(log.t, columns, ok, solve_time, metrics)
+
+
+def write_estimates(path: str | Path, run: OfflineRun) -> None:
+    """CSV: ``t``, the estimates, ``status`` (``ok`` or ``flagged``), ``solve_time`` [s]."""
+    names = ["t", *run.columns, "status", "solve_time"]
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow(names)
+        for k in range(run.n):
+            row = [repr(float(run.t[k]))] + [repr(float(col[k])) for col in run.columns.values()]
+            writer.writerow([*row, "ok" if run.ok[k] else "flagged", repr(float(run.solve_time[k]))])
+
+
+def cmd_estimate(args: argparse.Namespace) -> int:
+    from mhe_drive.errors import ConfigError
+    from mhe_drive.experiments.config import load_motor
+    from mhe_drive.experiments.simulation import SOLVER_OPTION
+
+    motor = load_motor(args.motor)
+    options = dict(parse_assignment(item) for item in args.set)
+    if args.solver is not None:
+        key = SOLVER_OPTION.get(args.estimator)
+        if key is None:
+            raise ConfigError(f"--solver: estimator {args.estimator!r} solves no QP")
+        options[key] = args.solver
+    run = estimate_log(args.log, motor, args.estimator, options, init_from_truth=args.init_from_truth)
+    try:
+        write_estimates(args.out, run)
+    except OSError as exc:
+        raise ConfigError(f"--out {args.out!r}: cannot write ({exc.strerror})") from exc
+    print(f"{args.estimator} on {Path(args.log).name}: {run.n} samples -> {args.out}")
+    for name, value in run.metrics.items():
+        print(f"  {name} = {value:.6g}")
+    return 0
+
+
+# -- bench ---------------------------------------------------------------------------------
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from mhe_drive.experiments.bench import run_bench
+
+    run_bench(
+        estimators=args.estimator,
+        solvers=args.solver,
+        horizons=args.N,
+        samples=args.samples,
+        repeats=args.repeats,
+        drive=args.drive,
+        stream=sys.stdout,
+    )
+    return 0
+
+
+COMMANDS = {
+    "list": cmd_list,
+    "run": cmd_run,
+    "report": cmd_report,
+    "estimate": cmd_estimate,
+    "bench": cmd_bench,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except USER_ERRORS as exc:
+        print(f"mhe-drive {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"mhe-drive {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

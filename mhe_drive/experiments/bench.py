@@ -1,0 +1,154 @@
+"""``mhe-drive bench``: per-sample turnaround of the estimators, against a baseline in the same process.
+
+One run of a drive on its sensors (no estimator, the compiled loop) gives the measurement
+sequence; every estimator configuration is then stepped through that same sequence (as in
+``mhe-drive estimate``), each ``step`` call timed with ``time.perf_counter``. Printed per
+configuration: the median over repeats of the per-sample median and 95th percentile [us],
+and the ratio of the median to the baseline's (the active-flux observer, paper 001's
+benchmark), timed in the same process, interleaved with the others.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, TextIO
+
+import numpy as np
+
+from mhe_drive.drive.profiles import available_profiles, get_profile
+from mhe_drive.drive.sets import drive_parameters
+from mhe_drive.errors import ConfigError
+from mhe_drive.estimators.base import Measurement
+from mhe_drive.estimators.registry import available_estimators, make_estimator
+from mhe_drive.experiments.simulation import SOLVER_OPTION
+from mhe_drive.logs import RecordedLog, measurements
+from mhe_drive.simulate import simulate
+
+BASELINE = "af-observer"
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """One estimator configuration to time."""
+
+    estimator: str
+    options: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def label(self) -> str:
+        opts = " ".join(f"{k}={v}" for k, v in self.options)
+        return f"{self.estimator} {opts}".strip()
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    config: BenchConfig
+    median_us: float
+    p95_us: float
+    ratio: float
+
+
+def recorded_measurements(drive_name: str, samples: int, seed: int = 0) -> tuple[list[Measurement], Any, str]:
+    """The measurement sequence of one sensor-fed run of ``drive_name``'s first profile."""
+    drive = drive_parameters(drive_name)
+    profiles = [p for p in available_profiles() if get_profile(p).drive == drive_name]
+    if not profiles:
+        raise ConfigError(f"--drive {drive_name!r}: no profile is written for it")
+    profile = get_profile(profiles[0])
+    result = simulate(drive, profile, duration=samples * drive.Ts, seed=seed)
+    log = RecordedLog(
+        t=result.t,
+        Ts=drive.Ts,
+        v_ab=result.v_ab,
+        i_abc=result.i_abc_meas,
+        theta=result.theta_meas,
+        omega=result.omega_meas,
+    )
+    return list(measurements(log)), drive, profile.name
+
+
+def configurations(
+    estimators: Sequence[str] | None, solvers: Sequence[str] | None, horizons: Sequence[int] | None
+) -> list[BenchConfig]:
+    """The cartesian product of estimators x solvers (those that take one) x MHE horizons."""
+    names = list(estimators) if estimators else available_estimators()
+    out = []
+    for name in names:
+        solver_key = SOLVER_OPTION.get(name)
+        solver_values: list[str | None] = list(solvers) if solvers and solver_key else [None]
+        horizon_values: list[int | None] = list(horizons) if horizons and name == "mhe" else [None]
+        for solver in solver_values:
+            for N in horizon_values:
+                opts: list[tuple[str, Any]] = []
+                if N is not None:
+                    opts.append(("N", N))
+                if solver is not None and solver_key is not None:
+                    opts.append((solver_key, solver))
+                out.append(BenchConfig(name, tuple(opts)))
+    return out
+
+
+def time_steps(config: BenchConfig, meas: Sequence[Measurement], drive: Any) -> np.ndarray:
+    """Wall time [s] of each ``step`` of a fresh estimator over ``meas``."""
+    estimator = make_estimator(config.estimator, drive.motor, drive.Ts, **dict(config.options))
+    estimator.reset(meas[0].theta, meas[0].omega)
+    times = np.empty(len(meas))
+    for k, m in enumerate(meas):
+        t0 = time.perf_counter()
+        estimator.step(m)
+        times[k] = time.perf_counter() - t0
+    return times
+
+
+def run_bench(
+    *,
+    estimators: Sequence[str] | None = None,
+    solvers: Sequence[str] | None = None,
+    horizons: Sequence[int] | None = None,
+    samples: int = 2000,
+    repeats: int = 3,
+    drive: str = "andersson2018",
+    stream: TextIO | None = None,
+) -> list[BenchResult]:
+    """Time every configuration (see the module docstring) and print the table."""
+    stream = sys.stdout if stream is None else stream
+    if samples < 10:
+        raise ConfigError(f"--samples {samples}: give at least 10")
+    if repeats < 1:
+        raise ConfigError(f"--repeats {repeats}: give at least 1")
+    configs = configurations(estimators, solvers, horizons)
+    baseline = BenchConfig(BASELINE)
+    if baseline not in configs:
+        configs.insert(0, baseline)
+    meas, drive_params, profile = recorded_measurements(drive, samples)
+    for config in configs:  # build each once first: option errors before any timing, and JIT warm-up
+        time_steps(config, meas[:20], drive_params)
+    medians: dict[BenchConfig, list[float]] = {c: [] for c in configs}
+    p95s: dict[BenchConfig, list[float]] = {c: [] for c in configs}
+    for _ in range(repeats):
+        for config in configs:
+            times = 1e6 * time_steps(config, meas, drive_params)
+            medians[config].append(float(np.median(times)))
+            p95s[config].append(float(np.percentile(times, 95)))
+    base = float(np.median(medians[baseline]))
+    results = [
+        BenchResult(
+            c, float(np.median(medians[c])), float(np.median(p95s[c])), float(np.median(medians[c])) / base
+        )
+        for c in configs
+    ]
+    print(
+        f"bench: drive {drive}, profile {profile}, {len(meas)} samples x {repeats} repeats; "
+        f"per-sample step time, median over repeats; ratio to {BASELINE} in this process",
+        file=stream,
+    )
+    width = max(len(r.config.label) for r in results)
+    print(f"{'configuration':{width}s}  {'median_us':>10s}  {'p95_us':>10s}  {'ratio':>8s}", file=stream)
+    for r in results:
+        print(
+            f"{r.config.label:{width}s}  {r.median_us:10.2f}  {r.p95_us:10.2f}  {r.ratio:8.2f}", file=stream
+        )
+    return results

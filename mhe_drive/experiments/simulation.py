@@ -1,0 +1,427 @@
+r"""Generic case kinds: one simulated run of a drive with an estimator, and its error metrics.
+
+``simulation.closed_loop``: the controller takes its feedback from the estimator (position,
+currents or both); ``simulation.open_loop``: the drive runs on its sensors and the estimator
+runs alongside. Parameters (all optional):
+
+- ``drive``: a named parameter set (``andersson2018``, ``eull2020``, ``preindl2020``, ...;
+  default: the profile's own), ``motor``: inline motor parameters replacing the set's
+  (``{ n_p, R, L_d, L_q, psi_f }``, SI), ``plant``: plant options (``Ts``, ``n_sub``,
+  ``ideal``, and tables ``inverter``, ``sensors``, ``mechanics`` of the drive's parameter
+  classes), ``controller``: control options (``f_i``, ``f_w``, ``i_max``, ``mtpa``, ...);
+- ``profile`` (a named test profile), ``duration`` [s] (0: the profile's);
+- ``estimator`` (``none`` or a registry name), ``estimator_options`` (its factory's
+  options), ``solver`` (its QP backend; empty: the estimator's default), ``estimator_errors``
+  (factors on the estimator's copy of the motor parameters, e.g. ``{ L_q = 1.2 }``);
+- ``feedback`` (closed loop: ``auto`` takes what the estimator provides), ``skip`` [s]: the
+  start-up interval left out of the metrics.
+
+Metrics (over the samples after ``skip``; a metric appears when the estimator provides its
+quantity): ``theta_err_rms_deg``, ``theta_err_max_deg`` [electrical degrees] (error wrapped
+to [-180, 180)), ``omega_err_rms``, ``omega_err_max`` [electrical rad/s], ``i_err_rms``,
+``i_err_max`` [A] (magnitude of the alpha-beta current error), ``solve_time_median_us``,
+``solve_time_p95_us`` (the estimator's solver time), ``turnaround_median_us``,
+``turnaround_p95_us`` (wall time of the whole ``step`` call), ``iterations_mean``,
+``flagged_fraction`` (samples whose solve failed), ``active_fraction_<group>`` (samples with
+a bound of that group active, when the estimator reports constraint activity), and the
+drive's ``i_dq_track_rms`` [A] and, for speed control, ``omega_track_rms`` [electrical rad/s].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from mhe_drive.drive.events import Feedback
+from mhe_drive.drive.parameters import DriveParameters, MotorParameters
+from mhe_drive.drive.profiles import Profile, available_profiles, get_profile
+from mhe_drive.drive.sets import DRIVES, drive_parameters
+from mhe_drive.errors import ConfigError, MheDriveError
+from mhe_drive.estimators.base import Estimate, Estimator, Measurement
+from mhe_drive.estimators.registry import ESTIMATORS, make_estimator
+from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
+from mhe_drive.simulate import SimulationResult, simulate
+
+#: the option of each estimator's factory that names its QP backend
+SOLVER_OPTION = {"mhe": "solver", "virtual-flux": "solver", "direct": "fir_solver"}
+FEEDBACKS = {
+    "position": Feedback.SENSORLESS,
+    "current": Feedback.CURRENT_OBSERVER,
+    "both": Feedback.ESTIMATOR,
+}
+
+# Schemas of the inline tables: key -> "float" | "int" | "bool" | "triple" | "phases" | sub-table.
+MOTOR_SCHEMA: dict[str, Any] = {"n_p": "int", "R": "float", "L_d": "float", "L_q": "float", "psi_f": "float"}
+PLANT_SCHEMA: dict[str, Any] = {
+    "Ts": "float",
+    "n_sub": "int",
+    "ideal": "bool",
+    "inverter": {"V_dc": "float", "T_sw": "float", "T_i": "float", "V_on": "float"},
+    "sensors": {
+        "phases": "phases",
+        "gain": "triple",
+        "offset": "triple",
+        "noise_std": "triple",
+        "adc_bits": "int",
+        "adc_full_scale": "float",
+        "encoder": "bool",
+        "encoder_counts": "int",
+    },
+    "mechanics": {"J_m": "float", "B": "float"},
+}
+CONTROLLER_SCHEMA: dict[str, Any] = {
+    "f_i": "float",
+    "f_w": "float",
+    "i_max": "float",
+    "mtpa": "bool",
+    "decoupling": "bool",
+    "delay_compensation": "bool",
+    "V_hf": "float",
+    "f_hf": "float",
+    "hf_speed_fraction": "float",
+}
+ERRORS_SCHEMA: dict[str, Any] = {"R": "float", "L_d": "float", "L_q": "float", "psi_f": "float"}
+
+METRICS = (
+    "theta_err_rms_deg",
+    "theta_err_max_deg",
+    "omega_err_rms",
+    "omega_err_max",
+    "i_err_rms",
+    "i_err_max",
+    "solve_time_median_us",
+    "solve_time_p95_us",
+    "turnaround_median_us",
+    "turnaround_p95_us",
+    "iterations_mean",
+    "flagged_fraction",
+    "active_fraction_x",
+    "active_fraction_w",
+    "active_fraction_v",
+    "active_fraction_poly",
+    "i_dq_track_rms",
+    "omega_track_rms",
+)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def check_table(where: str, table: Mapping[str, Any], schema: Mapping[str, Any]) -> dict[str, Any]:
+    """Check an inline table against ``schema``; returns it with numbers as floats where declared."""
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        name = f"{where}.{key}"
+        if key not in schema:
+            raise ConfigError(f"unknown key {name!r}; allowed: {sorted(schema)}")
+        spec = schema[key]
+        if isinstance(spec, dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{name} = {value!r}: expected a table with keys {sorted(spec)}")
+            out[key] = check_table(name, value, spec)
+        elif spec == "float":
+            if not _is_number(value) or not math.isfinite(value):
+                raise ConfigError(f"{name} = {value!r}: expected a finite number")
+            out[key] = float(value)
+        elif spec == "int":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{name} = {value!r}: expected an int")
+            out[key] = value
+        elif spec == "bool":
+            if not isinstance(value, bool):
+                raise ConfigError(f"{name} = {value!r}: expected true or false")
+            out[key] = value
+        elif spec == "triple":
+            if _is_number(value):
+                value = [value] * 3
+            if not (isinstance(value, list) and len(value) == 3 and all(_is_number(v) for v in value)):
+                raise ConfigError(
+                    f"{name} = {value!r}: expected a number or a list of 3 numbers (phases a, b, c)"
+                )
+            out[key] = tuple(float(v) for v in value)
+        elif spec == "phases":
+            if not (
+                isinstance(value, list) and value and all(type(v) is int and v in (0, 1, 2) for v in value)
+            ):
+                raise ConfigError(f"{name} = {value!r}: expected a non-empty list of phases from [0, 1, 2]")
+            out[key] = tuple(value)
+    return out
+
+
+def build_drive(
+    drive: str,
+    profile: Profile,
+    motor: Mapping[str, Any],
+    plant: Mapping[str, Any],
+    controller: Mapping[str, Any],
+) -> DriveParameters:
+    """The named set (default: the profile's) with the inline motor, plant and controller options."""
+    base = drive_parameters(drive or profile.drive)
+    motor = check_table("motor", motor, MOTOR_SCHEMA)
+    plant = check_table("plant", plant, PLANT_SCHEMA)
+    controller = check_table("controller", controller, CONTROLLER_SCHEMA)
+    changes: dict[str, Any] = {}
+    if motor:
+        changes["motor"] = dataclasses.replace(base.motor, **motor)
+    for group in ("inverter", "sensors", "mechanics"):
+        if group in plant:
+            changes[group] = dataclasses.replace(getattr(base, group), **plant[group])
+    for key in ("Ts", "n_sub"):
+        if key in plant:
+            changes[key] = plant[key]
+    if controller:
+        changes["control"] = dataclasses.replace(base.control, **controller)
+    out = dataclasses.replace(base, **changes)
+    return out.ideal() if plant.get("ideal", False) else out
+
+
+def estimator_motor(motor: MotorParameters, errors: Mapping[str, Any]) -> MotorParameters:
+    """The estimator's own copy of the motor, each named parameter multiplied by its factor."""
+    factors = check_table("estimator_errors", errors, ERRORS_SCHEMA)
+    return dataclasses.replace(motor, **{k: getattr(motor, k) * f for k, f in factors.items()})
+
+
+def build_estimator(
+    name: str, drive: DriveParameters, options: Mapping[str, Any], errors: Mapping[str, Any], solver: str
+) -> Estimator | None:
+    """``None`` for ``name == "none"``; else the registry's estimator with these options."""
+    if name == "none":
+        if options or errors or solver:
+            raise ConfigError("estimator = 'none' takes no estimator_options, estimator_errors or solver")
+        return None
+    options = dict(options)
+    if solver:
+        key = SOLVER_OPTION.get(name)
+        if key is None:
+            raise ConfigError(f"solver = {solver!r}: estimator {name!r} solves no QP; leave solver empty")
+        if key in options:
+            raise ConfigError(f"solver = {solver!r} and estimator_options.{key} both set; keep one")
+        options[key] = solver
+    motor = estimator_motor(drive.motor, errors)
+    try:
+        return make_estimator(name, motor, drive.Ts, **options)
+    except MheDriveError:
+        raise
+    except (TypeError, ValueError) as exc:  # a wrongly typed option reaching the factory
+        raise ConfigError(f"estimator_options of {name!r}: {type(exc).__name__}: {exc}") from exc
+
+
+class RecordingEstimator:
+    """Delegates to an estimator and records, per sample, the wall time of ``step`` and the
+    constraint activity it reports (``Estimate.info["activity"]``: boolean arrays named
+    ``<group>_lower``/``<group>_upper`` or ``<group>``)."""
+
+    def __init__(self, inner: Estimator, n: int):
+        self.inner = inner
+        self.provides = inner.provides
+        self.turnaround = np.zeros(n)
+        self.activity: dict[str, np.ndarray] = {}
+        self.k = 0
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        self.inner.reset(theta0, omega0)
+
+    def step(self, meas: Measurement) -> Estimate:
+        t0 = time.perf_counter()
+        est = self.inner.step(meas)
+        elapsed = time.perf_counter() - t0
+        k = self.k
+        if k < self.turnaround.size:
+            self.turnaround[k] = elapsed
+            activity = est.info.get("activity") if isinstance(est.info, dict) else None
+            if activity is not None and dataclasses.is_dataclass(activity):
+                for f in dataclasses.fields(activity):
+                    value = np.asarray(getattr(activity, f.name))
+                    if value.dtype != bool:
+                        continue
+                    group = f.name.split("_")[0]
+                    row = self.activity.setdefault(group, np.zeros(self.turnaround.size, dtype=bool))
+                    row[k] |= bool(value.any())
+        self.k += 1
+        return est
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else math.nan
+
+
+def _max_abs(x: np.ndarray) -> float:
+    return float(np.max(np.abs(x))) if x.size else math.nan
+
+
+def evaluate(
+    result: SimulationResult,
+    recorder: RecordingEstimator | None,
+    profile: Profile,
+    skip: float,
+) -> CaseResult:
+    """Metrics and series of a run (see the module docstring)."""
+    keep = result.t >= skip - 1e-12
+    if not np.any(keep):
+        raise ConfigError(f"skip = {skip!r}: leaves no sample of the {result.t.size} of the run")
+    metrics: dict[str, float] = {}
+    series: dict[str, np.ndarray] = {"t": result.t, "omega": result.omega, "T_e": result.T_e}
+    provides = recorder.provides if recorder is not None else frozenset()
+    if "theta" in provides:
+        err_deg = np.degrees(_wrap(result.theta_hat - result.theta))
+        metrics["theta_err_rms_deg"] = _rms(err_deg[keep])
+        metrics["theta_err_max_deg"] = _max_abs(err_deg[keep])
+        series.update(theta=result.theta, theta_hat=result.theta_hat, theta_err_deg=err_deg)
+    if "omega" in provides:
+        err_w = result.omega_hat - result.omega
+        metrics["omega_err_rms"] = _rms(err_w[keep])
+        metrics["omega_err_max"] = _max_abs(err_w[keep])
+        series.update(omega_hat=result.omega_hat, omega_err=err_w)
+    if "i_ab" in provides:
+        err_i = np.linalg.norm(result.i_ab_hat - result.i_ab, axis=1)
+        metrics["i_err_rms"] = _rms(err_i[keep])
+        metrics["i_err_max"] = _max_abs(err_i[keep])
+        series["i_err"] = err_i
+    if recorder is not None:
+        solve_us = 1e6 * result.solve_time[keep]
+        turn_us = 1e6 * recorder.turnaround[keep]
+        metrics["solve_time_median_us"] = float(np.median(solve_us))
+        metrics["solve_time_p95_us"] = float(np.percentile(solve_us, 95))
+        metrics["turnaround_median_us"] = float(np.median(turn_us))
+        metrics["turnaround_p95_us"] = float(np.percentile(turn_us, 95))
+        metrics["iterations_mean"] = float(np.mean(result.iterations[keep]))
+        metrics["flagged_fraction"] = float(np.mean(~result.ok[keep]))
+        for group, active in recorder.activity.items():
+            metrics[f"active_fraction_{group}"] = float(np.mean(active[keep]))
+            series[f"active_{group}"] = active
+        series.update(solve_time=result.solve_time, turnaround=recorder.turnaround, ok=result.ok)
+    metrics["i_dq_track_rms"] = _rms(np.linalg.norm(result.i_dq_ref - result.i_dq, axis=1)[keep])
+    if profile.mode == "speed":
+        metrics["omega_track_rms"] = _rms((result.omega_ref - result.omega)[keep])
+        series["omega_ref"] = result.omega_ref
+    return CaseResult(metrics=metrics, series=series)
+
+
+def _feedback(name: str, estimator: Estimator | None, closed: bool) -> Feedback:
+    if not closed or estimator is None:
+        if closed:
+            raise ConfigError(
+                "simulation.closed_loop needs an estimator (estimator = 'none' is open loop only)"
+            )
+        return Feedback.SENSORS
+    if name == "auto":
+        return Feedback.SENSORLESS if {"theta", "omega"} <= estimator.provides else Feedback.CURRENT_OBSERVER
+    fb = FEEDBACKS[name]
+    if not fb.needs <= estimator.provides:
+        raise ConfigError(
+            f"feedback = {name!r} needs {sorted(fb.needs)} from the estimator; "
+            f"it provides {sorted(estimator.provides)}"
+        )
+    return fb
+
+
+def _setup(
+    params: Mapping[str, Any], closed: bool
+) -> tuple[DriveParameters, Profile, Estimator | None, Feedback]:
+    profile = get_profile(params["profile"])
+    drive = build_drive(params["drive"], profile, params["motor"], params["plant"], params["controller"])
+    estimator = build_estimator(
+        params["estimator"], drive, params["estimator_options"], params["estimator_errors"], params["solver"]
+    )
+    feedback = _feedback(params["feedback"], estimator, closed)
+    return drive, profile, estimator, feedback
+
+
+def _run(closed: bool, seed: int, params: Mapping[str, Any]) -> CaseResult:
+    drive, profile, estimator, feedback = _setup(params, closed)
+    duration = params["duration"] or profile.duration
+    n = int(round(duration / drive.Ts))
+    recorder = RecordingEstimator(estimator, n) if estimator is not None else None
+    result = simulate(drive, profile, duration=duration, estimator=recorder, feedback=feedback, seed=seed)
+    return evaluate(result, recorder, profile, params["skip"])
+
+
+def run_closed_loop(*, seed: int, **params: Any) -> CaseResult:
+    """One closed-loop run: the estimator's output is the controller's feedback."""
+    return _run(True, seed, params)
+
+
+def run_open_loop(*, seed: int, **params: Any) -> CaseResult:
+    """One run on the sensors with the estimator alongside."""
+    return _run(False, seed, params)
+
+
+def _estimator_choices() -> tuple[str, ...]:
+    return ("none", *ESTIMATORS)
+
+
+def _parameters(closed: bool) -> dict[str, Param]:
+    params = {
+        "drive": Param((str,), "", "named drive parameter set; empty: the profile's", choices=("", *DRIVES)),
+        "motor": Param((dict,), {}, "inline motor parameters {n_p, R [ohm], L_d, L_q [H], psi_f [Wb]}"),
+        "plant": Param((dict,), {}, "plant options {Ts [s], n_sub, ideal, inverter, sensors, mechanics}"),
+        "controller": Param((dict,), {}, "control options {f_i, f_w [Hz], i_max [A], mtpa, ...}"),
+        "profile": Param(
+            (str,),
+            "andersson2018-noload-1000rpm",
+            "named test profile",
+            choices=lambda: tuple(available_profiles()),
+        ),
+        "duration": Param((float,), 0.0, "run length [s]; 0: the profile's", low=0.0, high=100.0),
+        "estimator": Param((str,), "af-observer", "estimator name or 'none'", choices=_estimator_choices),
+        "estimator_options": Param((dict,), {}, "options of the estimator's factory"),
+        "estimator_errors": Param(
+            (dict,), {}, "factors on the estimator's motor parameters {R, L_d, L_q, psi_f}"
+        ),
+        "solver": Param((str,), "", "QP backend of the estimator; empty: its default"),
+        "skip": Param((float,), 0.0, "start-up interval left out of the metrics [s]", low=0.0),
+    }
+    if closed:
+        params["feedback"] = Param(
+            (str,), "auto", "what the estimator feeds back", choices=("auto", "position", "current", "both")
+        )
+    else:
+        params["feedback"] = Param((str,), "sensors", "open loop: the sensors", choices=("sensors",))
+    return params
+
+
+def _check(closed: bool):
+    def check(params: Mapping[str, Any]) -> None:
+        drive, profile, _, feedback = _setup(params, closed)
+        duration = params["duration"] or profile.duration
+        if duration < drive.Ts:
+            raise ConfigError(f"duration = {duration!r}: shorter than one sample (Ts = {drive.Ts!r} s)")
+        if feedback.current == "sensor" and len(drive.sensors.phases) < 2:
+            raise ConfigError(
+                f"plant.sensors.phases = {list(drive.sensors.phases)}: sensor current feedback needs two "
+                "phases; use feedback = 'current' with a current observer"
+            )
+        if feedback.position == "sensor" and not drive.sensors.encoder:
+            raise ConfigError("plant.sensors.encoder = false: sensor position feedback needs the encoder")
+        if params["skip"] >= duration:
+            raise ConfigError(f"skip = {params['skip']!r}: must be < the run's duration {duration!r} s")
+
+    return check
+
+
+CASE_KINDS = {
+    "closed_loop": CaseKind(
+        run=run_closed_loop,
+        parameters=_parameters(True),
+        doc="closed-loop run with the estimator's feedback -> angle/speed/current errors, solver times",
+        check=_check(True),
+        metrics=METRICS,
+    ),
+    "open_loop": CaseKind(
+        run=run_open_loop,
+        parameters=_parameters(False),
+        doc="run on the sensors with an estimator alongside -> angle/speed/current errors, solver times",
+        check=_check(False),
+        metrics=METRICS,
+    ),
+}
