@@ -327,12 +327,12 @@ def simulate(
 
     # packed parameters
     imposed = profile.speed is not None
-    pl = pack_plant(drive, imposed)[0]
-    fx = pack_flux(drive.motor, drive.saturation)[0]
-    se = pack_sensors(drive.sensors, drive.motor.n_p)[0]
-    inv = pack_inverter(drive.inverter)[0]
-    cp_arr = pack_control(drive, profile.mode)
-    cp = cp_arr[0]
+    # packed (1,) record arrays: cheap to pass to compiled code from Python, unlike record scalars
+    pl_a = pack_plant(drive, imposed)
+    fx_a = pack_flux(drive.motor, drive.saturation)
+    se_a = pack_sensors(drive.sensors, drive.motor.n_p)
+    inv_a = pack_inverter(drive.inverter)
+    cp_a = pack_control(drive, profile.mode)
     omega0 = profile.initial_speed
     theta0 = profile.theta0
     x = initial_state(drive, (0.0, 0.0), omega0, theta0)
@@ -341,7 +341,7 @@ def simulate(
     m = drive.controller_motor
     th_mid = theta0 + (0.5 * omega0 * Ts if drive.control.delay_compensation else 0.0)
     vc = np.array([-math.sin(th_mid) * omega0 * m.psi_f, math.cos(th_mid) * omega0 * m.psi_f])
-    enc = np.array([encoder_angle(se, theta0 - omega0 * Ts)])
+    enc = np.array([encoder_angle(se_a[0], theta0 - omega0 * Ts)])
     t_k = np.arange(n) * Ts
     t_eval = t_k + 1e-9 * Ts
     refs = np.zeros((n, 4))
@@ -371,11 +371,11 @@ def simulate(
         run_sensor_loop(
             Ts,
             drive.n_sub,
-            pl,
-            fx,
-            se,
-            inv,
-            cp,
+            pl_a[0],
+            fx_a[0],
+            se_a[0],
+            inv_a[0],
+            cp_a[0],
             x,
             xs,
             vc,
@@ -399,7 +399,7 @@ def simulate(
         v_prev = np.zeros(2)
         for k in range(n):
             row = rec[k]
-            measure_sample(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
+            measure_sample(k, Ts, pl_a, fx_a, se_a, x, lost_k, noise, enc, tl_t, tl_y, rec)
             fb = switch_at.get(k, fb)
             for ev in offsets.get(k, ()):
                 estimator.reset(row[C_THETA] + ev.d_theta, row[C_OMEGA] + ev.d_omega)
@@ -442,8 +442,8 @@ def simulate(
                 )
             v_prev[:] = vc
             act_sample(
-                k, Ts, drive.n_sub, pl, fx, inv, cp, x, xs, vc, refs[k], th, w, i_a, i_b,
-                tl_t, tl_y, ws_t, ws_y, work, out, row,
+                k, Ts, drive.n_sub, pl_a, fx_a, inv_a, cp_a, x, xs, vc, refs, th, w, i_a, i_b,
+                tl_t, tl_y, ws_t, ws_y, work, out, rec,
             )  # fmt: skip
 
     return SimulationResult(

@@ -441,7 +441,7 @@ def control_step(cp, xs, t_k, theta, omega, i_a, i_b, ref, out) -> tuple[float, 
 
 
 @numba.njit(cache=True)
-def measure_sample(k, Ts, pl, fx, se, x, lost_k, noise, enc, tl_t, tl_y, row) -> None:
+def _measure(k, Ts, pl, fx, se, x, lost_k, noise, enc, tl_t, tl_y, row) -> None:
     """Record the plant at ``t_k`` and the sensor readings into ``row``."""
     t = k * Ts
     i_d, i_q, i_a, i_b, i_c = phase_currents(fx, x)
@@ -492,7 +492,7 @@ def sensed_i_ab(row) -> tuple[float, float]:
 
 
 @numba.njit(cache=True)
-def act_sample(
+def _act(
     k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, ref, th, w, i_a, i_b, tl_t, tl_y, ws_t, ws_y, work, out, row
 ):
     """Control at ``t_k`` from the feedback, then integrate the plant over ``[t_k, t_{k+1})``."""
@@ -526,9 +526,49 @@ def run_sensor_loop(
     out = np.empty(7)
     for k in range(rec.shape[0]):
         row = rec[k]
-        measure_sample(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
+        _measure(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
         i_a, i_b = sensed_i_ab(row)
-        act_sample(
+        _act(
             k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, refs[k], row[C_THM], row[C_WM], i_a, i_b,
             tl_t, tl_y, ws_t, ws_y, work, out, row,
         )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def measure_sample(k, Ts, pl_a, fx_a, se_a, x, lost_k, noise, enc, tl_t, tl_y, rec) -> None:
+    """:func:`_measure` for sample ``k`` as called from Python: packed ``(1,)`` record arrays
+    (a record scalar costs microseconds to dispatch, an array does not), ``noise`` and
+    ``rec`` whole."""
+    _measure(k, Ts, pl_a[0], fx_a[0], se_a[0], x, lost_k, noise[k], enc, tl_t, tl_y, rec[k])
+
+
+@numba.njit(cache=True)
+def act_sample(
+    k,
+    Ts,
+    n_sub,
+    pl_a,
+    fx_a,
+    inv_a,
+    cp_a,
+    x,
+    xs,
+    vc,
+    refs,
+    th,
+    w,
+    i_a,
+    i_b,
+    tl_t,
+    tl_y,
+    ws_t,
+    ws_y,
+    work,
+    out,
+    rec,
+) -> None:
+    """:func:`_act` for sample ``k`` as called from Python (see :func:`measure_sample`)."""
+    _act(
+        k, Ts, n_sub, pl_a[0], fx_a[0], inv_a[0], cp_a[0], x, xs, vc, refs[k], th, w, i_a, i_b,
+        tl_t, tl_y, ws_t, ws_y, work, out, rec[k],
+    )  # fmt: skip
