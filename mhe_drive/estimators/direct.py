@@ -17,8 +17,8 @@ approximation of ``di/dt``: ``i = (i_{k-1} + i_k)/2``, ``v_bar = v_{k-1} - R i``
 resistive drop is compensated unless ``compensate_resistance=False``, the inverter's
 dead-time and on-state drop when ``inverter_drop`` is given; the paper's results use no
 compensation). The unknown angle is the midpoint angle; the raw estimate at ``t_k``
-is that angle plus ``omega Ts / 2``. The guess is the previous output extrapolated by half a
-sample to the next midpoint.
+is that angle plus ``omega Ts / 2``. The guess is the previous filtered output (or, as an
+option, the previous direct estimate) extrapolated by half a sample to the next midpoint.
 
 Suffixes: ``_ab`` stationary frame, ``_raw`` the selective-filtered direct estimate before
 the output filter. Angles electrical [rad], speeds electrical [rad/s].
@@ -43,6 +43,7 @@ from mhe_drive.estimators.dual_pll import DualPLL, DualPLLParameters, wrap_angle
 from solvers import SolverSettings, available_solvers
 
 OUTPUT_FILTERS = ("none", "fir", "dual-pll")
+GUESSES = ("raw", "filtered")
 SQRT3 = math.sqrt(3.0)
 
 
@@ -176,6 +177,7 @@ class DirectEstimatorConfig:
     omega_domain: float = math.inf
     rho_min: float = 0.0
     output_filter: str = "fir"
+    guess: str = "filtered"
     fir_N: int = 10
     alpha_max: float = math.inf
     omega_max: float = math.inf
@@ -216,6 +218,8 @@ class DirectEstimatorConfig:
                 raise ConfigError(f"{name} = {value!r}: expected an int >= {low}")
         if self.hessian not in HESSIANS:
             raise ConfigError(f"hessian = {self.hessian!r}: allowed values are {list(HESSIANS)}")
+        if self.guess not in GUESSES:
+            raise ConfigError(f"guess = {self.guess!r}: allowed values are {list(GUESSES)}")
         if self.output_filter not in OUTPUT_FILTERS:
             raise ConfigError(
                 f"output_filter = {self.output_filter!r}: allowed values are {list(OUTPUT_FILTERS)}"
@@ -289,15 +293,18 @@ class DirectEstimator:
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Forget the past; start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s]."""
         self._i_prev: np.ndarray | None = None
+        self._theta_raw, self._omega_raw = wrap_angle(theta0), float(omega0)
         self.filter.reset(theta0, omega0)
 
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
         """Shift the estimator's state by an estimation error, as in 002 Fig. 6.
 
-        The current outputs, the guess of the next sample and the output filter's state
-        (the FIR window, the PLL outputs) all move by ``d_theta`` [rad] and ``d_omega``
-        [rad/s]. Returns the shifted outputs ``(theta, omega)``.
+        The current outputs, the last direct estimate (the next guess) and the output
+        filter's state (the FIR window, the PLL outputs) all move by ``d_theta`` [rad] and
+        ``d_omega`` [rad/s]. Returns the shifted outputs ``(theta, omega)``.
         """
+        self._theta_raw = wrap_angle(self._theta_raw + d_theta)
+        self._omega_raw += d_omega
         return self.filter.offset(d_theta, d_omega)
 
     def step(self, meas: Measurement) -> Estimate:
@@ -317,16 +324,21 @@ class DirectEstimator:
             v_bar = v_bar - self.motor.R * i_mid
         if self.config.inverter_drop > 0.0:
             v_bar = v_bar - self.config.inverter_drop * clarke_measured(np.sign(inverse_clarke(i_mid)))
-        theta_g = theta_out + half * omega_out  # midpoint of [t_{k-1}, t_k)
+        if self.config.guess == "raw":
+            theta_b, omega_b = self._theta_raw, self._omega_raw
+        else:
+            theta_b, omega_b = theta_out, omega_out
+        theta_g = theta_b + half * omega_b  # midpoint of [t_{k-1}, t_k)
         t0 = time.perf_counter()
-        res = solve_newton(self.model, theta_g, omega_out, i_mid, di_ab, v_bar, self.newton)
+        res = solve_newton(self.model, theta_g, omega_b, i_mid, di_ab, v_bar, self.newton)
         solve_time = time.perf_counter() - t0
         guessed = res.status in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN)
         rejected = not guessed and res.rho < self.config.rho_min
         if rejected or guessed:
-            theta_raw, omega_raw = wrap_angle(theta_g + half * omega_out), omega_out
+            theta_raw, omega_raw = wrap_angle(theta_g + half * omega_b), omega_b
         else:
             theta_raw, omega_raw = wrap_angle(res.theta + half * res.omega), res.omega
+        self._theta_raw, self._omega_raw = theta_raw, omega_raw
         theta_f, omega_f, filter_ok = self.filter.update(theta_raw, omega_raw)
         info: dict[str, Any] = {
             "rho": res.rho,
@@ -368,6 +380,12 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectE
         with its base speed).
     output_filter : {"none", "fir", "dual-pll"}
         Output filter (default "fir").
+    guess : {"filtered", "raw"}
+        Newton's guess, which also replaces a rejected sample: the previous filtered output
+        (default) or the previous direct estimate (002: "the (extrapolated) estimate of the
+        previous sample"). The filtered guess starts Newton closer to the minimum, so fewer
+        samples fail the Hessian check at standstill; but a replaced sample then feeds the
+        output filter its own output back, which slows its response to an error.
     fir_N : int
         FIR window ``N`` (``N + 1`` estimates; default 10).
     alpha_max, omega_max : float

@@ -256,3 +256,21 @@ def test_gauss_newton_option_tracks_exact_data(data_600) -> None:
     assert np.abs(err[1:, 0]).max() < 1e-3 and all(e.ok for e in ests[1:])
     with pytest.raises(ConfigError, match="hessian"):
         make_estimator(MOTOR, Ts, hessian="bfgs")
+
+
+def test_rejected_samples_are_extrapolated_with_either_guess(data_600) -> None:
+    """Every sample rejected: with either guess the output is the reset state extrapolated at
+    constant speed (the FIR's window then holds exactly that motion)."""
+    for guess in ("filtered", "raw"):
+        est = make_estimator(MOTOR, Ts, output_filter="fir", rho_min=1e9, guess=guess, omega_base=OMEGA_BASE)
+        _, ests = run(est, data_600, 30)
+        t, theta, omega, _, _ = data_600
+        k = np.arange(30)
+        np.testing.assert_allclose([e.omega for e in ests], omega[0], atol=1e-9)
+        np.testing.assert_allclose(
+            np.remainder(np.array([e.theta for e in ests]) - theta[0] - k * Ts * omega[0] + 1, 2 * math.pi),
+            1.0,
+            atol=1e-9,
+        )
+    with pytest.raises(ConfigError, match="guess"):
+        make_estimator(MOTOR, Ts, guess="previous")
