@@ -234,3 +234,35 @@ def test_clarabel_updates_in_place_and_rebuilds_on_new_layout() -> None:
     assert solver.builds == 2  # type: ignore[attr-defined]
     ref = run("clarabel", qp.with_values(q=qp.q + 0.1, u=u), REFERENCE_SETTINGS)
     assert rel_error(sol, ref)[0] <= 1e-7
+
+
+def test_cvxpy_problem_is_dpp_and_cached_per_structure() -> None:
+    """cvxpy canonicalizes once per structure: same-structure solvers share one DPP problem."""
+    from solvers.backends import cvxpy_
+
+    rng = np.random.default_rng(9)
+    qp = random_feasible(rng, 5, 6)
+    first = make_solver("cvxpy", spec("cvxpy").settings)
+    first.setup(qp)
+    compiled = first._compiled  # type: ignore[attr-defined]
+    assert compiled.problem.is_dpp()
+    second = make_solver("cvxpy", spec("cvxpy").settings)
+    second.setup(qp.with_values(q=qp.q + 1.0))
+    assert second._compiled is compiled  # type: ignore[attr-defined]
+    sol = second.solve()
+    ref = run("clarabel", qp.with_values(q=qp.q + 1.0), REFERENCE_SETTINGS)
+    check_against("cvxpy", sol, ref, what="a cached cvxpy problem")
+    assert len(cvxpy_._CACHE) <= cvxpy_.CACHE_SIZE
+
+
+def test_osqp_uses_the_warm_start() -> None:
+    """Started at the solution, OSQP stops at its first termination check; cold it needs more."""
+    qp = random_feasible(np.random.default_rng(13), 10, 12)
+    settings = SolverSettings(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000)
+    solver = make_solver("osqp", settings)
+    solver.setup(qp)
+    cold = solver.solve(warm_start=(np.zeros(qp.n), np.zeros(qp.m)))
+    warm = solver.solve(warm_start=cold)
+    assert cold.status.ok and warm.status.ok
+    assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
+    assert rel_error(warm, cold)[0] <= 1e-8
