@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -43,7 +44,7 @@ from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.pll import QuadraturePLL
-from solvers import SolverSettings, available_solvers, make_solver
+from solvers import InvalidSettingsError, SolverSettings, available_solvers, make_solver
 from solvers.solution import SolveStatus
 
 SQRT3 = math.sqrt(3.0)
@@ -92,6 +93,10 @@ class MHEConfig:
         (:data:`FIRST_ORDER`), 100 for the others.
     activity : bool
         Record the constraint activity of every solve in ``Estimate.info["activity"]``.
+    solver_options : dict or None
+        Backend-specific options (``SolverSettings.options``); ``None``: for ``kkt-riccati``
+        ``{"method": "active-set"}`` (an exact active-set method on the Riccati
+        factorization, the fastest on these windows), none for the others.
     """
 
     N: int = 5
@@ -115,6 +120,7 @@ class MHEConfig:
     eps: float = 1e-7
     max_iter: int | None = None
     activity: bool = False
+    solver_options: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         def positive(name: str, allow_inf: bool = False, allow_none: bool = False) -> None:
@@ -148,6 +154,8 @@ class MHEConfig:
             raise ConfigError(f"mhe option prior = {self.prior!r}: allowed values are {list(PRIORS)}")
         if not isinstance(self.constrained, bool) or not isinstance(self.activity, bool):
             raise ConfigError("mhe options constrained and activity must be bool")
+        if self.solver_options is not None and not isinstance(self.solver_options, Mapping):
+            raise ConfigError(f"mhe option solver_options = {self.solver_options!r}: expected a mapping")
         solvers = available_solvers()
         if self.solver not in solvers:
             raise ConfigError(f"mhe option solver = {self.solver!r}: allowed values are {solvers}")
@@ -235,8 +243,17 @@ class MHEEstimator:
         self.window = MHEWindow(cfg.N, self.weights, self.bounds, prior=cfg.prior)  # type: ignore[arg-type]
         self.pll = QuadraturePLL(self.Ts, cfg.pll_bandwidth)
         max_iter = cfg.max_iter if cfg.max_iter is not None else 4000 if cfg.solver in FIRST_ORDER else 100
-        settings = SolverSettings(eps_abs=cfg.eps, eps_rel=cfg.eps, max_iter=max_iter, warm_start=True)
-        self.solver = make_solver(cfg.solver, settings)
+        if cfg.solver_options is not None:
+            options = dict(cfg.solver_options)
+        else:
+            options = {"method": "active-set"} if cfg.solver == "kkt-riccati" else {}
+        try:
+            settings = SolverSettings(
+                eps_abs=cfg.eps, eps_rel=cfg.eps, max_iter=max_iter, warm_start=True, options=options
+            )
+            self.solver = make_solver(cfg.solver, settings)
+        except InvalidSettingsError as exc:
+            raise ConfigError(f"mhe option solver_options: {exc}") from exc
         self._fast = hasattr(self.solver, "solve_fast") and hasattr(self.solver, "update_stages")
         self._omega_c = cfg.kappa * motor.R / motor.L_q
         self.reset()
