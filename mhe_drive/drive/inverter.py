@@ -3,7 +3,9 @@ r"""Averaged two-level inverter: voltage hexagon, dead time and on-state drop (S
 The command is an alpha-beta voltage averaged over a sample. The phase references are its
 zero-sequence-free image ``v_abc = T^+ v_ab``; the vector is scaled into the hexagon
 ``max(v_abc) - min(v_abc) <= V_dc`` (space-vector modulation). Each phase then loses
-``dv sign(i_s)`` with ``dv = (T_i / T_sw) V_dc + V_on`` (dead time and on-state drop). The
+``dv sat(i_s / i_band)`` with ``dv = (T_i / T_sw) V_dc + V_on`` (dead time and on-state drop;
+the error falls linearly to zero within ``+-i_band``, as the switches' output capacitance
+makes it do, and keeps the plant's right-hand side continuous so RK4 converges). The
 zero-sequence part of the error does not drive current and vanishes in the Clarke transform.
 """
 
@@ -17,7 +19,7 @@ from mhe_drive.drive.parameters import InverterParameters
 __all__ = ["INVERTER_DTYPE", "applied_voltage", "limit_hexagon", "pack_inverter"]
 
 #: Packed inverter record for the compiled code.
-INVERTER_DTYPE = np.dtype([("V_dc", "f8"), ("dv", "f8")])
+INVERTER_DTYPE = np.dtype([("V_dc", "f8"), ("dv", "f8"), ("i_band", "f8")])
 
 
 def pack_inverter(inverter: InverterParameters) -> np.ndarray:
@@ -25,4 +27,5 @@ def pack_inverter(inverter: InverterParameters) -> np.ndarray:
     rec = np.zeros(1, dtype=INVERTER_DTYPE)
     rec["V_dc"] = inverter.V_dc
     rec["dv"] = inverter.V_dc * inverter.T_i / inverter.T_sw + inverter.V_on
+    rec["i_band"] = inverter.i_band
     return rec

@@ -22,9 +22,10 @@ import numpy as np
 _SQRT3 = math.sqrt(3.0)
 _TWO_PI = 2.0 * math.pi
 
-#: Plant state indices: flux [Wb], electrical speed [rad/s], unwrapped angle [rad], energies [J].
-LAM_D, LAM_Q, OMEGA, THETA, E_IN, E_CU, E_MECH = range(7)
-N_STATE = 7
+#: Plant state indices: flux [Wb], electrical speed [rad/s], unwrapped angle [rad], energies [J],
+#: time integral of the applied voltage [V s].
+LAM_D, LAM_Q, OMEGA, THETA, E_IN, E_CU, E_MECH, U_A, U_B = range(9)
+N_STATE = 9
 
 #: Control modes.
 MODE_CURRENT, MODE_TORQUE, MODE_SPEED = 0, 1, 2
@@ -169,13 +170,18 @@ def limit_hexagon(inv, v_a: float, v_b: float) -> tuple[float, float]:
 def applied_voltage(inv, v_a: float, v_b: float, i_a: float, i_b: float, i_c: float) -> tuple[float, float]:
     r"""Applied ``v_ab`` [V] for the (hexagon-limited) command and the phase currents [A].
 
-    ``v_applied = v_ab + T e_abc``, ``e_s = -dv sign(i_s)``.
+    ``v_applied = v_ab + T e_abc``, ``e_s = -dv sat(i_s / i_band)`` (``sign`` for ``i_band = 0``).
     """
     if inv.dv == 0.0:
         return v_a, v_b
-    e_a = -inv.dv * np.sign(i_a)
-    e_b = -inv.dv * np.sign(i_b)
-    e_c = -inv.dv * np.sign(i_c)
+    if inv.i_band > 0.0:
+        e_a = -inv.dv * min(max(i_a / inv.i_band, -1.0), 1.0)
+        e_b = -inv.dv * min(max(i_b / inv.i_band, -1.0), 1.0)
+        e_c = -inv.dv * min(max(i_c / inv.i_band, -1.0), 1.0)
+    else:
+        e_a = -inv.dv * np.sign(i_a)
+        e_b = -inv.dv * np.sign(i_b)
+        e_c = -inv.dv * np.sign(i_c)
     return v_a + (2.0 * e_a - e_b - e_c) / 3.0, v_b + (e_b - e_c) / _SQRT3
 
 
@@ -217,10 +223,15 @@ def torque(pl, fx, x: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def _derivative(pl, fx, x, v_a, v_b, omega_imp, T_L, out) -> None:
+def _derivative(pl, fx, inv, x, v_cmd_a, v_cmd_b, omega_imp, T_L, out) -> None:
     i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
     c = math.cos(x[THETA])
     s = math.sin(x[THETA])
+    i_al = c * i_d - s * i_q
+    i_be = s * i_d + c * i_q
+    v_a, v_b = applied_voltage(
+        inv, v_cmd_a, v_cmd_b, i_al, -0.5 * i_al + 0.5 * _SQRT3 * i_be, -0.5 * i_al - 0.5 * _SQRT3 * i_be
+    )
     v_d = c * v_a + s * v_b
     v_q = -s * v_a + c * v_b
     omega = omega_imp if pl.imposed else x[OMEGA]
@@ -235,32 +246,31 @@ def _derivative(pl, fx, x, v_a, v_b, omega_imp, T_L, out) -> None:
     out[E_IN] = 1.5 * (v_d * i_d + v_q * i_q)
     out[E_CU] = 1.5 * pl.R * (i_d * i_d + i_q * i_q)
     out[E_MECH] = T_e * omega / pl.n_p
+    out[U_A] = v_a
+    out[U_B] = v_b
 
 
 @numba.njit(cache=True)
 def advance(pl, fx, inv, x, v_a, v_b, t0, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work) -> tuple[float, float]:
     """Integrate ``x`` in place over ``[t0, t0 + Ts)`` for the command ``v_ab`` [V].
 
+    The inverter's error is evaluated at every RK stage (continuous for ``i_band > 0``).
     Returns the applied alpha-beta voltage averaged over the interval [V]. ``work`` is a
     ``(5, N_STATE)`` scratch array.
     """
-    v_a, v_b = limit_hexagon(inv, v_a, v_b)
+    u_a, u_b = limit_hexagon(inv, v_a, v_b)
     h = Ts / n_sub
     k1 = work[0]
     k2 = work[1]
     k3 = work[2]
     k4 = work[3]
     xs = work[4]
-    sum_a = 0.0
-    sum_b = 0.0
+    U_a0 = x[U_A]
+    U_b0 = x[U_B]
     for j in range(n_sub):
         ts = t0 + j * h
         tm = ts + 0.5 * h
         te = ts + h
-        _, _, i_a, i_b, i_c = phase_currents(fx, x)
-        u_a, u_b = applied_voltage(inv, v_a, v_b, i_a, i_b, i_c)
-        sum_a += u_a
-        sum_b += u_b
         jl = table_segment(tl_t, tm)
         jw = table_segment(ws_t, tm)
         TL0 = table_value(tl_t, tl_y, jl, ts)
@@ -269,21 +279,21 @@ def advance(pl, fx, inv, x, v_a, v_b, t0, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, wor
         w0 = table_value(ws_t, ws_y, jw, ts)
         wm = table_value(ws_t, ws_y, jw, tm)
         w1 = table_value(ws_t, ws_y, jw, te)
-        _derivative(pl, fx, x, u_a, u_b, w0, TL0, k1)
+        _derivative(pl, fx, inv, x, u_a, u_b, w0, TL0, k1)
         for n in range(N_STATE):
             xs[n] = x[n] + 0.5 * h * k1[n]
-        _derivative(pl, fx, xs, u_a, u_b, wm, TLm, k2)
+        _derivative(pl, fx, inv, xs, u_a, u_b, wm, TLm, k2)
         for n in range(N_STATE):
             xs[n] = x[n] + 0.5 * h * k2[n]
-        _derivative(pl, fx, xs, u_a, u_b, wm, TLm, k3)
+        _derivative(pl, fx, inv, xs, u_a, u_b, wm, TLm, k3)
         for n in range(N_STATE):
             xs[n] = x[n] + h * k3[n]
-        _derivative(pl, fx, xs, u_a, u_b, w1, TL1, k4)
+        _derivative(pl, fx, inv, xs, u_a, u_b, w1, TL1, k4)
         for n in range(N_STATE):
             x[n] += h / 6.0 * (k1[n] + 2.0 * k2[n] + 2.0 * k3[n] + k4[n])
         if pl.imposed:
             x[OMEGA] = w1
-    return sum_a / n_sub, sum_b / n_sub
+    return (x[U_A] - U_a0) / Ts, (x[U_B] - U_b0) / Ts
 
 
 @numba.njit(cache=True)

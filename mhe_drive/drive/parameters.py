@@ -133,8 +133,9 @@ class InverterParameters:
     r"""Averaged two-level voltage-source inverter.
 
     Per phase the applied voltage is the commanded one plus the error
-    ``-(T_i / T_sw) V_dc sign(i_s) - V_on sign(i_s)`` (dead time and on-state drop), and the
-    commanded vector is limited to the hexagon ``max(v_abc) - min(v_abc) <= V_dc``.
+    ``-((T_i / T_sw) V_dc + V_on) sat(i_s / i_band)`` (dead time and on-state drop; ``sat``
+    clips to ``[-1, 1]``, ``sign(i_s)`` for ``i_band = 0``), and the commanded vector is
+    limited to the hexagon ``max(v_abc) - min(v_abc) <= V_dc``.
 
     Attributes
     ----------
@@ -146,18 +147,24 @@ class InverterParameters:
         Interlock (dead) time [s], >= 0 and < T_sw.
     V_on : float
         On-state voltage drop of a conducting switch or diode [V], >= 0.
+    i_band : float
+        Current band around zero within which the error grows linearly [A], >= 0. A band
+        > 0 keeps the plant's right-hand side continuous (RK4 then converges with the
+        sub-step); 0 is the ideal ``sign``.
     """
 
     V_dc: float
     T_sw: float
     T_i: float = 0.0
     V_on: float = 0.0
+    i_band: float = 0.05
 
     def __post_init__(self) -> None:
         _positive("InverterParameters", "V_dc", self.V_dc)
         _positive("InverterParameters", "T_sw", self.T_sw)
         _positive("InverterParameters", "T_i", self.T_i, allow_zero=True)
         _positive("InverterParameters", "V_on", self.V_on, allow_zero=True)
+        _positive("InverterParameters", "i_band", self.i_band, allow_zero=True)
         if self.T_i >= self.T_sw:
             raise ParameterError(f"InverterParameters.T_i must be < T_sw = {self.T_sw}, got {self.T_i!r}")
 
@@ -168,7 +175,7 @@ class InverterParameters:
 
     def ideal(self) -> InverterParameters:
         """The same inverter without dead time and on-state drop."""
-        return InverterParameters(V_dc=self.V_dc, T_sw=self.T_sw)
+        return InverterParameters(V_dc=self.V_dc, T_sw=self.T_sw, i_band=self.i_band)
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 r"""The PMSM plant integrated in flux states with RK4 sub-steps (SPEC section 1).
 
-State ``x = [lambda_d, lambda_q, omega, theta, E_in, E_cu, E_mech]``:
+State ``x = [lambda_d, lambda_q, omega, theta, E_in, E_cu, E_mech, U_a, U_b]``:
 
 .. math::
 
@@ -12,8 +12,10 @@ State ``x = [lambda_d, lambda_q, omega, theta, E_in, E_cu, E_mech]``:
     \ \text{(or } \omega(t) \text{ imposed by a dynamometer)},\quad \dot\theta = \omega,
 
 and the energy integrals ``E_in = int 3/2 v^T i``, ``E_cu = int 3/2 R |i|^2``,
-``E_mech = int T_e omega_m`` [J]. ``theta`` is kept unwrapped. The applied voltage is constant
-over each sub-step (the inverter error uses the currents at the sub-step's start); the load
+``E_mech = int T_e omega_m`` [J], and ``U_ab = int v_applied dt`` [V s] (its increment over a
+sample gives the averaged applied voltage). ``theta`` is kept unwrapped. The command is
+constant over the sample; the inverter's error is evaluated at every RK stage from the
+stage's currents (continuous in them for ``i_band > 0``, so RK4 converges). The load
 torque and an imposed speed are piecewise-linear tables evaluated at each RK stage on the
 segment that contains the sub-step's midpoint, so breakpoints on the sub-step grid are exact.
 """

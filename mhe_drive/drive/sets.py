@@ -26,7 +26,7 @@ def eull2020() -> DriveParameters:
 
     Given: motor (Table I), V_dc = 700 V, rated 1800 rpm, ``i_q = 10 A`` -> 26 Nm, ``i_d = 0``
     control. *Chosen* (the paper is silent; same laboratory and DSP as paper 002):
-    Ts = 50 us, T_sw = 100 us, T_i = 0.3 us, current bandwidth 1 kHz, speed bandwidth
+    Ts = 50 us, T_sw = 100 us, T_i = 0.3 us (dead-time band 0.1 A), current bandwidth 1 kHz, speed bandwidth
     20 Hz, i_max = 10 A, inertia 0.008 kg m^2 (rotor and coupling; small enough for the
     profiles' speed steps at the current limit), friction 5e-3 N m s, three current sensors
     with 0.5 % (0.05 A) noise and a 12-bit +-25 A ADC, an ideal encoder.
@@ -36,7 +36,7 @@ def eull2020() -> DriveParameters:
         name="eull2020",
         motor=motor,
         mechanics=MechanicalParameters(J_m=0.008, B=5e-3),
-        inverter=InverterParameters(V_dc=700.0, T_sw=100e-6, T_i=0.3e-6),
+        inverter=InverterParameters(V_dc=700.0, T_sw=100e-6, T_i=0.3e-6, i_band=0.1),
         sensors=SensorParameters(noise_std=(0.05, 0.05, 0.05), adc_bits=12, adc_full_scale=25.0),
         control=ControlParameters(f_i=1.0e3, f_w=20.0, i_max=10.0, mtpa=False),
         rated=RatedValues(speed_rpm=1800.0, torque=26.0, current=10.0),
@@ -49,16 +49,16 @@ def andersson2018() -> DriveParameters:
 
     Given: motor (Table I), control synchronous with the 8 kHz PWM (Ts = T_sw = 125 us),
     V_dc = 220 V, peak current 150 A, 3700 rpm, 65 Nm, current bandwidth 200 Hz, speed
-    bandwidth 2 Hz, MTPA. *Chosen*: T_i = 1 us, V_on = 0.8 V, inertia 0.1 kg m^2 (rear-axle
-    drive unit and dc load machine), friction 0.01 N m s, three current sensors with 0.3 A
-    noise and a 12-bit +-300 A ADC, an ideal resolver.
+    bandwidth 2 Hz, MTPA. *Chosen*: T_i = 1 us, V_on = 0.8 V, dead-time band 1.5 A, inertia
+    0.1 kg m^2 (rear-axle drive unit and dc load machine), friction 0.01 N m s, three current
+    sensors with 0.3 A noise and a 12-bit +-300 A ADC, an ideal resolver.
     """
     motor = MotorParameters(n_p=5, R=13.2e-3, L_d=183e-6, L_q=416e-6, psi_f=48.1e-3)
     return DriveParameters(
         name="andersson2018",
         motor=motor,
         mechanics=MechanicalParameters(J_m=0.1, B=0.01),
-        inverter=InverterParameters(V_dc=220.0, T_sw=125e-6, T_i=1e-6, V_on=0.8),
+        inverter=InverterParameters(V_dc=220.0, T_sw=125e-6, T_i=1e-6, V_on=0.8, i_band=1.5),
         sensors=SensorParameters(noise_std=(0.3, 0.3, 0.3), adc_bits=12, adc_full_scale=300.0),
         control=ControlParameters(f_i=200.0, f_w=2.0, i_max=150.0, mtpa=True),
         rated=RatedValues(speed_rpm=3700.0, torque=65.0, current=150.0),
@@ -72,7 +72,8 @@ def preindl2020() -> DriveParameters:
     Given: motor, V_dc = 800 V, T_sw = 100 us, Ts = 50 us (peak and valley sampling),
     T_i = 0.3 us, sensor noise 0.5 % (of the 10 A rated current: 0.05 A), base speed
     1800 rpm, 29.7 Nm, 10 A, current bandwidth 1 kHz, ``i_d = 0``, rotating injection 120 V
-    at 5 kHz scaled to zero at 15 % of rated speed. *Chosen*: speed bandwidth 20 Hz,
+    at 5 kHz scaled to zero at 15 % of rated speed. *Chosen*: dead-time band 0.1 A (1 % of rated
+    current), speed bandwidth 20 Hz,
     i_max = 15 A (1.5 pu, for the +-0.75 pu load steps with speed transients), inertia
     0.008 kg m^2 (the 1.2 pu reversal then takes about 46 ms at the current limit, within
     the profile's 90 ms), friction 5e-3 N m s, a 12-bit +-25 A ADC, an ideal encoder.
@@ -82,7 +83,7 @@ def preindl2020() -> DriveParameters:
         name="preindl2020",
         motor=motor,
         mechanics=MechanicalParameters(J_m=0.008, B=5e-3),
-        inverter=InverterParameters(V_dc=800.0, T_sw=100e-6, T_i=0.3e-6),
+        inverter=InverterParameters(V_dc=800.0, T_sw=100e-6, T_i=0.3e-6, i_band=0.1),
         sensors=SensorParameters(noise_std=(0.05, 0.05, 0.05), adc_bits=12, adc_full_scale=25.0),
         control=ControlParameters(f_i=1.0e3, f_w=20.0, i_max=15.0, mtpa=False, V_hf=120.0, f_hf=5.0e3),
         rated=RatedValues(speed_rpm=1800.0, torque=29.7, current=10.0),

@@ -89,13 +89,26 @@ def test_imposed_speed_integrates_the_angle_exactly() -> None:
 
 @pytest.mark.parametrize("make", [eull2020, preindl2020_saturated])
 def test_halving_the_integration_step_changes_currents_below_1e6(make) -> None:
-    drive = make()
+    drive = make()  # with sensor noise and ADC quantization
     drive = replace(drive, inverter=drive.inverter.ideal())
     profile = get_profile("eull2020-torque-step")
     r4 = simulate(replace(drive, n_sub=4), profile, duration=0.1, seed=3)
     r8 = simulate(replace(drive, n_sub=8), profile, duration=0.1, seed=3)
     scale = np.max(np.abs(r8.i_abc))
     assert np.max(np.abs(r4.i_abc - r8.i_abc)) <= 1e-6 * scale
+
+
+def test_dead_time_plant_converges_with_the_sub_step() -> None:
+    # ideal sensors: a quantizer turns any tiny plant difference into a flipped LSB
+    drive = eull2020()
+    drive = replace(drive, sensors=drive.sensors.ideal())
+    profile = get_profile("eull2020-torque-step")
+    r = {n: simulate(replace(drive, n_sub=n), profile, duration=0.1, seed=3) for n in (4, 8, 16)}
+    scale = np.max(np.abs(r[16].i_abc))
+    d48 = np.max(np.abs(r[4].i_abc - r[8].i_abc)) / scale
+    d816 = np.max(np.abs(r[8].i_abc - r[16].i_abc)) / scale
+    assert d48 <= 2e-5
+    assert d816 <= 0.5 * d48  # converging
 
 
 @pytest.mark.parametrize("make", [preindl2020, preindl2020_saturated])
