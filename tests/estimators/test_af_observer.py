@@ -1,0 +1,90 @@
+"""The active-flux observer (001 eq. 24), open loop on recorded data and closed loop."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mhe_drive.drive.events import Feedback
+from mhe_drive.drive.profiles import get_profile
+from mhe_drive.drive.sets import drive_parameters
+from mhe_drive.errors import ConfigError
+from mhe_drive.estimators.af_observer import make_estimator
+from mhe_drive.estimators.registry import make_estimator as make_named
+from mhe_drive.logs import RecordedLog, measurements
+from mhe_drive.simulate import simulate
+
+DRIVE = drive_parameters("andersson2018")
+MOTOR = DRIVE.motor
+Ts = DRIVE.Ts
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+@pytest.fixture(scope="module")
+def steady_log():
+    """0.3 s at 1000 rpm, rated torque step at 0.1 s, sensor feedback."""
+    run = simulate(DRIVE, get_profile("andersson2018-torque-step"), duration=0.3, seed=4)
+    return run, RecordedLog(t=run.t, Ts=Ts, v_ab=run.v_ab, i_abc=run.i_abc_meas)
+
+
+def angle_error_deg(est, run, log) -> np.ndarray:
+    est.reset(float(run.theta[0]), float(run.omega[0]))
+    theta = np.array([est.step(m).theta for m in measurements(log)])
+    return np.degrees(np.abs(wrap(theta - run.theta)))
+
+
+def test_options_are_validated() -> None:
+    with pytest.raises(ConfigError, match="gain.*allowed"):
+        make_estimator(MOTOR, Ts, gain=1.0)
+    with pytest.raises(ConfigError, match="comp_bandwidth"):
+        make_estimator(MOTOR, Ts, comp_bandwidth=-1.0)
+    assert make_named("af-observer", MOTOR, Ts).provides == frozenset({"theta", "omega"})
+
+
+def test_open_loop_on_a_log(steady_log) -> None:
+    run, log = steady_log
+    err = angle_error_deg(make_estimator(MOTOR, Ts), run, log)
+    assert err[400:].max() < 8.0
+    assert np.sqrt(np.mean(err[400:] ** 2)) < 4.0
+
+
+def test_compensation_removes_a_voltage_offset(steady_log) -> None:
+    """A 3 V offset on the recorded voltage: the integrator would drift by 3 V x t; the
+    current-model compensation holds the flux, a much weaker one does not."""
+    run, log = steady_log
+    biased = replace(log, v_ab=log.v_ab + np.array([3.0, 0.0]))
+    err_comp = angle_error_deg(make_estimator(MOTOR, Ts, comp_bandwidth=5.0), run, biased)
+    err_weak = angle_error_deg(make_estimator(MOTOR, Ts, comp_bandwidth=0.05), run, biased)
+    assert err_comp[-800:].max() < 10.0
+    assert err_weak[-800:].max() > 2 * err_comp[-800:].max()
+
+
+def test_flux_estimate_is_the_active_flux(steady_log) -> None:
+    """|lambda_a| tracks psi_f + (L_d - L_q) i_d (001 eq. 1) in steady state."""
+    run, log = steady_log
+    est = make_estimator(MOTOR, Ts)
+    est.reset(float(run.theta[0]), float(run.omega[0]))
+    mag = np.array([np.hypot(*est.step(m).info["lambda_a"]) for m in measurements(log)])
+    lam_a = MOTOR.psi_f + (MOTOR.L_d - MOTOR.L_q) * run.i_dq[:, 0]
+    for sl in (slice(600, 800), slice(2000, 2400)):
+        np.testing.assert_allclose(mag[sl], lam_a[sl], rtol=0.1)
+
+
+def test_closed_loop_sensorless_short_run() -> None:
+    est = make_estimator(MOTOR, Ts)
+    run = simulate(
+        DRIVE,
+        get_profile("andersson2018-torque-step"),
+        duration=0.3,
+        estimator=est,
+        feedback=Feedback.SENSORLESS,
+    )
+    err = np.degrees(np.abs(wrap(run.theta_hat - run.theta)))
+    assert err.max() < 12.0
+    assert abs(run.T_e[-1] - 65.0) < 10.0
