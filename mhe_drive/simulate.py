@@ -20,7 +20,7 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -106,6 +106,8 @@ class SimulationResult:
     theta_hat, omega_hat : (n,) estimator angle [rad] and speed [rad/s] (NaN if none).
     i_ab_hat : (n, 2) estimator currents [A] (NaN if none).
     ok : (n,) bool, solve_time : (n,) [s], iterations : (n,) int — from the estimator.
+    info : dict of (n,) float arrays — every real scalar entry of ``Estimate.info`` by key
+        (NaN in samples where the key was absent); other entries are not kept.
     Ts : float; drive, profile : str names; seed : int.
     """
 
@@ -144,6 +146,7 @@ class SimulationResult:
     drive: str
     profile: str
     seed: int
+    info: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def i_ab(self) -> np.ndarray:
@@ -152,12 +155,14 @@ class SimulationResult:
         return np.column_stack(((2.0 * a - b - c) / 3.0, (b - c) / _SQRT3))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The per-sample arrays by field name."""
-        return {
+        """The per-sample arrays by field name, then the estimator's ``info`` entries as ``info_<key>``."""
+        out = {
             f.name: getattr(self, f.name)
             for f in fields(self)
             if isinstance(getattr(self, f.name), np.ndarray)
         }
+        out.update({f"info_{key}": arr for key, arr in self.info.items()})
+        return out
 
     def save_npz(self, path: str | Path) -> None:
         """Write every array and the metadata (``Ts``, ``drive``, ``profile``, ``seed``) to ``path``."""
@@ -364,6 +369,7 @@ def simulate(
     ok = np.ones(n, dtype=bool)
     solve_time = np.zeros(n)
     iterations = np.zeros(n, dtype=np.int64)
+    info: dict[str, np.ndarray] = {}
     fb_pos = np.zeros(n, dtype=bool)
     fb_cur = np.zeros(n, dtype=bool)
 
@@ -425,6 +431,13 @@ def simulate(
             ok[k] = est.ok
             solve_time[k] = est.solve_time
             iterations[k] = est.iterations
+            for key, value in est.info.items():
+                if isinstance(value, int | float | np.integer | np.floating) and not isinstance(
+                    value, complex
+                ):
+                    if key not in info:
+                        info[key] = np.full(n, np.nan)
+                    info[key][k] = value
             if fb.position == "estimator":
                 th, w = est.theta, est.omega
                 fb_pos[k] = True
@@ -478,6 +491,7 @@ def simulate(
         ok=ok,
         solve_time=solve_time,
         iterations=iterations,
+        info=info,
         Ts=Ts,
         drive=drive.name,
         profile=profile.name,

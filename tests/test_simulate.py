@@ -188,3 +188,20 @@ def test_bad_duration_is_a_parameter_error(drive, profile) -> None:
         simulate(drive, profile, duration=-1.0)
     with pytest.raises(ParameterError, match="duration"):
         simulate(drive, profile, duration=1e-6)
+
+
+def test_scalar_estimator_info_is_kept_per_sample(drive, profile, tmp_path) -> None:
+    class WithInfo(Recorder):
+        def step(self, meas: Measurement) -> Estimate:
+            info = {"rho": 0.5 * meas.k, "active": [1, 2]}
+            if meas.k % 2:
+                info["odd"] = True
+            return Estimate(info=info)
+
+    r = simulate(drive, profile, duration=0.001, estimator=WithInfo())
+    np.testing.assert_array_equal(r.info["rho"], 0.5 * np.arange(len(r.t)))
+    assert "active" not in r.info
+    assert np.isnan(r.info["odd"][0]) and r.info["odd"][1] == 1.0
+    r.save_npz(tmp_path / "i.npz")
+    with np.load(tmp_path / "i.npz") as z:
+        np.testing.assert_array_equal(z["info_rho"], r.info["rho"])
