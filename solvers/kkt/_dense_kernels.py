@@ -38,6 +38,9 @@ STEP_FRACTION = 0.99
 REFINE_STEPS = 8
 #: Infeasibility certificates are accepted at this normalized tolerance.
 EPS_INFEASIBLE = 1e-8
+#: Certificate tolerance of the equality-only case, read off one regularized solve
+#: (the run-off is about 1 / regularization, not the many iterations of the loop).
+EPS_SINGULAR = 1e-6
 #: A solve that stalls with residuals below sqrt of the tolerances is "inaccurate".
 STALL_STEP = 1e-10
 
@@ -272,11 +275,25 @@ def ipm_dense(
         d_scale = max(_norm_inf(d_inv * (P @ x)), _norm_inf(d_inv * q), _norm_inf(d_inv * (E.T @ yE)))
         if not (np.isfinite(pres) and np.isfinite(dres)):
             return NUMERICAL_ERROR, 1
-        if pres > eps_abs + eps_rel * p_scale:
+        p_ok = pres <= eps_abs + eps_rel * p_scale
+        d_ok = dres <= eps_abs + eps_rel * d_scale
+        if p_ok and d_ok:
+            return SOLVED, 1
+        # The regularized solve of a singular system runs off along the certificate:
+        # x along a direction of unbounded descent, yE along a Farkas direction.
+        xn = _norm_inf(x)
+        if xn > 0.0:
+            d = x / xn
+            if (
+                q @ d < -EPS_SINGULAR
+                and _norm_inf(P @ d) <= EPS_SINGULAR
+                and _norm_inf(E @ d) <= EPS_SINGULAR
+            ):
+                return DUAL_INFEASIBLE, 1
+        yn = _norm_inf(yE)
+        if yn > 0.0 and _norm_inf(E.T @ yE) / yn <= EPS_SINGULAR and (b @ yE) / yn < -EPS_SINGULAR:
             return PRIMAL_INFEASIBLE, 1
-        if dres > eps_abs + eps_rel * d_scale:
-            return DUAL_INFEASIBLE, 1
-        return SOLVED, 1
+        return (DUAL_INFEASIBLE if p_ok else PRIMAL_INFEASIBLE), 1
     Gx = G @ x
     for i in range(mi):
         s[i] = h[i] - Gx[i]

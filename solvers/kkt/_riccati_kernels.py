@@ -38,6 +38,7 @@ from numba import njit
 from solvers.kkt._dense_kernels import (
     DUAL_INFEASIBLE,
     EPS_INFEASIBLE,
+    EPS_SINGULAR,
     MAX_ITER,
     NUMERICAL_ERROR,
     PRIMAL_INFEASIBLE,
@@ -345,6 +346,29 @@ def riccati_solve(
 
 # -- the interior-point method ------------------------------------------------------------
 
+#: Diagonal regularization (relative to the largest Hessian entry) added when a stage
+#: factorization fails: it makes a singular but convex LQ problem solvable (then the
+#: residual test decides), and sends an unbounded one off along its certificate.
+REGULARIZATION = 1e-9
+
+
+@_jit
+def _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H) -> bool:
+    """:func:`riccati_factor`, retried once with ``rho I`` added to every stage Hessian."""
+    if riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+        return True
+    nx = Q.shape[1]
+    nw = B.shape[2]
+    rho = REGULARIZATION * max(1.0, _inf(Q), _inf(R))
+    # Wx[:, :nx] and Ww[:, :nw] add to the diagonals of Qt and Rt (upper-bound rows).
+    for k in range(Wx.shape[0]):
+        for i in range(nx):
+            Wx[k, i] += rho
+    for k in range(Ww.shape[0]):
+        for i in range(nw):
+            Ww[k, i] += rho
+    return riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H)
+
 
 @_jit
 def _residuals(
@@ -479,7 +503,7 @@ def layout(N: int, nx: int, nw: int, nc: int) -> tuple[dict[str, tuple[int, ...]
 
 
 @_jit
-def _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw) -> bool:
+def _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw, eps) -> bool:
     """Is ``(dx, dw)`` (normalized) a ray of unbounded descent: ``Q dx, R dw ~ 0``,
     ``q'dx + r'dw < 0``, ``A dx + B dw - dx_{k+1} ~ 0``, ``G d <= 0``?"""
     N = A.shape[0]
@@ -488,7 +512,7 @@ def _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw) -> bool:
     dn = max(_inf(dx), _inf(dw))
     if not dn > 0.0:
         return False
-    tol = EPS_INFEASIBLE * dn
+    tol = eps * dn
     lin = 0.0
     for k in range(N + 1):
         for i in range(nx):
@@ -631,7 +655,7 @@ def ipm_staged(
         # Riccati solve is the KKT solution.
         Wx[:, :] = mx
         Ww[:, :] = mw
-        if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+        if not _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
             return NUMERICAL_ERROR, 0
         for k in range(N1):
             g[k] = q[k]
@@ -758,11 +782,14 @@ def ipm_staged(
             return NUMERICAL_ERROR, it
         if mi == 0.0:
             # Equality-only: the single Riccati solve above is the answer (or a certificate).
-            if pres > p_tol:
-                return PRIMAL_INFEASIBLE, 1
-            if dres > d_tol:
+            if pres <= p_tol and dres <= d_tol:
+                return SOLVED, 1
+            if _dual_certificate(Q, q, R, r, A, B, C, mx, mw, x, w, vx, vw, EPS_SINGULAR):
                 return DUAL_INFEASIBLE, 1
-            return SOLVED, 1
+            ynorm = _inf(lam)
+            if ynorm > 0.0 and Ey_n / ynorm <= EPS_SINGULAR and -cl / ynorm < -EPS_SINGULAR:
+                return PRIMAL_INFEASIBLE, 1
+            return (DUAL_INFEASIBLE if pres <= p_tol else PRIMAL_INFEASIBLE), 1
         if pres <= p_tol and dres <= d_tol and sz <= eps_abs + eps_rel * o_scale:
             return SOLVED, it
         lo_abs = np.sqrt(eps_abs) if eps_abs > 0 else 1e-5
@@ -789,7 +816,10 @@ def ipm_staged(
             for i in range(mww):
                 Ww[k, i] = mw[k, i] * zw[k, i] / sw[k, i]
                 rcw[k, i] = mw[k, i] * sw[k, i] * zw[k, i]
-        if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+        if not _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+            # A breakdown as the duals run off: accept the certificate at a looser tolerance.
+            if ynorm > 0.0 and Ey_n / ynorm <= EPS_SINGULAR and (hz - cl) / ynorm < -EPS_SINGULAR:
+                return PRIMAL_INFEASIBLE, it
             return SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR, it
         _newton_step(
             A, B, C, Pm, Kg, Lww, L0, sx, zx, sw, zw, mx, mw, rx, rw, re, rgx, rgw, rcx, rcw,
@@ -824,8 +854,8 @@ def ipm_staged(
         )  # fmt: skip
         # -- dual infeasibility (a ray of unbounded descent in the step or the iterate) ---
         if dres > d_tol and (
-            _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw)
-            or _dual_certificate(Q, q, R, r, A, B, C, mx, mw, x, w, vx, vw)
+            _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw, EPS_INFEASIBLE)
+            or _dual_certificate(Q, q, R, r, A, B, C, mx, mw, x, w, vx, vw, EPS_INFEASIBLE)
         ):
             return DUAL_INFEASIBLE, it
         a = _max_step(sx, dsx, 1.0)
@@ -855,6 +885,9 @@ def ipm_staged(
 FALLBACK = -1
 #: Passes that update every row of the working set at once; later passes change one row.
 FULL_PASSES = 4
+#: Smallest pivot of the Schur complement's Cholesky factor, relative to its largest
+#: diagonal entry, taken as independent held rows.
+SCHUR_PIVOT = 1e-12
 
 
 @_jit
@@ -1049,6 +1082,14 @@ def active_set_staged(
         if na > 0:
             if not _cholesky(S[:na, :na], Ls[:na, :na]):
                 return FALLBACK, it
+            # dependent held rows (a singular S) are not always caught by a zero pivot
+            s_max = 0.0
+            l_min = np.inf
+            for a in range(na):
+                s_max = max(s_max, S[a, a])
+                l_min = min(l_min, Ls[a, a] * Ls[a, a])
+            if l_min <= SCHUR_PIVOT * s_max:
+                return FALLBACK, it
             work[:na] = nu[:na]
             _chol_solve(Ls[:na, :na], work[:na], nu[:na])
         # z = z_0 + sum nu_b c_b
@@ -1119,5 +1160,11 @@ def active_set_staged(
                 act[worst_row] = worst_side
                 changed = True
         if not changed:
+            # the held rows must sit on their bounds (else the working set was inconsistent)
+            for a in range(na):
+                j = rows[a]
+                f = ubs[j] if act[j] > 0 else lbs[j]
+                if abs(_row_dot(j, N, nx, nw, nc, C, x, w) - f) > 10.0 * (eps_abs + eps_rel * abs(f)):
+                    return FALLBACK, it + 1
             return SOLVED, it + 1
     return FALLBACK, max_iter
