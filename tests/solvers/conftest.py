@@ -30,7 +30,6 @@ import functools
 from dataclasses import dataclass, field
 
 import numpy as np
-import pytest
 
 from solvers import QP, QPSolution, SolverSettings, SolveStatus, StagedQP, available_solvers, make_solver
 from tests.solvers.problems import FAMILIES
@@ -87,26 +86,6 @@ TABLE: dict[str, Backend] = {
     "qpsolvers:scs": Backend(1e-9),
 }
 DEFAULT = Backend(1e-6)
-
-#: Deviations from the suite seen in a backend today, as (backend, test, family or "")
-#: -> reason: those cases are marked xfail (not strict), so they show in every run and
-#: turn into XPASS when fixed. Each is a bug to fix in that backend, not a tolerance.
-KNOWN: dict[tuple[str, str, str], str] = {
-    ("kkt", "test_family", "dual_infeasible/staged"): (
-        "kkt's equality-only path (one KKT solve) reports an unbounded stage-wise QP as PRIMAL_INFEASIBLE"
-    ),
-    ("kkt-riccati", "test_family", "dual_infeasible/staged"): (
-        "kkt-riccati's equality-only path reports an unbounded stage-wise QP as NUMERICAL_ERROR"
-    ),
-}
-
-
-def known(request: pytest.FixtureRequest, name: str, test: str, case: str = "") -> None:
-    """Mark the running test xfail when ``KNOWN`` lists it (see there)."""
-    reason = KNOWN.get((name, test, case))
-    if reason is not None:
-        request.applymarker(pytest.mark.xfail(reason=reason, strict=False))
-
 
 BACKENDS = available_solvers()
 FORMS = ("canonical", "staged")
@@ -181,8 +160,3 @@ def kkt_residuals(sol: QPSolution) -> tuple[float, float, float]:
     gap = max(float(np.max(gap_up, initial=0.0)), float(np.max(gap_lo, initial=0.0)))
     comp = gap / (1.0 + ymax * (1.0 + amax))
     return primal, dual, comp
-
-
-@pytest.fixture(params=BACKENDS)
-def backend(request: pytest.FixtureRequest) -> str:
-    return request.param

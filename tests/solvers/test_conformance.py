@@ -25,7 +25,6 @@ from tests.solvers.conftest import (
     family_problem,
     family_reference,
     kkt_residuals,
-    known,
     rel_error,
     run,
     spec,
@@ -57,9 +56,8 @@ def check_against(name: str, sol, ref, *, what: str) -> None:
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("family", list(FAMILIES))
 @pytest.mark.parametrize(("name", "form"), cases())
-def test_family(name: str, form: str, family: str, seed: int, request: pytest.FixtureRequest) -> None:
+def test_family(name: str, form: str, family: str, seed: int) -> None:
     """Right status on every family; on the solvable ones, Clarabel's answer and small residuals."""
-    known(request, name, "test_family", f"{family}/{form}")
     problem = family_problem(family, form, seed)
     ref = family_reference(family, form, seed)
     assert ref.status == FAMILIES[family].status, f"reference gave {ref.status} on {family}"
@@ -111,7 +109,7 @@ def test_random_staged(name: str, form: str, seed: int, N: int, nx: int, nw: int
 
 
 @pytest.mark.parametrize(("name", "form"), cases(("staged",)))
-def test_near_degenerate_staged(name: str, form: str, request: pytest.FixtureRequest) -> None:
+def test_near_degenerate_staged(name: str, form: str) -> None:
     """A stage-wise QP hypothesis once drew, kept as a fixed case: a weakly active bound makes
     ``x`` sensitive (objective error 1e-13 for an x error of 1e-7).
 
@@ -120,7 +118,6 @@ def test_near_degenerate_staged(name: str, form: str, request: pytest.FixtureReq
     Clarabel, cvxpy and kkt stop about 3e-7 away, hence the interior-point methods' eps of
     1e-11 in the table.
     """
-    known(request, name, "test_near_degenerate_staged")
     staged = staged_feasible(np.random.default_rng(1233), 6, 2, 2, 1)
     ref = run("qpsolvers:quadprog", staged.canonical)
     assert ref.status.ok
