@@ -54,7 +54,11 @@ STATUS: dict[str, SolveStatus] = {
     cp.USER_LIMIT: SolveStatus.MAX_ITER,
 }
 
-_NO_LIMIT = None
+
+def _limit(t: float | None) -> float | None:
+    """A time limit, or None (left out of the solver's arguments) for no limit."""
+    return None if t is None else float(t)
+
 
 #: Inner cvxpy solver -> (SolverSettings field -> native keyword arguments).
 SETTINGS: dict[str, SettingsTable] = {
@@ -62,19 +66,19 @@ SETTINGS: dict[str, SettingsTable] = {
         "eps_abs": (("tol_gap_abs", same), ("tol_feas", same)),
         "eps_rel": (("tol_gap_rel", same),),
         "max_iter": (("max_iter", same),),
-        "time_limit": (("time_limit", lambda t: _NO_LIMIT if t is None else float(t)),),
+        "time_limit": (("time_limit", _limit),),
     },
     "OSQP": {
         "eps_abs": (("eps_abs", same),),
         "eps_rel": (("eps_rel", same),),
         "max_iter": (("max_iter", same),),
-        "time_limit": (("time_limit", lambda t: _NO_LIMIT if t is None else float(t)),),
+        "time_limit": (("time_limit", _limit),),
     },
     "SCS": {
         "eps_abs": (("eps_abs", same),),
         "eps_rel": (("eps_rel", same),),
         "max_iter": (("max_iters", same),),
-        "time_limit": (("time_limit_secs", lambda t: _NO_LIMIT if t is None else float(t)),),
+        "time_limit": (("time_limit_secs", _limit),),
     },
     "PIQP": {
         "eps_abs": (("eps_abs", same),),

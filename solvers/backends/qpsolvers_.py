@@ -365,7 +365,7 @@ class QpsolversSolver(BaseSolver):
                     verbose=self.settings.verbose,
                     **self._kwargs,
                 )
-            except (qpsolvers.QPError, ValueError):
+            except qpsolvers.QPError:
                 # Raised by the inner solver on data it cannot take (e.g. quadprog with a
                 # singular P): that solver failed on a valid problem.
                 return RawResult(None, None, SolveStatus.ERROR)
