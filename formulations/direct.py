@@ -37,7 +37,7 @@ import numpy as np
 from solvers.errors import InvalidProblemError
 
 THETA_BASE = math.pi  #: position normalization ``Theta`` (002 section II-C) [rad]
-HESSIANS = ("exact", "gauss-newton")
+HESSIANS = ("exact", "gauss-newton", "hybrid")
 
 
 def _positive(name: str, value: float) -> float:
@@ -282,11 +282,14 @@ class NewtonSettings:
         Stopping tolerance on ``||grad c||`` [V^2 per normalized unit] (the paper: 1e-5..1e-2).
     step : float
         Step size ``gamma`` in ``z <- z - gamma H^-1 grad c``, ``0 < gamma <= 1``.
-    hessian : {"exact", "gauss-newton"}
+    hessian : {"exact", "gauss-newton", "hybrid"}
         ``H`` of the step, the eigenvalue check and the robustness factor: the exact Hessian
-        of ``c`` or its Gauss-Newton part ``2 J'J`` (positive semidefinite by construction;
-        with noisy data, where ``r`` at the optimum is not small, the exact Hessian can be
-        indefinite near the minimizer and the guess would be returned).
+        of ``c``; its Gauss-Newton part ``2 J'J`` (positive semidefinite by construction, so
+        the check passes almost always); or "hybrid": the exact Hessian, but at an iterate
+        where it is not positive definite the Gauss-Newton step is taken instead of giving
+        up, while the returned point must still pass the exact check (a guess far from the
+        minimum then still reaches it; a point where the cost is not convex is still
+        rejected).
     theta_domain, omega_domain : float
         Search domain ``D`` of 002 eq. 2 around the guess: a solution with
         ``|theta - theta_g| > theta_domain`` [rad] or ``|omega - omega_g| > omega_domain``
@@ -382,16 +385,21 @@ def solve_newton(
     s = NewtonSettings() if settings is None else settings
     z1_g, z2_g = model.normalize(theta_g, omega_g)
     z1, z2 = z1_g, z2_g
-    exact = s.hessian == "exact"
+    exact = s.hessian != "gauss-newton"
     n = 0
     while True:
         _, _, g1, g2, h11, h12, h22, cost = _derivatives_at(model, z1, z2, i_ab, di_ab, v_bar, exact)
         grad_norm = math.hypot(g1, g2)
         lam = lambda_min_2x2(h11, h12, h22)
+        final = grad_norm <= s.eps or n == s.max_iter
+        if not lam > 0.0 and not final and s.hessian == "hybrid":
+            # an iterate where the cost is not convex: take the Gauss-Newton step instead
+            _, _, _, _, h11, h12, h22, _ = _derivatives_at(model, z1, z2, i_ab, di_ab, v_bar, False)
+            lam = lambda_min_2x2(h11, h12, h22)
         if not lam > 0.0:  # also catches NaN
             _, _, g1, g2, _, _, _, cost_g = _derivatives_at(model, z1_g, z2_g, i_ab, di_ab, v_bar, exact)
             return NewtonResult(theta_g, omega_g, NewtonStatus.NOT_CONVEX, n, 0.0, cost_g, math.hypot(g1, g2))
-        if grad_norm <= s.eps or n == s.max_iter:
+        if final:
             status = NewtonStatus.CONVERGED if grad_norm <= s.eps else NewtonStatus.MAX_ITER
             theta, omega = model.denormalize(z1, z2)
             if abs(theta - theta_g) > s.theta_domain or abs(omega - omega_g) > s.omega_domain:

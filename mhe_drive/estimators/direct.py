@@ -75,6 +75,9 @@ def inverse_clarke(i_ab: np.ndarray) -> np.ndarray:
 class _PassThrough:
     """No output filter: the output is the raw estimate."""
 
+    def __init__(self, Ts: float) -> None:
+        self.Ts = Ts
+
     def reset(self, theta0: float, omega0: float) -> None:
         self.theta, self.omega = wrap_angle(theta0), float(omega0)
 
@@ -85,6 +88,9 @@ class _PassThrough:
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
         self.theta, self.omega = wrap_angle(self.theta + d_theta), self.omega + d_omega
         return self.theta, self.omega
+
+    def coast(self) -> tuple[float, float, bool]:
+        return self.update(wrap_angle(self.theta + self.Ts * self.omega), self.omega)
 
 
 class _FIROutput:
@@ -138,6 +144,10 @@ class _FIROutput:
         self.theta, self.omega = wrap_angle(self.theta + d_theta), self.omega + d_omega
         return self.theta, self.omega
 
+    def coast(self) -> tuple[float, float, bool]:
+        """A sample without a direct estimate: the window takes the extrapolated output."""
+        return self.update(wrap_angle(self.theta + self.Ts * self.omega), self.omega)
+
 
 class _PLLOutput:
     """Dual-PLL output filter (002 Fig. 3)."""
@@ -150,6 +160,10 @@ class _PLLOutput:
 
     def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
         th, om = self.pll.update(theta, omega)
+        return th, om, True
+
+    def coast(self) -> tuple[float, float, bool]:
+        th, om = self.pll.coast()
         return th, om, True
 
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
@@ -172,7 +186,7 @@ class DirectEstimatorConfig:
     max_iter: int = 5
     eps: float = 1e-4
     step: float = 1.0
-    hessian: str = "exact"
+    hessian: str = "hybrid"
     theta_domain: float = math.pi / 4
     omega_domain: float = math.inf
     rho_min: float = 0.0
@@ -272,7 +286,7 @@ class DirectEstimator:
         )
         self.filter: _PassThrough | _FIROutput | _PLLOutput
         if config.output_filter == "none":
-            self.filter = _PassThrough()
+            self.filter = _PassThrough(self.Ts)
         elif config.output_filter == "fir":
             bounded = None
             if math.isfinite(config.alpha_max) or math.isfinite(config.omega_max):
@@ -339,7 +353,10 @@ class DirectEstimator:
         else:
             theta_raw, omega_raw = wrap_angle(res.theta + half * res.omega), res.omega
         self._theta_raw, self._omega_raw = theta_raw, omega_raw
-        theta_f, omega_f, filter_ok = self.filter.update(theta_raw, omega_raw)
+        if (rejected or guessed) and self.config.guess == "filtered":
+            theta_f, omega_f, filter_ok = self.filter.coast()  # no information: predict
+        else:
+            theta_f, omega_f, filter_ok = self.filter.update(theta_raw, omega_raw)
         info: dict[str, Any] = {
             "rho": res.rho,
             "theta_raw": theta_raw,
@@ -369,8 +386,12 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectE
         Newton tolerance on ``||grad c||`` (default 1e-4).
     step : float
         Newton step size ``gamma`` in (0, 1] (default 1).
-    hessian : {"exact", "gauss-newton"}
-        Hessian of the Newton step, eigenvalue check and robustness factor (default "exact").
+    hessian : {"hybrid", "exact", "gauss-newton"}
+        Hessian of the Newton step, eigenvalue check and robustness factor
+        (:class:`~formulations.direct.NewtonSettings`). Default "hybrid": exact Hessian, with
+        a Gauss-Newton step where it is not positive definite (the paper's plain Newton,
+        "exact", returns the guess there, which in closed loop can leave a stale guess to
+        drift during a fast speed reversal).
     theta_domain, omega_domain : float
         Search domain ``D`` (002 eq. 2) around the guess [rad], [rad/s]; a solution outside
         it is discarded (defaults pi/4 and inf). At standstill ``theta`` and ``theta + pi``
@@ -384,8 +405,10 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectE
         Newton's guess, which also replaces a rejected sample: the previous filtered output
         (default) or the previous direct estimate (002: "the (extrapolated) estimate of the
         previous sample"). The filtered guess starts Newton closer to the minimum, so fewer
-        samples fail the Hessian check at standstill; but a replaced sample then feeds the
-        output filter its own output back, which slows its response to an error.
+        samples fail the Hessian check at standstill; a replaced sample then lets the output
+        filter predict (the FIR window takes the extrapolated output, the PLL integrates its
+        speed without correction), which slows its response to an error. With "raw" the
+        replaced sample is the previous direct estimate extrapolated, fed to the filter.
     fir_N : int
         FIR window ``N`` (``N + 1`` estimates; default 10).
     alpha_max, omega_max : float

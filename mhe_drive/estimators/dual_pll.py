@@ -117,6 +117,16 @@ class DualPLL:
         self.theta_f = wrap_angle(pred + self._g1 * wrap_angle(theta_raw - pred))
         return self.theta_f, self.omega_f
 
+    def coast(self) -> tuple[float, float]:
+        """A sample without a raw estimate: both angles advance by ``Ts omega_f``, no correction.
+
+        (Feeding the loop its own prediction instead would let the speed-offset loop
+        integrate its own correction.)
+        """
+        self.theta_2 = wrap_angle(self.theta_2 + self.Ts * self.omega_f)
+        self.theta_f = wrap_angle(self.theta_f + self.Ts * self.omega_f)
+        return self.theta_f, self.omega_f
+
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
         """Shift the filter outputs by an error (002 Fig. 6 tests); return the shifted outputs."""
         self.theta_f = wrap_angle(self.theta_f + d_theta)

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from formulations.direct import HESSIANS
 from mhe_drive.drive.events import Feedback
 from mhe_drive.drive.parameters import DriveParameters
 from mhe_drive.drive.profiles import Profile, Table, get_profile
@@ -115,6 +116,7 @@ def _estimator(drive: DriveParameters, p: Mapping[str, Any]) -> DirectEstimator:
         pll_bandwidth=p["pll_bandwidth"],
         theta_domain=p["theta_domain"],
         max_iter=p["max_iter"],
+        hessian=p["hessian"],
         compensate_resistance=p["compensation"] != "none",
         inverter_drop=(inv.V_dc * inv.T_i / inv.T_sw + inv.V_on)
         if p["compensation"] == "resistance+inverter"
@@ -224,6 +226,7 @@ def _params(**extra: Param) -> dict[str, Param]:
             (float,), math.pi / 4, "search domain around the guess [rad] (1e9: none)", low=1e-3
         ),
         "max_iter": Param((int,), 5, "Newton iteration cap M", low=1, high=50),
+        "hessian": Param((str,), "hybrid", "Newton's Hessian (the paper: exact)", choices=HESSIANS),
         "compensation": Param(
             (str,),
             "resistance",

@@ -101,14 +101,20 @@ def test_sensorless_speed_control_through_standstill_and_the_first_step(output_f
 def test_selective_filter_reduces_the_worst_case_error_at_standstill() -> None:
     """002 Fig. 8: some rho_min cuts worst-case and RMS errors; the mean error stays < 1 %.
 
-    (The paper reports about 4x on the worst case; with 0.02 A current noise this model gives
-    about 2x over five seeds, see the rho_sweep experiment; two seeds are checked here.)
+    (The paper reports about 4x on the worst case. Here: 0.02 A current noise, resistive and
+    dead-time drops compensated (without the dead-time compensation the mean angle error is
+    about -1 %); two seeds.)
     """
     worst, rms = {}, {}
     for rho_min in (0.0, 50.0):
         metrics = [
             run_kind(
-                "rho_sweep", seed=s, rho_min=rho_min, output_filter="none", noise_std=0.02, duration=0.05
+                "rho_sweep",
+                seed=s,
+                rho_min=rho_min,
+                output_filter="none",
+                noise_std=0.02,
+                compensation="resistance+inverter",
             ).metrics
             for s in range(2)
         ]
@@ -133,11 +139,16 @@ def test_fir_sweep_reports_bandwidth_and_less_noise_with_longer_windows() -> Non
 # -- Fig. 7 --------------------------------------------------------------------------------------
 
 
-def test_triangle_reports_the_tracking_of_the_1khz_component() -> None:
-    r = run_kind("triangle", output_filter="fir", duration=0.003)
-    assert 0.3 < r.metrics["gain_fundamental"] < 1.5
-    assert abs(r.metrics["phase_fundamental_deg"]) < 90.0
-    assert set(r.series) >= {"t", "omega", "omega_hat", "theta_err_deg"}
+def test_fir_tracks_the_1khz_speed_variation_better_than_the_dual_pll() -> None:
+    """002 Fig. 7: at standstill the FIR follows the 1 kHz triangular speed, the dual PLL
+    (1 kHz, with the selective filter's rejected samples coasting) much less."""
+    gain = {}
+    for f in ("fir", "dual-pll"):
+        r = run_kind("triangle", output_filter=f, duration=0.01, noise_std=0.02)
+        gain[f] = r.metrics["gain_fundamental"]
+        assert set(r.series) >= {"t", "omega", "omega_hat", "theta_err_deg"}
+    assert 0.7 < gain["fir"] < 1.5
+    assert gain["dual-pll"] < 0.6 * gain["fir"]
 
 
 # -- parameters, files and figures -------------------------------------------------------------

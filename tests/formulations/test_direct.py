@@ -237,3 +237,27 @@ def test_solution_outside_the_search_domain_returns_the_guess() -> None:
         MODEL, theta + 0.3, 0.0, i_ab, di_ab, v_bar, NewtonSettings(30, 1e-9, theta_domain=0.5)
     )
     assert wide.status is NewtonStatus.CONVERGED and wide.theta == pytest.approx(theta, abs=1e-9)
+
+
+def test_hybrid_hessian_reaches_the_minimum_from_where_the_exact_one_gives_up() -> None:
+    """A guess where the exact Hessian is indefinite: plain Newton returns it, the hybrid
+    takes Gauss-Newton steps until the exact Hessian is positive definite and converges."""
+    rng = np.random.default_rng(17)
+    found = 0
+    for _ in range(200):
+        theta, omega = rng.uniform(-math.pi, math.pi), rng.uniform(-60.0, 60.0)
+        phi = rng.uniform(0, 2 * math.pi)
+        i_ab = rng.normal(size=2) * 10
+        di_ab = 1e4 * np.array([math.cos(phi), math.sin(phi)])
+        v_bar = residual(MODEL, theta, omega, i_ab, di_ab, np.zeros(2))
+        guess = (theta + rng.uniform(-0.6, 0.6), omega + rng.uniform(-100, 100))
+        exact = solve_newton(MODEL, *guess, i_ab, di_ab, v_bar, NewtonSettings(20, 1e-9))
+        if exact.status is not NewtonStatus.NOT_CONVEX or exact.iterations:
+            continue
+        hybrid = solve_newton(MODEL, *guess, i_ab, di_ab, v_bar, NewtonSettings(20, 1e-9, hessian="hybrid"))
+        if hybrid.status is NewtonStatus.CONVERGED and abs(hybrid.theta - theta) < 1.0:
+            found += 1
+            assert hybrid.theta == pytest.approx(theta, abs=1e-7)
+            assert hybrid.omega == pytest.approx(omega, abs=1e-4)
+            assert hybrid.rho > 0
+    assert found >= 5
