@@ -131,8 +131,8 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     print(f"{'backend':22s} {'solved':>9s} {'median solve [ms]':>18s}  failures")
-    for name, solved, total, fails, med in summary:
-        print(f"{name:22s} {solved:4d} / {total:<3d} {1e3 * med:18.3f}  {fails if fails else ''}")
+    for name, solved, total, by_status, med in summary:
+        print(f"{name:22s} {solved:4d} / {total:<3d} {1e3 * med:18.3f}  {by_status if by_status else ''}")
     if args.verbose:
         print(
             f"\n{'backend':22s} {'problem':10s} {'status':18s} {'rel. obj. error':>16s} {'solve [ms]':>11s}"

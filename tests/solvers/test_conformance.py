@@ -165,13 +165,15 @@ def test_update_and_warm_start_equal_fresh(name: str, form: str) -> None:
     """A set-up solver updated to new values, warm-started or not, equals a fresh solver."""
     rng = np.random.default_rng(11)
     tol = spec(name).tol
+    first: QP | StagedQP
+    second: QP | StagedQP
     if form == "canonical":
-        first = random_feasible(rng, 8, 10)
-        new_values = _perturbed(first, rng)
-        second: QP | StagedQP = first.with_values(**new_values)  # type: ignore[arg-type]
+        first_qp = random_feasible(rng, 8, 10)
+        new_values = _perturbed(first_qp, rng)
+        first, second = first_qp, first_qp.with_values(**new_values)  # type: ignore[arg-type]
     else:
-        first = staged_feasible(rng, 5, 3, 2, 1)
-        second = _perturbed_staged(first, rng)
+        first_staged = staged_feasible(rng, 5, 3, 2, 1)
+        first, second = first_staged, _perturbed_staged(first_staged, rng)
     solver = make_solver(name, spec(name).settings)
     solver.setup(first)
     sol1 = solver.solve()
