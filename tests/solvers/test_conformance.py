@@ -29,7 +29,7 @@ from tests.solvers.conftest import (
     run,
     spec,
 )
-from tests.solvers.problems import random_equality, random_feasible, staged_feasible
+from tests.solvers.problems import random_equality, random_feasible, random_primal_infeasible, staged_feasible
 
 SEEDS = (0, 1)
 HYPOTHESIS = settings(
@@ -265,3 +265,19 @@ def test_osqp_uses_the_warm_start() -> None:
     assert cold.status.ok and warm.status.ok
     assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
     assert rel_error(warm, cold)[0] <= 1e-8
+
+
+@pytest.mark.parametrize("inner", ["OSQP", "SCS", "DAQP"])
+def test_cvxpy_inner_solver_option(inner: str) -> None:
+    """The option ``solver`` picks cvxpy's inner solver; answers and statuses still map back."""
+    import cvxpy as cp
+
+    if inner not in cp.installed_solvers():
+        pytest.skip(f"cvxpy has no {inner} here")
+    settings = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=20000, options={"solver": inner})
+    qp = random_feasible(np.random.default_rng(21), 6, 8)
+    sol = run("cvxpy", qp, settings)
+    assert sol.status.ok
+    check_against("cvxpy", sol, run("clarabel", qp, REFERENCE_SETTINGS), what=f"cvxpy with {inner}")
+    bad = run("cvxpy", random_primal_infeasible(np.random.default_rng(22)), settings)
+    assert bad.status.name == "PRIMAL_INFEASIBLE"
