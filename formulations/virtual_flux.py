@@ -22,12 +22,15 @@ the residuals are
 i.e. ``h = G lambda - b`` with ``G = J_h = [c_s(theta_{k-1})' L^-1 ; c_s(theta_k)' L^-1 A]``,
 and the cost (000 eq. 20) is
 
-    c(lambda) = h' N h + rho ||lambda+ - lambda_g||^2,
+    c(lambda) = h' N h + rho ||S (lambda+ - lambda_g)||^2,
 
-``lambda_g`` the model prediction from the previous estimate. As the QP
-``1/2 x'Px + q'x`` (x = lambda):
+``lambda_g`` the model prediction from the previous estimate, ``S = I`` (the literal eq. 20,
+flux metric, ``rho`` in A^2/Wb^2) or ``S = L^-1`` (``filter_metric="current"``: the filter term
+on the current the flux change implies, ``rho`` dimensionless; the paper does not state the
+units, and in SI the two differ by ``1/L^2``, about 7e3 for its motor). With ``W = S'S``, as
+the QP ``1/2 x'Px + q'x`` (x = lambda):
 
-    P = 2 (G' N G + rho A'A),   q = -2 (G' N b + rho A' (lambda_g - Ts u)).
+    P = 2 (G' N G + rho A'WA),   q = -2 (G' N b + rho A'W (lambda_g - Ts u)).
 
 Optional bounds are rows on ``x``: a box on the flux ``lambda+`` (rows ``A``) and a box on
 the current ``i_dq+ = L^-1 (lambda+ - psi_r)`` (rows ``L^-1 A``).
@@ -49,7 +52,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
 from solvers.errors import InvalidProblemError
-from solvers.problem import QP
+from solvers.problem import QP, StagedQP
 
 #: Rotation by +90 degrees.
 J = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -57,6 +60,10 @@ J = np.array([[0.0, -1.0], [1.0, 0.0]])
 PHASES: dict[str, int] = {"a": 0, "b": 1, "c": 2}
 #: Names of the two discretizations of the dq flux model.
 TRANSITIONS = ("euler", "exact")
+#: Largest condition number of the Hessian the Newton iteration accepts (about 1e4 / eps).
+MAX_CONDITION = 1e12
+#: Metrics of the filter term: on the flux (000 eq. 20 as printed) or on the implied current.
+FILTER_METRICS = ("flux", "current")
 
 
 def phase_row(theta: ArrayLike, s: int) -> np.ndarray:
@@ -135,7 +142,8 @@ class VirtualFluxModel:
     phase : int
         Sensed phase s (0, 1, 2 = a, b, c).
     rho : float
-        Filter-term weight (000 eq. 20) [A^2/Wb^2, the units of ``h' N h`` per flux^2]; >= 0.
+        Filter-term weight (000 eq. 20), >= 0: [A^2/Wb^2] with the flux metric, [-] with the
+        current metric.
     N : array_like, shape (2, 2)
         Symmetric positive definite weight of the residuals (000 eq. 3); identity by default.
     flux_bounds : (lower[2], upper[2]) or None
@@ -144,6 +152,8 @@ class VirtualFluxModel:
         Box on ``i_dq+ = L^-1 (lambda_dq+ - psi_r)`` [A].
     transition : str
         ``"euler"`` (000 eq. 18) or ``"exact"`` (see :func:`transition_matrix`).
+    filter_metric : str
+        ``"flux"`` (``S = I``) or ``"current"`` (``S = L^-1``) in the filter term (module docstring).
     """
 
     L_d: float
@@ -157,6 +167,7 @@ class VirtualFluxModel:
     flux_bounds: Any = None
     current_bounds: Any = None
     transition: str = "euler"
+    filter_metric: str = "flux"
 
     def __post_init__(self) -> None:
         for name in ("L_d", "L_q", "psi_f", "Ts"):
@@ -179,10 +190,21 @@ class VirtualFluxModel:
         object.__setattr__(self, "N", N)
         object.__setattr__(self, "flux_bounds", _box("flux_bounds", self.flux_bounds))
         object.__setattr__(self, "current_bounds", _box("current_bounds", self.current_bounds))
+        if self.filter_metric not in FILTER_METRICS:
+            raise InvalidProblemError(
+                f"filter_metric = {self.filter_metric!r}: allowed values are {list(FILTER_METRICS)}"
+            )
         if self.transition not in TRANSITIONS:
             raise InvalidProblemError(
                 f"transition = {self.transition!r}: allowed values are {list(TRANSITIONS)}"
             )
+
+    @property
+    def W(self) -> np.ndarray:
+        """Filter-term metric ``S'S``: ``I`` [-] or ``L^-2`` [1/H^2]."""
+        if self.filter_metric == "current":
+            return np.diag([self.L_d**-2, self.L_q**-2])
+        return np.eye(2)
 
     @property
     def L_inv(self) -> np.ndarray:
@@ -313,7 +335,7 @@ class ObserverStep:
         x = np.asarray(x, dtype=float)
         h = self.residuals(x)
         e = self.predict(x) - self.lambda_g
-        return float(h @ self.model.N @ h + self.model.rho * (e @ e))
+        return float(h @ self.model.N @ h + self.model.rho * (e @ self.model.W @ e))
 
     def gradient(self, x: ArrayLike) -> np.ndarray:
         """``grad c = P x + q``."""
@@ -321,15 +343,15 @@ class ObserverStep:
 
     @property
     def P(self) -> np.ndarray:
-        """Hessian ``2 (G' N G + rho A'A)`` (000 eq. 6 plus the filter term's)."""
-        return 2.0 * (self.G.T @ self.model.N @ self.G + self.model.rho * self.A.T @ self.A)
+        """Hessian ``2 (G' N G + rho A'WA)`` (000 eq. 6 plus the filter term's)."""
+        m = self.model
+        return 2.0 * (self.G.T @ m.N @ self.G + m.rho * self.A.T @ m.W @ self.A)
 
     @property
     def q(self) -> np.ndarray:
-        """Linear term ``-2 (G' N b + rho A' (lambda_g - d))``."""
-        return -2.0 * (
-            self.G.T @ self.model.N @ self.b + self.model.rho * self.A.T @ (self.lambda_g - self.d)
-        )
+        """Linear term ``-2 (G' N b + rho A'W (lambda_g - d))``."""
+        m = self.model
+        return -2.0 * (self.G.T @ m.N @ self.b + m.rho * self.A.T @ m.W @ (self.lambda_g - self.d))
 
     def predict(self, x: ArrayLike) -> np.ndarray:
         """``lambda_k = A x + d`` [Wb]."""
@@ -367,6 +389,24 @@ class ObserverStep:
             return QP(P=_full_csc(self.P), q=self.q)
         return QP(P=_full_csc(self.P), q=self.q, A=_full_csc(C), l=lo, u=hi)
 
+    def staged(self) -> StagedQP:
+        """The same problem as a one-stage :class:`~solvers.problem.StagedQP` (``N = 0``,
+        ``x_0 = lambda_{k-1}``, ``Q_0 = P``, ``q_0 = q``, the bounds as ``C_0`` rows), which every
+        backend takes, the Riccati one included; its canonical form equals :meth:`qp`."""
+        C, lo, hi = self.constraints()
+        return StagedQP(
+            A=np.zeros((0, 2, 2)),
+            B=np.zeros((0, 2, 1)),
+            c=np.zeros((0, 2)),
+            Q=self.P[None],
+            q=self.q[None],
+            R=np.zeros((0, 1, 1)),
+            r=np.zeros((0, 1)),
+            C=C[None],
+            d_lb=lo[None],
+            d_ub=hi[None],
+        )
+
     def qp_data(self) -> dict[str, object]:
         """Keyword arguments of a persistent solver's ``update`` for this sample."""
         C, lo, hi = self.constraints()
@@ -390,8 +430,9 @@ class ObserverStep:
         (eq. 23, read as the squared relative step; fluxes never vanish near ``psi_f``).
         The cost is quadratic, so ``gamma = 1`` reaches the minimizer in one step and the
         second confirms it; ``0 < gamma < 1`` contracts the error by ``1 - gamma`` per step.
-        A Hessian that is not positive definite (``rho = 0`` at ``omega = 0`` or on the
-        positions of eq. 21) is reported as ``converged = False`` at the start point.
+        A Hessian that is not positive definite to working precision (condition number above
+        :data:`MAX_CONDITION`: ``rho = 0`` at ``omega = 0`` or on the positions of eq. 21) is
+        reported as ``converged = False`` at the start point.
         """
         if self.model.bounded:
             raise InvalidProblemError("newton solves the unconstrained problem; this model has bounds")
@@ -403,10 +444,10 @@ class ObserverStep:
             raise InvalidProblemError(f"max_iter must be an int >= 1, got {max_iter!r}")
         x = self.start() if x0 is None else np.asarray(x0, dtype=float).reshape(2).copy()
         H = self.P
-        try:
-            chol = np.linalg.cholesky(H)
-        except np.linalg.LinAlgError:
+        eig = np.linalg.eigvalsh(H)
+        if not eig[0] > eig[1] / MAX_CONDITION:
             return NewtonResult(x, self.predict(x), 0, False)
+        chol = np.linalg.cholesky(H)
         for j in range(1, max_iter + 1):
             g = self.gradient(x)
             step = gamma * np.linalg.solve(chol.T, np.linalg.solve(chol, g))
@@ -520,15 +561,14 @@ def jacobian_condition(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLi
 
 
 def hessian_grid(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:
-    """Hessian ``2 (J_h' N J_h + rho A'A)`` of the cost (000 eq. 6, 20) on the grid."""
+    """Hessian ``2 (J_h' N J_h + rho A'WA)`` of the cost (000 eq. 6, 20) on the grid."""
     Jh = jacobian_grid(model, theta, omega)
     om = np.broadcast_to(np.asarray(omega, dtype=float), Jh.shape[:-2])
-    delta = model.Ts * om
-    if model.transition == "euler":
-        AtA = (1.0 + delta**2)[..., None, None] * np.eye(2)
-    else:
-        AtA = np.broadcast_to(np.eye(2), Jh.shape)
-    return 2.0 * (np.swapaxes(Jh, -1, -2) @ model.N @ Jh + model.rho * AtA)
+    A = np.empty(Jh.shape)
+    for idx in np.ndindex(om.shape):
+        A[idx] = transition_matrix(float(om[idx]), model.Ts, model.transition)
+    AtWA = np.swapaxes(A, -1, -2) @ model.W @ A
+    return 2.0 * (np.swapaxes(Jh, -1, -2) @ model.N @ Jh + model.rho * AtWA)
 
 
 def det_hessian(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:

@@ -13,6 +13,7 @@ from formulations.virtual_flux import (
     VirtualFluxModel,
     det_hessian,
     det_jacobian,
+    hessian_grid,
     jacobian_condition,
     min_hessian_eigenvalue,
     phase_row,
@@ -266,7 +267,7 @@ def test_every_backend_agrees_with_newton(name: str) -> None:
     for _ in range(5):
         free, wide, _, _ = _agreement_case(rng)
         ref = free.newton(eps=1e-24)
-        sol = solvers.solve(wide.qp(), solver=name, settings=TIGHT)
+        sol = solvers.solve(wide.staged(), solver=name, settings=TIGHT)
         assert sol.status.ok, sol.status
         assert rel_err(sol.x, ref.lambda_prev) <= 1e-6
         assert rel_err(wide.predict(sol.x), ref.lambda_dq) <= 1e-6
@@ -289,7 +290,7 @@ def test_every_backend_respects_an_active_current_bound(name: str) -> None:
     rhs = cap - (m.L_inv @ (step.d - m.psi_r))[1]
     K = np.block([[step.P, a[:, None]], [a[None, :], np.zeros((1, 1))]])
     x_ref = np.linalg.solve(K, np.concatenate([-step.q, [rhs]]))[:2]
-    sol = solvers.solve(step.qp(), solver=name, settings=TIGHT)
+    sol = solvers.solve(step.staged(), solver=name, settings=TIGHT)
     assert sol.status.ok
     assert rel_err(sol.x, x_ref) <= 1e-6
     assert m.current(step.predict(sol.x))[1] == pytest.approx(cap, abs=1e-5)
@@ -310,6 +311,16 @@ def test_qp_matches_cost() -> None:
     np.testing.assert_allclose(step.gradient(x0), g_fd, rtol=1e-5)
     # the pattern is full, so a persistent solver can take any later sample's data
     assert qp.P.nnz == 4
+    # the one-stage form is the same problem
+    bounded = VirtualFluxModel(L_d=L_D, L_q=L_Q, psi_f=PSI_F, Ts=TS, rho=0.5, flux_bounds=([0, -1], [1, 1]))
+    step_b = random_step(rng, bounded)
+    staged, plain = step_b.staged(), step_b.qp()
+    canon = staged.canonical
+    rows = staged.row_groups["C"].ravel()  # the other rows are the (infinite) x bounds
+    np.testing.assert_allclose(canon.P_dense, plain.P_dense)
+    np.testing.assert_allclose(canon.A_dense[rows], plain.A_dense)
+    np.testing.assert_allclose(np.r_[canon.q, canon.l[rows], canon.u[rows]], np.r_[plain.q, plain.l, plain.u])
+    assert np.all(np.isinf(np.delete(canon.l, rows))) and np.all(np.isinf(np.delete(canon.u, rows)))
 
 
 def test_persistent_solver_over_samples_equals_fresh() -> None:
@@ -340,6 +351,7 @@ def test_persistent_solver_over_samples_equals_fresh() -> None:
         ({"current_bounds": ([0, 0], [-1, 1])}, "current_bounds"),
         ({"flux_bounds": [1, 2, 3]}, "flux_bounds"),
         ({"transition": "rk4"}, "transition"),
+        ({"filter_metric": "energy"}, "filter_metric"),
     ],
 )
 def test_bad_parameters_are_named(kw: dict, match: str) -> None:
@@ -359,3 +371,21 @@ def test_bad_step_data_and_newton_arguments() -> None:
         bounded.step(
             theta_prev=0, theta=0.07, omega=700, i_prev=0, i=0, u_dq=[0, 0], lambda_g=[0.35, 0]
         ).newton()
+
+
+def test_current_filter_metric_weights_the_implied_current() -> None:
+    """filter_metric="current": rho ||L^-1 (lambda+ - lambda_g)||^2 — the cost, its Hessian and
+    the grid analysis all carry W = L^-2."""
+    rng = np.random.default_rng(9)
+    m = model(rho=0.3, filter_metric="current")
+    step = random_step(rng, m)
+    x = m.psi_r + rng.normal(size=2) * 0.01
+    h = step.residuals(x)
+    di = m.L_inv @ (step.predict(x) - step.lambda_g)
+    assert step.cost(x) == pytest.approx(h @ h + 0.3 * di @ di, rel=1e-12)
+    np.testing.assert_allclose(step.P, 2 * (step.G.T @ step.G + 0.3 * step.A.T @ m.L_inv**2 @ step.A))
+    theta, omega = 0.7, 733.0
+    H = hessian_grid(m, theta, omega)
+    Jh = m.jacobian(theta, theta + TS * omega, omega)
+    A = transition_matrix(omega, TS)
+    np.testing.assert_allclose(H, 2 * (Jh.T @ Jh + 0.3 * A.T @ m.L_inv**2 @ A), rtol=1e-12)

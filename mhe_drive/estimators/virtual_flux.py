@@ -1,0 +1,428 @@
+r"""One-phase-current-sensor virtual-flux observer with the rho term and PI compensation (paper 000).
+
+The drive keeps its position sensor and one phase current sensor; the observer estimates
+the dq flux and returns the alpha-beta currents, which the field-oriented controller can
+use in place of the missing sensors (000 Fig. 1-2).
+
+At sample ``k`` (SPEC section 4, 000 eq. 15-20), with the stored previous estimate
+``lambda_hat_{k-1}``, angle ``theta_{k-1}`` and phase current ``i_{k-1}``:
+
+1. model input over ``[t_{k-1}, t_k)``: ``u_dq = P(theta_m) v_ab,k-1 + u_comp - R i_dq_hat,k-1``
+   [V] (the resistive term only with ``resistive_drop=True``; 000 neglects it). The voltage is
+   constant in alpha-beta over the interval, so its dq value depends on the frame: with the
+   Euler transition ``A = I - Ts omega J`` (000 eq. 18) the mid-interval angle
+   ``theta_m = theta_k - Ts omega / 2`` makes the model second-order accurate (the
+   ``-(Ts omega)^2/2 lambda`` error of ``A`` cancels against the back-EMF term's rotation;
+   with ``P(theta_k)`` the flux model is off by about 5 V at 1400 rpm and the estimate by
+   tenths of an ampere), and with the exact rotation ``A = P(Ts omega)`` the alpha-beta model
+   ``lambda_ab+ = lambda_ab + Ts u_ab`` (000 eq. 13a) is exact in the frame ``theta_m = theta_k``;
+2. the prediction ``lambda_g = A lambda_hat_{k-1} + Ts u_dq``;
+3. the 2-variable problem of :mod:`formulations.virtual_flux`, solved by the paper's Newton
+   iteration (000 eq. 22-23) or by a QP backend (needed when flux or current bounds are
+   set); a failed solve keeps ``lambda_g`` and flags the sample (``Estimate.ok = False``);
+4. ``i_dq_hat = L^-1 (lambda_hat_k - psi_r)``, ``i_ab_hat = P(theta_k)' i_dq_hat``;
+5. PI offset compensation (000 section III-D): ``e = i_k - c_s(theta_k)' i_dq``,
+   ``e_dq = c_s(theta_k) e`` (the incomplete transformation ``P(theta) C^+ e``), and
+   ``u_comp = K_p e_dq + K_i sum(Ts e_dq)`` [V], applied from the next sample on as a
+   voltage on the flux model: in steady state every parameter error of the linear model
+   (R, L_d, L_q, psi_f) is equivalent to a constant dq voltage error, which the integrator
+   removes. The paper does not say which estimated current ``i_dq`` enters ``e``; the
+   default is the prediction's, ``L^-1 (lambda_g - psi_r)`` (``comp_error="prediction"``),
+   because the optimized estimate fits the measured phase almost exactly (its weight is
+   ``~1/L^2`` against ``rho``) and leaves the integrator next to nothing to act on
+   (``comp_error="estimate"``, kept for comparison). Gains: ``K_p = 4 zeta L_Sigma w_c``,
+   ``K_i = 2 L_Sigma w_c^2`` (``w_c = 2 pi f_c``, ``L_Sigma = (L_d + L_q)/2``) place the
+   loop's poles at ``w_c`` at standstill, where the flux error integrates the voltage error and
+   the mean of ``e_dq`` is ``L_Sigma^-1 d_lambda / 2``; at speed the rotation couples the
+   axes, so ``f_c`` is a gain scale rather than the bandwidth. The default 100 Hz settles the
+   Table I parameter errors at 1400 rpm within about 50 ms on synthetic data. The loop also
+   passes the second harmonic of ``e_dq`` that the paper notes.
+
+``omega`` in ``A`` is the mean of the speed readings at ``k-1`` and ``k``. Suffixes:
+``_ab`` stationary frame, ``_dq`` rotor frame; angles electrical [rad], speeds [rad/s].
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+import solvers
+from formulations.virtual_flux import (
+    FILTER_METRICS,
+    PHASES,
+    TRANSITIONS,
+    VirtualFluxModel,
+    phase_row,
+    transition_matrix,
+)
+from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.errors import ConfigError, ParameterError
+from mhe_drive.estimators.base import Estimate, Measurement
+
+#: Solver name of the paper's Newton iteration (every other name is a QP backend).
+NEWTON = "newton"
+#: Which estimated current the offset compensation compares with the measurement.
+COMP_ERRORS = ("prediction", "estimate")
+
+
+def park(theta: float) -> np.ndarray:
+    """``P(theta) = [[cos, sin], [-sin, cos]]``: ``x_dq = P(theta) x_ab``."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, s], [-s, c]])
+
+
+@dataclass(frozen=True)
+class CompensatorGains:
+    """Gains of the PI offset compensator ``u_comp = K_p e_dq + K_i int e_dq``.
+
+    Attributes
+    ----------
+    K_p : float
+        Proportional gain [V/A = ohm], >= 0.
+    K_i : float
+        Integral gain [V/(A s) = ohm/s], >= 0 (0 with ``K_p = 0`` disables compensation).
+    """
+
+    K_p: float
+    K_i: float
+
+    @classmethod
+    def from_bandwidth(cls, L_sigma: float, f_c: float, zeta: float = 1.0) -> CompensatorGains:
+        """``K_p = 4 zeta L_Sigma w_c``, ``K_i = 2 L_Sigma w_c^2`` with ``w_c = 2 pi f_c`` (module
+        docstring); ``L_sigma`` [H], ``f_c`` [Hz] (0: no compensation), ``zeta`` [-]."""
+        w_c = 2.0 * math.pi * f_c
+        return cls(K_p=4.0 * zeta * L_sigma * w_c, K_i=2.0 * L_sigma * w_c**2)
+
+
+class OffsetCompensator:
+    """PI offset compensation on the measured phase's error (000 section III-D).
+
+    ``e_dq = c_s(theta) e`` [A], ``u_comp = K_p e_dq + K_i sum_k Ts e_dq`` [V].
+    """
+
+    def __init__(self, gains: CompensatorGains, Ts: float) -> None:
+        self.gains = gains
+        self.Ts = Ts
+        self.integral = np.zeros(2)
+        self.u_comp = np.zeros(2)
+
+    def reset(self) -> None:
+        self.integral = np.zeros(2)
+        self.u_comp = np.zeros(2)
+
+    def update(self, e: float, c_s: np.ndarray) -> np.ndarray:
+        """Take the error ``e`` [A] of the phase with output row ``c_s``; return ``u_comp`` [V]."""
+        e_dq = c_s * e
+        self.integral = self.integral + self.Ts * e_dq
+        self.u_comp = self.gains.K_p * e_dq + self.gains.K_i * self.integral
+        return self.u_comp
+
+
+def sensed_phase(meas: Measurement, phase: int | None) -> int | None:
+    """The phase the observer uses at this sample: ``phase`` if fixed, else the lowest sensed one.
+
+    A fixed phase whose reading is NaN is an error (the configuration does not match the
+    drive); with no sensed phase at all the answer is ``None``.
+    """
+    if phase is not None:
+        if math.isnan(float(meas.i_abc[phase])):
+            raise ParameterError(
+                f"phase {'abc'[phase]!r} was configured but its current sensor reads NaN at sample {meas.k}"
+            )
+        return phase
+    sensed = np.flatnonzero(meas.sensed)
+    return int(sensed[0]) if sensed.size else None
+
+
+def position(meas: Measurement, who: str) -> tuple[float, float]:
+    """``(theta, omega)`` of the position sensor; NaN is an error (the observer needs the sensor)."""
+    if not (math.isfinite(meas.theta) and math.isfinite(meas.omega)):
+        raise ParameterError(f"{who} needs the position sensor: theta/omega is NaN at sample {meas.k}")
+    return float(meas.theta), float(meas.omega)
+
+
+class VirtualFluxObserver:
+    """The stateful observer (see the module docstring); implements the ``Estimator`` protocol.
+
+    Parameters
+    ----------
+    motor : MotorParameters
+        The observer's model (its own copy is kept; give an erroneous copy for robustness studies).
+    Ts : float
+        Sample period [s].
+    rho : float
+        Filter-term weight of 000 eq. 20 [A^2/Wb^2], >= 0.
+    phase : {"a", "b", "c"} or None
+        Sensed phase; ``None`` takes the lowest-index sensed phase at each sample.
+    solver : str
+        ``"newton"`` (000 eq. 22-23) or a QP backend name of :func:`solvers.available_solvers`.
+    gamma, eps, max_iter
+        Newton step multiplier (0, 1], threshold of eq. 23, iteration cap.
+    resistive_drop : bool
+        Include ``-R i_dq_hat`` (previous estimate) in the model input.
+    comp_bandwidth : float
+        Bandwidth of the PI offset compensation [Hz]; 0 disables it.
+    comp_damping : float
+        Damping of the compensation loop.
+    comp_error : {"prediction", "estimate"}
+        Current compared with the measurement by the compensation (module docstring).
+    flux_bounds, current_bounds : (lower[2], upper[2]) or None
+        Boxes on ``lambda_dq`` [Wb] and ``i_dq`` [A] of the estimate (need a QP solver).
+    transition : {"euler", "exact"}
+        Flux model discretization (:func:`formulations.virtual_flux.transition_matrix`).
+    filter_metric : {"flux", "current"}
+        Metric of the filter term (:class:`formulations.virtual_flux.VirtualFluxModel`).
+    solver_settings : SolverSettings or None
+        Settings of a QP backend.
+    """
+
+    provides = frozenset({"i_ab"})
+
+    def __init__(
+        self,
+        motor: MotorParameters,
+        Ts: float,
+        *,
+        rho: float,
+        phase: int | None,
+        solver: str,
+        gamma: float,
+        eps: float,
+        max_iter: int,
+        resistive_drop: bool,
+        gains: CompensatorGains,
+        comp_error: str,
+        flux_bounds: Any,
+        current_bounds: Any,
+        transition: str,
+        filter_metric: str,
+        solver_settings: solvers.SolverSettings | None,
+    ) -> None:
+        self.motor = replace(motor)
+        self.Ts = Ts
+        self.phase = phase
+        self.solver_name = solver
+        self.gamma, self.eps, self.max_iter = gamma, eps, max_iter
+        self.resistive_drop = resistive_drop
+        self.comp_error = comp_error
+        self.models = [
+            VirtualFluxModel(
+                L_d=motor.L_d,
+                L_q=motor.L_q,
+                psi_f=motor.psi_f,
+                Ts=Ts,
+                phase=s,
+                rho=rho,
+                flux_bounds=flux_bounds,
+                current_bounds=current_bounds,
+                transition=transition,
+                filter_metric=filter_metric,
+            )
+            for s in range(3)
+        ]
+        self.compensator = OffsetCompensator(gains, Ts)
+        self._settings = solver_settings
+        self._qp_solvers: dict[int, solvers.BaseSolver] = {}
+        self.reset()
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        """Start from zero current (``lambda_dq = psi_r``), no compensation, no stored sample.
+
+        ``theta0`` and ``omega0`` are not needed: the position sensor gives them every sample.
+        """
+        self.lambda_dq = self.models[0].psi_r.copy()
+        self.compensator.reset()
+        self._prev: tuple[float, float, np.ndarray] | None = None  # theta, omega, i_abc at k-1
+        self._qp_solvers = {}
+
+    def _solve(self, step, s: int) -> tuple[np.ndarray | None, int]:
+        """The estimate ``lambda_k`` (None on failure) and the iteration count."""
+        if self.solver_name == NEWTON:
+            res = step.newton(gamma=self.gamma, eps=self.eps, max_iter=self.max_iter)
+            return (res.lambda_dq if res.converged else None), res.iterations
+        qp_solver = self._qp_solvers.get(s)
+        if qp_solver is None:
+            qp_solver = solvers.make_solver(self.solver_name, self._settings)
+            qp_solver.setup(step.staged())
+            self._qp_solvers[s] = qp_solver
+        else:
+            qp_solver.update_problem(step.staged())
+        sol = qp_solver.solve()
+        return (step.predict(sol.x) if sol.status.ok else None), sol.iterations
+
+    def step(self, meas: Measurement) -> Estimate:
+        theta, omega = position(meas, "the virtual-flux observer")
+        s = sensed_phase(meas, self.phase)
+        model = self.models[0 if s is None else s]
+        i_dq_prev = model.current(self.lambda_dq)
+        prev = self._prev
+        self._prev = (theta, omega, np.array(meas.i_abc, dtype=float))
+        if prev is None:
+            # first sample: nothing to pair the measurement with; the initial state stands
+            i_dq = i_dq_prev
+            info0 = {"lambda_dq": self.lambda_dq.copy(), "i_dq": i_dq, "phase": s}
+            return Estimate(i_ab=park(theta).T @ i_dq, info=info0)
+        theta_prev, omega_prev, i_abc_prev = prev
+        w = 0.5 * (omega_prev + omega)
+        A = transition_matrix(w, self.Ts, model.transition)
+        frame = theta if model.transition == "exact" else theta - 0.5 * self.Ts * w
+        u_dq = park(frame) @ np.asarray(meas.v_ab_prev, dtype=float)
+        u_dq = u_dq + self.compensator.u_comp
+        if self.resistive_drop:
+            u_dq = u_dq - self.motor.R * i_dq_prev
+        lambda_g = A @ self.lambda_dq + self.Ts * u_dq
+        ok, iterations, solve_time = False, 0, 0.0
+        lam: np.ndarray | None = None
+        if s is not None and not math.isnan(float(i_abc_prev[s])):
+            step = model.step(
+                theta_prev=theta_prev,
+                theta=theta,
+                omega=w,
+                i_prev=float(i_abc_prev[s]),
+                i=float(meas.i_abc[s]),
+                u_dq=u_dq,
+                lambda_g=lambda_g,
+            )
+            t0 = time.perf_counter()
+            lam, iterations = self._solve(step, s)
+            solve_time = time.perf_counter() - t0
+            ok = lam is not None
+        self.lambda_dq = lam if lam is not None else lambda_g
+        i_dq = model.current(self.lambda_dq)
+        info: dict[str, Any] = {"lambda_dq": self.lambda_dq.copy(), "i_dq": i_dq, "phase": s}
+        if s is not None:
+            c_s = phase_row(theta, s)
+            i_ref = model.current(lambda_g) if self.comp_error == "prediction" else i_dq
+            e = float(meas.i_abc[s]) - float(c_s @ i_ref)
+            self.compensator.update(e, c_s)
+            info.update(e=e, u_comp=self.compensator.u_comp.copy())
+        return Estimate(
+            i_ab=park(theta).T @ i_dq,
+            ok=ok,
+            solve_time=solve_time,
+            iterations=iterations,
+            info=info,
+        )
+
+
+#: option -> (default, one-line description); the defaults need only the nameplate parameters.
+OPTIONS: dict[str, tuple[Any, str]] = {
+    "rho": (10.0, "filter-term weight of 000 eq. 20 [A^2/Wb^2], >= 0"),
+    "phase": (None, "sensed phase 'a', 'b' or 'c'; None: the lowest-index sensed phase"),
+    "solver": (None, "'newton' (000 eq. 22-23) or a QP backend; None: newton, or clarabel with bounds"),
+    "gamma": (1.0, "Newton step multiplier in (0, 1]"),
+    "eps": (1e-12, "Newton threshold on ||dx||^2 / ||x||^2 (000 eq. 23)"),
+    "max_iter": (20, "Newton iteration cap"),
+    "resistive_drop": (False, "subtract R i_dq_hat in the flux model (000 neglects it)"),
+    "comp_bandwidth": (100.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
+    "comp_damping": (1.0, "PI offset compensation damping"),
+    "comp_error": ("prediction", "current the PI compares with the measurement: 'prediction' or 'estimate'"),
+    "flux_bounds": (None, "(lower[2], upper[2]) box on lambda_dq [Wb]"),
+    "current_bounds": (None, "(lower[2], upper[2]) box on i_dq [A]"),
+    "transition": ("euler", "flux model discretization: 'euler' (000 eq. 18) or 'exact'"),
+    "filter_metric": ("flux", "filter term on the 'flux' (000 eq. 20, rho in A^2/Wb^2) or the 'current'"),
+    "solver_settings": (None, "solvers.SolverSettings of a QP backend"),
+}
+
+
+def check_options(options: dict[str, Any], allowed: dict[str, tuple[Any, str]], who: str) -> dict[str, Any]:
+    """Defaults filled in; an unknown option raises :class:`ConfigError` naming the allowed ones."""
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{who}: unknown option {unknown[0]!r}; allowed: {sorted(allowed)}")
+    return {key: options.get(key, default) for key, (default, _) in allowed.items()}
+
+
+def check_number(
+    who: str, key: str, value: Any, *, low: float, high: float = math.inf, strict: bool = False
+) -> float:
+    """A real number in ``[low, high]`` (``(low, high]`` when ``strict``), else :class:`ConfigError`."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if ok:
+        ok = (value > low if strict else value >= low) and value <= high
+    if not ok:
+        side = "(" if strict else "["
+        raise ConfigError(f"{who}: {key} = {value!r}: expected a number in {side}{low}, {high}]")
+    return float(value)
+
+
+def check_phase(who: str, value: Any) -> int | None:
+    if value is None:
+        return None
+    if value not in PHASES:
+        raise ConfigError(f"{who}: phase = {value!r}: allowed values are {list(PHASES)} or None")
+    return PHASES[value]
+
+
+def check_motor(who: str, motor: Any, Ts: Any) -> float:
+    if not isinstance(motor, MotorParameters):
+        raise ConfigError(f"{who}: motor must be MotorParameters, got {type(motor).__name__}")
+    return check_number(who, "Ts", Ts, low=0.0, high=1.0, strict=True)
+
+
+def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> VirtualFluxObserver:
+    """The virtual-flux observer for ``motor`` sampled every ``Ts`` seconds (options: :data:`OPTIONS`)."""
+    who = "virtual-flux"
+    Ts = check_motor(who, motor, Ts)
+    o = check_options(options, OPTIONS, who)
+    rho = check_number(who, "rho", o["rho"], low=0.0)
+    gamma = check_number(who, "gamma", o["gamma"], low=0.0, high=1.0, strict=True)
+    eps = check_number(who, "eps", o["eps"], low=0.0, strict=True)
+    max_iter = o["max_iter"]
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
+        raise ConfigError(f"{who}: max_iter = {max_iter!r}: expected an int >= 1")
+    if not isinstance(o["resistive_drop"], bool):
+        raise ConfigError(f"{who}: resistive_drop = {o['resistive_drop']!r}: expected True or False")
+    f_c = check_number(who, "comp_bandwidth", o["comp_bandwidth"], low=0.0, high=0.1 / Ts)
+    zeta = check_number(who, "comp_damping", o["comp_damping"], low=0.0, strict=True)
+    if o["comp_error"] not in COMP_ERRORS:
+        raise ConfigError(f"{who}: comp_error = {o['comp_error']!r}: allowed values are {list(COMP_ERRORS)}")
+    if o["filter_metric"] not in FILTER_METRICS:
+        raise ConfigError(
+            f"{who}: filter_metric = {o['filter_metric']!r}: allowed values are {list(FILTER_METRICS)}"
+        )
+    if o["transition"] not in TRANSITIONS:
+        raise ConfigError(f"{who}: transition = {o['transition']!r}: allowed values are {list(TRANSITIONS)}")
+    bounded = o["flux_bounds"] is not None or o["current_bounds"] is not None
+    solver = o["solver"]
+    if solver is None:
+        solver = "clarabel" if bounded else NEWTON
+    allowed_solvers = [NEWTON, *solvers.available_solvers()]
+    if solver not in allowed_solvers:
+        raise ConfigError(f"{who}: solver = {solver!r}: allowed values are {allowed_solvers}")
+    if solver == NEWTON and bounded:
+        raise ConfigError(
+            f"{who}: solver = 'newton' cannot take flux_bounds/current_bounds; choose a QP solver"
+        )
+    settings = o["solver_settings"]
+    if settings is not None and not isinstance(settings, solvers.SolverSettings):
+        raise ConfigError(
+            f"{who}: solver_settings must be solvers.SolverSettings, got {type(settings).__name__}"
+        )
+    gains = CompensatorGains.from_bandwidth(0.5 * (motor.L_d + motor.L_q), f_c, zeta)
+    try:
+        return VirtualFluxObserver(
+            motor,
+            Ts,
+            rho=rho,
+            phase=check_phase(who, o["phase"]),
+            solver=solver,
+            gamma=gamma,
+            eps=eps,
+            max_iter=max_iter,
+            resistive_drop=o["resistive_drop"],
+            gains=gains,
+            comp_error=o["comp_error"],
+            flux_bounds=o["flux_bounds"],
+            current_bounds=o["current_bounds"],
+            transition=o["transition"],
+            filter_metric=o["filter_metric"],
+            solver_settings=settings,
+        )
+    except solvers.InvalidProblemError as exc:
+        raise ConfigError(f"{who}: {exc}") from exc
