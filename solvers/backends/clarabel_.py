@@ -136,6 +136,7 @@ class ClarabelSolver(BaseSolver):
 
     name: ClassVar[str] = "clarabel"
     known_options: ClassVar[frozenset[str]] = _native_names()
+    _map: _ConicMap  # built by _setup (BaseSolver calls nothing else before setup)
 
     def __init__(self, settings: SolverSettings | None = None) -> None:
         super().__init__(settings)
@@ -143,7 +144,6 @@ class ClarabelSolver(BaseSolver):
         for key, value in {**DEFAULTS, **translate_settings(self.settings, SETTINGS)}.items():
             setattr(self._settings, key, value)
         self._solver: Any = None
-        self._map: _ConicMap | None = None
         #: How many times the solver was built (setup plus rebuilds); updates in place keep it.
         self.builds = 0
 
@@ -160,11 +160,7 @@ class ClarabelSolver(BaseSolver):
 
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
         cmap = self._map
-        if (
-            cmap is None
-            or not cmap.sides.same_as(RowSides.of(qp))
-            or not self._solver.is_data_update_allowed()
-        ):
+        if not cmap.sides.same_as(RowSides.of(qp)) or not self._solver.is_data_update_allowed():
             self._build(qp)
             return
         kwargs: dict[str, np.ndarray] = {}
@@ -180,7 +176,6 @@ class ClarabelSolver(BaseSolver):
             self._solver.update(**kwargs)
 
     def _solve(self) -> RawResult:
-        assert self._map is not None  # set in _setup; BaseSolver.solve checks setup first
         res = self._solver.solve()
         status = STATUS.get(res.status, SolveStatus.ERROR)
         x = np.asarray(res.x, dtype=float)

@@ -181,6 +181,7 @@ class CvxpySolver(BaseSolver):
 
     name: ClassVar[str] = "cvxpy"
     known_options: ClassVar[frozenset[str]] = frozenset({"solver", "solver_options"})
+    _compiled: _Compiled  # set by _setup (BaseSolver calls nothing else before setup)
 
     def __init__(self, settings: SolverSettings | None = None) -> None:
         super().__init__(settings)
@@ -202,7 +203,6 @@ class CvxpySolver(BaseSolver):
         )
         self._kwargs = {**translate_settings(base, SETTINGS.get(inner, {})), **extra}
         self._kwargs = {k: v for k, v in self._kwargs.items() if v is not None}
-        self._compiled: _Compiled | None = None
 
     def _setup(self, qp: QP) -> None:
         self._compiled = _cached(qp, RowSides.of(qp))
@@ -221,7 +221,6 @@ class CvxpySolver(BaseSolver):
 
     def _solve(self) -> RawResult:
         c = self._compiled
-        assert c is not None  # set in _setup; BaseSolver.solve checks setup first
         qp = self.qp
         self._set_values(qp, c)
         try:

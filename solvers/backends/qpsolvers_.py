@@ -326,6 +326,7 @@ class QpsolversSolver(BaseSolver):
     """One qpsolvers inner solver (see the module docstring); ``name`` is ``"qpsolvers:<inner>"``."""
 
     known_options: ClassVar[frozenset[str]] = frozenset()  # per instance: the inner solver's
+    _conv: _Conversion  # set by _setup (BaseSolver calls nothing else before setup)
 
     def __init__(self, inner_name: str, settings: SolverSettings | None = None) -> None:
         if inner_name not in qpsolvers.available_solvers:
@@ -339,7 +340,6 @@ class QpsolversSolver(BaseSolver):
         self.known_options = frozenset(self.inner.options)  # type: ignore[misc]
         super().__init__(settings)
         self._kwargs = {**self.inner.defaults, **translate_settings(self.settings, self.inner.settings)}
-        self._conv: _Conversion | None = None
         self._initvals: np.ndarray | None = None
 
     def _setup(self, qp: QP) -> None:
@@ -353,7 +353,6 @@ class QpsolversSolver(BaseSolver):
 
     def _solve(self) -> RawResult:
         conv = self._conv
-        assert conv is not None  # set in _setup; BaseSolver.solve checks setup first
         with warnings.catch_warnings():
             # qpsolvers warns on every failed solve; the status says it.
             warnings.simplefilter("ignore")
