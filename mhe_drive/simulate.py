@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mhe_drive.drive.control import REF_ID, REF_IQ, REF_OMEGA, REF_T, pack_control
+from mhe_drive.drive.control import REF_ID, REF_IQ, REF_OMEGA, REF_T, X_W, pack_control
 from mhe_drive.drive.events import EstimateOffset, Event, Feedback, FeedbackSwitch, SensorLoss
 from mhe_drive.drive.inverter import pack_inverter
 from mhe_drive.drive.kernels import (
@@ -341,7 +341,13 @@ def simulate(
     omega0 = profile.initial_speed
     theta0 = profile.theta0
     x = initial_state(drive, (0.0, 0.0), omega0, theta0)
+    # controller integrators: current PIs at zero (zero initial current, the decoupling holds the
+    # back-EMF); the speed PI at the torque of the initial steady state (load and friction at omega0)
     xs = np.zeros(3)
+    if profile.mode == "speed":
+        w_m0 = omega0 / drive.motor.n_p
+        cp0 = cp_a[0]
+        xs[X_W] = (cp0["Kp_w"] - cp0["Kt_w"]) * w_m0 + float(profile.load(0.0)) + drive.mechanics.B * w_m0
     # the command over [t_0, t_1): the back-EMF that keeps the initial (zero) current
     m = drive.controller_motor
     th_mid = theta0 + (0.5 * omega0 * Ts if drive.control.delay_compensation else 0.0)
