@@ -224,6 +224,7 @@ def torque(pl, fx, x: np.ndarray) -> float:
 
 @numba.njit(cache=True)
 def _derivative(pl, fx, inv, x, v_cmd_a, v_cmd_b, omega_imp, T_L, out) -> None:
+    """``out = dx/dt`` of the plant (module :mod:`mhe_drive.drive.plant`) for the command ``v_cmd``."""
     i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
     c = math.cos(x[THETA])
     s = math.sin(x[THETA])
@@ -298,6 +299,7 @@ def advance(pl, fx, inv, x, v_a, v_b, t0, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, wor
 
 @numba.njit(cache=True)
 def open_loop(pl, fx, inv, x, v_ab, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, states, v_applied) -> None:
+    """Apply the commands ``v_ab[k]`` in turn; record the states at ``t_k`` and the applied voltages."""
     work = np.empty((5, N_STATE))
     for k in range(v_ab.shape[0]):
         states[k] = x
