@@ -393,13 +393,16 @@ def run_rho_sweep(*, seed: int, duration: float, **p: Any) -> CaseResult:
     return CaseResult(metrics, series)
 
 
-def run_fir_sweep(*, seed: int, duration: float, error_pct: float, **p: Any) -> CaseResult:
+def run_fir_sweep(
+    *, seed: int, duration: float, error_pct: float, pbw_speed_pu: float, **p: Any
+) -> CaseResult:
     """Errors at standstill and practical bandwidth of the FIR filter (002 Fig. 9).
 
     The errors come from a standstill run of ``duration`` with the chosen feedback. The
-    bandwidth comes from a pair of short standstill runs with the estimator alongside (sensor
-    feedback, so that the plant is the same in both and the differential response is the
-    filter's alone): a speed error injected at sample 60 and a position error 40 samples later.
+    bandwidth comes from a pair of short runs at the speed reference ``pbw_speed_pu`` (0: at
+    standstill, as the paper) with the estimator alongside (sensor feedback, so that the
+    plant is the same in both and the differential response is the filter's alone): a speed
+    error injected at sample 60 and a position error 40 samples later.
     """
     drive = _drive(p["noise_std"])
     Omega = drive.rated.omega(drive.motor.n_p)
@@ -410,7 +413,10 @@ def run_fir_sweep(*, seed: int, duration: float, error_pct: float, **p: Any) -> 
     k2 = k1 + 2 * RESPONSE_WINDOW
     d_theta, d_omega = error_pct / 100.0 * math.pi, error_pct / 100.0 * Omega
     injections = {k1: (0.0, d_omega), k2: (d_theta, 0.0)}
-    pair = _standstill(drive, (k2 + 2 * RESPONSE_WINDOW) * drive.Ts)
+    W = pbw_speed_pu * Omega
+    pair = replace(
+        _standstill(drive, (k2 + 2 * RESPONSE_WINDOW) * drive.Ts), speed_ref=Table.constant(W), omega0=W
+    )
     _, _, _, r_theta, r_omega = _responses(drive, pair, {**p, "feedback": "sensor"}, seed, injections)
     metrics["rise_omega_samples"] = _rise(r_omega, k1)
     metrics["rise_theta_samples"] = _rise(r_theta, k2)
@@ -470,6 +476,9 @@ CASE_KINDS: dict[str, CaseKind] = {
                 (float,), 0.05, "simulated time at standstill for the error statistics [s]", low=2e-3
             ),
             error_pct=Param((float,), 10.0, "injected error for the bandwidth [%]", low=0.1, high=50.0),
+            pbw_speed_pu=Param(
+                (float,), 0.0, "speed of the bandwidth runs [pu] (0: standstill)", low=-1.5, high=1.5
+            ),
         ),
         doc="002 Fig. 9: errors at standstill and practical bandwidth against the FIR length N",
     ),
