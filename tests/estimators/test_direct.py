@@ -274,3 +274,21 @@ def test_rejected_samples_are_extrapolated_with_either_guess(data_600) -> None:
         )
     with pytest.raises(ConfigError, match="guess"):
         make_estimator(MOTOR, Ts, guess="previous")
+
+
+def test_nameplate_defaults_run_sensorless_through_standstill_and_a_speed_step() -> None:
+    """Factory defaults (motor parameters only) in closed loop on the preindl2020 drive: the
+    Fig. 5 profile's first 40 ms (standstill with injection, then -0.6 pu)."""
+    from mhe_drive.drive.events import Feedback
+    from mhe_drive.drive.profiles import get_profile
+    from mhe_drive.drive.sets import drive_parameters
+    from mhe_drive.simulate import simulate
+
+    drive = drive_parameters("preindl2020")
+    est = make_by_name("direct", drive.motor, drive.Ts)
+    res = simulate(
+        drive, get_profile("preindl2020-speed"), estimator=est, feedback=Feedback.SENSORLESS, duration=0.04
+    )
+    err = np.remainder(res.theta_hat - res.theta + math.pi, 2 * math.pi) - math.pi
+    assert np.abs(err).max() < 1.0  # rad: never losing lock (pi/2 and beyond)
+    assert res.omega[-1] < -0.5 * drive.rated.omega(drive.motor.n_p) * 0.6  # following the step
