@@ -172,3 +172,58 @@ def test_results_dir_reopens_and_rejects_non_results(tmp_path: Path) -> None:
 def test_timing_metric_names() -> None:
     assert is_timing_metric("solve_time_median_us") and is_timing_metric("turnaround_p95_us")
     assert not is_timing_metric("theta_err_rms_deg")
+
+
+# -- parallel execution: local processes and a Dask cluster give the serial run's table ---------
+
+PARALLEL = """
+[experiment]
+name = "parallel-test"
+kind = "simulation.open_loop"
+seeds = 2
+metrics = ["theta_err_rms_deg", "omega_err_rms", "i_err_rms", "iterations_mean", "flagged_fraction"]
+[parameters]
+profile = "andersson2018-torque-step"
+duration = 0.05
+estimator = "mhe"
+estimator_options = { N = 2 }
+[sweep]
+"estimator_errors.R" = [0.5, 1.0, 1.5]
+"""
+
+
+@pytest.fixture(scope="module")
+def serial_table(tmp_path_factory: pytest.TempPathFactory):
+    results, summary = run_experiment(
+        parse_experiment(PARALLEL), tmp_path_factory.mktemp("serial") / "r", progress=False
+    )
+    assert summary.done == 6 and not summary.failed
+    return results.assemble_table()
+
+
+def test_two_local_jobs_give_the_serial_table(serial_table, tmp_path: Path) -> None:
+    results, summary = run_experiment(parse_experiment(PARALLEL), tmp_path / "r", progress=False, jobs=2)
+    assert summary.done == 6 and not summary.failed
+    assert results.assemble_table().equals(serial_table)
+
+
+def test_dask_local_cluster_gives_the_serial_table(serial_table, tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True
+    ) as cluster:
+        results, summary = run_experiment(
+            parse_experiment(PARALLEL),
+            tmp_path / "r",
+            progress=False,
+            executor="dask",
+            scheduler=cluster.scheduler_address,
+        )
+    assert summary.done == 6 and not summary.failed
+    assert results.assemble_table().equals(serial_table)
+    assert table_to_csv(results.assemble_table()) == table_to_csv(serial_table)
+
+
+def test_dask_without_a_reachable_scheduler_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="needs --scheduler"):
+        run_experiment(parse_experiment(TEXT), tmp_path / "a", progress=False, executor="dask")
