@@ -93,55 +93,80 @@ def _chol_solve(L: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 
 
 # -- stage inequality maps ----------------------------------------------------------------
+# (stage-indexed: in numba a view such as ``x[k]`` costs reference counting, here about as
+# much as the arithmetic of a stage, so the kernels index ``x[k, i]`` directly)
 
 
 @_jit
-def _gx(C: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
-    """``out = Gx x = [x; -x; C x; -C x]``."""
-    nx = x.size
-    nc = C.shape[0]
+def _gx(C: np.ndarray, X: np.ndarray, k: int, out: np.ndarray) -> None:
+    """``out = Gx X[k] = [x; -x; C_k x; -C_k x]``."""
+    nx = X.shape[1]
+    nc = C.shape[1]
     for i in range(nx):
-        out[i] = x[i]
-        out[nx + i] = -x[i]
+        out[i] = X[k, i]
+        out[nx + i] = -X[k, i]
     for j in range(nc):
         acc = 0.0
         for i in range(nx):
-            acc += C[j, i] * x[i]
+            acc += C[k, j, i] * X[k, i]
         out[2 * nx + j] = acc
         out[2 * nx + nc + j] = -acc
-    return
 
 
 @_jit
-def _gxT_add(C: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
-    """``out += Gx' v``."""
-    nx = out.size
-    nc = C.shape[0]
+def _gxT_add(C: np.ndarray, V: np.ndarray, M: np.ndarray, k: int, out: np.ndarray) -> None:
+    """``out[k] += Gx' (M[k] * V[k])`` (``M`` the row mask)."""
+    nx = out.shape[1]
+    nc = C.shape[1]
     for i in range(nx):
-        out[i] += v[i] - v[nx + i]
+        out[k, i] += M[k, i] * V[k, i] - M[k, nx + i] * V[k, nx + i]
     for j in range(nc):
-        d = v[2 * nx + j] - v[2 * nx + nc + j]
+        d = M[k, 2 * nx + j] * V[k, 2 * nx + j] - M[k, 2 * nx + nc + j] * V[k, 2 * nx + nc + j]
         if d != 0.0:
             for i in range(nx):
-                out[i] += C[j, i] * d
+                out[k, i] += C[k, j, i] * d
 
 
 @_jit
-def _gw(w: np.ndarray, out: np.ndarray) -> None:
-    nw = w.size
+def _gw(X: np.ndarray, k: int, out: np.ndarray) -> None:
+    """``out = Gw X[k] = [w; -w]``."""
+    nw = X.shape[1]
     for i in range(nw):
-        out[i] = w[i]
-        out[nw + i] = -w[i]
+        out[i] = X[k, i]
+        out[nw + i] = -X[k, i]
 
 
 @_jit
-def _gwT_add(v: np.ndarray, out: np.ndarray) -> None:
-    nw = out.size
+def _gwT_add(V: np.ndarray, M: np.ndarray, k: int, out: np.ndarray) -> None:
+    """``out[k] += Gw' (M[k] * V[k])``."""
+    nw = out.shape[1]
     for i in range(nw):
-        out[i] += v[i] - v[nw + i]
+        out[k, i] += M[k, i] * V[k, i] - M[k, nw + i] * V[k, nw + i]
 
 
 # -- Riccati factorization and solve --------------------------------------------------------
+
+
+@_jit
+def _cholesky3(M: np.ndarray, L: np.ndarray, k: int) -> bool:
+    """``M = L[k] L[k]'`` (lower); False when ``M`` is not numerically positive definite."""
+    n = M.shape[0]
+    for j in range(n):
+        d = M[j, j]
+        for m in range(j):
+            d -= L[k, j, m] * L[k, j, m]
+        if not d > 0.0:
+            return False
+        ljj = np.sqrt(d)
+        L[k, j, j] = ljj
+        for i in range(j + 1, n):
+            acc = M[i, j]
+            for m in range(j):
+                acc -= L[k, i, m] * L[k, j, m]
+            L[k, i, j] = acc / ljj
+        for i in range(j):
+            L[k, i, j] = 0.0
+    return True
 
 
 @_jit
@@ -168,100 +193,87 @@ def riccati_factor(
     nx = Q.shape[1]
     nw = B.shape[2]
     nc = C.shape[1]
-    # P_N = Qt_N
     for k in range(N, -1, -1):
-        # Qt_k into Pm[k] (H_xx), then add A'P_{k+1}A
-        Pk = Pm[k]
-        Qk = Q[k]
-        Wk = Wx[k]
-        Ck = C[k]
+        # Qt_k = Q_k + Gx' W Gx into Pm[k]
         for i in range(nx):
             for j in range(nx):
-                Pk[i, j] = Qk[i, j]
-            Pk[i, i] += Wk[i] + Wk[nx + i]
+                Pm[k, i, j] = Q[k, i, j]
+            Pm[k, i, i] += Wx[k, i] + Wx[k, nx + i]
         for c in range(nc):
-            wc = Wk[2 * nx + c] + Wk[2 * nx + nc + c]
+            wc = Wx[k, 2 * nx + c] + Wx[k, 2 * nx + nc + c]
             if wc != 0.0:
                 for i in range(nx):
-                    f = wc * Ck[c, i]
+                    f = wc * C[k, c, i]
                     for j in range(nx):
-                        Pk[i, j] += f * Ck[c, j]
+                        Pm[k, i, j] += f * C[k, c, j]
         if k == N:
             continue
-        P1 = Pm[k + 1]
-        Ak = A[k]
-        Bk = B[k]
-        # F = P1 A, Gm = P1 B
+        # F = P_{k+1} A_k, Gm = P_{k+1} B_k
         for i in range(nx):
             for j in range(nx):
                 acc = 0.0
                 for l in range(nx):
-                    acc += P1[i, l] * Ak[l, j]
+                    acc += Pm[k + 1, i, l] * A[k, l, j]
                 F[i, j] = acc
             for j in range(nw):
                 acc = 0.0
                 for l in range(nx):
-                    acc += P1[i, l] * Bk[l, j]
+                    acc += Pm[k + 1, i, l] * B[k, l, j]
                 Gm[i, j] = acc
-        # H_ww = Rt + B'Gm
-        Rk = R[k]
-        Wwk = Ww[k]
+        # H_ww = Rt_k + B'Gm (symmetrized)
         for i in range(nw):
             for j in range(nw):
-                acc = Rk[i, j]
+                acc = R[k, i, j]
                 for l in range(nx):
-                    acc += Bk[l, i] * Gm[l, j]
+                    acc += B[k, l, i] * Gm[l, j]
                 H[i, j] = acc
-            H[i, i] += Wwk[i] + Wwk[nw + i]
+            H[i, i] += Ww[k, i] + Ww[k, nw + i]
         for i in range(nw):
             for j in range(i):
                 v = 0.5 * (H[i, j] + H[j, i])
                 H[i, j] = v
                 H[j, i] = v
-        if not _cholesky(H, Lww[k]):
+        if not _cholesky3(H, Lww, k):
             return False
-        # H_xx += A'F ; H_wx = B'F stored temporarily in Kg[k] then K = -H_ww^-1 H_wx
-        Kk = Kg[k]
+        # H_xx = Qt + A'F into Pm[k]; H_wx = B'F into Kg[k], then K = -H_ww^-1 H_wx
         for i in range(nx):
             for j in range(nx):
                 acc = 0.0
                 for l in range(nx):
-                    acc += Ak[l, i] * F[l, j]
-                Pk[i, j] += acc
+                    acc += A[k, l, i] * F[l, j]
+                Pm[k, i, j] += acc
         for i in range(nw):
             for j in range(nx):
                 acc = 0.0
                 for l in range(nx):
-                    acc += Bk[l, i] * F[l, j]
-                Kk[i, j] = acc
-        L = Lww[k]
-        # columns of K: solve L L' K = -H_wx
+                    acc += B[k, l, i] * F[l, j]
+                Kg[k, i, j] = acc
         for j in range(nx):
             for i in range(nw):
-                acc = -Kk[i, j]
+                acc = -Kg[k, i, j]
                 for l in range(i):
-                    acc -= L[i, l] * Kk[l, j]
-                Kk[i, j] = acc / L[i, i]
+                    acc -= Lww[k, i, l] * Kg[k, l, j]
+                Kg[k, i, j] = acc / Lww[k, i, i]
             for i in range(nw - 1, -1, -1):
-                acc = Kk[i, j]
+                acc = Kg[k, i, j]
                 for l in range(i + 1, nw):
-                    acc -= L[l, i] * Kk[l, j]
-                Kk[i, j] = acc / L[i, i]
-        # P_k = H_xx + H_wx' K = H_xx - K' H_ww K  (use the symmetric form)
+                    acc -= Lww[k, l, i] * Kg[k, l, j]
+                Kg[k, i, j] = acc / Lww[k, i, i]
+        # P_k = H_xx + H_wx' K = H_xx - (L'K)'(L'K), symmetric; (L'K)' into Gm
         for i in range(nw):
             for j in range(nx):
                 acc = 0.0
                 for l in range(i, nw):
-                    acc += L[l, i] * Kk[l, j]
-                Gm[j, i] = acc  # Gm[:, :nw] reused: (L'K)' = K'L
+                    acc += Lww[k, l, i] * Kg[k, l, j]
+                Gm[j, i] = acc
         for i in range(nx):
             for j in range(i + 1):
                 acc = 0.0
                 for l in range(nw):
                     acc += Gm[i, l] * Gm[j, l]
-                v = 0.5 * (Pk[i, j] + Pk[j, i]) - acc
-                Pk[i, j] = v
-                Pk[j, i] = v
+                v = 0.5 * (Pm[k, i, j] + Pm[k, j, i]) - acc
+                Pm[k, i, j] = v
+                Pm[k, j, i] = v
     return _cholesky(Pm[0], L0)
 
 
@@ -293,54 +305,66 @@ def riccati_solve(
     for i in range(nx):
         pv[N, i] = g[N, i]
     for k in range(N - 1, -1, -1):
-        P1 = Pm[k + 1]
-        Ak = A[k]
-        Bk = B[k]
-        Kk = Kg[k]
         for i in range(nx):
             acc = pv[k + 1, i]
             for j in range(nx):
-                acc += P1[i, j] * e[k, j]
+                acc += Pm[k + 1, i, j] * e[k, j]
             u[i] = acc
         for i in range(nw):
             acc = h[k, i]
             for l in range(nx):
-                acc += Bk[l, i] * u[l]
+                acc += B[k, l, i] * u[l]
             hw[i] = acc
-        _chol_solve(Lww[k], hw, kff[k])
+        # kff = -(L L')^{-1} hw
+        for i in range(nw):
+            acc = hw[i]
+            for l in range(i):
+                acc -= Lww[k, i, l] * kff[k, l]
+            kff[k, i] = acc / Lww[k, i, i]
+        for i in range(nw - 1, -1, -1):
+            acc = kff[k, i]
+            for l in range(i + 1, nw):
+                acc -= Lww[k, l, i] * kff[k, l]
+            kff[k, i] = acc / Lww[k, i, i]
         for i in range(nw):
             kff[k, i] = -kff[k, i]
         for i in range(nx):
             acc = g[k, i]
             for l in range(nx):
-                acc += Ak[l, i] * u[l]
+                acc += A[k, l, i] * u[l]
             for l in range(nw):
-                acc += Kk[l, i] * hw[l]
+                acc += Kg[k, l, i] * hw[l]
             pv[k, i] = acc
-    _chol_solve(L0, pv[0], dx[0])
+    # dx_0 = -P_0^{-1} p_0
+    for i in range(nx):
+        acc = pv[0, i]
+        for l in range(i):
+            acc -= L0[i, l] * dx[0, l]
+        dx[0, i] = acc / L0[i, i]
+    for i in range(nx - 1, -1, -1):
+        acc = dx[0, i]
+        for l in range(i + 1, nx):
+            acc -= L0[l, i] * dx[0, l]
+        dx[0, i] = acc / L0[i, i]
     for i in range(nx):
         dx[0, i] = -dx[0, i]
     for k in range(N):
-        Ak = A[k]
-        Bk = B[k]
-        Kk = Kg[k]
         for i in range(nw):
             acc = kff[k, i]
             for j in range(nx):
-                acc += Kk[i, j] * dx[k, j]
+                acc += Kg[k, i, j] * dx[k, j]
             dw[k, i] = acc
         for i in range(nx):
             acc = e[k, i]
             for j in range(nx):
-                acc += Ak[i, j] * dx[k, j]
+                acc += A[k, i, j] * dx[k, j]
             for j in range(nw):
-                acc += Bk[i, j] * dw[k, j]
+                acc += B[k, i, j] * dw[k, j]
             dx[k + 1, i] = acc
-        P1 = Pm[k + 1]
         for i in range(nx):
             acc = pv[k + 1, i]
             for j in range(nx):
-                acc += P1[i, j] * dx[k + 1, j]
+                acc += Pm[k + 1, i, j] * dx[k + 1, j]
             dlam[k, i] = acc
 
 
@@ -390,8 +414,8 @@ def _residuals(
             if k > 0:
                 acc -= lam[k - 1, i]
             rx[k, i] = acc
-        _gxT_add(C[k], zx[k] * mx[k], rx[k])
-        _gx(C[k], x[k], vx)
+        _gxT_add(C, zx, mx, k, rx)
+        _gx(C, x, k, vx)
         for i in range(vx.size):
             rgx[k, i] = mx[k, i] * (vx[i] + sx[k, i] - hx[k, i])
     for k in range(N):
@@ -402,8 +426,8 @@ def _residuals(
             for j in range(nx):
                 acc += B[k, j, i] * lam[k, j]
             rw[k, i] = acc
-        _gwT_add(zw[k] * mw[k], rw[k])
-        _gw(w[k], vw)
+        _gwT_add(zw, mw, k, rw)
+        _gw(w, k, vw)
         for i in range(vw.size):
             rgw[k, i] = mw[k, i] * (vw[i] + sw[k, i] - hw[k, i])
         for i in range(nx):
@@ -453,53 +477,81 @@ def _newton_step(
             tx[k, i] = mx[k, i] * (zx[k, i] * rgx[k, i] - rcx[k, i]) / sx[k, i]
         for i in range(nx):
             g[k, i] = rx[k, i]
-        _gxT_add(C[k], tx[k], g[k])
+        _gxT_add(C, tx, mx, k, g)
     for k in range(N):
         for i in range(tw.shape[1]):
             tw[k, i] = mw[k, i] * (zw[k, i] * rgw[k, i] - rcw[k, i]) / sw[k, i]
         for i in range(nw):
             hh[k, i] = rw[k, i]
-        _gwT_add(tw[k], hh[k])
+        _gwT_add(tw, mw, k, hh)
     riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, re, pv, kff, dx, dw, dlam, u, hwv)
     for k in range(N + 1):
-        _gx(C[k], dx[k], vx)
+        _gx(C, dx, k, vx)
         for i in range(vx.size):
             m = mx[k, i]
             dzx[k, i] = m * (zx[k, i] / sx[k, i] * vx[i] + tx[k, i])
             dsx[k, i] = m * (-rgx[k, i] - vx[i])
     for k in range(N):
-        _gw(dw[k], vw)
+        _gw(dw, k, vw)
         for i in range(vw.size):
             m = mw[k, i]
             dzw[k, i] = m * (zw[k, i] / sw[k, i] * vw[i] + tw[k, i])
             dsw[k, i] = m * (-rgw[k, i] - vw[i])
 
 
-#: Names and shapes of the arrays in the solver's flat buffer, in order (see ``layout``).
+#: The solver's flat buffer: groups of same-shaped arrays, in order (see ``layout``);
+#: a group of several members is stored as ``(members, *shape)``.
 LAYOUT = (
-    ("A", "N nx nx"), ("B", "N nx nw"), ("c", "N nx"), ("Q", "N1 nx nx"), ("q", "N1 nx"),
-    ("R", "N nw nw"), ("r", "N nw"), ("C", "N1 nc nx"), ("hx", "N1 mx"), ("hw", "N mw"),
-    ("mx", "N1 mx"), ("mw", "N mw"),
-    ("x", "N1 nx"), ("w", "N nw"), ("lam", "N nx"),
-    ("sx", "N1 mx"), ("zx", "N1 mx"), ("sw", "N mw"), ("zw", "N mw"),
-    ("Wx", "N1 mx"), ("Ww", "N mw"), ("Pm", "N1 nx nx"), ("Kg", "N nw nx"), ("Lww", "N nw nw"),
-    ("L0", "nx nx"), ("F", "nx nx"), ("Gm", "nx nw"), ("H", "nw nw"),
-    ("rx", "N1 nx"), ("rw", "N nw"), ("re", "N nx"), ("rgx", "N1 mx"), ("rgw", "N mw"),
-    ("rcx", "N1 mx"), ("rcw", "N mw"), ("g", "N1 nx"), ("hh", "N nw"), ("tx", "N1 mx"),
-    ("tw", "N mw"), ("pv", "N1 nx"), ("kff", "N nw"),
-    ("dx", "N1 nx"), ("dw", "N nw"), ("dlam", "N nx"),
-    ("dsx", "N1 mx"), ("dzx", "N1 mx"), ("dsw", "N mw"), ("dzw", "N mw"),
-    ("dsx_a", "N1 mx"), ("dzx_a", "N1 mx"), ("dsw_a", "N mw"), ("dzw_a", "N mw"),
-    ("u", "nx"), ("hwv", "nw"), ("vx", "mx"), ("vw", "mw"),
-)  # fmt: skip
+    ("A", "N nx nx", ("A",)),
+    ("B", "N nx nw", ("B",)),
+    ("Kg", "N nw nx", ("Kg",)),
+    ("C", "N1 nc nx", ("C",)),
+    ("G_Q", "N1 nx nx", ("Q", "Pm")),
+    ("G_R", "N nw nw", ("R", "Lww")),
+    ("G_X", "N1 nx", ("q", "x", "rx", "g", "pv", "dx")),
+    ("G_L", "N nx", ("c", "lam", "re", "dlam")),
+    ("G_W", "N nw", ("r", "w", "rw", "hh", "kff", "dw")),
+    ("G_MX", "N1 mx", ("hx", "mx", "sx", "zx", "Wx", "rgx", "rcx", "tx", "dsx", "dzx", "dsx_a", "dzx_a")),
+    ("G_MW", "N mw", ("hw", "mw", "sw", "zw", "Ww", "rgw", "rcw", "tw", "dsw", "dzw", "dsw_a", "dzw_a")),
+    ("G_F", "nx nx", ("L0", "F")),
+    ("Gm", "nx nw", ("Gm",)),
+    ("H", "nw nw", ("H",)),
+    ("u", "nx", ("u",)),
+    ("hwv", "nw", ("hwv",)),
+    ("vx", "mx", ("vx",)),
+    ("vw", "mw", ("vw",)),
+)
 
 
 def layout(N: int, nx: int, nw: int, nc: int) -> tuple[dict[str, tuple[int, ...]], np.ndarray]:
-    """Shapes of the buffer's arrays and their offsets (``len(LAYOUT) + 1`` entries)."""
+    """Shapes of the buffer's groups (with the member axis for groups of several arrays)
+    and their offsets (``len(LAYOUT) + 1`` entries)."""
     dims = {"N": N, "N1": N + 1, "nx": nx, "nw": nw, "nc": nc, "mx": 2 * nx + 2 * nc, "mw": 2 * nw}
-    shapes = {name: tuple(dims[d] for d in spec.split()) for name, spec in LAYOUT}
-    sizes = [int(np.prod(shapes[name])) for name, _ in LAYOUT]
+    shapes = {}
+    for name, spec, members in LAYOUT:
+        shape = tuple(dims[d] for d in spec.split())
+        shapes[name] = shape if len(members) == 1 else (len(members), *shape)
+    sizes = [int(np.prod(shapes[name])) for name, _, _ in LAYOUT]
     return shapes, np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+
+def views(buf: np.ndarray, N: int, nx: int, nw: int, nc: int) -> dict[str, np.ndarray]:
+    """Every member array of the buffer as a numpy view, by name."""
+    shapes, off = layout(N, nx, nw, nc)
+    out = {}
+    for i, (name, _, members) in enumerate(LAYOUT):
+        group = buf[off[i] : off[i + 1]].reshape(shapes[name])
+        if len(members) == 1:
+            out[members[0]] = group
+        else:
+            for j, m in enumerate(members):
+                out[m] = group[j]
+    return out
+
+
+@_jit
+def _v4(buf, off, i, a, b, c, d):
+    return buf[off[i] : off[i + 1]].reshape((a, b, c, d))
 
 
 @_jit
@@ -522,7 +574,7 @@ def _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw, eps) -> bool:
                 acc += Q[k, i, j] * dx[k, j]
             if abs(acc) > tol:
                 return False
-        _gx(C[k], dx[k], vx)
+        _gx(C, dx, k, vx)
         for i in range(vx.size):
             if mx[k, i] != 0.0 and vx[i] > tol:
                 return False
@@ -534,7 +586,7 @@ def _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw, eps) -> bool:
                 acc += R[k, i, j] * dw[k, j]
             if abs(acc) > tol:
                 return False
-        _gw(dw[k], vw)
+        _gw(dw, k, vw)
         for i in range(vw.size):
             if mw[k, i] != 0.0 and vw[i] > tol:
                 return False
@@ -588,60 +640,68 @@ def ipm_staged(
     mww = 2 * nw
     A = _v3(buf, off, 0, N, nx, nx)
     B = _v3(buf, off, 1, N, nx, nw)
-    c = _v2(buf, off, 2, N, nx)
-    Q = _v3(buf, off, 3, N1, nx, nx)
-    q = _v2(buf, off, 4, N1, nx)
-    R = _v3(buf, off, 5, N, nw, nw)
-    r = _v2(buf, off, 6, N, nw)
-    C = _v3(buf, off, 7, N1, nc, nx)
-    hx = _v2(buf, off, 8, N1, mxw)
-    hw = _v2(buf, off, 9, N, mww)
-    mx = _v2(buf, off, 10, N1, mxw)
-    mw = _v2(buf, off, 11, N, mww)
-    x = _v2(buf, off, 12, N1, nx)
-    w = _v2(buf, off, 13, N, nw)
-    lam = _v2(buf, off, 14, N, nx)
-    sx = _v2(buf, off, 15, N1, mxw)
-    zx = _v2(buf, off, 16, N1, mxw)
-    sw = _v2(buf, off, 17, N, mww)
-    zw = _v2(buf, off, 18, N, mww)
-    Wx = _v2(buf, off, 19, N1, mxw)
-    Ww = _v2(buf, off, 20, N, mww)
-    Pm = _v3(buf, off, 21, N1, nx, nx)
-    Kg = _v3(buf, off, 22, N, nw, nx)
-    Lww = _v3(buf, off, 23, N, nw, nw)
-    L0 = _v2(buf, off, 24, nx, nx)
-    F = _v2(buf, off, 25, nx, nx)
-    Gm = _v2(buf, off, 26, nx, nw)
-    H = _v2(buf, off, 27, nw, nw)
-    rx = _v2(buf, off, 28, N1, nx)
-    rw = _v2(buf, off, 29, N, nw)
-    re = _v2(buf, off, 30, N, nx)
-    rgx = _v2(buf, off, 31, N1, mxw)
-    rgw = _v2(buf, off, 32, N, mww)
-    rcx = _v2(buf, off, 33, N1, mxw)
-    rcw = _v2(buf, off, 34, N, mww)
-    g = _v2(buf, off, 35, N1, nx)
-    hh = _v2(buf, off, 36, N, nw)
-    tx = _v2(buf, off, 37, N1, mxw)
-    tw = _v2(buf, off, 38, N, mww)
-    pv = _v2(buf, off, 39, N1, nx)
-    kff = _v2(buf, off, 40, N, nw)
-    dx = _v2(buf, off, 41, N1, nx)
-    dw = _v2(buf, off, 42, N, nw)
-    dlam = _v2(buf, off, 43, N, nx)
-    dsx = _v2(buf, off, 44, N1, mxw)
-    dzx = _v2(buf, off, 45, N1, mxw)
-    dsw = _v2(buf, off, 46, N, mww)
-    dzw = _v2(buf, off, 47, N, mww)
-    dsx_a = _v2(buf, off, 48, N1, mxw)
-    dzx_a = _v2(buf, off, 49, N1, mxw)
-    dsw_a = _v2(buf, off, 50, N, mww)
-    dzw_a = _v2(buf, off, 51, N, mww)
-    u = _v1(buf, off, 52, nx)
-    hwv = _v1(buf, off, 53, nw)
-    vx = _v1(buf, off, 54, mxw)
-    vw = _v1(buf, off, 55, mww)
+    G_L = _v3(buf, off, 7, 4, N, nx)
+    G_Q = _v4(buf, off, 4, 2, N1, nx, nx)
+    G_X = _v3(buf, off, 6, 6, N1, nx)
+    G_R = _v4(buf, off, 5, 2, N, nw, nw)
+    G_W = _v3(buf, off, 8, 6, N, nw)
+    C = _v3(buf, off, 3, N1, nc, nx)
+    G_MX = _v3(buf, off, 9, 12, N1, mxw)
+    G_MW = _v3(buf, off, 10, 12, N, mww)
+    Kg = _v3(buf, off, 2, N, nw, nx)
+    G_F = _v3(buf, off, 11, 2, nx, nx)
+    Gm = _v2(buf, off, 12, nx, nw)
+    H = _v2(buf, off, 13, nw, nw)
+    u = _v1(buf, off, 14, nx)
+    hwv = _v1(buf, off, 15, nw)
+    vx = _v1(buf, off, 16, mxw)
+    vw = _v1(buf, off, 17, mww)
+    c = G_L[0]
+    Q = G_Q[0]
+    q = G_X[0]
+    R = G_R[0]
+    r = G_W[0]
+    hx = G_MX[0]
+    hw = G_MW[0]
+    mx = G_MX[1]
+    mw = G_MW[1]
+    x = G_X[1]
+    w = G_W[1]
+    lam = G_L[1]
+    sx = G_MX[2]
+    zx = G_MX[3]
+    sw = G_MW[2]
+    zw = G_MW[3]
+    Wx = G_MX[4]
+    Ww = G_MW[4]
+    Pm = G_Q[1]
+    Lww = G_R[1]
+    L0 = G_F[0]
+    F = G_F[1]
+    rx = G_X[2]
+    rw = G_W[2]
+    re = G_L[2]
+    rgx = G_MX[5]
+    rgw = G_MW[5]
+    rcx = G_MX[6]
+    rcw = G_MW[6]
+    g = G_X[3]
+    hh = G_W[3]
+    tx = G_MX[7]
+    tw = G_MW[7]
+    pv = G_X[4]
+    kff = G_W[4]
+    dx = G_X[5]
+    dw = G_W[5]
+    dlam = G_L[3]
+    dsx = G_MX[8]
+    dzx = G_MX[9]
+    dsw = G_MW[8]
+    dzw = G_MW[9]
+    dsx_a = G_MX[10]
+    dzx_a = G_MX[11]
+    dsw_a = G_MW[10]
+    dzw_a = G_MW[11]
 
     mi = 0.0
     for v in mx.flat:
@@ -658,18 +718,22 @@ def ipm_staged(
         if not _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
             return NUMERICAL_ERROR, 0
         for k in range(N1):
-            g[k] = q[k]
-            tx[k] = -hx[k] * mx[k]
-            _gxT_add(C[k], tx[k], g[k])
+            for i in range(nx):
+                g[k, i] = q[k, i]
+            for i in range(mxw):
+                tx[k, i] = -hx[k, i]
+            _gxT_add(C, tx, mx, k, g)
         for k in range(N):
-            hh[k] = r[k]
-            tw[k] = -hw[k] * mw[k]
-            _gwT_add(tw[k], hh[k])
+            for i in range(nw):
+                hh[k, i] = r[k, i]
+            for i in range(mww):
+                tw[k, i] = -hw[k, i]
+            _gwT_add(tw, mw, k, hh)
         riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, c, pv, kff, x, w, lam, u, hwv)
         a_p = -np.inf
         a_d = -np.inf
         for k in range(N1):
-            _gx(C[k], x[k], vx)
+            _gx(C, x, k, vx)
             for i in range(mxw):
                 if mx[k, i] != 0.0:
                     sx[k, i] = hx[k, i] - vx[i]
@@ -680,7 +744,7 @@ def ipm_staged(
                     sx[k, i] = 1.0
                     zx[k, i] = 0.0
         for k in range(N):
-            _gw(w[k], vw)
+            _gw(w, k, vw)
             for i in range(mww):
                 if mw[k, i] != 0.0:
                     sw[k, i] = hw[k, i] - vw[i]
@@ -698,7 +762,7 @@ def ipm_staged(
             zw += (1.0 + a_d) * mw
     else:
         for k in range(N1):
-            _gx(C[k], x[k], vx)
+            _gx(C, x, k, vx)
             for i in range(mxw):
                 if mx[k, i] != 0.0:
                     sx[k, i] = max(hx[k, i] - vx[i], margin)
@@ -707,7 +771,7 @@ def ipm_staged(
                     sx[k, i] = 1.0
                     zx[k, i] = 0.0
         for k in range(N):
-            _gw(w[k], vw)
+            _gw(w, k, vw)
             for i in range(mww):
                 if mw[k, i] != 0.0:
                     sw[k, i] = max(hw[k, i] - vw[i], margin)
@@ -972,38 +1036,48 @@ def active_set_staged(
     mww = 2 * nw
     A = _v3(buf, off, 0, N, nx, nx)
     B = _v3(buf, off, 1, N, nx, nw)
-    c = _v2(buf, off, 2, N, nx)
-    Q = _v3(buf, off, 3, N1, nx, nx)
-    q = _v2(buf, off, 4, N1, nx)
-    R = _v3(buf, off, 5, N, nw, nw)
-    r = _v2(buf, off, 6, N, nw)
-    C = _v3(buf, off, 7, N1, nc, nx)
-    hx = _v2(buf, off, 8, N1, mxw)
-    hw = _v2(buf, off, 9, N, mww)
-    mx = _v2(buf, off, 10, N1, mxw)
-    mw = _v2(buf, off, 11, N, mww)
-    x = _v2(buf, off, 12, N1, nx)
-    w = _v2(buf, off, 13, N, nw)
-    lam = _v2(buf, off, 14, N, nx)
-    Wx = _v2(buf, off, 19, N1, mxw)
-    Ww = _v2(buf, off, 20, N, mww)
-    Pm = _v3(buf, off, 21, N1, nx, nx)
-    Kg = _v3(buf, off, 22, N, nw, nx)
-    Lww = _v3(buf, off, 23, N, nw, nw)
-    L0 = _v2(buf, off, 24, nx, nx)
-    F = _v2(buf, off, 25, nx, nx)
-    Gm = _v2(buf, off, 26, nx, nw)
-    H = _v2(buf, off, 27, nw, nw)
-    g = _v2(buf, off, 35, N1, nx)
-    hh = _v2(buf, off, 36, N, nw)
-    e0 = _v2(buf, off, 30, N, nx)  # the residual array ``re`` doubles as a zero rhs
-    pv = _v2(buf, off, 39, N1, nx)
-    kff = _v2(buf, off, 40, N, nw)
-    x0 = _v2(buf, off, 41, N1, nx)  # z_0 in the step arrays dx, dw, dlam
-    w0 = _v2(buf, off, 42, N, nw)
-    l0 = _v2(buf, off, 43, N, nx)
-    u = _v1(buf, off, 52, nx)
-    hwv = _v1(buf, off, 53, nw)
+    G_L = _v3(buf, off, 7, 4, N, nx)
+    G_Q = _v4(buf, off, 4, 2, N1, nx, nx)
+    G_X = _v3(buf, off, 6, 6, N1, nx)
+    G_R = _v4(buf, off, 5, 2, N, nw, nw)
+    G_W = _v3(buf, off, 8, 6, N, nw)
+    C = _v3(buf, off, 3, N1, nc, nx)
+    G_MX = _v3(buf, off, 9, 12, N1, mxw)
+    G_MW = _v3(buf, off, 10, 12, N, mww)
+    Kg = _v3(buf, off, 2, N, nw, nx)
+    G_F = _v3(buf, off, 11, 2, nx, nx)
+    Gm = _v2(buf, off, 12, nx, nw)
+    H = _v2(buf, off, 13, nw, nw)
+    u = _v1(buf, off, 14, nx)
+    hwv = _v1(buf, off, 15, nw)
+    c = G_L[0]
+    Q = G_Q[0]
+    q = G_X[0]
+    R = G_R[0]
+    r = G_W[0]
+    hx = G_MX[0]
+    hw = G_MW[0]
+    mx = G_MX[1]
+    mw = G_MW[1]
+    x = G_X[1]
+    w = G_W[1]
+    lam = G_L[1]
+    Wx = G_MX[4]
+    Ww = G_MW[4]
+    Pm = G_Q[1]
+    Lww = G_R[1]
+    L0 = G_F[0]
+    F = G_F[1]
+    g = G_X[3]
+    hh = G_W[3]
+    re = G_L[2]
+    pv = G_X[4]
+    kff = G_W[4]
+    dx = G_X[5]
+    dw = G_W[5]
+    dlam = G_L[3]
+    e0 = re  # the residual array doubles as a zero right-hand side
+    x0, w0, l0 = dx, dw, dlam  # z_0 in the step arrays
 
     mr = act.size
     Wx[:, :] = 0.0

@@ -419,15 +419,13 @@ class RiccatiKKTSolver(BaseSolver):
 
     def _allocate(self, staged: StagedQP) -> None:
         dims = (staged.N, staged.nx, staged.nw, staged.nc)
-        shapes, off = K.layout(*dims)
+        _, off = K.layout(*dims)
         self._dims = dims
         self._off = off
         self._buf = np.zeros(int(off[-1]))
-        self._v = {
-            name: self._buf[off[i] : off[i + 1]].reshape(shapes[name]) for i, (name, _) in enumerate(K.LAYOUT)
-        }
+        self._v = K.views(self._buf, *dims)
         N, nx, nw, nc = dims
-        self._shapes: dict[str, tuple[int, ...]] = {name: shapes[name] for name in _STAGE_FIELDS}
+        self._shapes: dict[str, tuple[int, ...]] = {name: self._v[name].shape for name in _STAGE_FIELDS}
         self._shapes.update(
             x_lb=(N + 1, nx), x_ub=(N + 1, nx), w_lb=(N, nw), w_ub=(N, nw), d_lb=(N + 1, nc), d_ub=(N + 1, nc)
         )
