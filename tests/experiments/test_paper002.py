@@ -6,7 +6,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from mhe_drive.errors import ConfigError
@@ -181,6 +180,7 @@ def test_quick_rho_sweep_runs_and_draws_fig8(tmp_path: Path) -> None:
 
 
 def test_figures_draw_only_for_their_kind(tmp_path: Path) -> None:
+    pd = pytest.importorskip("pandas")  # the report step's table type (optional dependency)
     rows = []
     for N in (0, 5, 10):
         for metric, value in (("theta_err_max_pct", 10.0 / (N + 1)), ("pbw_omega_khz", 6.8 / (N + 1))):
