@@ -18,7 +18,8 @@ Every available backend is set up once per N and kept (persistent, warm-started)
 ``update_problem(window)`` then ``solve()`` per sample, timed by the solution's
 ``solve_time`` (the backend's own call). ``kkt-riccati[fast]`` is the hot path
 ``update_stages(...)`` + ``solve_fast()`` of the interior-point method and
-``kkt-riccati[fast,active-set]`` the same with ``options={"method": "active-set"}``: their
+``kkt-riccati[fast,active-set]`` the same with ``options={"method": "active-set"}``, its
+working set shifted one stage per sample (``shift_active_set(1)``): their
 ``median``/``p95`` columns time ``solve_fast`` alone and ``step`` the update and the solve
 together. Errors are ``max |x - x_ref| / (1 + |x_ref|)``
 against Clarabel at eps 1e-10.
@@ -66,10 +67,10 @@ class DriveData:
     T_s: float = 1.0 / 8000.0  # s
     omega_max: float = 3700.0 / 60.0 * 2.0 * np.pi * 5  # rad/s (electrical)
     i_peak: float = 150.0  # A, amplitude of the current trajectory
-    i_max: float = 145.0  # A, the bound (active near the peaks)
+    i_max: float = 151.0  # A, the bound (active when noise pushes the estimate over it)
     sigma_v: float = 1.0  # A, measurement noise
     sigma_w: tuple[float, float, float, float] = (0.5, 0.5, 0.05, 0.05)  # process noise
-    w_max: float = 1.5  # A (or A-equivalent flux), box on w
+    w_sigmas: float = 6.0  # box on w: +- w_sigmas * sigma_w (active on the current spikes)
     spike: float = 12.0  # A, current spikes in the measurements every ~40 samples
     L_gain: float = 0.3  # Luenberger gain on the current rows
 
@@ -93,7 +94,7 @@ def trajectory(samples: int, d: DriveData, rng: np.random.Generator) -> dict[str
     frac = np.arange(samples) / max(samples - 1, 1)
     omega = d.omega_max * (0.2 + 0.8 * frac) * (1.0 + 0.1 * np.sin(2 * np.pi * 3 * frac))
     theta = np.concatenate([[0.0], np.cumsum(omega[:-1] * d.T_s)])
-    i_dq = np.stack([-0.3 * d.i_peak * np.ones(samples), d.i_peak * np.ones(samples)], axis=1)
+    i_dq = np.stack([-0.3 * np.ones(samples), np.ones(samples)], axis=1) * (d.i_peak / np.sqrt(1.09))
     lam_a = d.psi_f + (d.L_d - d.L_q) * i_dq[:, 0]
     cos, sin = np.cos(theta), np.sin(theta)
     i_ab = np.stack([cos * i_dq[:, 0] - sin * i_dq[:, 1], sin * i_dq[:, 0] + cos * i_dq[:, 1]], axis=1)
@@ -122,6 +123,7 @@ def windows(N: int, samples: int, d: DriveData, rng: np.random.Generator) -> Ite
     Qw_inv = np.diag(1.0 / np.square(d.sigma_w))
     Pi_inv = np.diag([1.0, 1.0, 10.0, 10.0])
     CtRC = Cm.T @ Rv_inv @ Cm
+    w_max = d.w_sigmas * np.asarray(d.sigma_w)
     for T in range(N, samples):
         ks = np.arange(T - N, T + 1)
         A = np.empty((N, 4, 4))
@@ -148,8 +150,8 @@ def windows(N: int, samples: int, d: DriveData, rng: np.random.Generator) -> Ite
             "r": np.zeros((N, 4)),
             "x_lb": -x_ub,
             "x_ub": x_ub,
-            "w_lb": np.full((N, 4), -d.w_max),
-            "w_ub": np.full((N, 4), d.w_max),
+            "w_lb": np.broadcast_to(-w_max, (N, 4)).copy(),
+            "w_ub": np.broadcast_to(w_max, (N, 4)).copy(),
         }
 
 
@@ -191,6 +193,7 @@ def run_backend(
             data = {k: getattr(p, k) for k in names}
             t0 = time.perf_counter()
             s.update_stages(**data)
+            s.shift_active_set(1)  # the window moved one sample forward
             t1 = time.perf_counter()
             res = s.solve_fast()
             t2 = time.perf_counter()

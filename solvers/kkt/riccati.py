@@ -85,6 +85,18 @@ def _set_bound(h: np.ndarray, m: np.ndarray, src: np.ndarray, col: int, sign: fl
                 m[k, col + i] = 0.0
 
 
+@njit(cache=True, nogil=True)
+def _shift_active(act: np.ndarray, N: int, nx: int, nw: int, nc: int, steps: int) -> None:
+    """Shift each group (x rows, w rows, C rows) of ``act`` by ``steps`` stages, in place."""
+    start = 0
+    for stages, width in ((N + 1, nx), (N, nw), (N + 1, nc)):
+        for k in range(stages):
+            for i in range(width):
+                src = k + steps
+                act[start + k * width + i] = act[start + src * width + i] if src < stages else 0
+        start += stages * width
+
+
 @dataclass(frozen=True, eq=False)
 class StagedResult:
     """What :meth:`RiccatiKKTSolver.solve_fast` returns.
@@ -359,6 +371,19 @@ class RiccatiKKTSolver(BaseSolver):
             np.full((N, nw), nan),
             np.full((N + 1, nc), nan),
         )
+
+    def shift_active_set(self, steps: int = 1) -> None:
+        """Shift the stored active set ``steps`` stages toward stage 0, for a window that
+        moved forward by ``steps`` samples (the newest stages start free).
+
+        The next warm-started ``solve_fast`` / ``solve`` of the active-set method starts
+        from it. Costs one compiled call.
+        """
+        if self._dims is None:
+            raise SolverUsageError(f"{self.name}: call setup(problem) before shift_active_set")
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise InvalidProblemError(f"steps must be an int >= 0, got {steps!r}")
+        _shift_active(self._act, *self._dims, steps)
 
     @property
     def active_set(self) -> np.ndarray:
