@@ -4,11 +4,14 @@ Objective, residuals and the active set are computed from ``(x, y)`` and the pro
 this one place, on first access (a per-sample estimator that only reads ``x`` pays
 nothing for them).
 
-Active set (decided here, the same way for every backend): row ``i`` is active when its
-slack to the nearer finite bound is at most ``ACTIVE_TOL * (1 + |bound|)``, or when its
-multiplier is larger than ``ACTIVE_TOL * (1 + max|y|)`` in magnitude on that bound's side
-(``y > 0`` upper, ``y < 0`` lower). Equality rows are always active. ``active_upper`` /
-``active_lower`` say which side (an equality row is both).
+Active set (decided here, the same way for every backend), per finite bound of row ``i``
+with the scaled slack ``s = (u_i - (Ax)_i) / (1 + |u_i|)`` (upper side; likewise for the
+lower side) and the scaled multiplier ``z = y_i / (1 + max|y|)`` (``-y_i`` on the lower
+side): the side is active when ``s <= ACTIVE_TOL``, or when ``z > s`` — its multiplier
+outweighs its slack, as at an interior-point iterate near an active bound, where
+``s z`` is the small barrier parameter and ``z`` the larger of the two. A leftover
+multiplier of 1e-6 on a row whose slack is 1e2 is therefore inactive. Equality rows are
+always active. ``active_upper`` / ``active_lower`` say which side (an equality row is both).
 """
 
 from __future__ import annotations
@@ -149,12 +152,12 @@ class QPSolution:
             return np.zeros(m, dtype=bool), np.zeros(m, dtype=bool)
         Ax = qp.A @ self.x
         l, u, y = qp.l, qp.u, self.y
-        big_y = ACTIVE_TOL * (1 + float(np.max(np.abs(y), initial=0.0)))
+        z = y / (1 + float(np.max(np.abs(y), initial=0.0)))
         with np.errstate(invalid="ignore"):
-            near_u = (u - Ax) <= ACTIVE_TOL * (1 + np.abs(u))
-            near_l = (Ax - l) <= ACTIVE_TOL * (1 + np.abs(l))
-        upper = np.isfinite(u) & (near_u | (y > big_y))
-        lower = np.isfinite(l) & (near_l | (y < -big_y))
+            s_u = (u - Ax) / (1 + np.abs(u))
+            s_l = (Ax - l) / (1 + np.abs(l))
+        upper = np.isfinite(u) & ((s_u <= ACTIVE_TOL) | (z > s_u))
+        lower = np.isfinite(l) & ((s_l <= ACTIVE_TOL) | (-z > s_l))
         eq = qp.equality_rows
         return lower | eq, upper | eq
 

@@ -125,3 +125,23 @@ def test_failed_solution_is_nan() -> None:
         solver="x",
     )
     assert np.isnan(sol.x).all() and np.isnan(sol.objective) and not sol.active.any()
+
+
+def test_active_set_rule_weighs_multiplier_against_slack() -> None:
+    """Rows: 0 = leftover multiplier 1e-5 far from its bound (inactive); 1 = interior-point
+    iterate at its upper bound (slack 1e-8, y = 2: active); 2 = degenerate, y = 0 and slack 0
+    (active by slack); 3 = lower bound with a lower-side multiplier (active lower only)."""
+    qp = QP(
+        P=np.eye(4),
+        q=np.zeros(4),
+        A=np.eye(4),
+        l=[-1e3, -1.0, -1.0, 0.0],
+        u=[500.0, 1.0, 1.0, 1.0],
+    )
+    x = np.array([5.0, 1.0 - 1e-8, 1.0, 1e-9])
+    y = np.array([1e-5, 2.0, 0.0, -3.0])
+    sol = QPSolution.build(
+        qp, x, y, SolveStatus.SOLVED, iterations=1, setup_time=0.0, solve_time=0.0, solver="x"
+    )
+    np.testing.assert_array_equal(sol.active_upper, [False, True, True, False])
+    np.testing.assert_array_equal(sol.active_lower, [False, False, False, True])
