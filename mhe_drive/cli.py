@@ -209,7 +209,7 @@ def cmd_list(args: argparse.Namespace) -> int:
             continue
         for entry, kind in getattr(module, "CASE_KINDS", {}).items():
             first = kind.doc.strip().splitlines()[0] if kind.doc.strip() else ""
-            print(f"  {info.name}.{entry:24s} {first}")
+            print(f"  {info.name + '.' + entry:32s} {first}")
     folder = Path(args.experiments)
     print(f"\nexperiments in {folder}/:")
     files = sorted(folder.glob("*.toml")) if folder.is_dir() else []
@@ -221,9 +221,8 @@ def cmd_list(args: argparse.Namespace) -> int:
         except MheDriveError as exc:
             print(f"  {path.name:32s} [invalid: {_one_line(exc)}]")
             continue
-        print(
-            f"  {path.name:32s} {cfg.kind:28s} {cfg.description.splitlines()[0] if cfg.description else ''}"
-        )
+        text = cfg.description.split(": ")[0]
+        print(f"  {path.name:32s} {cfg.kind:28s} {text if len(text) <= 72 else text[:69] + '...'}")
     return 0
 
 
