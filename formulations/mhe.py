@@ -14,12 +14,16 @@ with ``A_d, B_d, L`` from :mod:`formulations.active_flux` at the speed estimate 
 subject to boxes ``x_lb <= x_k <= x_ub``, ``w_lb <= w_k <= w_ub`` and ``v_lb <= v_k <= v_ub``,
 the last written as bounds on ``C x_k``: ``y_k - v_ub <= C x_k <= y_k - v_lb``; optionally a
 polygon bound on the active-flux states, ``|cos(phi_j) x_3 + sin(phi_j) x_4| <= psi_max``
-for ``phi_j = pi j / M`` (a ``2M``-gon around the circle of radius ``psi_max``).
+for ``phi_j = pi j / M`` (a ``2M``-gon around the circle of radius ``psi_max``); and
+optionally a lower bound on the active-flux magnitude, ``|(x_3, x_4)| >= psi_min``, which is
+not convex: it is imposed on its tangent half-plane ``cos(phi_k) x_3 + sin(phi_k) x_4 >= psi_min``
+at a direction ``phi_k`` per stage given by the caller (the previous window's estimate of
+that sample, see :meth:`MHEWindow.set_flux_directions`).
 
 As a :class:`~solvers.problem.StagedQP` (stages ``0..N`` are samples ``T-N..T``):
 ``A_k = F_k``, ``B_k = I``, ``c_k``, ``Q_k = C' R_v^-1 C`` (plus ``Pi^-1`` at stage 0),
 ``q_k = -C' R_v^-1 y_k`` (plus ``-Pi^-1 xbar`` at stage 0), ``R_k = Q_w^-1``, ``r_k = 0``;
-the rows of ``C_k`` are ``[C; polygon]``.
+the rows of ``C_k`` are ``[C (if a residual bound); polygon; flux half-plane (if psi_min)]``.
 
 Arrival cost (001 eq. 20): ``Pi`` is the Kalman prior covariance of ``x_{T-N}``,
 
@@ -114,6 +118,8 @@ class MHEBounds:
         Radius of the polygon bound on ``(x_3, x_4)`` [A] (``inf``: none).
     n_polygon : int
         ``M``: the polygon has ``2M`` sides (``0``: none).
+    psi_min : float
+        Lower bound of the flux-state magnitude [A] on a tangent half-plane (``0``: none).
     """
 
     x_lb: np.ndarray = field(default_factory=lambda: np.full(NX, -np.inf))
@@ -124,6 +130,7 @@ class MHEBounds:
     v_ub: np.ndarray = field(default_factory=lambda: np.full(NY, np.inf))
     psi_max: float = np.inf
     n_polygon: int = 0
+    psi_min: float = 0.0
 
     def __post_init__(self) -> None:
         for lo, hi, n in (("x_lb", "x_ub", NX), ("w_lb", "w_ub", NW), ("v_lb", "v_ub", NY)):
@@ -139,6 +146,8 @@ class MHEBounds:
             raise ValueError(f"MHEBounds.psi_max must be > 0, got {self.psi_max!r}")
         if isinstance(self.n_polygon, bool) or not isinstance(self.n_polygon, int) or self.n_polygon < 0:
             raise ValueError(f"MHEBounds.n_polygon must be an int >= 0, got {self.n_polygon!r}")
+        if not (np.isfinite(self.psi_min) and 0 <= self.psi_min < self.psi_max):
+            raise ValueError(f"MHEBounds.psi_min must be finite, >= 0 and < psi_max, got {self.psi_min!r}")
 
     @property
     def has_v(self) -> bool:
@@ -158,6 +167,7 @@ class MHEBounds:
             or np.isfinite(self.w_ub).any()
             or self.has_v
             or self.n_poly_rows > 0
+            or self.psi_min > 0
         )
 
 
@@ -274,14 +284,16 @@ class MHEWindow:
         self.R_inv = np.linalg.inv(weights.R_v)
         nv = NY if bounds.has_v else 0
         M = bounds.n_poly_rows
-        self.nc = nv + M
+        self.n_psi = 1 if bounds.psi_min > 0 else 0
+        self.nc = nv + M + self.n_psi
         self.n_v = nv
+        self.n_poly = M
         C = np.zeros((N + 1, self.nc, NX))
         if nv:
             C[:, :NY, :NY] = np.eye(NY)
         phi = np.pi * np.arange(M) / max(M, 1)
-        C[:, nv:, 2] = np.cos(phi)
-        C[:, nv:, 3] = np.sin(phi)
+        C[:, nv : nv + M, 2] = np.cos(phi)
+        C[:, nv : nv + M, 3] = np.sin(phi)
         self.C = C
         self.A = np.zeros((N, NX, NX))
         self.B = np.broadcast_to(np.eye(NX), (N, NX, NW)).copy()
@@ -297,8 +309,12 @@ class MHEWindow:
         self.w_ub = np.broadcast_to(bounds.w_ub, (N, NW)).copy()
         self.d_lb = np.zeros((N + 1, self.nc))
         self.d_ub = np.zeros((N + 1, self.nc))
-        self.d_lb[:, nv:] = -bounds.psi_max
-        self.d_ub[:, nv:] = bounds.psi_max
+        self.d_lb[:, nv : nv + M] = -bounds.psi_max
+        self.d_ub[:, nv : nv + M] = bounds.psi_max
+        if self.n_psi:  # the half-plane rows start inactive (no direction known yet)
+            C[:, -1, 2] = 1.0
+            self.d_lb[:, -1] = -np.inf
+            self.d_ub[:, -1] = np.inf
         self.y_win = np.zeros((N + 1, NY))
         self.valid_win = np.zeros(N + 1, dtype=np.bool_)
         self._zero_x = np.zeros(NX)
@@ -372,6 +388,21 @@ class MHEWindow:
         )
         self._first = False
 
+    def set_flux_directions(self, directions: np.ndarray | None) -> None:
+        """Tangent half-planes of the flux lower bound: ``directions (N+1, 2)`` [A] are flux
+        vectors per stage (their angle ``phi_k`` is used; a zero row or ``None`` leaves the
+        stage unbounded). No effect without ``bounds.psi_min``."""
+        if not self.n_psi:
+            return
+        if directions is None:
+            self.d_lb[:, -1] = -np.inf
+            return
+        mag = np.hypot(directions[:, 0], directions[:, 1])
+        ok = mag > 0
+        self.C[:, -1, 2] = np.where(ok, directions[:, 0] / np.where(ok, mag, 1.0), 1.0)
+        self.C[:, -1, 3] = np.where(ok, directions[:, 1] / np.where(ok, mag, 1.0), 0.0)
+        self.d_lb[:, -1] = np.where(ok, self.bounds.psi_min, -np.inf)
+
     def record_solution(self, x: np.ndarray | None) -> None:
         """Remember this sample's window states ``(N+1, 4)`` (``None`` when the solve failed)."""
         self.prev_solution = None if x is None else np.ascontiguousarray(x, dtype=float)
@@ -414,9 +445,10 @@ class ConstraintActivity:
 
     Boolean arrays by stage: ``x_lower/x_upper (N+1, 4)``, ``w_lower/w_upper (N, 4)``,
     ``v_lower/v_upper (N+1, 2)`` (``v = y - C x`` at its lower / upper bound, i.e. the row
-    ``C x`` at its upper / lower bound), ``poly (N+1, M)``; multipliers in the convention of
-    :mod:`solvers.problem` (``y >= 0`` at an upper bound of the row): ``y_x, y_w, y_v`` (the
-    multiplier of the ``C x`` row), ``y_poly``.
+    ``C x`` at its upper / lower bound), ``poly (N+1, M)``, ``psi (N+1,)`` (the flux lower
+    bound); multipliers in the convention of :mod:`solvers.problem` (``y >= 0`` at an upper
+    bound of the row): ``y_x, y_w, y_v`` (the multiplier of the ``C x`` row), ``y_poly``,
+    ``y_psi``.
     """
 
     x_lower: np.ndarray
@@ -426,10 +458,12 @@ class ConstraintActivity:
     v_lower: np.ndarray
     v_upper: np.ndarray
     poly: np.ndarray
+    psi: np.ndarray
     y_x: np.ndarray
     y_w: np.ndarray
     y_v: np.ndarray
     y_poly: np.ndarray
+    y_psi: np.ndarray
 
     @classmethod
     def of(cls, window: MHEWindow, sol: QPSolution) -> ConstraintActivity:
@@ -439,7 +473,9 @@ class ConstraintActivity:
         nv = window.n_v
         gc = g["C"]
         gv = gc[:, :nv]
-        gp = gc[:, nv:]
+        M = window.n_poly
+        gp = gc[:, nv : nv + M]
+        gs = gc[:, nv + M :]
         N = window.N
         if nv:
             v_lower, v_upper, y_v = up[gv], lo[gv], y[gv]
@@ -454,10 +490,12 @@ class ConstraintActivity:
             v_lower=v_lower,
             v_upper=v_upper,
             poly=lo[gp] | up[gp],
+            psi=(lo[gs] | up[gs]).any(axis=1),
             y_x=y[g["x"]],
             y_w=y[g["w"]],
             y_v=y_v,
             y_poly=y[gp],
+            y_psi=y[gs].sum(axis=1),
         )
 
     @classmethod
@@ -486,7 +524,7 @@ class ConstraintActivity:
         xl, xu = sides(x, window.x_lb, window.x_ub, y_x)
         wl, wu = sides(w, window.w_lb, window.w_ub, y_w)
         dl, du = sides(np.einsum("kij,kj->ki", window.C, x), window.d_lb, window.d_ub, y_d)
-        nv = window.n_v
+        nv, M = window.n_v, window.n_poly
         if nv:
             v_lower, v_upper, y_v = du[:, :nv], dl[:, :nv], y_d[:, :nv]
         else:
@@ -499,17 +537,19 @@ class ConstraintActivity:
             w_upper=wu,
             v_lower=v_lower,
             v_upper=v_upper,
-            poly=dl[:, nv:] | du[:, nv:],
+            poly=dl[:, nv : nv + M] | du[:, nv : nv + M],
+            psi=(dl[:, nv + M :] | du[:, nv + M :]).any(axis=1),
             y_x=y_x,
             y_w=y_w,
             y_v=y_v,
-            y_poly=y_d[:, nv:],
+            y_poly=y_d[:, nv : nv + M],
+            y_psi=y_d[:, nv + M :].sum(axis=1),
         )
 
     def groups(self) -> dict[str, np.ndarray]:
         """Per bound group and state (summed over sides), a bool ``(stages,)`` array.
 
-        Keys ``x1..x4``, ``w1..w4``, ``v1, v2``, ``poly``; entry ``k`` says whether that
+        Keys ``x1..x4``, ``w1..w4``, ``v1, v2``, ``poly``, ``psi``; entry ``k`` says whether that
         group is active at stage ``k`` of the window (``N`` is the newest sample).
         """
         out: dict[str, np.ndarray] = {}
@@ -520,6 +560,7 @@ class ConstraintActivity:
         for j in range(NY):
             out[f"v{j + 1}"] = self.v_lower[:, j] | self.v_upper[:, j]
         out["poly"] = np.asarray(self.poly.any(axis=1))
+        out["psi"] = np.asarray(self.psi)
         return out
 
     @property

@@ -31,6 +31,7 @@ from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.mhe import clarke_currents
+from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL
 
 
@@ -45,13 +46,22 @@ class AFObserverConfig:
     comp_bandwidth : float
         ``f_c`` [Hz] of the voltage compensation ``u_comp`` (the voltage/current model
         crossover); default 5 Hz.
+    pll_error : str
+        Q-PLL error: ``"double"`` (001 eq. 8) or ``"single"`` (:mod:`mhe_drive.estimators.pll`).
     """
 
     pll_bandwidth: float = 20.0
     comp_bandwidth: float = 5.0
+    pll_error: str = "double"
 
     def __post_init__(self) -> None:
+        if self.pll_error not in PLL_ERRORS:
+            raise ConfigError(
+                f"af-observer option pll_error = {self.pll_error!r}: allowed values are {list(PLL_ERRORS)}"
+            )
         for f in fields(self):
+            if f.name == "pll_error":
+                continue
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"af-observer option {f.name} = {v!r}: expected a number > 0 [Hz]")
@@ -80,7 +90,7 @@ class AFObserver:
             )
         self.K_p = math.sqrt(2.0) * w_c
         self.K_i = w_c * w_c
-        self.pll = QuadraturePLL(self.Ts, config.pll_bandwidth)
+        self.pll = QuadraturePLL(self.Ts, config.pll_bandwidth, config.pll_error)
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:

@@ -24,8 +24,11 @@ states' process noise is ``Ts sigma_v / L_q`` per sample); speed uncertainty
 ``sigma_omega = 10 R / L_q`` [rad/s] (the flux states' process noise is
 ``Ts sigma_omega I_c``); bounds ``|i_a|, |i_b| <= 1.5 psi_f / L_d`` (1.5 times the
 short-circuit current), flux states within ``psi_max`` (an octagon) with
-``psi_max L_q = 1.5 (psi_f + |L_d - L_q| 1.5 psi_f / L_d)``, and ``|w_j| <= 5 sigma_w,j``;
-no residual bound unless ``v_max`` is given.
+``psi_max L_q = 1.5 (psi_f + |L_d - L_q| 1.5 psi_f / L_d)``, the flux-state magnitude at
+least ``0.75 I_c`` (75 % of the magnet's flux, a margin for magnet temperature; imposed on
+the tangent half-plane at the previous window's flux direction: without it, the inverter's
+voltage errors pull the flux estimate toward zero as the back-EMF vanishes at low speed),
+and ``|w_j| <= 5 sigma_w,j``; no residual bound unless ``v_max`` is given.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from formulations.mhe import NX, PRIORS, ConstraintActivity, MHEBounds, MHEWeigh
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL
 from solvers import InvalidSettingsError, SolverSettings, available_solvers, make_solver
 from solvers.solution import SolveStatus
@@ -69,6 +73,8 @@ class MHEConfig:
         unconstrained window.
     pll_bandwidth : float
         Q-PLL bandwidth ``f_b`` [Hz] (001 uses 20 Hz).
+    pll_error : str
+        Q-PLL error: ``"double"`` (001 eq. 8) or ``"single"`` (:mod:`mhe_drive.estimators.pll`).
     sigma_i, sigma_v, sigma_omega : float or None
         Current-sensor noise [A], voltage error [V], speed uncertainty [rad/s]; ``None``
         for the nameplate defaults (module docstring).
@@ -76,6 +82,9 @@ class MHEConfig:
         Initial uncertainty of the current and flux states [A]; defaults ``0.1 I_c``, ``0.5 I_c``.
     i_max, psi_max : float or None
         State bounds [A] (``inf`` for none); defaults in the module docstring.
+    psi_min : float or None
+        Lower bound of the flux-state magnitude [A] (tangent half-plane at the previous
+        window's flux direction, :mod:`formulations.mhe`); default ``0.75 psi_f / L_q``, 0 for none.
     n_polygon : int
         The flux bound is a ``2 n_polygon``-gon (0: the box only).
     w_sigmas : float
@@ -104,6 +113,7 @@ class MHEConfig:
     prior: str = "window"
     constrained: bool = True
     pll_bandwidth: float = 20.0
+    pll_error: str = "double"
     sigma_i: float | None = None
     sigma_v: float | None = None
     sigma_omega: float | None = None
@@ -111,6 +121,7 @@ class MHEConfig:
     sigma0_psi: float | None = None
     i_max: float | None = None
     psi_max: float | None = None
+    psi_min: float | None = None
     n_polygon: int = 4
     w_sigmas: float = 5.0
     v_max: float = math.inf
@@ -146,10 +157,20 @@ class MHEConfig:
             positive(name)
         for name in ("sigma_i", "sigma_v", "sigma_omega", "sigma0_i", "sigma0_psi"):
             positive(name, allow_none=True)
+        if self.psi_min is not None and not (
+            isinstance(self.psi_min, int | float)
+            and not isinstance(self.psi_min, bool)
+            and 0 <= self.psi_min < math.inf
+        ):
+            raise ConfigError(f"mhe option psi_min = {self.psi_min!r}: expected a number >= 0 [A]")
         for name in ("i_max", "psi_max"):
             positive(name, allow_inf=True, allow_none=True)
         for name in ("w_sigmas", "v_max"):
             positive(name, allow_inf=True)
+        if self.pll_error not in PLL_ERRORS:
+            raise ConfigError(
+                f"mhe option pll_error = {self.pll_error!r}: allowed values are {list(PLL_ERRORS)}"
+            )
         if self.prior not in PRIORS:
             raise ConfigError(f"mhe option prior = {self.prior!r}: allowed values are {list(PRIORS)}")
         if not isinstance(self.constrained, bool) or not isinstance(self.activity, bool):
@@ -225,6 +246,9 @@ class MHEEstimator:
         i_max = cfg.i_max if cfg.i_max is not None else 1.5 * motor.psi_f / motor.L_d
         lam_max = motor.psi_f + abs(motor.L_d - motor.L_q) * (1.5 * motor.psi_f / motor.L_d)
         psi_max = cfg.psi_max if cfg.psi_max is not None else 1.5 * lam_max / motor.L_q
+        psi_min = cfg.psi_min if cfg.psi_min is not None else 0.75 * I_c
+        if not psi_min < psi_max:
+            raise ConfigError(f"mhe options psi_min = {psi_min!r} must be < psi_max = {psi_max!r} [A]")
         if cfg.constrained:
             x_max = np.array([i_max, i_max, psi_max, psi_max])
             w_max = cfg.w_sigmas * np.array([sigma_w_i, sigma_w_i, sigma_w_psi, sigma_w_psi])
@@ -237,11 +261,12 @@ class MHEEstimator:
                 v_ub=np.full(2, cfg.v_max),
                 psi_max=psi_max,
                 n_polygon=cfg.n_polygon,
+                psi_min=psi_min,
             )
         else:
             self.bounds = MHEBounds()
         self.window = MHEWindow(cfg.N, self.weights, self.bounds, prior=cfg.prior)  # type: ignore[arg-type]
-        self.pll = QuadraturePLL(self.Ts, cfg.pll_bandwidth)
+        self.pll = QuadraturePLL(self.Ts, cfg.pll_bandwidth, cfg.pll_error)
         max_iter = cfg.max_iter if cfg.max_iter is not None else 4000 if cfg.solver in FIRST_ORDER else 100
         if cfg.solver_options is not None:
             options = dict(cfg.solver_options)
@@ -255,6 +280,7 @@ class MHEEstimator:
         except InvalidSettingsError as exc:
             raise ConfigError(f"mhe option solver_options: {exc}") from exc
         self._fast = hasattr(self.solver, "solve_fast") and hasattr(self.solver, "update_stages")
+        self._directions = np.zeros((cfg.N + 1, 2))
         self._omega_c = cfg.kappa * motor.R / motor.L_q
         self.reset()
 
@@ -320,11 +346,23 @@ class MHEEstimator:
 
     def _solve(self) -> tuple[np.ndarray, SolveStatus, int, float, ConstraintActivity | None]:
         win, solver = self.window, self.solver
+        if win.n_psi:
+            prev = win.prev_solution
+            if prev is not None:
+                self._directions[:-1] = prev[1:, 2:]
+                self._directions[-1] = (self._F @ self._x + self._c)[2:]  # prediction of x_T
+            else:
+                self._directions[:] = win.x_filt[2:]
+            win.set_flux_directions(self._directions)
         if not self._set_up:
             solver.setup(win.staged())
             self._set_up = True
         elif self._fast:
-            if win.n_v:
+            if win.n_psi:
+                solver.update_stages(
+                    A=win.A, c=win.c, Q=win.Q, q=win.q, C=win.C, d_lb=win.d_lb, d_ub=win.d_ub
+                )  # type: ignore[attr-defined]
+            elif win.n_v:
                 solver.update_stages(A=win.A, c=win.c, Q=win.Q, q=win.q, d_lb=win.d_lb, d_ub=win.d_ub)  # type: ignore[attr-defined]
             else:  # the polygon rows' bounds are constant
                 solver.update_stages(A=win.A, c=win.c, Q=win.Q, q=win.q)  # type: ignore[attr-defined]

@@ -13,11 +13,19 @@ PI acts on ``e / 2`` so that the closed loop is exactly 001 eq. 9,
 
 poles at ``(-1 +- j) w_b / sqrt(2)``; ``w_b = 2 pi f_b`` the bandwidth. The double angle
 makes the loop lock at ``theta`` or ``theta + pi``: it must start within 90 electrical
-degrees of the true angle.
+degrees of the true angle, and an error beyond 90 degrees (near zero speed, where the flux
+estimate is least reliable) makes it slip to ``theta + pi``, after which a sensorless drive
+runs with the torque reversed. The double angle is what makes a PLL on a back-EMF vector
+indifferent to the reversal of the EMF with the speed; an active-flux vector does not
+reverse, so ``error = "single"`` offers the unambiguous error
+
+    e = (x_4 cos(th) - x_3 sin(th)) / sqrt(x_3^2 + x_4^2) = sin(theta - th)
+
+with the same gains (small-signal ``e ~ theta - th``, the same closed loop 001 eq. 9).
 
 Discrete form (sample period ``Ts``, forward Euler on the integrators)::
 
-    e_k = sin(2 (theta_k - th_k)) / 2
+    e_k = sin(2 (theta_k - th_k)) / 2       (or sin(theta_k - th_k) for error = "single")
     omega_k = omega_I,k + K_p e_k,   omega_I,k+1 = omega_I,k + Ts K_i e_k
     th_{k+1} = th_k + Ts omega_k
 
@@ -29,6 +37,16 @@ from __future__ import annotations
 import math
 
 from mhe_drive.errors import ParameterError
+
+ERRORS = ("double", "single")
+
+
+def pll_error_single(x3: float, x4: float, theta_hat: float) -> float:
+    """Unambiguous error ``sin(theta - theta_hat)`` of an active-flux vector, 0 for a zero vector."""
+    mag = math.hypot(x3, x4)
+    if not mag > 0.0:
+        return 0.0
+    return (x4 * math.cos(theta_hat) - x3 * math.sin(theta_hat)) / mag
 
 
 def pll_error(x3: float, x4: float, theta_hat: float) -> float:
@@ -49,9 +67,13 @@ class QuadraturePLL:
         Sample period [s].
     bandwidth
         ``f_b`` [Hz]; ``w_b = 2 pi f_b``, ``K_p = sqrt(2) w_b``, ``K_i = w_b^2``.
+    error
+        ``"double"`` (001 eq. 8) or ``"single"`` (see the module docstring).
     """
 
-    def __init__(self, Ts: float, bandwidth: float) -> None:
+    def __init__(self, Ts: float, bandwidth: float, error: str = "double") -> None:
+        if error not in ERRORS:
+            raise ParameterError(f"QuadraturePLL.error must be one of {ERRORS}, got {error!r}")
         for name, value in (("Ts", Ts), ("bandwidth", bandwidth)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ParameterError(f"QuadraturePLL.{name} must be a finite number > 0, got {value!r}")
@@ -63,6 +85,7 @@ class QuadraturePLL:
             )
         self.Ts = float(Ts)
         self.bandwidth = float(bandwidth)
+        self.error = error
         self.K_p = math.sqrt(2.0) * w_b
         self.K_i = w_b * w_b
         self.reset()
@@ -79,7 +102,10 @@ class QuadraturePLL:
         The angle is wrapped to ``[-pi, pi)``.
         """
         theta_k = self.theta
-        e = 0.5 * pll_error(x3, x4, theta_k)
+        if self.error == "double":
+            e = 0.5 * pll_error(x3, x4, theta_k)
+        else:
+            e = pll_error_single(x3, x4, theta_k)
         omega_k = self.omega_I + self.K_p * e
         self.omega_I += self.Ts * self.K_i * e
         self.omega = omega_k
