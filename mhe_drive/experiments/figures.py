@@ -27,7 +27,7 @@ import numpy as np
 import pyarrow as pa
 from matplotlib.figure import Figure
 
-from mhe_drive.experiments.results import ResultsDir, table_as_dataframe
+from mhe_drive.experiments.results import ResultsDir
 
 MAX_LINES = 8  # cases drawn in one time-series axes
 METRICS_PER_PAGE = 12
@@ -189,11 +189,7 @@ def paper_figures(
     functions: Mapping[str, Callable[..., Sequence[Path]]] = getattr(module, "FIGURES", {})
     if not functions:
         return done
-    try:
-        frame = table_as_dataframe(table)
-    except ImportError:
-        done.failures.append(("paper figures", "pandas is not installed (pip install pandas)"))
-        return done
+    frame = table.to_pandas()
     for name, function in functions.items():
         try:
             paths = function(frame, dict(series_by_case), out_dir)

@@ -30,7 +30,7 @@ import os
 import platform
 import subprocess
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata
@@ -344,18 +344,3 @@ def table_to_csv(table: pa.Table) -> str:
     for row in zip(*columns):
         writer.writerow([_csv_cell(v) for v in row])
     return out.getvalue()
-
-
-def table_rows(table: pa.Table) -> Iterable[dict[str, Any]]:
-    """The table as row dicts (for the small tables of figures and reports)."""
-    return table.to_pylist()
-
-
-def table_as_dataframe(table: pa.Table) -> Any:
-    """The table as a pandas DataFrame (what the paper modules' figure functions take).
-
-    Raises :class:`ImportError` when pandas is not installed.
-    """
-    import pandas  # noqa: F401  (imported to fail early with a clear ImportError)
-
-    return table.to_pandas()
