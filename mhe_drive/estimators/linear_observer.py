@@ -8,9 +8,10 @@ corrected only through it and the saliency) and the exact rotation of the rotor 
 the interval (the alpha-beta model 000 eq. 13a in the frame of ``theta_k``),
 
     prediction   i_pred = L^-1 (A (L i_hat_{k-1} + psi_r) + Ts u_dq - psi_r),
-                 u_dq = P(theta_k) v_ab,k-1 - R i_hat_{k-1} + u_comp,   A = P(Ts omega),
+                 u_dq = P(theta_k) (v_ab,k-1 + dv_ab) - R i_hat_{k-1} + u_comp,   A = P(Ts omega),
     correction   i_hat_k = i_pred + l c_s(theta_k) (i_k - c_s(theta_k)' i_pred):
 
+(``dv_ab`` the inverter's error, :class:`~mhe_drive.estimators.virtual_flux.InverterModel`):
 output injection along the measured phase (the incomplete transformation ``P(theta) C^+``
 of 000 section III-D). The measured-direction error is multiplied by ``1 - l`` per sample,
 ``l = 1 - exp(-2 pi f_o Ts)`` for an observer bandwidth ``f_o``; the other direction decays
@@ -43,7 +44,9 @@ from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.virtual_flux import (
     CompensatorGains,
+    InverterModel,
     OffsetCompensator,
+    check_inverter,
     check_motor,
     check_number,
     check_options,
@@ -93,12 +96,21 @@ class LinearCurrentObserver:
         Sensed phase index; ``None`` takes the lowest-index sensed phase at each sample.
     gains : CompensatorGains
         PI offset compensation.
+    inverter : InverterModel
+        Dead-time and on-state voltage error added to the commanded voltage.
     """
 
     provides = frozenset({"i_ab"})
 
     def __init__(
-        self, motor: MotorParameters, Ts: float, *, gain: float, phase: int | None, gains: CompensatorGains
+        self,
+        motor: MotorParameters,
+        Ts: float,
+        *,
+        gain: float,
+        phase: int | None,
+        gains: CompensatorGains,
+        inverter: InverterModel,
     ) -> None:
         self.motor = replace(motor)
         self.Ts = Ts
@@ -108,11 +120,13 @@ class LinearCurrentObserver:
         self.L_inv = np.diag([1.0 / motor.L_d, 1.0 / motor.L_q])
         self.psi_r = np.array([motor.psi_f, 0.0])
         self.compensator = OffsetCompensator(gains, Ts)
+        self.inverter = inverter
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Zero current estimate and compensation; ``theta0``, ``omega0`` come from the sensor."""
         self.i_dq = np.zeros(2)
+        self._i_ab = np.zeros(2)  # the previous estimate in alpha-beta (for the inverter error)
         self.compensator.reset()
         self._omega_prev: float | None = None
 
@@ -124,7 +138,7 @@ class LinearCurrentObserver:
         else:
             w = 0.5 * (self._omega_prev + omega)
             u_dq = (
-                park(theta) @ np.asarray(meas.v_ab_prev, dtype=float)
+                park(theta) @ (np.asarray(meas.v_ab_prev, dtype=float) + self.inverter.error_ab(self._i_ab))
                 - self.motor.R * self.i_dq
                 + self.compensator.u_comp
             )
@@ -134,14 +148,16 @@ class LinearCurrentObserver:
         self._omega_prev = omega
         if s is None:
             self.i_dq = i_pred
-            return Estimate(i_ab=park(theta).T @ self.i_dq, ok=False, info={"i_dq": self.i_dq, "phase": None})
+            self._i_ab = park(theta).T @ self.i_dq
+            return Estimate(i_ab=self._i_ab, ok=False, info={"i_dq": self.i_dq, "phase": None})
         c_s = phase_row(theta, s)
         y = float(meas.i_abc[s])
         e = y - float(c_s @ i_pred)
         self.i_dq = i_pred + self.gain * c_s * e
         self.compensator.update(e, c_s)
+        self._i_ab = park(theta).T @ self.i_dq
         return Estimate(
-            i_ab=park(theta).T @ self.i_dq,
+            i_ab=self._i_ab,
             info={"i_dq": self.i_dq.copy(), "phase": s, "e": e, "u_comp": self.compensator.u_comp.copy()},
         )
 
@@ -151,7 +167,9 @@ OPTIONS: dict[str, tuple[Any, str]] = {
     "bandwidth": (1000.0, "output-injection bandwidth f_o [Hz]: gain l = 1 - exp(-2 pi f_o Ts)"),
     "gain": (None, "output-injection gain l in (0, 2), overrides bandwidth"),
     "phase": (None, "sensed phase 'a', 'b' or 'c'; None: the lowest-index sensed phase"),
-    "comp_bandwidth": (100.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
+    "comp_bandwidth": (400.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
+    "inverter_dv": (0.0, "inverter voltage error (T_i/T_sw) V_dc + V_on to compensate [V], 0: none"),
+    "inverter_band": (0.1, "current band of the inverter error's sign [A]"),
     "comp_damping": (1.0, "PI offset compensation damping"),
 }
 
@@ -171,4 +189,6 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> LinearC
     f_c = check_number(who, "comp_bandwidth", o["comp_bandwidth"], low=0.0, high=0.1 / Ts)
     zeta = check_number(who, "comp_damping", o["comp_damping"], low=0.0, strict=True)
     gains = CompensatorGains.from_bandwidth(0.5 * (motor.L_d + motor.L_q), f_c, zeta)
-    return LinearCurrentObserver(motor, Ts, gain=gain, phase=check_phase(who, o["phase"]), gains=gains)
+    return LinearCurrentObserver(
+        motor, Ts, gain=gain, phase=check_phase(who, o["phase"]), gains=gains, inverter=check_inverter(who, o)
+    )

@@ -7,8 +7,9 @@ use in place of the missing sensors (000 Fig. 1-2).
 At sample ``k`` (SPEC section 4, 000 eq. 15-20), with the stored previous estimate
 ``lambda_hat_{k-1}``, angle ``theta_{k-1}`` and phase current ``i_{k-1}``:
 
-1. model input over ``[t_{k-1}, t_k)``: ``u_dq = P(theta_m) v_ab,k-1 + u_comp - R i_dq_hat,k-1``
-   [V] (the resistive term only with ``resistive_drop=True``; 000 neglects it). The voltage is
+1. model input over ``[t_{k-1}, t_k)``: ``u_dq = P(theta_m) (v_ab,k-1 + dv_ab) + u_comp -
+   R i_dq_hat,k-1`` [V] (the resistive term only with ``resistive_drop=True``; 000 neglects
+   it; ``dv_ab`` the inverter's dead-time error of :class:`InverterModel`, zero by default). The voltage is
    constant in alpha-beta over the interval, so its dq value depends on the frame: with the
    Euler transition ``A = I - Ts omega J`` (000 eq. 18) the mid-interval angle
    ``theta_m = theta_k - Ts omega / 2`` makes the model second-order accurate (the
@@ -34,8 +35,9 @@ At sample ``k`` (SPEC section 4, 000 eq. 15-20), with the stored previous estima
    ``K_i = 2 L_Sigma w_c^2`` (``w_c = 2 pi f_c``, ``L_Sigma = (L_d + L_q)/2``) place the
    loop's poles at ``w_c`` at standstill, where the flux error integrates the voltage error and
    the mean of ``e_dq`` is ``L_Sigma^-1 d_lambda / 2``; at speed the rotation couples the
-   axes, so ``f_c`` is a gain scale rather than the bandwidth. The default 100 Hz settles the
-   Table I parameter errors at 1400 rpm within about 50 ms on synthetic data. The loop also
+   axes, so ``f_c`` is a gain scale rather than the bandwidth. The default 400 Hz was chosen on
+   closed-loop torque steps at 1400 rpm with the Table I parameter errors (experiment
+   ``paper000_comp_bandwidth``: faster settling than 100 or 200 Hz, the same steady ripple). The loop also
    passes the second harmonic of ``e_dq`` that the paper notes.
 
 ``omega`` in ``A`` is the mean of the speed readings at ``k-1`` and ``k``. Suffixes:
@@ -46,6 +48,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -123,6 +126,31 @@ class OffsetCompensator:
         return self.u_comp
 
 
+#: Clarke transform (amplitude invariant) and its right inverse (SPEC section 0).
+CLARKE = 2.0 / 3.0 * np.array([[1.0, -0.5, -0.5], [0.0, math.sqrt(3.0) / 2.0, -math.sqrt(3.0) / 2.0]])
+INV_CLARKE = np.array([[1.0, 0.0], [-0.5, math.sqrt(3.0) / 2.0], [-0.5, -math.sqrt(3.0) / 2.0]])
+
+
+@dataclass(frozen=True)
+class InverterModel:
+    """The inverter's average voltage error as the observer models it (SPEC section 1).
+
+    Per phase ``-dv sat(i_s / i_band)`` [V] with ``dv = (T_i / T_sw) V_dc + V_on`` (dead
+    time and on-state drop), in alpha-beta through the Clarke transform (the zero sequence
+    drops out). ``dv = 0`` models an ideal inverter.
+    """
+
+    dv: float = 0.0
+    i_band: float = 0.1
+
+    def error_ab(self, i_ab: np.ndarray) -> np.ndarray:
+        """Average alpha-beta voltage error for the currents ``i_ab`` [A] -> [V]."""
+        if self.dv == 0.0:
+            return np.zeros(2)
+        i_abc = INV_CLARKE @ i_ab
+        return CLARKE @ (-self.dv * np.clip(i_abc / self.i_band, -1.0, 1.0))
+
+
 def sensed_phase(meas: Measurement, phase: int | None) -> int | None:
     """The phase the observer uses at this sample: ``phase`` if fixed, else the lowest sensed one.
 
@@ -163,6 +191,9 @@ class VirtualFluxObserver:
         ``"newton"`` (000 eq. 22-23) or a QP backend name of :func:`solvers.available_solvers`.
     gamma, eps, max_iter
         Newton step multiplier (0, 1], threshold of eq. 23, iteration cap.
+    inverter : InverterModel
+        Dead-time and on-state voltage error added to the commanded voltage, with the
+        previous estimate's phase currents (``InverterModel()``: none).
     resistive_drop : bool
         Include ``-R i_dq_hat`` (previous estimate) in the model input.
     comp_bandwidth : float
@@ -195,6 +226,7 @@ class VirtualFluxObserver:
         eps: float,
         max_iter: int,
         resistive_drop: bool,
+        inverter: InverterModel,
         gains: CompensatorGains,
         comp_error: str,
         flux_bounds: Any,
@@ -209,6 +241,7 @@ class VirtualFluxObserver:
         self.solver_name = solver
         self.gamma, self.eps, self.max_iter = gamma, eps, max_iter
         self.resistive_drop = resistive_drop
+        self.inverter = inverter
         self.comp_error = comp_error
         self.models = [
             VirtualFluxModel(
@@ -271,7 +304,10 @@ class VirtualFluxObserver:
         w = 0.5 * (omega_prev + omega)
         A = transition_matrix(w, self.Ts, model.transition)
         frame = theta if model.transition == "exact" else theta - 0.5 * self.Ts * w
-        u_dq = park(frame) @ np.asarray(meas.v_ab_prev, dtype=float)
+        v_ab = np.asarray(meas.v_ab_prev, dtype=float) + self.inverter.error_ab(
+            park(theta_prev).T @ i_dq_prev
+        )
+        u_dq = park(frame) @ v_ab
         u_dq = u_dq + self.compensator.u_comp
         if self.resistive_drop:
             u_dq = u_dq - self.motor.R * i_dq_prev
@@ -319,7 +355,9 @@ OPTIONS: dict[str, tuple[Any, str]] = {
     "eps": (1e-12, "Newton threshold on ||dx||^2 / ||x||^2 (000 eq. 23)"),
     "max_iter": (20, "Newton iteration cap"),
     "resistive_drop": (False, "subtract R i_dq_hat in the flux model (000 neglects it)"),
-    "comp_bandwidth": (100.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
+    "inverter_dv": (0.0, "inverter voltage error (T_i/T_sw) V_dc + V_on to compensate [V], 0: none"),
+    "inverter_band": (0.1, "current band of the inverter error's sign [A]"),
+    "comp_bandwidth": (400.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
     "comp_damping": (1.0, "PI offset compensation damping"),
     "comp_error": ("prediction", "current the PI compares with the measurement: 'prediction' or 'estimate'"),
     "flux_bounds": (None, "(lower[2], upper[2]) box on lambda_dq [Wb]"),
@@ -357,6 +395,12 @@ def check_phase(who: str, value: Any) -> int | None:
     if value not in PHASES:
         raise ConfigError(f"{who}: phase = {value!r}: allowed values are {list(PHASES)} or None")
     return PHASES[value]
+
+
+def check_inverter(who: str, o: Mapping[str, Any]) -> InverterModel:
+    dv = check_number(who, "inverter_dv", o["inverter_dv"], low=0.0)
+    band = check_number(who, "inverter_band", o["inverter_band"], low=0.0, strict=True)
+    return InverterModel(dv=dv, i_band=band)
 
 
 def check_motor(who: str, motor: Any, Ts: Any) -> float:
@@ -416,6 +460,7 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> Virtual
             eps=eps,
             max_iter=max_iter,
             resistive_drop=o["resistive_drop"],
+            inverter=check_inverter(who, o),
             gains=gains,
             comp_error=o["comp_error"],
             flux_bounds=o["flux_bounds"],

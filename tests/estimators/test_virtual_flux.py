@@ -13,7 +13,12 @@ from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
 from mhe_drive.estimators.base import Estimator, Measurement
 from mhe_drive.estimators.registry import make_estimator as make_named
-from mhe_drive.estimators.virtual_flux import CompensatorGains, OffsetCompensator, make_estimator
+from mhe_drive.estimators.virtual_flux import (
+    CompensatorGains,
+    InverterModel,
+    OffsetCompensator,
+    make_estimator,
+)
 
 MOTOR = MotorParameters(n_p=5, R=0.4, L_d=10.5e-3, L_q=12.9e-3, psi_f=0.3491)  # 000 Table I
 TS = 50e-6
@@ -168,7 +173,7 @@ def test_failed_solve_keeps_the_prediction_and_flags_the_sample() -> None:
 
 
 def test_auto_phase_follows_the_sensor_that_is_left() -> None:
-    est = make_estimator(MOTOR, TS, rho=10.0, resistive_drop=True)
+    est = make_estimator(MOTOR, TS, rho=10.0, resistive_drop=True, comp_bandwidth=0.0)
     kw = {"n": 1000, "omega": OMEGA, "i_dq_ref": lambda k: (0.0, 10.0), "sensed": (0, 1, 2)}
     used, errs = [], []
     for meas, i_dq in synthetic_run(MOTOR, rng=np.random.default_rng(5), **kw):
@@ -235,3 +240,15 @@ def test_reset_returns_to_the_initial_state() -> None:
     est.reset()
     again = [est.step(m).i_ab for m, _ in gen]
     np.testing.assert_array_equal(first, again)
+
+
+def test_inverter_model_is_the_clarke_transform_of_the_phase_errors() -> None:
+    inv = InverterModel(dv=2.1, i_band=0.1)
+    # phase a positive, b and c negative and outside the band: e_abc = (-dv, +dv, +dv)
+    np.testing.assert_allclose(inv.error_ab(np.array([10.0, 0.0])), [-4.0 / 3.0 * 2.1, 0.0], atol=1e-12)
+    # inside the band the error is linear in the current, and an ideal inverter has none
+    small = np.array([0.01, 0.0])
+    np.testing.assert_allclose(inv.error_ab(small), -2.1 / 0.1 * small, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(InverterModel().error_ab(np.array([5.0, -3.0])), 0.0)
+    with pytest.raises(ConfigError, match="inverter_band"):
+        make_estimator(MOTOR, TS, inverter_dv=2.1, inverter_band=0.0)
