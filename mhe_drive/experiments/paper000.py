@@ -424,7 +424,8 @@ def run_ripple(
 
 def recovery_time(err: np.ndarray, Ts: float, level: float, window: int) -> float:
     """Seconds after sample 0 from which the rolling RMS (``window`` samples) of ``err`` stays
-    at or below ``level`` (0 if it never exceeds it, inf if it never settles)."""
+    at or below ``level``: the end of the last window above it (0 if none is, inf if the last
+    one is); conservative by up to one window."""
     sq = np.sum(np.atleast_2d(err.T).T ** 2, axis=-1)
     csum = np.concatenate([[0.0], np.cumsum(sq)])
     rolling = np.sqrt((csum[window:] - csum[:-window]) / window)  # rolling[j]: samples j..j+window-1

@@ -1,0 +1,160 @@
+"""Paper 000 experiments: the case kinds' quick forms, their acceptance facts and figures."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mhe_drive.drive.sets import drive_parameters
+from mhe_drive.errors import ConfigError
+from mhe_drive.experiments.cases import find_case_kind
+from mhe_drive.experiments.paper000 import (
+    CASE_KINDS,
+    FIGURES,
+    PAPER_TABLE_II,
+    PARAM_CASES,
+    observer_motor,
+    recovery_time,
+    ripple,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run(kind: str, seed: int = 0, **params):
+    k = CASE_KINDS[kind]
+    return k.run(seed=seed, **k.validate(params))
+
+
+def long_table(kind: str, results: dict[str, object], axes: dict[str, dict[str, object]]) -> pd.DataFrame:
+    rows = []
+    for case, res in results.items():
+        for metric, value in res.metrics.items():  # type: ignore[attr-defined]
+            rows.append({"case": case, **axes[case], "seed": 0, "metric": metric, "value": value})
+    return pd.DataFrame(rows)
+
+
+def test_identifiability_meets_the_acceptance_facts() -> None:
+    res = run("identifiability", n_theta=73, n_omega=41)
+    m = res.metrics
+    assert m["det_rel_err_max"] <= 1e-9  # closed form against np.linalg.det on the grid
+    assert m["det_standstill_max_abs"] == 0.0  # zero at omega = 0 for every theta
+    assert m["zeros_per_period_1400rpm"] == 4
+    assert m["zeros_eq21_max_gap_rad"] < 1e-3  # the sign changes sit on eq. 21's angles
+    assert m["pd_fraction_rho"] == 1.0 and m["eig_H_rho_min"] > 0  # Theorem 5
+    assert m["pd_fraction_rho0"] < 1.0  # without rho it is not (standstill, eq. 21 angles)
+    assert m["cond_1400rpm_isotropic_median"] > 100 * m["cond_1400rpm_median"]
+
+
+def test_table_ii_cases_and_paper_values() -> None:
+    assert list(PARAM_CASES) == list(PAPER_TABLE_II)
+    motor = drive_parameters("eull2020").motor
+    err = observer_motor(motor, "tableI")
+    assert err.R == 0.0
+    assert err.L_d == pytest.approx(1.2 * motor.L_d) and err.L_q == pytest.approx(1.4 * motor.L_q)
+    assert err.psi_f == pytest.approx(1.1 * motor.psi_f)
+    assert observer_motor(motor, "0.6Lq").L_q == pytest.approx(0.6 * motor.L_q)
+    # SPEC: optimization rho=10 0.237-0.340 A, rho=0.01 0.216-0.392 A, linear 0.266-0.279 A
+    cols = np.array(list(PAPER_TABLE_II.values()))
+    # the paper's table has 0.233 A for 1.4 L_q in the rho = 10 column (SPEC's range says 0.237)
+    assert cols[:, 0].min() == 0.233 and cols[:, 0].max() == 0.340
+    assert cols[:, 1].min() == 0.216 and cols[:, 1].max() == 0.392
+    assert cols[:, 2].min() == 0.266 and cols[:, 2].max() == 0.279
+
+
+def test_ripple_and_recovery_measures() -> None:
+    t = np.arange(2000) * 50e-6
+    i_dq = np.column_stack([0.1 * np.sin(2 * np.pi * 500 * t), 10 + 0.2 * np.cos(2 * np.pi * 700 * t)])
+    # RMS of a sinusoid is amplitude / sqrt(2); the two axes add in squares
+    assert ripple(i_dq) == pytest.approx(math.sqrt(0.1**2 / 2 + 0.2**2 / 2), rel=1e-3)
+    err = np.full((400, 2), 0.01)
+    err[:60] = 1.0  # a 3 ms transient at 50 us, then the floor
+    # the last window holding a transient sample starts at sample 59 and ends at sample 78
+    assert recovery_time(err, 50e-6, 0.05, window=20) == pytest.approx((59 + 20) * 50e-6)
+    assert recovery_time(err[60:], 50e-6, 0.05, window=20) == 0.0
+    assert math.isinf(recovery_time(np.ones((100, 2)), 50e-6, 0.05, window=20))
+
+
+def test_torque_step_with_table_i_errors_is_stable_for_both_rho() -> None:
+    """The closed loop on the observer's currents with the Table I errors (current metric, both
+    rho of the paper), in a quick form: a short settling time, 15 ms after the step."""
+    for rho in (10.0, 0.01):
+        res = run(
+            "torque_step", param_case="tableI", rho=rho, filter_metric="current", settle=0.03, after=0.015
+        )
+        m = res.metrics
+        assert m["stable"] == 1.0, (rho, m)
+        assert m["flagged_frac"] == 0.0
+        assert m["i_max"] < 20.0
+        assert set(res.series) >= {"t", "i_q", "i_q_hat", "i_q_ref", "T_e"}
+
+
+def test_flux_metric_rho_001_is_not_usable_in_si() -> None:
+    """The literal 000 eq. 20 in SI with rho = 0.01: sensor noise through the ill-conditioned
+    J_h gives amperes of estimation error (reported, not hidden)."""
+    m = run("ripple", rho=0.01, filter_metric="flux", settle=0.02, window=0.01).metrics
+    assert m["est_err_rms"] > 1.0
+
+
+def test_sensor_loss_recovers_within_5_ms() -> None:
+    res = run("sensor_loss", t_loss=0.04, after=0.02)
+    m = res.metrics
+    assert m["stable"] == 1.0 and abs(m["i_q_mean_after"] - 10.0) < 0.5  # no stop, torque kept
+    assert m["recovery_ms"] <= 5.0
+    with pytest.raises(ConfigError, match="lost"):
+        run("sensor_loss", t_loss=0.01, after=0.01, lost="ab", phase="a")
+
+
+def test_low_speed_needs_the_voltage_errors_modelled() -> None:
+    """20 rpm, 20 ms: with R i and the dead-time voltage in the model the estimate holds; the
+    paper's observer (neither) drifts, as the unmeasured direction is open loop there."""
+    good = run("low_speed", duration=0.02, resistive_drop=True, dead_time_comp=True).metrics
+    bare = run("low_speed", duration=0.02).metrics
+    assert good["est_err_rms"] < 0.1
+    assert bare["est_err_rms"] > 2 * good["est_err_rms"]
+
+
+def test_linear_observer_ripple_case() -> None:
+    m = run("ripple", observer="linear", settle=0.02, window=0.01).metrics
+    assert m["stable"] == 1.0 and m["paper_ripple"] == PAPER_TABLE_II["nominal"][2]
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("paper000_*.toml")), ids=lambda p: p.stem)
+def test_experiment_files_validate(path: Path) -> None:
+    cfg = tomllib.loads(path.read_text())
+    kind = find_case_kind(cfg["experiment"]["kind"])
+    fixed = dict(cfg.get("parameters", {}))
+    for quick_params in (cfg.get("quick", {}).get("parameters", {}),):
+        fixed.update(quick_params)
+    first = {axis: values[0] for axis, values in cfg.get("sweep", {}).items()}
+    kind.validate({**fixed, **first})
+    assert "quick" in cfg
+
+
+def test_figures_draw_from_quick_results(tmp_path: Path) -> None:
+    results = {"phase=a": run("identifiability", n_theta=37, n_omega=21)}
+    table = long_table("identifiability", results, {"phase=a": {"phase": "a"}})
+    series = {case: res.series for case, res in results.items()}
+    drawn = [
+        p
+        for name in ("fig3_det_jacobian", "fig4_det_hessian")
+        for p in FIGURES[name](table, series, tmp_path)
+    ]
+    assert len(drawn) == 2 and all(p.stat().st_size > 10_000 for p in drawn)
+    assert FIGURES["table2_ripple"](table, series, tmp_path) == []  # not this kind's figure
+    ripple_runs = {
+        f"param_case={c}": run("ripple", param_case=c, settle=0.01, window=0.005)
+        for c in ("nominal", "tableI")
+    }
+    axes = {
+        f"param_case={c}": {"param_case": c, "observer": "optimization", "rho": 10.0}
+        for c in ("nominal", "tableI")
+    }
+    table2 = long_table("ripple", ripple_runs, axes)
+    [path] = FIGURES["table2_ripple"](table2, {}, tmp_path)
+    assert path.name == "table2_ripple.png" and path.stat().st_size > 10_000
