@@ -169,6 +169,7 @@ def activity_figure(
         ax.plot(t[active], np.full(int(active.sum()), y), "|", ms=8, color="C3")
     ax.set_yticks(np.arange(len(rows)), [r[0] for r in rows], fontsize=7)
     ax.set_ylim(-0.5, len(rows) - 0.5)
+    ax.set_xlim(min(float(r[1][0]) for r in rows), max(float(r[1][-1]) for r in rows))
     ax.set_xlabel("t [s]")
     ax.grid(True, axis="x", alpha=0.3)
     fig.tight_layout()

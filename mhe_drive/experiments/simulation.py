@@ -37,11 +37,12 @@ from typing import Any
 
 import numpy as np
 
+from formulations.mhe import ConstraintActivity
 from mhe_drive.drive.events import Feedback
 from mhe_drive.drive.parameters import DriveParameters, MotorParameters
 from mhe_drive.drive.profiles import Profile, available_profiles, get_profile
 from mhe_drive.drive.sets import DRIVES, drive_parameters
-from mhe_drive.errors import ConfigError, MheDriveError
+from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
 from mhe_drive.estimators.registry import ESTIMATORS, make_estimator
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
@@ -87,6 +88,12 @@ CONTROLLER_SCHEMA: dict[str, Any] = {
 }
 ERRORS_SCHEMA: dict[str, Any] = {"R": "float", "L_d": "float", "L_q": "float", "psi_f": "float"}
 
+#: constraint groups of the MHE's activity report (its boolean fields, by prefix)
+ACTIVITY_GROUPS = tuple(
+    dict.fromkeys(
+        f.name.split("_")[0] for f in dataclasses.fields(ConstraintActivity) if not f.name.startswith("y_")
+    )
+)
 METRICS = (
     "theta_err_rms_deg",
     "theta_err_max_deg",
@@ -100,10 +107,7 @@ METRICS = (
     "turnaround_p95_us",
     "iterations_mean",
     "flagged_fraction",
-    "active_fraction_x",
-    "active_fraction_w",
-    "active_fraction_v",
-    "active_fraction_poly",
+    *(f"active_fraction_{group}" for group in ACTIVITY_GROUPS),
     "i_dq_track_rms",
     "omega_track_rms",
 )
@@ -167,24 +171,32 @@ def build_drive(
     plant = check_table("plant", plant, PLANT_SCHEMA)
     controller = check_table("controller", controller, CONTROLLER_SCHEMA)
     changes: dict[str, Any] = {}
-    if motor:
-        changes["motor"] = dataclasses.replace(base.motor, **motor)
-    for group in ("inverter", "sensors", "mechanics"):
-        if group in plant:
-            changes[group] = dataclasses.replace(getattr(base, group), **plant[group])
-    for key in ("Ts", "n_sub"):
-        if key in plant:
-            changes[key] = plant[key]
-    if controller:
-        changes["control"] = dataclasses.replace(base.control, **controller)
-    out = dataclasses.replace(base, **changes)
+    try:
+        if motor:
+            changes["motor"] = dataclasses.replace(base.motor, **motor)
+        for group in ("inverter", "sensors", "mechanics"):
+            if group in plant:
+                changes[group] = dataclasses.replace(getattr(base, group), **plant[group])
+        for key in ("Ts", "n_sub"):
+            if key in plant:
+                changes[key] = plant[key]
+        if controller:
+            changes["control"] = dataclasses.replace(base.control, **controller)
+        out = dataclasses.replace(base, **changes)
+    except ParameterError as exc:
+        raise ConfigError(
+            f"drive {base.name!r} with the inline motor/plant/controller options: {exc}"
+        ) from exc
     return out.ideal() if plant.get("ideal", False) else out
 
 
 def estimator_motor(motor: MotorParameters, errors: Mapping[str, Any]) -> MotorParameters:
     """The estimator's own copy of the motor, each named parameter multiplied by its factor."""
     factors = check_table("estimator_errors", errors, ERRORS_SCHEMA)
-    return dataclasses.replace(motor, **{k: getattr(motor, k) * f for k, f in factors.items()})
+    try:
+        return dataclasses.replace(motor, **{k: getattr(motor, k) * f for k, f in factors.items()})
+    except ParameterError as exc:
+        raise ConfigError(f"estimator_errors = {dict(errors)!r}: {exc}") from exc
 
 
 def build_estimator(

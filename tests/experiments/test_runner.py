@@ -227,3 +227,77 @@ def test_dask_local_cluster_gives_the_serial_table(serial_table, tmp_path: Path)
 def test_dask_without_a_reachable_scheduler_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="needs --scheduler"):
         run_experiment(parse_experiment(TEXT), tmp_path / "a", progress=False, executor="dask")
+
+
+# -- the generic simulation kinds ------------------------------------------------------------
+
+
+def test_simulation_metrics_are_those_of_the_simulated_run() -> None:
+    from mhe_drive.drive.profiles import get_profile
+    from mhe_drive.drive.sets import drive_parameters
+    from mhe_drive.estimators.registry import make_estimator
+    from mhe_drive.experiments.cases import find_case_kind
+    from mhe_drive.simulate import simulate
+
+    kind = find_case_kind("simulation.open_loop")
+    params = kind.validate(
+        {"profile": "andersson2018-torque-step", "duration": 0.03, "estimator": "af-observer", "skip": 0.01}
+    )
+    result = kind.run(seed=4, **params)
+    drive = drive_parameters("andersson2018")
+    est = make_estimator("af-observer", drive.motor, drive.Ts)
+    sim = simulate(drive, get_profile("andersson2018-torque-step"), duration=0.03, estimator=est, seed=4)
+    keep = sim.t >= 0.01
+    err = np.degrees(np.angle(np.exp(1j * (sim.theta_hat - sim.theta))))[keep]
+    assert result.metrics["theta_err_rms_deg"] == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-12)
+    assert result.metrics["theta_err_max_deg"] == pytest.approx(np.max(np.abs(err)), rel=1e-12)
+    w_err = (sim.omega_hat - sim.omega)[keep]
+    assert result.metrics["omega_err_rms"] == pytest.approx(np.sqrt(np.mean(w_err**2)), rel=1e-12)
+    assert "i_err_rms" not in result.metrics  # the observer gives no currents
+    assert result.metrics["flagged_fraction"] == 0.0
+    assert result.metrics["solve_time_median_us"] == 0.0 < result.metrics["turnaround_median_us"]
+    assert result.series["theta_err_deg"].shape == sim.t.shape
+
+
+def test_simulation_reports_constraint_activity_of_the_mhe() -> None:
+    from mhe_drive.experiments.cases import find_case_kind
+
+    kind = find_case_kind("simulation.open_loop")
+    params = kind.validate(
+        {
+            "profile": "andersson2018-torque-step",
+            "duration": 0.15,
+            "estimator": "mhe",
+            "estimator_options": {"N": 2, "activity": True, "i_max": 60.0},
+        }
+    )
+    result = kind.run(seed=0, **params)
+    # the 65 Nm step at 0.1 s needs about 150 A: the 60 A current bound is active after it only
+    active_x = result.series["active_x"]
+    t = result.series["t"]
+    assert not active_x[t < 0.09].any() and active_x[t > 0.11].mean() > 0.5
+    assert result.metrics["active_fraction_x"] == pytest.approx(active_x.mean())
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"estimator": "af-observer", "solver": "osqp"}, "estimator 'af-observer' solves no QP"),
+        ({"estimator": "af-observer", "feedback": "current"}, r"feedback = 'current' needs \['i_ab'\]"),
+        ({"estimator": "none"}, "closed_loop needs an estimator"),
+        ({"plant": {"sensors": {"phases": [0]}}}, "sensor current feedback needs two phases"),
+        ({"plant": {"inverter": {"V_dc": -1.0}}}, "V_dc must be a finite number > 0"),
+        ({"plant": {"invertor": {}}}, r"unknown key 'plant.invertor'; allowed: \['Ts', 'ideal'"),
+        ({"plant": {"sensors": {"noise_std": "big"}}}, "plant.sensors.noise_std = 'big': expected a number"),
+        ({"motor": {"L_q": 0}}, "L_q must be a finite number > 0"),
+        ({"estimator_errors": {"J_m": 2.0}}, r"unknown key 'estimator_errors.J_m'"),
+        ({"estimator": "mhe", "estimator_options": {"N": "three"}}, "estimator_options|N"),
+        ({"duration": 0.01, "skip": 0.02}, "skip = 0.02: must be < the run's duration"),
+        ({"profile": "nope"}, r"profile = 'nope': allowed values are \["),
+    ],
+)
+def test_simulation_kind_validation(params: dict, message: str) -> None:
+    from mhe_drive.experiments.cases import find_case_kind
+
+    with pytest.raises(ConfigError, match=message):
+        find_case_kind("simulation.closed_loop").validate(params)
