@@ -201,6 +201,7 @@ def _series(res: SimulationResult) -> dict[str, np.ndarray]:
         "speed_ref_rpm": res.omega_ref * 60.0 / (2.0 * math.pi * drive_parameters(DRIVE).motor.n_p),
         "solve_time": res.solve_time,
         "ok": res.ok,
+        "fb_from_observer": res.fb_current_estimated,
     }
 
 
@@ -313,12 +314,12 @@ def run_identifiability(
 
 
 def _settling_ms(outside: np.ndarray, t: np.ndarray) -> float:
-    """Time [ms] after which the signal stays in its band (``outside``: samples out of it; inf
-    when the last sample is out)."""
+    """Time [ms] after which the signal stays in its band (``outside``: samples out of it); the
+    length of the record when the last sample is still out (then ``settled`` is 0)."""
     if outside.size == 0:
         return 0.0
     if outside[-1] + 1 >= t.size:
-        return math.inf
+        return float(1e3 * (t[-1] + (t[1] - t[0])))
     return float(1e3 * t[outside[-1] + 1])
 
 
@@ -346,6 +347,7 @@ def run_torque_step(
         overshoot_pct=float(100.0 * (np.max(i_q) - i_q_step) / i_q_step),
         rise_time_ms=float(1e3 * (t[np.argmax(i_q >= 0.9 * i_q_step)] - t[np.argmax(i_q >= 0.1 * i_q_step)])),
         settling_time_ms=_settling_ms(outside, t),
+        settled=float(outside.size == 0 or outside[-1] + 1 < t.size),
     )
     transient = slice(k0, k0 + int(round(0.01 / res.Ts)))
     metrics["est_err_transient_max"] = float(
@@ -385,6 +387,7 @@ def run_speed_step(
         stable=float(speed_ok and bounded),
         speed_overshoot_pct=float(100.0 * (np.max(rpm) - rpm_to) / step),
         speed_settling_time_ms=_settling_ms(outside, res.t[k0:] - settle),
+        settled=float(outside.size == 0 or outside[-1] + 1 < rpm.size),
         final_speed_err_rpm=float(rpm[-int(0.25 * after / res.Ts) :].mean() - rpm_to),
     )
     return CaseResult(metrics, _series(res))
@@ -463,7 +466,8 @@ def run_sensor_loss(
         ripple_before=_rms(ctrl[before]),
         ripple_after=ripple_after,
         est_err_before=_rms((_estimated_dq(res) - res.i_dq)[before]),
-        recovery_ms=1e3 * recovery_time(ctrl[k0:], res.Ts, 2.0 * ripple_after, window),
+        recovery_ms=min(1e3 * recovery_time(ctrl[k0:], res.Ts, 2.0 * ripple_after, window), 1e3 * after),
+        recovered=float(math.isfinite(recovery_time(ctrl[k0:], res.Ts, 2.0 * ripple_after, window))),
         ctrl_err_max_after=float(np.max(np.linalg.norm(ctrl[k0:], axis=1))),
         i_q_mean_after=float(res.i_dq[steady, 1].mean()),
         stable=_stable(res, steady, drive.control.i_max),
@@ -624,11 +628,33 @@ def figure_det_hessian(
     return paths
 
 
+def _event_time(s: Mapping[str, np.ndarray], event: str) -> float:
+    """Time [s] of the first step of the i_q or speed reference, or of the feedback switch."""
+    t = np.asarray(s["t"])
+    if event == "switch":
+        hit = np.flatnonzero(np.asarray(s["fb_from_observer"], dtype=bool))
+    else:
+        ref = np.asarray(s["i_q_ref" if event == "i_q" else "speed_ref_rpm"])
+        hit = np.flatnonzero(np.abs(np.diff(ref)) > 0) + 1
+    return float(t[hit[0]]) if hit.size else float(t[0])
+
+
 def _traces(
-    series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path, name: str, title: str, speed: bool
+    series_by_case: Mapping[str, Mapping[str, np.ndarray]],
+    out_dir: Path,
+    name: str,
+    title: str,
+    speed: bool,
+    focus: str | None = None,
 ) -> list[Path]:
+    """Currents, torque (and speed) against time; ``focus`` zooms on 10 ms before an event
+    (:func:`_event_time`) to the end of the run."""
     paths = []
-    for case, s in series_by_case.items():
+    for case, s_full in series_by_case.items():
+        s = dict(s_full)
+        if focus is not None:
+            keep = np.asarray(s["t"]) >= _event_time(s, focus) - 0.01
+            s = {key: np.asarray(v)[keep] for key, v in s.items()}
         t = 1e3 * np.asarray(s["t"])
         rows = 4 if speed else 3
         fig, ax = _figure(rows)
@@ -657,7 +683,9 @@ def figure_torque_step(
     table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
 ) -> list[Path]:
     """000 Fig. 5 analogue, one figure per case: i_q, i_d (reference, true, estimated) and T_e."""
-    return _traces(series_by_case, out_dir, "fig5_torque_step", "000 Fig. 5 analogue", speed=False)
+    return _traces(
+        series_by_case, out_dir, "fig5_torque_step", "000 Fig. 5 analogue", speed=False, focus="i_q"
+    )
 
 
 def figure_low_speed(
@@ -671,7 +699,9 @@ def figure_speed_step(
     table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
 ) -> list[Path]:
     """000 Fig. 7 analogue: speed step 600 -> 800 rpm with currents, torque and speed."""
-    return _traces(series_by_case, out_dir, "fig7_speed_step", "000 Fig. 7 analogue", speed=True)
+    return _traces(
+        series_by_case, out_dir, "fig7_speed_step", "000 Fig. 7 analogue", speed=True, focus="speed"
+    )
 
 
 def figure_sensor_loss(
@@ -679,7 +709,12 @@ def figure_sensor_loss(
 ) -> list[Path]:
     """Sensor-loss drive: currents and the control error around the switch to the observer."""
     return _traces(
-        series_by_case, out_dir, "sensor_loss", "two sensors lost, switch to the observer", speed=False
+        series_by_case,
+        out_dir,
+        "sensor_loss",
+        "two sensors lost, switch to the observer",
+        speed=False,
+        focus="switch",
     )
 
 
