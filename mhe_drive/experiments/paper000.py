@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+import solvers
 from formulations.virtual_flux import (
     FILTER_METRICS,
     VirtualFluxModel,
@@ -218,6 +219,10 @@ def _imposed_profile(name: str, rpm: float, i_q: Table, duration: float) -> Prof
     )
 
 
+def _solver_names() -> tuple[str, ...]:
+    return (virtual_flux.NEWTON, *solvers.available_solvers())
+
+
 def _observer_params(**extra: Param) -> dict[str, Param]:
     """Parameters of the observer every simulation kind shares, then the kind's own."""
     params = {
@@ -233,7 +238,9 @@ def _observer_params(**extra: Param) -> dict[str, Param]:
             (str,), "nominal", "observer parameter case (000 Table I/II)", tuple(PARAM_CASES)
         ),
         "phase": Param((str,), "a", "the phase whose current sensor is kept", PHASE_NAMES),
-        "solver": Param((str,), "newton", "the observer's solver: 'newton' or a QP backend name"),
+        "solver": Param(
+            (str,), "newton", "the observer's solver: 'newton' or a QP backend name", _solver_names
+        ),
         "resistive_drop": Param((bool,), False, "the observer subtracts R i (000 neglects it)"),
         "dead_time_comp": Param((bool,), False, "the observer adds the inverter's dead-time voltage error"),
         "comp_bandwidth": Param((float,), 400.0, "PI offset compensation bandwidth [Hz] (0: off)", low=0.0),
