@@ -755,6 +755,28 @@ def figure_table_ii(
     return [_save(fig, out_dir, "table2_ripple")]
 
 
+def figure_rho_sweep(
+    table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
+) -> list[Path]:
+    """Ripple, estimation error and stability against rho (log axis), one curve per parameter case."""
+    fig, ax = _figure(3, 1, height=2.0)
+    for row, (metric, label) in enumerate(
+        (("ripple", "ripple [A]"), ("est_err_rms", "estimation error RMS [A]"), ("stable", "stable (mean)"))
+    ):
+        sub = table[table["metric"] == metric]
+        for case_name, g in sub.groupby("param_case") if "param_case" in sub.columns else [("", sub)]:
+            agg = g.groupby("rho")["value"].mean()
+            ax[row, 0].plot(agg.index.to_numpy(float), agg.to_numpy(float), "-o", ms=3, label=str(case_name))
+        ax[row, 0].set_xscale("log")
+        if metric != "stable":
+            ax[row, 0].set_yscale("log")
+        ax[row, 0].set_ylabel(label, fontsize=8)
+    ax[0, 0].legend(fontsize=7)
+    ax[-1, 0].set_xlabel("rho [A^2/Wb^2] (flux metric)")
+    fig.suptitle("rho sweep at 1400 rpm, 10 A, FOC on the observer's currents", fontsize=9)
+    return [_save(fig, out_dir, "rho_sweep")]
+
+
 def _has_metric(table: Any, metric: str) -> bool:
     return bool((table["metric"] == metric).any())
 
@@ -771,6 +793,19 @@ def _only(metric: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Pa
     return figure
 
 
+def _swept(axis: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Path]]:
+    """``draw`` when the table's column ``axis`` takes more than two values (a sweep of it)."""
+
+    def figure(
+        table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
+    ) -> list[Path]:
+        swept = axis in table.columns and table[axis].nunique() > 2
+        return draw(table, series_by_case, out_dir) if swept else []
+
+    figure.__doc__ = draw.__doc__
+    return figure
+
+
 #: figure functions by name; each draws only for the kind it belongs to
 FIGURES: dict[str, Callable[[Any, Mapping[str, Mapping[str, np.ndarray]], Path], list[Path]]] = {
     "fig3_det_jacobian": _only("det_rel_err_max", figure_det_jacobian),
@@ -779,5 +814,6 @@ FIGURES: dict[str, Callable[[Any, Mapping[str, Mapping[str, np.ndarray]], Path],
     "fig6_low_speed": _only("low_speed_rpm", figure_low_speed),
     "fig7_speed_step": _only("speed_overshoot_pct", figure_speed_step),
     "table2_ripple": _only("paper_ripple", figure_table_ii),
+    "rho_sweep": _swept("rho", _only("paper_ripple", figure_rho_sweep)),
     "sensor_loss": _only("recovery_ms", figure_sensor_loss),
 }

@@ -158,3 +158,12 @@ def test_figures_draw_from_quick_results(tmp_path: Path) -> None:
     table2 = long_table("ripple", ripple_runs, axes)
     [path] = FIGURES["table2_ripple"](table2, {}, tmp_path)
     assert path.name == "table2_ripple.png" and path.stat().st_size > 10_000
+
+
+def test_rho_sweep_figure(tmp_path: Path) -> None:
+    runs = {f"rho={r}": run("ripple", rho=r, settle=0.01, window=0.005) for r in (1.0, 10.0, 100.0)}
+    axes = {f"rho={r}": {"rho": r, "param_case": "nominal"} for r in (1.0, 10.0, 100.0)}
+    table = long_table("ripple", runs, axes)
+    [path] = FIGURES["rho_sweep"](table, {}, tmp_path)
+    assert path.name == "rho_sweep.png" and path.stat().st_size > 10_000
+    assert FIGURES["rho_sweep"](table[table["rho"] != 100.0], {}, tmp_path) == []  # two values: no sweep
