@@ -160,7 +160,12 @@ def _read_csv(path: Path) -> dict[str, list[str]]:
 
 @pytest.mark.parametrize(
     ("estimator", "options", "suffix"),
-    [("mhe", {"N": 3}, ".csv"), ("af-observer", {}, ".npz"), ("direct", {}, ".csv")],
+    [
+        ("mhe", {"N": 3}, ".csv"),
+        ("af-observer", {}, ".npz"),
+        ("direct", {}, ".csv"),
+        ("virtual-flux", {}, ".npz"),
+    ],
 )
 def test_estimate_on_a_simulated_log_equals_the_estimator_in_the_simulation(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, estimator: str, options: dict, suffix: str
@@ -180,15 +185,22 @@ def test_estimate_on_a_simulated_log_equals_the_estimator_in_the_simulation(
     )  # fmt: skip
     assert code == 0, err
     cols = _read_csv(out)
-    assert list(cols)[:3] == ["t", "theta_hat", "omega_hat"] and list(cols)[-2:] == ["status", "solve_time"]
-    np.testing.assert_array_equal(np.array(cols["theta_hat"], dtype=float), result.theta_hat)
-    np.testing.assert_array_equal(np.array(cols["omega_hat"], dtype=float), result.omega_hat)
+    expected = {
+        "mhe": ["theta_hat", "omega_hat", "i_alpha_hat", "i_beta_hat"],
+        "virtual-flux": ["i_alpha_hat", "i_beta_hat"],
+    }.get(estimator, ["theta_hat", "omega_hat"])
+    assert list(cols) == ["t", *expected, "status", "solve_time"]
+    np.testing.assert_array_equal(np.array(cols["t"], dtype=float), result.t)
     assert cols["status"] == ["ok" if ok else "flagged" for ok in result.ok]
-    if estimator == "mhe":
+    if "i_alpha_hat" in cols:
         np.testing.assert_array_equal(np.array(cols["i_alpha_hat"], dtype=float), result.i_ab_hat[:, 0])
-    # ground truth in the log: the printed RMS angle error is that of the simulation's estimates
-    err_deg = np.degrees((result.theta_hat - result.theta_meas + np.pi) % (2 * np.pi) - np.pi)
-    assert f"theta_err_rms_deg = {np.sqrt(np.mean(err_deg**2)):.6g}" in text
+        np.testing.assert_array_equal(np.array(cols["i_beta_hat"], dtype=float), result.i_ab_hat[:, 1])
+    if "theta_hat" in cols:
+        np.testing.assert_array_equal(np.array(cols["theta_hat"], dtype=float), result.theta_hat)
+        np.testing.assert_array_equal(np.array(cols["omega_hat"], dtype=float), result.omega_hat)
+        # ground truth in the log: the printed RMS angle error is that of the simulation's estimates
+        err_deg = np.degrees((result.theta_hat - result.theta_meas + np.pi) % (2 * np.pi) - np.pi)
+        assert f"theta_err_rms_deg = {np.sqrt(np.mean(err_deg**2)):.6g}" in text
 
 
 def test_estimate_user_errors(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
