@@ -320,14 +320,13 @@ def run_identifiability(
 # -- closed loop ----------------------------------------------------------------------------
 
 
-def _settling_ms(outside: np.ndarray, t: np.ndarray) -> float:
-    """Time [ms] after which the signal stays in its band (``outside``: samples out of it); the
-    length of the record when the last sample is still out (then ``settled`` is 0)."""
+def _settling_samples(outside: np.ndarray, n: int) -> float:
+    """Samples after which the signal stays in its band (``outside``: samples out of it); the
+    record's length ``n`` when the last sample is still out (then ``settled`` is 0). Times are
+    counted in samples (Ts = 50 us) so that equal values over seeds average exactly."""
     if outside.size == 0:
         return 0.0
-    if outside[-1] + 1 >= t.size:
-        return float(1e3 * (t[-1] + (t[1] - t[0])))
-    return float(1e3 * t[outside[-1] + 1])
+    return float(min(outside[-1] + 1, n))
 
 
 def run_torque_step(
@@ -352,8 +351,8 @@ def run_torque_step(
     metrics.update(
         stable=_stable(res, ss, drive.control.i_max),
         overshoot_pct=float(100.0 * (np.max(i_q) - i_q_step) / i_q_step),
-        rise_time_ms=float(1e3 * (t[np.argmax(i_q >= 0.9 * i_q_step)] - t[np.argmax(i_q >= 0.1 * i_q_step)])),
-        settling_time_ms=_settling_ms(outside, t),
+        rise_time_samples=float(np.argmax(i_q >= 0.9 * i_q_step) - np.argmax(i_q >= 0.1 * i_q_step)),
+        settling_time_samples=_settling_samples(outside, t.size),
         settled=float(outside.size == 0 or outside[-1] + 1 < t.size),
     )
     transient = slice(k0, k0 + int(round(0.01 / res.Ts)))
@@ -393,7 +392,7 @@ def run_speed_step(
     metrics.update(
         stable=float(speed_ok and bounded),
         speed_overshoot_pct=float(100.0 * (np.max(rpm) - rpm_to) / step),
-        speed_settling_time_ms=_settling_ms(outside, res.t[k0:] - settle),
+        speed_settling_time_samples=_settling_samples(outside, rpm.size),
         settled=float(outside.size == 0 or outside[-1] + 1 < rpm.size),
         final_speed_err_rpm=float(rpm[-int(0.25 * after / res.Ts) :].mean() - rpm_to),
     )
@@ -410,7 +409,6 @@ def run_low_speed(*, seed: int, duration: float, speed_rpm: float, i_q: float, *
     ss = _window(res, 0.25 * duration, duration)
     metrics = _common_metrics(res, ss)
     metrics["stable"] = _stable(res, ss, drive.control.i_max)
-    metrics["low_speed_rpm"] = float(np.mean(res.omega) * 60.0 / (2.0 * math.pi * drive.motor.n_p))
     return CaseResult(metrics, _series(res))
 
 
@@ -426,10 +424,14 @@ def run_ripple(
     ss = _window(res, settle, settle + window)
     metrics = _common_metrics(res, ss)
     metrics["stable"] = _stable(res, ss, drive.control.i_max)
-    # the paper's column: linear, or rho >= 1 -> its rho = 10 column, else its rho = 0.01 column
-    col = 2 if p["observer"] == "linear" else (0 if p["rho"] >= 1.0 else 1)
-    metrics["paper_ripple"] = PAPER_TABLE_II[p["param_case"]][col]
     return CaseResult(metrics, _series(res))
+
+
+def paper_ripple(observer: str, rho: float, param_case: str) -> float:
+    """The paper's Table II value [A] for a case: the linear column, or the rho = 10 column for
+    ``rho >= 1`` and the rho = 0.01 column below."""
+    col = 2 if observer == "linear" else (0 if rho >= 1.0 else 1)
+    return PAPER_TABLE_II[param_case][col]
 
 
 def recovery_time(err: np.ndarray, Ts: float, level: float, window: int) -> float:
@@ -742,10 +744,12 @@ def figure_table_ii(
         values = key if isinstance(key, tuple) else (key,)
         label = ", ".join(f"{c}={v}" for c, v in zip(others, values)) or "this work"
         ax[0, 0].bar(x + j * width, y, width, label=label)
-    paper = table[table["metric"] == "paper_ripple"]
-    if not paper.empty:
-        pm = paper.groupby("param_case")["value"].mean()
-        ax[0, 0].plot(x + 0.4, [float(pm.get(c, np.nan)) for c in cases], "k_", ms=14, mew=2, label="paper")
+    for j, (_, g) in enumerate(groups):
+        row = g.iloc[0]
+        obs = str(row["observer"]) if "observer" in g.columns else "optimization"
+        rho = float(row["rho"]) if "rho" in g.columns else 10.0
+        y = [paper_ripple(obs, rho, c) for c in cases]
+        ax[0, 0].plot(x + j * width, y, "k_", ms=10, mew=2, label="paper" if j == 0 else None)
     ax[0, 0].set_xticks(x + 0.4, cases, fontsize=8)
     ax[0, 0].set_ylabel("RMS current ripple [A]")
     ax[0, 0].legend(fontsize=7)
@@ -793,6 +797,18 @@ def _only(metric: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Pa
     return figure
 
 
+def _with_column(column: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Path]]:
+    """``draw`` for tables with the parameter column ``column`` (the kind that declares it)."""
+
+    def figure(
+        table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
+    ) -> list[Path]:
+        return draw(table, series_by_case, out_dir) if column in table.columns else []
+
+    figure.__doc__ = draw.__doc__
+    return figure
+
+
 def _swept(axis: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Path]]:
     """``draw`` when the table's column ``axis`` takes more than two values (a sweep of it)."""
 
@@ -811,9 +827,9 @@ FIGURES: dict[str, Callable[[Any, Mapping[str, Mapping[str, np.ndarray]], Path],
     "fig3_det_jacobian": _only("det_rel_err_max", figure_det_jacobian),
     "fig4_det_hessian": _only("det_rel_err_max", figure_det_hessian),
     "fig5_torque_step": _only("overshoot_pct", figure_torque_step),
-    "fig6_low_speed": _only("low_speed_rpm", figure_low_speed),
+    "fig6_low_speed": _with_column("duration", figure_low_speed),
     "fig7_speed_step": _only("speed_overshoot_pct", figure_speed_step),
-    "table2_ripple": _only("paper_ripple", figure_table_ii),
-    "rho_sweep": _swept("rho", _only("paper_ripple", figure_rho_sweep)),
+    "table2_ripple": _with_column("window", figure_table_ii),
+    "rho_sweep": _swept("rho", _with_column("window", figure_rho_sweep)),
     "sensor_loss": _only("recovery_ms", figure_sensor_loss),
 }

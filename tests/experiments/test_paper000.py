@@ -19,6 +19,7 @@ from mhe_drive.experiments.paper000 import (
     PAPER_TABLE_II,
     PARAM_CASES,
     observer_motor,
+    paper_ripple,
     recovery_time,
     ripple,
 )
@@ -121,7 +122,10 @@ def test_low_speed_needs_the_voltage_errors_modelled() -> None:
 
 def test_linear_observer_ripple_case() -> None:
     m = run("ripple", observer="linear", settle=0.02, window=0.01).metrics
-    assert m["stable"] == 1.0 and m["paper_ripple"] == PAPER_TABLE_II["nominal"][2]
+    assert m["stable"] == 1.0
+    assert paper_ripple("linear", 0.0, "nominal") == PAPER_TABLE_II["nominal"][2]
+    assert paper_ripple("optimization", 10.0, "0.6Lq") == 0.289
+    assert paper_ripple("optimization", 0.01, "0.6Lq") == 0.392
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("paper000_*.toml")), ids=lambda p: p.stem)
@@ -152,7 +156,7 @@ def test_figures_draw_from_quick_results(tmp_path: Path) -> None:
         for c in ("nominal", "tableI")
     }
     axes = {
-        f"param_case={c}": {"param_case": c, "observer": "optimization", "rho": 10.0}
+        f"param_case={c}": {"param_case": c, "observer": "optimization", "rho": 10.0, "window": 0.005}
         for c in ("nominal", "tableI")
     }
     table2 = long_table("ripple", ripple_runs, axes)
@@ -162,7 +166,7 @@ def test_figures_draw_from_quick_results(tmp_path: Path) -> None:
 
 def test_rho_sweep_figure(tmp_path: Path) -> None:
     runs = {f"rho={r}": run("ripple", rho=r, settle=0.01, window=0.005) for r in (1.0, 10.0, 100.0)}
-    axes = {f"rho={r}": {"rho": r, "param_case": "nominal"} for r in (1.0, 10.0, 100.0)}
+    axes = {f"rho={r}": {"rho": r, "param_case": "nominal", "window": 0.005} for r in (1.0, 10.0, 100.0)}
     table = long_table("ripple", runs, axes)
     [path] = FIGURES["rho_sweep"](table, {}, tmp_path)
     assert path.name == "rho_sweep.png" and path.stat().st_size > 10_000
