@@ -481,6 +481,18 @@ def run_sensor_loss(
         i_q_mean_after=float(res.i_dq[steady, 1].mean()),
         stable=_stable(res, steady, drive.control.i_max),
     )
+    # the 5 ms criterion on fixed windows: RMS over 5-10 ms after the switch against the steady
+    # ripple, and how far the 1 ms rolling RMS strays above that ripple in steady state alone
+    # (where recovery_ms picks up noise excursions that have nothing to do with the switch)
+    late = _window(res, t_loss + 5e-3, t_loss + 10e-3)
+    sq = np.sum(ctrl[steady] ** 2, axis=1)
+    rolling = np.sqrt(np.convolve(sq, np.ones(window) / window, mode="valid"))
+    metrics.update(
+        err_rms_0_5ms=_rms(ctrl[_window(res, t_loss, t_loss + 5e-3)]),
+        err_rms_5_10ms=_rms(ctrl[late]),
+        ratio_5_10ms=_rms(ctrl[late]) / ripple_after,
+        rolling_peak_steady_ratio=float(np.max(rolling)) / ripple_after,
+    )
     return CaseResult(metrics, _series(res))
 
 

@@ -107,6 +107,7 @@ def test_sensor_loss_recovers_within_5_ms() -> None:
     m = res.metrics
     assert m["stable"] == 1.0 and abs(m["i_q_mean_after"] - 10.0) < 0.5  # no stop, torque kept
     assert m["recovery_ms"] <= 5.0
+    assert m["ratio_5_10ms"] <= 2.0
     with pytest.raises(ConfigError, match="lost"):
         run("sensor_loss", t_loss=0.01, after=0.01, lost="ab", phase="a")
 
