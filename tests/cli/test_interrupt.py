@@ -39,6 +39,10 @@ def _finished(out: Path) -> list[Path]:
     return sorted(folder.glob("*.json")) if folder.is_dir() else []
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _interrupt(exp: Path, out: Path, sig: signal.Signals, after: int) -> tuple[int, str]:
     proc = subprocess.Popen(
         [SCRIPT, "run", str(exp), "--out", str(out), "--no-report", "--no-progress"],
@@ -46,6 +50,9 @@ def _interrupt(exp: Path, out: Path, sig: signal.Signals, after: int) -> tuple[i
         stderr=subprocess.PIPE,
         text=True,
         cwd=exp.parent,
+        # as a foreground run at a terminal: a test runner started in the background by a
+        # non-interactive shell has SIGINT ignored, and the child would inherit that
+        preexec_fn=_default_sigint,
     )
     deadline = time.monotonic() + 300
     while len(_finished(out)) < after and proc.poll() is None and time.monotonic() < deadline:
