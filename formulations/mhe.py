@@ -18,7 +18,7 @@ for ``phi_j = pi j / M`` (a ``2M``-gon around the circle of radius ``psi_max``);
 optionally a lower bound on the active-flux magnitude, ``|(x_3, x_4)| >= psi_min``, which is
 not convex: it is imposed on its tangent half-plane ``cos(phi_k) x_3 + sin(phi_k) x_4 >= psi_min``
 at a direction ``phi_k`` per stage given by the caller (the previous window's estimate of
-that sample, see :meth:`MHEWindow.set_flux_directions`).
+that sample, see :meth:`MHEWindow.set_flux_halfplanes`).
 
 As a :class:`~solvers.problem.StagedQP` (stages ``0..N`` are samples ``T-N..T``):
 ``A_k = F_k``, ``B_k = I``, ``c_k``, ``Q_k = C' R_v^-1 C`` (plus ``Pi^-1`` at stage 0),
@@ -251,6 +251,30 @@ def _advance(
             q[0] -= Pi_inv @ prior_x[0]
 
 
+@numba.njit(cache=True)
+def _halfplanes(prev, have_prev, F_prev, c_prev, x_prev, x_filt, C, d_lb, psi_min):  # fmt: skip
+    """Rows ``cos(phi_k) x_3 + sin(phi_k) x_4 >= psi_min`` (last row of each ``C_k``), in place."""
+    N1 = C.shape[0]
+    for k in range(N1):
+        if have_prev and k < N1 - 1:
+            a, b = prev[k + 1, 2], prev[k + 1, 3]
+        elif have_prev:
+            a = c_prev[2]
+            b = c_prev[3]
+            for j in range(4):
+                a += F_prev[2, j] * x_prev[j]
+                b += F_prev[3, j] * x_prev[j]
+        else:
+            a, b = x_filt[2], x_filt[3]
+        mag = np.sqrt(a * a + b * b)
+        if mag > 0.0:
+            C[k, -1, 2] = a / mag
+            C[k, -1, 3] = b / mag
+            d_lb[k, -1] = psi_min
+        else:
+            d_lb[k, -1] = -np.inf
+
+
 class MHEWindow:
     r"""The MHE window of 001 eq. 15-20 kept as preallocated stage arrays, with its Kalman filter.
 
@@ -319,6 +343,7 @@ class MHEWindow:
         self.valid_win = np.zeros(N + 1, dtype=np.bool_)
         self._zero_x = np.zeros(NX)
         self._zero_y = np.zeros(NY)
+        self._zero_win = np.zeros((N + 1, NX))
         self._template = self.staged()
         self.reset(np.zeros(NX))
 
@@ -388,20 +413,29 @@ class MHEWindow:
         )
         self._first = False
 
-    def set_flux_directions(self, directions: np.ndarray | None) -> None:
-        """Tangent half-planes of the flux lower bound: ``directions (N+1, 2)`` [A] are flux
-        vectors per stage (their angle ``phi_k`` is used; a zero row or ``None`` leaves the
-        stage unbounded). No effect without ``bounds.psi_min``."""
+    def set_flux_halfplanes(self, F_prev: np.ndarray, c_prev: np.ndarray, x_prev: np.ndarray) -> None:
+        """Tangent half-planes of the flux lower bound for the current window (no effect
+        without ``bounds.psi_min``).
+
+        Stage ``k`` takes the direction of the previous window's estimate of the same sample,
+        the newest stage that of the prediction ``F_prev x_prev + c_prev`` (``x_prev`` the
+        previous estimate [A]); without a previous window every stage takes the Kalman
+        estimate's direction.
+        """
         if not self.n_psi:
             return
-        if directions is None:
-            self.d_lb[:, -1] = -np.inf
-            return
-        mag = np.hypot(directions[:, 0], directions[:, 1])
-        ok = mag > 0
-        self.C[:, -1, 2] = np.where(ok, directions[:, 0] / np.where(ok, mag, 1.0), 1.0)
-        self.C[:, -1, 3] = np.where(ok, directions[:, 1] / np.where(ok, mag, 1.0), 0.0)
-        self.d_lb[:, -1] = np.where(ok, self.bounds.psi_min, -np.inf)
+        prev = self.prev_solution
+        _halfplanes(
+            prev if prev is not None else self._zero_win,
+            prev is not None,
+            F_prev,
+            c_prev,
+            x_prev,
+            self.x_filt,
+            self.C,
+            self.d_lb,
+            self.bounds.psi_min,
+        )
 
     def record_solution(self, x: np.ndarray | None) -> None:
         """Remember this sample's window states ``(N+1, 4)`` (``None`` when the solve failed)."""

@@ -280,7 +280,6 @@ class MHEEstimator:
         except InvalidSettingsError as exc:
             raise ConfigError(f"mhe option solver_options: {exc}") from exc
         self._fast = hasattr(self.solver, "solve_fast") and hasattr(self.solver, "update_stages")
-        self._directions = np.zeros((cfg.N + 1, 2))
         self._omega_c = cfg.kappa * motor.R / motor.L_q
         self.reset()
 
@@ -346,26 +345,17 @@ class MHEEstimator:
 
     def _solve(self) -> tuple[np.ndarray, SolveStatus, int, float, ConstraintActivity | None]:
         win, solver = self.window, self.solver
-        if win.n_psi:
-            prev = win.prev_solution
-            if prev is not None:
-                self._directions[:-1] = prev[1:, 2:]
-                self._directions[-1] = (self._F @ self._x + self._c)[2:]  # prediction of x_T
-            else:
-                self._directions[:] = win.x_filt[2:]
-            win.set_flux_directions(self._directions)
+        win.set_flux_halfplanes(self._F, self._c, self._x)  # F, c: the step T-1 -> T
         if not self._set_up:
             solver.setup(win.staged())
             self._set_up = True
         elif self._fast:
-            if win.n_psi:
-                solver.update_stages(
-                    A=win.A, c=win.c, Q=win.Q, q=win.q, C=win.C, d_lb=win.d_lb, d_ub=win.d_ub
-                )  # type: ignore[attr-defined]
-            elif win.n_v:
-                solver.update_stages(A=win.A, c=win.c, Q=win.Q, q=win.q, d_lb=win.d_lb, d_ub=win.d_ub)  # type: ignore[attr-defined]
-            else:  # the polygon rows' bounds are constant
-                solver.update_stages(A=win.A, c=win.c, Q=win.Q, q=win.q)  # type: ignore[attr-defined]
+            changed = {"A": win.A, "c": win.c, "Q": win.Q, "q": win.q}
+            if win.n_psi:  # the half-plane directions move every sample (their d_ub is inf)
+                changed.update(C=win.C, d_lb=win.d_lb)
+            elif win.n_v:  # the residual bounds follow y; the polygon's are constant
+                changed.update(d_lb=win.d_lb, d_ub=win.d_ub)
+            solver.update_stages(**changed)  # type: ignore[attr-defined]
         else:
             solver.update_problem(win.staged())
         activity = None

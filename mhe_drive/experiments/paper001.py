@@ -453,7 +453,8 @@ def figure_sensitivity(
     for a, title in zip(ax[:, 0], ("L_q error (Figs. 9-11)", "R error (Fig. 12)")):
         a.set_ylabel("angle err [el. deg]")
         a.set_title(title, fontsize=8)
-        a.legend(fontsize=6)
+        if a.get_lines():
+            a.legend(fontsize=6)
     ax[-1, 0].set_xlabel("t [s]")
     return [_save(fig, out_dir, "fig9_12_sensitivity")]
 

@@ -1,0 +1,125 @@
+"""Paper 001 case kinds, their figures and experiment files (quick forms)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mhe_drive.errors import ConfigError
+from mhe_drive.experiments.config import load_experiment
+from mhe_drive.experiments.paper001 import CASE_KINDS, PAPER_TABLE_II, CorruptedMeasurements, horizon_table
+from mhe_drive.experiments.report import build_report
+from mhe_drive.experiments.runner import run_experiment
+
+EXPERIMENTS = sorted((Path(__file__).parents[2] / "experiments").glob("paper001_*.toml"))
+
+
+def run_kind(kind: str, seed: int = 0, **params):
+    k = CASE_KINDS[kind]
+    return k.run(seed=seed, **k.validate(params))
+
+
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.stem)
+def test_experiment_files_validate_in_full_and_quick_form(path: Path) -> None:
+    for quick in (False, True):
+        config = load_experiment(path, quick=quick)
+        assert config.kind.startswith("paper001.")
+        assert config.expand()
+
+
+def test_every_paper_experiment_exists() -> None:
+    names = {p.stem for p in EXPERIMENTS}
+    for kind in ("horizon_sweep", "pll_bandwidth", "sensitivity", "torque_step", "outliers", "turnaround"):
+        assert f"paper001_{kind}" in names
+
+
+def test_parameters_are_validated() -> None:
+    with pytest.raises(ConfigError, match="N"):
+        CASE_KINDS["horizon_sweep"].validate({"N": -1})
+    with pytest.raises(ConfigError, match="unknown parameter"):
+        CASE_KINDS["torque_step"].validate({"horizon": 3})
+    with pytest.raises(ConfigError, match="solver"):
+        CASE_KINDS["horizon_sweep"].validate({"solver": "no-such-backend"})
+
+
+def test_quick_horizon_sweep_runs_and_draws_table_ii(tmp_path: Path) -> None:
+    config = load_experiment(next(p for p in EXPERIMENTS if p.stem == "paper001_horizon_sweep"), quick=True)
+    results, _ = run_experiment(config, tmp_path / "r", progress=False, save_series=True)
+    report = build_report(results)
+    figures = results.path / "figures"
+    assert (figures / "table_ii_horizon.png").is_file()
+    assert not report.figures.failures and report.missing == 0
+    import pandas as pd
+
+    table = pd.read_csv(figures / "table_ii.csv")
+    assert sorted(table["N"]) == [0, 1, 2, 3, 4, 5]
+    assert table.loc[table["N"] == 5, "paper_rms_deg"].item() == PAPER_TABLE_II[5][0]
+    assert np.isfinite(table["rms_mean_deg"]).all()
+    # the relative columns are against our own observer row (N = 0), 0 % there
+    assert table.loc[table["N"] == 0, "rms_vs_observer_pct"].item() == pytest.approx(0.0)
+
+
+def test_horizon_table_statistics() -> None:
+    """Mean and sample standard deviation over seeds, per N; median turnaround."""
+    pd = pytest.importorskip("pandas")
+    rows = []
+    for N, values in ((0, (4.0, 6.0)), (3, (2.0, 4.0))):
+        for seed, v in enumerate(values):
+            for metric, value in (
+                ("theta_err_rms_deg", v),
+                ("theta_err_rms_nozc_deg", v / 2),
+                ("turnaround_median_us", 10.0 * (seed + 1)),
+            ):
+                rows.append({"case": f"N={N}", "N": N, "seed": seed, "metric": metric, "value": value})
+    t = horizon_table(pd.DataFrame(rows))
+    row3 = t[t["N"] == 3].iloc[0]
+    assert row3["rms_mean_deg"] == 3.0 and row3["rms_std_deg"] == pytest.approx(math.sqrt(2.0))
+    assert row3["rms_vs_observer_pct"] == pytest.approx(-40.0)
+    assert row3["turnaround_median_us"] == 15.0
+
+
+@pytest.mark.parametrize("name", ["pll_bandwidth", "sensitivity", "torque_step", "outliers"])
+def test_quick_forms_run_and_draw(tmp_path: Path, name: str) -> None:
+    config = load_experiment(next(p for p in EXPERIMENTS if p.stem == f"paper001_{name}"), quick=True)
+    results, _ = run_experiment(config, tmp_path / "r", progress=False, save_series=True)
+    report = build_report(results)
+    assert not report.figures.failures and report.missing == 0
+    assert list((results.path / "figures").glob("*.png"))
+
+
+def test_outlier_case_reports_activity_and_corruption() -> None:
+    res = run_kind("outliers", duration=0.05, skip=0.0, N=3, p_outlier=0.05, p_drop=0.02)
+    m = res.metrics
+    assert 0.02 < m["corrupted_fraction"] < 0.15
+    assert "active_fraction_w1" in m and "active_newest_fraction_w1" in m
+    assert res.series["corrupted"].sum() == round(m["corrupted_fraction"] * res.series["corrupted"].size)
+
+
+def test_corruption_spikes_and_drops() -> None:
+    """Probability one of a drop: every reading 0 A; of a spike: one phase off by the amplitude."""
+
+    class Echo:
+        provides = frozenset({"theta"})
+
+        def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None: ...
+
+        def step(self, meas):
+            from mhe_drive.estimators.base import Estimate
+
+            self.seen = meas.i_abc
+            return Estimate(theta=0.0)
+
+    from mhe_drive.estimators.base import Measurement
+
+    meas = Measurement(
+        k=0, t=0.0, Ts=1e-4, i_abc=np.array([1.0, 2.0, -3.0]), v_ab_prev=np.zeros(2), v_ab=np.zeros(2)
+    )
+    inner = Echo()
+    CorruptedMeasurements(inner, np.random.default_rng(0), 0.0, 50.0, 1.0).step(meas)
+    assert np.all(inner.seen == 0.0)
+    CorruptedMeasurements(inner, np.random.default_rng(0), 1.0, 50.0, 0.0).step(meas)
+    diff = inner.seen - meas.i_abc
+    assert np.count_nonzero(diff) == 1 and abs(diff).max() == 50.0
