@@ -763,6 +763,7 @@ def figure_table_ii(
         y = [paper_ripple(obs, rho, c) for c in cases]
         ax[0, 0].plot(x + j * width, y, "k_", ms=10, mew=2, label="paper" if j == 0 else None)
     ax[0, 0].set_xticks(x + 0.4, cases, fontsize=8)
+    ax[0, 0].set_yscale("log")  # unstable cases reach hundreds of amperes
     ax[0, 0].set_ylabel("RMS current ripple [A]")
     ax[0, 0].legend(fontsize=7)
     fig.suptitle(
