@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from mhe_drive.cli import main
+
 SCRIPT = str(Path(sys.executable).with_name("mhe-drive"))
 TASKS = 15
 # wall-clock metrics are left out so that two runs give byte-identical tables
@@ -67,8 +69,8 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, bytes]:
     folder = tmp_path_factory.mktemp("interrupt")
     exp = folder / "sweep.toml"
     exp.write_text(EXPERIMENT)
-    proc = _run("run", str(exp), "--out", str(folder / "full"), "--no-report", cwd=folder)
-    assert proc.returncode == 0, proc.stderr
+    # the uninterrupted run, in this process (the interrupted ones run as the console script)
+    assert main(["run", str(exp), "--out", str(folder / "full"), "--no-report", "--no-progress"]) == 0
     return exp, (folder / "full" / "results.csv").read_bytes()
 
 
