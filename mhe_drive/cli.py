@@ -237,7 +237,6 @@ def _default_out(name: str, quick: bool) -> Path:
 def cmd_run(args: argparse.Namespace) -> int:
     from mhe_drive.errors import ConfigError
     from mhe_drive.experiments.config import load_experiment
-    from mhe_drive.experiments.report import build_report
     from mhe_drive.experiments.results import ResultsDir
     from mhe_drive.experiments.runner import run_experiment
 
@@ -282,6 +281,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
         return EXIT_INTERRUPTED
     if not args.no_report:
+        from mhe_drive.experiments.report import build_report  # matplotlib only when drawing
+
         outcome = build_report(results)
         for name, message in outcome.figures.failures:
             print(f"warning: figure {name!r} failed: {message}", file=sys.stderr)
