@@ -160,21 +160,25 @@ class Profile:
 
 
 def _andersson2018_reversal() -> Profile:
+    """Paper 001 Fig. 5 as run on its test bench: the dynamometer imposes the speed and the
+    drive under test is torque controlled. "In the first half, both rotational speed and
+    torque are positive, whereas in the second half the speed is reversed while the torque
+    remains positive [...] The speed reversal appears during no load" (001 Section V).
+    Levels and timing are chosen (the paper shows the profile only as a figure)."""
     n_p = drive_parameters("andersson2018").motor.n_p
     w = rpm_to_omega(1000.0, n_p)
     return Profile(
         name="andersson2018-reversal",
         description=(
-            "paper 001 Fig. 5 (chosen timing): speed control at 1000 rpm, load 0 -> 32.5 Nm (0.5 pu) "
+            "paper 001 Fig. 5 (chosen timing): speed imposed 1000 rpm, torque 0 -> 32.5 Nm (0.5 pu) "
             "at 0.5 s and back at 1.5 s, no-load reversal 1000 -> -1000 rpm ramped over 2-3 s, "
-            "load 32.5 Nm again (generating) over 3.5-4.5 s"
+            "torque 32.5 Nm again (generating) over 3.5-4.5 s"
         ),
         drive="andersson2018",
         duration=5.0,
-        mode="speed",
-        speed_ref=Table((0.0, 2.0, 3.0), (w, w, -w)),
-        load=Table.steps(0.0, [(0.5, 32.5), (1.5, 0.0), (3.5, 32.5), (4.5, 0.0)]),
-        omega0=w,
+        mode="torque",
+        torque_ref=Table.steps(0.0, [(0.5, 32.5), (1.5, 0.0), (3.5, 32.5), (4.5, 0.0)]),
+        speed=Table((0.0, 2.0, 3.0), (w, w, -w)),
     )
 
 

@@ -19,10 +19,13 @@ def _run(name: str):
 def test_andersson2018_reversal_at_no_load_then_generating() -> None:
     drive, r = _run("andersson2018-reversal")
     n_p = drive.motor.n_p
-    crossings = np.flatnonzero(np.diff(np.sign(r.omega)) != 0)
+    crossings = np.flatnonzero((r.omega[:-1] > 0) != (r.omega[1:] > 0))
     assert crossings.size == 1
     t0 = r.t[crossings[0]]
-    assert 2.0 < t0 < 3.2 and r.T_L[crossings[0]] == 0.0
+    assert t0 == pytest.approx(2.5, abs=r.Ts)  # the imposed ramp crosses zero at 2.5 s
+    assert abs(r.T_e[crossings[0]]) < 0.5  # no load at the reversal
+    motoring = (r.t > 1.0) & (r.t < 1.5)
+    assert np.all(r.T_e[motoring] > 25.0) and np.all(r.omega[motoring] > 0.0)
     gen = (r.t > 4.0) & (r.t < 4.5)
     assert np.all(r.T_e[gen] > 25.0) and np.all(r.omega[gen] < 0.0)
     assert r.omega[-1] == pytest.approx(rpm_to_omega(-1000.0, n_p), rel=0.01)
