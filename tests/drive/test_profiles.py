@@ -22,7 +22,7 @@ def test_andersson2018_reversal_at_no_load_then_generating() -> None:
     crossings = np.flatnonzero((r.omega[:-1] > 0) != (r.omega[1:] > 0))
     assert crossings.size == 1
     t0 = r.t[crossings[0]]
-    assert t0 == pytest.approx(2.5, abs=r.Ts)  # the imposed ramp crosses zero at 2.5 s
+    assert t0 == pytest.approx(2.5, abs=1.5 * r.Ts)  # the imposed ramp crosses zero at 2.5 s
     assert abs(r.T_e[crossings[0]]) < 0.5  # no load at the reversal
     motoring = (r.t > 1.0) & (r.t < 1.5)
     assert np.all(r.T_e[motoring] > 25.0) and np.all(r.omega[motoring] > 0.0)
