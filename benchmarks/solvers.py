@@ -22,11 +22,12 @@ Every available backend is set up once per N and kept (persistent, warm-started)
 working set shifted one stage per sample (``shift_active_set(1)``): their
 ``median``/``p95`` columns time ``solve_fast`` alone and ``step`` the update and the solve
 together. Errors are ``max |x - x_ref| / (1 + |x_ref|)``
-against Clarabel at eps 1e-10.
+against Clarabel at eps 1e-10 (benchmarks/README.md says how to read them).
 
 Usage::
 
-    python -m benchmarks.solvers [--quick] [--N 5 50] [--backends kkt-riccati osqp] [--samples 300]
+    python -m benchmarks.solvers [--quick] [--N 5 50] [--backends kkt-riccati osqp]
+                                 [--samples 300] [--eps 1e-6]
 
 (run from the repository root as a module: as a script, this file's name would shadow the
 ``solvers`` package).
@@ -159,12 +160,13 @@ def _bounds_active(p: StagedQP, z: np.ndarray) -> bool:
     """Does the solution ``z`` of window ``p`` touch one of its bounds?"""
     x, w = p.split(z)
     tol = 1e-6
-    return bool(
-        np.any(x >= p.x_ub - tol * (1 + np.abs(p.x_ub)))
-        or np.any(x <= p.x_lb + tol * (1 + np.abs(p.x_lb)))
-        or np.any(w >= p.w_ub - tol * (1 + np.abs(p.w_ub)))
-        or np.any(w <= p.w_lb + tol * (1 + np.abs(p.w_lb)))
-    )
+    with np.errstate(invalid="ignore"):  # inf - inf on the free sides compares False
+        return bool(
+            np.any(x >= p.x_ub - tol * (1 + np.abs(p.x_ub)))
+            or np.any(x <= p.x_lb + tol * (1 + np.abs(p.x_lb)))
+            or np.any(w >= p.w_ub - tol * (1 + np.abs(p.w_ub)))
+            or np.any(w <= p.w_lb + tol * (1 + np.abs(p.w_lb)))
+        )
 
 
 @dataclass
@@ -235,11 +237,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--backends", nargs="+", help="backend names (default: every available one)")
     ap.add_argument("--samples", type=int, help="samples along the trajectory (default 300)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--eps", type=float, default=1e-6, help="eps_abs = eps_rel of every backend (default 1e-6)"
+    )
     args = ap.parse_args(argv)
     horizons = args.N or ((1, 5, 50) if args.quick else HORIZONS)
     samples = args.samples or (60 if args.quick else 300)
     backends = args.backends or (solvers.available_solvers() + [FAST, FAST_AS])
-    settings = SolverSettings(eps_abs=1e-6, eps_rel=1e-6, max_iter=200, warm_start=True)
+    settings = SolverSettings(eps_abs=args.eps, eps_rel=args.eps, max_iter=200, warm_start=True)
     ref_settings = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, warm_start=False)
     d = DriveData()
     rows: list[Row] = []
@@ -252,9 +257,12 @@ def main(argv: list[str] | None = None) -> None:
         print(f"N = {N}: {len(problems)} windows, bounds active in {100 * active:.0f} % of them", flush=True)
         for name in backends:
             try:
-                rows.append(run_backend(name, N, problems, refs, settings))
+                row = run_backend(name, N, problems, refs, settings)
             except ImportError as exc:  # backend listed but its module or package is missing
                 skipped[name] = str(exc)
+                continue
+            rows.append(row)
+            print(f"  {name}: median {np.median(row.solve_us):.1f} us", flush=True)
     print()
     header = (
         f"{'backend':24s} {'N':>3s} {'median us':>10s} {'p95 us':>9s} {'step us':>8s}"

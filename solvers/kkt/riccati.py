@@ -118,7 +118,9 @@ class StagedResult:
 
 
 class RiccatiKKTSolver(BaseSolver):
-    """Stage-wise interior-point QP solver (see the module docstring)."""
+    """Stage-wise QP solver: interior point with Riccati Newton steps, or (option
+    ``method="active-set"``) a warm-started active-set method on the same recursion; see
+    the module docstring."""
 
     name: ClassVar[str] = "kkt-riccati"
     known_options: ClassVar[frozenset[str]] = frozenset({"warm_start_margin", "method", "max_active"})
@@ -219,6 +221,9 @@ class RiccatiKKTSolver(BaseSolver):
         nw = staged.nw
         v["zw"][:, :nw] = np.maximum(yw, 0.0)
         v["zw"][:, nw:] = np.maximum(-yw, 0.0)
+        # the active-set method starts from the rows the guess holds (nonzero multipliers)
+        y_bounds = np.concatenate([y[groups["x"]].reshape(-1), yw.reshape(-1), y[groups["C"]].reshape(-1)])
+        self._act[:] = np.sign(y_bounds).astype(np.int64)
         self._guess = True
 
     def solve(self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None = None) -> QPSolution:
