@@ -92,6 +92,32 @@ def _chol_solve(L: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
         out[i] = acc / L[i, i]
 
 
+@_jit
+def _fill(a: np.ndarray, value: float) -> None:
+    """``a[...] = value`` as a flat loop (numba's slice assignment costs far more here)."""
+    f = a.reshape(-1)
+    for i in range(f.size):
+        f[i] = value
+
+
+@_jit
+def _axpy(y: np.ndarray, a: float, x: np.ndarray) -> None:
+    """``y += a x`` (same-shaped C-contiguous arrays), without a temporary."""
+    yf = y.reshape(-1)
+    xf = x.reshape(-1)
+    for i in range(yf.size):
+        yf[i] += a * xf[i]
+
+
+@_jit
+def _copy(dst: np.ndarray, src: np.ndarray) -> None:
+    """``dst[...] = src`` (same-shaped C-contiguous arrays)."""
+    d = dst.reshape(-1)
+    t = src.reshape(-1)
+    for i in range(d.size):
+        d[i] = t[i]
+
+
 # -- stage inequality maps ----------------------------------------------------------------
 # (stage-indexed: in numba a view such as ``x[k]`` costs reference counting, here about as
 # much as the arithmetic of a stage, so the kernels index ``x[k, i]`` directly)
@@ -713,8 +739,8 @@ def ipm_staged(
         # Cold start (CVXOPT's point): min 1/2 z'Pz + q'z + 1/2 ||G z - h||^2 s.t. dynamics,
         # i.e. W = mask, linear terms q - G'h, e = c. Without finite bounds this one
         # Riccati solve is the KKT solution.
-        Wx[:, :] = mx
-        Ww[:, :] = mw
+        _copy(Wx, mx)
+        _copy(Ww, mw)
         if not _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
             return NUMERICAL_ERROR, 0
         for k in range(N1):
@@ -755,11 +781,11 @@ def ipm_staged(
                     sw[k, i] = 1.0
                     zw[k, i] = 0.0
         if a_p >= 0.0:
-            sx += (1.0 + a_p) * mx
-            sw += (1.0 + a_p) * mw
+            _axpy(sx, 1.0 + a_p, mx)
+            _axpy(sw, 1.0 + a_p, mw)
         if a_d >= 0.0:
-            zx += (1.0 + a_d) * mx
-            zw += (1.0 + a_d) * mw
+            _axpy(zx, 1.0 + a_d, mx)
+            _axpy(zw, 1.0 + a_d, mw)
     else:
         for k in range(N1):
             _gx(C, x, k, vx)
@@ -902,10 +928,10 @@ def ipm_staged(
                 mu_aff += (sw[k, i] + a * dsw[k, i]) * (zw[k, i] + a * dzw[k, i]) * mw[k, i]
         mu_aff /= mi
         sigma = min(max((mu_aff / mu) ** 3, 0.0), 1.0)
-        dsx_a[:, :] = dsx
-        dzx_a[:, :] = dzx
-        dsw_a[:, :] = dsw
-        dzw_a[:, :] = dzw
+        _copy(dsx_a, dsx)
+        _copy(dzx_a, dzx)
+        _copy(dsw_a, dsw)
+        _copy(dzw_a, dzw)
         for k in range(N1):
             for i in range(mxw):
                 rcx[k, i] = mx[k, i] * (sx[k, i] * zx[k, i] + dsx_a[k, i] * dzx_a[k, i] - sigma * mu)
@@ -933,13 +959,13 @@ def ipm_staged(
                 return SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR, it
         else:
             stalls = 0
-        x += alpha * dx
-        w += alpha * dw
-        lam += alpha * dlam
-        sx += alpha * dsx
-        zx += alpha * dzx
-        sw += alpha * dsw
-        zw += alpha * dzw
+        _axpy(x, alpha, dx)
+        _axpy(w, alpha, dw)
+        _axpy(lam, alpha, dlam)
+        _axpy(sx, alpha, dsx)
+        _axpy(zx, alpha, dzx)
+        _axpy(sw, alpha, dsw)
+        _axpy(zw, alpha, dzw)
         it += 1
 
 
@@ -1080,8 +1106,8 @@ def active_set_staged(
     x0, w0, l0 = dx, dw, dlam  # z_0 in the step arrays
 
     mr = act.size
-    Wx[:, :] = 0.0
-    Ww[:, :] = 0.0
+    _fill(Wx, 0.0)
+    _fill(Ww, 0.0)
     if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
         return FALLBACK, 0
     riccati_solve(A, B, Pm, Kg, Lww, L0, q, r, c, pv, kff, x0, w0, l0, u, hwv)
@@ -1107,7 +1133,7 @@ def active_set_staged(
             act[j] = 1  # an equality row is always held; its multiplier has either sign
         elif (act[j] > 0 and ub == np.inf) or (act[j] < 0 and lb == -np.inf):
             act[j] = 0
-    e0[:, :] = 0.0
+    _fill(e0, 0.0)
     nX = N1 * nx
     nW = N * nw
     for it in range(max_iter):
@@ -1125,8 +1151,8 @@ def active_set_staged(
                 continue
             if ncol >= cap:
                 return FALLBACK, it
-            g[:, :] = 0.0
-            hh[:, :] = 0.0
+            _fill(g, 0.0)
+            _fill(hh, 0.0)
             if j < nX:
                 g[j // nx, j % nx] = 1.0
             elif j < nX + nW:
@@ -1167,9 +1193,9 @@ def active_set_staged(
             work[:na] = nu[:na]
             _chol_solve(Ls[:na, :na], work[:na], nu[:na])
         # z = z_0 + sum nu_b c_b
-        x[:, :] = x0
-        w[:, :] = w0
-        lam[:, :] = l0
+        _copy(x, x0)
+        _copy(w, w0)
+        _copy(lam, l0)
         for b in range(na):
             cb = col_of[rows[b]]
             nb = nu[b]
@@ -1191,7 +1217,7 @@ def active_set_staged(
         changed = False
         worst = 0.0
         worst_row = -1
-        y[:] = 0.0
+        _fill(y, 0.0)
         for a in range(na):
             j = rows[a]
             y[j] = nu[a]

@@ -47,8 +47,7 @@ fallback.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -97,14 +96,13 @@ def _shift_active(act: np.ndarray, N: int, nx: int, nw: int, nc: int, steps: int
         start += stages * width
 
 
-@dataclass(frozen=True, eq=False)
-class StagedResult:
+class StagedResult(NamedTuple):
     """What :meth:`RiccatiKKTSolver.solve_fast` returns.
 
     ``x (N+1, nx)``, ``w (N, nw)`` and the multipliers are copies (NaN-free only when
-    ``status.ok``). Multipliers follow the canonical convention (``y >= 0`` at an upper
-    bound): ``lam (N, nx)`` of the dynamics rows ``A_k x_k + B_k w_k - x_{k+1} = -c_k``,
-    ``y_x (N+1, nx)``, ``y_w (N, nw)``, ``y_d (N+1, nc)`` of the bounds.
+    ``status.ok``; ``y_x, y_w, y_d`` are views of one copy). Multipliers follow the canonical
+    convention (``y >= 0`` at an upper bound): ``lam (N, nx)`` of the dynamics rows
+    ``A_k x_k + B_k w_k - x_{k+1} = -c_k``, ``y_x (N+1, nx)``, ``y_w (N, nw)``, ``y_d (N+1, nc)`` of the bounds.
     """
 
     x: np.ndarray
@@ -353,7 +351,7 @@ class RiccatiKKTSolver(BaseSolver):
         status, iters = self._run(warm)
         N, nx, nw, nc = self._dims
         if status.ok:
-            y = self._y
+            y = self._y.copy()
             nX, nW = (N + 1) * nx, N * nw
             return StagedResult(
                 v["x"].copy(),
@@ -361,9 +359,9 @@ class RiccatiKKTSolver(BaseSolver):
                 status,
                 iters,
                 v["lam"].copy(),
-                y[:nX].reshape(N + 1, nx).copy(),
-                y[nX : nX + nW].reshape(N, nw).copy(),
-                y[nX + nW :].reshape(N + 1, nc).copy(),
+                y[:nX].reshape(N + 1, nx),
+                y[nX : nX + nW].reshape(N, nw),
+                y[nX + nW :].reshape(N + 1, nc),
             )
         nan = np.nan
         return StagedResult(
