@@ -102,7 +102,8 @@ class StagedResult(NamedTuple):
     ``x (N+1, nx)``, ``w (N, nw)`` and the multipliers are copies (NaN-free only when
     ``status.ok``; ``y_x, y_w, y_d`` are views of one copy). Multipliers follow the canonical
     convention (``y >= 0`` at an upper bound): ``lam (N, nx)`` of the dynamics rows
-    ``A_k x_k + B_k w_k - x_{k+1} = -c_k``, ``y_x (N+1, nx)``, ``y_w (N, nw)``, ``y_d (N+1, nc)`` of the bounds.
+    ``A_k x_k + B_k w_k - x_{k+1} = -c_k``, ``y_x (N+1, nx)``, ``y_w (N, nw)``,
+    ``y_d (N+1, nc)`` of the bounds.
     """
 
     x: np.ndarray
