@@ -119,12 +119,19 @@ def pending_tasks(
     ]
 
 
-def _local_outcomes(payloads: Sequence[Payload], jobs: int) -> Iterator[TaskOutcome]:
+def _local_outcomes(payloads: Sequence[Payload], jobs: int, kind: str) -> Iterator[TaskOutcome]:
+    """Serial in this process, or on ``jobs`` worker processes.
+
+    Workers are forked from a fork server that has imported the kind's module once (with
+    its compiled kernels), so each starts in milliseconds; a fork server, unlike a plain
+    fork of this process, holds no threads when it forks.
+    """
     if jobs == 1 or len(payloads) <= 1:
         for payload in payloads:
             yield _execute_packed(payload)
         return
-    ctx = multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload([__name__, f"mhe_drive.experiments.{kind.split('.')[0]}"])
     with ctx.Pool(processes=min(jobs, len(payloads)), initializer=_ignore_sigint) as pool:
         yield from pool.imap_unordered(_execute_packed, payloads, chunksize=1)
 
@@ -208,7 +215,7 @@ def run_tasks(
     if scheduler and executor == "dask":
         outcomes = _dask_outcomes(payloads, scheduler)
     else:
-        outcomes = _local_outcomes(payloads, jobs)
+        outcomes = _local_outcomes(payloads, jobs, config.kind)
     try:
         with _sigterm_as_interrupt():
             for outcome in outcomes:
