@@ -9,10 +9,15 @@ stationary frame, per sample ``k`` (``Ts`` [s])::
     lambda_cm,k = P(theta_k)' (L P(theta_k) i_k + psi_r)         (current model)
     u_comp,k = K_p (lambda_cm,k - lambda_s,k) + K_i sum_j Ts (lambda_cm,j - lambda_s,j)
 
-``v`` [V] is the commanded voltage (inverter errors enter as a drift that ``u_comp``
-removes), ``i`` [A] the measured currents, ``L = diag(L_d, L_q)`` [H], ``psi_r = [psi_f, 0]``
-[Wb]. With the current model exact, the voltage-model error obeys
-``s^2 + K_p s + K_i = 0``; ``K_p = sqrt(2) w_c``, ``K_i = w_c^2`` put its poles at
+``v`` [V] is the commanded voltage plus, when ``inverter_dv`` is given, the inverter's
+average voltage error (dead time and on-state drop,
+:class:`~mhe_drive.estimators.virtual_flux.InverterModel`) at the interval's mean current
+``(i_{k-1} + i_k) / 2``; an error left uncompensated enters as a drift that ``u_comp`` only
+removes below ``f_c`` (within the inverter's current band, i.e. at no load, it acts as a
+series resistance about 130 times ``R`` on the 001 drive, and the sensorless loop then
+settles into a 10 Hz, 9 degree limit cycle), ``i`` [A] the measured currents,
+``L = diag(L_d, L_q)`` [H], ``psi_r = [psi_f, 0]`` [Wb]. With the current model exact, the
+voltage-model error obeys ``s^2 + K_p s + K_i = 0``; ``K_p = sqrt(2) w_c``, ``K_i = w_c^2`` put its poles at
 ``(-1 +- j) w_c / sqrt(2)``: below ``w_c = 2 pi f_c`` the current model dominates (its flux
 is built at the estimated angle, so it stabilizes the integrator but carries no position
 information), above it the voltage model. A sample with fewer than two sensed phases keeps
@@ -33,6 +38,7 @@ from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.mhe import clarke_currents
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL
+from mhe_drive.estimators.virtual_flux import InverterModel
 
 
 @dataclass(frozen=True)
@@ -48,23 +54,35 @@ class AFObserverConfig:
         crossover); default 5 Hz.
     pll_error : str
         Q-PLL error: ``"double"`` (001 eq. 8) or ``"single"`` (:mod:`mhe_drive.estimators.pll`).
+    inverter_dv : float
+        Per-phase inverter voltage error ``(T_i / T_sw) V_dc + V_on`` [V] added to the
+        commanded voltage (0: none).
+    inverter_band : float
+        Current band [A] within which that error falls linearly to zero.
     """
 
     pll_bandwidth: float = 20.0
     comp_bandwidth: float = 5.0
     pll_error: str = "double"
+    inverter_dv: float = 0.0
+    inverter_band: float = 0.1
 
     def __post_init__(self) -> None:
         if self.pll_error not in PLL_ERRORS:
             raise ConfigError(
                 f"af-observer option pll_error = {self.pll_error!r}: allowed values are {list(PLL_ERRORS)}"
             )
-        for f in fields(self):
-            if f.name == "pll_error":
-                continue
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"af-observer option {f.name} = {v!r}: expected a number > 0 [Hz]")
+        for name, unit, zero_ok in (
+            ("pll_bandwidth", "Hz", False),
+            ("comp_bandwidth", "Hz", False),
+            ("inverter_dv", "V", True),
+            ("inverter_band", "A", False),
+        ):
+            v = getattr(self, name)
+            ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+            if not (ok and (v > 0 or (zero_ok and v == 0))):
+                bound = ">= 0" if zero_ok else "> 0"
+                raise ConfigError(f"af-observer option {name} = {v!r}: expected a number {bound} [{unit}]")
 
 
 OPTION_NAMES = tuple(f.name for f in fields(AFObserverConfig))
@@ -91,6 +109,7 @@ class AFObserver:
         self.K_p = math.sqrt(2.0) * w_c
         self.K_i = w_c * w_c
         self.pll = QuadraturePLL(self.Ts, config.pll_bandwidth, config.pll_error)
+        self.inverter = InverterModel(dv=float(config.inverter_dv), i_band=float(config.inverter_band))
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
@@ -110,6 +129,8 @@ class AFObserver:
             i_ab = self.i_prev if self.i_prev is not None else np.zeros(2)
         if self.i_prev is not None:
             v = np.asarray(meas.v_ab_prev, dtype=float)
+            if self.inverter.dv > 0.0:
+                v = v + self.inverter.error_ab(0.5 * (self.i_prev + i_ab))
             self.lambda_s = self.lambda_s + Ts * (v - m.R * 0.5 * (self.i_prev + i_ab) + self.u_comp)
         self.i_prev = i_ab
         lam_a = self.lambda_s - m.L_q * i_ab

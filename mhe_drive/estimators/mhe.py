@@ -15,7 +15,17 @@ Per sample ``T`` (see :mod:`mhe_drive.estimators.base` for the timing):
    sample (``Estimate.ok = False``);
 4. the Q-PLL (001 eq. 8-9) turns the active-flux states ``x_3, x_4`` into angle and speed;
 5. the transition ``T -> T+1`` is formed at the new speed estimate (001 eq. 7, 14 and the
-   speed-scheduled Luenberger gain) with ``u_T = v_ab``.
+   speed-scheduled Luenberger gain) with ``u_T = v_ab + dv_ab(i_hat_T)``: the commanded
+   voltage plus, when ``inverter_dv`` is given, the inverter's average voltage error
+   (dead time and on-state drop, :class:`~mhe_drive.estimators.virtual_flux.InverterModel`)
+   at the estimated currents.
+
+Why the inverter error matters here: within its current band the error is
+``-(dv / i_band) i`` per phase, an extra series resistance (about 1.7 ohm on the 001 drive,
+130 times ``R``). At no load the currents stay inside that band, the model sees a voltage
+``(dv / i_band) i`` that is not the back-EMF, and in closed loop the angle error and the
+currents it causes feed each other (a 10 Hz limit cycle of about 9 degrees on the 001
+drive, for the MHE and the observer alike).
 
 Defaults from the nameplate (:class:`~mhe_drive.drive.parameters.MotorParameters` alone),
 with the characteristic current ``I_c = psi_f / L_q`` (the size of the flux states):
@@ -25,10 +35,12 @@ states' process noise is ``Ts sigma_v / L_q`` per sample); speed uncertainty
 ``Ts sigma_omega I_c``); bounds ``|i_a|, |i_b| <= 1.5 psi_f / L_d`` (1.5 times the
 short-circuit current), flux states within ``psi_max`` (an octagon) with
 ``psi_max L_q = 1.5 (psi_f + |L_d - L_q| 1.5 psi_f / L_d)``, the flux-state magnitude at
-least ``0.75 I_c`` (75 % of the magnet's flux, a margin for magnet temperature; imposed on
-the tangent half-plane at the previous window's flux direction: without it, the inverter's
-voltage errors pull the flux estimate toward zero as the back-EMF vanishes at low speed),
-and ``|w_j| <= 5 sigma_w,j``; no residual bound unless ``v_max`` is given.
+and ``|w_j| <= 5 sigma_w,j``; no residual bound unless ``v_max`` is given. The flux-magnitude
+lower bound ``psi_min`` is off by default: it was meant to stop the inverter's voltage errors
+from pulling the flux estimate to zero at low speed, which their compensation now does; near
+zero speed, where the flux is unobservable, its tangent half-plane (a linearization at the
+previous direction) pins the estimate on the bound and lets its direction swing by up to 90
+degrees per sample, which lost the angle in the no-load reversal for ``N >= 3``.
 """
 
 from __future__ import annotations
@@ -48,6 +60,7 @@ from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL
+from mhe_drive.estimators.virtual_flux import InverterModel
 from solvers import InvalidSettingsError, SolverSettings, available_solvers, make_solver
 from solvers.solution import SolveStatus
 
@@ -84,7 +97,8 @@ class MHEConfig:
         State bounds [A] (``inf`` for none); defaults in the module docstring.
     psi_min : float or None
         Lower bound of the flux-state magnitude [A] (tangent half-plane at the previous
-        window's flux direction, :mod:`formulations.mhe`); default ``0.75 psi_f / L_q``, 0 for none.
+        window's flux direction, :mod:`formulations.mhe`); ``None`` or 0: none (the default,
+        see the module docstring).
     n_polygon : int
         The flux bound is a ``2 n_polygon``-gon (0: the box only).
     w_sigmas : float
@@ -100,6 +114,11 @@ class MHEConfig:
     max_iter : int or None
         Solver iteration cap; ``None``: 4000 for the first-order backends
         (:data:`FIRST_ORDER`), 100 for the others.
+    inverter_dv : float
+        Per-phase inverter voltage error ``(T_i / T_sw) V_dc + V_on`` [V] added to the
+        commanded voltage (0: none).
+    inverter_band : float
+        Current band [A] within which that error falls linearly to zero.
     activity : bool
         Record the constraint activity of every solve in ``Estimate.info["activity"]``.
     solver_options : dict or None
@@ -130,6 +149,8 @@ class MHEConfig:
     terms: int = 3
     eps: float = 1e-7
     max_iter: int | None = None
+    inverter_dv: float = 0.0
+    inverter_band: float = 0.1
     activity: bool = False
     solver_options: Mapping[str, Any] | None = None
 
@@ -167,6 +188,10 @@ class MHEConfig:
             positive(name, allow_inf=True, allow_none=True)
         for name in ("w_sigmas", "v_max"):
             positive(name, allow_inf=True)
+        positive("inverter_band")
+        dv = self.inverter_dv
+        if isinstance(dv, bool) or not isinstance(dv, int | float) or not (math.isfinite(dv) and dv >= 0):
+            raise ConfigError(f"mhe option inverter_dv = {dv!r}: expected a number >= 0 [V]")
         if self.pll_error not in PLL_ERRORS:
             raise ConfigError(
                 f"mhe option pll_error = {self.pll_error!r}: allowed values are {list(PLL_ERRORS)}"
@@ -246,7 +271,7 @@ class MHEEstimator:
         i_max = cfg.i_max if cfg.i_max is not None else 1.5 * motor.psi_f / motor.L_d
         lam_max = motor.psi_f + abs(motor.L_d - motor.L_q) * (1.5 * motor.psi_f / motor.L_d)
         psi_max = cfg.psi_max if cfg.psi_max is not None else 1.5 * lam_max / motor.L_q
-        psi_min = cfg.psi_min if cfg.psi_min is not None else 0.75 * I_c
+        psi_min = cfg.psi_min if cfg.psi_min is not None else 0.0
         if not psi_min < psi_max:
             raise ConfigError(f"mhe options psi_min = {psi_min!r} must be < psi_max = {psi_max!r} [A]")
         if cfg.constrained:
@@ -281,6 +306,7 @@ class MHEEstimator:
             raise ConfigError(f"mhe option solver_options: {exc}") from exc
         self._fast = hasattr(self.solver, "solve_fast") and hasattr(self.solver, "update_stages")
         self._omega_c = cfg.kappa * motor.R / motor.L_q
+        self.inverter = InverterModel(dv=float(cfg.inverter_dv), i_band=float(cfg.inverter_band))
         self.reset()
 
     # -- protocol ------------------------------------------------------------------------
@@ -322,7 +348,10 @@ class MHEEstimator:
             x_T = win.x_filt.copy()
         theta, omega = self.pll.update(float(x_T[2]), float(x_T[3]))
         self._x = x_T
-        self._form_transition(omega, meas.v_ab, y, valid)
+        u = np.asarray(meas.v_ab, dtype=float)
+        if self.inverter.dv > 0.0:
+            u = u + self.inverter.error_ab(x_T[:2])
+        self._form_transition(omega, u, y, valid)
         self.k += 1
         return Estimate(
             theta=theta,
@@ -340,7 +369,7 @@ class MHEEstimator:
         m, cfg = self.motor, self.config
         luenberger_transition(
             omega, m.R, m.L_q, self.Ts, cfg.terms, cfg.kappa, cfg.zeta, self._omega_c,
-            np.asarray(u, dtype=float), y, valid, self._F, self._c,
+            u, y, valid, self._F, self._c,
         )  # fmt: skip
 
     def _solve(self) -> tuple[np.ndarray, SolveStatus, int, float, ConstraintActivity | None]:

@@ -3,12 +3,16 @@ r"""Paper 001 (Andersson & Thiringer 2018): the active-flux MHE against the acti
 Drive ``andersson2018`` (Table I motor, 8 kHz, V_dc 220 V), sensorless closed loop: the
 controller takes angle and speed from the estimator. Every case kind takes ``N``: the MHE's
 horizon (001 eq. 17), with ``N = 0`` meaning the benchmark active-flux observer (001 eq. 24);
-both use the Q-PLL (001 eq. 8-9).
+both use the Q-PLL (001 eq. 8-9). By default both estimators add the drive's inverter
+voltage error (dead time and on-state drop) to the commanded voltage (``inverter_comp``):
+uncompensated, it acts at no load as a series resistance 130 times ``R`` and puts the
+sensorless loop into a 10 Hz limit cycle.
 
 Case kinds:
 
 - ``horizon_sweep`` — Table II / Figs. 6-7: the 001 profile (``andersson2018-reversal``: speed
-  control at 1000 rpm with load steps, a no-load reversal to -1000 rpm, generating load),
+  imposed at 1000 rpm, torque control with 0.5 pu steps, a no-load reversal to -1000 rpm,
+  then 0.5 pu again, generating),
   RMS angle error over the run, with and without the zero crossing (``|omega| < zc_rpm``),
   and the turnaround (wall time of the estimator's ``step``) per sample.
 - ``pll_bandwidth`` — Fig. 8: no-load steady state at an imposed speed, RMS error against
@@ -65,11 +69,25 @@ def _wrap_deg(angle: np.ndarray) -> np.ndarray:
     return np.degrees((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
-def _estimator(motor: MotorParameters, Ts: float, p: Mapping[str, Any], **extra: Any) -> Estimator:
-    """The MHE with horizon ``p["N"]`` or, for ``N = 0``, the active-flux observer."""
+def _inverter_options(drive: DriveParameters) -> dict[str, float]:
+    """The inverter's voltage error as both estimators compensate it (dead time and on-state drop)."""
+    inv = drive.inverter
+    return {"inverter_dv": inv.V_dc * inv.T_i / inv.T_sw + inv.V_on, "inverter_band": inv.i_band}
+
+
+def _estimator(
+    motor: MotorParameters, Ts: float, p: Mapping[str, Any], inverter: Mapping[str, float], **extra: Any
+) -> Estimator:
+    """The MHE with horizon ``p["N"]`` or, for ``N = 0``, the active-flux observer; both
+    compensate the inverter's voltage error when ``p["inverter_comp"]``."""
+    comp = dict(inverter) if p["inverter_comp"] else {}
     if p["N"] == 0:
-        return make_estimator("af-observer", motor, Ts, pll_bandwidth=p["pll_bandwidth"])
+        return make_estimator(
+            "af-observer", motor, Ts, pll_bandwidth=p["pll_bandwidth"], pll_error=p["pll_error"], **comp
+        )
     options = {
+        **comp,
+        "pll_error": p["pll_error"],
         "N": p["N"],
         "solver": p["solver"],
         "prior": p["prior"],
@@ -96,7 +114,7 @@ def _closed_loop(
     wrap: Callable[[Estimator], Estimator] | None = None,
     **extra: Any,
 ) -> tuple[CaseResult, Any]:
-    est = _estimator(_estimator_motor(drive, p), drive.Ts, p, **extra)
+    est = _estimator(_estimator_motor(drive, p), drive.Ts, p, _inverter_options(drive), **extra)
     inner = wrap(est) if wrap is not None else est
     n = int(round(duration / drive.Ts))
     recorder = RecordingEstimator(inner, n)
@@ -113,6 +131,12 @@ def _common(**extra: Param) -> dict[str, Param]:
         "prior": Param((str,), "window", "arrival-cost prior mean", choices=("window", "kalman")),
         "constrained": Param((bool,), True, "impose the MHE's bounds X, W"),
         "pll_bandwidth": Param((float,), 20.0, "Q-PLL bandwidth [Hz] (001: 20 Hz)", low=0.1, high=500.0),
+        "pll_error": Param(
+            (str,), "double", "Q-PLL error: 'double' (001 eq. 8) or 'single'", choices=("double", "single")
+        ),
+        "inverter_comp": Param(
+            (bool,), True, "both estimators add the drive's inverter voltage error (dead time, on-state drop)"
+        ),
         "skip": Param((float,), 0.05, "start-up interval left out of the metrics [s]", low=0.0),
     }
     params.update(extra)

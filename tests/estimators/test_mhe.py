@@ -284,3 +284,28 @@ def test_measurement_protocol_fields() -> None:
     m = Measurement(k=0, t=0.0, Ts=Ts, i_abc=np.zeros(3), v_ab_prev=np.zeros(2), v_ab=np.zeros(2))
     e = est.step(m)
     assert e.ok and e.theta == 0.0
+
+
+def test_inverter_error_enters_the_model_input() -> None:
+    """With ``inverter_dv`` the next transition's ``c = B_d u + L y`` takes
+    ``u = v_ab + dv_ab(i_hat)``: the difference from an uncompensated estimator fed the same
+    sample is ``B_d dv_ab`` (the same speed, the same estimate)."""
+    from formulations.active_flux import discrete_model
+    from mhe_drive.estimators.virtual_flux import InverterModel
+
+    dv, band = 2.56, 1.5
+    i_abc = np.array([0.6, -0.2, -0.4])
+    m = Measurement(k=0, t=0.0, Ts=Ts, i_abc=i_abc, v_ab_prev=np.zeros(2), v_ab=np.array([3.0, -1.0]))
+    plain = make_estimator(MOTOR, Ts, N=2)
+    comp = make_estimator(MOTOR, Ts, N=2, inverter_dv=dv, inverter_band=band)
+    e_plain, e_comp = plain.step(m), comp.step(m)
+    assert e_plain.omega == e_comp.omega
+    np.testing.assert_array_equal(plain._x, comp._x)
+    _, B_d, _ = discrete_model(e_comp.omega, MOTOR.R, MOTOR.L_q, Ts)
+    err = InverterModel(dv=dv, i_band=band).error_ab(comp._x[:2])
+    assert np.abs(err).max() > 0.1
+    np.testing.assert_allclose(comp._c - plain._c, B_d @ err, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ConfigError, match="inverter_dv"):
+        make_estimator(MOTOR, Ts, inverter_dv=-1.0)
+    with pytest.raises(ConfigError, match="inverter_band"):
+        make_estimator(MOTOR, Ts, inverter_band=0.0)

@@ -123,3 +123,16 @@ def test_corruption_spikes_and_drops() -> None:
     CorruptedMeasurements(inner, np.random.default_rng(0), 1.0, 50.0, 0.0).step(meas)
     diff = inner.seen - meas.i_abc
     assert np.count_nonzero(diff) == 1 and abs(diff).max() == 50.0
+
+
+def test_no_load_limit_cycle_needs_the_inverter_error_compensated() -> None:
+    """No load at 1000 rpm imposed, sensorless, the observer (N = 0): with the inverter's
+    voltage error compensated the angle error stays below 1.5 degrees RMS; without, the
+    error is a 10 Hz limit cycle several times larger (the dead-time band acts as a series
+    resistance 130 times R, so the no-load current loop and the estimator feed each other)."""
+    rms = {}
+    for comp in (True, False):
+        r = run_kind("pll_bandwidth", N=0, duration=0.6, skip=0.3, rpm=1000.0, inverter_comp=comp)
+        rms[comp] = r.metrics["theta_err_rms_deg"]
+    assert rms[True] < 1.5
+    assert rms[False] > 3 * rms[True]
