@@ -295,6 +295,46 @@ def _format_value(value: Any) -> str:
     return value if isinstance(value, str) else _canonical(value)
 
 
+def _bundle_axes(config: ExperimentConfig, kind: CaseKind) -> set[str]:
+    """Sweep axes that are not parameters of the kind: each value is a table of parameters.
+
+    A bundle axis sets several parameters together, e.g. each estimator with its own
+    options: ``variant = [{ label = "observer", estimator = "af-observer" },
+    { label = "mhe-N3", estimator = "mhe", "estimator_options.N" = 3 }]``; the optional
+    ``label`` is what the table's column and the case id show.
+    """
+    bundles: set[str] = set()
+    for axis, values in config.sweep.items():
+        if axis.split(".")[0] in kind.parameters:
+            continue
+        if not all(isinstance(v, dict) for v in values):
+            raise ConfigError(
+                f"sweep axis {axis!r} is not a parameter of {config.kind!r} "
+                f"(allowed: {sorted(kind.parameters)}); an axis of another name takes tables of "
+                "parameters, e.g. "
+                f'{axis} = [{{ label = "a", estimator = "mhe" }}]'
+            )
+        labels = []
+        for value in values:
+            keys = [k for k in value if k != "label"]
+            if not keys:
+                raise ConfigError(f"sweep.{axis} = {list(values)!r}: every table sets at least one parameter")
+            label = value.get("label")
+            if label is not None and not isinstance(label, str):
+                raise ConfigError(f"sweep.{axis}: label = {label!r}: expected a string")
+            labels.append(label if label is not None else _canonical(value))
+            for key in keys:
+                clash = [a for a in config.sweep if a != axis and a.split(".")[0] == key.split(".")[0]]
+                if clash:
+                    raise ConfigError(
+                        f"sweep.{axis} sets {key!r}, which the sweep axis {clash[0]!r} also sets"
+                    )
+        if len(set(labels)) != len(labels):
+            raise ConfigError(f"sweep.{axis}: labels must be distinct, got {labels}")
+        bundles.add(axis)
+    return bundles
+
+
 def expand_cases(config: ExperimentConfig) -> list[Case]:
     """The cartesian product of the sweep axes, each point validated by the case kind.
 
@@ -314,13 +354,22 @@ def expand_cases(config: ExperimentConfig) -> list[Case]:
                     f"allowed: {list(kind.metrics)}"
                 )
     axes = list(config.sweep)
+    bundles = _bundle_axes(config, kind)
     cases: list[Case] = []
     seen: dict[str, str] = {}
     for index, point in enumerate(itertools.product(*(config.sweep[a] for a in axes))):
         params = copy.deepcopy(dict(config.parameters))
+        shown: dict[str, Any] = {}
         for axis, value in zip(axes, point):
-            _set_dotted(params, axis, value)
-        case_id = ",".join(f"{a}={_format_value(v)}" for a, v in zip(axes, point)) or "base"
+            if axis in bundles:
+                for key, v in value.items():
+                    if key != "label":
+                        _set_dotted(params, key, v)
+                shown[axis] = value.get("label", value)
+            else:
+                _set_dotted(params, axis, value)
+                shown[axis] = value
+        case_id = ",".join(f"{a}={_format_value(v)}" for a, v in shown.items()) or "base"
         try:
             validated = kind.validate(params)
         except ConfigError as exc:
@@ -333,7 +382,7 @@ def expand_cases(config: ExperimentConfig) -> list[Case]:
             raise ConfigError(f"cases {seen[canonical]!r} and {case_id!r} have the same parameters")
         seen[canonical] = case_id
         key = hashlib.sha256(f"{config.kind}\n{canonical}".encode()).hexdigest()[:16]
-        cases.append(Case(index, case_id, key, dict(zip(axes, point)), validated))
+        cases.append(Case(index, case_id, key, shown, validated))
     return cases
 
 

@@ -196,3 +196,47 @@ def test_round_trip_through_dict() -> None:
 
     config = parse_experiment(BASE, quick=True)
     assert ExperimentConfig.from_dict(config.to_dict()) == config
+
+
+BUNDLES = """
+[experiment]
+name = "b"
+kind = "cfgtest_kinds.k"
+[sweep]
+variant = [{ label = "plain", mode = "a" }, { label = "b-n3", mode = "b", n = 3, "opts.x" = 1 }]
+gain = [1, 2]
+"""
+
+
+def test_bundle_axis_sets_several_parameters_together() -> None:
+    cases = parse_experiment(BUNDLES).expand()
+    assert [c.case_id for c in cases] == [
+        "variant=plain,gain=1",
+        "variant=plain,gain=2",
+        "variant=b-n3,gain=1",
+        "variant=b-n3,gain=2",
+    ]
+    assert cases[0].params == {"gain": 1.0, "n": 1, "mode": "a", "opts": {}}
+    assert cases[3].params == {"gain": 2.0, "n": 3, "mode": "b", "opts": {"x": 1}}
+    assert cases[3].axes == {"variant": "b-n3", "gain": 2}
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            ('{ label = "plain", mode = "a" }', '"a"'),
+            r"sweep axis 'variant' is not a parameter of 'cfgtest_kinds.k'",
+        ),
+        (('label = "plain", mode = "a"', 'label = "plain"'), r"every table sets at least one parameter"),
+        (('label = "plain"', 'label = "b-n3"'), r"labels must be distinct"),
+        (('label = "plain"', "label = 3"), r"label = 3: expected a string"),
+        (('n = 3, "opts.x" = 1', "gain = 3"), r"sets 'gain', which the sweep axis 'gain' also sets"),
+        (("n = 3,", "n = 30,"), r"n = 30: must be <= 10 \(case variant=b-n3,gain=1\)"),
+    ],
+)
+def test_bundle_axis_errors(edit: tuple[str, str], message: str) -> None:
+    text = BUNDLES.replace(*edit)
+    assert text != BUNDLES
+    with pytest.raises(ConfigError, match=message):
+        parse_experiment(text).expand()

@@ -301,3 +301,16 @@ def test_simulation_kind_validation(params: dict, message: str) -> None:
 
     with pytest.raises(ConfigError, match=message):
         find_case_kind("simulation.closed_loop").validate(params)
+
+
+def test_bundle_axis_column_holds_the_labels(tmp_path: Path) -> None:
+    text = TEXT.replace(
+        "b = [1, 2, 3, 4]", 'variant = [{ label = "low", b = 1 }, { label = "high", b = 5, a = 2.0 }]'
+    )
+    results, _ = run_experiment(parse_experiment(text), tmp_path / "r", progress=False)
+    rows = results.assemble_table().to_pylist()
+    assert results.assemble_table().column_names == ["case", "variant", "a", "seed", "metric", "value"]
+    assert {(r["case"], r["variant"]) for r in rows} == {("variant=low", "low"), ("variant=high", "high")}
+    y = {r["variant"]: r["value"] for r in rows if r["metric"] == "y" and r["seed"] == 0}
+    noise = float(np.random.default_rng(0).normal(size=50).mean())
+    assert y == {"low": 0.5 * 1 + noise, "high": 2.0 * 5 + noise}
