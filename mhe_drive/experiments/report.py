@@ -19,6 +19,7 @@ from mhe_drive.experiments.figures import FigureSet, draw_all, ordered_unique, s
 from mhe_drive.experiments.results import ResultsDir
 
 METRICS_PER_TABLE = 6
+IMAGE_SUFFIXES = (".png", ".svg", ".jpg", ".jpeg")
 
 
 @dataclass(frozen=True)
@@ -116,7 +117,8 @@ def build_report(results: ResultsDir) -> ReportOutcome:
     if figures.figures:
         lines += ["## Figures", ""]
         for title, path in figures.figures:
-            lines += [f"### {title}", "", f"![{title}]({path.as_posix()})", ""]
+            shown = f"![{title}]" if path.suffix.lower() in IMAGE_SUFFIXES else f"[{path.name}]"
+            lines += [f"### {title}", "", f"{shown}({path.as_posix()})", ""]
     if figures.failures:
         lines += ["## Figures that failed", ""]
         lines += [f"- {name}: {message}" for name, message in figures.failures]
