@@ -980,46 +980,158 @@ FULL_PASSES = 4
 SCHUR_PIVOT = 1e-12
 
 
+#: Kinds of bound rows in the row tables of :func:`row_tables`.
+ROW_X, ROW_W, ROW_C = 0, 1, 2
+
+
+def row_tables(N: int, nx: int, nw: int, nc: int) -> np.ndarray:
+    """``(3, rows)`` int table of the bound rows in canonical order (x, w, C rows): kind
+    (``ROW_X``, ``ROW_W``, ``ROW_C``), stage ``k`` and index ``i`` within the stage, so that
+    the kernels never divide row numbers by the stage widths."""
+    kinds, stages, index = [], [], []
+    for kind, n_stages, width in ((ROW_X, N + 1, nx), (ROW_W, N, nw), (ROW_C, N + 1, nc)):
+        kinds.append(np.full(n_stages * width, kind))
+        stages.append(np.repeat(np.arange(n_stages), width))
+        index.append(np.tile(np.arange(width), n_stages))
+    return np.stack([np.concatenate(kinds), np.concatenate(stages), np.concatenate(index)]).astype(np.int64)
+
+
+def active_set_work(N: int, nx: int, nw: int, nc: int, cap: int) -> tuple[np.ndarray, np.ndarray]:
+    """Work arrays of :func:`active_set_staged` for at most ``cap`` held rows: an int array
+    (row tables, column of each row, held rows) and a float array (row bounds, the
+    columns ``c_j``, the Schur complement and its factor), allocated once per structure."""
+    mr = (N + 1) * nx + N * nw + (N + 1) * nc
+    iw = np.zeros(5 * mr + cap, dtype=np.int64)
+    iw[: 3 * mr] = row_tables(N, nx, nw, nc).reshape(-1)
+    fw = np.zeros(2 * mr + cap * ((N + 1) * nx + N * nw + N * nx) + 2 * cap * cap + 2 * cap)
+    return iw, fw
+
+
 @_jit
-def _row_dot(r, N, nx, nw, nc, C, X, Wv):
-    """Value of bound row ``r`` (canonical order x, w, C rows) at the point ``(X, Wv)``."""
-    nX = (N + 1) * nx
-    nW = N * nw
-    if r < nX:
-        return X[r // nx, r % nx]
-    if r < nX + nW:
-        j = r - nX
-        return Wv[j // nw, j % nw]
-    j = r - nX - nW
-    k = j // nc
-    i = j % nc
+def _row_value(kind, k, i, C, X, Wv):
+    """Value of a bound row (kind, stage, index) at the point ``(X, Wv)``."""
+    if kind == ROW_X:
+        return X[k, i]
+    if kind == ROW_W:
+        return Wv[k, i]
     acc = 0.0
-    for l in range(nx):
+    for l in range(X.shape[1]):
         acc += C[k, i, l] * X[k, l]
     return acc
 
 
 @_jit
-def _row_bounds(r, N, nx, nw, nc, hx, mx, hw, mw):
-    """``(lb, ub)`` of bound row ``r`` (infinite where the mask is 0)."""
-    nX = (N + 1) * nx
-    nW = N * nw
-    if r < nX:
-        k, i = r // nx, r % nx
-        ub = hx[k, i] if mx[k, i] != 0.0 else np.inf
-        lb = -hx[k, nx + i] if mx[k, nx + i] != 0.0 else -np.inf
-        return lb, ub
-    if r < nX + nW:
-        j = r - nX
-        k, i = j // nw, j % nw
-        ub = hw[k, i] if mw[k, i] != 0.0 else np.inf
-        lb = -hw[k, nw + i] if mw[k, nw + i] != 0.0 else -np.inf
-        return lb, ub
-    j = r - nX - nW
-    k, i = j // nc, j % nc
-    ub = hx[k, 2 * nx + i] if mx[k, 2 * nx + i] != 0.0 else np.inf
-    lb = -hx[k, 2 * nx + nc + i] if mx[k, 2 * nx + nc + i] != 0.0 else -np.inf
-    return lb, ub
+def _col_value(kind, k, i, C, cx, cw, col):
+    """Value of a bound row (kind, stage, index) at column ``col`` of ``(cx, cw)``."""
+    if kind == ROW_X:
+        return cx[col, k, i]
+    if kind == ROW_W:
+        return cw[col, k, i]
+    acc = 0.0
+    for l in range(cx.shape[2]):
+        acc += C[k, i, l] * cx[col, k, l]
+    return acc
+
+
+@_jit
+def _riccati_column(A, B, C, Pm, Kg, Lww, L0, kind, kj, ij, pv, kff, u, hwv, cx, cw, cl, col):
+    r"""Column ``col``: the solution ``c_j = -M F_j'`` of the LQ problem of the module
+    docstring for the linear term ``F_j'`` of one bound row (``e = 0``), with the
+    factorization of :func:`riccati_factor`.
+
+    The right-hand side lives at stage ``kj`` alone, so ``p_k = 0`` and ``kff_k = 0`` for
+    ``k > kj`` and the backward pass starts there (stage ``kj``: ``p = F_j'`` for a row on
+    ``x_kj``; ``kff = -H_ww^{-1} e_i``, ``p = K' e_i`` for a row on ``w_kj``). The forward
+    pass runs over the whole window (``dw_k = K_k dx_k`` past ``kj``).
+    """
+    N = A.shape[0]
+    nx = Pm.shape[1]
+    nw = B.shape[2]
+    # stage kj
+    if kind == ROW_W:
+        for i in range(nw):
+            hwv[i] = 1.0 if i == ij else 0.0
+        for i in range(nw):
+            acc = hwv[i]
+            for l in range(i):
+                acc -= Lww[kj, i, l] * kff[kj, l]
+            kff[kj, i] = acc / Lww[kj, i, i]
+        for i in range(nw - 1, -1, -1):
+            acc = kff[kj, i]
+            for l in range(i + 1, nw):
+                acc -= Lww[kj, l, i] * kff[kj, l]
+            kff[kj, i] = acc / Lww[kj, i, i]
+        for i in range(nw):
+            kff[kj, i] = -kff[kj, i]
+        for i in range(nx):
+            pv[kj, i] = Kg[kj, ij, i]
+    else:
+        for i in range(nx):
+            pv[kj, i] = (1.0 if i == ij else 0.0) if kind == ROW_X else C[kj, ij, i]
+        if kj < N:
+            for i in range(nw):
+                kff[kj, i] = 0.0
+    # backward over k < kj (g = h = e = 0 there)
+    for k in range(kj - 1, -1, -1):
+        for i in range(nw):
+            acc = 0.0
+            for l in range(nx):
+                acc += B[k, l, i] * pv[k + 1, l]
+            hwv[i] = acc
+        for i in range(nw):
+            acc = hwv[i]
+            for l in range(i):
+                acc -= Lww[k, i, l] * kff[k, l]
+            kff[k, i] = acc / Lww[k, i, i]
+        for i in range(nw - 1, -1, -1):
+            acc = kff[k, i]
+            for l in range(i + 1, nw):
+                acc -= Lww[k, l, i] * kff[k, l]
+            kff[k, i] = acc / Lww[k, i, i]
+        for i in range(nw):
+            kff[k, i] = -kff[k, i]
+        for i in range(nx):
+            acc = 0.0
+            for l in range(nx):
+                acc += A[k, l, i] * pv[k + 1, l]
+            for l in range(nw):
+                acc += Kg[k, l, i] * hwv[l]
+            u[i] = acc
+        for i in range(nx):
+            pv[k, i] = u[i]
+    # dx_0 = -P_0^{-1} p_0
+    for i in range(nx):
+        acc = pv[0, i]
+        for l in range(i):
+            acc -= L0[i, l] * cx[col, 0, l]
+        cx[col, 0, i] = acc / L0[i, i]
+    for i in range(nx - 1, -1, -1):
+        acc = cx[col, 0, i]
+        for l in range(i + 1, nx):
+            acc -= L0[l, i] * cx[col, 0, l]
+        cx[col, 0, i] = acc / L0[i, i]
+    for i in range(nx):
+        cx[col, 0, i] = -cx[col, 0, i]
+    for k in range(N):
+        ff = k <= kj
+        for i in range(nw):
+            acc = kff[k, i] if ff else 0.0
+            for j in range(nx):
+                acc += Kg[k, i, j] * cx[col, k, j]
+            cw[col, k, i] = acc
+        for i in range(nx):
+            acc = 0.0
+            for j in range(nx):
+                acc += A[k, i, j] * cx[col, k, j]
+            for j in range(nw):
+                acc += B[k, i, j] * cw[col, k, j]
+            cx[col, k + 1, i] = acc
+        pf = k + 1 <= kj
+        for i in range(nx):
+            acc = pv[k + 1, i] if pf else 0.0
+            for j in range(nx):
+                acc += Pm[k + 1, i, j] * cx[col, k + 1, j]
+            cl[col, k, i] = acc
 
 
 @_jit
@@ -1033,9 +1145,11 @@ def active_set_staged(
     eps_abs: float,
     eps_rel: float,
     max_iter: int,
-    max_active: int,
+    cap: int,
     act: np.ndarray,
     y: np.ndarray,
+    iw: np.ndarray,
+    fw: np.ndarray,
 ) -> tuple[int, int]:
     r"""Primal-dual active-set method on the staged QP in ``buf`` (see ``ipm_staged``).
 
@@ -1043,99 +1157,125 @@ def active_set_staged(
     working set on entry (the warm start: +1 held at the upper bound, -1 at the lower,
     0 free) and the optimal active set on return; ``y`` receives the bound rows'
     multipliers, ``lam`` (in ``buf``) those of the dynamics, ``x, w`` the solution.
+    ``iw, fw`` are the work arrays of :func:`active_set_work` for ``cap`` held rows (no
+    allocation here).
 
     The LQ problem without bounds is factored once (barrier-free Riccati, ``W = 0``) and
     solved for ``z_0``; each bound row ``j`` held in the working set adds one Riccati solve
-    ``c_j = -M F_j'`` (``M`` the inverse of the reduced KKT matrix; cached for the call),
-    and the working-set solution is ``z = z_0 + sum_j nu_j c_j`` with the Schur complement
+    ``c_j = -M F_j'`` (``M`` the inverse of the reduced KKT matrix; cached for the call;
+    its backward pass starts at the row's stage, :func:`_riccati_column`), and the
+    working-set solution is ``z = z_0 + sum_j nu_j c_j`` with the Schur complement
     ``S nu = F z_0 - f``, ``S = F M F'`` (Cholesky). The working set is then updated as in
     the primal-dual active-set (semismooth Newton) method: a held row whose multiplier has
     the wrong sign is released, a free row that is violated is added (all at once for the
     first ``FULL_PASSES`` passes, then one row per pass -- the worst multiplier, else the
     most violated row -- which breaks the cycles the all-at-once rule can fall into); no
-    change means the KKT conditions hold exactly. Returns ``(SOLVED, iterations)`` or ``(FALLBACK, it)``
-    when the Riccati or Schur factorization fails, more than ``max_active`` rows are held,
-    or ``max_iter`` passes do not settle (the caller then runs the interior point).
+    change means the KKT conditions hold exactly. Returns ``(SOLVED, iterations)`` or
+    ``(FALLBACK, it)`` when the Riccati or Schur factorization fails, more than ``cap`` rows
+    are held, or ``max_iter`` passes do not settle (the caller then runs the interior point).
     """
     N1 = N + 1
     mxw = 2 * nx + 2 * nc
     mww = 2 * nw
     A = _v3(buf, off, 0, N, nx, nx)
     B = _v3(buf, off, 1, N, nx, nw)
-    G_L = _v3(buf, off, 7, 4, N, nx)
-    G_Q = _v4(buf, off, 4, 2, N1, nx, nx)
-    G_X = _v3(buf, off, 6, 6, N1, nx)
-    G_R = _v4(buf, off, 5, 2, N, nw, nw)
-    G_W = _v3(buf, off, 8, 6, N, nw)
+    Kg = _v3(buf, off, 2, N, nw, nx)
     C = _v3(buf, off, 3, N1, nc, nx)
+    G_Q = _v4(buf, off, 4, 2, N1, nx, nx)
+    G_R = _v4(buf, off, 5, 2, N, nw, nw)
+    G_X = _v3(buf, off, 6, 6, N1, nx)
+    G_L = _v3(buf, off, 7, 4, N, nx)
+    G_W = _v3(buf, off, 8, 6, N, nw)
     G_MX = _v3(buf, off, 9, 12, N1, mxw)
     G_MW = _v3(buf, off, 10, 12, N, mww)
-    Kg = _v3(buf, off, 2, N, nw, nx)
     G_F = _v3(buf, off, 11, 2, nx, nx)
     Gm = _v2(buf, off, 12, nx, nw)
     H = _v2(buf, off, 13, nw, nw)
     u = _v1(buf, off, 14, nx)
     hwv = _v1(buf, off, 15, nw)
     c = G_L[0]
-    Q = G_Q[0]
-    q = G_X[0]
-    R = G_R[0]
-    r = G_W[0]
-    hx = G_MX[0]
-    hw = G_MW[0]
-    mx = G_MX[1]
-    mw = G_MW[1]
-    x = G_X[1]
-    w = G_W[1]
     lam = G_L[1]
-    Wx = G_MX[4]
-    Ww = G_MW[4]
+    dlam = G_L[3]
+    Q = G_Q[0]
     Pm = G_Q[1]
+    R = G_R[0]
     Lww = G_R[1]
+    q = G_X[0]
+    x = G_X[1]
+    pv = G_X[4]
+    dx = G_X[5]
+    r = G_W[0]
+    w = G_W[1]
+    kff = G_W[4]
+    dw = G_W[5]
+    hx = G_MX[0]
+    mx = G_MX[1]
+    Wx = G_MX[4]
+    hw = G_MW[0]
+    mw = G_MW[1]
+    Ww = G_MW[4]
     L0 = G_F[0]
     F = G_F[1]
-    g = G_X[3]
-    hh = G_W[3]
-    re = G_L[2]
-    pv = G_X[4]
-    kff = G_W[4]
-    dx = G_X[5]
-    dw = G_W[5]
-    dlam = G_L[3]
-    e0 = re  # the residual array doubles as a zero right-hand side
     x0, w0, l0 = dx, dw, dlam  # z_0 in the step arrays
 
     mr = act.size
-    _fill(Wx, 0.0)
-    _fill(Ww, 0.0)
+    nX = N1 * nx
+    nW = N * nw
+    kinds = iw[:mr]
+    stage = iw[mr : 2 * mr]
+    index = iw[2 * mr : 3 * mr]
+    col_of = iw[3 * mr : 4 * mr]
+    rows = iw[4 * mr : 4 * mr + cap]
+    lbs = fw[:mr]
+    ubs = fw[mr : 2 * mr]
+    o = 2 * mr
+    cx = fw[o : o + cap * nX].reshape((cap, N1, nx))
+    o += cap * nX
+    cw = fw[o : o + cap * nW].reshape((cap, N, nw))
+    o += cap * nW
+    cl = fw[o : o + cap * N * nx].reshape((cap, N, nx))
+    o += cap * N * nx
+    S = fw[o : o + cap * cap].reshape((cap, cap))
+    o += cap * cap
+    Ls = fw[o : o + cap * cap].reshape((cap, cap))
+    o += cap * cap
+    nu = fw[o : o + cap]
+    work = fw[o + cap : o + 2 * cap]
+
+    for k in range(N1):
+        for i in range(mxw):
+            Wx[k, i] = 0.0
+    for k in range(N):
+        for i in range(mww):
+            Ww[k, i] = 0.0
     if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
         return FALLBACK, 0
     riccati_solve(A, B, Pm, Kg, Lww, L0, q, r, c, pv, kff, x0, w0, l0, u, hwv)
 
-    cap = min(max_active, act.size)
-    col_of = np.full(mr, -1, dtype=np.int64)
-    cx = np.empty((cap, N1, nx))
-    cw = np.empty((cap, N, nw))
-    cl = np.empty((cap, N, nx))
-    ncol = 0
-    work = np.empty(cap)
-    S = np.empty((cap, cap))
-    Ls = np.empty((cap, cap))
-    nu = np.empty(cap)
-    rows = np.empty(cap, dtype=np.int64)
-    lbs = np.empty(mr)
-    ubs = np.empty(mr)
+    # row bounds (infinite where the mask is 0), stage by stage; an equality row is held
+    j = 0
+    for k in range(N1):
+        for i in range(nx):
+            ubs[j] = hx[k, i] if mx[k, i] != 0.0 else np.inf
+            lbs[j] = -hx[k, nx + i] if mx[k, nx + i] != 0.0 else -np.inf
+            j += 1
+    for k in range(N):
+        for i in range(nw):
+            ubs[j] = hw[k, i] if mw[k, i] != 0.0 else np.inf
+            lbs[j] = -hw[k, nw + i] if mw[k, nw + i] != 0.0 else -np.inf
+            j += 1
+    for k in range(N1):
+        for i in range(nc):
+            ubs[j] = hx[k, 2 * nx + i] if mx[k, 2 * nx + i] != 0.0 else np.inf
+            lbs[j] = -hx[k, 2 * nx + nc + i] if mx[k, 2 * nx + nc + i] != 0.0 else -np.inf
+            j += 1
     for j in range(mr):
-        lb, ub = _row_bounds(j, N, nx, nw, nc, hx, mx, hw, mw)
-        lbs[j] = lb
-        ubs[j] = ub
-        if lb == ub:
+        col_of[j] = -1
+        if lbs[j] == ubs[j]:
             act[j] = 1  # an equality row is always held; its multiplier has either sign
-        elif (act[j] > 0 and ub == np.inf) or (act[j] < 0 and lb == -np.inf):
+        elif (act[j] > 0 and ubs[j] == np.inf) or (act[j] < 0 and lbs[j] == -np.inf):
             act[j] = 0
-    _fill(e0, 0.0)
-    nX = N1 * nx
-    nW = N * nw
+    ncol = 0
     for it in range(max_iter):
         na = 0
         for j in range(mr):
@@ -1144,43 +1284,35 @@ def active_set_staged(
                     return FALLBACK, it
                 rows[na] = j
                 na += 1
-        # columns c_j = -M F_j' of the newly held rows (one Riccati solve each)
+        # columns c_j = -M F_j' of the newly held rows (one partial Riccati solve each)
         for a in range(na):
             j = rows[a]
             if col_of[j] >= 0:
                 continue
             if ncol >= cap:
                 return FALLBACK, it
-            _fill(g, 0.0)
-            _fill(hh, 0.0)
-            if j < nX:
-                g[j // nx, j % nx] = 1.0
-            elif j < nX + nW:
-                jj = j - nX
-                hh[jj // nw, jj % nw] = 1.0
-            else:
-                jj = j - nX - nW
-                k = jj // nc
-                for l in range(nx):
-                    g[k, l] = C[k, jj % nc, l]
-            riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, e0, pv, kff, cx[ncol], cw[ncol], cl[ncol], u, hwv)
+            _riccati_column(
+                A, B, C, Pm, Kg, Lww, L0, kinds[j], stage[j], index[j], pv, kff, u, hwv, cx, cw, cl, ncol
+            )
             col_of[j] = ncol
             ncol += 1
         # Schur complement S nu = F z_0 - f,  S_ab = -F_a c_b
         for a in range(na):
             ja = rows[a]
-            fz0 = _row_dot(ja, N, nx, nw, nc, C, x0, w0)
+            kind_a, k_a, i_a = kinds[ja], stage[ja], index[ja]
+            fz0 = _row_value(kind_a, k_a, i_a, C, x0, w0)
             nu[a] = fz0 - (ubs[ja] if act[ja] > 0 else lbs[ja])
             for b in range(na):
-                cb = col_of[rows[b]]
-                S[a, b] = -_row_dot(ja, N, nx, nw, nc, C, cx[cb], cw[cb])
+                S[a, b] = -_col_value(kind_a, k_a, i_a, C, cx, cw, col_of[rows[b]])
         for a in range(na):
             for b in range(a):
                 v = 0.5 * (S[a, b] + S[b, a])
                 S[a, b] = v
                 S[b, a] = v
         if na > 0:
-            if not _cholesky(S[:na, :na], Ls[:na, :na]):
+            Sa = S[:na, :na]
+            La = Ls[:na, :na]
+            if not _cholesky(Sa, La):
                 return FALLBACK, it
             # dependent held rows (a singular S) are not always caught by a zero pivot
             s_max = 0.0
@@ -1190,12 +1322,18 @@ def active_set_staged(
                 l_min = min(l_min, Ls[a, a] * Ls[a, a])
             if l_min <= SCHUR_PIVOT * s_max:
                 return FALLBACK, it
-            work[:na] = nu[:na]
-            _chol_solve(Ls[:na, :na], work[:na], nu[:na])
+            for a in range(na):
+                work[a] = nu[a]
+            _chol_solve(La, work, nu)
         # z = z_0 + sum nu_b c_b
-        _copy(x, x0)
-        _copy(w, w0)
-        _copy(lam, l0)
+        for k in range(N1):
+            for i in range(nx):
+                x[k, i] = x0[k, i]
+        for k in range(N):
+            for i in range(nw):
+                w[k, i] = w0[k, i]
+            for i in range(nx):
+                lam[k, i] = l0[k, i]
         for b in range(na):
             cb = col_of[rows[b]]
             nb = nu[b]
@@ -1217,7 +1355,8 @@ def active_set_staged(
         changed = False
         worst = 0.0
         worst_row = -1
-        _fill(y, 0.0)
+        for j in range(mr):
+            y[j] = 0.0
         for a in range(na):
             j = rows[a]
             y[j] = nu[a]
@@ -1242,9 +1381,13 @@ def active_set_staged(
             for j in range(mr):
                 if act[j] != 0:
                     continue
-                v = _row_dot(j, N, nx, nw, nc, C, x, w)
-                over = v - ubs[j] - eps_abs - eps_rel * abs(ubs[j])
-                under = lbs[j] - eps_abs - eps_rel * abs(lbs[j]) - v
+                ub = ubs[j]
+                lb = lbs[j]
+                if ub == np.inf and lb == -np.inf:
+                    continue
+                v = _row_value(kinds[j], stage[j], index[j], C, x, w)
+                over = v - ub - eps_abs - eps_rel * abs(ub)
+                under = lb - eps_abs - eps_rel * abs(lb) - v
                 if over > 0.0 or under > 0.0:
                     side = 1 if over > 0.0 else -1
                     viol = over if over > 0.0 else under
@@ -1264,7 +1407,8 @@ def active_set_staged(
             for a in range(na):
                 j = rows[a]
                 f = ubs[j] if act[j] > 0 else lbs[j]
-                if abs(_row_dot(j, N, nx, nw, nc, C, x, w) - f) > 10.0 * (eps_abs + eps_rel * abs(f)):
+                v = _row_value(kinds[j], stage[j], index[j], C, x, w)
+                if abs(v - f) > 10.0 * (eps_abs + eps_rel * abs(f)):
                     return FALLBACK, it + 1
             return SOLVED, it + 1
     return FALLBACK, max_iter

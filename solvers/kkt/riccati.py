@@ -191,7 +191,7 @@ class RiccatiKKTSolver(BaseSolver):
         if self._active_set:
             K.active_set_staged(
                 self._buf.copy(), self._off, N, nx, nw, nc, *self._args[:2], ACTIVE_SET_PASSES,
-                self._max_active, self._act.copy(), self._y.copy(),
+                self._cap, self._act.copy(), self._y.copy(), self._iw.copy(), self._fw.copy(),
             )  # fmt: skip
 
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
@@ -406,7 +406,7 @@ class RiccatiKKTSolver(BaseSolver):
                 self._act[:] = 0
             code, iters = K.active_set_staged(
                 self._buf, self._off, N, nx, nw, nc, eps_abs, eps_rel, ACTIVE_SET_PASSES,
-                self._max_active, self._act, self._y,
+                self._cap, self._act, self._y, self._iw, self._fw,
             )  # fmt: skip
             if code == K.SOLVED:
                 self._have_iterate = True
@@ -462,6 +462,8 @@ class RiccatiKKTSolver(BaseSolver):
         n_rows = (N + 1) * nx + N * nw + (N + 1) * nc
         self._act = np.zeros(n_rows, dtype=np.int64)
         self._y = np.zeros(n_rows)
+        self._cap = min(self._max_active, n_rows)
+        self._iw, self._fw = K.active_set_work(N, nx, nw, nc, self._cap)
 
     def _check_dims(self, staged: StagedQP) -> None:
         dims = (staged.N, staged.nx, staged.nw, staged.nc)
