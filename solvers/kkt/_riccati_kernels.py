@@ -576,6 +576,79 @@ def views(buf: np.ndarray, N: int, nx: int, nw: int, nc: int) -> dict[str, np.nd
 
 
 @_jit
+def _load_bound(h: np.ndarray, m: np.ndarray, src: np.ndarray, col: int, sign: float) -> None:
+    """``h[:, col:col+n] = sign * src`` where finite (else 0), mask 1 where finite."""
+    for k in range(src.shape[0]):
+        for i in range(src.shape[1]):
+            v = src[k, i]
+            if np.isfinite(v):
+                h[k, col + i] = sign * v
+                m[k, col + i] = 1.0
+            else:
+                h[k, col + i] = 0.0
+                m[k, col + i] = 0.0
+
+
+@_jit
+def _load3(dst: np.ndarray, src: np.ndarray) -> None:
+    for k in range(src.shape[0]):
+        for i in range(src.shape[1]):
+            for j in range(src.shape[2]):
+                dst[k, i, j] = src[k, i, j]
+
+
+@_jit
+def _load2(dst: np.ndarray, src: np.ndarray) -> None:
+    for k in range(src.shape[0]):
+        for i in range(src.shape[1]):
+            dst[k, i] = src[k, i]
+
+
+@_jit
+def load_stages(buf, off, N, nx, nw, nc, A, B, c, Q, q, R, r, C, x_ub, x_lb, d_ub, d_lb, w_ub, w_lb):
+    """Copy the stage arrays into ``buf`` (one compiled call for the whole update).
+
+    An empty array (size 0) leaves its field unchanged; the others have the stacked
+    shapes of the ``StagedQP`` fields (checked by the caller). A bound is stored as
+    ``hx = [x_ub; -x_lb; d_ub; -d_lb]``, ``hw = [w_ub; -w_lb]`` with mask 1 where finite.
+    """
+    N1 = N + 1
+    mxw = 2 * nx + 2 * nc
+    if A.size:
+        _load3(_v3(buf, off, 0, N, nx, nx), A)
+    if B.size:
+        _load3(_v3(buf, off, 1, N, nx, nw), B)
+    if C.size:
+        _load3(_v3(buf, off, 3, N1, nc, nx), C)
+    if Q.size:
+        _load3(_v4(buf, off, 4, 2, N1, nx, nx)[0], Q)
+    if R.size:
+        _load3(_v4(buf, off, 5, 2, N, nw, nw)[0], R)
+    if q.size:
+        _load2(_v3(buf, off, 6, 6, N1, nx)[0], q)
+    if c.size:
+        _load2(_v3(buf, off, 7, 4, N, nx)[0], c)
+    if r.size:
+        _load2(_v3(buf, off, 8, 6, N, nw)[0], r)
+    G_MX = _v3(buf, off, 9, 12, N1, mxw)
+    hx = G_MX[0]
+    mx = G_MX[1]
+    if x_ub.size:
+        _load_bound(hx, mx, x_ub, 0, 1.0)
+    if x_lb.size:
+        _load_bound(hx, mx, x_lb, nx, -1.0)
+    if d_ub.size:
+        _load_bound(hx, mx, d_ub, 2 * nx, 1.0)
+    if d_lb.size:
+        _load_bound(hx, mx, d_lb, 2 * nx + nc, -1.0)
+    G_MW = _v3(buf, off, 10, 12, N, 2 * nw)
+    if w_ub.size:
+        _load_bound(G_MW[0], G_MW[1], w_ub, 0, 1.0)
+    if w_lb.size:
+        _load_bound(G_MW[0], G_MW[1], w_lb, nw, -1.0)
+
+
+@_jit
 def _v4(buf, off, i, a, b, c, d):
     return buf[off[i] : off[i + 1]].reshape((a, b, c, d))
 

@@ -68,20 +68,11 @@ METHODS = ("ipm", "active-set")
 
 _STAGE_FIELDS = ("A", "B", "c", "Q", "q", "R", "r", "C")
 _BOUND_FIELDS = ("x_lb", "x_ub", "w_lb", "w_ub", "d_lb", "d_ub")
-
-
-@njit(cache=True, nogil=True)
-def _set_bound(h: np.ndarray, m: np.ndarray, src: np.ndarray, col: int, sign: float) -> None:
-    """``h[:, col:col+n] = sign * src`` where finite (else 0), mask 1 where finite."""
-    for k in range(src.shape[0]):
-        for i in range(src.shape[1]):
-            v = src[k, i]
-            if np.isfinite(v):
-                h[k, col + i] = sign * v
-                m[k, col + i] = 1.0
-            else:
-                h[k, col + i] = 0.0
-                m[k, col + i] = 0.0
+#: Argument order of ``update_stages``' compiled loader (``_riccati_kernels.load_stages``).
+_LOAD_ORDER = ("A", "B", "c", "Q", "q", "R", "r", "C", "x_ub", "x_lb", "d_ub", "d_lb", "w_ub", "w_lb")
+#: Stand-ins for the fields an update leaves unchanged (size 0: skipped by the loader).
+_EMPTY2 = np.empty((0, 0))
+_EMPTY3 = np.empty((0, 0, 0))
 
 
 @njit(cache=True, nogil=True)
@@ -295,26 +286,20 @@ class RiccatiKKTSolver(BaseSolver):
         """
         if self._dims is None:
             raise SolverUsageError(f"{self.name}: call setup(problem) before update_stages")
-        v = self._v
-        shapes = self._shapes
-        for name, val in (("A", A), ("B", B), ("c", c), ("Q", Q), ("q", q), ("R", R), ("r", r), ("C", C)):
-            if val is not None:
-                if val.shape != shapes[name]:
-                    raise InvalidProblemError(f"{name} has shape {val.shape}, expected {shapes[name]}")
-                v[name][...] = val
-        nx, nw, nc = self._dims[1], self._dims[2], self._dims[3]
-        for name, val, h, m, col, sign in (
-            ("x_ub", x_ub, "hx", "mx", 0, 1.0),
-            ("x_lb", x_lb, "hx", "mx", nx, -1.0),
-            ("d_ub", d_ub, "hx", "mx", 2 * nx, 1.0),
-            ("d_lb", d_lb, "hx", "mx", 2 * nx + nc, -1.0),
-            ("w_ub", w_ub, "hw", "mw", 0, 1.0),
-            ("w_lb", w_lb, "hw", "mw", nw, -1.0),
-        ):
-            if val is not None:
-                if val.shape != shapes[name]:
-                    raise InvalidProblemError(f"{name} has shape {val.shape}, expected {shapes[name]}")
-                _set_bound(v[h], v[m], val, col, sign)
+        fields = (A, B, c, Q, q, R, r, C, x_ub, x_lb, d_ub, d_lb, w_ub, w_lb)
+        for name, val, shape in zip(_LOAD_ORDER, fields, self._load_shapes):
+            if val is not None and val.shape != shape:
+                raise InvalidProblemError(f"{name} has shape {val.shape}, expected {shape}")
+        e2, e3 = _EMPTY2, _EMPTY3
+        K.load_stages(
+            self._buf, self._off, *self._dims,
+            e3 if A is None else A, e3 if B is None else B, e2 if c is None else c,
+            e3 if Q is None else Q, e2 if q is None else q, e3 if R is None else R,
+            e2 if r is None else r, e3 if C is None else C,
+            e2 if x_ub is None else x_ub, e2 if x_lb is None else x_lb,
+            e2 if d_ub is None else d_ub, e2 if d_lb is None else d_lb,
+            e2 if w_ub is None else w_ub, e2 if w_lb is None else w_lb,
+        )  # fmt: skip
         self._stale = True
 
     def solve_fast(
@@ -458,6 +443,7 @@ class RiccatiKKTSolver(BaseSolver):
         self._shapes.update(
             x_lb=(N + 1, nx), x_ub=(N + 1, nx), w_lb=(N, nw), w_ub=(N, nw), d_lb=(N + 1, nc), d_ub=(N + 1, nc)
         )
+        self._load_shapes = tuple(self._shapes[name] for name in _LOAD_ORDER)
         self._template = staged
         n_rows = (N + 1) * nx + N * nw + (N + 1) * nc
         self._act = np.zeros(n_rows, dtype=np.int64)
