@@ -21,8 +21,10 @@ Every available backend is set up once per N and kept (persistent, warm-started)
 ``kkt-riccati[fast,active-set]`` the same with ``options={"method": "active-set"}``, its
 working set shifted one stage per sample (``shift_active_set(1)``): their
 ``median``/``p95`` columns time ``solve_fast`` alone and ``step`` the update and the solve
-together. Errors are ``max |x - x_ref| / (1 + |x_ref|)``
-against Clarabel at eps 1e-10 (benchmarks/README.md says how to read them).
+together. Errors are relative in ``x``, ``max_k ||x - x_ref||_inf / ||x_ref||_inf`` over the
+windows, against Clarabel at eps 1e-10 and against the exact KKT point of the window (the
+active-set method of ``kkt-riccati`` at eps 1e-10, cold); benchmarks/README.md says how to
+read them.
 
 Usage::
 
@@ -54,6 +56,7 @@ from solvers.kkt.riccati import RiccatiKKTSolver  # noqa: E402
 FAST = "kkt-riccati[fast]"
 FAST_AS = "kkt-riccati[fast,active-set]"
 HORIZONS = (1, 2, 5, 10, 20, 50)
+_FIELDS = ("A", "B", "c", "Q", "q", "R", "r", "x_lb", "x_ub", "w_lb", "w_ub", "C", "d_lb", "d_ub")
 
 
 @dataclass(frozen=True)
@@ -177,21 +180,39 @@ class Row:
     step_us: np.ndarray | None
     iterations: np.ndarray
     error: float
+    error_exact: float
     failures: int
 
 
+def rel_x_error(x: np.ndarray, ref: np.ndarray) -> float:
+    """``||x - x_ref||_inf / ||x_ref||_inf`` (the windows' states are tens to hundreds of A)."""
+    return float(np.max(np.abs(x - ref)) / np.max(np.abs(ref)))
+
+
+def private_copy(p: StagedQP) -> StagedQP:
+    """A copy of window ``p`` sharing no array with it: a backend set up on it may keep and
+    write into its arrays (OSQP 1.x writes later ``update(Ax=...)`` values into the matrix
+    given to ``setup``) without changing the windows every backend solves."""
+    return StagedQP(**{k: np.array(getattr(p, k)) for k in _FIELDS})
+
+
 def run_backend(
-    name: str, N: int, problems: list[StagedQP], refs: list[np.ndarray], settings: SolverSettings
+    name: str,
+    N: int,
+    problems: list[StagedQP],
+    refs: list[np.ndarray],
+    exact: list[np.ndarray],
+    settings: SolverSettings,
 ) -> Row:
     """Solve the sequence with one persistent, warm-started solver."""
-    times, steps, iters, errs = [], [], [], []
+    times, steps, iters, errs, errs_exact = [], [], [], [], []
     failures = 0
     if name in (FAST, FAST_AS):
         opts = {"method": "active-set"} if name == FAST_AS else {}
         s = RiccatiKKTSolver(replace(settings, options=opts))
-        s.setup(problems[0])
+        s.setup(private_copy(problems[0]))
         names = ("A", "B", "c", "Q", "q", "R", "r", "x_lb", "x_ub", "w_lb", "w_ub")
-        for p, ref in zip(problems, refs):
+        for p, ref, ex in zip(problems, refs, exact):
             data = {k: getattr(p, k) for k in names}
             t0 = time.perf_counter()
             s.update_stages(**data)
@@ -206,11 +227,12 @@ def run_backend(
                 failures += 1
                 continue
             z = p.join(res.x, res.w)
-            errs.append(float(np.max(np.abs(z - ref) / (1.0 + np.abs(ref)))))
+            errs.append(rel_x_error(z, ref))
+            errs_exact.append(rel_x_error(z, ex))
     else:
         s = solvers.make_solver(name, settings)
-        s.setup(problems[0])
-        for p, ref in zip(problems, refs):
+        s.setup(private_copy(problems[0]))
+        for p, ref, ex in zip(problems, refs, exact):
             s.update_problem(p)
             sol = s.solve()
             times.append(sol.solve_time)
@@ -218,7 +240,8 @@ def run_backend(
             if not sol.status.ok:
                 failures += 1
                 continue
-            errs.append(float(np.max(np.abs(sol.x - ref) / (1.0 + np.abs(ref)))))
+            errs.append(rel_x_error(sol.x, ref))
+            errs_exact.append(rel_x_error(sol.x, ex))
     return Row(
         name,
         N,
@@ -226,6 +249,7 @@ def run_backend(
         None if not steps else 1e6 * np.asarray(steps),
         np.asarray(iters),
         max(errs) if errs else float("nan"),
+        max(errs_exact) if errs_exact else float("nan"),
         failures,
     )
 
@@ -246,6 +270,7 @@ def main(argv: list[str] | None = None) -> None:
     backends = args.backends or (solvers.available_solvers() + [FAST, FAST_AS])
     settings = SolverSettings(eps_abs=args.eps, eps_rel=args.eps, max_iter=200, warm_start=True)
     ref_settings = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, warm_start=False)
+    exact_settings = replace(ref_settings, options={"method": "active-set"})
     d = DriveData()
     rows: list[Row] = []
     skipped: dict[str, str] = {}
@@ -253,11 +278,25 @@ def main(argv: list[str] | None = None) -> None:
         rng = np.random.default_rng(args.seed)
         problems = [StagedQP(**w) for w in windows(N, samples + N, d, rng)]
         refs = [solvers.solve(p, "clarabel", ref_settings).x for p in problems]
+        exact_solver = RiccatiKKTSolver(exact_settings)
+        exact_solver.setup(private_copy(problems[0]))
+        exact = []
+        for p in problems:
+            exact_solver.update_problem(p)
+            sol = exact_solver.solve()
+            if not sol.status.ok:
+                sys.exit(f"N = {N}: the exact reference failed ({sol.status.value})")
+            exact.append(sol.x)
+        ref_gap = max(rel_x_error(r, e) for r, e in zip(refs, exact))
         active = np.mean([_bounds_active(p, r) for p, r in zip(problems, refs)])
-        print(f"N = {N}: {len(problems)} windows, bounds active in {100 * active:.0f} % of them", flush=True)
+        print(
+            f"N = {N}: {len(problems)} windows, bounds active in {100 * active:.0f} % of them,"
+            f" Clarabel at 1e-10 within {ref_gap:.1e} of the exact KKT points",
+            flush=True,
+        )
         for name in backends:
             try:
-                row = run_backend(name, N, problems, refs, settings)
+                row = run_backend(name, N, problems, refs, exact, settings)
             except ImportError as exc:  # backend listed but its module or package is missing
                 skipped[name] = str(exc)
                 continue
@@ -266,7 +305,7 @@ def main(argv: list[str] | None = None) -> None:
     print()
     header = (
         f"{'backend':24s} {'N':>3s} {'median us':>10s} {'p95 us':>9s} {'step us':>8s}"
-        f" {'iters':>5s} {'max err':>8s} {'fail':>4s} {'x fastest':>9s}"
+        f" {'iters':>5s} {'err clar':>8s} {'err kkt':>8s} {'fail':>4s} {'x fastest':>9s}"
     )
     print(header)
     print("-" * len(header))
@@ -280,7 +319,8 @@ def main(argv: list[str] | None = None) -> None:
             step = f"{np.median(r.step_us):8.1f}" if r.step_us is not None else f"{'':8s}"
             print(
                 f"{r.backend:24s} {N:3d} {med:10.1f} {np.percentile(r.solve_us, 95):9.1f} {step}"
-                f" {np.median(r.iterations):5.0f} {r.error:8.1e} {r.failures:4d} {med / best:9.2f}"
+                f" {np.median(r.iterations):5.0f} {r.error:8.1e} {r.error_exact:8.1e} {r.failures:4d}"
+                f" {med / best:9.2f}"
             )
         print()
     for hot in (FAST, FAST_AS):
