@@ -34,21 +34,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from formulations._checks import positive
 from solvers.errors import InvalidProblemError
 
 THETA_BASE = math.pi  #: position normalization ``Theta`` (002 section II-C) [rad]
 HESSIANS = ("exact", "gauss-newton", "hybrid")
-
-
-def _positive(name: str, value: float) -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int | float)
-        or not math.isfinite(value)
-        or value <= 0
-    ):
-        raise InvalidProblemError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -72,7 +62,7 @@ class DirectModel:
 
     def __post_init__(self) -> None:
         for name in ("L_d", "L_q", "psi_f", "Omega"):
-            _positive(f"DirectModel.{name}", getattr(self, name))
+            positive(f"DirectModel.{name}", getattr(self, name))
 
     @property
     def L_S(self) -> float:
@@ -309,8 +299,8 @@ class NewtonSettings:
     def __post_init__(self) -> None:
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise InvalidProblemError(f"NewtonSettings.max_iter must be an int >= 1, got {self.max_iter!r}")
-        _positive("NewtonSettings.eps", self.eps)
-        step = _positive("NewtonSettings.step", self.step)
+        positive("NewtonSettings.eps", self.eps)
+        step = positive("NewtonSettings.step", self.step)
         if step > 1.0:
             raise InvalidProblemError(f"NewtonSettings.step must be in (0, 1], got {self.step!r}")
         for name in ("theta_domain", "omega_domain"):

@@ -51,6 +51,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
+from formulations._checks import positive
 from solvers.errors import InvalidProblemError
 from solvers.problem import QP, StagedQP
 
@@ -98,17 +99,6 @@ def transition_matrix(omega: float, Ts: float, kind: str = "euler") -> np.ndarra
 def _check_phase(s: object) -> None:
     if isinstance(s, bool) or not isinstance(s, int | np.integer) or s not in (0, 1, 2):
         raise InvalidProblemError(f"phase must be 0, 1 or 2 (a, b, c), got {s!r}")
-
-
-def _positive(name: str, value: object) -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int | float)
-        or not math.isfinite(value)
-        or value <= 0
-    ):
-        raise InvalidProblemError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
 
 
 def _box(name: str, value: object) -> tuple[np.ndarray, np.ndarray] | None:
@@ -171,7 +161,7 @@ class VirtualFluxModel:
 
     def __post_init__(self) -> None:
         for name in ("L_d", "L_q", "psi_f", "Ts"):
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+            object.__setattr__(self, name, positive(name, getattr(self, name)))
         _check_phase(self.phase)
         object.__setattr__(self, "phase", int(self.phase))
         rho = self.rho
