@@ -1451,27 +1451,41 @@ def active_set_staged(
             worst = 0.0
             worst_row = -1
             worst_side = 0
-            for j in range(mr):
-                if act[j] != 0:
-                    continue
-                ub = ubs[j]
-                lb = lbs[j]
-                if ub == np.inf and lb == -np.inf:
-                    continue
-                v = _row_value(kinds[j], stage[j], index[j], C, x, w)
-                over = v - ub - eps_abs - eps_rel * abs(ub)
-                under = lb - eps_abs - eps_rel * abs(lb) - v
-                if over > 0.0 or under > 0.0:
-                    side = 1 if over > 0.0 else -1
-                    viol = over if over > 0.0 else under
-                    if single:
-                        if viol > worst:
-                            worst = viol
-                            worst_row = j
-                            worst_side = side
-                    else:
-                        act[j] = side
-                        changed = True
+            # stage by stage, the row values inline (a helper call per row costs reference
+            # counting of its array arguments, several times the comparison itself)
+            j = 0
+            for kind in range(3):
+                n_st = N if kind == ROW_W else N1
+                width = nx if kind == ROW_X else nw if kind == ROW_W else nc
+                for k in range(n_st):
+                    for i in range(width):
+                        ub = ubs[j]
+                        lb = lbs[j]
+                        if act[j] != 0 or (ub == np.inf and lb == -np.inf):
+                            j += 1
+                            continue
+                        if kind == ROW_X:
+                            v = x[k, i]
+                        elif kind == ROW_W:
+                            v = w[k, i]
+                        else:
+                            v = 0.0
+                            for l in range(nx):
+                                v += C[k, i, l] * x[k, l]
+                        over = v - ub - eps_abs - eps_rel * abs(ub)
+                        under = lb - eps_abs - eps_rel * abs(lb) - v
+                        if over > 0.0 or under > 0.0:
+                            side = 1 if over > 0.0 else -1
+                            viol = over if over > 0.0 else under
+                            if single:
+                                if viol > worst:
+                                    worst = viol
+                                    worst_row = j
+                                    worst_side = side
+                            else:
+                                act[j] = side
+                                changed = True
+                        j += 1
             if single and worst_row >= 0:
                 act[worst_row] = worst_side
                 changed = True
