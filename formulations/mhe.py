@@ -176,19 +176,58 @@ class MHEBounds:
 
 @numba.njit(cache=True)
 def kalman_predict(F: np.ndarray, c: np.ndarray, x: np.ndarray, P: np.ndarray, Q_w: np.ndarray) -> tuple:
-    """``(F x + c, F P F' + Q_w)``: with ``(x, P)`` the filtered pair this is 001 eq. 20."""
-    return F @ x + c, F @ P @ F.T + Q_w
+    """``(F x + c, F P F' + Q_w)``: with ``(x, P)`` the filtered pair this is 001 eq. 20.
+
+    Written as loops over the 4x4 entries: at this size a BLAS call costs more than the
+    arithmetic it does.
+    """
+    n = F.shape[0]
+    xn = c.copy()
+    FP = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            xn[i] += F[i, j] * x[j]
+            for k in range(n):
+                FP[i, j] += F[i, k] * P[k, j]
+    Pn = Q_w.copy()
+    for i in range(n):
+        for j in range(i, n):
+            acc = 0.0
+            for k in range(n):
+                acc += FP[i, k] * F[j, k]
+            Pn[i, j] += acc
+            if j > i:
+                Pn[j, i] = Pn[i, j]
+    return xn, Pn
 
 
 @numba.njit(cache=True)
 def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarray) -> tuple:
-    """Measurement update with ``C = [I_2, 0]``: ``K = Pi C' (C Pi C' + R_v)^-1``."""
-    CP = np.ascontiguousarray(Pi[:2, :])
-    S = CP[:, :2] + R_v
-    K = np.ascontiguousarray(np.linalg.solve(S, CP).T)  # Pi C' S^-1 (S and Pi symmetric)
-    x = xbar + K @ (y - xbar[:2])
-    P = Pi - K @ CP
-    P = 0.5 * (P + P.T)
+    """Measurement update with ``C = [I_2, 0]``: ``K = Pi C' S^-1``, ``S = C Pi C' + R_v``.
+
+    ``S`` is 2x2 and symmetric: its inverse is ``[[s22, -s12], [-s12, s11]] / det S``.
+    """
+    n = Pi.shape[0]
+    s11 = Pi[0, 0] + R_v[0, 0]
+    s12 = 0.5 * (Pi[0, 1] + Pi[1, 0] + R_v[0, 1] + R_v[1, 0])
+    s22 = Pi[1, 1] + R_v[1, 1]
+    det = s11 * s22 - s12 * s12
+    i11, i12, i22 = s22 / det, -s12 / det, s11 / det
+    K = np.empty((n, 2))
+    for r in range(n):  # K = Pi C' S^-1, Pi C' the first two columns of Pi
+        K[r, 0] = Pi[r, 0] * i11 + Pi[r, 1] * i12
+        K[r, 1] = Pi[r, 0] * i12 + Pi[r, 1] * i22
+    e0, e1 = y[0] - xbar[0], y[1] - xbar[1]
+    x = xbar.copy()
+    P = Pi.copy()
+    for r in range(n):
+        x[r] += K[r, 0] * e0 + K[r, 1] * e1
+    for r in range(n):  # P = Pi - K C Pi, symmetrized
+        for j in range(r, n):
+            a = Pi[r, j] - K[r, 0] * Pi[0, j] - K[r, 1] * Pi[1, j]
+            b = Pi[j, r] - K[j, 0] * Pi[0, r] - K[j, 1] * Pi[1, r]
+            P[r, j] = 0.5 * (a + b)
+            P[j, r] = P[r, j]
     return x, P
 
 
@@ -231,8 +270,10 @@ def _advance(
         Q[k] = 0.0
         q[k] = 0.0
         if valid_win[k]:
-            Q[k, :2, :2] = R_inv
-            q[k, :2] = -(R_inv @ y_win[k])
+            for i in range(2):
+                for j in range(2):
+                    Q[k, i, j] = R_inv[i, j]
+                q[k, i] = -(R_inv[i, 0] * y_win[k, 0] + R_inv[i, 1] * y_win[k, 1])
         if has_v:
             for j in range(2):
                 if valid_win[k]:
@@ -243,12 +284,16 @@ def _advance(
                     d_ub[k, j] = np.inf
     if full:
         Pi_inv = np.linalg.inv(prior_P[0])
-        Pi_inv = 0.5 * (Pi_inv + Pi_inv.T)
-        Q[0] += Pi_inv
-        if use_prev1:
-            q[0] -= Pi_inv @ prev1
-        else:
-            q[0] -= Pi_inv @ prior_x[0]
+        mean = prev1 if use_prev1 else prior_x[0]
+        n = Pi_inv.shape[0]
+        for i in range(n):
+            for j in range(n):
+                Q[0, i, j] += 0.5 * (Pi_inv[i, j] + Pi_inv[j, i])
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += 0.5 * (Pi_inv[i, j] + Pi_inv[j, i]) * mean[j]
+            q[0, i] -= acc
 
 
 @numba.njit(cache=True)

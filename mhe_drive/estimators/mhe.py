@@ -15,7 +15,8 @@ Per sample ``T`` (see :mod:`mhe_drive.estimators.base` for the timing):
    sample (``Estimate.ok = False``);
 4. the Q-PLL (001 eq. 8-9) turns the active-flux states ``x_3, x_4`` into angle and speed;
 5. the transition ``T -> T+1`` is formed at the new speed estimate (001 eq. 7, 14 and the
-   speed-scheduled Luenberger gain) with ``u_T = v_ab + dv_ab(i_hat_T)``: the commanded
+   speed-scheduled Luenberger gain; ``model_speed``: by default the Q-PLL's integrator
+   ``omega_I``, see below) with ``u_T = v_ab + dv_ab(i_hat_T)``: the commanded
    voltage plus, when ``inverter_dv`` is given, the inverter's average voltage error
    (dead time and on-state drop, :class:`~mhe_drive.estimators.virtual_flux.InverterModel`)
    at the estimated currents.
@@ -26,6 +27,19 @@ Why the inverter error matters here: within its current band the error is
 ``(dv / i_band) i`` that is not the back-EMF, and in closed loop the angle error and the
 currents it causes feed each other (a 10 Hz limit cycle of about 9 degrees on the 001
 drive, for the MHE and the observer alike).
+
+Which speed the model takes. The currents observe the back-EMF ``omega psi``; the model
+splits it into the speed it is given and the flux states. The Q-PLL's output
+``omega_I + K_p e`` carries the proportional path's correction, which jumps by
+``K_p e`` (178 rad/s per unit error at 20 Hz) whenever the flux direction does. Near zero
+speed those jumps are as large as the speed itself, the model then fits the EMF with a
+flux shrunk or turned by them, whose direction moves the PLL again: on the 001 profile the
+flux estimate collapsed toward zero at the no-load reversal and the double-angle Q-PLL
+locked on ``theta + pi`` in about one run in ten (N = 5, sensorless). The integrator
+``omega_I`` is the PLL's frequency state, free of that path: with it every run passed the
+reversal. Its cost is a lag of ``K_p a / K_i`` under an acceleration ``a`` (12 rad/s on the
+001 ramp), against which the flux states' process noise is sized (``sigma_omega``).
+``model_speed = "pll"`` takes the output as before.
 
 Defaults from the nameplate (:class:`~mhe_drive.drive.parameters.MotorParameters` alone),
 with the characteristic current ``I_c = psi_f / L_q`` (the size of the flux states):
@@ -51,6 +65,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+import numba
 import numpy as np
 
 from formulations.active_flux import KAPPA, ZETA, luenberger_transition
@@ -59,13 +74,13 @@ from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
-from mhe_drive.estimators.pll import QuadraturePLL
-from mhe_drive.estimators.virtual_flux import InverterModel
+from mhe_drive.estimators.pll import QuadraturePLL, pll_step
 from solvers import InvalidSettingsError, SolverSettings, available_solvers, make_solver
 from solvers.solution import SolveStatus
 
 SQRT3 = math.sqrt(3.0)
 #: Backends whose iterations are cheap first-order (ADMM-type) steps: they need many more.
+MODEL_SPEEDS = ("integrator", "pll")
 FIRST_ORDER = frozenset({"osqp", "qpsolvers:osqp", "qpsolvers:scs", "qpsolvers:proxqp"})
 
 
@@ -114,6 +129,9 @@ class MHEConfig:
     max_iter : int or None
         Solver iteration cap; ``None``: 4000 for the first-order backends
         (:data:`FIRST_ORDER`), 100 for the others.
+    model_speed : str
+        Speed the model and the Luenberger gain are formed at: ``"integrator"`` (the Q-PLL's
+        ``omega_I``) or ``"pll"`` (its output; module docstring).
     inverter_dv : float
         Per-phase inverter voltage error ``(T_i / T_sw) V_dc + V_on`` [V] added to the
         commanded voltage (0: none).
@@ -149,6 +167,7 @@ class MHEConfig:
     terms: int = 3
     eps: float = 1e-7
     max_iter: int | None = None
+    model_speed: str = "integrator"
     inverter_dv: float = 0.0
     inverter_band: float = 0.1
     activity: bool = False
@@ -196,6 +215,10 @@ class MHEConfig:
             raise ConfigError(
                 f"mhe option pll_error = {self.pll_error!r}: allowed values are {list(PLL_ERRORS)}"
             )
+        if self.model_speed not in MODEL_SPEEDS:
+            raise ConfigError(
+                f"mhe option model_speed = {self.model_speed!r}: allowed values are {list(MODEL_SPEEDS)}"
+            )
         if self.prior not in PRIORS:
             raise ConfigError(f"mhe option prior = {self.prior!r}: allowed values are {list(PRIORS)}")
         if not isinstance(self.constrained, bool) or not isinstance(self.activity, bool):
@@ -226,6 +249,44 @@ def clarke_currents(i_abc: np.ndarray) -> tuple[np.ndarray, bool]:
     elif nc:
         c = -a - b
     return np.array([(2.0 * a - b - c) / 3.0, (b - c) / SQRT3]), True
+
+
+@numba.njit(cache=True)
+def inverter_error_ab(i_a: float, i_b: float, dv: float, i_band: float, out: np.ndarray) -> None:
+    """Average alpha-beta voltage error of the inverter at the currents ``i_ab`` [A], into ``out`` [V].
+
+    Per phase ``-dv sat(i_s / i_band)`` (dead time and on-state drop), phases from the inverse
+    Clarke transform, back through the Clarke transform (the zero sequence drops out): the
+    compiled form of :meth:`mhe_drive.estimators.virtual_flux.InverterModel.error_ab`.
+    """
+    i_p = (i_a, -0.5 * i_a + 0.5 * SQRT3 * i_b, -0.5 * i_a - 0.5 * SQRT3 * i_b)
+    e = np.empty(3)
+    for s in range(3):
+        e[s] = -dv * min(max(i_p[s] / i_band, -1.0), 1.0)
+    out[0] = (2.0 * e[0] - e[1] - e[2]) / 3.0
+    out[1] = (e[1] - e[2]) / SQRT3
+
+
+@numba.njit(cache=True)
+def _finish_step(
+    x_T, pll_state, K_p, K_i, Ts, single, v_ab, dv, i_band,
+    R, L_q, terms, kappa, zeta, omega_c, y, valid, F, c, u, integrator_speed,
+):  # fmt: skip
+    """Steps 4-5 of the module docstring in one compiled call: the Q-PLL on ``x_T[2:]``, the
+    input ``u = v_ab + dv_ab(x_T[:2])`` and the next transition ``F, c`` (in place) at the
+    PLL's speed output or, with ``integrator_speed``, its integrator. Returns
+    ``(theta_T, omega_T)``."""
+    theta, omega = pll_step(pll_state, x_T[2], x_T[3], K_p, K_i, Ts, single)
+    if dv > 0.0:
+        inverter_error_ab(x_T[0], x_T[1], dv, i_band, u)
+    else:
+        u[0] = 0.0
+        u[1] = 0.0
+    u[0] += v_ab[0]
+    u[1] += v_ab[1]
+    omega_model = pll_state[1] if integrator_speed else omega
+    luenberger_transition(omega_model, R, L_q, Ts, terms, kappa, zeta, omega_c, u, y, valid, F, c)
+    return theta, omega
 
 
 class MHEEstimator:
@@ -306,7 +367,15 @@ class MHEEstimator:
             raise ConfigError(f"mhe option solver_options: {exc}") from exc
         self._fast = hasattr(self.solver, "solve_fast") and hasattr(self.solver, "update_stages")
         self._omega_c = cfg.kappa * motor.R / motor.L_q
-        self.inverter = InverterModel(dv=float(cfg.inverter_dv), i_band=float(cfg.inverter_band))
+        self._u = np.zeros(2)
+        # The window's stage arrays that change every sample (rewritten in place, so the
+        # references hold for the estimator's life).
+        win = self.window
+        self._changed: dict[str, np.ndarray] = {"A": win.A, "c": win.c, "Q": win.Q, "q": win.q}
+        if win.n_psi:  # the half-plane directions move every sample (their d_ub is inf)
+            self._changed.update(C=win.C, d_lb=win.d_lb)
+        elif win.n_v:  # the residual bounds follow y; the polygon's are constant
+            self._changed.update(d_lb=win.d_lb, d_ub=win.d_ub)
         self.reset()
 
     # -- protocol ------------------------------------------------------------------------
@@ -325,6 +394,7 @@ class MHEEstimator:
 
     def step(self, meas: Measurement) -> Estimate:
         """Process sample ``k`` (see the module docstring) and return the estimate at ``t_k``."""
+        cfg = self.config
         y, valid = clarke_currents(meas.i_abc)
         win = self.window
         win.advance(self._F, self._c, y, valid)
@@ -346,12 +416,14 @@ class MHEEstimator:
                 win.record_solution(None)
         else:
             x_T = win.x_filt.copy()
-        theta, omega = self.pll.update(float(x_T[2]), float(x_T[3]))
         self._x = x_T
-        u = np.asarray(meas.v_ab, dtype=float)
-        if self.inverter.dv > 0.0:
-            u = u + self.inverter.error_ab(x_T[:2])
-        self._form_transition(omega, u, y, valid)
+        m, pll = self.motor, self.pll
+        theta, omega = _finish_step(
+            x_T, pll.state, pll.K_p, pll.K_i, self.Ts, pll.error == "single",
+            np.asarray(meas.v_ab, dtype=float), float(cfg.inverter_dv), float(cfg.inverter_band),
+            m.R, m.L_q, cfg.terms, cfg.kappa, cfg.zeta, self._omega_c, y, valid, self._F, self._c, self._u,
+            cfg.model_speed == "integrator",
+        )  # fmt: skip
         self.k += 1
         return Estimate(
             theta=theta,
@@ -365,13 +437,6 @@ class MHEEstimator:
 
     # -- internals -----------------------------------------------------------------------
 
-    def _form_transition(self, omega: float, u: np.ndarray, y: np.ndarray, valid: bool) -> None:
-        m, cfg = self.motor, self.config
-        luenberger_transition(
-            omega, m.R, m.L_q, self.Ts, cfg.terms, cfg.kappa, cfg.zeta, self._omega_c,
-            u, y, valid, self._F, self._c,
-        )  # fmt: skip
-
     def _solve(self) -> tuple[np.ndarray, SolveStatus, int, float, ConstraintActivity | None]:
         win, solver = self.window, self.solver
         win.set_flux_halfplanes(self._F, self._c, self._x)  # F, c: the step T-1 -> T
@@ -379,12 +444,7 @@ class MHEEstimator:
             solver.setup(win.staged())
             self._set_up = True
         elif self._fast:
-            changed = {"A": win.A, "c": win.c, "Q": win.Q, "q": win.q}
-            if win.n_psi:  # the half-plane directions move every sample (their d_ub is inf)
-                changed.update(C=win.C, d_lb=win.d_lb)
-            elif win.n_v:  # the residual bounds follow y; the polygon's are constant
-                changed.update(d_lb=win.d_lb, d_ub=win.d_ub)
-            solver.update_stages(**changed)  # type: ignore[attr-defined]
+            solver.update_stages(**self._changed)  # type: ignore[attr-defined]
         else:
             solver.update_problem(win.staged())
         activity = None

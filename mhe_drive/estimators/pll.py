@@ -36,11 +36,15 @@ from __future__ import annotations
 
 import math
 
+import numba
+import numpy as np
+
 from mhe_drive.errors import ParameterError
 
 ERRORS = ("double", "single")
 
 
+@numba.njit(cache=True)
 def pll_error_single(x3: float, x4: float, theta_hat: float) -> float:
     """Unambiguous error ``sin(theta - theta_hat)`` of an active-flux vector, 0 for a zero vector."""
     mag = math.hypot(x3, x4)
@@ -49,6 +53,7 @@ def pll_error_single(x3: float, x4: float, theta_hat: float) -> float:
     return (x4 * math.cos(theta_hat) - x3 * math.sin(theta_hat)) / mag
 
 
+@numba.njit(cache=True)
 def pll_error(x3: float, x4: float, theta_hat: float) -> float:
     """Normalized Q-PLL error ``sin(2 (theta - theta_hat))`` of 001 eq. 8 (corrected), 0 for a zero vector."""
     mag2 = x3 * x3 + x4 * x4
@@ -56,6 +61,25 @@ def pll_error(x3: float, x4: float, theta_hat: float) -> float:
         return 0.0
     c2, s2 = math.cos(2.0 * theta_hat), math.sin(2.0 * theta_hat)
     return (2.0 * x3 * x4 * c2 - s2 * (x3 * x3 - x4 * x4)) / mag2
+
+
+@numba.njit(cache=True)
+def pll_step(
+    state: np.ndarray, x3: float, x4: float, K_p: float, K_i: float, Ts: float, single: bool
+) -> tuple[float, float]:
+    """One sample of the discrete Q-PLL (module docstring) on ``state = [th, omega_I, omega]``
+    (updated in place); returns ``(theta_k, omega_k)`` [rad, rad/s]."""
+    theta_k = state[0]
+    if single:
+        e = pll_error_single(x3, x4, theta_k)
+    else:
+        e = 0.5 * pll_error(x3, x4, theta_k)
+    omega_k = state[1] + K_p * e
+    state[1] += Ts * K_i * e
+    state[2] = omega_k
+    nxt = theta_k + Ts * omega_k
+    state[0] = (nxt + math.pi) % (2.0 * math.pi) - math.pi
+    return theta_k, omega_k
 
 
 class QuadraturePLL:
@@ -92,23 +116,27 @@ class QuadraturePLL:
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Start at angle ``theta0`` [rad] and speed ``omega0`` [rad/s]."""
-        self.theta = float(theta0)
-        self.omega_I = float(omega0)
-        self.omega = float(omega0)
+        #: ``[th, omega_I, omega]``: the next angle, the speed integrator, the last speed
+        self.state = np.array([float(theta0), float(omega0), float(omega0)])
+
+    @property
+    def theta(self) -> float:
+        """Angle estimate of the next sample [rad]."""
+        return float(self.state[0])
+
+    @property
+    def omega_I(self) -> float:
+        """Integrator of the speed [rad/s]."""
+        return float(self.state[1])
+
+    @property
+    def omega(self) -> float:
+        """Speed estimate of the last sample [rad/s]."""
+        return float(self.state[2])
 
     def update(self, x3: float, x4: float) -> tuple[float, float]:
         """Process the flux vector of sample ``k``; return ``(theta_k, omega_k)`` [rad, rad/s].
 
         The angle is wrapped to ``[-pi, pi)``.
         """
-        theta_k = self.theta
-        if self.error == "double":
-            e = 0.5 * pll_error(x3, x4, theta_k)
-        else:
-            e = pll_error_single(x3, x4, theta_k)
-        omega_k = self.omega_I + self.K_p * e
-        self.omega_I += self.Ts * self.K_i * e
-        self.omega = omega_k
-        nxt = theta_k + self.Ts * omega_k
-        self.theta = (nxt + math.pi) % (2.0 * math.pi) - math.pi
-        return theta_k, omega_k
+        return pll_step(self.state, x3, x4, self.K_p, self.K_i, self.Ts, self.error == "single")

@@ -156,7 +156,6 @@ def run_horizon_sweep(*, seed: int, duration: float, zc_rpm: float, **p: Any) ->
     far = keep & (np.abs(result.omega) >= rpm_to_omega(zc_rpm, drive.motor.n_p))
     err = _wrap_deg(result.theta_hat - result.theta)
     metrics["theta_err_rms_nozc_deg"] = float(np.sqrt(np.mean(err[far] ** 2))) if far.any() else math.nan
-    metrics["paper_rms_deg"] = PAPER_TABLE_II.get(p["N"], (math.nan,) * 3)[0]
     return CaseResult(metrics=metrics, series=case.series)
 
 
