@@ -73,6 +73,7 @@ _LOAD_ORDER = ("A", "B", "c", "Q", "q", "R", "r", "C", "x_ub", "x_lb", "d_ub", "
 #: Stand-ins for the fields an update leaves unchanged (size 0: skipped by the loader).
 _EMPTY2 = np.empty((0, 0))
 _EMPTY3 = np.empty((0, 0, 0))
+_LOAD_EMPTY = (_EMPTY3, _EMPTY3, _EMPTY2, _EMPTY3, _EMPTY2, _EMPTY3, _EMPTY2, _EMPTY3) + (_EMPTY2,) * 6
 
 
 @njit(cache=True, nogil=True)
@@ -286,21 +287,56 @@ class RiccatiKKTSolver(BaseSolver):
         """
         if self._dims is None:
             raise SolverUsageError(f"{self.name}: call setup(problem) before update_stages")
-        fields = (A, B, c, Q, q, R, r, C, x_ub, x_lb, d_ub, d_lb, w_ub, w_lb)
-        for name, val, shape in zip(_LOAD_ORDER, fields, self._load_shapes):
-            if val is not None and val.shape != shape:
-                raise InvalidProblemError(f"{name} has shape {val.shape}, expected {shape}")
-        e2, e3 = _EMPTY2, _EMPTY3
         K.load_stages(
-            self._buf, self._off, *self._dims,
-            e3 if A is None else A, e3 if B is None else B, e2 if c is None else c,
-            e3 if Q is None else Q, e2 if q is None else q, e3 if R is None else R,
-            e2 if r is None else r, e3 if C is None else C,
-            e2 if x_ub is None else x_ub, e2 if x_lb is None else x_lb,
-            e2 if d_ub is None else d_ub, e2 if d_lb is None else d_lb,
-            e2 if w_ub is None else w_ub, e2 if w_lb is None else w_lb,
-        )  # fmt: skip
+            self._buf,
+            self._off,
+            *self._dims,
+            *self._load_args(A, B, c, Q, q, R, r, C, x_ub, x_lb, d_ub, d_lb, w_ub, w_lb),
+        )
         self._stale = True
+
+    def solve_stages(
+        self,
+        A: np.ndarray | None = None,
+        B: np.ndarray | None = None,
+        c: np.ndarray | None = None,
+        Q: np.ndarray | None = None,
+        q: np.ndarray | None = None,
+        R: np.ndarray | None = None,
+        r: np.ndarray | None = None,
+        x_lb: np.ndarray | None = None,
+        x_ub: np.ndarray | None = None,
+        w_lb: np.ndarray | None = None,
+        w_ub: np.ndarray | None = None,
+        C: np.ndarray | None = None,
+        d_lb: np.ndarray | None = None,
+        d_ub: np.ndarray | None = None,
+    ) -> StagedResult:
+        """``update_stages(...)`` then ``solve_fast()`` (same arguments, same result).
+
+        With ``method="active-set"`` the update and the active-set solve are one compiled
+        call (the interior point runs after it only when the active set falls back); the
+        per-sample entry point of an estimator.
+        """
+        if self._dims is None:
+            raise SolverUsageError(f"{self.name}: call setup(problem) before solve_stages")
+        if not self._active_set:
+            self.update_stages(A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub)
+            return self.solve_fast()
+        fields = self._load_args(A, B, c, Q, q, R, r, C, x_ub, x_lb, d_ub, d_lb, w_ub, w_lb)
+        self._stale = True
+        warm = self.settings.warm_start and self._have_iterate
+        N, nx, nw, nc = self._dims
+        eps_abs, eps_rel, _ = self._args
+        code, iters = K.load_and_solve_active_set(  # type: ignore[call-arg]
+            self._buf, self._off, N, nx, nw, nc, *fields, eps_abs, eps_rel, ACTIVE_SET_PASSES,
+            self._cap, self._act, self._y, self._iw, self._fw, warm,
+        )  # fmt: skip
+        if code == K.SOLVED:
+            self._have_iterate = True
+            return self._result(SolveStatus.SOLVED, iters)
+        status, more = self._run_ipm(warm)
+        return self._result(status, iters + more)
 
     def solve_fast(
         self,
@@ -335,8 +371,65 @@ class RiccatiKKTSolver(BaseSolver):
             self._act[:] = active
             warm = True
         status, iters = self._run(warm)
-        N, nx, nw, nc = self._dims
+        return self._result(status, iters)
+
+    def shift_active_set(self, steps: int = 1) -> None:
+        """Shift the stored active set ``steps`` stages toward stage 0, for a window that
+        moved forward by ``steps`` samples (the newest stages start free).
+
+        The next warm-started ``solve_fast`` / ``solve`` of the active-set method starts
+        from it. Costs one compiled call.
+        """
+        if self._dims is None:
+            raise SolverUsageError(f"{self.name}: call setup(problem) before shift_active_set")
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise InvalidProblemError(f"steps must be an int >= 0, got {steps!r}")
+        _shift_active(self._act, *self._dims, steps)
+
+    @property
+    def active_set(self) -> np.ndarray:
+        """The last solve's active set (a copy): one int per bound row in the canonical
+        order (x rows, w rows, C rows), +1 at the upper bound, -1 at the lower, 0 free."""
+        return self._act.copy()
+
+    # -- internals ------------------------------------------------------------------------
+
+    def _run(self, warm: bool) -> tuple[SolveStatus, int]:
+        iters = 0
+        if self._active_set:
+            if not warm:
+                self._act[:] = 0
+            N, nx, nw, nc = self._dims  # type: ignore[misc]
+            eps_abs, eps_rel, _ = self._args
+            code, iters = K.active_set_staged(
+                self._buf, self._off, N, nx, nw, nc, eps_abs, eps_rel, ACTIVE_SET_PASSES,
+                self._cap, self._act, self._y, self._iw, self._fw,
+            )  # fmt: skip
+            if code == K.SOLVED:
+                self._have_iterate = True
+                return SolveStatus.SOLVED, iters
+        status, more = self._run_ipm(warm)
+        return status, iters + more
+
+    def _run_ipm(self, warm: bool) -> tuple[SolveStatus, int]:
+        """The interior point on the buffers (retried cold when a warm start fails)."""
+        N, nx, nw, nc = self._dims  # type: ignore[misc]
+        code, iters = K.ipm_staged(self._buf, self._off, N, nx, nw, nc, *self._args, warm, self._margin)
+        status = STATUS[code]
+        if warm and not status.ok:
+            code, more = K.ipm_staged(self._buf, self._off, N, nx, nw, nc, *self._args, False, self._margin)
+            status = STATUS[code]
+            iters += more
+        self._have_iterate = status.ok
         if status.ok:
+            self._multipliers_from_slacks()
+        return status, iters
+
+    def _result(self, status: SolveStatus, iters: int) -> StagedResult:
+        """The :class:`StagedResult` of the buffers' solution (NaN when ``status`` is not ok)."""
+        N, nx, nw, nc = self._dims  # type: ignore[misc]
+        if status.ok:
+            v = self._v
             y = self._y.copy()
             nX, nW = (N + 1) * nx, N * nw
             return StagedResult(
@@ -361,52 +454,13 @@ class RiccatiKKTSolver(BaseSolver):
             np.full((N + 1, nc), nan),
         )
 
-    def shift_active_set(self, steps: int = 1) -> None:
-        """Shift the stored active set ``steps`` stages toward stage 0, for a window that
-        moved forward by ``steps`` samples (the newest stages start free).
-
-        The next warm-started ``solve_fast`` / ``solve`` of the active-set method starts
-        from it. Costs one compiled call.
-        """
-        if self._dims is None:
-            raise SolverUsageError(f"{self.name}: call setup(problem) before shift_active_set")
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-            raise InvalidProblemError(f"steps must be an int >= 0, got {steps!r}")
-        _shift_active(self._act, *self._dims, steps)
-
-    @property
-    def active_set(self) -> np.ndarray:
-        """The last solve's active set (a copy): one int per bound row in the canonical
-        order (x rows, w rows, C rows), +1 at the upper bound, -1 at the lower, 0 free."""
-        return self._act.copy()
-
-    # -- internals ------------------------------------------------------------------------
-
-    def _run(self, warm: bool) -> tuple[SolveStatus, int]:
-        N, nx, nw, nc = self._dims  # type: ignore[misc]
-        eps_abs, eps_rel, max_iter = self._args
-        iters = 0
-        if self._active_set:
-            if not warm:
-                self._act[:] = 0
-            code, iters = K.active_set_staged(
-                self._buf, self._off, N, nx, nw, nc, eps_abs, eps_rel, ACTIVE_SET_PASSES,
-                self._cap, self._act, self._y, self._iw, self._fw,
-            )  # fmt: skip
-            if code == K.SOLVED:
-                self._have_iterate = True
-                return SolveStatus.SOLVED, iters
-        code, more = K.ipm_staged(self._buf, self._off, N, nx, nw, nc, *self._args, warm, self._margin)
-        status = STATUS[code]
-        if warm and not status.ok:
-            iters += more
-            code, more = K.ipm_staged(self._buf, self._off, N, nx, nw, nc, *self._args, False, self._margin)
-            status = STATUS[code]
-        iters += more
-        self._have_iterate = status.ok
-        if status.ok:
-            self._multipliers_from_slacks()
-        return status, iters
+    def _load_args(self, *fields: np.ndarray | None) -> tuple[np.ndarray, ...]:
+        """The loader's field arguments (in ``_LOAD_ORDER``), shapes checked, an empty
+        array for each field left unchanged."""
+        for name, val, shape in zip(_LOAD_ORDER, fields, self._load_shapes):
+            if val is not None and val.shape != shape:
+                raise InvalidProblemError(f"{name} has shape {val.shape}, expected {shape}")
+        return tuple(empty if val is None else val for val, empty in zip(fields, _LOAD_EMPTY))
 
     def _multipliers_from_slacks(self) -> None:
         """Bound multipliers ``y = z_upper - z_lower`` and the active set of an IPM answer."""

@@ -236,6 +236,93 @@ def test_fast_path_initial_guess_and_active_set() -> None:
     assert rel_x(guess.x, cold.x) <= 1e-8
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_solve_stages_equals_update_then_solve_and_fresh(method: str) -> None:
+    """``solve_stages`` (one compiled call for the active set) gives the answer of
+    ``update_stages`` + ``solve_fast``, of ``solve()`` on the updated window and of a
+    fresh solve; only the changed fields are passed, ``A`` in Fortran order."""
+    windows = sequence(np.random.default_rng(12), 7, 6)
+    one = RiccatiKKTSolver(settings(method))
+    two = RiccatiKKTSolver(settings(method))
+    one.setup(windows[0])
+    two.setup(windows[0])
+    g = windows[0].row_groups
+    for p in windows:
+        changed = dict(A=np.asfortranarray(p.A), c=p.c, q=p.q, x_ub=p.x_ub)
+        res = one.solve_stages(**changed)
+        two.update_stages(**changed)
+        ref = two.solve_fast()
+        fresh = solve(p, "kkt-riccati", settings(method, warm_start=False))
+        x, w = p.split(fresh.x)
+        assert res.status is SolveStatus.SOLVED and res.iterations == ref.iterations
+        for name in ("x", "w", "lam", "y_x", "y_w", "y_d"):
+            np.testing.assert_array_equal(getattr(res, name), getattr(ref, name))
+        tol = 1e-7  # the fresh solve may stop in its interior point (cold active sets can fall back)
+        assert rel_x(res.x, x) <= tol and rel_x(res.w, w) <= tol
+        for mine, rows in ((res.lam, "dynamics"), (res.y_x, "x"), (res.y_w, "w"), (res.y_d, "C")):
+            assert rel_x(mine, fresh.y[g[rows]]) <= 1e-6
+        assert rel_x(one.solve().x, fresh.x) <= tol
+        two.solve()  # the same warm start for both next time
+    with pytest.raises(InvalidProblemError, match="q has shape"):
+        one.solve_stages(q=np.zeros((3, 4)))
+
+
+def test_solve_stages_falls_back_to_the_interior_point() -> None:
+    p = window(np.random.default_rng(13), 6)
+    ref = solve(p, "clarabel", TIGHT)
+    s = RiccatiKKTSolver(
+        SolverSettings(eps_abs=1e-10, eps_rel=1e-10, options={"method": "active-set", "max_active": 1})
+    )
+    s.setup(window(np.random.default_rng(14), 6))
+    names = ("A", "B", "c", "Q", "q", "R", "r", "C", "x_lb", "x_ub", "w_lb", "w_ub", "d_lb", "d_ub")
+    res = s.solve_stages(**{k: getattr(p, k) for k in names})
+    x, w = p.split(ref.x)
+    assert res.status is SolveStatus.SOLVED
+    assert rel_x(res.x, x) <= 1e-7 and rel_x(res.w, w) <= 1e-7
+
+
+@pytest.mark.parametrize("stage", [0, 3, 6])
+def test_bound_row_columns_equal_full_riccati_solves(stage: int) -> None:
+    """A held row's column ``c_j = -M F_j'`` (backward pass from the row's stage only)
+    equals the full Riccati solve with the row as the linear term, for x, w and C rows."""
+    from solvers.kkt import _riccati_kernels as K
+
+    N, nx, nw = 6, 4, 4
+    p = window(np.random.default_rng(11), N)
+    s = RiccatiKKTSolver()
+    s.setup(p)
+    v = s._v
+    v["Wx"][:] = 0.0
+    v["Ww"][:] = 0.0
+    args = ("A", "B", "Q", "R", "C", "Wx", "Ww", "Pm", "Kg", "Lww", "L0", "F", "Gm", "H")
+    assert K.riccati_factor(*(v[a] for a in args))
+    kinds = [(K.ROW_X, 2), (K.ROW_C, 0)] + ([(K.ROW_W, 1)] if stage < N else [])
+    for kind, i in kinds:
+        g = np.zeros((N + 1, nx))
+        h = np.zeros((N, nw))
+        if kind == K.ROW_X:
+            g[stage, i] = 1.0
+        elif kind == K.ROW_W:
+            h[stage, i] = 1.0
+        else:
+            g[stage] = p.C[stage, i]
+        dx, dw, dl = np.zeros((N + 1, nx)), np.zeros((N, nw)), np.zeros((N, nx))
+        K.riccati_solve(
+            v["A"], v["B"], v["Pm"], v["Kg"], v["Lww"], v["L0"], g, h, np.zeros((N, nx)),
+            np.zeros((N + 1, nx)), np.zeros((N, nw)), dx, dw, dl, np.zeros(nx), np.zeros(nw),
+        )  # fmt: skip
+        cx, cw, cl = np.full((2, N + 1, nx), np.nan), np.full((2, N, nw), np.nan), np.full((2, N, nx), np.nan)
+        pv, kff = np.full((N + 1, nx), np.nan), np.full((N, nw), np.nan)
+        K._riccati_column(
+            v["A"], v["B"], v["C"], v["Pm"], v["Kg"], v["Lww"], v["L0"], kind, stage, i,
+            pv, kff, np.zeros(nx), np.zeros(nw), cx, cw, cl, 1,
+        )  # fmt: skip
+        scale = 1.0 + np.max(np.abs(dx))
+        assert np.max(np.abs(cx[1] - dx)) <= 1e-12 * scale
+        assert np.max(np.abs(cw[1] - dw)) <= 1e-12 * scale
+        assert np.max(np.abs(cl[1] - dl)) <= 1e-12 * scale
+
+
 def test_canonical_update_maps_back_to_stages() -> None:
     rng = np.random.default_rng(8)
     p = window(rng, 4)
