@@ -112,7 +112,7 @@ def test_quickstart_console_script_end_to_end(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     table = pq.read_table(out / "results.parquet").to_pylist()
     cases = {r["case"] for r in table}
-    assert cases == {"estimator=af-observer", "estimator=mhe"}
+    assert cases == {"variant=af-observer", "variant=mhe"}
     rms = {r["case"]: r["value"] for r in table if r["metric"] == "theta_err_rms_deg"}
     assert all(0 < v < 30 for v in rms.values())  # sensorless closed loop stays locked
     report = (out / "report.md").read_text()

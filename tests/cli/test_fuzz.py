@@ -147,7 +147,7 @@ def test_truncated_files_exit_2_with_one_line(
 
 MUTATIONS = [
     ("parameters", "estimator_errors", {"L_q": 1.2, "R": 0.8}),
-    ("sweep", "estimator", ["direct", "af-observer"]),
+    ("sweep", "variant", [{"estimator": "direct"}, {"estimator": "af-observer"}]),
     ("parameters", "plant", {"sensors": {"noise_std": 0.0}, "ideal": True}),
 ]
 

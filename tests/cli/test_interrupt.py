@@ -24,7 +24,7 @@ seeds = 3
 metrics = ["theta_err_rms_deg", "theta_err_max_deg", "omega_err_rms", "i_err_rms", "iterations_mean"]
 [parameters]
 profile = "andersson2018-torque-step"
-duration = 0.1
+duration = 0.2
 estimator = "mhe"
 estimator_options = { N = 2 }
 [sweep]
@@ -80,9 +80,9 @@ def test_interrupted_sweep_resumes_to_the_same_table(
 ) -> None:
     exp, full_csv = reference
     out = exp.parent / f"part-{sig.name}"
-    code, err = _interrupt(exp, out, sig, after=3)
+    code, err = _interrupt(exp, out, sig, after=2)
     kept = _finished(out)
-    assert 3 <= len(kept) < TASKS, "the run must be stopped mid-way"
+    assert 2 <= len(kept) < TASKS, "the run must be stopped mid-way"
     if sig == signal.SIGINT:
         assert code == 130 and "interrupted" in err and f"mhe-drive run --resume {out}" in err
     else:
