@@ -309,3 +309,77 @@ def test_inverter_error_enters_the_model_input() -> None:
         make_estimator(MOTOR, Ts, inverter_dv=-1.0)
     with pytest.raises(ConfigError, match="inverter_band"):
         make_estimator(MOTOR, Ts, inverter_band=0.0)
+
+
+def test_compiled_inverter_error_is_the_inverter_model() -> None:
+    from mhe_drive.estimators.mhe import inverter_error_ab
+    from mhe_drive.estimators.virtual_flux import InverterModel
+
+    rng = np.random.default_rng(11)
+    model = InverterModel(dv=2.56, i_band=1.5)
+    out = np.empty(2)
+    for i_ab in rng.normal(scale=2.0, size=(50, 2)):
+        inverter_error_ab(float(i_ab[0]), float(i_ab[1]), model.dv, model.i_band, out)
+        np.testing.assert_allclose(out, model.error_ab(i_ab), rtol=1e-12, atol=1e-14)
+
+
+def test_model_is_formed_at_the_pll_integrator_speed_by_default() -> None:
+    """``model_speed = "integrator"``: the next transition ``F = A_d - L C`` is that of the
+    Q-PLL's integrator ``omega_I``; ``"pll"``: of its output (which differs by ``K_p e``)."""
+    from formulations.active_flux import luenberger_transition
+
+    i_abc = np.array([0.0, 0.0, 0.0])
+    m = Measurement(k=0, t=0.0, Ts=Ts, i_abc=i_abc, v_ab_prev=np.zeros(2), v_ab=np.array([1.0, 0.5]))
+    for speed in ("integrator", "pll"):
+        est = make_estimator(MOTOR, Ts, N=2, model_speed=speed)
+        est.reset(theta0=0.3, omega0=200.0)
+        est.window.x_filt[2:] = est.window.x_filt[2:] @ np.array(
+            [[0.9, 0.2], [-0.2, 0.9]]
+        )  # off the PLL angle
+        e = est.step(m)
+        omega = est.pll.omega_I if speed == "integrator" else e.omega
+        assert abs(est.pll.omega_I - e.omega) > 1.0
+        F, c = np.empty((4, 4)), np.empty(4)
+        cfg = est.config
+        y, valid = clarke_currents(i_abc)
+        luenberger_transition(
+            omega, MOTOR.R, MOTOR.L_q, Ts, cfg.terms, cfg.kappa, cfg.zeta, est._omega_c,
+            np.array([1.0, 0.5]), y, valid, F, c,
+        )  # fmt: skip
+        np.testing.assert_allclose(est._F, F, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ConfigError, match="model_speed"):
+        make_estimator(MOTOR, Ts, model_speed="filtered")
+
+
+def _reversal_profile(rpm: float, ramp: float):
+    """Speed imposed at ``rpm``, ramped to ``-rpm`` over ``[0.1, 0.1 + ramp]`` s, no load."""
+    from mhe_drive.drive.profiles import Profile, Table, rpm_to_omega
+
+    w = rpm_to_omega(rpm, MOTOR.n_p)
+    return Profile(
+        name="test-reversal",
+        description="no-load reversal",
+        drive="andersson2018",
+        duration=0.2 + ramp,
+        mode="torque",
+        torque_ref=Table.constant(0.0),
+        speed=Table((0.0, 0.1, 0.1 + ramp), (w, w, -w)),
+    )
+
+
+@pytest.mark.parametrize("seed", [5, 1])
+def test_sensorless_no_load_reversal_keeps_the_angle(seed: int) -> None:
+    """The 001 reversal's ramp (2000 rpm/s) from 300 to -300 rpm, sensorless, N = 5, the
+    inverter error compensated: the estimate never slips by 90 degrees or more (where the
+    double-angle Q-PLL would lock on theta + pi) and is back within 10 degrees after it.
+    (With ``model_speed = "pll"`` seed 5 of this run locks on theta + pi.)"""
+    inv = DRIVE.inverter
+    est = make_estimator(
+        MOTOR, Ts, N=5, inverter_dv=inv.V_dc * inv.T_i / inv.T_sw + inv.V_on, inverter_band=inv.i_band
+    )
+    run = simulate(
+        DRIVE, _reversal_profile(300.0, 0.3), estimator=est, feedback=Feedback.SENSORLESS, seed=seed
+    )
+    err = np.degrees(np.abs(wrap(run.theta_hat - run.theta)))
+    assert err[run.t > 0.02].max() < 90.0
+    assert err[run.t > 0.45].max() < 10.0
