@@ -1499,17 +1499,3 @@ def active_set_staged(
                     return FALLBACK, it + 1
             return SOLVED, it + 1
     return FALLBACK, max_iter
-
-
-@_jit
-def load_and_solve_active_set(
-    buf, off, N, nx, nw, nc, A, B, c, Q, q, R, r, C, x_ub, x_lb, d_ub, d_lb, w_ub, w_lb,
-    eps_abs, eps_rel, max_iter, cap, act, y, iw, fw, warm,
-):  # fmt: skip
-    """:func:`load_stages` then :func:`active_set_staged` (from the working set ``act``
-    when ``warm``, else from the empty one) in one compiled call."""
-    load_stages(buf, off, N, nx, nw, nc, A, B, c, Q, q, R, r, C, x_ub, x_lb, d_ub, d_lb, w_ub, w_lb)
-    if not warm:
-        for j in range(act.size):
-            act[j] = 0
-    return active_set_staged(buf, off, N, nx, nw, nc, eps_abs, eps_rel, max_iter, cap, act, y, iw, fw)

@@ -92,7 +92,7 @@ class StagedResult(NamedTuple):
     """What :meth:`RiccatiKKTSolver.solve_fast` returns.
 
     ``x (N+1, nx)``, ``w (N, nw)`` and the multipliers are copies (NaN-free only when
-    ``status.ok``; ``y_x, y_w, y_d`` are views of one copy). Multipliers follow the canonical
+    ``status.ok``). Multipliers follow the canonical
     convention (``y >= 0`` at an upper bound): ``lam (N, nx)`` of the dynamics rows
     ``A_k x_k + B_k w_k - x_{k+1} = -c_k``, ``y_x (N+1, nx)``, ``y_w (N, nw)``,
     ``y_d (N+1, nc)`` of the bounds.
@@ -295,49 +295,6 @@ class RiccatiKKTSolver(BaseSolver):
         )
         self._stale = True
 
-    def solve_stages(
-        self,
-        A: np.ndarray | None = None,
-        B: np.ndarray | None = None,
-        c: np.ndarray | None = None,
-        Q: np.ndarray | None = None,
-        q: np.ndarray | None = None,
-        R: np.ndarray | None = None,
-        r: np.ndarray | None = None,
-        x_lb: np.ndarray | None = None,
-        x_ub: np.ndarray | None = None,
-        w_lb: np.ndarray | None = None,
-        w_ub: np.ndarray | None = None,
-        C: np.ndarray | None = None,
-        d_lb: np.ndarray | None = None,
-        d_ub: np.ndarray | None = None,
-    ) -> StagedResult:
-        """``update_stages(...)`` then ``solve_fast()`` (same arguments, same result).
-
-        With ``method="active-set"`` the update and the active-set solve are one compiled
-        call (the interior point runs after it only when the active set falls back); the
-        per-sample entry point of an estimator.
-        """
-        if self._dims is None:
-            raise SolverUsageError(f"{self.name}: call setup(problem) before solve_stages")
-        if not self._active_set:
-            self.update_stages(A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub)
-            return self.solve_fast()
-        fields = self._load_args(A, B, c, Q, q, R, r, C, x_ub, x_lb, d_ub, d_lb, w_ub, w_lb)
-        self._stale = True
-        warm = self.settings.warm_start and self._have_iterate
-        N, nx, nw, nc = self._dims
-        eps_abs, eps_rel, _ = self._args
-        code, iters = K.load_and_solve_active_set(  # type: ignore[call-arg]
-            self._buf, self._off, N, nx, nw, nc, *fields, eps_abs, eps_rel, ACTIVE_SET_PASSES,
-            self._cap, self._act, self._y, self._iw, self._fw, warm,
-        )  # fmt: skip
-        if code == K.SOLVED:
-            self._have_iterate = True
-            return self._result(SolveStatus.SOLVED, iters)
-        status, more = self._run_ipm(warm)
-        return self._result(status, iters + more)
-
     def solve_fast(
         self,
         x0: np.ndarray | None = None,
@@ -427,40 +384,26 @@ class RiccatiKKTSolver(BaseSolver):
 
     def _result(self, status: SolveStatus, iters: int) -> StagedResult:
         """The :class:`StagedResult` of the buffers' solution (NaN when ``status`` is not ok)."""
-        N, nx, nw, nc = self._dims  # type: ignore[misc]
         if status.ok:
-            v = self._v
-            y = self._y.copy()
-            nX, nW = (N + 1) * nx, N * nw
+            x, w, lam, y_x, y_w, y_d = self._out
             return StagedResult(
-                v["x"].copy(),
-                v["w"].copy(),
-                status,
-                iters,
-                v["lam"].copy(),
-                y[:nX].reshape(N + 1, nx),
-                y[nX : nX + nW].reshape(N, nw),
-                y[nX + nW :].reshape(N + 1, nc),
+                x.copy(), w.copy(), status, iters, lam.copy(), y_x.copy(), y_w.copy(), y_d.copy()
             )
-        nan = np.nan
-        return StagedResult(
-            np.full((N + 1, nx), nan),
-            np.full((N, nw), nan),
-            status,
-            iters,
-            np.full((N, nx), nan),
-            np.full((N + 1, nx), nan),
-            np.full((N, nw), nan),
-            np.full((N + 1, nc), nan),
-        )
+        nan = [np.full(a.shape, np.nan) for a in self._out]
+        return StagedResult(nan[0], nan[1], status, iters, nan[2], nan[3], nan[4], nan[5])
 
-    def _load_args(self, *fields: np.ndarray | None) -> tuple[np.ndarray, ...]:
+    def _load_args(self, *fields: np.ndarray | None) -> list[np.ndarray]:
         """The loader's field arguments (in ``_LOAD_ORDER``), shapes checked, an empty
         array for each field left unchanged."""
-        for name, val, shape in zip(_LOAD_ORDER, fields, self._load_shapes):
-            if val is not None and val.shape != shape:
+        out = []
+        for val, shape, empty, name in zip(fields, self._load_shapes, _LOAD_EMPTY, _LOAD_ORDER):
+            if val is None:
+                out.append(empty)
+            elif val.shape != shape:
                 raise InvalidProblemError(f"{name} has shape {val.shape}, expected {shape}")
-        return tuple(empty if val is None else val for val, empty in zip(fields, _LOAD_EMPTY))
+            else:
+                out.append(val)
+        return out
 
     def _multipliers_from_slacks(self) -> None:
         """Bound multipliers ``y = z_upper - z_lower`` and the active set of an IPM answer."""
@@ -504,6 +447,10 @@ class RiccatiKKTSolver(BaseSolver):
         self._y = np.zeros(n_rows)
         self._cap = min(self._max_active, n_rows)
         self._iw, self._fw = K.active_set_work(N, nx, nw, nc, self._cap)
+        nX, nW = (N + 1) * nx, N * nw
+        y = self._y
+        self._out = (self._v["x"], self._v["w"], self._v["lam"], y[:nX].reshape(N + 1, nx),
+                     y[nX : nX + nW].reshape(N, nw), y[nX + nW :].reshape(N + 1, nc))  # fmt: skip
 
     def _check_dims(self, staged: StagedQP) -> None:
         dims = (staged.N, staged.nx, staged.nw, staged.nc)

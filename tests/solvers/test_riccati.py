@@ -236,51 +236,6 @@ def test_fast_path_initial_guess_and_active_set() -> None:
     assert rel_x(guess.x, cold.x) <= 1e-8
 
 
-@pytest.mark.parametrize("method", METHODS)
-def test_solve_stages_equals_update_then_solve_and_fresh(method: str) -> None:
-    """``solve_stages`` (one compiled call for the active set) gives the answer of
-    ``update_stages`` + ``solve_fast``, of ``solve()`` on the updated window and of a
-    fresh solve; only the changed fields are passed, ``A`` in Fortran order."""
-    windows = sequence(np.random.default_rng(12), 7, 6)
-    one = RiccatiKKTSolver(settings(method))
-    two = RiccatiKKTSolver(settings(method))
-    one.setup(windows[0])
-    two.setup(windows[0])
-    g = windows[0].row_groups
-    for p in windows:
-        changed = dict(A=np.asfortranarray(p.A), c=p.c, q=p.q, x_ub=p.x_ub)
-        res = one.solve_stages(**changed)
-        two.update_stages(**changed)
-        ref = two.solve_fast()
-        fresh = solve(p, "kkt-riccati", settings(method, warm_start=False))
-        x, w = p.split(fresh.x)
-        assert res.status is SolveStatus.SOLVED and res.iterations == ref.iterations
-        for name in ("x", "w", "lam", "y_x", "y_w", "y_d"):
-            np.testing.assert_array_equal(getattr(res, name), getattr(ref, name))
-        tol = 1e-7  # the fresh solve may stop in its interior point (cold active sets can fall back)
-        assert rel_x(res.x, x) <= tol and rel_x(res.w, w) <= tol
-        for mine, rows in ((res.lam, "dynamics"), (res.y_x, "x"), (res.y_w, "w"), (res.y_d, "C")):
-            assert rel_x(mine, fresh.y[g[rows]]) <= 1e-6
-        assert rel_x(one.solve().x, fresh.x) <= tol
-        two.solve()  # the same warm start for both next time
-    with pytest.raises(InvalidProblemError, match="q has shape"):
-        one.solve_stages(q=np.zeros((3, 4)))
-
-
-def test_solve_stages_falls_back_to_the_interior_point() -> None:
-    p = window(np.random.default_rng(13), 6)
-    ref = solve(p, "clarabel", TIGHT)
-    s = RiccatiKKTSolver(
-        SolverSettings(eps_abs=1e-10, eps_rel=1e-10, options={"method": "active-set", "max_active": 1})
-    )
-    s.setup(window(np.random.default_rng(14), 6))
-    names = ("A", "B", "c", "Q", "q", "R", "r", "C", "x_lb", "x_ub", "w_lb", "w_ub", "d_lb", "d_ub")
-    res = s.solve_stages(**{k: getattr(p, k) for k in names})
-    x, w = p.split(ref.x)
-    assert res.status is SolveStatus.SOLVED
-    assert rel_x(res.x, x) <= 1e-7 and rel_x(res.w, w) <= 1e-7
-
-
 @pytest.mark.parametrize("stage", [0, 3, 6])
 def test_bound_row_columns_equal_full_riccati_solves(stage: int) -> None:
     """A held row's column ``c_j = -M F_j'`` (backward pass from the row's stage only)
