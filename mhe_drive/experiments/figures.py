@@ -67,6 +67,11 @@ def ordered_unique(items: Sequence[Any]) -> list[Any]:
     return list(dict.fromkeys(items))
 
 
+def _finite(values: np.ndarray) -> np.ndarray:
+    values = np.asarray(values, dtype=float)
+    return values[np.isfinite(values)]
+
+
 def metric_figures(table: pa.Table, out_dir: Path) -> list[tuple[str, Path]]:
     """One subplot per metric: mean over seeds per case, bars spanning min to max."""
     if table.num_rows == 0:
@@ -83,11 +88,15 @@ def metric_figures(table: pa.Table, out_dir: Path) -> list[tuple[str, Path]]:
         axes = fig.subplots(rows, cols, squeeze=False)
         x = np.arange(len(cases))
         for ax, metric in zip(axes.flat, page):
-            stats = [groups.get((c, metric), np.array([np.nan])) for c in cases]
-            mean = np.array([np.mean(v) for v in stats])
-            low = np.array([np.min(v) for v in stats])
-            high = np.array([np.max(v) for v in stats])
-            ax.errorbar(x, mean, yerr=[mean - low, high - mean], fmt="o", capsize=3)
+            # Infinite values (a time that never settled) cannot be drawn: each case shows
+            # the mean and range of its finite seeds, nothing if it has none.
+            stats = [_finite(groups.get((c, metric), np.array([]))) for c in cases]
+            mean = np.array([np.mean(v) if v.size else np.nan for v in stats])
+            low = np.array([np.min(v) if v.size else np.nan for v in stats])
+            high = np.array([np.max(v) if v.size else np.nan for v in stats])
+            # The mean of equal values can round a hair outside them: clip the bars at 0.
+            yerr = np.clip(np.array([mean - low, high - mean]), 0.0, None)
+            ax.errorbar(x, mean, yerr=yerr, fmt="o", capsize=3)
             ax.set_title(metric, fontsize=9)
             ax.set_xticks(x, cases, rotation=60, ha="right", fontsize=7)
             ax.grid(True, alpha=0.3)
