@@ -43,6 +43,7 @@ Units: currents and flux states in A, ``w`` in A per sample, weights in 1/A^2.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -234,7 +235,7 @@ def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarr
 @numba.njit(cache=True)
 def _advance(
     F_prev, c_prev, y, valid, first, Q_w, R_v, R_inv, x_filt, P_filt, prior_x, prior_P,
-    A, c, Q, q, d_lb, d_ub, y_win, valid_win, v_lb, v_ub, has_v, full, prev1, use_prev1,
+    A, c, Q, q, d_lb, d_ub, y_win, valid_win, v_lb, v_ub, has_v, full, prev1, use_prev1, arrival_scale,
 ):  # fmt: skip
     """One sample of :meth:`MHEWindow.advance`, in place: Kalman prediction and update (the
     arrival cost, 001 eq. 20), shift of the window and rewrite of its sample-dependent data."""
@@ -283,7 +284,7 @@ def _advance(
                     d_lb[k, j] = -np.inf
                     d_ub[k, j] = np.inf
     if full:
-        Pi_inv = np.linalg.inv(prior_P[0])
+        Pi_inv = np.linalg.inv(prior_P[0]) / arrival_scale
         mean = prev1 if use_prev1 else prior_x[0]
         n = Pi_inv.shape[0]
         for i in range(n):
@@ -339,9 +340,20 @@ class MHEWindow:
         :class:`MHEBounds`.
     prior
         ``"kalman"`` or ``"window"`` (see the module docstring).
+    arrival_scale
+        The arrival cost's covariance is ``arrival_scale Pi`` (``>= 1``): 1 is the exact
+        Kalman covariance of eq. 20; larger values make it an approximate, less informative
+        one, which leaves more of the estimate to the window's own data.
     """
 
-    def __init__(self, N: int, weights: MHEWeights, bounds: MHEBounds, prior: Literal["kalman", "window"]):
+    def __init__(
+        self,
+        N: int,
+        weights: MHEWeights,
+        bounds: MHEBounds,
+        prior: Literal["kalman", "window"],
+        arrival_scale: float = 1.0,
+    ):
         if isinstance(N, bool) or not isinstance(N, int) or N < 1:
             raise ValueError(f"N must be an int >= 1, got {N!r}")
         if prior not in PRIORS:
@@ -350,6 +362,10 @@ class MHEWindow:
         self.weights = weights
         self.bounds = bounds
         self.prior = prior
+        a = arrival_scale
+        if isinstance(a, bool) or not isinstance(a, int | float) or not (math.isfinite(a) and a >= 1):
+            raise ValueError(f"arrival_scale must be a finite number >= 1, got {arrival_scale!r}")
+        self.arrival_scale = float(arrival_scale)
         self.R_inv = np.linalg.inv(weights.R_v)
         nv = NY if bounds.has_v else 0
         M = bounds.n_poly_rows
@@ -455,6 +471,7 @@ class MHEWindow:
             self.count >= self.N + 1,
             self.prev_solution[1] if use_prev1 else self._zero_x,  # type: ignore[index]
             use_prev1,
+            self.arrival_scale,
         )
         self._first = False
 

@@ -129,6 +129,9 @@ class MHEConfig:
     max_iter : int or None
         Solver iteration cap; ``None``: 4000 for the first-order backends
         (:data:`FIRST_ORDER`), 100 for the others.
+    arrival_scale : float
+        Arrival cost covariance ``arrival_scale Pi`` (``>= 1``; 1: the Kalman covariance of
+        001 eq. 20, :class:`formulations.mhe.MHEWindow`).
     model_speed : str
         Speed the model and the Luenberger gain are formed at: ``"integrator"`` (the Q-PLL's
         ``omega_I``) or ``"pll"`` (its output; module docstring).
@@ -168,6 +171,7 @@ class MHEConfig:
     eps: float = 1e-7
     max_iter: int | None = None
     model_speed: str = "integrator"
+    arrival_scale: float = 1.0
     inverter_dv: float = 0.0
     inverter_band: float = 0.1
     activity: bool = False
@@ -215,6 +219,9 @@ class MHEConfig:
             raise ConfigError(
                 f"mhe option pll_error = {self.pll_error!r}: allowed values are {list(PLL_ERRORS)}"
             )
+        a = self.arrival_scale
+        if isinstance(a, bool) or not isinstance(a, int | float) or not (math.isfinite(a) and a >= 1):
+            raise ConfigError(f"mhe option arrival_scale = {a!r}: expected a number >= 1")
         if self.model_speed not in MODEL_SPEEDS:
             raise ConfigError(
                 f"mhe option model_speed = {self.model_speed!r}: allowed values are {list(MODEL_SPEEDS)}"
@@ -351,7 +358,13 @@ class MHEEstimator:
             )
         else:
             self.bounds = MHEBounds()
-        self.window = MHEWindow(cfg.N, self.weights, self.bounds, prior=cfg.prior)  # type: ignore[arg-type]
+        self.window = MHEWindow(
+            cfg.N,
+            self.weights,
+            self.bounds,
+            prior=cfg.prior,  # type: ignore[arg-type]
+            arrival_scale=float(cfg.arrival_scale),
+        )
         self.pll = QuadraturePLL(self.Ts, cfg.pll_bandwidth, cfg.pll_error)
         max_iter = cfg.max_iter if cfg.max_iter is not None else 4000 if cfg.solver in FIRST_ORDER else 100
         if cfg.solver_options is not None:

@@ -150,7 +150,8 @@ def run_horizon_sweep(*, seed: int, duration: float, zc_rpm: float, **p: Any) ->
     """001 Table II: the 001 profile sensorless; RMS angle error with and without the zero crossing."""
     drive = drive_parameters(DRIVE)
     profile = get_profile("andersson2018-reversal")
-    case, result = _closed_loop(drive, profile, p, seed, duration)
+    extra = {"arrival_scale": p["arrival_scale"], "activity": p["activity"]} if p["N"] > 0 else {}
+    case, result = _closed_loop(drive, profile, p, seed, duration, **extra)
     metrics = dict(case.metrics)
     keep = result.t >= p["skip"] - 1e-12
     far = keep & (np.abs(result.omega) >= rpm_to_omega(zc_rpm, drive.motor.n_p))
@@ -313,6 +314,10 @@ CASE_KINDS: dict[str, CaseKind] = {
             zc_rpm=Param(
                 (float,), 300.0, "|speed| below which a sample belongs to the zero crossing [rpm]", low=0.0
             ),
+            arrival_scale=Param(
+                (float,), 1.0, "the MHE's arrival covariance over the Kalman one (1: eq. 20 exact)", low=1.0
+            ),
+            activity=Param((bool,), False, "report the MHE's constraint activity per bound group"),
         ),
         doc="001 Table II: RMS angle error and turnaround vs horizon N (N = 0: the observer), 001 profile",
     ),

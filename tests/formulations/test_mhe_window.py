@@ -168,3 +168,28 @@ def test_bounds_hold_and_activity_is_reported() -> None:
     summary = summarize_activity({k: np.array(v) for k, v in timeline.items()})
     assert summary["w1"] > 0  # the outlier drives w against its bound
     assert summary["x1"] == 0 and summary["poly"] == 0  # these boxes are infinite / loose
+
+
+def test_arrival_scale_inflates_the_arrival_covariance() -> None:
+    """Unconstrained, prior "kalman", ``arrival_scale = s``: the window is the Kalman filter
+    restarted at ``x_{T-N}`` from the prior ``(xbar_{T-N}, s Pi_{T-N})`` (a textbook filter
+    over the window's samples); ``s = 1`` is the running filter itself."""
+    rng = np.random.default_rng(5)
+    ys, Fs, cs = transitions(rng, 30)
+    N, s = 3, 25.0
+    x0 = np.array([0.0, 0.0, 100.0, 0.0])
+    window = MHEWindow(N, WEIGHTS, MHEBounds(), prior="kalman", arrival_scale=s)
+    window.reset(x0)
+    est, _ = run_window(window, ys, Fs, cs, "kkt-riccati")
+    plain = MHEWindow(N, WEIGHTS, MHEBounds(), prior="kalman")
+    plain.reset(x0)
+    kf, _ = run_window(plain, ys, Fs, cs, "kkt-riccati")
+    T = len(ys) - 1
+    xbar, Pi = window.prior_x[0], window.prior_P[0]
+    ref = reference_kalman(
+        ys[T - N : T + 1], Fs[T - N : T + 1], cs[T - N : T + 1], xbar, s * Pi, WEIGHTS.Q_w, WEIGHTS.R_v
+    )
+    np.testing.assert_allclose(est[-1], ref[-1], rtol=1e-7, atol=1e-7)
+    assert np.abs(est[-1] - kf[-1]).max() > 1e-3  # a different estimate from the exact arrival cost
+    with pytest.raises(ValueError, match="arrival_scale"):
+        MHEWindow(N, WEIGHTS, MHEBounds(), prior="kalman", arrival_scale=0.5)
