@@ -446,7 +446,8 @@ class RiccatiKKTSolver(BaseSolver):
         self._act = np.zeros(n_rows, dtype=np.int64)
         self._y = np.zeros(n_rows)
         self._cap = min(self._max_active, n_rows)
-        self._iw, self._fw = K.active_set_work(N, nx, nw, nc, self._cap)
+        # (the interior point alone needs no columns: room for none)
+        self._iw, self._fw = K.active_set_work(N, nx, nw, nc, self._cap if self._active_set else 0)
         nX, nW = (N + 1) * nx, N * nw
         y = self._y
         self._out = (self._v["x"], self._v["w"], self._v["lam"], y[:nX].reshape(N + 1, nx),
