@@ -88,10 +88,12 @@ class OSQPSolver(BaseSolver):
         self._solver = osqp.OSQP()
         self._setup_failure = None
         try:
+            # OSQP 1.x keeps the arrays it is set up with and writes later updates into
+            # them: hand it copies, or the caller's QP would change under its feet.
             self._solver.setup(
-                P=qp.P_upper,
-                q=qp.q,
-                A=qp.A,
+                P=qp.P_upper.copy(),
+                q=qp.q.copy(),
+                A=qp.A.copy(),
                 l=np.maximum(qp.l, -OSQP_INFTY),
                 u=np.minimum(qp.u, OSQP_INFTY),
                 **self._options,

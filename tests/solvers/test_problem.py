@@ -145,3 +145,17 @@ def test_active_set_rule_weighs_multiplier_against_slack() -> None:
     )
     np.testing.assert_array_equal(sol.active_upper, [False, True, True, False])
     np.testing.assert_array_equal(sol.active_lower, [False, False, False, True])
+
+
+def test_updating_a_persistent_solver_leaves_the_set_up_problem_unchanged() -> None:
+    from solvers import make_solver
+
+    qp = QP(P=np.eye(2), q=[1.0, -1.0], A=[[1.0, 2.0], [3.0, 4.0]], l=[-1.0, -1.0], u=[1.0, 1.0])
+    A_before, q_before = qp.A.toarray().copy(), qp.q.copy()
+    for name in ("osqp", "clarabel", "kkt"):
+        solver = make_solver(name)
+        solver.setup(qp)
+        solver.update(A=np.array([[5.0, 6.0], [7.0, 8.0]]), q=np.array([2.0, 2.0]))
+        solver.solve()
+        np.testing.assert_array_equal(qp.A.toarray(), A_before, err_msg=name)
+        np.testing.assert_array_equal(qp.q, q_before, err_msg=name)
