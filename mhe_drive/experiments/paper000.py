@@ -31,8 +31,9 @@ are estimate minus truth in the rotor frame [A].
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +58,14 @@ from mhe_drive.errors import ConfigError
 from mhe_drive.estimators import linear_observer, virtual_flux
 from mhe_drive.estimators.base import Estimator
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
+from mhe_drive.experiments.figure_tools import (
+    FigureFunction,
+    new_figure,
+    only_swept,
+    only_with_column,
+    only_with_metric,
+    save_png,
+)
 from mhe_drive.simulate import SimulationResult, simulate
 
 DRIVE = "eull2020"
@@ -566,19 +575,8 @@ CASE_KINDS: dict[str, CaseKind] = {
 
 # -- figures ---------------------------------------------------------------------------------
 
-
-def _figure(rows: int, cols: int = 1, *, width: float = 7.0, height: float = 1.9) -> Any:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width * cols, height * rows + 0.6), layout="constrained")
-    return fig, fig.subplots(rows, cols, squeeze=False)
-
-
-def _save(fig: Any, out_dir: Path, name: str) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{name}.png"
-    fig.savefig(path, dpi=110)
-    return path
+#: the panel layout of this module's figures
+_figure = partial(new_figure)
 
 
 def _slug(case: str) -> str:
@@ -624,7 +622,7 @@ def figure_det_jacobian(
             a.set_xlabel("theta [rad]")
             a.set_ylabel("speed [rpm]")
         fig.suptitle(f"000 Fig. 3 analogue ({case})", fontsize=9)
-        paths.append(_save(fig, out_dir, f"fig3_det_jacobian_{_slug(case)}"))
+        paths.append(save_png(fig, out_dir, f"fig3_det_jacobian_{_slug(case)}"))
     return paths
 
 
@@ -645,7 +643,7 @@ def figure_det_hessian(
             ax[0, j].set_xlabel("theta [rad]")
             ax[0, j].set_ylabel("speed [rpm]")
         fig.suptitle(f"000 Fig. 4 analogue ({case}); det H <= 1e-12 drawn at 1e-12", fontsize=9)
-        paths.append(_save(fig, out_dir, f"fig4_det_hessian_{_slug(case)}"))
+        paths.append(save_png(fig, out_dir, f"fig4_det_hessian_{_slug(case)}"))
     return paths
 
 
@@ -696,7 +694,7 @@ def _traces(
         ax[-1, 0].set_xlabel("t [ms]")
         ax[0, 0].legend(fontsize=7, loc="lower right")
         fig.suptitle(f"{title}: {case}", fontsize=9)
-        paths.append(_save(fig, out_dir, f"{name}_{_slug(case)}"))
+        paths.append(save_png(fig, out_dir, f"{name}_{_slug(case)}"))
     return paths
 
 
@@ -769,7 +767,7 @@ def figure_table_ii(
     fig.suptitle(
         "000 Table II analogue at 1400 rpm, 10 A (ours: sampled currents, averaged inverter)", fontsize=9
     )
-    return [_save(fig, out_dir, "table2_ripple")]
+    return [save_png(fig, out_dir, "table2_ripple")]
 
 
 def figure_rho_sweep(
@@ -791,58 +789,17 @@ def figure_rho_sweep(
     ax[0, 0].legend(fontsize=7)
     ax[-1, 0].set_xlabel("rho [A^2/Wb^2] (flux metric)")
     fig.suptitle("rho sweep at 1400 rpm, 10 A, FOC on the observer's currents", fontsize=9)
-    return [_save(fig, out_dir, "rho_sweep")]
-
-
-def _has_metric(table: Any, metric: str) -> bool:
-    return bool((table["metric"] == metric).any())
-
-
-def _only(metric: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Path]]:
-    """``draw`` for tables of the kind that reports ``metric``; nothing for other kinds."""
-
-    def figure(
-        table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
-    ) -> list[Path]:
-        return draw(table, series_by_case, out_dir) if _has_metric(table, metric) else []
-
-    figure.__doc__ = draw.__doc__
-    return figure
-
-
-def _with_column(column: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Path]]:
-    """``draw`` for tables with the parameter column ``column`` (the kind that declares it)."""
-
-    def figure(
-        table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
-    ) -> list[Path]:
-        return draw(table, series_by_case, out_dir) if column in table.columns else []
-
-    figure.__doc__ = draw.__doc__
-    return figure
-
-
-def _swept(axis: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Path]]:
-    """``draw`` when the table's column ``axis`` takes more than two values (a sweep of it)."""
-
-    def figure(
-        table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
-    ) -> list[Path]:
-        swept = axis in table.columns and table[axis].nunique() > 2
-        return draw(table, series_by_case, out_dir) if swept else []
-
-    figure.__doc__ = draw.__doc__
-    return figure
+    return [save_png(fig, out_dir, "rho_sweep")]
 
 
 #: figure functions by name; each draws only for the kind it belongs to
-FIGURES: dict[str, Callable[[Any, Mapping[str, Mapping[str, np.ndarray]], Path], list[Path]]] = {
-    "fig3_det_jacobian": _only("det_rel_err_max", figure_det_jacobian),
-    "fig4_det_hessian": _only("det_rel_err_max", figure_det_hessian),
-    "fig5_torque_step": _only("overshoot_pct", figure_torque_step),
-    "fig6_low_speed": _with_column("duration", figure_low_speed),
-    "fig7_speed_step": _only("speed_overshoot_pct", figure_speed_step),
-    "table2_ripple": _with_column("window", figure_table_ii),
-    "rho_sweep": _swept("rho", _with_column("window", figure_rho_sweep)),
-    "sensor_loss": _only("recovery_ms", figure_sensor_loss),
+FIGURES: dict[str, FigureFunction] = {
+    "fig3_det_jacobian": only_with_metric("det_rel_err_max", figure_det_jacobian),
+    "fig4_det_hessian": only_with_metric("det_rel_err_max", figure_det_hessian),
+    "fig5_torque_step": only_with_metric("overshoot_pct", figure_torque_step),
+    "fig6_low_speed": only_with_column("duration", figure_low_speed),
+    "fig7_speed_step": only_with_metric("speed_overshoot_pct", figure_speed_step),
+    "table2_ripple": only_with_column("window", figure_table_ii),
+    "rho_sweep": only_swept("rho", only_with_column("window", figure_rho_sweep), more_than=2),
+    "sensor_loss": only_with_metric("recovery_ms", figure_sensor_loss),
 }

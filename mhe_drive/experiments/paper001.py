@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,12 @@ from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
 from mhe_drive.estimators.registry import make_estimator
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
+from mhe_drive.experiments.figure_tools import (
+    FigureFunction,
+    new_figure,
+    only_with_metric,
+    save_png,
+)
 from mhe_drive.experiments.simulation import RecordingEstimator, evaluate
 from mhe_drive.simulate import simulate
 from solvers import available_solvers
@@ -365,19 +372,8 @@ CASE_KINDS: dict[str, CaseKind] = {
 
 # -- figures ---------------------------------------------------------------------------------
 
-
-def _figure(rows: int, cols: int = 1, *, width: float = 6.5, height: float = 2.2) -> Any:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width * cols, height * rows + 0.5), layout="constrained")
-    return fig, fig.subplots(rows, cols, sharex="col", squeeze=False)
-
-
-def _save(fig: Any, out_dir: Path, name: str) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{name}.png"
-    fig.savefig(path, dpi=110)
-    return path
+#: the panel layout of this module's figures
+_figure = partial(new_figure, width=6.5, height=2.2, pad=0.5, sharex="col")
 
 
 def _label(N: Any) -> str:
@@ -444,7 +440,7 @@ def figure_horizon_sweep(
     b.set_xlabel("horizon N")
     b.set_ylabel("turnaround [us]")
     b.legend(fontsize=7)
-    return [_save(fig, out_dir, "table_ii_horizon")]
+    return [save_png(fig, out_dir, "table_ii_horizon")]
 
 
 def figure_pll_bandwidth(
@@ -460,7 +456,7 @@ def figure_pll_bandwidth(
     a.set_xlabel("speed [rpm]")
     a.set_ylabel("RMS angle error [el. deg]")
     a.legend(fontsize=7)
-    return [_save(fig, out_dir, "fig8_pll_bandwidth")]
+    return [save_png(fig, out_dir, "fig8_pll_bandwidth")]
 
 
 def figure_sensitivity(
@@ -484,7 +480,7 @@ def figure_sensitivity(
         if a.get_lines():
             a.legend(fontsize=6)
     ax[-1, 0].set_xlabel("t [s]")
-    return [_save(fig, out_dir, "fig9_12_sensitivity")]
+    return [save_png(fig, out_dir, "fig9_12_sensitivity")]
 
 
 def figure_torque_step(
@@ -511,7 +507,7 @@ def figure_torque_step(
         a.set_ylabel(ylabel, fontsize=7)
     ax[0, 0].legend(fontsize=7)
     ax[-1, 0].set_xlabel("t [s]")
-    return [_save(fig, out_dir, "fig13_17_torque_step")]
+    return [save_png(fig, out_dir, "fig13_17_torque_step")]
 
 
 def figure_outliers(
@@ -538,25 +534,13 @@ def figure_outliers(
     ax[0, 0].legend(fontsize=6)
     ax[1, 0].set_ylabel("active bound")
     ax[1, 0].set_xlabel("t [s]")
-    return [_save(fig, out_dir, "outliers_activity")]
+    return [save_png(fig, out_dir, "outliers_activity")]
 
 
-def _only(metric: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Path]]:
-    """``draw`` for tables that report ``metric`` (the kind it belongs to)."""
-
-    def figure(
-        table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
-    ) -> list[Path]:
-        return draw(table, series_by_case, out_dir) if bool((table["metric"] == metric).any()) else []
-
-    figure.__doc__ = draw.__doc__
-    return figure
-
-
-FIGURES: dict[str, Callable[[Any, Mapping[str, Mapping[str, np.ndarray]], Path], list[Path]]] = {
-    "table_ii_horizon": _only("theta_err_rms_nozc_deg", figure_horizon_sweep),
-    "fig8_pll_bandwidth": _only("speed_rpm", figure_pll_bandwidth),
-    "fig9_12_sensitivity": _only("theta_err_mean_deg", figure_sensitivity),
-    "fig13_17_torque_step": _only("theta_err_rms_before_deg", figure_torque_step),
-    "outliers": _only("corrupted_fraction", figure_outliers),
+FIGURES: dict[str, FigureFunction] = {
+    "table_ii_horizon": only_with_metric("theta_err_rms_nozc_deg", figure_horizon_sweep),
+    "fig8_pll_bandwidth": only_with_metric("speed_rpm", figure_pll_bandwidth),
+    "fig9_12_sensitivity": only_with_metric("theta_err_mean_deg", figure_sensitivity),
+    "fig13_17_torque_step": only_with_metric("theta_err_rms_before_deg", figure_torque_step),
+    "outliers": only_with_metric("corrupted_fraction", figure_outliers),
 }

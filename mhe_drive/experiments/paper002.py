@@ -28,8 +28,9 @@ paper (pbw 6.8 kHz at 20 kHz sampling).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,13 @@ from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.direct import GUESSES, OUTPUT_FILTERS, DirectEstimator, make_estimator
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
+from mhe_drive.experiments.figure_tools import (
+    FigureFunction,
+    new_figure,
+    only_swept,
+    only_with_metric,
+    save_png,
+)
 from mhe_drive.simulate import SimulationResult, simulate
 
 DRIVE = "preindl2020"
@@ -487,19 +495,8 @@ CASE_KINDS: dict[str, CaseKind] = {
 
 # -- figures ---------------------------------------------------------------------------------
 
-
-def _figure(rows: int, cols: int = 1, *, width: float = 7.0, height: float = 1.9) -> Any:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width * cols, height * rows + 0.6), layout="constrained")
-    return fig, fig.subplots(rows, cols, sharex="col", squeeze=False)
-
-
-def _save(fig: Any, out_dir: Path, name: str) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{name}.png"
-    fig.savefig(path, dpi=110)
-    return path
+#: the panel layout of this module's figures
+_figure = partial(new_figure, sharex="col")
 
 
 def _slug(case: str) -> str:
@@ -554,7 +551,7 @@ def figure_speed_control(
         for a in ax[:3, 0]:
             a.legend(loc="upper right", fontsize=7)
         fig.suptitle(f"002 Fig. 5 analogue: {case}", fontsize=9)
-        paths.append(_save(fig, out_dir, f"fig5_{_slug(case)}"))
+        paths.append(save_png(fig, out_dir, f"fig5_{_slug(case)}"))
     return paths
 
 
@@ -585,7 +582,7 @@ def figure_convergence(
     ax[1, 1].set_xlabel("samples after the injection")
     ax[0, 0].legend(fontsize=7)
     fig.suptitle("002 Fig. 6 analogue: convergence from injected errors (differential responses)", fontsize=9)
-    return [_save(fig, out_dir, "fig6_convergence")]
+    return [save_png(fig, out_dir, "fig6_convergence")]
 
 
 def figure_triangle(
@@ -608,7 +605,7 @@ def figure_triangle(
     ax[2, 0].set_xlabel("t [ms]")
     ax[0, 0].legend(fontsize=7)
     fig.suptitle("002 Fig. 7 analogue: 1 kHz triangular speed at standstill", fontsize=9)
-    return [_save(fig, out_dir, "fig7_triangle")]
+    return [save_png(fig, out_dir, "fig7_triangle")]
 
 
 def _sweep_figure(
@@ -637,7 +634,7 @@ def _sweep_figure(
             a.legend(fontsize=6)
     ax[-1, 0].set_xlabel(axis)
     fig.suptitle(title, fontsize=9)
-    return [_save(fig, out_dir, name)]
+    return [save_png(fig, out_dir, name)]
 
 
 def figure_rho_sweep(
@@ -660,40 +657,11 @@ def figure_fir_sweep(
     )  # fmt: skip
 
 
-def _has_metric(table: Any, metric: str) -> bool:
-    return bool((table["metric"] == metric).any())
-
-
-def _only(metric: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Path]]:
-    """``draw`` for tables of the kind that reports ``metric``; nothing for other kinds."""
-
-    def figure(
-        table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
-    ) -> list[Path]:
-        return draw(table, series_by_case, out_dir) if _has_metric(table, metric) else []
-
-    figure.__doc__ = draw.__doc__
-    return figure
-
-
-def _swept(axis: str, draw: Callable[..., list[Path]]) -> Callable[..., list[Path]]:
-    """``draw`` when the table's column ``axis`` takes more than one value (a sweep axis)."""
-
-    def figure(
-        table: Any, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
-    ) -> list[Path]:
-        swept = axis in table.columns and table[axis].nunique() > 1
-        return draw(table, series_by_case, out_dir) if swept else []
-
-    figure.__doc__ = draw.__doc__
-    return figure
-
-
 #: figure functions by name; each draws only for the kind (or sweep axis) it belongs to
-FIGURES: dict[str, Callable[[Any, Mapping[str, Mapping[str, np.ndarray]], Path], list[Path]]] = {
-    "fig5_speed_control": _only("final_speed_err_pct", figure_speed_control),
-    "fig6_convergence": _only("rise_both_theta_samples", figure_convergence),
-    "fig7_triangle": _only("gain_fundamental", figure_triangle),
-    "fig8_rho_sweep": _swept("rho_min", figure_rho_sweep),
-    "fig9_fir_sweep": _swept("fir_N", figure_fir_sweep),
+FIGURES: dict[str, FigureFunction] = {
+    "fig5_speed_control": only_with_metric("final_speed_err_pct", figure_speed_control),
+    "fig6_convergence": only_with_metric("rise_both_theta_samples", figure_convergence),
+    "fig7_triangle": only_with_metric("gain_fundamental", figure_triangle),
+    "fig8_rho_sweep": only_swept("rho_min", figure_rho_sweep),
+    "fig9_fir_sweep": only_swept("fir_N", figure_fir_sweep),
 }
