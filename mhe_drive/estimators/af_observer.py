@@ -27,14 +27,14 @@ the previous currents.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
-from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.base import Estimate, Measurement, config_from_options
 from mhe_drive.estimators.mhe import clarke_currents
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL
@@ -83,9 +83,6 @@ class AFObserverConfig:
             if not (ok and (v > 0 or (zero_ok and v == 0))):
                 bound = ">= 0" if zero_ok else "> 0"
                 raise ConfigError(f"af-observer option {name} = {v!r}: expected a number {bound} [{unit}]")
-
-
-OPTION_NAMES = tuple(f.name for f in fields(AFObserverConfig))
 
 
 class AFObserver:
@@ -152,7 +149,4 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> AFObser
     Options are the fields of :class:`AFObserverConfig`; an unknown one raises
     :class:`~mhe_drive.errors.ConfigError` naming it and the allowed ones.
     """
-    unknown = sorted(set(options) - set(OPTION_NAMES))
-    if unknown:
-        raise ConfigError(f"unknown af-observer option {unknown[0]!r}; allowed: {sorted(OPTION_NAMES)}")
-    return AFObserver(motor, Ts, AFObserverConfig(**options))
+    return AFObserver(motor, Ts, config_from_options("af-observer", AFObserverConfig, options))

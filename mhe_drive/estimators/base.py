@@ -17,10 +17,15 @@ quantities; angles are electrical [rad], speeds electrical [rad/s].
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
+
+from mhe_drive.errors import ConfigError
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -108,3 +113,17 @@ class Estimator(Protocol):
     def step(self, meas: Measurement) -> Estimate:
         """Process sample ``k`` and return the estimate at ``t_k``."""
         ...
+
+
+def config_from_options(who: str, config_cls: type[T], options: Mapping[str, Any]) -> T:
+    """``config_cls(**options)`` for an estimator configured by a frozen dataclass.
+
+    An option that is not a field of ``config_cls`` raises
+    :class:`~mhe_drive.errors.ConfigError` naming it and the allowed ones; the dataclass
+    checks the values.
+    """
+    allowed = sorted(f.name for f in fields(config_cls))  # type: ignore[arg-type]
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ConfigError(f"unknown option {unknown[0]!r} for estimator {who!r}; allowed: {allowed}")
+    return config_cls(**options)

@@ -38,7 +38,7 @@ from formulations.direct import HESSIANS, DirectModel, NewtonSettings, NewtonSta
 from formulations.fir import BoundedFIRFilter, FIRFilter
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
-from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.base import Estimate, Measurement, config_from_options
 from mhe_drive.estimators.dual_pll import DualPLL, DualPLLParameters, wrap_angle
 from solvers import SolverSettings, available_solvers
 
@@ -429,10 +429,5 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectE
     """
     if not isinstance(motor, MotorParameters):
         raise ParameterError(f"motor must be a MotorParameters, got {type(motor).__name__}")
-    allowed = set(DirectEstimatorConfig.__dataclass_fields__)
-    unknown = sorted(set(options) - allowed)
-    if unknown:
-        raise ConfigError(f"unknown option {unknown[0]!r} for estimator 'direct'; allowed: {sorted(allowed)}")
-    options = dict(options)
-    options.setdefault("omega_base", motor.n_p * 2.0 * math.pi * 25.0)
-    return DirectEstimator(motor, Ts, DirectEstimatorConfig(**options))
+    options = {"omega_base": motor.n_p * 2.0 * math.pi * 25.0, **options}
+    return DirectEstimator(motor, Ts, config_from_options("direct", DirectEstimatorConfig, options))

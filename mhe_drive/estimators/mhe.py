@@ -62,7 +62,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numba
@@ -72,7 +72,7 @@ from formulations.active_flux import KAPPA, ZETA, luenberger_transition
 from formulations.mhe import NX, PRIORS, ConstraintActivity, MHEBounds, MHEWeights, MHEWindow
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
-from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.base import Estimate, Measurement, config_from_options
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL, pll_step
 from solvers import InvalidSettingsError, SolverSettings, available_solvers, make_solver
@@ -235,9 +235,6 @@ class MHEConfig:
         solvers = available_solvers()
         if self.solver not in solvers:
             raise ConfigError(f"mhe option solver = {self.solver!r}: allowed values are {solvers}")
-
-
-OPTION_NAMES = tuple(f.name for f in fields(MHEConfig))
 
 
 def clarke_currents(i_abc: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -483,7 +480,4 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> MHEEsti
     Options are the fields of :class:`MHEConfig`; an unknown one raises
     :class:`~mhe_drive.errors.ConfigError` naming it and the allowed ones.
     """
-    unknown = sorted(set(options) - set(OPTION_NAMES))
-    if unknown:
-        raise ConfigError(f"unknown mhe option {unknown[0]!r}; allowed: {sorted(OPTION_NAMES)}")
-    return MHEEstimator(motor, Ts, MHEConfig(**options))
+    return MHEEstimator(motor, Ts, config_from_options("mhe", MHEConfig, options))
