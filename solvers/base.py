@@ -65,6 +65,9 @@ class BaseSolver(abc.ABC):
     """Common machinery of the backends (see the module docstring)."""
 
     name: ClassVar[str] = "base"
+    #: Whether ``solve()`` without a guess starts from this solver's previous solution
+    #: (a backend that keeps its own iterate between solves sets this to False).
+    warm_starts_from_last: ClassVar[bool] = True
     #: Backend option names accepted in ``SolverSettings.options``.
     known_options: ClassVar[frozenset[str]] = frozenset()
 
@@ -155,26 +158,8 @@ class BaseSolver(abc.ABC):
         ``warm_start`` is a previous solution or an ``(x, y)`` pair; without it, and with
         ``settings.warm_start``, the previous solution of this solver is used.
         """
-        qp = self.qp
-        if (
-            warm_start is None
-            and self.settings.warm_start
-            and self._last is not None
-            and self._last.status.ok
-        ):
-            guess: tuple[np.ndarray, np.ndarray] | None = (self._last.x, self._last.y)
-        elif isinstance(warm_start, QPSolution):
-            guess = (warm_start.x, warm_start.y) if warm_start.status.ok else None
-        elif warm_start is not None:
-            x0, y0 = (np.asarray(v, dtype=float).reshape(-1) for v in warm_start)
-            if x0.size != qp.n or y0.size != qp.m:
-                raise InvalidProblemError(
-                    f"warm_start sizes ({x0.size}, {y0.size}) do not match (n={qp.n}, m={qp.m})"
-                )
-            guess = (x0, y0)
-        else:
-            guess = None
-        self._warm_start(guess)
+        problem = self.problem  # SolverUsageError before setup()
+        self._warm_start(self._guess_from(warm_start))
         t0 = time.perf_counter()
         try:
             raw = self._solve()
@@ -185,7 +170,7 @@ class BaseSolver(abc.ABC):
             raw = RawResult(None, None, SolveStatus.NUMERICAL_ERROR)
         solve_time = time.perf_counter() - t0
         sol = QPSolution.build(
-            self.problem,
+            problem,
             raw.x,
             raw.y,
             raw.status,
@@ -196,6 +181,24 @@ class BaseSolver(abc.ABC):
         )
         self._last = sol
         return sol
+
+    def _guess_from(
+        self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The primal-dual guess for the next solve (see :meth:`solve`)."""
+        if warm_start is None:
+            last = self._last
+            use_last = self.warm_starts_from_last and self.settings.warm_start
+            return (last.x, last.y) if use_last and last is not None and last.status.ok else None
+        if isinstance(warm_start, QPSolution):
+            return (warm_start.x, warm_start.y) if warm_start.status.ok else None
+        problem = self.problem
+        x0, y0 = (np.asarray(v, dtype=float).reshape(-1) for v in warm_start)
+        if x0.size != problem.n or y0.size != problem.m:
+            raise InvalidProblemError(
+                f"warm_start sizes ({x0.size}, {y0.size}) do not match (n={problem.n}, m={problem.m})"
+            )
+        return x0, y0
 
     # -- what a backend implements --------------------------------------------------------
 

@@ -46,7 +46,6 @@ fallback.
 
 from __future__ import annotations
 
-import time
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -58,7 +57,7 @@ from solvers.kkt import _riccati_kernels as K
 from solvers.kkt.dense import STATUS
 from solvers.problem import QP, StagedQP
 from solvers.settings import SolverSettings
-from solvers.solution import QPSolution, SolveStatus
+from solvers.solution import SolveStatus
 
 DEFAULT_WARM_START_MARGIN = 1e-3
 DEFAULT_MAX_ACTIVE = 128
@@ -114,6 +113,8 @@ class RiccatiKKTSolver(BaseSolver):
     the module docstring."""
 
     name: ClassVar[str] = "kkt-riccati"
+    # it keeps its own iterate (primal, multipliers, slacks, active set) between solves
+    warm_starts_from_last: ClassVar[bool] = False
     known_options: ClassVar[frozenset[str]] = frozenset({"warm_start_margin", "method", "max_active"})
 
     def __init__(self, settings: SolverSettings | None = None) -> None:
@@ -216,37 +217,6 @@ class RiccatiKKTSolver(BaseSolver):
         y_bounds = np.concatenate([y[groups["x"]].reshape(-1), yw.reshape(-1), y[groups["C"]].reshape(-1)])
         self._act[:] = np.sign(y_bounds).astype(np.int64)
         self._guess = True
-
-    def solve(self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None = None) -> QPSolution:
-        """Solve the window; the solution is in the canonical ordering of the ``StagedQP``."""
-        staged = self.problem
-        if isinstance(warm_start, QPSolution):
-            guess = (warm_start.x, warm_start.y) if warm_start.status.ok else None
-        elif warm_start is not None:
-            x0, y0 = (np.asarray(a, dtype=float).reshape(-1) for a in warm_start)
-            if x0.size != staged.n or y0.size != staged.m:
-                raise InvalidProblemError(
-                    f"warm_start sizes ({x0.size}, {y0.size}) do not match (n={staged.n}, m={staged.m})"
-                )
-            guess = (x0, y0)
-        else:
-            guess = None
-        self._warm_start(guess)
-        t0 = time.perf_counter()
-        raw = self._solve()
-        solve_time = time.perf_counter() - t0
-        sol = QPSolution.build(
-            staged,
-            raw.x,
-            raw.y,
-            raw.status,
-            iterations=raw.iterations,
-            setup_time=self._setup_time,
-            solve_time=solve_time,
-            solver=self.name,
-        )
-        self._last = sol
-        return sol
 
     def _solve(self) -> RawResult:
         status, iters = self._run(self._guess or (self.settings.warm_start and self._have_iterate))
