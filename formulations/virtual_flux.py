@@ -61,6 +61,8 @@ J = np.array([[0.0, -1.0], [1.0, 0.0]])
 PHASES: dict[str, int] = {"a": 0, "b": 1, "c": 2}
 #: Names of the two discretizations of the dq flux model.
 TRANSITIONS = ("euler", "exact")
+#: ``gamma`` of 000 eq. 22 by the paper's rule: the inverse of the Hessian's largest eigenvalue.
+GAMMA_RULE = "1/lambda_max"
 #: Largest condition number of the Hessian the Newton iteration accepts (about 1e4 / eps).
 MAX_CONDITION = 1e12
 #: Metrics of the filter term: on the flux (000 eq. 20 as printed) or on the implied current.
@@ -284,13 +286,15 @@ class NewtonResult:
 
     ``lambda_prev`` is the decision ``lambda_{k-1}``, ``lambda_dq`` the estimate ``lambda_k``
     [Wb]; ``converged`` is False when the Hessian is not positive definite (the iterate is
-    then the start point) or the threshold was not met within ``max_iter``.
+    then the start point) or the threshold was not met within ``max_iter``; ``gamma`` is the
+    step multiplier used (the rule's value for ``gamma = "1/lambda_max"``).
     """
 
     lambda_prev: np.ndarray
     lambda_dq: np.ndarray
     iterations: int
     converged: bool
+    gamma: float
 
 
 def _full_csc(M: np.ndarray) -> sp.csc_matrix:
@@ -409,7 +413,7 @@ class ObserverStep:
         self,
         x0: ArrayLike | None = None,
         *,
-        gamma: float = 1.0,
+        gamma: float | str = 1.0,
         eps: float = 1e-12,
         max_iter: int = 20,
     ) -> NewtonResult:
@@ -418,16 +422,28 @@ class ObserverStep:
         ``x_{j+1} = x_j - gamma H^-1 grad c(x_j)`` from ``x0`` (default :meth:`start`, whose
         prediction is ``lambda_g``), stopped when ``||x_{j+1} - x_j||^2 / ||x_j||^2 <= eps``
         (eq. 23, read as the squared relative step; fluxes never vanish near ``psi_f``).
-        The cost is quadratic, so ``gamma = 1`` reaches the minimizer in one step and the
-        second confirms it; ``0 < gamma < 1`` contracts the error by ``1 - gamma`` per step.
+
+        The cost is quadratic, so ``gamma = 1`` reaches the minimizer ``x*`` in one step and
+        the second confirms it; ``0 < gamma < 1`` contracts the error by ``1 - gamma`` per
+        step: ``x_j - x* = (1 - gamma)^j (x0 - x*)``. ``gamma = "1/lambda_max"`` is the
+        paper's "optimal value", ``1 / lambda_max(H)`` (capped at 1). That value depends on
+        the units: in SI, ``H ~ 2 J_h' J_h ~ 4 / L^2``, so ``gamma ~ L^2 / 4`` (about 3e-5 for
+        the 000 motor). With the paper's threshold ``eps = 0.1`` the first step then meets
+        eq. 23 and the iteration returns ``lambda_g + gamma (lambda* - lambda_g)``: a
+        first-order filter of the two-sample minimizer ``lambda*`` with gain ``gamma`` per
+        sample, which is what keeps the ill-conditioned inversion's noise out of the
+        estimate.
+
         A Hessian that is not positive definite to working precision (condition number above
         :data:`MAX_CONDITION`: ``rho = 0`` at ``omega = 0`` or on the positions of eq. 21) is
         reported as ``converged = False`` at the start point.
         """
         if self.model.bounded:
             raise InvalidProblemError("newton solves the unconstrained problem; this model has bounds")
-        if not (isinstance(gamma, int | float) and 0 < gamma <= 1):
-            raise InvalidProblemError(f"gamma must be in (0, 1], got {gamma!r}")
+        if gamma != GAMMA_RULE and not (
+            isinstance(gamma, int | float) and not isinstance(gamma, bool) and 0 < gamma <= 1
+        ):
+            raise InvalidProblemError(f"gamma must be in (0, 1] or {GAMMA_RULE!r}, got {gamma!r}")
         if not (isinstance(eps, int | float) and eps > 0):
             raise InvalidProblemError(f"eps must be > 0, got {eps!r}")
         if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
@@ -435,18 +451,19 @@ class ObserverStep:
         x = self.start() if x0 is None else np.asarray(x0, dtype=float).reshape(2).copy()
         H = self.P
         eig = np.linalg.eigvalsh(H)
+        g_step = min(1.0, 1.0 / float(eig[1])) if gamma == GAMMA_RULE else float(gamma)
         if not eig[0] > eig[1] / MAX_CONDITION:
-            return NewtonResult(x, self.predict(x), 0, False)
+            return NewtonResult(x, self.predict(x), 0, False, g_step)
         chol = np.linalg.cholesky(H)
         for j in range(1, max_iter + 1):
             g = self.gradient(x)
-            step = gamma * np.linalg.solve(chol.T, np.linalg.solve(chol, g))
+            step = g_step * np.linalg.solve(chol.T, np.linalg.solve(chol, g))
             x_new = x - step
             small = float(step @ step) <= eps * max(float(x @ x), np.finfo(float).tiny)
             x = x_new
             if small:
-                return NewtonResult(x, self.predict(x), j, True)
-        return NewtonResult(x, self.predict(x), max_iter, False)
+                return NewtonResult(x, self.predict(x), j, True, g_step)
+        return NewtonResult(x, self.predict(x), max_iter, False, g_step)
 
 
 # -- identifiability and convexity analysis (000 section IV) -------------------------------

@@ -19,8 +19,11 @@ At sample ``k`` (SPEC section 4, 000 eq. 15-20), with the stored previous estima
    ``lambda_ab+ = lambda_ab + Ts u_ab`` (000 eq. 13a) is exact in the frame ``theta_m = theta_k``;
 2. the prediction ``lambda_g = A lambda_hat_{k-1} + Ts u_dq``;
 3. the 2-variable problem of :mod:`formulations.virtual_flux`, solved by the paper's Newton
-   iteration (000 eq. 22-23) or by a QP backend (needed when flux or current bounds are
-   set); a failed solve keeps ``lambda_g`` and flags the sample (``Estimate.ok = False``);
+   iteration (000 eq. 22-23; ``gamma = 1`` by default, which reaches the minimizer, or the
+   paper's damped step ``gamma = "1/lambda_max"`` with ``eps = 0.1``, which moves the
+   estimate from ``lambda_g`` towards the minimizer by ``gamma`` ~ 3e-5 per sample in SI) or
+   by a QP backend (needed when flux or current bounds are set); a failed solve keeps
+   ``lambda_g`` and flags the sample (``Estimate.ok = False``);
 4. ``i_dq_hat = L^-1 (lambda_hat_k - psi_r)``, ``i_ab_hat = P(theta_k)' i_dq_hat``;
 5. PI offset compensation (000 section III-D): ``e = i_k - c_s(theta_k)' i_dq``,
    ``e_dq = c_s(theta_k) e`` (the incomplete transformation ``P(theta) C^+ e``), and
@@ -35,9 +38,11 @@ At sample ``k`` (SPEC section 4, 000 eq. 15-20), with the stored previous estima
    ``K_i = 2 L_Sigma w_c^2`` (``w_c = 2 pi f_c``, ``L_Sigma = (L_d + L_q)/2``) place the
    loop's poles at ``w_c`` at standstill, where the flux error integrates the voltage error and
    the mean of ``e_dq`` is ``L_Sigma^-1 d_lambda / 2``; at speed the rotation couples the
-   axes, so ``f_c`` is a gain scale rather than the bandwidth. The default 400 Hz was chosen on
-   closed-loop torque steps at 1400 rpm with the Table I parameter errors (experiment
-   ``paper000_comp_bandwidth``: faster settling than 100 or 200 Hz, the same steady ripple). The loop also
+   axes, so ``f_c`` is a gain scale rather than the bandwidth. The default 200 Hz was chosen on
+   closed-loop runs with the Table I parameter errors (experiment ``paper000_comp_bandwidth``):
+   at 400 Hz torque steps at 1400 rpm settle faster, but the speed step from 600 rpm goes
+   unstable when the estimate is the paper's damped Newton step (``gamma = "1/lambda_max"``,
+   where the compensation does nearly all the correcting); 200 Hz keeps both stable. The loop also
    passes the second harmonic of ``e_dq`` that the paper notes.
 
 ``omega`` in ``A`` is the mean of the speed readings at ``k-1`` and ``k``. Suffixes:
@@ -57,6 +62,7 @@ import numpy as np
 import solvers
 from formulations.virtual_flux import (
     FILTER_METRICS,
+    GAMMA_RULE,
     PHASES,
     TRANSITIONS,
     VirtualFluxModel,
@@ -190,7 +196,9 @@ class VirtualFluxObserver:
     solver : str
         ``"newton"`` (000 eq. 22-23) or a QP backend name of :func:`solvers.available_solvers`.
     gamma, eps, max_iter
-        Newton step multiplier (0, 1], threshold of eq. 23, iteration cap.
+        Newton step multiplier in (0, 1] or ``"1/lambda_max"`` (the paper's rule, see
+        :meth:`formulations.virtual_flux.ObserverStep.newton`), threshold of eq. 23, iteration
+        cap. A QP backend returns the minimizer itself: these are Newton's alone.
     inverter : InverterModel
         Dead-time and on-state voltage error added to the commanded voltage, with the
         previous estimate's phase currents (``InverterModel()``: none).
@@ -222,7 +230,7 @@ class VirtualFluxObserver:
         rho: float,
         phase: int | None,
         solver: str,
-        gamma: float,
+        gamma: float | str,
         eps: float,
         max_iter: int,
         resistive_drop: bool,
@@ -351,13 +359,13 @@ OPTIONS: dict[str, tuple[Any, str]] = {
     "rho": (10.0, "filter-term weight of 000 eq. 20 [A^2/Wb^2], >= 0"),
     "phase": (None, "sensed phase 'a', 'b' or 'c'; None: the lowest-index sensed phase"),
     "solver": (None, "'newton' (000 eq. 22-23) or a QP backend; None: newton, or clarabel with bounds"),
-    "gamma": (1.0, "Newton step multiplier in (0, 1]"),
+    "gamma": (1.0, f"Newton step multiplier (000 eq. 22) in (0, 1], or {GAMMA_RULE!r}: the paper's rule"),
     "eps": (1e-12, "Newton threshold on ||dx||^2 / ||x||^2 (000 eq. 23)"),
     "max_iter": (20, "Newton iteration cap"),
     "resistive_drop": (False, "subtract R i_dq_hat in the flux model (000 neglects it)"),
     "inverter_dv": (0.0, "inverter voltage error (T_i/T_sw) V_dc + V_on to compensate [V], 0: none"),
     "inverter_band": (0.1, "current band of the inverter error's sign [A]"),
-    "comp_bandwidth": (400.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
+    "comp_bandwidth": (200.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
     "comp_damping": (1.0, "PI offset compensation damping"),
     "comp_error": ("prediction", "current the PI compares with the measurement: 'prediction' or 'estimate'"),
     "flux_bounds": (None, "(lower[2], upper[2]) box on lambda_dq [Wb]"),
@@ -415,7 +423,9 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> Virtual
     Ts = check_motor(who, motor, Ts)
     o = check_options(options, OPTIONS, who)
     rho = check_number(who, "rho", o["rho"], low=0.0)
-    gamma = check_number(who, "gamma", o["gamma"], low=0.0, high=1.0, strict=True)
+    gamma = o["gamma"]
+    if gamma != GAMMA_RULE:
+        gamma = check_number(who, "gamma", gamma, low=0.0, high=1.0, strict=True)
     eps = check_number(who, "eps", o["eps"], low=0.0, strict=True)
     max_iter = o["max_iter"]
     if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
@@ -439,6 +449,10 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> Virtual
     allowed_solvers = [NEWTON, *solvers.available_solvers()]
     if solver not in allowed_solvers:
         raise ConfigError(f"{who}: solver = {solver!r}: allowed values are {allowed_solvers}")
+    if solver != NEWTON and (gamma != 1.0 or o["eps"] != OPTIONS["eps"][0]):
+        raise ConfigError(
+            f"{who}: gamma and eps set the Newton iteration; solver = {solver!r} returns the minimizer"
+        )
     if solver == NEWTON and bounded:
         raise ConfigError(
             f"{who}: solver = 'newton' cannot take flux_bounds/current_bounds; choose a QP solver"

@@ -21,6 +21,17 @@ Case kinds:
 - ``sensor_loss`` — the drive keeps three sensors and runs the observer alongside; at
   ``t_loss`` two sensors fail and the controller switches to the observer's currents.
 
+Newton step (000 eq. 22-23): the cases run the paper's iteration as printed, the step
+multiplier ``gamma = 1 / lambda_max(H)`` (its "optimal value") and the threshold ``eps = 0.1``
+(the paper's DSP setting), unless a case sets ``gamma`` / ``eps``. In SI units
+``lambda_max(H) ~ 4 / L^2`` gives ``gamma ~ 3e-5``, the first step meets the threshold, and
+the estimate is ``lambda_g + gamma (lambda* - lambda_g)``: the flux model, pulled towards the
+two-sample minimizer ``lambda*`` by ``gamma`` per sample and corrected by the PI offset
+compensation. This is why both ``rho`` are stable with the Table I errors and give the same
+ripple to three digits (``rho`` only moves ``lambda*``). With ``gamma = 1`` (the minimizer
+itself) ``rho = 0.01`` is not stable: 0.05 A of sensor noise is amplified by ``J_h^-1``, whose
+condition number reaches 2000 at 1400 rpm (experiment ``paper000_newton_step``).
+
 Ripple (Table II): ``sqrt(mean |i_dq - mean(i_dq)|^2)`` of the true sampled currents over
 the steady-state window [A]. The simulated inverter is averaged, so the sampled currents
 carry no PWM switching ripple (the paper's measured ripple does); what is left is the
@@ -42,6 +53,7 @@ import numpy as np
 import solvers
 from formulations.virtual_flux import (
     FILTER_METRICS,
+    GAMMA_RULE,
     VirtualFluxModel,
     det_hessian,
     det_jacobian,
@@ -134,9 +146,11 @@ def _observer(drive: DriveParameters, p: Mapping[str, Any]) -> Estimator:
             inverter_dv=dv,
             inverter_band=drive.inverter.i_band,
         )
+    newton = {"gamma": p["gamma"], "eps": p["eps"]} if p["solver"] == virtual_flux.NEWTON else {}
     return virtual_flux.make_estimator(
         motor,
         drive.Ts,
+        **newton,
         rho=p["rho"],
         filter_metric=p["filter_metric"],
         phase=phase,
@@ -146,6 +160,12 @@ def _observer(drive: DriveParameters, p: Mapping[str, Any]) -> Estimator:
         inverter_dv=dv,
         inverter_band=drive.inverter.i_band,
     )
+
+
+def _check_observer(p: Mapping[str, Any]) -> None:
+    """Build the case's observer once, so a bad option combination is a ConfigError before
+    anything runs (e.g. a ``gamma`` string other than the rule's name)."""
+    _observer(_drive((PHASE_NAMES.index(p["phase"]),)), p)
 
 
 def _estimated_dq(res: SimulationResult) -> np.ndarray:
@@ -250,9 +270,17 @@ def _observer_params(**extra: Param) -> dict[str, Param]:
         "solver": Param(
             (str,), "newton", "the observer's solver: 'newton' or a QP backend name", _solver_names
         ),
+        "gamma": Param(
+            (float, str),
+            GAMMA_RULE,
+            f"Newton step multiplier of 000 eq. 22 in (0, 1], or {GAMMA_RULE!r} (the paper's rule)",
+            low=0.0,
+            high=1.0,
+        ),
+        "eps": Param((float,), 0.1, "Newton threshold of 000 eq. 23 (the paper's 0.1)", low=1e-300),
         "resistive_drop": Param((bool,), False, "the observer subtracts R i (000 neglects it)"),
         "dead_time_comp": Param((bool,), False, "the observer adds the inverter's dead-time voltage error"),
-        "comp_bandwidth": Param((float,), 400.0, "PI offset compensation bandwidth [Hz] (0: off)", low=0.0),
+        "comp_bandwidth": Param((float,), 200.0, "PI offset compensation bandwidth [Hz] (0: off)", low=0.0),
         "linear_bandwidth": Param(
             (float,), 1000.0, "linear observer's output-injection bandwidth [Hz]", low=1.0
         ),
@@ -527,6 +555,7 @@ CASE_KINDS: dict[str, CaseKind] = {
             i_q_step=Param((float,), 10.0, "i_q after the step [A]", low=0.1, high=10.0),
         ),
         doc="000 Fig. 5: torque step i_q 0 -> 10 A at 1400 rpm, FOC on the observer's currents",
+        check=_check_observer,
     ),
     "speed_step": CaseKind(
         run=run_speed_step,
@@ -537,6 +566,7 @@ CASE_KINDS: dict[str, CaseKind] = {
             rpm_to=Param((float,), 800.0, "speed after the step [rpm]", low=0.0, high=3000.0),
         ),
         doc="000 Fig. 7: speed step 600 -> 800 rpm, speed PI and FOC on the observer's currents",
+        check=_check_observer,
     ),
     "low_speed": CaseKind(
         run=run_low_speed,
@@ -548,6 +578,7 @@ CASE_KINDS: dict[str, CaseKind] = {
             i_q=Param((float,), 10.0, "i_q reference [A]", low=0.0, high=10.0),
         ),
         doc="000 Fig. 6: i_q = 10 A at 20 rpm (about 1 % of rated speed), FOC on the observer's currents",
+        check=_check_observer,
     ),
     "ripple": CaseKind(
         run=run_ripple,
@@ -558,6 +589,7 @@ CASE_KINDS: dict[str, CaseKind] = {
             i_q=Param((float,), 10.0, "i_q reference [A]", low=0.0, high=10.0),
         ),
         doc="000 Table II: steady-state RMS current ripple at 1400 rpm for the parameter cases",
+        check=_check_observer,
     ),
     "sensor_loss": CaseKind(
         run=run_sensor_loss,
@@ -569,6 +601,7 @@ CASE_KINDS: dict[str, CaseKind] = {
             lost=Param((str,), "bc", "the phases whose sensors fail", ("ab", "ac", "bc")),
         ),
         doc="sensor-fault drive: two of three current sensors fail, FOC switches to the observer",
+        check=_check_observer,
     ),
 }
 

@@ -81,25 +81,40 @@ def test_ripple_and_recovery_measures() -> None:
     assert math.isinf(recovery_time(np.ones((100, 2)), 50e-6, 0.05, window=20))
 
 
-def test_torque_step_with_table_i_errors_is_stable_for_both_rho() -> None:
-    """The closed loop on the observer's currents with the Table I errors (current metric, both
-    rho of the paper), in a quick form: a short settling time, 15 ms after the step."""
+def test_steps_with_table_i_errors_are_stable_for_both_rho() -> None:
+    """The closed loop on the observer's currents with the Table I errors, both rho of the
+    paper, eq. 20 as printed (flux metric) and the paper's Newton step (the cases' default),
+    in quick forms: a torque step at 1400 rpm and a speed step 600 -> 800 rpm."""
     for rho in (10.0, 0.01):
-        res = run(
-            "torque_step", param_case="tableI", rho=rho, filter_metric="current", settle=0.03, after=0.015
-        )
+        res = run("torque_step", param_case="tableI", rho=rho, settle=0.03, after=0.015)
         m = res.metrics
         assert m["stable"] == 1.0, (rho, m)
         assert m["flagged_frac"] == 0.0
         assert m["i_max"] < 20.0
         assert set(res.series) >= {"t", "i_q", "i_q_hat", "i_q_ref", "T_e"}
+        s = run("speed_step", param_case="tableI", rho=rho, settle=0.03, after=0.05).metrics
+        assert s["stable"] == 1.0 and abs(s["final_speed_err_rpm"]) < 2.0, (rho, s)
 
 
-def test_flux_metric_rho_001_is_not_usable_in_si() -> None:
-    """The literal 000 eq. 20 in SI with rho = 0.01: sensor noise through the ill-conditioned
-    J_h gives amperes of estimation error (reported, not hidden)."""
-    m = run("ripple", rho=0.01, filter_metric="flux", settle=0.02, window=0.01).metrics
-    assert m["est_err_rms"] > 1.0
+def test_flux_metric_rho_001_is_not_usable_at_the_minimizer() -> None:
+    """The literal 000 eq. 20 in SI with rho = 0.01, solved to the minimizer (gamma = 1): sensor
+    noise through the ill-conditioned J_h gives amperes of estimation error (reported, not
+    hidden); the paper's damped step does not."""
+    exact = run("ripple", rho=0.01, gamma=1.0, eps=1e-12, settle=0.02, window=0.01).metrics
+    assert exact["est_err_rms"] > 1.0
+    damped = run("ripple", rho=0.01, settle=0.02, window=0.01).metrics
+    assert damped["est_err_rms"] < 0.5
+    # the damped step moves the estimate by gamma ~ 3e-5 towards the minimizer: rho, which only
+    # moves the minimizer, leaves the steady state unchanged to within a percent
+    damped_10 = run("ripple", rho=10.0, settle=0.02, window=0.01).metrics
+    assert damped_10["ripple"] == pytest.approx(damped["ripple"], rel=1e-2)
+
+
+def test_bad_newton_options_are_config_errors_before_running() -> None:
+    with pytest.raises(ConfigError, match="gamma"):
+        CASE_KINDS["torque_step"].validate({"gamma": "1/lambda_min"})
+    with pytest.raises(ConfigError, match="gamma"):
+        CASE_KINDS["ripple"].validate({"gamma": 1.5})
 
 
 def test_sensor_loss_recovers_within_5_ms() -> None:

@@ -194,6 +194,30 @@ def test_newton_reaches_the_minimizer_and_gamma_damps() -> None:
         assert step.cost(res.lambda_prev) <= step.cost(step.start())
 
 
+def test_paper_gamma_rule_is_one_damped_step_towards_the_minimizer() -> None:
+    """000 eq. 22 with gamma = 1/lambda_max(H) and eq. 23 with eps = 0.1: in SI the first step
+    already meets the threshold, so the estimate is lambda_g + gamma (lambda* - lambda_g)."""
+    rng = np.random.default_rng(5)
+    for rho in (10.0, 0.01):
+        m = model(rho=rho)
+        for _ in range(10):
+            step = random_step(rng, m)
+            gamma = 1.0 / np.linalg.eigvalsh(step.P)[1]
+            assert 1e-6 < gamma < 1e-4  # ~ L^2 / 4 for the 000 motor's ~10 mH
+            res = step.newton(gamma="1/lambda_max", eps=0.1)
+            assert res.converged and res.iterations == 1 and res.gamma == pytest.approx(gamma, rel=1e-12)
+            x_star = np.linalg.solve(step.P, -step.q)
+            lam_star = step.A @ x_star + step.d
+            np.testing.assert_allclose(
+                res.lambda_dq, step.lambda_g + gamma * (lam_star - step.lambda_g), rtol=1e-12, atol=1e-15
+            )
+    # a Hessian whose largest eigenvalue is below 1 caps the rule at a full step
+    small = model(rho=0.01, L_d=30.0, L_q=40.0)
+    step = random_step(rng, small)
+    assert np.linalg.eigvalsh(step.P)[1] < 1.0
+    assert step.newton(gamma="1/lambda_max").gamma == 1.0
+
+
 def test_newton_reports_a_singular_hessian() -> None:
     m = model(rho=0.0)
     step = m.step(theta_prev=0.2, theta=0.2, omega=0.0, i_prev=1.0, i=1.0, u_dq=[0, 0], lambda_g=m.psi_r)
@@ -366,6 +390,8 @@ def test_bad_step_data_and_newton_arguments() -> None:
     step = m.step(theta_prev=0, theta=0.07, omega=700, i_prev=0, i=0, u_dq=[0, 0], lambda_g=[0.35, 0])
     with pytest.raises(InvalidProblemError, match="gamma"):
         step.newton(gamma=1.5)
+    with pytest.raises(InvalidProblemError, match="gamma"):
+        step.newton(gamma="1/lambda_min")
     bounded = model(flux_bounds=([-1, -1], [1, 1]))
     with pytest.raises(InvalidProblemError, match="bounds"):
         bounded.step(
