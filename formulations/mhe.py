@@ -27,13 +27,29 @@ the rows of ``C_k`` are ``[C (if a residual bound); polygon; flux half-plane (if
 
 Arrival cost (001 eq. 20): ``Pi`` is the Kalman prior covariance of ``x_{T-N}``,
 
-    Pi_{k+1} = Q_w + F Pi_k F' - F Pi_k C' (R_v + C Pi_k C')^-1 C Pi_k F',
+    Pi_{k+1} = Q_w + M Pi_k M' - M Pi_k C' (R_v + C Pi_k C')^-1 C Pi_k M',
 
-run alongside on the same model. The prior mean ``xbar`` is either the Kalman filter's
-prediction of ``x_{T-N}`` (``prior="kalman"``; the unconstrained window then returns the
-Kalman filter's estimate exactly) or the previous window's estimate of ``x_{T-N}``
-(``prior="window"``, the usual practical choice; the Kalman prediction is used when the
-previous window failed or did not exist yet).
+from a Kalman filter run alongside on the model chosen by ``arrival_model``:
+
+- ``"window"`` (the default): ``M = F_k``, the window's own model, Luenberger term included.
+  This is the exact arrival cost of the unconstrained problem (Rao and Rawlings): with the
+  filter's prediction as the prior mean the unconstrained window returns the Kalman filter's
+  estimate exactly, whatever ``N``.
+- ``"plant"``: ``M = A_d,k``, eq. 20 as printed (``A``, the plant without the Luenberger term).
+  The filter alongside is then the textbook Kalman filter of the plant,
+  ``x_{k+1} = A_d,k x_k + B_d,k u_k + w_k``, ``y_k = C x_k + v_k``, with the same ``Q_w, R_v``;
+  its prediction ``xbar_{T-N}`` and covariance ``Pi_{T-N}`` summarize the samples before the
+  window for a model without the feedback ``L_k (y_k - C x_k)``. The window's model has it:
+  its dynamics use ``y_k`` as an input besides weighing it as a measurement, so the data
+  before ``T-N`` are not summarized exactly. The unconstrained window is then the Kalman
+  filter of the window's model restarted at ``T-N`` from the plant filter's
+  ``(xbar_{T-N}, Pi_{T-N})``; it differs from the exact one by how much that filter still
+  remembers of its start after ``N`` samples, which decays as ``N`` grows.
+
+The prior mean ``xbar`` is either that filter's prediction of ``x_{T-N}``
+(``prior="kalman"``) or the previous window's estimate of ``x_{T-N}`` (``prior="window"``,
+the usual practical choice; the filter's prediction is used when the previous window failed
+or did not exist yet). Before the window is full the estimate is the filter's.
 
 A sample without a measurement (``valid = False``) has no output cost, no residual bound
 and no Luenberger term at that stage (``L_k = 0``), and the Kalman filter skips its update.
@@ -50,12 +66,14 @@ from typing import Literal
 import numba
 import numpy as np
 
+from formulations.active_flux import luenberger_transition
 from solvers import ACTIVE_TOL, QPSolution, StagedQP
 
 NX = 4
 NW = 4
 NY = 2
 PRIORS = ("kalman", "window")
+ARRIVAL_MODELS = ("window", "plant")
 C_OUT = np.hstack([np.eye(NY), np.zeros((NY, NX - NY))])
 
 
@@ -234,16 +252,17 @@ def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarr
 
 @numba.njit(cache=True)
 def _advance(
-    F_prev, c_prev, y, valid, first, Q_w, R_v, R_inv, x_filt, P_filt, prior_x, prior_P,
+    F_prev, c_prev, M_prev, m_prev, y, valid, first, Q_w, R_v, R_inv, x_filt, P_filt, prior_x, prior_P,
     A, c, Q, q, d_lb, d_ub, y_win, valid_win, v_lb, v_ub, has_v, full, prev1, use_prev1, arrival_scale,
 ):  # fmt: skip
-    """One sample of :meth:`MHEWindow.advance`, in place: Kalman prediction and update (the
-    arrival cost, 001 eq. 20), shift of the window and rewrite of its sample-dependent data."""
+    """One sample of :meth:`MHEWindow.advance`, in place: Kalman prediction on the arrival
+    model ``x_T = M x_{T-1} + m`` and update (the arrival cost, 001 eq. 20), shift of the
+    window (stage transition ``F_prev, c_prev``) and rewrite of its sample-dependent data."""
     if first:
         xbar = x_filt.copy()
         Pi = P_filt.copy()
     else:
-        xbar, Pi = kalman_predict(F_prev, c_prev, x_filt, P_filt, Q_w)
+        xbar, Pi = kalman_predict(M_prev, m_prev, x_filt, P_filt, Q_w)
     N = A.shape[0]
     for k in range(N):
         prior_x[k] = prior_x[k + 1]
@@ -298,6 +317,25 @@ def _advance(
 
 
 @numba.njit(cache=True)
+def restage_at_speed(
+    omega, R, L_q, h, terms, kappa, zeta, omega_c, u_win, y_win, valid_win, A, c,
+):  # fmt: skip
+    """Every stage transition of the window at one speed ``omega`` [rad/s], in place.
+
+    Stage ``k`` (sample ``T-N+k``, ``k = 0..N-1``) becomes ``A_k = A_d - L_k C``,
+    ``c_k = B_d u_k + L_k y_k`` (001 eq. 15) with ``A_d, B_d`` (001 eq. 14) and the Luenberger
+    gain at ``omega`` for every stage (``L_k = 0`` where ``valid_win[k]`` is False), instead of
+    at the speed stored with each sample; ``u_win (N, 2)`` [V], ``y_win (N+1, 2)`` [A],
+    ``valid_win (N+1,)``, the model parameters as in
+    :func:`formulations.active_flux.luenberger_transition`.
+    """
+    for k in range(A.shape[0]):
+        luenberger_transition(
+            omega, R, L_q, h, terms, kappa, zeta, omega_c, u_win[k], y_win[k], valid_win[k], A[k], c[k]
+        )
+
+
+@numba.njit(cache=True)
 def _halfplanes(prev, have_prev, F_prev, c_prev, x_prev, x_filt, C, d_lb, psi_min):  # fmt: skip
     """Rows ``cos(phi_k) x_3 + sin(phi_k) x_4 >= psi_min`` (last row of each ``C_k``), in place."""
     N1 = C.shape[0]
@@ -341,9 +379,12 @@ class MHEWindow:
     prior
         ``"kalman"`` or ``"window"`` (see the module docstring).
     arrival_scale
-        The arrival cost's covariance is ``arrival_scale Pi`` (``>= 1``): 1 is the exact
+        The arrival cost's covariance is ``arrival_scale Pi`` (``>= 1``): 1 is the
         Kalman covariance of eq. 20; larger values make it an approximate, less informative
         one, which leaves more of the estimate to the window's own data.
+    arrival_model
+        ``"window"`` or ``"plant"``: the model the Kalman filter alongside runs on (see the
+        module docstring); with ``"plant"`` :meth:`advance` needs the plant's transition.
     """
 
     def __init__(
@@ -353,15 +394,19 @@ class MHEWindow:
         bounds: MHEBounds,
         prior: Literal["kalman", "window"],
         arrival_scale: float = 1.0,
+        arrival_model: Literal["window", "plant"] = "window",
     ):
         if isinstance(N, bool) or not isinstance(N, int) or N < 1:
             raise ValueError(f"N must be an int >= 1, got {N!r}")
         if prior not in PRIORS:
             raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
+        if arrival_model not in ARRIVAL_MODELS:
+            raise ValueError(f"arrival_model must be one of {ARRIVAL_MODELS}, got {arrival_model!r}")
         self.N = N
         self.weights = weights
         self.bounds = bounds
         self.prior = prior
+        self.arrival_model = arrival_model
         a = arrival_scale
         if isinstance(a, bool) or not isinstance(a, int | float) or not (math.isfinite(a) and a >= 1):
             raise ValueError(f"arrival_scale must be a finite number >= 1, got {arrival_scale!r}")
@@ -429,7 +474,15 @@ class MHEWindow:
         """Whether ``N + 1`` samples have been seen (the window QP is defined)."""
         return self.count >= self.N + 1
 
-    def advance(self, F_prev: np.ndarray, c_prev: np.ndarray, y: np.ndarray, valid: bool) -> None:
+    def advance(
+        self,
+        F_prev: np.ndarray,
+        c_prev: np.ndarray,
+        y: np.ndarray,
+        valid: bool,
+        A_prev: np.ndarray | None = None,
+        b_prev: np.ndarray | None = None,
+    ) -> None:
         """Move to the next sample.
 
         Parameters
@@ -441,12 +494,25 @@ class MHEWindow:
             Measurement ``i_ab`` at ``t_T`` [A] (ignored if not ``valid``).
         valid
             Whether ``y`` is a measurement.
+        A_prev, b_prev
+            With ``arrival_model = "plant"`` (and only then): the plant's transition
+            ``x_T = A_d x_{T-1} + B_d u_{T-1} + w`` of the same step, ``A_d`` and ``B_d u``.
         """
+        if self.arrival_model == "plant":
+            if A_prev is None or b_prev is None:
+                raise ValueError('arrival_model "plant": advance needs A_prev and b_prev')
+            M_prev, m_prev = A_prev, b_prev
+        elif A_prev is not None or b_prev is not None:
+            raise ValueError('A_prev and b_prev are only taken with arrival_model "plant"')
+        else:
+            M_prev, m_prev = F_prev, c_prev
         self.count += 1
         use_prev1 = self.prior == "window" and self.prev_solution is not None
         _advance(
             F_prev,
             c_prev,
+            M_prev,
+            m_prev,
             y if valid else self._zero_y,
             bool(valid),
             self._first,

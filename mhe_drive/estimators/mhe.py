@@ -41,6 +41,20 @@ reversal. Its cost is a lag of ``K_p a / K_i`` under an acceleration ``a`` (12 r
 001 ramp), against which the flux states' process noise is sized (``sigma_omega``).
 ``model_speed = "pll"`` takes the output as before.
 
+Which speed the window's stages take (``window_speed``). By default each stage keeps the
+transition formed at its own sample (``"sample"``): the window is the model as it was run.
+SPEC section 3 and 001 ("omega is the latest speed estimate"; the problem "for each time
+instance defined and solved online") read as every stage re-formed at the newest speed
+estimate each sample (``"latest"``): ``A_d, B_d`` and ``L`` of all ``N`` stages at the speed of
+the transition ``T-1 -> T``, with the stored inputs and measurements
+(:func:`formulations.mhe.restage_at_speed`). At constant speed the two are the same window.
+The Kalman filter of the arrival cost runs forward with each sample's own transition in
+both cases (it summarizes samples that have left the window).
+
+Which model the arrival cost is computed on (``arrival_model``): the window's own, with the
+Luenberger term (``"window"``, the exact arrival cost of the unconstrained problem), or the
+plant's ``A_d`` as 001 eq. 20 prints it (``"plant"``); see :mod:`formulations.mhe`.
+
 Defaults from the nameplate (:class:`~mhe_drive.drive.parameters.MotorParameters` alone),
 with the characteristic current ``I_c = psi_f / L_q`` (the size of the flux states):
 sensor noise ``sigma_i = 0.5 % I_c``; voltage error ``sigma_v = R I_c`` [V] (the current
@@ -69,7 +83,16 @@ import numba
 import numpy as np
 
 from formulations.active_flux import KAPPA, ZETA, luenberger_transition
-from formulations.mhe import NX, PRIORS, ConstraintActivity, MHEBounds, MHEWeights, MHEWindow
+from formulations.mhe import (
+    ARRIVAL_MODELS,
+    NX,
+    PRIORS,
+    ConstraintActivity,
+    MHEBounds,
+    MHEWeights,
+    MHEWindow,
+    restage_at_speed,
+)
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Measurement, config_from_options
@@ -81,6 +104,7 @@ from solvers.solution import SolveStatus
 SQRT3 = math.sqrt(3.0)
 #: Backends whose iterations are cheap first-order (ADMM-type) steps: they need many more.
 MODEL_SPEEDS = ("integrator", "pll")
+WINDOW_SPEEDS = ("sample", "latest")
 FIRST_ORDER = frozenset({"osqp", "qpsolvers:osqp", "qpsolvers:scs", "qpsolvers:proxqp"})
 
 
@@ -132,6 +156,14 @@ class MHEConfig:
     arrival_scale : float
         Arrival cost covariance ``arrival_scale Pi`` (``>= 1``; 1: the Kalman covariance of
         001 eq. 20, :class:`formulations.mhe.MHEWindow`).
+    arrival_model : str
+        Model of the Kalman filter that gives the arrival cost and the ``"kalman"`` prior:
+        ``"window"`` (the window's model with the Luenberger term: the exact arrival cost) or
+        ``"plant"`` (001 eq. 20 as printed, ``A_d`` alone; :mod:`formulations.mhe`).
+    window_speed : str
+        Speed of the window's stage transitions: ``"sample"`` (each stage at the speed
+        estimate it was formed at) or ``"latest"`` (every stage re-formed at the newest speed
+        estimate each sample; module docstring).
     model_speed : str
         Speed the model and the Luenberger gain are formed at: ``"integrator"`` (the Q-PLL's
         ``omega_I``) or ``"pll"`` (its output; module docstring).
@@ -172,6 +204,8 @@ class MHEConfig:
     max_iter: int | None = None
     model_speed: str = "integrator"
     arrival_scale: float = 1.0
+    arrival_model: str = "window"
+    window_speed: str = "sample"
     inverter_dv: float = 0.0
     inverter_band: float = 0.1
     activity: bool = False
@@ -226,6 +260,15 @@ class MHEConfig:
             raise ConfigError(
                 f"mhe option model_speed = {self.model_speed!r}: allowed values are {list(MODEL_SPEEDS)}"
             )
+        if self.arrival_model not in ARRIVAL_MODELS:
+            raise ConfigError(
+                f"mhe option arrival_model = {self.arrival_model!r}: "
+                f"allowed values are {list(ARRIVAL_MODELS)}"
+            )
+        if self.window_speed not in WINDOW_SPEEDS:
+            raise ConfigError(
+                f"mhe option window_speed = {self.window_speed!r}: allowed values are {list(WINDOW_SPEEDS)}"
+            )
         if self.prior not in PRIORS:
             raise ConfigError(f"mhe option prior = {self.prior!r}: allowed values are {list(PRIORS)}")
         if not isinstance(self.constrained, bool) or not isinstance(self.activity, bool):
@@ -274,12 +317,13 @@ def inverter_error_ab(i_a: float, i_b: float, dv: float, i_band: float, out: np.
 @numba.njit(cache=True)
 def _finish_step(
     x_T, pll_state, K_p, K_i, Ts, single, v_ab, dv, i_band,
-    R, L_q, terms, kappa, zeta, omega_c, y, valid, F, c, u, integrator_speed,
+    R, L_q, terms, kappa, zeta, omega_c, y, valid, F, c, u, integrator_speed, plant, A_d, b,
 ):  # fmt: skip
     """Steps 4-5 of the module docstring in one compiled call: the Q-PLL on ``x_T[2:]``, the
     input ``u = v_ab + dv_ab(x_T[:2])`` and the next transition ``F, c`` (in place) at the
-    PLL's speed output or, with ``integrator_speed``, its integrator. Returns
-    ``(theta_T, omega_T)``."""
+    PLL's speed output or, with ``integrator_speed``, its integrator; with ``plant`` also the
+    plant's transition ``A_d, b = B_d u`` (no Luenberger term) at the same speed. Returns
+    ``(theta_T, omega_T, omega_model)``."""
     theta, omega = pll_step(pll_state, x_T[2], x_T[3], K_p, K_i, Ts, single)
     if dv > 0.0:
         inverter_error_ab(x_T[0], x_T[1], dv, i_band, u)
@@ -290,7 +334,9 @@ def _finish_step(
     u[1] += v_ab[1]
     omega_model = pll_state[1] if integrator_speed else omega
     luenberger_transition(omega_model, R, L_q, Ts, terms, kappa, zeta, omega_c, u, y, valid, F, c)
-    return theta, omega
+    if plant:
+        luenberger_transition(omega_model, R, L_q, Ts, terms, kappa, zeta, omega_c, u, y, False, A_d, b)
+    return theta, omega, omega_model
 
 
 class MHEEstimator:
@@ -361,6 +407,7 @@ class MHEEstimator:
             self.bounds,
             prior=cfg.prior,  # type: ignore[arg-type]
             arrival_scale=float(cfg.arrival_scale),
+            arrival_model=cfg.arrival_model,  # type: ignore[arg-type]
         )
         self.pll = QuadraturePLL(self.Ts, cfg.pll_bandwidth, cfg.pll_error)
         max_iter = cfg.max_iter if cfg.max_iter is not None else 4000 if cfg.solver in FIRST_ORDER else 100
@@ -398,6 +445,11 @@ class MHEEstimator:
         self.pll.reset(theta0, omega0)
         self._F = np.eye(NX)
         self._c = np.zeros(NX)
+        self._A_plant = np.eye(NX)
+        self._b_plant = np.zeros(NX)
+        # inputs u_{T-N..T-1} of the window's transitions and the speed of the newest one
+        self._u_win = np.zeros((self.config.N, 2))
+        self._omega_model = omega0
         self._x = x0.copy()
         self._set_up = False
         self.k = 0
@@ -407,7 +459,16 @@ class MHEEstimator:
         cfg = self.config
         y, valid = clarke_currents(meas.i_abc)
         win = self.window
-        win.advance(self._F, self._c, y, valid)
+        if cfg.arrival_model == "plant":
+            win.advance(self._F, self._c, y, valid, self._A_plant, self._b_plant)
+        else:
+            win.advance(self._F, self._c, y, valid)
+        if cfg.window_speed == "latest" and win.full:
+            m = self.motor
+            restage_at_speed(
+                self._omega_model, m.R, m.L_q, self.Ts, cfg.terms, cfg.kappa, cfg.zeta, self._omega_c,
+                self._u_win, win.y_win, win.valid_win, win.A, win.c,
+            )  # fmt: skip
         ok = True
         solve_time = 0.0
         iterations = 0
@@ -428,12 +489,15 @@ class MHEEstimator:
             x_T = win.x_filt.copy()
         self._x = x_T
         m, pll = self.motor, self.pll
-        theta, omega = _finish_step(
+        theta, omega, self._omega_model = _finish_step(
             x_T, pll.state, pll.K_p, pll.K_i, self.Ts, pll.error == "single",
             np.asarray(meas.v_ab, dtype=float), float(cfg.inverter_dv), float(cfg.inverter_band),
             m.R, m.L_q, cfg.terms, cfg.kappa, cfg.zeta, self._omega_c, y, valid, self._F, self._c, self._u,
-            cfg.model_speed == "integrator",
+            cfg.model_speed == "integrator", cfg.arrival_model == "plant", self._A_plant, self._b_plant,
         )  # fmt: skip
+        if cfg.window_speed == "latest":
+            self._u_win[:-1] = self._u_win[1:]
+            self._u_win[-1] = self._u
         self.k += 1
         return Estimate(
             theta=theta,

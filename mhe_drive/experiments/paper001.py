@@ -100,6 +100,8 @@ def _estimator(
         "prior": p["prior"],
         "constrained": p["constrained"],
         "pll_bandwidth": p["pll_bandwidth"],
+        "arrival_model": p["arrival_model"],
+        "window_speed": p["window_speed"],
         **extra,
     }
     return make_estimator("mhe", motor, Ts, **options)
@@ -137,6 +139,19 @@ def _common(**extra: Param) -> dict[str, Param]:
         ),
         "prior": Param((str,), "window", "arrival-cost prior mean", choices=("window", "kalman")),
         "constrained": Param((bool,), True, "impose the MHE's bounds X, W"),
+        "arrival_model": Param(
+            (str,),
+            "window",
+            "model of the MHE's arrival-cost Kalman filter: 'window' (with the Luenberger term, exact) "
+            "or 'plant' (001 eq. 20 as printed, A_d)",
+            choices=("window", "plant"),
+        ),
+        "window_speed": Param(
+            (str,),
+            "sample",
+            "speed of the MHE's stage transitions: 'sample' (each its own) or 'latest' (all at the newest)",
+            choices=("sample", "latest"),
+        ),
         "pll_bandwidth": Param((float,), 20.0, "Q-PLL bandwidth [Hz] (001: 20 Hz)", low=0.1, high=500.0),
         "pll_error": Param(
             (str,), "double", "Q-PLL error: 'double' (001 eq. 8) or 'single'", choices=("double", "single")

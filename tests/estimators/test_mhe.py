@@ -383,3 +383,60 @@ def test_sensorless_no_load_reversal_keeps_the_angle(seed: int) -> None:
     err = np.degrees(np.abs(wrap(run.theta_hat - run.theta)))
     assert err[run.t > 0.02].max() < 90.0
     assert err[run.t > 0.45].max() < 10.0
+
+
+# -- arrival model and window speed --------------------------------------------------------
+
+
+def test_plant_arrival_model_runs_the_plant_kalman_filter(torque_step_log) -> None:
+    """``arrival_model = "plant"``: the filter alongside predicts with ``A_d, B_d u`` at the
+    model speed (no Luenberger term), and the unconstrained window with the "kalman" prior is
+    no longer that filter (nor the exact one)."""
+    from formulations.mhe import kalman_predict
+
+    run, log = torque_step_log
+    est = make_estimator(
+        MOTOR, Ts, N=2, constrained=False, prior="kalman", arrival_model="plant", solver="kkt-riccati"
+    )
+    exact = make_estimator(MOTOR, Ts, N=2, constrained=False, prior="kalman", solver="kkt-riccati")
+    est.reset(float(run.theta[0]), float(run.omega[0]))
+    exact.reset(float(run.theta[0]), float(run.omega[0]))
+    gap = 0.0
+    for m in list(measurements(log))[:200]:
+        A, b = est._A_plant.copy(), est._b_plant.copy()
+        x_f, P_f = est.window.x_filt.copy(), est.window.P_filt.copy()
+        e, e_exact = est.step(m), exact.step(m)
+        if m.k > 0:
+            xbar, Pi = kalman_predict(A, b, x_f, P_f, est.weights.Q_w)
+            np.testing.assert_allclose(est.window.prior_x[-1], xbar, rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(est.window.prior_P[-1], Pi, rtol=1e-12, atol=1e-15)
+        # the plant transition is the window's without its Luenberger term (-L C)
+        L = est._A_plant - est._F
+        assert np.abs(L[:, 2:]).max() == 0.0 and np.abs(L[:, :2]).max() > 0.0
+        if e.info["full"]:
+            gap = max(gap, float(np.abs(e.i_ab - est.window.x_filt[:2]).max()))
+            gap = max(gap, float(np.abs(e.i_ab - e_exact.i_ab).max()))
+    assert gap > 1e-3
+
+
+def test_latest_window_speed_forms_every_stage_at_the_newest_speed(torque_step_log) -> None:
+    """``window_speed = "latest"``: after each step every stage is the transition at the model
+    speed of the newest one (all stages equal where measured); ``"sample"`` keeps each stage's
+    own speed (the stages differ as the speed estimate moves)."""
+    run, log = torque_step_log
+    ms = list(measurements(log))[:120]
+    for window_speed in ("latest", "sample"):
+        est = make_estimator(MOTOR, Ts, N=4, window_speed=window_speed)
+        est.reset(float(run.theta[0]), float(run.omega[0]))
+        for m in ms:
+            est.step(m)
+        A = est.window.A
+        same = all(np.array_equal(A[k], A[-1]) for k in range(len(A) - 1))
+        assert same == (window_speed == "latest")
+
+
+def test_arrival_model_and_window_speed_are_config_errors() -> None:
+    with pytest.raises(ConfigError, match="arrival_model = 'exact'"):
+        make_estimator(MOTOR, Ts, arrival_model="exact")
+    with pytest.raises(ConfigError, match="window_speed = 'newest'"):
+        make_estimator(MOTOR, Ts, window_speed="newest")

@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from formulations.active_flux import discrete_model, luenberger_gain
-from formulations.mhe import ConstraintActivity, MHEBounds, MHEWeights, MHEWindow, summarize_activity
+from formulations.active_flux import discrete_model, luenberger_gain, luenberger_transition
+from formulations.mhe import (
+    ConstraintActivity,
+    MHEBounds,
+    MHEWeights,
+    MHEWindow,
+    restage_at_speed,
+    summarize_activity,
+)
 from solvers import SolverSettings, make_solver
 
 R, L_q = 13.2e-3, 416e-6
@@ -193,3 +200,169 @@ def test_arrival_scale_inflates_the_arrival_covariance() -> None:
     assert np.abs(est[-1] - kf[-1]).max() > 1e-3  # a different estimate from the exact arrival cost
     with pytest.raises(ValueError, match="arrival_scale"):
         MHEWindow(N, WEIGHTS, MHEBounds(), prior="kalman", arrival_scale=0.5)
+
+
+# -- arrival cost on the plant's model (001 eq. 20 as printed) and stages at one speed ------
+
+
+def plant_transitions(rng: np.random.Generator, n: int, omega0: float = 800.0):
+    """As :func:`transitions`, with the plant's own transition ``(A_d,k, B_d,k u_k)`` as well."""
+    omega = omega0 + 300.0 * np.sin(np.arange(n) * 2e-3)
+    x = np.array([3.0, -2.0, 110.0, 20.0])
+    ys, Fs, cs, As, bs = [], [], [], [], []
+    for k in range(n):
+        y = C @ x + 0.5 * rng.standard_normal(2)
+        u = 15.0 * np.array([math.cos(omega[k] * k * h), math.sin(omega[k] * k * h)])
+        A_d, B_d, _ = discrete_model(omega[k], R, L_q, h)
+        L = luenberger_gain(omega[k] * 1.05, R, L_q, h)
+        Fs.append(A_d - L @ C)
+        cs.append(B_d @ u + L @ y)
+        As.append(A_d)
+        bs.append(B_d @ u)
+        ys.append(y)
+        x = A_d @ x + B_d @ u + np.array([0.2, 0.2, 0.05, 0.05]) * rng.standard_normal(4)
+    return tuple(np.array(a) for a in (ys, Fs, cs, As, bs))
+
+
+def run_plant_window(window: MHEWindow, ys, Fs, cs, As, bs) -> np.ndarray:
+    """Estimates x_T (unconstrained, kkt), the plant transitions handed to ``advance``."""
+    solver = make_solver("kkt")
+    est = []
+    for k in range(len(ys)):
+        if k:
+            window.advance(Fs[k - 1], cs[k - 1], ys[k], True, As[k - 1], bs[k - 1])
+        else:
+            window.advance(np.eye(4), np.zeros(4), ys[k], True, np.eye(4), np.zeros(4))
+        if not window.full:
+            est.append(window.x_filt.copy())
+            continue
+        qp = window.staged()
+        solver.setup(qp)
+        sol = solver.solve()
+        assert sol.status.ok
+        xs, _ = qp.split(sol.x)
+        window.record_solution(xs)
+        est.append(xs[-1])
+    return np.array(est)
+
+
+def test_plant_arrival_cost_is_the_plant_kalman_filter_restarting_the_window_model() -> None:
+    """``arrival_model="plant"``, prior "kalman", unconstrained: the arrival pair is the
+    textbook Kalman filter of the plant (eq. 20 with ``A_d``), and the window is the Kalman
+    filter of the window's model (``F = A_d - L C``) restarted at ``T-N`` from that pair, so it
+    is not the exact filter: for N = 1 its estimate differs from the exact one."""
+    rng = np.random.default_rng(21)
+    ys, Fs, cs, As, bs = plant_transitions(rng, 40)
+    x0 = np.array([0.0, 0.0, 100.0, 0.0])
+    for N in (1, 3):
+        window = MHEWindow(N, WEIGHTS, MHEBounds(), prior="kalman", arrival_model="plant")
+        window.reset(x0)
+        est = run_plant_window(window, ys, Fs, cs, As, bs)
+        T = len(ys) - 1
+        plant_kf = reference_kalman(ys, As, bs, x0, WEIGHTS.Pi_0, WEIGHTS.Q_w, WEIGHTS.R_v)
+        np.testing.assert_allclose(est[:N], plant_kf[:N], atol=1e-9)  # before the window is full
+        # the prior of x_{T-N}: the plant filter's prediction from its estimate at T-N-1
+        P = WEIGHTS.Pi_0.copy()
+        for k in range(T - N):
+            K = P @ C.T @ np.linalg.inv(C @ P @ C.T + WEIGHTS.R_v)
+            P = As[k] @ (np.eye(4) - K @ C) @ P @ As[k].T + WEIGHTS.Q_w
+        xbar = As[T - N - 1] @ plant_kf[T - N - 1] + bs[T - N - 1]
+        np.testing.assert_allclose(window.prior_x[0], xbar, rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose(window.prior_P[0], P, rtol=1e-9, atol=1e-12)
+        ref = reference_kalman(ys[T - N :], Fs[T - N :], cs[T - N :], xbar, P, WEIGHTS.Q_w, WEIGHTS.R_v)
+        np.testing.assert_allclose(est[-1], ref[-1], rtol=1e-8, atol=1e-8)
+        if N == 1:
+            exact = reference_kalman(ys, Fs, cs, x0, WEIGHTS.Pi_0, WEIGHTS.Q_w, WEIGHTS.R_v)
+            assert np.abs(est[N + 1 :] - exact[N + 1 :]).max() > 1e-2
+
+
+def test_plant_arrival_cost_difference_from_the_exact_one_shrinks_with_N() -> None:
+    """The restarted filter forgets its start: the gap to the exact filter falls as N grows
+    (slowly for the flux states, whose process noise is small against the current noise)."""
+    rng = np.random.default_rng(3)
+    ys, Fs, cs, As, bs = plant_transitions(rng, 240)
+    x0 = np.array([0.0, 0.0, 100.0, 0.0])
+    exact = reference_kalman(ys, Fs, cs, x0, WEIGHTS.Pi_0, WEIGHTS.Q_w, WEIGHTS.R_v)
+    gaps = []
+    for N in (1, 3, 10, 30):
+        window = MHEWindow(N, WEIGHTS, MHEBounds(), prior="kalman", arrival_model="plant")
+        window.reset(x0)
+        est = run_plant_window(window, ys, Fs, cs, As, bs)
+        gaps.append(np.sqrt(np.mean((est[40:] - exact[40:]) ** 2)))
+    assert gaps[0] > 1e-2
+    assert all(b < a for a, b in zip(gaps, gaps[1:])), gaps
+    assert gaps[-1] < 0.6 * gaps[0], gaps
+
+
+def test_arrival_model_options_are_checked() -> None:
+    with pytest.raises(ValueError, match="arrival_model"):
+        MHEWindow(2, WEIGHTS, MHEBounds(), prior="kalman", arrival_model="plnt")  # type: ignore[arg-type]
+    plant = MHEWindow(2, WEIGHTS, MHEBounds(), prior="kalman", arrival_model="plant")
+    with pytest.raises(ValueError, match="A_prev"):
+        plant.advance(np.eye(4), np.zeros(4), np.zeros(2), True)
+    window = MHEWindow(2, WEIGHTS, MHEBounds(), prior="kalman")
+    with pytest.raises(ValueError, match="A_prev"):
+        window.advance(np.eye(4), np.zeros(4), np.zeros(2), True, np.eye(4), np.zeros(4))
+
+
+def test_restage_at_the_stored_constant_speed_changes_nothing() -> None:
+    """Stages formed at one constant speed, re-formed at that speed: bit for bit the same;
+    at another speed every stage is the transition at that speed, a missing sample without
+    its Luenberger term."""
+    rng = np.random.default_rng(12)
+    N, n = 4, 12
+    omega, kappa, zeta, omega_c, terms = 900.0, 10.0, 0.5, 10.0 * R / L_q, 3
+    us = 20.0 * rng.standard_normal((n, 2))
+    ys = 5.0 * rng.standard_normal((n, 2))
+    valid = np.ones(n, dtype=bool)
+    valid[9] = False
+    window = MHEWindow(N, WEIGHTS, MHEBounds(), prior="kalman")
+    F, c = np.eye(4), np.zeros(4)
+    for k in range(n):
+        window.advance(F, c, ys[k], bool(valid[k]))
+        F, c = np.zeros((4, 4)), np.zeros(4)
+        luenberger_transition(
+            omega, R, L_q, h, terms, kappa, zeta, omega_c, us[k], ys[k], bool(valid[k]), F, c
+        )
+    u_win = us[n - 1 - N : n - 1]
+    A0, c0 = window.A.copy(), window.c.copy()
+    restage_at_speed(
+        omega,
+        R,
+        L_q,
+        h,
+        terms,
+        kappa,
+        zeta,
+        omega_c,
+        u_win,
+        window.y_win,
+        window.valid_win,
+        window.A,
+        window.c,
+    )
+    assert np.array_equal(window.A, A0) and np.array_equal(window.c, c0)
+    other = 1300.0
+    restage_at_speed(
+        other,
+        R,
+        L_q,
+        h,
+        terms,
+        kappa,
+        zeta,
+        omega_c,
+        u_win,
+        window.y_win,
+        window.valid_win,
+        window.A,
+        window.c,
+    )
+    A_d, B_d, _ = discrete_model(other, R, L_q, h, terms)
+    L = luenberger_gain(other, R, L_q, h, kappa=kappa, zeta=zeta, omega_c=omega_c)
+    for k in range(N):
+        Lk = L if valid[n - 1 - N + k] else np.zeros((4, 2))
+        y_k = ys[n - 1 - N + k] if valid[n - 1 - N + k] else np.zeros(2)
+        np.testing.assert_allclose(window.A[k], A_d - Lk @ C, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(window.c[k], B_d @ u_win[k] + Lk @ y_k, rtol=1e-12, atol=1e-9)
+    assert not np.array_equal(window.A, A0)
