@@ -52,8 +52,8 @@ RUN_EXAMPLES = """\
 examples:
   mhe-drive run experiments/quickstart.toml
   mhe-drive run experiments/solver_comparison.toml --quick --jobs 2
-  mhe-drive run experiments/paper001_horizon.toml --check
-  mhe-drive run experiments/paper001_horizon.toml --out results/horizon --save-series
+  mhe-drive run experiments/paper001_horizon_sweep.toml --check
+  mhe-drive run experiments/paper001_horizon_sweep.toml --out results/horizon --save-series
   mhe-drive run --resume results/horizon            # after Ctrl-C or a kill: only the missing cases
   mhe-drive run experiments/quickstart.toml --executor dask --scheduler tcp://10.0.0.5:8786
 """

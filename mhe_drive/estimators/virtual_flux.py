@@ -38,11 +38,12 @@ At sample ``k`` (SPEC section 4, 000 eq. 15-20), with the stored previous estima
    ``K_i = 2 L_Sigma w_c^2`` (``w_c = 2 pi f_c``, ``L_Sigma = (L_d + L_q)/2``) place the
    loop's poles at ``w_c`` at standstill, where the flux error integrates the voltage error and
    the mean of ``e_dq`` is ``L_Sigma^-1 d_lambda / 2``; at speed the rotation couples the
-   axes, so ``f_c`` is a gain scale rather than the bandwidth. The default 200 Hz was chosen on
-   closed-loop runs with the Table I parameter errors (experiment ``paper000_comp_bandwidth``):
-   at 400 Hz torque steps at 1400 rpm settle faster, but the speed step from 600 rpm goes
-   unstable when the estimate is the paper's damped Newton step (``gamma = "1/lambda_max"``,
-   where the compensation does nearly all the correcting); 200 Hz keeps both stable. The loop also
+   axes, so ``f_c`` is a gain scale rather than the bandwidth. The default 400 Hz was chosen on
+   closed-loop torque steps at 1400 rpm with the Table I parameter errors and ``gamma = 1``
+   (experiment ``paper000_comp_bandwidth``: faster settling than 100 or 200 Hz, the same
+   steady ripple). With the paper's damped step (``gamma = "1/lambda_max"``) the compensation
+   does nearly all the correcting, and 400 Hz makes the speed step from 600 rpm unstable: the
+   paper 000 cases pair that step with 200 Hz. The loop also
    passes the second harmonic of ``e_dq`` that the paper notes.
 
 ``omega`` in ``A`` is the mean of the speed readings at ``k-1`` and ``k``. Suffixes:
@@ -365,7 +366,7 @@ OPTIONS: dict[str, tuple[Any, str]] = {
     "resistive_drop": (False, "subtract R i_dq_hat in the flux model (000 neglects it)"),
     "inverter_dv": (0.0, "inverter voltage error (T_i/T_sw) V_dc + V_on to compensate [V], 0: none"),
     "inverter_band": (0.1, "current band of the inverter error's sign [A]"),
-    "comp_bandwidth": (200.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
+    "comp_bandwidth": (400.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
     "comp_damping": (1.0, "PI offset compensation damping"),
     "comp_error": ("prediction", "current the PI compares with the measurement: 'prediction' or 'estimate'"),
     "flux_bounds": (None, "(lower[2], upper[2]) box on lambda_dq [Wb]"),

@@ -30,7 +30,18 @@ two-sample minimizer ``lambda*`` by ``gamma`` per sample and corrected by the PI
 compensation. This is why both ``rho`` are stable with the Table I errors and give the same
 ripple to three digits (``rho`` only moves ``lambda*``). With ``gamma = 1`` (the minimizer
 itself) ``rho = 0.01`` is not stable: 0.05 A of sensor noise is amplified by ``J_h^-1``, whose
-condition number reaches 2000 at 1400 rpm (experiment ``paper000_newton_step``).
+condition number reaches 2000 at 1400 rpm (experiment ``paper000_newton_step``). The PI
+compensation runs at 200 Hz in these cases (400 Hz destabilizes the speed step under the
+damped step).
+
+The damped step's observer is stable only when the controller uses its currents. The flux
+model without ``R i`` integrates ``R i_true`` as an error, ``d_lambda+ = A d_lambda + Ts R i_true``;
+with the loop closed on the estimate, ``i_true = i_hat - L^-1 d_lambda``, which adds the damping
+``-Ts R L^-1 d_lambda`` to the slightly unstable Euler rotation ``|eig A| = sqrt(1 + (Ts omega)^2)``.
+Run alongside a sensor-fed loop its error grows (2 A after 0.1 s, 30 A after 0.3 s at
+1400 rpm) unless the model includes ``R i`` (``resistive_drop``). The ``sensor_loss`` case,
+whose observer runs alongside until the sensors fail, therefore solves to the minimizer
+(``gamma = 1``, 400 Hz compensation) in its experiment file.
 
 Ripple (Table II): ``sqrt(mean |i_dq - mean(i_dq)|^2)`` of the true sampled currents over
 the steady-state window [A]. The simulated inverter is averaged, so the sampled currents

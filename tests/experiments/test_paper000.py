@@ -118,13 +118,22 @@ def test_bad_newton_options_are_config_errors_before_running() -> None:
 
 
 def test_sensor_loss_recovers_within_5_ms() -> None:
-    res = run("sensor_loss", t_loss=0.04, after=0.02)
+    res = run("sensor_loss", t_loss=0.04, after=0.02, gamma=1.0, eps=1e-12, comp_bandwidth=400.0)
     m = res.metrics
     assert m["stable"] == 1.0 and abs(m["i_q_mean_after"] - 10.0) < 0.5  # no stop, torque kept
     assert m["recovery_ms"] <= 5.0
     assert m["ratio_5_10ms"] <= 2.0
     with pytest.raises(ConfigError, match="lost"):
         run("sensor_loss", t_loss=0.01, after=0.01, lost="ab", phase="a")
+
+
+def test_damped_step_alone_drifts_unless_the_model_has_r_i() -> None:
+    """Run alongside a sensor-fed loop (no feedback of its currents), the paper's damped step
+    integrates the neglected R i_true with nothing to damp it; with R i in the model it holds."""
+    bare = run("sensor_loss", t_loss=0.06, after=0.005).metrics
+    with_r = run("sensor_loss", t_loss=0.06, after=0.005, resistive_drop=True).metrics
+    assert with_r["est_err_before"] < 0.2
+    assert bare["est_err_before"] > 5 * with_r["est_err_before"]
 
 
 def test_low_speed_needs_the_voltage_errors_modelled() -> None:
