@@ -562,6 +562,30 @@ def jacobian_grid(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -
     return out
 
 
+def det_jacobian_extended(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:
+    """``det J_h`` of ``model`` on the grid from its rows (:meth:`VirtualFluxModel.jacobian`)
+    evaluated in ``np.longdouble``, as an independent reference for :func:`det_jacobian`.
+
+    Near the zero set the float64 determinant of float64 rows loses about
+    ``eps |r1| |r2| / |det J_h|`` relative accuracy (the rows' rounding alone, before any
+    cancellation in the determinant); extended precision (64-bit mantissa on x86-64; equal to
+    float64 on platforms without it) moves that floor three decades down. [1/H^2]
+    """
+    ld = np.longdouble
+    th, om = np.broadcast_arrays(np.asarray(theta, dtype=ld), np.asarray(omega, dtype=ld))
+    delta = ld(model.Ts) * om
+    phi = th - ld(model.phase) * ld(2.0) * ld(np.pi) / ld(3.0)
+    inv_d, inv_q = ld(1.0) / ld(model.L_d), ld(1.0) / ld(model.L_q)
+    a1, b1 = np.cos(phi) * inv_d, -np.sin(phi) * inv_q  # c_s(theta)' L^-1
+    c0, c1 = np.cos(phi + delta) * inv_d, -np.sin(phi + delta) * inv_q  # c_s(theta+)' L^-1
+    if model.transition == "euler":  # A = [[1, delta], [-delta, 1]]
+        a2, b2 = c0 - delta * c1, delta * c0 + c1
+    else:  # A = [[cos delta, sin delta], [-sin delta, cos delta]]
+        cd, sd = np.cos(delta), np.sin(delta)
+        a2, b2 = c0 * cd - c1 * sd, c0 * sd + c1 * cd
+    return np.asarray(a1 * b2 - b1 * a2, dtype=float)
+
+
 def jacobian_condition(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:
     """2-norm condition number of ``J_h`` on the grid (``inf`` where it is singular)."""
     return np.linalg.cond(jacobian_grid(model, theta, omega))

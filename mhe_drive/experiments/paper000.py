@@ -10,8 +10,10 @@ Table II cases; the plant and the controller keep the nominal parameters.
 Case kinds:
 
 - ``identifiability`` — 000 Theorem 1, Corollary 1, Theorem 5, Figs. 3-4: ``det J_h`` closed
-  form against numeric, its zeros against eq. 21, its condition number, and ``det`` of the
-  Hessian over a ``(theta, omega)`` grid with ``rho = 0`` and ``rho > 0``.
+  form against numeric (``J_h``'s rows in extended precision: float64 ``np.linalg.det`` is also
+  reported, and loses relative accuracy near the zero set), its zeros against eq. 21, its
+  condition number, and ``det`` of the Hessian over a ``(theta, omega)`` grid with ``rho = 0``
+  and ``rho > 0``.
 - ``torque_step`` — Fig. 5: ``i_q`` 0 -> 10 A at 1400 rpm (imposed), after a settling time
   at zero current in which the offset compensation converges.
 - ``speed_step`` — Fig. 7: speed control 600 -> 800 rpm, free mechanics, no load.
@@ -68,6 +70,7 @@ from formulations.virtual_flux import (
     VirtualFluxModel,
     det_hessian,
     det_jacobian,
+    det_jacobian_extended,
     jacobian_condition,
     jacobian_grid,
     min_hessian_eigenvalue,
@@ -322,9 +325,15 @@ def run_identifiability(
     omega = np.linspace(-w_max, w_max, n_omega)
     TH, OM = np.meshgrid(theta, omega)
     closed = det_jacobian(TH, OM, L_d=m.L_d, L_q=m.L_q, Ts=drive.Ts, phase=s)
-    numeric = np.linalg.det(jacobian_grid(base, TH, OM))
+    # the reference: J_h's rows in extended precision; float64 np.linalg.det of float64 rows is
+    # also reported, pointwise (limited near the zero set by the rows' rounding) and normwise
+    numeric = det_jacobian_extended(base, TH, OM)
+    Jh = jacobian_grid(base, TH, OM)
+    det64 = np.linalg.det(Jh)
     big = np.abs(numeric) > 1e-6 * np.max(np.abs(numeric))
     rel = np.abs(closed[big] - numeric[big]) / np.abs(numeric[big])
+    rel64 = np.abs(det64[big] - numeric[big]) / np.abs(numeric[big])
+    row_scale = np.linalg.norm(Jh[..., 0, :], axis=-1) * np.linalg.norm(Jh[..., 1, :], axis=-1)
     det_H0 = det_hessian(base, TH, OM)
     with_rho = replace(base, rho=rho)
     det_Hr = det_hessian(with_rho, TH, OM)
@@ -342,6 +351,8 @@ def run_identifiability(
     standstill = np.abs(omega) == np.min(np.abs(omega))
     metrics = {
         "det_rel_err_max": float(np.max(rel)),
+        "det_float64_rel_err_max": float(np.max(rel64)),
+        "det_float64_normwise_err_max": float(np.max(np.abs(det64 - numeric) / row_scale)),
         "det_standstill_max_abs": float(np.max(np.abs(closed[standstill]))),
         "zeros_per_period_1400rpm": float(crossings.size),
         "zeros_eq21_max_gap_rad": zero_gap,

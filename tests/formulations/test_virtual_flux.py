@@ -13,8 +13,10 @@ from formulations.virtual_flux import (
     VirtualFluxModel,
     det_hessian,
     det_jacobian,
+    det_jacobian_extended,
     hessian_grid,
     jacobian_condition,
+    jacobian_grid,
     min_hessian_eigenvalue,
     phase_row,
     singular_positions,
@@ -77,6 +79,22 @@ def residual_jacobian_fd(step, x0: np.ndarray, h: float = 1e-3) -> np.ndarray:
         e[j] = h
         cols.append((step.residuals(x0 + e) - step.residuals(x0 - e)) / (2 * h))
     return np.column_stack(cols)
+
+
+@pytest.mark.parametrize("transition", ["euler", "exact"])
+def test_extended_precision_det_is_the_float64_det_made_accurate_near_zeros(transition: str) -> None:
+    m = model(phase=1, transition=transition)
+    TH, OM = np.meshgrid(np.linspace(0, 2 * np.pi, 91), np.linspace(-3000.0, 3000.0, 31))
+    Jh = jacobian_grid(m, TH, OM)
+    scale = np.linalg.norm(Jh[..., 0, :], axis=-1) * np.linalg.norm(Jh[..., 1, :], axis=-1)
+    ext = det_jacobian_extended(m, TH, OM)
+    # the same determinant: float64 agrees to its rounding of the rows, normwise
+    assert np.max(np.abs(ext - np.linalg.det(Jh)) / scale) < 1e-14
+    if transition == "euler" and np.finfo(np.longdouble).eps < 1e-18:
+        # and pointwise the closed form agrees with it far below float64's floor near zeros
+        closed = det_jacobian(TH, OM, L_d=L_D, L_q=L_Q, Ts=TS, phase=1)
+        big = np.abs(ext) > 1e-6 * np.max(np.abs(ext))
+        assert np.max(np.abs(closed[big] - ext[big]) / np.abs(ext[big])) < 1e-10
 
 
 @pytest.mark.parametrize("phase", [0, 1, 2])
