@@ -28,6 +28,16 @@ Case kinds:
   constrained and unconstrained MHE see the same data. Reports the constraint activity per
   bound group.
 
+The MHE's arrival cost (case parameters ``arrival_model``, ``window_speed``, ``prior``). The
+default is the exact one: the Kalman covariance of the window's own model (Luenberger term
+included, each stage at its own sample's speed), with which the unconstrained window is the
+Kalman filter whatever ``N`` -- and the bounds seldom bind, so the horizon barely changes the
+estimate. The paper's reading is available: eq. 20 as printed, on the plant's ``A_d``
+(``arrival_model = "plant"``), and every stage at the latest speed estimate
+(``window_speed = "latest"``); on this simulated drive it measured no horizon trend either
+(the angle error is mostly a bias common to every ``N``, not noise the window could filter),
+so the experiment files keep the exact arrival cost.
+
 Angle errors are estimate minus truth wrapped to [-180, 180) electrical degrees.
 """
 

@@ -136,3 +136,21 @@ def test_no_load_limit_cycle_needs_the_inverter_error_compensated() -> None:
         rms[comp] = r.metrics["theta_err_rms_deg"]
     assert rms[True] < 1.5
     assert rms[False] > 3 * rms[True]
+
+
+def test_arrival_model_and_window_speed_reach_the_mhe() -> None:
+    """The case parameters set the MHE's options; bad values are ConfigErrors naming them."""
+    from mhe_drive.drive.sets import drive_parameters
+    from mhe_drive.experiments.paper001 import _estimator
+
+    kind = CASE_KINDS["horizon_sweep"]
+    for name in ("arrival_model", "window_speed"):
+        with pytest.raises(ConfigError, match=name):
+            kind.validate({name: "exact"})
+    drive = drive_parameters("andersson2018")
+    p = kind.validate({"N": 2, "arrival_model": "plant", "window_speed": "latest"})
+    est = _estimator(drive.motor, drive.Ts, p, {})
+    assert est.config.arrival_model == "plant" and est.config.window_speed == "latest"
+    assert est.window.arrival_model == "plant"
+    default = _estimator(drive.motor, drive.Ts, kind.validate({"N": 2}), {})
+    assert default.config.arrival_model == "window" and default.config.window_speed == "sample"
