@@ -49,7 +49,13 @@ estimate each sample (``"latest"``): ``A_d, B_d`` and ``L`` of all ``N`` stages 
 the transition ``T-1 -> T``, with the stored inputs and measurements
 (:func:`formulations.mhe.restage_at_speed`). At constant speed the two are the same window.
 The Kalman filter of the arrival cost runs forward with each sample's own transition in
-both cases (it summarizes samples that have left the window).
+both cases (it summarizes samples that have left the window). ``"latest"`` loses the angle
+at a sensorless zero crossing more often, the more so the longer the window: there the
+model speed (the integrator, lagging the ramp by ``K_p a / K_i``) has the wrong sign for a
+few milliseconds, every stage then takes that sign, the window fits the back-EMF
+``j omega psi`` with the flux turned by 180 degrees and the double-angle Q-PLL locks on
+``theta + pi`` (on the 001 profile, 40 seeds: 0, 1, 4, 5, 11 runs of 40 for N = 1..5, against
+0-1 with ``"sample"``).
 
 Which model the arrival cost is computed on (``arrival_model``): the window's own, with the
 Luenberger term (``"window"``, the exact arrival cost of the unconstrained problem), or the
