@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -58,3 +60,23 @@ def translate_settings(settings: SolverSettings, table: SettingsTable) -> dict[s
 def same(value: Any) -> Any:
     """Identity converter for settings tables."""
     return value
+
+
+class _Discard(io.TextIOBase):
+    """A text sink: what is written to it is dropped."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+
+def quiet(verbose: bool) -> contextlib.AbstractContextManager[Any]:
+    """Python-level ``sys.stdout`` dropped for the duration unless ``verbose``.
+
+    OSQP 1.x prints "Polishing not needed - no active set detected at optimal point" on every
+    polished solve without an active set, whatever its ``verbose`` setting (the print in
+    ``polish.c`` has no verbosity guard; osqp/osqp issue #785). Its Python wrapper prints
+    through ``sys.stdout``, so redirecting that silences it; C code writing to file
+    descriptor 1 directly is not affected. Not thread-safe (``sys.stdout`` is global), like
+    :func:`contextlib.redirect_stdout`.
+    """
+    return contextlib.nullcontext() if verbose else contextlib.redirect_stdout(_Discard())

@@ -10,7 +10,8 @@ bounds are clipped to OSQP's infinity (``OSQP_INFTY``, 1e30).
 Warm start: the previous solution, or the ``(x, y)`` given to ``solve``, is handed to
 ``warm_start``; without a guess the iterate is reset to zero so that a solve never
 depends on a hidden earlier iterate. Solution polishing is on by default (option
-``polishing``).
+``polishing``); the line OSQP 1.x prints after a polish without an active set, verbose or not,
+is dropped unless ``verbose`` (:func:`solvers.backends._common.quiet`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 import osqp
 
-from solvers.backends._common import SettingsTable, same, translate_settings
+from solvers.backends._common import SettingsTable, quiet, same, translate_settings
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidSettingsError
 from solvers.problem import QP
@@ -135,6 +136,7 @@ class OSQPSolver(BaseSolver):
     def _solve(self) -> RawResult:
         if self._setup_failure is not None:
             return RawResult(None, None, self._setup_failure)
-        res = self._solver.solve(raise_error=False)
+        with quiet(self.settings.verbose):
+            res = self._solver.solve(raise_error=False)
         status = STATUS.get(int(res.info.status_val), SolveStatus.ERROR)
         return RawResult(res.x, res.y, status, int(res.info.iter))

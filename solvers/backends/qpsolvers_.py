@@ -45,7 +45,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from solvers.backends._common import SettingsTable, same, translate_settings
+from solvers.backends._common import SettingsTable, quiet, same, translate_settings
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import UnknownSolverError
 from solvers.problem import QP
@@ -353,8 +353,9 @@ class QpsolversSolver(BaseSolver):
 
     def _solve(self) -> RawResult:
         conv = self._conv
-        with warnings.catch_warnings():
-            # qpsolvers warns on every failed solve; the status says it.
+        with warnings.catch_warnings(), quiet(self.settings.verbose):
+            # qpsolvers warns on every failed solve; the status says it. Some inner solvers
+            # print whatever their verbosity (OSQP's polish message).
             warnings.simplefilter("ignore")
             try:
                 sol = qpsolvers.solve_problem(

@@ -281,3 +281,27 @@ def test_cvxpy_inner_solver_option(inner: str) -> None:
     check_against("cvxpy", sol, run("clarabel", qp, REFERENCE_SETTINGS), what=f"cvxpy with {inner}")
     bad = run("cvxpy", random_primal_infeasible(np.random.default_rng(22)), settings)
     assert bad.status.name == "PRIMAL_INFEASIBLE"
+
+
+@pytest.mark.parametrize("name", ["osqp", "qpsolvers:osqp"])
+def test_osqp_is_silent_unless_verbose(name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """OSQP 1.x prints a line after every polish without an active set, whatever its own
+    verbosity (osqp/osqp#785); the backend drops it unless ``verbose``."""
+    qp = QP(
+        P=sp.csc_matrix(np.eye(2)),
+        q=np.array([1.0, -1.0]),
+        A=sp.csc_matrix(np.eye(2)),
+        l=np.full(2, -10.0),
+        u=np.full(2, 10.0),
+    )
+    for verbose in (False, True):
+        solver = make_solver(name, SolverSettings(verbose=verbose, options={"polishing": True}))
+        solver.setup(qp)
+        sol = solver.solve()
+        assert sol.status.ok
+        np.testing.assert_allclose(sol.x, [-1.0, 1.0], atol=1e-8)
+        printed = capsys.readouterr().out
+        if verbose:
+            assert "OSQP" in printed  # its log passes through
+        else:
+            assert printed == ""
