@@ -45,8 +45,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
@@ -191,22 +193,22 @@ class VirtualFluxModel:
                 f"transition = {self.transition!r}: allowed values are {list(TRANSITIONS)}"
             )
 
-    @property
+    @cached_property
     def W(self) -> np.ndarray:
-        """Filter-term metric ``S'S``: ``I`` [-] or ``L^-2`` [1/H^2]."""
+        """Filter-term metric ``S'S``: ``I`` [-] or ``L^-2`` [1/H^2] (read-only)."""
         if self.filter_metric == "current":
-            return np.diag([self.L_d**-2, self.L_q**-2])
-        return np.eye(2)
+            return _read_only(np.diag([self.L_d**-2, self.L_q**-2]))
+        return _read_only(np.eye(2))
 
-    @property
+    @cached_property
     def L_inv(self) -> np.ndarray:
-        """``L^-1 = diag(1/L_d, 1/L_q)`` [1/H]."""
-        return np.diag([1.0 / self.L_d, 1.0 / self.L_q])
+        """``L^-1 = diag(1/L_d, 1/L_q)`` [1/H] (read-only)."""
+        return _read_only(np.diag([1.0 / self.L_d, 1.0 / self.L_q]))
 
-    @property
+    @cached_property
     def psi_r(self) -> np.ndarray:
-        """``[psi_f, 0]`` [Wb]."""
-        return np.array([self.psi_f, 0.0])
+        """``[psi_f, 0]`` [Wb] (read-only)."""
+        return _read_only(np.array([self.psi_f, 0.0]))
 
     @property
     def bounded(self) -> bool:
@@ -271,13 +273,40 @@ class VirtualFluxModel:
                 raise InvalidProblemError(f"{name} must be finite, got {value!r}")
         if not (np.isfinite(u).all() and np.isfinite(lam_g).all()):
             raise InvalidProblemError("u_dq and lambda_g must be finite")
-        A = transition_matrix(omega, self.Ts, self.transition)
-        c_prev = phase_row(theta_prev, self.phase) @ self.L_inv
-        c_now = phase_row(theta, self.phase) @ self.L_inv
-        d = self.Ts * u
-        G = np.vstack([c_prev, c_now @ A])
-        b = np.array([i_prev + c_prev @ self.psi_r, i + c_now @ (self.psi_r - d)])
+        G, b, A, d = _step_arrays(
+            float(theta_prev), float(theta), float(omega), float(i_prev), float(i), u,
+            self.Ts, self.phase, self.L_d, self.L_q, self.psi_f, self.transition == "exact",
+        )  # fmt: skip
         return ObserverStep(model=self, G=G, b=b, A=A, d=d, lambda_g=lam_g)
+
+
+@numba.njit(cache=True)
+def _step_arrays(theta_prev, theta, omega, i_prev, i, u, Ts, phase, L_d, L_q, psi_f, exact):  # fmt: skip
+    """``(G, b, A, d)`` of :meth:`VirtualFluxModel.step`, compiled: ``A`` of
+    :func:`transition_matrix`, ``c = c_s(theta)' L^-1`` from :func:`phase_row`,
+    ``G = [c_prev; c_now A]``, ``b = [i_prev + c_prev psi_r; i + c_now (psi_r - d)]``, ``d = Ts u``."""
+    delta = Ts * omega
+    A = np.empty((2, 2))
+    if exact:
+        A[0, 0], A[0, 1], A[1, 0], A[1, 1] = (
+            math.cos(delta),
+            math.sin(delta),
+            -math.sin(delta),
+            math.cos(delta),
+        )
+    else:
+        A[0, 0], A[0, 1], A[1, 0], A[1, 1] = 1.0, delta, -delta, 1.0
+    shift = phase * 2.0 * math.pi / 3.0
+    p0, p1 = math.cos(theta_prev - shift) / L_d, -math.sin(theta_prev - shift) / L_q
+    c0, c1 = math.cos(theta - shift) / L_d, -math.sin(theta - shift) / L_q
+    d = Ts * u
+    G = np.empty((2, 2))
+    G[0, 0], G[0, 1] = p0, p1
+    G[1, 0], G[1, 1] = c0 * A[0, 0] + c1 * A[1, 0], c0 * A[0, 1] + c1 * A[1, 1]
+    b = np.empty(2)
+    b[0] = i_prev + p0 * psi_f
+    b[1] = i + c0 * (psi_f - d[0]) - c1 * d[1]
+    return G, b, A, d
 
 
 @dataclass(frozen=True)
@@ -295,6 +324,11 @@ class NewtonResult:
     iterations: int
     converged: bool
     gamma: float
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def _full_csc(M: np.ndarray) -> sp.csc_matrix:
@@ -448,22 +482,61 @@ class ObserverStep:
             raise InvalidProblemError(f"eps must be > 0, got {eps!r}")
         if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
             raise InvalidProblemError(f"max_iter must be an int >= 1, got {max_iter!r}")
-        x = self.start() if x0 is None else np.asarray(x0, dtype=float).reshape(2).copy()
-        H = self.P
-        eig = np.linalg.eigvalsh(H)
-        g_step = min(1.0, 1.0 / float(eig[1])) if gamma == GAMMA_RULE else float(gamma)
-        if not eig[0] > eig[1] / MAX_CONDITION:
-            return NewtonResult(x, self.predict(x), 0, False, g_step)
-        chol = np.linalg.cholesky(H)
-        for j in range(1, max_iter + 1):
-            g = self.gradient(x)
-            step = g_step * np.linalg.solve(chol.T, np.linalg.solve(chol, g))
-            x_new = x - step
-            small = float(step @ step) <= eps * max(float(x @ x), np.finfo(float).tiny)
-            x = x_new
-            if small:
-                return NewtonResult(x, self.predict(x), j, True, g_step)
-        return NewtonResult(x, self.predict(x), max_iter, False, g_step)
+        from_start = x0 is None
+        x = _NO_START if from_start else np.asarray(x0, dtype=float).reshape(2).copy()
+        m = self.model
+        rule = gamma == GAMMA_RULE
+        x, lam, iterations, converged, g_step = _newton_kernel(
+            self.G, self.b, self.A, self.d, self.lambda_g, m.N, m.W, float(m.rho), x, from_start,
+            1.0 if rule else float(gamma), rule, float(eps), max_iter, MAX_CONDITION,
+        )  # fmt: skip
+        return NewtonResult(x, lam, iterations, converged, g_step)
+
+
+#: Placeholder start point of :func:`_newton_kernel` when it computes the start itself.
+_NO_START = np.zeros(2)
+
+
+@numba.njit(cache=True)
+def _newton_kernel(
+    G, b, A, d, lambda_g, N, W, rho, x, from_start, gamma, rule, eps, max_iter, max_condition
+):  # fmt: skip
+    """The iteration of :meth:`ObserverStep.newton`, compiled: ``H = P``, ``grad = P x + q``
+    with ``P``, ``q`` of :attr:`ObserverStep.P` / :attr:`ObserverStep.q`, the 2x2 Cholesky
+    factor and eigenvalues written out; ``from_start``: ``x`` is :meth:`ObserverStep.start`.
+    Returns ``(x, A x + d, iterations, converged, gamma)``."""
+    if from_start:
+        x = np.linalg.solve(A, lambda_g - d)
+    GtN = G.T @ N
+    AtW = A.T @ W
+    P = 2.0 * (GtN @ G + rho * (AtW @ A))
+    q = -2.0 * (GtN @ b + rho * (AtW @ (lambda_g - d)))
+    p11, p12, p22 = P[0, 0], 0.5 * (P[0, 1] + P[1, 0]), P[1, 1]
+    mean = 0.5 * (p11 + p22)
+    rad = math.hypot(0.5 * (p11 - p22), p12)
+    eig_max = mean + rad
+    eig_min = (p11 * p22 - p12 * p12) / eig_max if eig_max > 0.0 else mean - rad
+    g_step = min(1.0, 1.0 / eig_max) if rule else gamma
+    if not (eig_max > 0.0 and eig_min > eig_max / max_condition):
+        return x, A @ x + d, 0, False, g_step
+    l11 = math.sqrt(p11)
+    l21 = p12 / l11
+    l22 = math.sqrt(p22 - l21 * l21)
+    tiny = np.finfo(np.float64).tiny
+    for j in range(1, max_iter + 1):
+        g1 = P[0, 0] * x[0] + P[0, 1] * x[1] + q[0]
+        g2 = P[1, 0] * x[0] + P[1, 1] * x[1] + q[1]
+        z1 = g1 / l11  # L z = g, then L' s = z
+        z2 = (g2 - l21 * z1) / l22
+        s2 = z2 / l22
+        s1 = (z1 - l21 * s2) / l11
+        s1 *= g_step
+        s2 *= g_step
+        small = s1 * s1 + s2 * s2 <= eps * max(x[0] * x[0] + x[1] * x[1], tiny)
+        x = np.array([x[0] - s1, x[1] - s2])
+        if small:
+            return x, A @ x + d, j, True, g_step
+    return x, A @ x + d, max_iter, False, g_step
 
 
 # -- identifiability and convexity analysis (000 section IV) -------------------------------
