@@ -25,33 +25,16 @@ if not __package__:
     sys.exit("run this benchmark as a module from the repository root: python -m benchmarks.mhe_step")
 
 import argparse  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from mhe_drive.estimators.registry import make_estimator  # noqa: E402
+from benchmarks._steps import time_steps  # noqa: E402
 from mhe_drive.experiments.bench import recorded_measurements  # noqa: E402
 from solvers import available_solvers  # noqa: E402
 
 PAPER_TAT_US = {1: 8.8, 2: 20.8, 3: 38.1, 4: 61.3, 5: 93.4}
 #: backends the window QP is not meant for (quadprog needs a positive definite Hessian)
 UNSUPPORTED = {"qpsolvers:quadprog": "needs a positive definite Hessian; the window's is semidefinite"}
-
-
-def time_run(name: str, options: dict, meas: list, drive) -> tuple[np.ndarray, np.ndarray, float]:
-    """Per-step wall times [s], per-step solver times [s], and the fraction of ok samples."""
-    est = make_estimator(name, drive.motor, drive.Ts, **options)
-    est.reset(meas[0].theta, meas[0].omega)
-    steps = np.empty(len(meas))
-    solves = np.empty(len(meas))
-    ok = 0
-    for k, m in enumerate(meas):
-        t0 = time.perf_counter()
-        e = est.step(m)
-        steps[k] = time.perf_counter() - t0
-        solves[k] = e.solve_time
-        ok += e.ok
-    return steps, solves, ok / len(meas)
 
 
 def main() -> None:
@@ -75,7 +58,8 @@ def main() -> None:
     results: dict[int, list[tuple[float, float, float, float]]] = {i: [] for i in range(len(configs))}
     for _ in range(args.repeats):
         for i, (name, options, _) in enumerate(configs):  # interleaved: drift hits every config alike
-            steps, solves, ok = time_run(name, options, meas, drive)
+            run = time_steps(name, options, meas, drive)
+            steps, solves, ok = run.steps, run.solves, run.ok
             results[i].append(
                 (
                     float(np.median(steps[warm:])),

@@ -28,33 +28,16 @@ if not __package__:
     )
 
 import argparse  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from benchmarks._steps import time_steps  # noqa: E402
 from formulations.virtual_flux import GAMMA_RULE  # noqa: E402
-from mhe_drive.estimators.registry import make_estimator  # noqa: E402
 from mhe_drive.experiments.bench import recorded_measurements  # noqa: E402
 from solvers import available_solvers  # noqa: E402
 
 #: 000 Section VI: about 5 us per Newton iteration (eps = 0.1) and 1.5 us for the linear observer
 PAPER_US = {"newton": 5.0, "linear": 1.5}
-
-
-def time_run(name: str, options: dict, meas: list, drive) -> tuple[np.ndarray, np.ndarray, float]:
-    """Per-step wall times [s], per-step solve times [s] and the mean iteration count."""
-    est = make_estimator(name, drive.motor, drive.Ts, **options)
-    est.reset(meas[0].theta, meas[0].omega)
-    steps = np.empty(len(meas))
-    solves = np.empty(len(meas))
-    iterations = 0
-    for k, m in enumerate(meas):
-        t0 = time.perf_counter()
-        e = est.step(m)
-        steps[k] = time.perf_counter() - t0
-        solves[k] = e.solve_time
-        iterations += e.iterations
-    return steps, solves, iterations / len(meas)
 
 
 def main() -> None:
@@ -83,7 +66,8 @@ def main() -> None:
     results: dict[int, list[tuple[float, float, float, float]]] = {i: [] for i in range(len(configs))}
     for _ in range(args.repeats):
         for i, (name, options, _) in enumerate(configs):  # interleaved: drift hits every config alike
-            steps, solves, iterations = time_run(name, options, meas, drive)
+            run = time_steps(name, options, meas, drive)
+            steps, solves, iterations = run.steps, run.solves, run.iterations
             results[i].append(
                 (
                     float(np.median(steps[warm:])),

@@ -326,38 +326,17 @@ def test_restage_at_the_stored_constant_speed_changes_nothing() -> None:
         )
     u_win = us[n - 1 - N : n - 1]
     A0, c0 = window.A.copy(), window.c.copy()
-    restage_at_speed(
-        omega,
-        R,
-        L_q,
-        h,
-        terms,
-        kappa,
-        zeta,
-        omega_c,
-        u_win,
-        window.y_win,
-        window.valid_win,
-        window.A,
-        window.c,
-    )
+
+    def restage(speed: float) -> None:
+        restage_at_speed(
+            speed, R, L_q, h, terms, kappa, zeta, omega_c, u_win,
+            window.y_win, window.valid_win, window.A, window.c,
+        )  # fmt: skip
+
+    restage(omega)
     assert np.array_equal(window.A, A0) and np.array_equal(window.c, c0)
     other = 1300.0
-    restage_at_speed(
-        other,
-        R,
-        L_q,
-        h,
-        terms,
-        kappa,
-        zeta,
-        omega_c,
-        u_win,
-        window.y_win,
-        window.valid_win,
-        window.A,
-        window.c,
-    )
+    restage(other)
     A_d, B_d, _ = discrete_model(other, R, L_q, h, terms)
     L = luenberger_gain(other, R, L_q, h, kappa=kappa, zeta=zeta, omega_c=omega_c)
     for k in range(N):
