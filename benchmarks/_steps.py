@@ -38,3 +38,40 @@ def time_steps(name: str, options: dict[str, Any], meas: list, drive: Any) -> St
         ok += e.ok
         iterations += e.iterations
     return StepTimes(steps, solves, ok / len(meas), iterations / len(meas))
+
+
+@dataclass(frozen=True)
+class StepSummary:
+    """One configuration over the repeats: medians over repeats of the per-run median and p95
+    step time and median solve time [us], the worst ok fraction, the mean iterations."""
+
+    median_us: float
+    p95_us: float
+    solve_us: float
+    ok: float
+    iterations: float
+
+
+def interleaved(
+    configs: list[tuple[str, dict[str, Any]]], meas: list, drive: Any, repeats: int, warm: int
+) -> list[StepSummary]:
+    """Every ``(name, options)`` of ``configs`` timed ``repeats`` times, interleaved (a drift in
+    the machine's load hits every configuration alike), the first ``warm`` samples left out."""
+    runs: list[list[StepTimes]] = [[] for _ in configs]
+    for _ in range(repeats):
+        for i, (name, options) in enumerate(configs):
+            runs[i].append(time_steps(name, options, meas, drive))
+
+    def med(values: list[float]) -> float:
+        return float(np.median(values)) * 1e6
+
+    return [
+        StepSummary(
+            median_us=med([float(np.median(r.steps[warm:])) for r in rs]),
+            p95_us=med([float(np.percentile(r.steps[warm:], 95)) for r in rs]),
+            solve_us=med([float(np.median(r.solves[warm:])) for r in rs]),
+            ok=min(r.ok for r in rs),
+            iterations=float(np.mean([r.iterations for r in rs])),
+        )
+        for rs in runs
+    ]

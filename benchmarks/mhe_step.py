@@ -26,9 +26,7 @@ if not __package__:
 
 import argparse  # noqa: E402
 
-import numpy as np  # noqa: E402
-
-from benchmarks._steps import time_steps  # noqa: E402
+from benchmarks._steps import interleaved  # noqa: E402
 from mhe_drive.experiments.bench import recorded_measurements  # noqa: E402
 from solvers import available_solvers  # noqa: E402
 
@@ -55,34 +53,19 @@ def main() -> None:
     configs = [("af-observer", {}, None)] + [
         ("mhe", {"N": N, "solver": b}, (b, N)) for b in backends for N in args.N
     ]
-    results: dict[int, list[tuple[float, float, float, float]]] = {i: [] for i in range(len(configs))}
-    for _ in range(args.repeats):
-        for i, (name, options, _) in enumerate(configs):  # interleaved: drift hits every config alike
-            run = time_steps(name, options, meas, drive)
-            steps, solves, ok = run.steps, run.solves, run.ok
-            results[i].append(
-                (
-                    float(np.median(steps[warm:])),
-                    float(np.percentile(steps[warm:], 95)),
-                    float(np.median(solves[warm:])),
-                    ok,
-                )
-            )
-    base = float(np.median([r[0] for r in results[0]])) * 1e6
+    pairs = [(name, options) for name, options, _ in configs]
+    summaries = interleaved(pairs, meas, drive, args.repeats, warm)
+    base = summaries[0].median_us
     print(f"\nbaseline af-observer: median {base:.2f} us per step\n")
     header = f"{'backend':22s} {'N':>2s} {'median us':>10s} {'p95 us':>9s} {'solve us':>9s} {'x base':>8s}"
     print(header + f" {'paper us':>9s} {'paper/ours':>10s} {'ok':>6s}")
-    for i, (_, _, key) in enumerate(configs[1:], start=1):
+    for (_, _, key), r in zip(configs[1:], summaries[1:], strict=True):
         assert key is not None
         b, N = key
-        med = float(np.median([r[0] for r in results[i]])) * 1e6
-        p95 = float(np.median([r[1] for r in results[i]])) * 1e6
-        sol = float(np.median([r[2] for r in results[i]])) * 1e6
-        ok = min(r[3] for r in results[i])
         paper = PAPER_TAT_US.get(N, float("nan"))
         print(
-            f"{b:22s} {N:2d} {med:10.1f} {p95:9.1f} {sol:9.1f} {med / base:8.1f} {paper:9.1f}"
-            f" {paper / med:10.2f} {ok:6.3f}"
+            f"{b:22s} {N:2d} {r.median_us:10.1f} {r.p95_us:9.1f} {r.solve_us:9.1f} {r.median_us / base:8.1f}"
+            f" {paper:9.1f} {paper / r.median_us:10.2f} {r.ok:6.3f}"
         )
     for b, why in UNSUPPORTED.items():
         print(f"{b:22s} not timed: {why}")

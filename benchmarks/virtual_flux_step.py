@@ -29,9 +29,7 @@ if not __package__:
 
 import argparse  # noqa: E402
 
-import numpy as np  # noqa: E402
-
-from benchmarks._steps import time_steps  # noqa: E402
+from benchmarks._steps import interleaved  # noqa: E402
 from formulations.virtual_flux import GAMMA_RULE  # noqa: E402
 from mhe_drive.experiments.bench import recorded_measurements  # noqa: E402
 from solvers import available_solvers  # noqa: E402
@@ -63,31 +61,18 @@ def main() -> None:
             "newton 1/lambda_max",
         ),
     ] + [("virtual-flux", {"phase": "a", "rho": 10.0, "solver": b}, b) for b in backends]
-    results: dict[int, list[tuple[float, float, float, float]]] = {i: [] for i in range(len(configs))}
-    for _ in range(args.repeats):
-        for i, (name, options, _) in enumerate(configs):  # interleaved: drift hits every config alike
-            run = time_steps(name, options, meas, drive)
-            steps, solves, iterations = run.steps, run.solves, run.iterations
-            results[i].append(
-                (
-                    float(np.median(steps[warm:])),
-                    float(np.percentile(steps[warm:], 95)),
-                    float(np.median(solves[warm:])),
-                    iterations,
-                )
-            )
-    base = float(np.median([r[0] for r in results[0]])) * 1e6
-    print(
-        f"\nbaseline linear observer: median {base:.2f} us per step (paper's DSP: {PAPER_US['linear']} us)\n"
-    )
+    pairs = [(name, options) for name, options, _ in configs]
+    summaries = interleaved(pairs, meas, drive, args.repeats, warm)
+    base = summaries[0].median_us
+    print(f"\nbaseline linear observer: median {base:.2f} us per step", end="")
+    print(f" (paper's DSP: {PAPER_US['linear']} us)\n")
     header = f"{'configuration':22s} {'median us':>10s} {'p95 us':>9s} {'solve us':>9s}"
     print(header + f" {'iter':>5s} {'x base':>7s}")
-    for i, (_, _, label) in enumerate(configs[1:], start=1):
-        med = float(np.median([r[0] for r in results[i]])) * 1e6
-        p95 = float(np.median([r[1] for r in results[i]])) * 1e6
-        sol = float(np.median([r[2] for r in results[i]])) * 1e6
-        it = results[i][0][3]
-        print(f"{label:22s} {med:10.1f} {p95:9.1f} {sol:9.1f} {it:5.2f} {med / base:7.2f}")
+    for (_, _, label), r in zip(configs[1:], summaries[1:], strict=True):
+        print(
+            f"{label:22s} {r.median_us:10.1f} {r.p95_us:9.1f} {r.solve_us:9.1f} {r.iterations:5.2f}"
+            f" {r.median_us / base:7.2f}"
+        )
     print(f"\npaper (DSP): newton / linear = {PAPER_US['newton'] / PAPER_US['linear']:.1f} per iteration")
 
 
