@@ -38,6 +38,23 @@ estimate. The paper's reading is available: eq. 20 as printed, on the plant's ``
 (the angle error is mostly a bias common to every ``N``, not noise the window could filter),
 so the experiment files keep the exact arrival cost.
 
+Where that bias comes from (``sensitivity`` kind, steady state, seed 0, 0.3-0.4 s after 0.2 s): the
+inverter's voltage error after compensation. With an ideal inverter (``T_i = V_on = 0``) the
+mean angle error is at most 0.004 deg for both estimators, at no load (1000 and 2000 rpm) and at
+32.5 Nm. With the drive's inverter:
+
+- At no load the mean error grows with speed and with ``dv / i_band``, the series resistance
+  of the error's linear band. It is 0.36 / 0.71 / 1.07 deg at 1000 / 2000 / 3000 rpm, the same
+  for the observer and the MHE; halving ``i_band`` doubles it. Our reading, which these
+  scalings and the size fit but nothing proves: the compensation takes the sampled current,
+  while the plant's error follows the current inside the sample, which the back-EMF's
+  rotation bends.
+- At 32.5 Nm the observer's mean is 0.03 deg and the MHE's 0.25 deg. The observer's
+  ``u_comp`` pulls its flux to the current model's (which knows ``L_d`` and ``psi_f``) and
+  absorbs the residual voltage error; the MHE's model knows only ``R`` and ``L_q`` and
+  cannot. That is why, without the reversal, the MHE is about 21 % behind the observer at
+  every ``N``.
+
 Angle errors are estimate minus truth wrapped to [-180, 180) electrical degrees.
 """
 
