@@ -425,6 +425,8 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> Virtual
     o = check_options(options, OPTIONS, who)
     rho = check_number(who, "rho", o["rho"], low=0.0)
     gamma = o["gamma"]
+    if isinstance(gamma, str) and gamma != GAMMA_RULE:
+        raise ConfigError(f"{who}: gamma = {gamma!r}: expected a number in (0, 1] or {GAMMA_RULE!r}")
     if gamma != GAMMA_RULE:
         gamma = check_number(who, "gamma", gamma, low=0.0, high=1.0, strict=True)
     eps = check_number(who, "eps", o["eps"], low=0.0, strict=True)
