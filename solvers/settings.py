@@ -15,6 +15,10 @@ from typing import Any
 
 from solvers.errors import InvalidSettingsError
 
+#: Interior-point iteration cap of the project's KKT solvers when ``max_iter`` is ``None``
+#: (Clarabel's default too; their Mehrotra steps take 10-30 on well-posed problems).
+KKT_MAX_ITER = 200
+
 
 @dataclass(frozen=True)
 class SolverSettings:
@@ -26,7 +30,11 @@ class SolverSettings:
         Absolute and relative stopping tolerances on the primal and dual residuals
         (and the duality gap for interior-point methods).
     max_iter
-        Iteration cap.
+        Iteration cap, or ``None`` (the default) for each backend's own: the caps differ by
+        orders of magnitude between methods (OSQP 4000 and SCS 100000 first-order
+        iterations, Clarabel 200 interior-point ones), so one number for all would starve the
+        first-order methods or let the interior-point ones run on. The project's KKT
+        solvers take :data:`KKT_MAX_ITER` (see :meth:`max_iter_or`).
     time_limit
         Wall-time cap per solve in seconds, or ``None`` for no cap (ignored by backends
         that cannot enforce one).
@@ -41,7 +49,7 @@ class SolverSettings:
 
     eps_abs: float = 1e-8
     eps_rel: float = 1e-8
-    max_iter: int = 200
+    max_iter: int | None = None
     time_limit: float | None = None
     warm_start: bool = True
     verbose: bool = False
@@ -52,10 +60,10 @@ class SolverSettings:
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
                 raise InvalidSettingsError(f"{name} must be a finite number >= 0, got {value!r}")
-        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int):
-            raise InvalidSettingsError(f"max_iter must be an int >= 1, got {self.max_iter!r}")
-        if self.max_iter < 1:
-            raise InvalidSettingsError(f"max_iter must be an int >= 1, got {self.max_iter!r}")
+        if self.max_iter is not None and (
+            isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1
+        ):
+            raise InvalidSettingsError(f"max_iter must be an int >= 1 or None, got {self.max_iter!r}")
         if self.time_limit is not None and not (
             isinstance(self.time_limit, int | float) and self.time_limit > 0
         ):
@@ -63,6 +71,10 @@ class SolverSettings:
         if not isinstance(self.options, Mapping):
             raise InvalidSettingsError(f"options must be a mapping, got {type(self.options)}")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+    def max_iter_or(self, default: int) -> int:
+        """``max_iter``, or ``default`` (the backend's own cap) when it is ``None``."""
+        return default if self.max_iter is None else self.max_iter
 
     def check_options(self, backend: str, known: frozenset[str] | set[str]) -> None:
         """Raise :class:`InvalidSettingsError` for any option name not in ``known``."""

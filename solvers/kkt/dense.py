@@ -40,7 +40,7 @@ from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidSettingsError
 from solvers.kkt import _dense_kernels as K
 from solvers.problem import QP
-from solvers.settings import SolverSettings
+from solvers.settings import KKT_MAX_ITER, SolverSettings
 from solvers.solution import SolveStatus
 
 STATUS = {
@@ -151,7 +151,7 @@ class KKTSolver(BaseSolver):
         st = self.settings
         code, iters = K.ipm_dense(
             Ps, qs, Es, bs, Gs, hs, d_inv, e_inv, g_inv, c_inv,
-            float(st.eps_abs), float(st.eps_rel), int(st.max_iter), self._reg, self._reg,
+            float(st.eps_abs), float(st.eps_rel), st.max_iter_or(KKT_MAX_ITER), self._reg, self._reg,
             x, yE, s, z,
         )  # fmt: skip
         status = STATUS[code]

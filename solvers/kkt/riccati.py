@@ -56,7 +56,7 @@ from solvers.errors import InvalidProblemError, InvalidSettingsError, SolverUsag
 from solvers.kkt import _riccati_kernels as K
 from solvers.kkt.dense import STATUS
 from solvers.problem import QP, StagedQP
-from solvers.settings import SolverSettings
+from solvers.settings import KKT_MAX_ITER, SolverSettings
 from solvers.solution import SolveStatus
 
 DEFAULT_WARM_START_MARGIN = 1e-3
@@ -139,7 +139,7 @@ class RiccatiKKTSolver(BaseSolver):
         self._guess = False
         self._stale = False
         st = self.settings
-        self._args = (float(st.eps_abs), float(st.eps_rel), int(st.max_iter))
+        self._args = (float(st.eps_abs), float(st.eps_rel), st.max_iter_or(KKT_MAX_ITER))
 
     # -- protocol -----------------------------------------------------------------------
 

@@ -305,3 +305,24 @@ def test_osqp_is_silent_unless_verbose(name: str, capsys: pytest.CaptureFixture[
             assert "OSQP" in printed  # its log passes through
         else:
             assert printed == ""
+
+
+def test_default_max_iter_is_each_backends_own() -> None:
+    """``max_iter=None`` (the default) leaves the cap to the backend: OSQP needs 300 iterations
+    on this problem at eps 1e-9, which a shared cap of 200 would have cut off."""
+    qp = random_feasible(np.random.default_rng(13), 10, 12)
+    tight = SolverSettings(eps_abs=1e-9, eps_rel=1e-9, options={"polishing": False})
+    capped = make_solver("osqp", dataclasses.replace(tight, max_iter=200))
+    capped.setup(qp)
+    assert capped.solve().status.name == "MAX_ITER"
+    own = make_solver("osqp", tight)
+    own.setup(qp)
+    sol = own.solve()
+    assert sol.status.ok and sol.iterations > 200
+    assert SolverSettings().max_iter is None
+    assert SolverSettings().max_iter_or(200) == 200 and SolverSettings(max_iter=7).max_iter_or(200) == 7
+    # the project's interior-point solvers take their own cap and still converge
+    for name, problem in (("kkt", qp), ("kkt-riccati", staged_feasible(np.random.default_rng(13)))):
+        solver = make_solver(name, SolverSettings())
+        solver.setup(problem)
+        assert solver.solve().status.ok
