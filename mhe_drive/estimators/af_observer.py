@@ -34,7 +34,7 @@ import numpy as np
 
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
-from mhe_drive.estimators.base import Estimate, Measurement, config_from_options
+from mhe_drive.estimators.base import Estimate, Measurement, check_motor_and_Ts, config_from_options
 from mhe_drive.estimators.mhe import clarke_currents
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL
@@ -91,12 +91,8 @@ class AFObserver:
     provides = frozenset({"theta", "omega"})
 
     def __init__(self, motor: MotorParameters, Ts: float, config: AFObserverConfig) -> None:
-        if not (isinstance(Ts, int | float) and math.isfinite(Ts) and Ts > 0):
-            raise ConfigError(f"Ts = {Ts!r}: expected a number > 0 [s]")
-        if not isinstance(motor, MotorParameters):
-            raise ConfigError(f"motor must be MotorParameters, got {type(motor).__name__}")
+        self.Ts = check_motor_and_Ts("af-observer", motor, Ts)
         self.motor = motor
-        self.Ts = float(Ts)
         self.config = config
         w_c = 2.0 * math.pi * config.comp_bandwidth
         if w_c * self.Ts > 0.5:

@@ -23,7 +23,8 @@ from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
-from mhe_drive.errors import ConfigError
+from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.errors import ConfigError, MheDriveError
 
 T = TypeVar("T")
 
@@ -127,3 +128,13 @@ def config_from_options(who: str, config_cls: type[T], options: Mapping[str, Any
     if unknown:
         raise ConfigError(f"unknown option {unknown[0]!r} for estimator {who!r}; allowed: {allowed}")
     return config_cls(**options)
+
+
+def check_motor_and_Ts(who: str, motor: Any, Ts: Any, *, error: type[MheDriveError] = ConfigError) -> float:
+    """``Ts`` as a float after checking that ``motor`` is :class:`MotorParameters` and ``Ts`` a
+    finite number > 0 [s]; otherwise ``error`` with a message that starts with ``who``."""
+    if not isinstance(motor, MotorParameters):
+        raise error(f"{who}: motor must be MotorParameters, got {type(motor).__name__}")
+    if isinstance(Ts, bool) or not isinstance(Ts, int | float) or not (math.isfinite(Ts) and Ts > 0):
+        raise error(f"{who}: Ts = {Ts!r}: expected a finite number > 0 [s]")
+    return float(Ts)

@@ -38,7 +38,7 @@ from formulations.direct import HESSIANS, DirectModel, NewtonSettings, NewtonSta
 from formulations.fir import BoundedFIRFilter, FIRFilter
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
-from mhe_drive.estimators.base import Estimate, Measurement, config_from_options
+from mhe_drive.estimators.base import Estimate, Measurement, check_motor_and_Ts, config_from_options
 from mhe_drive.estimators.dual_pll import DualPLL, DualPLLParameters, wrap_angle
 from solvers import SolverSettings, available_solvers
 
@@ -268,12 +268,8 @@ class DirectEstimator:
     provides = frozenset({"theta", "omega"})
 
     def __init__(self, motor: MotorParameters, Ts: float, config: DirectEstimatorConfig) -> None:
-        if not isinstance(motor, MotorParameters):
-            raise ParameterError(f"motor must be a MotorParameters, got {type(motor).__name__}")
-        if isinstance(Ts, bool) or not isinstance(Ts, int | float) or not (math.isfinite(Ts) and Ts > 0):
-            raise ParameterError(f"Ts must be a finite number > 0, got {Ts!r}")
+        self.Ts = check_motor_and_Ts("direct", motor, Ts, error=ParameterError)
         self.motor = motor
-        self.Ts = float(Ts)
         self.config = config
         self.model = DirectModel(L_d=motor.L_d, L_q=motor.L_q, psi_f=motor.psi_f, Omega=config.omega_base)
         self.newton = NewtonSettings(
@@ -427,7 +423,6 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectE
         ``v_bar -= dv T sign(i_abc)`` with the interval's mean current (default 0: none, as
         in the paper's results).
     """
-    if not isinstance(motor, MotorParameters):
-        raise ParameterError(f"motor must be a MotorParameters, got {type(motor).__name__}")
+    check_motor_and_Ts("direct", motor, Ts, error=ParameterError)  # motor.n_p is read next
     options = {"omega_base": motor.n_p * 2.0 * math.pi * 25.0, **options}
     return DirectEstimator(motor, Ts, config_from_options("direct", DirectEstimatorConfig, options))

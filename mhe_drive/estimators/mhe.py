@@ -101,7 +101,7 @@ from formulations.mhe import (
 )
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
-from mhe_drive.estimators.base import Estimate, Measurement, config_from_options
+from mhe_drive.estimators.base import Estimate, Measurement, check_motor_and_Ts, config_from_options
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL, pll_step
 from solvers import InvalidSettingsError, SolverSettings, available_solvers, make_solver
@@ -362,12 +362,8 @@ class MHEEstimator:
     provides = frozenset({"theta", "omega", "i_ab"})
 
     def __init__(self, motor: MotorParameters, Ts: float, config: MHEConfig) -> None:
-        if not (isinstance(Ts, int | float) and math.isfinite(Ts) and Ts > 0):
-            raise ConfigError(f"Ts = {Ts!r}: expected a number > 0 [s]")
-        if not isinstance(motor, MotorParameters):
-            raise ConfigError(f"motor must be MotorParameters, got {type(motor).__name__}")
+        self.Ts = check_motor_and_Ts("mhe", motor, Ts)
         self.motor = motor
-        self.Ts = float(Ts)
         self.config = config
         cfg = config
         I_c = motor.psi_f / motor.L_q

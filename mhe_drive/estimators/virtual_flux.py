@@ -72,7 +72,7 @@ from formulations.virtual_flux import (
 )
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
-from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.base import Estimate, Measurement, check_motor_and_Ts
 
 #: Solver name of the paper's Newton iteration (every other name is a QP backend).
 NEWTON = "newton"
@@ -413,9 +413,8 @@ def check_inverter(who: str, o: Mapping[str, Any]) -> InverterModel:
 
 
 def check_motor(who: str, motor: Any, Ts: Any) -> float:
-    if not isinstance(motor, MotorParameters):
-        raise ConfigError(f"{who}: motor must be MotorParameters, got {type(motor).__name__}")
-    return check_number(who, "Ts", Ts, low=0.0, high=1.0, strict=True)
+    """:func:`~mhe_drive.estimators.base.check_motor_and_Ts`, and ``Ts <= 1`` s."""
+    return check_number(who, "Ts", check_motor_and_Ts(who, motor, Ts), low=0.0, high=1.0, strict=True)
 
 
 def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> VirtualFluxObserver:
