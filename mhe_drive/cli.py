@@ -364,6 +364,7 @@ def estimate_log(
     """
     from mhe_drive.errors import ConfigError
     from mhe_drive.estimators.registry import ESTIMATORS, make_estimator
+    from mhe_drive.experiments.simulation import wrap_to_pi
     from mhe_drive.logs import measurements, read_log
 
     if name not in ESTIMATORS:
@@ -398,7 +399,7 @@ def estimate_log(
     if {"theta", "omega"} <= estimator.provides:
         columns.update(theta_hat=theta_hat, omega_hat=omega_hat)
         if log.theta is not None and log.omega is not None:
-            err = np.degrees((theta_hat - log.theta + np.pi) % (2 * np.pi) - np.pi)
+            err = np.degrees(wrap_to_pi(theta_hat - log.theta))
             metrics["theta_err_rms_deg"] = float(np.sqrt(np.mean(err**2)))
             metrics["theta_err_max_deg"] = float(np.max(np.abs(err)))
             metrics["omega_err_rms"] = float(np.sqrt(np.mean((omega_hat - log.omega) ** 2)))

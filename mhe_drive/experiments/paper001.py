@@ -82,7 +82,7 @@ from mhe_drive.experiments.figure_tools import (
     only_with_metric,
     save_png,
 )
-from mhe_drive.experiments.simulation import RecordingEstimator, evaluate
+from mhe_drive.experiments.simulation import RecordingEstimator, evaluate, wrap_to_pi
 from mhe_drive.simulate import simulate
 from solvers import available_solvers
 
@@ -100,7 +100,7 @@ PAPER_TABLE_II = {
 
 
 def _wrap_deg(angle: np.ndarray) -> np.ndarray:
-    return np.degrees((angle + np.pi) % (2 * np.pi) - np.pi)
+    return np.degrees(wrap_to_pi(angle))
 
 
 def _inverter_options(drive: DriveParameters) -> dict[str, float]:

@@ -51,6 +51,7 @@ from mhe_drive.experiments.figure_tools import (
     only_with_metric,
     save_png,
 )
+from mhe_drive.experiments.simulation import wrap_to_pi
 from mhe_drive.simulate import SimulationResult, simulate
 
 DRIVE = "preindl2020"
@@ -147,7 +148,7 @@ def _run(
 
 def _errors(res: SimulationResult) -> tuple[np.ndarray, np.ndarray]:
     """Angle error wrapped to [-pi, pi] [rad] and speed error [rad/s]."""
-    e_theta = np.remainder(res.theta_hat - res.theta + math.pi, 2 * math.pi) - math.pi
+    e_theta = wrap_to_pi(res.theta_hat - res.theta)
     return e_theta, res.omega_hat - res.omega
 
 
@@ -212,7 +213,7 @@ def _responses(
     hit, _ = _run(drive, base, p, seed, injections)
     e_ref, w_ref = _errors(ref)
     e_hit, w_hit = _errors(hit)
-    d_theta = np.remainder(e_hit - e_ref + math.pi, 2 * math.pi) - math.pi
+    d_theta = wrap_to_pi(e_hit - e_ref)
     return ref, hit, rec_ref, d_theta, w_hit - w_ref
 
 

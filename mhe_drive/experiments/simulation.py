@@ -259,8 +259,9 @@ class RecordingEstimator:
         return est
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2 * np.pi) - np.pi
+def wrap_to_pi(angle: np.ndarray) -> np.ndarray:
+    """Angles [rad] wrapped to ``[-pi, pi)``, elementwise (angle errors of estimates)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
 def _rms(x: np.ndarray) -> float:
@@ -285,7 +286,7 @@ def evaluate(
     series: dict[str, np.ndarray] = {"t": result.t, "omega": result.omega, "T_e": result.T_e}
     provides = recorder.provides if recorder is not None else frozenset()
     if "theta" in provides:
-        err_deg = np.degrees(_wrap(result.theta_hat - result.theta))
+        err_deg = np.degrees(wrap_to_pi(result.theta_hat - result.theta))
         metrics["theta_err_rms_deg"] = _rms(err_deg[keep])
         metrics["theta_err_max_deg"] = _max_abs(err_deg[keep])
         series.update(theta=result.theta, theta_hat=result.theta_hat, theta_err_deg=err_deg)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
@@ -14,16 +13,13 @@ from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.af_observer import make_estimator
 from mhe_drive.estimators.registry import make_estimator as make_named
+from mhe_drive.experiments.simulation import wrap_to_pi
 from mhe_drive.logs import RecordedLog, measurements
 from mhe_drive.simulate import simulate
 
 DRIVE = drive_parameters("andersson2018")
 MOTOR = DRIVE.motor
 Ts = DRIVE.Ts
-
-
-def wrap(a: np.ndarray) -> np.ndarray:
-    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +32,7 @@ def steady_log():
 def angle_error_deg(est, run, log) -> np.ndarray:
     est.reset(float(run.theta[0]), float(run.omega[0]))
     theta = np.array([est.step(m).theta for m in measurements(log)])
-    return np.degrees(np.abs(wrap(theta - run.theta)))
+    return np.degrees(np.abs(wrap_to_pi(theta - run.theta)))
 
 
 def test_options_are_validated() -> None:
@@ -85,7 +81,7 @@ def test_closed_loop_sensorless_short_run() -> None:
         estimator=est,
         feedback=Feedback.SENSORLESS,
     )
-    err = np.degrees(np.abs(wrap(run.theta_hat - run.theta)))
+    err = np.degrees(np.abs(wrap_to_pi(run.theta_hat - run.theta)))
     assert err.max() < 12.0
     assert abs(run.T_e[-1] - 65.0) < 10.0
 

@@ -18,6 +18,7 @@ from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimator, Measurement
 from mhe_drive.estimators.mhe import clarke_currents, make_estimator
 from mhe_drive.estimators.pll import QuadraturePLL, pll_error
+from mhe_drive.experiments.simulation import wrap_to_pi
 from mhe_drive.logs import RecordedLog, measurements
 from mhe_drive.simulate import simulate
 from solvers import available_solvers
@@ -25,10 +26,6 @@ from solvers import available_solvers
 DRIVE = drive_parameters("andersson2018")
 MOTOR = DRIVE.motor
 Ts = DRIVE.Ts
-
-
-def wrap(a: np.ndarray) -> np.ndarray:
-    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +86,7 @@ def test_pll_tracks_a_reversal_through_zero_speed() -> None:
     pll.reset(float(theta[0]), float(omega[0]))
     est = np.array([pll.update(math.cos(a), math.sin(a))[0] for a in theta])
     alpha_max = 300.0 * 2 * math.pi * 0.5
-    assert np.abs(wrap(est - theta)).max() < 1.05 * alpha_max / pll.K_i
+    assert np.abs(wrap_to_pi(est - theta)).max() < 1.05 * alpha_max / pll.K_i
 
 
 # -- options -------------------------------------------------------------------------------
@@ -135,7 +132,7 @@ def test_open_loop_on_a_log_tracks_angle_and_current(torque_step_log) -> None:
         out_l["ok"].append(e.ok)
         psi.append(math.hypot(est._x[2], est._x[3]) * MOTOR.L_q)
     out = {k: np.array(v) for k, v in out_l.items()}
-    err = np.degrees(np.abs(wrap(out["theta"] - run.theta)))
+    err = np.degrees(np.abs(wrap_to_pi(out["theta"] - run.theta)))
     assert out["ok"].all()
     # active-flux magnitude (001 eq. 1) before and after the step (the commanded voltage
     # misses the inverter's dead-time and on-state drops: about 2.5 V of 33 V back-EMF)
@@ -196,7 +193,7 @@ def test_every_backend_gives_the_same_estimates(torque_step_log, backend: str) -
     out = run_log(make_estimator(MOTOR, Ts, N=3, solver=backend, eps=eps), run, log)
     assert out["ok"].all()
     tol = 1e-3 if backend in FIRST_ORDER else 1e-5  # rad
-    assert np.abs(wrap(out["theta"] - ref["theta"])).max() < tol
+    assert np.abs(wrap_to_pi(out["theta"] - ref["theta"])).max() < tol
     np.testing.assert_allclose(out["i_ab"], ref["i_ab"], atol=50 * tol)
 
 
@@ -228,7 +225,7 @@ def test_missing_samples_keep_the_estimate_going(torque_step_log) -> None:
     i_abc[drop] = np.nan
     out = run_log(make_estimator(MOTOR, Ts, N=3), run, replace(log, i_abc=i_abc))
     assert out["ok"].all()
-    assert np.degrees(np.abs(wrap(out["theta"] - run.theta)))[400:].max() < 8.0
+    assert np.degrees(np.abs(wrap_to_pi(out["theta"] - run.theta)))[400:].max() < 8.0
 
 
 def test_constraint_activity_is_reported(torque_step_log) -> None:
@@ -271,7 +268,7 @@ def test_closed_loop_sensorless_short_run() -> None:
         estimator=est,
         feedback=Feedback.SENSORLESS,
     )
-    err = np.degrees(np.abs(wrap(run.theta_hat - run.theta)))
+    err = np.degrees(np.abs(wrap_to_pi(run.theta_hat - run.theta)))
     assert run.ok.all()
     assert err.max() < 10.0
     assert abs(run.T_e[-1] - 65.0) < 10.0  # the torque reaches the reference
@@ -380,7 +377,7 @@ def test_sensorless_no_load_reversal_keeps_the_angle(seed: int) -> None:
     run = simulate(
         DRIVE, _reversal_profile(300.0, 0.3), estimator=est, feedback=Feedback.SENSORLESS, seed=seed
     )
-    err = np.degrees(np.abs(wrap(run.theta_hat - run.theta)))
+    err = np.degrees(np.abs(wrap_to_pi(run.theta_hat - run.theta)))
     assert err[run.t > 0.02].max() < 90.0
     assert err[run.t > 0.45].max() < 10.0
 
