@@ -34,6 +34,12 @@ def new_figure(
     return fig, fig.subplots(rows, cols, sharex=sharex, squeeze=False)
 
 
+def slug(case: str) -> str:
+    """A case name as a file-name part: characters other than letters, digits, ``-`` and ``_``
+    become ``_``, at most 80 of them."""
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in case)[:80]
+
+
 def save_png(fig: Any, out_dir: Path, name: str) -> Path:
     """Write ``fig`` as ``out_dir/name.png`` and return the path."""
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -91,6 +91,7 @@ from mhe_drive.experiments.figure_tools import (
     only_with_column,
     only_with_metric,
     save_png,
+    slug,
 )
 from mhe_drive.simulate import SimulationResult, simulate
 
@@ -634,10 +635,6 @@ CASE_KINDS: dict[str, CaseKind] = {
 _figure = partial(new_figure)
 
 
-def _slug(case: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in case)[:80]
-
-
 def _grid(s: Mapping[str, np.ndarray], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     theta = np.asarray(s["theta"])
     omega = np.asarray(s["omega"])
@@ -677,7 +674,7 @@ def figure_det_jacobian(
             a.set_xlabel("theta [rad]")
             a.set_ylabel("speed [rpm]")
         fig.suptitle(f"000 Fig. 3 analogue ({case})", fontsize=9)
-        paths.append(save_png(fig, out_dir, f"fig3_det_jacobian_{_slug(case)}"))
+        paths.append(save_png(fig, out_dir, f"fig3_det_jacobian_{slug(case)}"))
     return paths
 
 
@@ -698,7 +695,7 @@ def figure_det_hessian(
             ax[0, j].set_xlabel("theta [rad]")
             ax[0, j].set_ylabel("speed [rpm]")
         fig.suptitle(f"000 Fig. 4 analogue ({case}); det H <= 1e-12 drawn at 1e-12", fontsize=9)
-        paths.append(save_png(fig, out_dir, f"fig4_det_hessian_{_slug(case)}"))
+        paths.append(save_png(fig, out_dir, f"fig4_det_hessian_{slug(case)}"))
     return paths
 
 
@@ -749,7 +746,7 @@ def _traces(
         ax[-1, 0].set_xlabel("t [ms]")
         ax[0, 0].legend(fontsize=7, loc="lower right")
         fig.suptitle(f"{title}: {case}", fontsize=9)
-        paths.append(save_png(fig, out_dir, f"{name}_{_slug(case)}"))
+        paths.append(save_png(fig, out_dir, f"{name}_{slug(case)}"))
     return paths
 
 

@@ -50,6 +50,7 @@ from mhe_drive.experiments.figure_tools import (
     only_swept,
     only_with_metric,
     save_png,
+    slug,
 )
 from mhe_drive.experiments.simulation import wrap_to_pi
 from mhe_drive.simulate import SimulationResult, simulate
@@ -500,10 +501,6 @@ CASE_KINDS: dict[str, CaseKind] = {
 _figure = partial(new_figure, sharex="col")
 
 
-def _slug(case: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in case)[:80]
-
-
 def _curves(
     table: Any, axis: str, metric: str, how: str = "mean"
 ) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -552,7 +549,7 @@ def figure_speed_control(
         for a in ax[:3, 0]:
             a.legend(loc="upper right", fontsize=7)
         fig.suptitle(f"002 Fig. 5 analogue: {case}", fontsize=9)
-        paths.append(save_png(fig, out_dir, f"fig5_{_slug(case)}"))
+        paths.append(save_png(fig, out_dir, f"fig5_{slug(case)}"))
     return paths
 
 
