@@ -229,14 +229,13 @@ class VirtualFluxModel:
         return np.diag([self.L_d, self.L_q]) @ np.asarray(i_dq, dtype=float) + self.psi_r
 
     def jacobian(self, theta_prev: float, theta: float, omega: float) -> np.ndarray:
-        r"""``J_h = [c_s(theta_prev)' L^-1 ; c_s(theta)' L^-1 A(omega)]``, ``dh/dlambda`` [1/H]."""
-        A = transition_matrix(omega, self.Ts, self.transition)
-        return np.vstack(
-            [
-                phase_row(theta_prev, self.phase) @ self.L_inv,
-                phase_row(theta, self.phase) @ self.L_inv @ A,
-            ]
-        )
+        r"""``J_h = [c_s(theta_prev)' L^-1 ; c_s(theta)' L^-1 A(omega)]``, ``dh/dlambda`` [1/H]:
+        the ``G`` of :meth:`step`, which does not depend on the currents or the input."""
+        G, _, _, _ = _step_arrays(
+            float(theta_prev), float(theta), float(omega), 0.0, 0.0, _NO_INPUT,
+            self.Ts, self.phase, self.L_d, self.L_q, self.psi_f, self.transition == "exact",
+        )  # fmt: skip
+        return G
 
     def step(
         self,
@@ -493,6 +492,8 @@ class ObserverStep:
         return NewtonResult(x, lam, iterations, converged, g_step)
 
 
+#: The zero input of :meth:`VirtualFluxModel.jacobian`'s call to :func:`_step_arrays`.
+_NO_INPUT = np.zeros(2)
 #: Placeholder start point of :func:`_newton_kernel` when it computes the start itself.
 _NO_START = np.zeros(2)
 
