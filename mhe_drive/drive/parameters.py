@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, replace
 
 from mhe_drive.errors import ParameterError
+from mhe_drive.signals import inverter_dv
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,12 @@ class InverterParameters:
     def V_max(self) -> float:
         """Radius of the circle inscribed in the voltage hexagon, ``V_dc / sqrt(3)`` [V]."""
         return self.V_dc / math.sqrt(3.0)
+
+    @property
+    def dv(self) -> float:
+        """Amplitude of the per-phase average voltage error ``(T_i / T_sw) V_dc + V_on`` [V]
+        (:func:`mhe_drive.signals.inverter_dv`)."""
+        return inverter_dv(self.V_dc, self.T_i, self.T_sw, self.V_on)
 
     def ideal(self) -> InverterParameters:
         """The same inverter without dead time and on-state drop."""
