@@ -16,7 +16,7 @@ from solvers.errors import (
     UnknownSolverError,
 )
 from solvers.problem import QP, StagedQP
-from solvers.registry import available_solvers, known_solvers, make_solver, solve
+from solvers.registry import SolverTraits, available_solvers, known_solvers, make_solver, solve, solver_traits
 from solvers.settings import SolverSettings
 from solvers.solution import ACTIVE_TOL, QPSolution, SolveStatus
 
@@ -32,6 +32,7 @@ __all__ = [
     "Solver",
     "SolverSettings",
     "SolverUnavailableError",
+    "SolverTraits",
     "SolverUsageError",
     "SolversError",
     "StagedQP",
@@ -40,4 +41,5 @@ __all__ = [
     "known_solvers",
     "make_solver",
     "solve",
+    "solver_traits",
 ]

@@ -68,6 +68,11 @@ class BaseSolver(abc.ABC):
     #: Whether ``solve()`` without a guess starts from this solver's previous solution
     #: (a backend that keeps its own iterate between solves sets this to False).
     warm_starts_from_last: ClassVar[bool] = True
+    #: Whether its iterations are cheap first-order (ADMM-type) steps, so that it needs
+    #: many more of them than an interior-point or active-set method.
+    first_order: ClassVar[bool] = False
+    #: Whether it has the stage-wise fast path ``update_stages(...)`` / ``solve_fast()``.
+    fast_path: ClassVar[bool] = False
     #: Backend option names accepted in ``SolverSettings.options``.
     known_options: ClassVar[frozenset[str]] = frozenset()
 

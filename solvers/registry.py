@@ -73,29 +73,79 @@ def available_solvers() -> list[str]:
     return names + [QPSOLVERS_PREFIX + s for s in _qpsolvers_installed()]
 
 
-def make_solver(name: str, settings: SolverSettings | None = None) -> BaseSolver:
-    """A persistent solver of backend ``name`` (see the module docstring for names)."""
-    if not isinstance(name, str):
-        raise UnknownSolverError(f"solver name must be a string, got {name!r}")
-    if name.startswith(QPSOLVERS_PREFIX):
-        inner = name[len(QPSOLVERS_PREFIX) :]
-        installed = _qpsolvers_installed()
-        if inner not in installed:
-            raise UnknownSolverError(
-                f"unknown or uninstalled qpsolvers backend {inner!r}; installed: {installed}"
-                " (install more with pip install 'qpsolvers[<name>]')"
-            )
-        from solvers.backends.qpsolvers_ import QpsolversSolver
+@dataclass(frozen=True)
+class SolverTraits:
+    """What a backend is, known without constructing it (see :class:`~solvers.base.BaseSolver`)."""
 
-        return QpsolversSolver(inner, settings)
+    #: Cheap first-order (ADMM-type) iterations, many more of them than other methods need.
+    first_order: bool
+    #: Has the stage-wise fast path ``update_stages(...)`` / ``solve_fast()``.
+    fast_path: bool
+    #: ``solve()`` without a guess starts from the previous solution.
+    warm_starts_from_last: bool
+
+
+def _qpsolvers_inner(name: str) -> str:
+    """The inner solver's name of ``"qpsolvers:<inner>"``, checked to be installed."""
+    inner = name[len(QPSOLVERS_PREFIX) :]
+    installed = _qpsolvers_installed()
+    if inner not in installed:
+        raise UnknownSolverError(
+            f"unknown or uninstalled qpsolvers backend {inner!r}; installed: {installed}"
+            " (install more with pip install 'qpsolvers[<name>]')"
+        )
+    return inner
+
+
+def _backend_class(name: str) -> type[BaseSolver]:
+    """The class of the registered backend ``name`` (not a qpsolvers one), imported."""
     entry = _BACKENDS.get(name)
     if entry is None:
         raise UnknownSolverError(f"unknown solver {name!r}; known: {known_solvers()}")
     if entry.requires is not None and not _importable(entry.requires):
         raise SolverUnavailableError(f"solver {name!r} needs the package {entry.requires!r}: {entry.install}")
     module = importlib.import_module(entry.module)
-    cls = getattr(module, entry.cls)
-    return cls(settings)
+    cls: type[BaseSolver] = getattr(module, entry.cls)
+    return cls
+
+
+def _check_name(name: object) -> None:
+    if not isinstance(name, str):
+        raise UnknownSolverError(f"solver name must be a string, got {name!r}")
+
+
+def make_solver(name: str, settings: SolverSettings | None = None) -> BaseSolver:
+    """A persistent solver of backend ``name`` (see the module docstring for names)."""
+    _check_name(name)
+    if name.startswith(QPSOLVERS_PREFIX):
+        inner = _qpsolvers_inner(name)
+        from solvers.backends.qpsolvers_ import QpsolversSolver
+
+        return QpsolversSolver(inner, settings)
+    return _backend_class(name)(settings)
+
+
+def solver_traits(name: str) -> SolverTraits:
+    """The traits of backend ``name`` without constructing a solver.
+
+    Raises the errors of :func:`make_solver` for an unknown or uninstalled name.
+    """
+    _check_name(name)
+    if name.startswith(QPSOLVERS_PREFIX):
+        inner = _qpsolvers_inner(name)
+        from solvers.backends.qpsolvers_ import GENERIC, INNER, QpsolversSolver
+
+        return SolverTraits(
+            first_order=INNER.get(inner, GENERIC).first_order,
+            fast_path=QpsolversSolver.fast_path,
+            warm_starts_from_last=QpsolversSolver.warm_starts_from_last,
+        )
+    cls = _backend_class(name)
+    return SolverTraits(
+        first_order=cls.first_order,
+        fast_path=cls.fast_path,
+        warm_starts_from_last=cls.warm_starts_from_last,
+    )
 
 
 def solve(

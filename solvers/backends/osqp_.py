@@ -76,6 +76,7 @@ class OSQPSolver(BaseSolver):
     """Persistent OSQP solver (see the module docstring)."""
 
     name: ClassVar[str] = "osqp"
+    first_order: ClassVar[bool] = True  # ADMM
     known_options: ClassVar[frozenset[str]] = _native_names()
 
     def __init__(self, settings: SolverSettings | None = None) -> None:

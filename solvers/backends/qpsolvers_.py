@@ -148,6 +148,8 @@ class InnerSolver:
     dense: bool = False
     #: Whether the inner solver uses ``initvals``.
     warm: bool = False
+    #: Whether the inner solver takes cheap first-order (ADMM-type) iterations, many of them.
+    first_order: bool = False
     #: The inner solver's own code from ``solution.extras`` -> SolveStatus (None: unknown).
     status: Callable[[qpsolvers.Solution], SolveStatus | None] = _no_code
     iterations: Callable[[qpsolvers.Solution], int] = _iter_none
@@ -199,6 +201,7 @@ INNER: dict[str, InnerSolver] = {
         },
         options=frozenset({"polishing", "rho", "sigma", "alpha", "eps_prim_inf", "eps_dual_inf", "scaling"}),
         warm=True,
+        first_order=True,
         status=_osqp_status,
         iterations=_iter_info,
     ),
@@ -222,6 +225,7 @@ INNER: dict[str, InnerSolver] = {
         # without the duality-gap check ProxQP stops on residuals alone, 1e-6 off at eps 1e-10
         defaults={"check_duality_gap": True},
         warm=True,
+        first_order=True,
         status=_proxqp_status,
         iterations=_iter_info,
     ),
@@ -235,6 +239,7 @@ INNER: dict[str, InnerSolver] = {
         },
         options=frozenset({"eps_infeas", "normalize", "scale", "adaptive_scale", "acceleration_lookback"}),
         warm=True,
+        first_order=True,
         status=_scs_status,
         iterations=lambda sol: int(sol.extras.get("iter", 0)),
     ),
@@ -326,6 +331,7 @@ class QpsolversSolver(BaseSolver):
     """One qpsolvers inner solver (see the module docstring); ``name`` is ``"qpsolvers:<inner>"``."""
 
     known_options: ClassVar[frozenset[str]] = frozenset()  # per instance: the inner solver's
+    first_order: ClassVar[bool] = False  # per instance: the inner solver's
     _conv: _Conversion  # set by _setup (BaseSolver calls nothing else before setup)
 
     def __init__(self, inner_name: str, settings: SolverSettings | None = None) -> None:
@@ -338,6 +344,7 @@ class QpsolversSolver(BaseSolver):
         self.inner = INNER.get(inner_name, GENERIC)
         self.name = f"qpsolvers:{inner_name}"  # type: ignore[misc]
         self.known_options = frozenset(self.inner.options)  # type: ignore[misc]
+        self.first_order = self.inner.first_order  # type: ignore[misc]
         super().__init__(settings)
         self._kwargs = {**self.inner.defaults, **translate_settings(self.settings, self.inner.settings)}
         self._initvals: np.ndarray | None = None

@@ -115,6 +115,7 @@ class RiccatiKKTSolver(BaseSolver):
     name: ClassVar[str] = "kkt-riccati"
     # it keeps its own iterate (primal, multipliers, slacks, active set) between solves
     warm_starts_from_last: ClassVar[bool] = False
+    fast_path: ClassVar[bool] = True
     known_options: ClassVar[frozenset[str]] = frozenset({"warm_start_margin", "method", "max_active"})
 
     def __init__(self, settings: SolverSettings | None = None) -> None:
