@@ -550,6 +550,101 @@ LAYOUT = (
 )
 
 
+def _position(group: str) -> int:
+    """Position of ``group`` in :data:`LAYOUT` (its index into the offsets)."""
+    return [name for name, _, _ in LAYOUT].index(group)
+
+
+def _size(group: str) -> int:
+    """Number of member arrays of ``group``."""
+    return len(LAYOUT[_position(group)][2])
+
+
+def _index(member: str) -> int:
+    """Position of the array ``member`` within its group."""
+    for _, _, names in LAYOUT:
+        if member in names:
+            return names.index(member)
+    raise KeyError(member)
+
+
+# The buffer's indices by name, for the kernels (numba freezes these globals when it
+# compiles): AT_<group> is the group's position in LAYOUT, SIZE_<group> the number of
+# members of a group of several, IX_<member> the member's position within its group.
+AT_A = _position("A")
+AT_B = _position("B")
+AT_Kg = _position("Kg")
+AT_C = _position("C")
+AT_G_Q = _position("G_Q")
+AT_G_R = _position("G_R")
+AT_G_X = _position("G_X")
+AT_G_L = _position("G_L")
+AT_G_W = _position("G_W")
+AT_G_MX = _position("G_MX")
+AT_G_MW = _position("G_MW")
+AT_G_F = _position("G_F")
+AT_Gm = _position("Gm")
+AT_H = _position("H")
+AT_u = _position("u")
+AT_hwv = _position("hwv")
+AT_vx = _position("vx")
+AT_vw = _position("vw")
+SIZE_G_Q = _size("G_Q")
+SIZE_G_R = _size("G_R")
+SIZE_G_X = _size("G_X")
+SIZE_G_L = _size("G_L")
+SIZE_G_W = _size("G_W")
+SIZE_G_MX = _size("G_MX")
+SIZE_G_MW = _size("G_MW")
+SIZE_G_F = _size("G_F")
+IX_Q = _index("Q")
+IX_Pm = _index("Pm")
+IX_R = _index("R")
+IX_Lww = _index("Lww")
+IX_q = _index("q")
+IX_x = _index("x")
+IX_rx = _index("rx")
+IX_g = _index("g")
+IX_pv = _index("pv")
+IX_dx = _index("dx")
+IX_c = _index("c")
+IX_lam = _index("lam")
+IX_re = _index("re")
+IX_dlam = _index("dlam")
+IX_r = _index("r")
+IX_w = _index("w")
+IX_rw = _index("rw")
+IX_hh = _index("hh")
+IX_kff = _index("kff")
+IX_dw = _index("dw")
+IX_hx = _index("hx")
+IX_mx = _index("mx")
+IX_sx = _index("sx")
+IX_zx = _index("zx")
+IX_Wx = _index("Wx")
+IX_rgx = _index("rgx")
+IX_rcx = _index("rcx")
+IX_tx = _index("tx")
+IX_dsx = _index("dsx")
+IX_dzx = _index("dzx")
+IX_dsx_a = _index("dsx_a")
+IX_dzx_a = _index("dzx_a")
+IX_hw = _index("hw")
+IX_mw = _index("mw")
+IX_sw = _index("sw")
+IX_zw = _index("zw")
+IX_Ww = _index("Ww")
+IX_rgw = _index("rgw")
+IX_rcw = _index("rcw")
+IX_tw = _index("tw")
+IX_dsw = _index("dsw")
+IX_dzw = _index("dzw")
+IX_dsw_a = _index("dsw_a")
+IX_dzw_a = _index("dzw_a")
+IX_L0 = _index("L0")
+IX_F = _index("F")
+
+
 def layout(N: int, nx: int, nw: int, nc: int) -> tuple[dict[str, tuple[int, ...]], np.ndarray]:
     """Shapes of the buffer's groups (with the member axis for groups of several arrays)
     and their offsets (``len(LAYOUT) + 1`` entries)."""
@@ -616,24 +711,24 @@ def load_stages(buf, off, N, nx, nw, nc, A, B, c, Q, q, R, r, C, x_ub, x_lb, d_u
     N1 = N + 1
     mxw = 2 * nx + 2 * nc
     if A.size:
-        _load3(_v3(buf, off, 0, N, nx, nx), A)
+        _load3(_v3(buf, off, AT_A, N, nx, nx), A)
     if B.size:
-        _load3(_v3(buf, off, 1, N, nx, nw), B)
+        _load3(_v3(buf, off, AT_B, N, nx, nw), B)
     if C.size:
-        _load3(_v3(buf, off, 3, N1, nc, nx), C)
+        _load3(_v3(buf, off, AT_C, N1, nc, nx), C)
     if Q.size:
-        _load3(_v4(buf, off, 4, 2, N1, nx, nx)[0], Q)
+        _load3(_v4(buf, off, AT_G_Q, SIZE_G_Q, N1, nx, nx)[IX_Q], Q)
     if R.size:
-        _load3(_v4(buf, off, 5, 2, N, nw, nw)[0], R)
+        _load3(_v4(buf, off, AT_G_R, SIZE_G_R, N, nw, nw)[IX_R], R)
     if q.size:
-        _load2(_v3(buf, off, 6, 6, N1, nx)[0], q)
+        _load2(_v3(buf, off, AT_G_X, SIZE_G_X, N1, nx)[IX_q], q)
     if c.size:
-        _load2(_v3(buf, off, 7, 4, N, nx)[0], c)
+        _load2(_v3(buf, off, AT_G_L, SIZE_G_L, N, nx)[IX_c], c)
     if r.size:
-        _load2(_v3(buf, off, 8, 6, N, nw)[0], r)
-    G_MX = _v3(buf, off, 9, 12, N1, mxw)
-    hx = G_MX[0]
-    mx = G_MX[1]
+        _load2(_v3(buf, off, AT_G_W, SIZE_G_W, N, nw)[IX_r], r)
+    G_MX = _v3(buf, off, AT_G_MX, SIZE_G_MX, N1, mxw)
+    hx = G_MX[IX_hx]
+    mx = G_MX[IX_mx]
     if x_ub.size:
         _load_bound(hx, mx, x_ub, 0, 1.0)
     if x_lb.size:
@@ -642,11 +737,11 @@ def load_stages(buf, off, N, nx, nw, nc, A, B, c, Q, q, R, r, C, x_ub, x_lb, d_u
         _load_bound(hx, mx, d_ub, 2 * nx, 1.0)
     if d_lb.size:
         _load_bound(hx, mx, d_lb, 2 * nx + nc, -1.0)
-    G_MW = _v3(buf, off, 10, 12, N, 2 * nw)
+    G_MW = _v3(buf, off, AT_G_MW, SIZE_G_MW, N, 2 * nw)
     if w_ub.size:
-        _load_bound(G_MW[0], G_MW[1], w_ub, 0, 1.0)
+        _load_bound(G_MW[IX_hw], G_MW[IX_mw], w_ub, 0, 1.0)
     if w_lb.size:
-        _load_bound(G_MW[0], G_MW[1], w_lb, nw, -1.0)
+        _load_bound(G_MW[IX_hw], G_MW[IX_mw], w_lb, nw, -1.0)
 
 
 @_jit
@@ -738,70 +833,70 @@ def ipm_staged(
     N1 = N + 1
     mxw = 2 * nx + 2 * nc
     mww = 2 * nw
-    A = _v3(buf, off, 0, N, nx, nx)
-    B = _v3(buf, off, 1, N, nx, nw)
-    G_L = _v3(buf, off, 7, 4, N, nx)
-    G_Q = _v4(buf, off, 4, 2, N1, nx, nx)
-    G_X = _v3(buf, off, 6, 6, N1, nx)
-    G_R = _v4(buf, off, 5, 2, N, nw, nw)
-    G_W = _v3(buf, off, 8, 6, N, nw)
-    C = _v3(buf, off, 3, N1, nc, nx)
-    G_MX = _v3(buf, off, 9, 12, N1, mxw)
-    G_MW = _v3(buf, off, 10, 12, N, mww)
-    Kg = _v3(buf, off, 2, N, nw, nx)
-    G_F = _v3(buf, off, 11, 2, nx, nx)
-    Gm = _v2(buf, off, 12, nx, nw)
-    H = _v2(buf, off, 13, nw, nw)
-    u = _v1(buf, off, 14, nx)
-    hwv = _v1(buf, off, 15, nw)
-    vx = _v1(buf, off, 16, mxw)
-    vw = _v1(buf, off, 17, mww)
-    c = G_L[0]
-    Q = G_Q[0]
-    q = G_X[0]
-    R = G_R[0]
-    r = G_W[0]
-    hx = G_MX[0]
-    hw = G_MW[0]
-    mx = G_MX[1]
-    mw = G_MW[1]
-    x = G_X[1]
-    w = G_W[1]
-    lam = G_L[1]
-    sx = G_MX[2]
-    zx = G_MX[3]
-    sw = G_MW[2]
-    zw = G_MW[3]
-    Wx = G_MX[4]
-    Ww = G_MW[4]
-    Pm = G_Q[1]
-    Lww = G_R[1]
-    L0 = G_F[0]
-    F = G_F[1]
-    rx = G_X[2]
-    rw = G_W[2]
-    re = G_L[2]
-    rgx = G_MX[5]
-    rgw = G_MW[5]
-    rcx = G_MX[6]
-    rcw = G_MW[6]
-    g = G_X[3]
-    hh = G_W[3]
-    tx = G_MX[7]
-    tw = G_MW[7]
-    pv = G_X[4]
-    kff = G_W[4]
-    dx = G_X[5]
-    dw = G_W[5]
-    dlam = G_L[3]
-    dsx = G_MX[8]
-    dzx = G_MX[9]
-    dsw = G_MW[8]
-    dzw = G_MW[9]
-    dsx_a = G_MX[10]
-    dzx_a = G_MX[11]
-    dsw_a = G_MW[10]
-    dzw_a = G_MW[11]
+    A = _v3(buf, off, AT_A, N, nx, nx)
+    B = _v3(buf, off, AT_B, N, nx, nw)
+    G_L = _v3(buf, off, AT_G_L, SIZE_G_L, N, nx)
+    G_Q = _v4(buf, off, AT_G_Q, SIZE_G_Q, N1, nx, nx)
+    G_X = _v3(buf, off, AT_G_X, SIZE_G_X, N1, nx)
+    G_R = _v4(buf, off, AT_G_R, SIZE_G_R, N, nw, nw)
+    G_W = _v3(buf, off, AT_G_W, SIZE_G_W, N, nw)
+    C = _v3(buf, off, AT_C, N1, nc, nx)
+    G_MX = _v3(buf, off, AT_G_MX, SIZE_G_MX, N1, mxw)
+    G_MW = _v3(buf, off, AT_G_MW, SIZE_G_MW, N, mww)
+    Kg = _v3(buf, off, AT_Kg, N, nw, nx)
+    G_F = _v3(buf, off, AT_G_F, SIZE_G_F, nx, nx)
+    Gm = _v2(buf, off, AT_Gm, nx, nw)
+    H = _v2(buf, off, AT_H, nw, nw)
+    u = _v1(buf, off, AT_u, nx)
+    hwv = _v1(buf, off, AT_hwv, nw)
+    vx = _v1(buf, off, AT_vx, mxw)
+    vw = _v1(buf, off, AT_vw, mww)
+    c = G_L[IX_c]
+    Q = G_Q[IX_Q]
+    q = G_X[IX_q]
+    R = G_R[IX_R]
+    r = G_W[IX_r]
+    hx = G_MX[IX_hx]
+    hw = G_MW[IX_hw]
+    mx = G_MX[IX_mx]
+    mw = G_MW[IX_mw]
+    x = G_X[IX_x]
+    w = G_W[IX_w]
+    lam = G_L[IX_lam]
+    sx = G_MX[IX_sx]
+    zx = G_MX[IX_zx]
+    sw = G_MW[IX_sw]
+    zw = G_MW[IX_zw]
+    Wx = G_MX[IX_Wx]
+    Ww = G_MW[IX_Ww]
+    Pm = G_Q[IX_Pm]
+    Lww = G_R[IX_Lww]
+    L0 = G_F[IX_L0]
+    F = G_F[IX_F]
+    rx = G_X[IX_rx]
+    rw = G_W[IX_rw]
+    re = G_L[IX_re]
+    rgx = G_MX[IX_rgx]
+    rgw = G_MW[IX_rgw]
+    rcx = G_MX[IX_rcx]
+    rcw = G_MW[IX_rcw]
+    g = G_X[IX_g]
+    hh = G_W[IX_hh]
+    tx = G_MX[IX_tx]
+    tw = G_MW[IX_tw]
+    pv = G_X[IX_pv]
+    kff = G_W[IX_kff]
+    dx = G_X[IX_dx]
+    dw = G_W[IX_dw]
+    dlam = G_L[IX_dlam]
+    dsx = G_MX[IX_dsx]
+    dzx = G_MX[IX_dzx]
+    dsw = G_MW[IX_dsw]
+    dzw = G_MW[IX_dzw]
+    dsx_a = G_MX[IX_dsx_a]
+    dzx_a = G_MX[IX_dzx_a]
+    dsw_a = G_MW[IX_dsw_a]
+    dzw_a = G_MW[IX_dzw_a]
 
     mi = 0.0
     for v in mx.flat:
@@ -1251,45 +1346,45 @@ def active_set_staged(
     N1 = N + 1
     mxw = 2 * nx + 2 * nc
     mww = 2 * nw
-    A = _v3(buf, off, 0, N, nx, nx)
-    B = _v3(buf, off, 1, N, nx, nw)
-    Kg = _v3(buf, off, 2, N, nw, nx)
-    C = _v3(buf, off, 3, N1, nc, nx)
-    G_Q = _v4(buf, off, 4, 2, N1, nx, nx)
-    G_R = _v4(buf, off, 5, 2, N, nw, nw)
-    G_X = _v3(buf, off, 6, 6, N1, nx)
-    G_L = _v3(buf, off, 7, 4, N, nx)
-    G_W = _v3(buf, off, 8, 6, N, nw)
-    G_MX = _v3(buf, off, 9, 12, N1, mxw)
-    G_MW = _v3(buf, off, 10, 12, N, mww)
-    G_F = _v3(buf, off, 11, 2, nx, nx)
-    Gm = _v2(buf, off, 12, nx, nw)
-    H = _v2(buf, off, 13, nw, nw)
-    u = _v1(buf, off, 14, nx)
-    hwv = _v1(buf, off, 15, nw)
-    c = G_L[0]
-    lam = G_L[1]
-    dlam = G_L[3]
-    Q = G_Q[0]
-    Pm = G_Q[1]
-    R = G_R[0]
-    Lww = G_R[1]
-    q = G_X[0]
-    x = G_X[1]
-    pv = G_X[4]
-    dx = G_X[5]
-    r = G_W[0]
-    w = G_W[1]
-    kff = G_W[4]
-    dw = G_W[5]
-    hx = G_MX[0]
-    mx = G_MX[1]
-    Wx = G_MX[4]
-    hw = G_MW[0]
-    mw = G_MW[1]
-    Ww = G_MW[4]
-    L0 = G_F[0]
-    F = G_F[1]
+    A = _v3(buf, off, AT_A, N, nx, nx)
+    B = _v3(buf, off, AT_B, N, nx, nw)
+    Kg = _v3(buf, off, AT_Kg, N, nw, nx)
+    C = _v3(buf, off, AT_C, N1, nc, nx)
+    G_Q = _v4(buf, off, AT_G_Q, SIZE_G_Q, N1, nx, nx)
+    G_R = _v4(buf, off, AT_G_R, SIZE_G_R, N, nw, nw)
+    G_X = _v3(buf, off, AT_G_X, SIZE_G_X, N1, nx)
+    G_L = _v3(buf, off, AT_G_L, SIZE_G_L, N, nx)
+    G_W = _v3(buf, off, AT_G_W, SIZE_G_W, N, nw)
+    G_MX = _v3(buf, off, AT_G_MX, SIZE_G_MX, N1, mxw)
+    G_MW = _v3(buf, off, AT_G_MW, SIZE_G_MW, N, mww)
+    G_F = _v3(buf, off, AT_G_F, SIZE_G_F, nx, nx)
+    Gm = _v2(buf, off, AT_Gm, nx, nw)
+    H = _v2(buf, off, AT_H, nw, nw)
+    u = _v1(buf, off, AT_u, nx)
+    hwv = _v1(buf, off, AT_hwv, nw)
+    c = G_L[IX_c]
+    lam = G_L[IX_lam]
+    dlam = G_L[IX_dlam]
+    Q = G_Q[IX_Q]
+    Pm = G_Q[IX_Pm]
+    R = G_R[IX_R]
+    Lww = G_R[IX_Lww]
+    q = G_X[IX_q]
+    x = G_X[IX_x]
+    pv = G_X[IX_pv]
+    dx = G_X[IX_dx]
+    r = G_W[IX_r]
+    w = G_W[IX_w]
+    kff = G_W[IX_kff]
+    dw = G_W[IX_dw]
+    hx = G_MX[IX_hx]
+    mx = G_MX[IX_mx]
+    Wx = G_MX[IX_Wx]
+    hw = G_MW[IX_hw]
+    mw = G_MW[IX_mw]
+    Ww = G_MW[IX_Ww]
+    L0 = G_F[IX_L0]
+    F = G_F[IX_F]
     x0, w0, l0 = dx, dw, dlam  # z_0 in the step arrays
 
     mr = act.size
