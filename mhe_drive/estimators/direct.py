@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -182,7 +182,7 @@ class _PLLOutput:
 class DirectEstimatorConfig:
     """Options of :class:`DirectEstimator` (see :func:`make_estimator` for their meaning)."""
 
-    omega_base: float
+    omega_base: float | None = None
     max_iter: int = 5
     eps: float = 1e-4
     step: float = 1.0
@@ -212,7 +212,8 @@ class DirectEstimatorConfig:
             if value < low or (strict and value == low):
                 raise ConfigError(f"{name} = {value!r}: must be {'>' if strict else '>='} {low}")
 
-        number("omega_base", low=0.0, strict=True)
+        if self.omega_base is not None:
+            number("omega_base", low=0.0, strict=True)
         number("eps", low=0.0, strict=True)
         number("step", low=0.0, strict=True)
         if self.step > 1.0:
@@ -270,8 +271,11 @@ class DirectEstimator:
     def __init__(self, motor: MotorParameters, Ts: float, config: DirectEstimatorConfig) -> None:
         self.Ts = check_motor_and_Ts("direct", motor, Ts, error=ParameterError)
         self.motor = motor
-        self.config = config
-        self.model = DirectModel(L_d=motor.L_d, L_q=motor.L_q, psi_f=motor.psi_f, Omega=config.omega_base)
+        omega_base = config.omega_base
+        if omega_base is None:  # the electrical speed of 1500 rpm
+            omega_base = motor.n_p * 2.0 * math.pi * 25.0
+        self.config = replace(config, omega_base=omega_base)
+        self.model = DirectModel(L_d=motor.L_d, L_q=motor.L_q, psi_f=motor.psi_f, Omega=omega_base)
         self.newton = NewtonSettings(
             max_iter=config.max_iter,
             eps=config.eps,
@@ -375,7 +379,7 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectE
     omega_base : float
         Speed normalization ``Omega`` of ``z = [theta/pi, omega/Omega]`` [rad/s, electrical].
         Newton's iterates do not depend on it; it sets the scale of ``eps`` and of ``rho``.
-        Default: the electrical speed of 1500 rpm, ``n_p 2 pi 25``.
+        Default (``None``): the electrical speed of 1500 rpm, ``n_p 2 pi 25``.
     max_iter : int
         Newton iteration cap ``M`` (default 5).
     eps : float
@@ -423,6 +427,5 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectE
         ``v_bar -= dv T sign(i_abc)`` with the interval's mean current (default 0: none, as
         in the paper's results).
     """
-    check_motor_and_Ts("direct", motor, Ts, error=ParameterError)  # motor.n_p is read next
-    options = {"omega_base": motor.n_p * 2.0 * math.pi * 25.0, **options}
+    check_motor_and_Ts("direct", motor, Ts, error=ParameterError)
     return DirectEstimator(motor, Ts, config_from_options("direct", DirectEstimatorConfig, options))
