@@ -17,11 +17,14 @@ import importlib
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mhe_drive.errors import ConfigError
+
+if TYPE_CHECKING:
+    from mhe_drive.experiments.figures import FigureFunction
 
 _KIND = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*")
 
@@ -100,7 +103,8 @@ def is_timing_metric(name: str) -> bool:
 
 @dataclass(frozen=True)
 class CaseKind:
-    """A named kind of case: the function that runs one and its declared parameters.
+    """A named kind of case: the function that runs one, its declared parameters, its
+    metrics and its figures.
 
     Attributes
     ----------
@@ -117,6 +121,9 @@ class CaseKind:
     metrics
         Names of the metrics ``run`` returns, in table order, when known in advance (an
         experiment's ``metrics`` selection is then checked before anything runs).
+    figures
+        The kind's own figures (:data:`~mhe_drive.experiments.figures.FigureFunction`), drawn
+        by the report of an experiment of this kind after the generic ones.
     """
 
     run: Callable[..., CaseResult]
@@ -124,6 +131,7 @@ class CaseKind:
     doc: str
     check: Callable[[Mapping[str, Any]], None] | None = None
     metrics: tuple[str, ...] = ()
+    figures: tuple[FigureFunction, ...] = ()
 
     def validate(self, params: Mapping[str, Any]) -> dict[str, Any]:
         """Complete ``params`` with defaults and check each; unknown keys are errors."""

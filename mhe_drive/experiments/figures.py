@@ -1,33 +1,42 @@
-"""Figures every experiment gets, drawn from a results folder alone (PNG, Agg canvas).
+"""Figures of a results folder, drawn from the folder alone (PNG, Agg canvas).
+
+Every experiment gets the generic figures:
 
 - ``metrics*.png``: every metric per case, mean over seeds with the min-max range.
 - ``errors_time.png``: angle [electrical deg], speed [rad/s] and current [A] errors against
   time, one line per case (each case's first seed).
 - ``solve_time.png``: distribution of the per-sample solver time [us] per case.
 - ``constraint_activity.png``: when each reported constraint was active, per case.
-- then the figures of the kind's paper module (its ``FIGURES``: name -> function
-  ``(table: pandas.DataFrame, series_by_case, out_dir) -> list[Path]``).
+
+then the figures of its own case kind (:attr:`CaseKind.figures
+<mhe_drive.experiments.cases.CaseKind.figures>`), each a :data:`FigureFunction` of one
+:class:`FigureInput`. A figure function that raises is recorded in the report, not raised.
 
 Series names understood here (per sample, all of one length): ``t`` [s], ``theta_err_deg``,
 ``omega_err`` [rad/s], ``i_err`` [A], ``solve_time`` [s], ``ok`` (bool), and
 ``active_<name>`` (bool: constraint ``<name>`` active at that sample). Other series are kept
-for the paper modules' own figures.
+for the case kinds' own figures.
+
+matplotlib is imported on first use, so a module that declares figure functions costs
+nothing to import when it only runs cases.
 """
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import pyarrow as pa
-from matplotlib.figure import Figure
 
-from mhe_drive.experiments.results import ResultsDir
+if TYPE_CHECKING:
+    import pandas
+    import pyarrow as pa
+    from matplotlib.figure import Figure
+
+    from mhe_drive.experiments.results import ResultsDir
 
 MAX_LINES = 8  # cases drawn in one time-series axes
 METRICS_PER_PAGE = 12
@@ -38,12 +47,73 @@ ERROR_SERIES = (
 )
 
 
+@dataclass(frozen=True)
+class FigureInput:
+    """What a case kind's figure function draws from.
+
+    Attributes
+    ----------
+    table
+        The long results table (columns ``case``, the sweep axes and scalar fixed
+        parameters, ``seed``, ``metric``, ``value``).
+    series
+        Case id -> that case's saved series (the first seed that has them).
+    params
+        Case id -> that case's validated parameters (the keyword arguments of ``run``).
+    out_dir
+        Folder the figures go to.
+    """
+
+    table: pandas.DataFrame
+    series: Mapping[str, Mapping[str, np.ndarray]]
+    params: Mapping[str, Mapping[str, Any]]
+    out_dir: Path
+
+
+#: a case kind's figure: the files it wrote (none when the results hold nothing it draws)
+FigureFunction = Callable[[FigureInput], list[Path]]
+
+
+def new_figure(
+    rows: int,
+    cols: int = 1,
+    *,
+    width: float = 7.0,
+    height: float = 1.9,
+    pad: float = 0.6,
+    sharex: Literal["none", "all", "row", "col"] | bool = False,
+) -> tuple[Any, Any]:
+    """A constrained-layout figure of ``rows x cols`` panels (``width``, ``height`` per panel, inches)."""
+    fig = _figure(figsize=(width * cols, height * rows + pad), layout="constrained")
+    return fig, fig.subplots(rows, cols, sharex=sharex, squeeze=False)
+
+
+def slug(case: str) -> str:
+    """A case name as a file-name part: characters other than letters, digits, ``-`` and ``_``
+    become ``_``, at most 80 of them."""
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in case)[:80]
+
+
+def save_png(fig: Any, out_dir: Path, name: str) -> Path:
+    """Write ``fig`` as ``out_dir/name.png`` and return the path."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{name}.png"
+    fig.savefig(path, dpi=110)
+    return path
+
+
 @dataclass
 class FigureSet:
     """Figures drawn (title, path relative to the results folder) and the ones that failed."""
 
     figures: list[tuple[str, Path]] = field(default_factory=list)
     failures: list[tuple[str, str]] = field(default_factory=list)
+
+
+def _figure(**kwargs: Any) -> Figure:
+    from matplotlib.figure import Figure
+
+    return Figure(**kwargs)
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -84,7 +154,7 @@ def metric_figures(table: pa.Table, out_dir: Path) -> list[tuple[str, Path]]:
     for page_no, page in enumerate(pages, start=1):
         cols = min(3, len(page))
         rows = math.ceil(len(page) / cols)
-        fig = Figure(figsize=(4.2 * cols, 2.2 + 2.4 * rows + 0.08 * max(len(c) for c in cases)))
+        fig = _figure(figsize=(4.2 * cols, 2.2 + 2.4 * rows + 0.08 * max(len(c) for c in cases)))
         axes = fig.subplots(rows, cols, squeeze=False)
         x = np.arange(len(cases))
         for ax, metric in zip(axes.flat, page):
@@ -120,7 +190,7 @@ def error_figure(
     present = [(k, label) for k, label in ERROR_SERIES if any(k in s for s in series_by_case.values())]
     if not present:
         return []
-    fig = Figure(figsize=(9, 2.4 * len(present) + 0.6))
+    fig = _figure(figsize=(9, 2.4 * len(present) + 0.6))
     axes = fig.subplots(len(present), 1, squeeze=False, sharex=True)[:, 0]
     for ax, (key, label) in zip(axes, present):
         for i, (case, series) in enumerate(list(series_by_case.items())[:MAX_LINES]):
@@ -150,7 +220,7 @@ def solve_time_figure(
     }
     if not data:
         return []
-    fig = Figure(figsize=(max(5.0, 0.9 * len(data) + 2), 4.2))
+    fig = _figure(figsize=(max(5.0, 0.9 * len(data) + 2), 4.2))
     ax = fig.subplots()
     ax.boxplot(list(data.values()), showfliers=True, whis=(5, 95))
     ax.set_xticks(np.arange(1, len(data) + 1), list(data), rotation=45, ha="right", fontsize=7)
@@ -172,7 +242,7 @@ def activity_figure(
             rows.append((f"{case}: {key[len('active_') :]}", _time_axis(series, len(active)), active))
     if not rows:
         return []
-    fig = Figure(figsize=(9, 1.0 + 0.35 * len(rows)))
+    fig = _figure(figsize=(9, 1.0 + 0.35 * len(rows)))
     ax = fig.subplots()
     for y, (_, t, active) in enumerate(rows):
         ax.plot(t[active], np.full(int(active.sum()), y), "|", ms=8, color="C3")
@@ -190,19 +260,13 @@ def activity_figure(
     ]
 
 
-def paper_figures(
-    kind: str, table: pa.Table, series_by_case: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
-) -> FigureSet:
-    """The figures of the kind's module (``FIGURES``), each one's failure recorded, not raised."""
+def kind_figures(functions: Sequence[FigureFunction], data: FigureInput) -> FigureSet:
+    """The figures of the case kind, each one's failure recorded, not raised."""
     done = FigureSet()
-    module = importlib.import_module(f"mhe_drive.experiments.{kind.split('.')[0]}")
-    functions: Mapping[str, Callable[..., Sequence[Path]]] = getattr(module, "FIGURES", {})
-    if not functions:
-        return done
-    frame = table.to_pandas()
-    for name, function in functions.items():
+    for function in functions:
+        name = getattr(function, "__name__", repr(function))
         try:
-            paths = function(frame, dict(series_by_case), out_dir)
+            paths = function(data)
         except Exception as exc:  # one broken figure must not cost the report the others
             done.failures.append((name, f"{type(exc).__name__}: {exc}"))
             continue
@@ -211,7 +275,8 @@ def paper_figures(
 
 
 def draw_all(results: ResultsDir) -> FigureSet:
-    """Every figure of a results folder into its ``figures/`` (paths returned relative to it)."""
+    """Every figure of a results folder into its ``figures/`` (paths returned relative to it):
+    the generic ones, then those of the experiment's case kind."""
     out_dir = results.path / "figures"
     out_dir.mkdir(parents=True, exist_ok=True)
     config = results.load_config()
@@ -222,9 +287,12 @@ def draw_all(results: ResultsDir) -> FigureSet:
     figures.figures += error_figure(series_by_case, out_dir)
     figures.figures += solve_time_figure(series_by_case, out_dir)
     figures.figures += activity_figure(series_by_case, out_dir)
-    paper = paper_figures(config.kind, table, series_by_case, out_dir)
-    figures.figures += paper.figures
-    figures.failures += paper.failures
+    functions = config.case_kind().figures
+    if functions:
+        data = FigureInput(table.to_pandas(), series_by_case, results.case_params(), out_dir)
+        own = kind_figures(functions, data)
+        figures.figures += own.figures
+        figures.failures += own.failures
     base = results.path.resolve()
     figures.figures = [
         (title, p.resolve().relative_to(base) if p.resolve().is_relative_to(base) else p)

@@ -3,7 +3,8 @@
 Layout::
 
     experiment.toml        the experiment file as given
-    config.json            the resolved configuration (quick form applied) and its cases
+    config.json            the resolved configuration (quick form applied) and its cases, each
+                           with its validated parameters
     metadata.json          package versions, git commit, seeds, creation time (no host names, no paths)
     cases/KEY-seedS.json   one file per finished (case, seed): its metrics, renamed into place
     series/KEY-seedS.npz   per-sample series of a case (the first seed of each case; all with
@@ -181,7 +182,14 @@ class ResultsDir:
         payload = {
             "config": config.to_dict(),
             "cases": [
-                {"index": c.index, "case": c.case_id, "key": c.key, "axes": dict(c.axes)} for c in cases
+                {
+                    "index": c.index,
+                    "case": c.case_id,
+                    "key": c.key,
+                    "axes": dict(c.axes),
+                    "params": dict(c.params),
+                }
+                for c in cases
             ],
         }
         atomic_write_text(out.config_file, json.dumps(payload, indent=2, default=str) + "\n")
@@ -204,6 +212,19 @@ class ResultsDir:
 
     def stored_cases(self) -> list[dict[str, Any]]:
         return list(json.loads(self.config_file.read_text())["cases"])
+
+    def case_params(self) -> dict[str, dict[str, Any]]:
+        """Case id -> that case's validated parameters, as stored (JSON: tuples read back as
+        lists). A folder written without them has its stored configuration expanded again
+        (and read back the same way)."""
+        stored = self.stored_cases()
+        if all("params" in entry for entry in stored):
+            return {entry["case"]: dict(entry["params"]) for entry in stored}
+        by_key = {
+            case.key: json.loads(json.dumps(dict(case.params), default=str))
+            for case in self.load_config().expand()
+        }
+        return {entry["case"]: by_key[entry["key"]] for entry in stored if entry["key"] in by_key}
 
     def load_metadata(self) -> dict[str, Any]:
         return dict(json.loads((self.path / "metadata.json").read_text()))

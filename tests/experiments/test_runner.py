@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import types
@@ -14,6 +15,7 @@ import pytest
 from mhe_drive.errors import ConfigError
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param, is_timing_metric
 from mhe_drive.experiments.config import parse_experiment
+from mhe_drive.experiments.figures import FigureInput, new_figure, save_png, slug
 from mhe_drive.experiments.report import build_report
 from mhe_drive.experiments.results import ResultsDir, table_to_csv
 from mhe_drive.experiments.runner import run_experiment
@@ -162,6 +164,53 @@ def test_metrics_selection_and_report(tmp_path: Path) -> None:
     names = {p.name for _, p in outcome.figures.figures}
     assert {"metrics.png", "errors_time.png", "solve_time.png", "constraint_activity.png"} <= names
     assert all((results.path / p).is_file() for _, p in outcome.figures.figures)
+
+
+SEEN: list[FigureInput] = []
+
+
+def _figure_b(data: FigureInput) -> list[Path]:
+    SEEN.append(data)
+    fig, _ = new_figure(1)
+    return [save_png(fig, data.out_dir, "b_" + slug("b=1,x"))]
+
+
+def _broken_figure(data: FigureInput) -> list[Path]:
+    raise ValueError("nothing to draw")
+
+
+def test_the_kind_draws_its_own_figures_and_a_broken_one_is_recorded(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    kinds = {"k": KIND, "f": dataclasses.replace(KIND, figures=(_figure_b, _broken_figure))}
+    monkeypatch.setattr(sys.modules[MODULE], "CASE_KINDS", kinds)
+    SEEN.clear()
+    plain, _ = run_experiment(parse_experiment(TEXT), tmp_path / "plain", progress=False)
+    assert not build_report(plain).figures.failures and not SEEN  # kind "k" has no figures
+    results, _ = run_experiment(
+        parse_experiment(TEXT.replace('"runnertest_kinds.k"', '"runnertest_kinds.f"')),
+        tmp_path / "r",
+        progress=False,
+    )
+    outcome = build_report(results)
+    assert ("_figure_b", Path("figures/b_b_1_x.png")) in outcome.figures.figures
+    assert outcome.figures.failures == [("_broken_figure", "ValueError: nothing to draw")]
+    assert "_broken_figure: ValueError: nothing to draw" in outcome.path.read_text()
+    (data,) = SEEN
+    assert set(data.table["case"]) == {"b=1", "b=2", "b=3", "b=4"}
+    assert data.params["b=3"] == {"a": 0.5, "b": 3, "fail_on": -99}
+    assert set(data.series) == {"b=1", "b=2", "b=3", "b=4"} and "theta_err_deg" in data.series["b=1"]
+
+
+def test_case_params_of_a_folder_written_without_them(tmp_path: Path) -> None:
+    results, _ = run_experiment(parse_experiment(TEXT), tmp_path / "r", progress=False)
+    stored = results.case_params()
+    assert stored["b=2"] == {"a": 0.5, "b": 2, "fail_on": -99}
+    payload = json.loads(results.config_file.read_text())
+    for entry in payload["cases"]:
+        del entry["params"]
+    results.config_file.write_text(json.dumps(payload))
+    assert results.case_params() == stored
 
 
 def test_results_dir_reopens_and_rejects_non_results(tmp_path: Path) -> None:
