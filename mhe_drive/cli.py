@@ -193,9 +193,9 @@ def cmd_list(args: argparse.Namespace) -> int:
 
     print("estimators:")
     available = set(available_estimators())
-    for name, (_, _, doc) in ESTIMATORS.items():
+    for name, entry in ESTIMATORS.items():
         state = "" if name in available else "  [not available in this checkout]"
-        print(f"  {name:16s} {doc}{state}")
+        print(f"  {name:16s} {entry.description}{state}")
     print("\nsolvers available here:")
     print("  " + ", ".join(available_solvers()))
     print("\ncase kinds:")
