@@ -9,15 +9,10 @@ import pytest
 import scipy.linalg
 
 from formulations.active_flux import discrete_model, luenberger_gain, luenberger_transition
-from formulations.mhe import (
-    ConstraintActivity,
-    MHEBounds,
-    MHEWeights,
-    MHEWindow,
-    restage_at_speed,
-    summarize_activity,
-)
-from solvers import SolverSettings, make_solver
+from formulations.mhe import MHEWindow, restage_at_speed
+from formulations.mhe_activity import ConstraintActivity, summarize_activity
+from formulations.mhe_parameters import MHEBounds, MHEWeights
+from solvers import InvalidProblemError, SolverSettings, make_solver
 
 R, L_q = 13.2e-3, 416e-6
 h = 125e-6
@@ -292,6 +287,25 @@ def test_plant_arrival_cost_difference_from_the_exact_one_shrinks_with_N() -> No
     assert gaps[0] > 1e-2
     assert all(b < a for a, b in zip(gaps, gaps[1:])), gaps
     assert gaps[-1] < 0.6 * gaps[0], gaps
+
+
+@pytest.mark.parametrize(
+    ("build", "message"),
+    [
+        (lambda: MHEWeights(np.eye(3), np.eye(2), np.eye(4)), "Q_w must have shape"),
+        (lambda: MHEWeights(np.eye(4), -np.eye(2), np.eye(4)), "R_v must be positive definite"),
+        (lambda: MHEBounds(x_lb=np.ones(4), x_ub=np.zeros(4)), "x_lb <= MHEBounds.x_ub"),
+        (lambda: MHEBounds(psi_max=0.0), "psi_max"),
+        (lambda: MHEBounds(n_polygon=-1), "n_polygon"),
+        (lambda: MHEBounds(psi_max=1.0, psi_min=2.0), "psi_min"),
+        (lambda: MHEWindow(0, WEIGHTS, MHEBounds(), prior="kalman"), "N must be"),
+        (lambda: MHEWindow(2, WEIGHTS, MHEBounds(), prior="kalmn"), "prior"),  # type: ignore[arg-type]
+    ],
+)
+def test_bad_arguments_raise_the_problem_error(build, message: str) -> None:
+    with pytest.raises(InvalidProblemError, match=message):
+        build()
+    assert issubclass(InvalidProblemError, ValueError)
 
 
 def test_arrival_model_options_are_checked() -> None:

@@ -1,0 +1,181 @@
+"""Compiled kernels of the MHE window (:mod:`formulations.mhe`, paper 001).
+
+The Kalman prediction and measurement update of the arrival cost (001 eq. 20), one
+sample's shift and rewrite of the window's stage arrays, the window's transitions at one
+speed (001 eq. 14-15) and the tangent half-planes of the flux lower bound. Every function
+works in place on the window's preallocated arrays or returns small new ones.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from formulations.active_flux import luenberger_transition
+
+
+@numba.njit(cache=True)
+def kalman_predict(F: np.ndarray, c: np.ndarray, x: np.ndarray, P: np.ndarray, Q_w: np.ndarray) -> tuple:
+    """``(F x + c, F P F' + Q_w)``: with ``(x, P)`` the filtered pair this is 001 eq. 20.
+
+    Written as loops over the 4x4 entries: at this size a BLAS call costs more than the
+    arithmetic it does.
+    """
+    n = F.shape[0]
+    xn = c.copy()
+    FP = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            xn[i] += F[i, j] * x[j]
+            for k in range(n):
+                FP[i, j] += F[i, k] * P[k, j]
+    Pn = Q_w.copy()
+    for i in range(n):
+        for j in range(i, n):
+            acc = 0.0
+            for k in range(n):
+                acc += FP[i, k] * F[j, k]
+            Pn[i, j] += acc
+            if j > i:
+                Pn[j, i] = Pn[i, j]
+    return xn, Pn
+
+
+@numba.njit(cache=True)
+def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarray) -> tuple:
+    """Measurement update with ``C = [I_2, 0]``: ``K = Pi C' S^-1``, ``S = C Pi C' + R_v``.
+
+    ``S`` is 2x2 and symmetric: its inverse is ``[[s22, -s12], [-s12, s11]] / det S``.
+    """
+    n = Pi.shape[0]
+    s11 = Pi[0, 0] + R_v[0, 0]
+    s12 = 0.5 * (Pi[0, 1] + Pi[1, 0] + R_v[0, 1] + R_v[1, 0])
+    s22 = Pi[1, 1] + R_v[1, 1]
+    det = s11 * s22 - s12 * s12
+    i11, i12, i22 = s22 / det, -s12 / det, s11 / det
+    K = np.empty((n, 2))
+    for r in range(n):  # K = Pi C' S^-1, Pi C' the first two columns of Pi
+        K[r, 0] = Pi[r, 0] * i11 + Pi[r, 1] * i12
+        K[r, 1] = Pi[r, 0] * i12 + Pi[r, 1] * i22
+    e0, e1 = y[0] - xbar[0], y[1] - xbar[1]
+    x = xbar.copy()
+    P = Pi.copy()
+    for r in range(n):
+        x[r] += K[r, 0] * e0 + K[r, 1] * e1
+    for r in range(n):  # P = Pi - K C Pi, symmetrized
+        for j in range(r, n):
+            a = Pi[r, j] - K[r, 0] * Pi[0, j] - K[r, 1] * Pi[1, j]
+            b = Pi[j, r] - K[j, 0] * Pi[0, r] - K[j, 1] * Pi[1, r]
+            P[r, j] = 0.5 * (a + b)
+            P[j, r] = P[r, j]
+    return x, P
+
+
+@numba.njit(cache=True)
+def advance_window(
+    F_prev, c_prev, M_prev, m_prev, y, valid, first, Q_w, R_v, R_inv, x_filt, P_filt, prior_x, prior_P,
+    A, c, Q, q, d_lb, d_ub, y_win, valid_win, v_lb, v_ub, has_v, full, prev1, use_prev1, arrival_scale,
+):  # fmt: skip
+    """One sample of :meth:`formulations.mhe.MHEWindow.advance`, in place: Kalman
+    prediction on the arrival model ``x_T = M x_{T-1} + m`` and update (the arrival cost,
+    001 eq. 20), shift of the window (stage transition ``F_prev, c_prev``) and rewrite of
+    its sample-dependent data."""
+    if first:
+        xbar = x_filt.copy()
+        Pi = P_filt.copy()
+    else:
+        xbar, Pi = kalman_predict(M_prev, m_prev, x_filt, P_filt, Q_w)
+    N = A.shape[0]
+    for k in range(N):
+        prior_x[k] = prior_x[k + 1]
+        prior_P[k] = prior_P[k + 1]
+    prior_x[N] = xbar
+    prior_P[N] = Pi
+    if valid:
+        xf, Pf = kalman_update(xbar, Pi, y, R_v)
+        x_filt[:] = xf
+        P_filt[:] = Pf
+    else:
+        x_filt[:] = xbar
+        P_filt[:] = Pi
+    for k in range(N - 1):
+        A[k] = A[k + 1]
+        c[k] = c[k + 1]
+    A[N - 1] = F_prev
+    c[N - 1] = c_prev
+    for k in range(N):
+        y_win[k] = y_win[k + 1]
+        valid_win[k] = valid_win[k + 1]
+    y_win[N] = y
+    valid_win[N] = valid
+    for k in range(N + 1):
+        Q[k] = 0.0
+        q[k] = 0.0
+        if valid_win[k]:
+            for i in range(2):
+                for j in range(2):
+                    Q[k, i, j] = R_inv[i, j]
+                q[k, i] = -(R_inv[i, 0] * y_win[k, 0] + R_inv[i, 1] * y_win[k, 1])
+        if has_v:
+            for j in range(2):
+                if valid_win[k]:
+                    d_lb[k, j] = y_win[k, j] - v_ub[j]
+                    d_ub[k, j] = y_win[k, j] - v_lb[j]
+                else:
+                    d_lb[k, j] = -np.inf
+                    d_ub[k, j] = np.inf
+    if full:
+        Pi_inv = np.linalg.inv(prior_P[0]) / arrival_scale
+        mean = prev1 if use_prev1 else prior_x[0]
+        n = Pi_inv.shape[0]
+        for i in range(n):
+            for j in range(n):
+                Q[0, i, j] += 0.5 * (Pi_inv[i, j] + Pi_inv[j, i])
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += 0.5 * (Pi_inv[i, j] + Pi_inv[j, i]) * mean[j]
+            q[0, i] -= acc
+
+
+@numba.njit(cache=True)
+def restage_at_speed(
+    omega, R, L_q, h, terms, kappa, zeta, omega_c, u_win, y_win, valid_win, A, c,
+):  # fmt: skip
+    """Every stage transition of the window at one speed ``omega`` [rad/s], in place.
+
+    Stage ``k`` (sample ``T-N+k``, ``k = 0..N-1``) becomes ``A_k = A_d - L_k C``,
+    ``c_k = B_d u_k + L_k y_k`` (001 eq. 15) with ``A_d, B_d`` (001 eq. 14) and the Luenberger
+    gain at ``omega`` for every stage (``L_k = 0`` where ``valid_win[k]`` is False), instead of
+    at the speed stored with each sample; ``u_win (N, 2)`` [V], ``y_win (N+1, 2)`` [A],
+    ``valid_win (N+1,)``, the model parameters as in
+    :func:`formulations.active_flux.luenberger_transition`.
+    """
+    for k in range(A.shape[0]):
+        luenberger_transition(
+            omega, R, L_q, h, terms, kappa, zeta, omega_c, u_win[k], y_win[k], valid_win[k], A[k], c[k]
+        )
+
+
+@numba.njit(cache=True)
+def flux_halfplanes(prev, have_prev, F_prev, c_prev, x_prev, x_filt, C, d_lb, psi_min):  # fmt: skip
+    """Rows ``cos(phi_k) x_3 + sin(phi_k) x_4 >= psi_min`` (last row of each ``C_k``), in place."""
+    N1 = C.shape[0]
+    for k in range(N1):
+        if have_prev and k < N1 - 1:
+            a, b = prev[k + 1, 2], prev[k + 1, 3]
+        elif have_prev:
+            a = c_prev[2]
+            b = c_prev[3]
+            for j in range(4):
+                a += F_prev[2, j] * x_prev[j]
+                b += F_prev[3, j] * x_prev[j]
+        else:
+            a, b = x_filt[2], x_filt[3]
+        mag = np.sqrt(a * a + b * b)
+        if mag > 0.0:
+            C[k, -1, 2] = a / mag
+            C[k, -1, 3] = b / mag
+            d_lb[k, -1] = psi_min
+        else:
+            d_lb[k, -1] = -np.inf
