@@ -1,9 +1,9 @@
-r"""The one-phase-current-sensor virtual-flux observer problem (paper 000) and its analysis.
+r"""The one-phase-current-sensor virtual-flux observer problem (paper 000).
 
-Notation (SPEC section 0 and 4): ``_dq`` rotor frame, angles electrical [rad], speeds
-electrical [rad/s], fluxes [Wb], currents [A], voltages [V]. ``J = [[0, -1], [1, 0]]``,
-``L = diag(L_d, L_q)``, ``psi_r = [psi_f, 0]``, the sensed phase ``s`` in {0, 1, 2} (a, b, c)
-with output row (000 eq. 12)
+Notation (docs/conventions.md, docs/estimators.md): ``_dq`` rotor frame, angles electrical
+[rad], speeds electrical [rad/s], fluxes [Wb], currents [A], voltages [V].
+``J = [[0, -1], [1, 0]]``, ``L = diag(L_d, L_q)``, ``psi_r = [psi_f, 0]``, the sensed phase
+``s`` in {0, 1, 2} (a, b, c) with output row (000 eq. 12)
 
     c_s(theta) = [cos(theta - s 2pi/3), -sin(theta - s 2pi/3)].
 
@@ -35,10 +35,9 @@ the QP ``1/2 x'Px + q'x`` (x = lambda):
 Optional bounds are rows on ``x``: a box on the flux ``lambda+`` (rows ``A``) and a box on
 the current ``i_dq+ = L^-1 (lambda+ - psi_r)`` (rows ``L^-1 A``).
 
-The paper's solver (000 eq. 22-23) is the damped Newton iteration of :meth:`ObserverStep.newton`.
-The analysis functions (:func:`det_jacobian`, :func:`singular_positions`,
-:func:`jacobian_condition`, :func:`det_hessian`) study identifiability and convexity
-(000 Theorems 1-5, Corollary 1, eq. 21).
+The paper's solver (000 eq. 22-23) is the damped Newton iteration of :meth:`ObserverStep.newton`
+(compiled in :mod:`formulations._virtual_flux_kernels`). The identifiability and convexity
+analysis (000 Theorems 1-5, Corollary 1, eq. 21) is :mod:`formulations.virtual_flux_analysis`.
 """
 
 from __future__ import annotations
@@ -48,12 +47,12 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
-import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
-from formulations._checks import positive
+from formulations._checks import check_phase, positive
+from formulations._virtual_flux_kernels import newton_kernel, step_arrays
 from solvers.errors import InvalidProblemError
 from solvers.problem import QP, StagedQP
 
@@ -77,7 +76,7 @@ def phase_row(theta: ArrayLike, s: int) -> np.ndarray:
     ``i_s = c_s(theta)' i_dq`` is phase s's current for the amplitude-invariant Clarke and
     Park transforms. Vectorized over ``theta`` [rad]; returns shape ``theta.shape + (2,)``.
     """
-    _check_phase(s)
+    check_phase(s)
     phi = np.asarray(theta, dtype=float) - s * 2.0 * np.pi / 3.0
     return np.stack([np.cos(phi), -np.sin(phi)], axis=-1)
 
@@ -98,11 +97,6 @@ def transition_matrix(omega: float, Ts: float, kind: str = "euler") -> np.ndarra
         c, s = math.cos(delta), math.sin(delta)
         return np.array([[c, s], [-s, c]])
     raise InvalidProblemError(f"transition = {kind!r}: allowed values are {list(TRANSITIONS)}")
-
-
-def _check_phase(s: object) -> None:
-    if isinstance(s, bool) or not isinstance(s, int | np.integer) or s not in (0, 1, 2):
-        raise InvalidProblemError(f"phase must be 0, 1 or 2 (a, b, c), got {s!r}")
 
 
 def _box(name: str, value: object) -> tuple[np.ndarray, np.ndarray] | None:
@@ -166,7 +160,7 @@ class VirtualFluxModel:
     def __post_init__(self) -> None:
         for name in ("L_d", "L_q", "psi_f", "Ts"):
             object.__setattr__(self, name, positive(name, getattr(self, name)))
-        _check_phase(self.phase)
+        check_phase(self.phase)
         object.__setattr__(self, "phase", int(self.phase))
         rho = self.rho
         if isinstance(rho, bool) or not isinstance(rho, int | float) or not math.isfinite(rho) or rho < 0:
@@ -231,7 +225,7 @@ class VirtualFluxModel:
     def jacobian(self, theta_prev: float, theta: float, omega: float) -> np.ndarray:
         r"""``J_h = [c_s(theta_prev)' L^-1 ; c_s(theta)' L^-1 A(omega)]``, ``dh/dlambda`` [1/H]:
         the ``G`` of :meth:`step`, which does not depend on the currents or the input."""
-        G, _, _, _ = _step_arrays(
+        G, _, _, _ = step_arrays(
             float(theta_prev), float(theta), float(omega), 0.0, 0.0, _NO_INPUT,
             self.Ts, self.phase, self.L_d, self.L_q, self.psi_f, self.transition == "exact",
         )  # fmt: skip
@@ -272,40 +266,11 @@ class VirtualFluxModel:
                 raise InvalidProblemError(f"{name} must be finite, got {value!r}")
         if not (np.isfinite(u).all() and np.isfinite(lam_g).all()):
             raise InvalidProblemError("u_dq and lambda_g must be finite")
-        G, b, A, d = _step_arrays(
+        G, b, A, d = step_arrays(
             float(theta_prev), float(theta), float(omega), float(i_prev), float(i), u,
             self.Ts, self.phase, self.L_d, self.L_q, self.psi_f, self.transition == "exact",
         )  # fmt: skip
         return ObserverStep(model=self, G=G, b=b, A=A, d=d, lambda_g=lam_g)
-
-
-@numba.njit(cache=True)
-def _step_arrays(theta_prev, theta, omega, i_prev, i, u, Ts, phase, L_d, L_q, psi_f, exact):  # fmt: skip
-    """``(G, b, A, d)`` of :meth:`VirtualFluxModel.step`, compiled: ``A`` of
-    :func:`transition_matrix`, ``c = c_s(theta)' L^-1`` from :func:`phase_row`,
-    ``G = [c_prev; c_now A]``, ``b = [i_prev + c_prev psi_r; i + c_now (psi_r - d)]``, ``d = Ts u``."""
-    delta = Ts * omega
-    A = np.empty((2, 2))
-    if exact:
-        A[0, 0], A[0, 1], A[1, 0], A[1, 1] = (
-            math.cos(delta),
-            math.sin(delta),
-            -math.sin(delta),
-            math.cos(delta),
-        )
-    else:
-        A[0, 0], A[0, 1], A[1, 0], A[1, 1] = 1.0, delta, -delta, 1.0
-    shift = phase * 2.0 * math.pi / 3.0
-    p0, p1 = math.cos(theta_prev - shift) / L_d, -math.sin(theta_prev - shift) / L_q
-    c0, c1 = math.cos(theta - shift) / L_d, -math.sin(theta - shift) / L_q
-    d = Ts * u
-    G = np.empty((2, 2))
-    G[0, 0], G[0, 1] = p0, p1
-    G[1, 0], G[1, 1] = c0 * A[0, 0] + c1 * A[1, 0], c0 * A[0, 1] + c1 * A[1, 1]
-    b = np.empty(2)
-    b[0] = i_prev + p0 * psi_f
-    b[1] = i + c0 * (psi_f - d[0]) - c1 * d[1]
-    return G, b, A, d
 
 
 @dataclass(frozen=True)
@@ -485,202 +450,39 @@ class ObserverStep:
         x = _NO_START if from_start else np.asarray(x0, dtype=float).reshape(2).copy()
         m = self.model
         rule = gamma == GAMMA_RULE
-        x, lam, iterations, converged, g_step = _newton_kernel(
+        x, lam, iterations, converged, g_step = newton_kernel(
             self.G, self.b, self.A, self.d, self.lambda_g, m.N, m.W, float(m.rho), x, from_start,
             1.0 if rule else float(gamma), rule, float(eps), max_iter, MAX_CONDITION,
         )  # fmt: skip
         return NewtonResult(x, lam, iterations, converged, g_step)
 
 
-#: The zero input of :meth:`VirtualFluxModel.jacobian`'s call to :func:`_step_arrays`.
+#: The zero input of :meth:`VirtualFluxModel.jacobian`'s call to the compiled ``step_arrays``.
 _NO_INPUT = np.zeros(2)
-#: Placeholder start point of :func:`_newton_kernel` when it computes the start itself.
+#: Placeholder start point of the compiled ``newton_kernel`` when it computes the start itself.
 _NO_START = np.zeros(2)
 
 
-@numba.njit(cache=True)
-def _newton_kernel(
-    G, b, A, d, lambda_g, N, W, rho, x, from_start, gamma, rule, eps, max_iter, max_condition
-):  # fmt: skip
-    """The iteration of :meth:`ObserverStep.newton`, compiled: ``H = P``, ``grad = P x + q``
-    with ``P``, ``q`` of :attr:`ObserverStep.P` / :attr:`ObserverStep.q`, the 2x2 Cholesky
-    factor and eigenvalues written out; ``from_start``: ``x`` is :meth:`ObserverStep.start`.
-    Returns ``(x, A x + d, iterations, converged, gamma)``."""
-    if from_start:
-        x = np.linalg.solve(A, lambda_g - d)
-    GtN = G.T @ N
-    AtW = A.T @ W
-    P = 2.0 * (GtN @ G + rho * (AtW @ A))
-    q = -2.0 * (GtN @ b + rho * (AtW @ (lambda_g - d)))
-    p11, p12, p22 = P[0, 0], 0.5 * (P[0, 1] + P[1, 0]), P[1, 1]
-    mean = 0.5 * (p11 + p22)
-    rad = math.hypot(0.5 * (p11 - p22), p12)
-    eig_max = mean + rad
-    eig_min = (p11 * p22 - p12 * p12) / eig_max if eig_max > 0.0 else mean - rad
-    g_step = min(1.0, 1.0 / eig_max) if rule else gamma
-    if not (eig_max > 0.0 and eig_min > eig_max / max_condition):
-        return x, A @ x + d, 0, False, g_step
-    l11 = math.sqrt(p11)
-    l21 = p12 / l11
-    l22 = math.sqrt(p22 - l21 * l21)
-    tiny = np.finfo(np.float64).tiny
-    for j in range(1, max_iter + 1):
-        g1 = P[0, 0] * x[0] + P[0, 1] * x[1] + q[0]
-        g2 = P[1, 0] * x[0] + P[1, 1] * x[1] + q[1]
-        z1 = g1 / l11  # L z = g, then L' s = z
-        z2 = (g2 - l21 * z1) / l22
-        s2 = z2 / l22
-        s1 = (z1 - l21 * s2) / l11
-        s1 *= g_step
-        s2 *= g_step
-        small = s1 * s1 + s2 * s2 <= eps * max(x[0] * x[0] + x[1] * x[1], tiny)
-        x = np.array([x[0] - s1, x[1] - s2])
-        if small:
-            return x, A @ x + d, j, True, g_step
-    return x, A @ x + d, max_iter, False, g_step
+#: The analysis functions, moved to :mod:`formulations.virtual_flux_analysis` and still
+#: importable from here under their old path.
+_MOVED_TO_ANALYSIS = frozenset(
+    {
+        "det_hessian",
+        "det_jacobian",
+        "det_jacobian_extended",
+        "hessian_grid",
+        "jacobian_condition",
+        "jacobian_grid",
+        "min_hessian_eigenvalue",
+        "singular_positions",
+    }
+)
 
 
-# -- identifiability and convexity analysis (000 section IV) -------------------------------
+def __getattr__(name: str) -> Any:
+    """The names of :data:`_MOVED_TO_ANALYSIS`, from :mod:`formulations.virtual_flux_analysis`."""
+    if name in _MOVED_TO_ANALYSIS:
+        from formulations import virtual_flux_analysis
 
-
-def det_jacobian(
-    theta: ArrayLike,
-    omega: ArrayLike,
-    *,
-    L_d: float,
-    L_q: float,
-    Ts: float,
-    phase: int = 0,
-    variable: str = "lambda",
-) -> np.ndarray:
-    r"""Closed form of ``det J_h`` for the Euler model (000 Theorem 1), vectorized.
-
-    ``theta`` is the angle of the first sample and ``theta+ = theta + Ts omega`` that of the
-    second. With ``phi = theta - s 2pi/3``, ``delta = Ts omega`` and ``A = I - delta J =
-    [[1, delta], [-delta, 1]]``, the rows of ``J_h = dh/dlambda`` are
-
-        r1 = [cos(phi)/L_d, -sin(phi)/L_q]
-        r2 = c_s(theta+)' L^-1 A = [cos(phi+)/L_d + delta sin(phi+)/L_q,
-                                    delta cos(phi+)/L_d - sin(phi+)/L_q],   phi+ = phi + delta,
-
-    so that
-
-        det J_h = delta (cos phi cos phi+ / L_d^2 + sin phi sin phi+ / L_q^2)
-                  + (sin phi cos phi+ - cos phi sin phi+) / (L_d L_q)
-                = delta (cos phi cos phi+ / L_d^2 + sin phi sin phi+ / L_q^2) - sin(delta) / (L_d L_q).
-
-    With ``cos phi cos phi+ = (cos delta + cos(2 phi + delta))/2`` and
-    ``sin phi sin phi+ = (cos delta - cos(2 phi + delta))/2``:
-
-        det J_h = [ delta (L_d^2 + L_q^2) cos(delta) - 2 L_d L_q sin(delta)
-                    - delta (L_d^2 - L_q^2) cos(2 theta - s 4pi/3 + delta) ] / (2 L_d^2 L_q^2),
-
-    which is 000 Theorem 1's numerator (``a cos x - b sin x = c cos(x + alpha)`` with
-    ``a = (L_d^2 + L_q^2) delta``, ``b = 2 L_d L_q``). ``variable = "lambda"`` is the
-    derivative with respect to ``lambda_{k-1}`` (this module's decision). With respect to
-    ``lambda_k = A lambda_{k-1} + Ts u`` (``variable = "lambda_next"``) the Jacobian is
-    ``J_h A^-1`` and the determinant is divided by ``det A = 1 + delta^2`` — the factor
-    ``(Ts^2 omega^2 + 1)`` in the paper's printed denominator. Either way it is zero for
-    ``omega = 0`` at every angle; for ``L_d = L_q = L`` it is ``(delta cos delta - sin delta)/L^2``
-    (divided by ``1 + delta^2``), about ``-delta^3 / (3 L^2)``.
-    """
-    _check_phase(phase)
-    th = np.asarray(theta, dtype=float)
-    delta = Ts * np.asarray(omega, dtype=float)
-    num = (
-        delta * (L_d**2 + L_q**2) * np.cos(delta)
-        - 2.0 * L_d * L_q * np.sin(delta)
-        - delta * (L_d**2 - L_q**2) * np.cos(2.0 * th - phase * 4.0 * np.pi / 3.0 + delta)
-    )
-    det = num / (2.0 * L_d**2 * L_q**2)
-    if variable == "lambda":
-        return det
-    if variable == "lambda_next":
-        return det / (1.0 + delta**2)
-    raise InvalidProblemError(f"variable = {variable!r}: allowed values are ['lambda', 'lambda_next']")
-
-
-def singular_positions(omega: float, *, L_d: float, L_q: float, Ts: float, phase: int = 0) -> np.ndarray:
-    r"""The four angles per electrical period where ``det J_h = 0`` (000 Corollary 1, eq. 21).
-
-    ``theta_1 = (arccos x + s 4pi/3 - Ts omega)/2``, ``theta_2 = theta_1 + pi``,
-    ``theta_3 = (2pi - arccos x + s 4pi/3 - Ts omega)/2``, ``theta_4 = theta_3 + pi``, with
-    ``x = [(L_d^2 + L_q^2) delta cos delta - 2 L_d L_q sin delta] / ((L_d^2 - L_q^2) delta)``
-    (the paper's ``c_SigmaDelta cos(Ts omega + alpha) / (2 L_Sigma L_Delta Ts omega)``),
-    returned sorted in ``[0, 2pi)`` [rad]. Empty when ``omega = 0`` (every angle is singular),
-    when ``L_d = L_q`` (none is) or when ``|x| > 1`` (none is).
-    """
-    _check_phase(phase)
-    delta = Ts * omega
-    if delta == 0.0 or L_d == L_q:
-        return np.zeros(0)
-    x = ((L_d**2 + L_q**2) * delta * math.cos(delta) - 2.0 * L_d * L_q * math.sin(delta)) / (
-        (L_d**2 - L_q**2) * delta
-    )
-    if abs(x) > 1.0:
-        return np.zeros(0)
-    a = math.acos(x)
-    t1 = 0.5 * (a + phase * 4.0 * math.pi / 3.0 - delta)
-    t3 = 0.5 * (2.0 * math.pi - a + phase * 4.0 * math.pi / 3.0 - delta)
-    return np.sort(np.mod([t1, t1 + math.pi, t3, t3 + math.pi], 2.0 * math.pi))
-
-
-def jacobian_grid(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:
-    """``J_h`` of ``model`` (its transition) at every ``(theta, omega)`` pair of the broadcast
-    grid, with ``theta+ = theta + Ts omega``; shape ``broadcast.shape + (2, 2)`` [1/H]."""
-    th, om = np.broadcast_arrays(np.asarray(theta, dtype=float), np.asarray(omega, dtype=float))
-    out = np.empty(th.shape + (2, 2))
-    for idx in np.ndindex(th.shape):
-        t, w = float(th[idx]), float(om[idx])
-        out[idx] = model.jacobian(t, t + model.Ts * w, w)
-    return out
-
-
-def det_jacobian_extended(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:
-    """``det J_h`` of ``model`` on the grid from its rows (:meth:`VirtualFluxModel.jacobian`)
-    evaluated in ``np.longdouble``, as an independent reference for :func:`det_jacobian`.
-
-    Near the zero set the float64 determinant of float64 rows loses about
-    ``eps |r1| |r2| / |det J_h|`` relative accuracy (the rows' rounding alone, before any
-    cancellation in the determinant); extended precision (64-bit mantissa on x86-64; equal to
-    float64 on platforms without it) moves that floor three decades down. [1/H^2]
-    """
-    ld = np.longdouble
-    th, om = np.broadcast_arrays(np.asarray(theta, dtype=ld), np.asarray(omega, dtype=ld))
-    delta = ld(model.Ts) * om
-    phi = th - ld(model.phase) * ld(2.0) * ld(np.pi) / ld(3.0)
-    inv_d, inv_q = ld(1.0) / ld(model.L_d), ld(1.0) / ld(model.L_q)
-    a1, b1 = np.cos(phi) * inv_d, -np.sin(phi) * inv_q  # c_s(theta)' L^-1
-    c0, c1 = np.cos(phi + delta) * inv_d, -np.sin(phi + delta) * inv_q  # c_s(theta+)' L^-1
-    if model.transition == "euler":  # A = [[1, delta], [-delta, 1]]
-        a2, b2 = c0 - delta * c1, delta * c0 + c1
-    else:  # A = [[cos delta, sin delta], [-sin delta, cos delta]]
-        cd, sd = np.cos(delta), np.sin(delta)
-        a2, b2 = c0 * cd - c1 * sd, c0 * sd + c1 * cd
-    return np.asarray(a1 * b2 - b1 * a2, dtype=float)
-
-
-def jacobian_condition(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:
-    """2-norm condition number of ``J_h`` on the grid (``inf`` where it is singular)."""
-    return np.linalg.cond(jacobian_grid(model, theta, omega))
-
-
-def hessian_grid(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:
-    """Hessian ``2 (J_h' N J_h + rho A'WA)`` of the cost (000 eq. 6, 20) on the grid."""
-    Jh = jacobian_grid(model, theta, omega)
-    om = np.broadcast_to(np.asarray(omega, dtype=float), Jh.shape[:-2])
-    A = np.empty(Jh.shape)
-    for idx in np.ndindex(om.shape):
-        A[idx] = transition_matrix(float(om[idx]), model.Ts, model.transition)
-    AtWA = np.swapaxes(A, -1, -2) @ model.W @ A
-    return 2.0 * (np.swapaxes(Jh, -1, -2) @ model.N @ Jh + model.rho * AtWA)
-
-
-def det_hessian(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:
-    """``det`` of the cost's Hessian on the grid (000 Fig. 4) [1/H^4]."""
-    return np.linalg.det(hessian_grid(model, theta, omega))
-
-
-def min_hessian_eigenvalue(model: VirtualFluxModel, theta: ArrayLike, omega: ArrayLike) -> np.ndarray:
-    """Smallest eigenvalue of the Hessian on the grid: ``> 0`` means strictly convex (000 Theorem 5)."""
-    return np.linalg.eigvalsh(hessian_grid(model, theta, omega))[..., 0]
+        return getattr(virtual_flux_analysis, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

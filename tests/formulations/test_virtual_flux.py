@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 import solvers
-from formulations.virtual_flux import (
-    J,
-    VirtualFluxModel,
+from formulations.virtual_flux import J, VirtualFluxModel, phase_row, transition_matrix
+from formulations.virtual_flux_analysis import (
     det_hessian,
     det_jacobian,
     det_jacobian_extended,
@@ -18,9 +17,7 @@ from formulations.virtual_flux import (
     jacobian_condition,
     jacobian_grid,
     min_hessian_eigenvalue,
-    phase_row,
     singular_positions,
-    transition_matrix,
 )
 from solvers.errors import InvalidProblemError
 
@@ -433,3 +430,13 @@ def test_current_filter_metric_weights_the_implied_current() -> None:
     Jh = m.jacobian(theta, theta + TS * omega, omega)
     A = transition_matrix(omega, TS)
     np.testing.assert_allclose(H, 2 * (Jh.T @ Jh + 0.3 * A.T @ m.L_inv**2 @ A), rtol=1e-12)
+
+
+def test_analysis_names_keep_their_old_import_path() -> None:
+    import formulations.virtual_flux as vf
+    import formulations.virtual_flux_analysis as analysis
+
+    for name in ("det_jacobian", "singular_positions", "det_hessian", "jacobian_grid"):
+        assert getattr(vf, name) is getattr(analysis, name)
+    with pytest.raises(AttributeError):
+        vf.no_such_name  # noqa: B018
