@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import importlib
-import pkgutil
 import sys
 import tomllib
 from collections.abc import Sequence
@@ -189,6 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_list(args: argparse.Namespace) -> int:
     from mhe_drive.estimators.registry import ESTIMATORS, available_estimators
     from mhe_drive.experiments import config as config_module
+    from mhe_drive.experiments.cases import KIND_MODULES, case_kinds_of
     from solvers import available_solvers
 
     print("estimators:")
@@ -199,17 +198,15 @@ def cmd_list(args: argparse.Namespace) -> int:
     print("\nsolvers available here:")
     print("  " + ", ".join(available_solvers()))
     print("\ncase kinds:")
-    import mhe_drive.experiments as package
-
-    for info in pkgutil.iter_modules(package.__path__):
+    for prefix in KIND_MODULES:
         try:
-            module = importlib.import_module(f"mhe_drive.experiments.{info.name}")
-        except ImportError as exc:  # a module that cannot import here is listed, not fatal
-            print(f"  {info.name}.*  [does not import: {_one_line(exc)}]")
+            kinds = case_kinds_of(prefix)
+        except (ImportError, MheDriveError) as exc:  # a module that cannot import here is listed
+            print(f"  {prefix}.*  [does not import: {_one_line(exc)}]")
             continue
-        for entry, kind in getattr(module, "CASE_KINDS", {}).items():
+        for kind_name, kind in kinds.items():
             first = kind.doc.strip().splitlines()[0] if kind.doc.strip() else ""
-            print(f"  {info.name + '.' + entry:32s} {first}")
+            print(f"  {prefix + '.' + kind_name:32s} {first}")
     folder = Path(args.experiments)
     print(f"\nexperiments in {folder}/:")
     files = sorted(folder.glob("*.toml")) if folder.is_dir() else []

@@ -1,10 +1,10 @@
 """What an experiment case is: its declared parameters and its result.
 
-An experiment file (TOML) names a case kind (``kind = "paper001.horizon_sweep"``: module
-``mhe_drive.experiments.paper001``, entry ``"horizon_sweep"`` of its ``CASE_KINDS``), fixed
-parameters and sweep axes. The runner validates every parameter against the kind's
-declaration *before anything runs*, expands the sweep into cases, and calls
-``kind.run(seed=..., **params)`` once per case and seed.
+An experiment file (TOML) names a case kind (``kind = "paper001.horizon_sweep"``: prefix
+``paper001``, whose module :data:`KIND_MODULES` names, and entry ``"horizon_sweep"`` of that
+module's ``CASE_KINDS``), fixed parameters and sweep axes. The runner validates every
+parameter against the kind's declaration *before anything runs*, expands the sweep into
+cases, and calls ``kind.run(seed=..., **params)`` once per case and seed.
 
 Metric names: wall-clock measurements (which differ from run to run) carry ``solve_time``,
 ``turnaround`` or ``wall_time`` in their name (see :func:`is_timing_metric`); every other
@@ -146,19 +146,63 @@ class CaseKind:
         return out
 
 
-def find_case_kind(kind: str) -> CaseKind:
-    """``"module.entry"`` -> the :class:`CaseKind` ``CASE_KINDS[entry]`` of
-    ``mhe_drive.experiments.<module>``."""
+#: a kind's prefix -> the module whose ``CASE_KINDS`` holds its entries. The one place that
+#: turns a kind string into a module. The names are data, imported by name when a kind is
+#: looked up: the experiment layer does not import the paper packages that sit above it.
+KIND_MODULES: dict[str, str] = {
+    "simulation": "mhe_drive.experiments.simulation",
+    "paper000": "mhe_drive.papers.p000",
+    "paper001": "mhe_drive.papers.p001",
+    "paper002": "mhe_drive.papers.p002",
+}
+
+
+def _split(kind: str) -> tuple[str, str]:
     if not isinstance(kind, str) or not _KIND.fullmatch(kind):
         raise ConfigError(f"kind = {kind!r}: expected 'module.entry', e.g. 'paper001.horizon_sweep'")
-    module_name, entry = kind.split(".")
+    prefix, entry = kind.split(".")
+    return prefix, entry
+
+
+def kind_module(kind: str) -> str:
+    """The name of the module that holds case kind ``kind`` (``"prefix.entry"``)."""
+    prefix, _ = _split(kind)
+    if prefix not in KIND_MODULES:
+        raise ConfigError(
+            f"kind = {kind!r}: no experiment module {prefix!r}; allowed: {sorted(KIND_MODULES)}"
+        )
+    return KIND_MODULES[prefix]
+
+
+def _kinds_in(name: str) -> Mapping[str, CaseKind]:
     try:
-        module = importlib.import_module(f"mhe_drive.experiments.{module_name}")
+        module = importlib.import_module(name)
     except ModuleNotFoundError as exc:
-        if exc.name != f"mhe_drive.experiments.{module_name}":
+        if exc.name != name:
             raise  # the module exists but one of its own imports is missing
-        raise ConfigError(f"kind = {kind!r}: no experiment module {module_name!r}") from exc
+        raise ConfigError(f"experiment module {name!r} is not installed here") from exc
     kinds: Mapping[str, CaseKind] = getattr(module, "CASE_KINDS", {})
+    return kinds
+
+
+def case_kinds_of(prefix: str) -> Mapping[str, CaseKind]:
+    """The ``CASE_KINDS`` (entry -> kind) of the module of ``prefix``, imported now."""
+    if prefix not in KIND_MODULES:
+        raise ConfigError(f"no experiment module {prefix!r}; allowed: {sorted(KIND_MODULES)}")
+    return _kinds_in(KIND_MODULES[prefix])
+
+
+def all_case_kinds() -> dict[str, CaseKind]:
+    """Every case kind, ``"prefix.entry"`` -> kind, in :data:`KIND_MODULES` order."""
+    return {
+        f"{prefix}.{entry}": kind for prefix in KIND_MODULES for entry, kind in case_kinds_of(prefix).items()
+    }
+
+
+def find_case_kind(kind: str) -> CaseKind:
+    """``"prefix.entry"`` -> the :class:`CaseKind` ``CASE_KINDS[entry]`` of the module of ``prefix``."""
+    kinds = _kinds_in(kind_module(kind))
+    prefix, entry = _split(kind)
     if entry not in kinds:
-        raise ConfigError(f"kind = {kind!r}: allowed entries of {module_name!r} are {sorted(kinds)}")
+        raise ConfigError(f"kind = {kind!r}: allowed entries of {prefix!r} are {sorted(kinds)}")
     return kinds[entry]

@@ -24,7 +24,7 @@ from typing import Any, TextIO
 from tqdm import tqdm
 
 from mhe_drive.errors import ConfigError
-from mhe_drive.experiments.cases import CaseResult, find_case_kind
+from mhe_drive.experiments.cases import CaseResult, find_case_kind, kind_module
 from mhe_drive.experiments.config import Case, ExperimentConfig
 from mhe_drive.experiments.results import ResultsDir
 
@@ -131,7 +131,7 @@ def _local_outcomes(payloads: Sequence[Payload], jobs: int, kind: str) -> Iterat
             yield _execute_packed(payload)
         return
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload([__name__, f"mhe_drive.experiments.{kind.split('.')[0]}"])
+    ctx.set_forkserver_preload([__name__, kind_module(kind)])
     with ctx.Pool(processes=min(jobs, len(payloads)), initializer=_ignore_sigint) as pool:
         yield from pool.imap_unordered(_execute_packed, payloads, chunksize=1)
 

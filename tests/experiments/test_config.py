@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from mhe_drive.errors import ConfigError
+from mhe_drive.experiments import cases
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
 from mhe_drive.experiments.config import load_experiment, parse_experiment
 
@@ -43,6 +44,7 @@ def kinds(monkeypatch: pytest.MonkeyPatch) -> None:
     module = types.ModuleType(MODULE)
     module.CASE_KINDS = {"k": KIND}  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, MODULE, module)
+    monkeypatch.setitem(cases.KIND_MODULES, "cfgtest_kinds", MODULE)
 
 
 BASE = """

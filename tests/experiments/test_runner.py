@@ -13,6 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from mhe_drive.errors import ConfigError
+from mhe_drive.experiments import cases
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param, is_timing_metric
 from mhe_drive.experiments.config import parse_experiment
 from mhe_drive.experiments.figures import FigureInput, new_figure, save_png, slug
@@ -66,6 +67,7 @@ def kinds(monkeypatch: pytest.MonkeyPatch) -> None:
     module = types.ModuleType(MODULE)
     module.CASE_KINDS = {"k": KIND}  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, MODULE, module)
+    monkeypatch.setitem(cases.KIND_MODULES, "runnertest_kinds", MODULE)
     CALLS.clear()
 
 
