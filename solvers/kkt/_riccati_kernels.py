@@ -1595,3 +1595,16 @@ def active_set_staged(
                     return FALLBACK, it + 1
             return SOLVED, it + 1
     return FALLBACK, max_iter
+
+
+@njit(cache=True, nogil=True)
+def shift_active(act: np.ndarray, N: int, nx: int, nw: int, nc: int, steps: int) -> None:
+    """Shift each group (x rows, w rows, C rows) of the active set ``act`` by ``steps`` stages
+    toward stage 0, in place; the newest stages become free (0)."""
+    start = 0
+    for stages, width in ((N + 1, nx), (N, nw), (N + 1, nc)):
+        for k in range(stages):
+            for i in range(width):
+                src = k + steps
+                act[start + k * width + i] = act[start + src * width + i] if src < stages else 0
+        start += stages * width

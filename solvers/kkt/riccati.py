@@ -49,7 +49,6 @@ from __future__ import annotations
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
-from numba import njit
 
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidProblemError, InvalidSettingsError, SolverUsageError
@@ -73,18 +72,6 @@ _LOAD_ORDER = ("A", "B", "c", "Q", "q", "R", "r", "C", "x_ub", "x_lb", "d_ub", "
 _EMPTY2 = np.empty((0, 0))
 _EMPTY3 = np.empty((0, 0, 0))
 _LOAD_EMPTY = (_EMPTY3, _EMPTY3, _EMPTY2, _EMPTY3, _EMPTY2, _EMPTY3, _EMPTY2, _EMPTY3) + (_EMPTY2,) * 6
-
-
-@njit(cache=True, nogil=True)
-def _shift_active(act: np.ndarray, N: int, nx: int, nw: int, nc: int, steps: int) -> None:
-    """Shift each group (x rows, w rows, C rows) of ``act`` by ``steps`` stages, in place."""
-    start = 0
-    for stages, width in ((N + 1, nx), (N, nw), (N + 1, nc)):
-        for k in range(stages):
-            for i in range(width):
-                src = k + steps
-                act[start + k * width + i] = act[start + src * width + i] if src < stages else 0
-        start += stages * width
 
 
 class StagedResult(NamedTuple):
@@ -312,7 +299,7 @@ class RiccatiKKTSolver(BaseSolver):
             raise SolverUsageError(f"{self.name}: call setup(problem) before shift_active_set")
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise InvalidProblemError(f"steps must be an int >= 0, got {steps!r}")
-        _shift_active(self._act, *self._dims, steps)
+        K.shift_active(self._act, *self._dims, steps)
 
     @property
     def active_set(self) -> np.ndarray:
