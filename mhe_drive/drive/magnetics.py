@@ -5,7 +5,7 @@ every stage; the linear map ``lambda_dq = L i_dq + psi_r`` is the special case o
 saturated one (:class:`~mhe_drive.drive.parameters.SaturationParameters`) with zero
 saturation coefficients. Both derive from one magnetic energy ``W(lambda_dq)`` with
 ``i_dq = grad W``, so the energy balance
-``3/2 v^T i = 3/2 R |i|^2 + T_e omega_m + 3/2 dW/dt`` holds exactly (SPEC section 1).
+``3/2 v^T i = 3/2 R |i|^2 + T_e omega_m + 3/2 dW/dt`` holds exactly (``docs/models.md``).
 
 The compiled functions take the packed record of :data:`FLUX_DTYPE` built by :func:`pack_flux`.
 """

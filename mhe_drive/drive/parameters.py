@@ -111,7 +111,7 @@ class SaturationParameters:
 
 @dataclass(frozen=True)
 class MechanicalParameters:
-    """Shaft mechanics ``J_m d omega_m/dt = T_e - T_L(t) - B omega_m`` (SPEC section 1).
+    """Shaft mechanics ``J_m d omega_m/dt = T_e - T_L(t) - B omega_m`` (``docs/models.md``).
 
     Attributes
     ----------
@@ -245,7 +245,7 @@ class SensorParameters:
 
 @dataclass(frozen=True)
 class ControlParameters:
-    r"""Field-oriented control (SPEC section 2).
+    r"""Field-oriented control (``docs/models.md``).
 
     Current PI in dq by internal model control, designed for the one-sample computation delay
     (:mod:`mhe_drive.drive.control`; ``K_p -> 2 pi f_i L_{d,q}``, ``K_i -> 2 pi f_i R`` for

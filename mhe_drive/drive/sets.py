@@ -1,4 +1,4 @@
-"""The papers' drives as named parameter sets (SPEC section 1, the papers' Table I).
+"""The papers' drives as named parameter sets (``docs/models.md``, the papers' Table I).
 
 Values a paper does not give are chosen and marked *chosen* in each docstring. Every set
 is a frozen :class:`DriveParameters`; derive variants with :func:`dataclasses.replace`.
