@@ -1,7 +1,7 @@
-r"""Field-oriented control: speed PI, MTPA references, dq current PI, HF injection (SPEC section 2).
+r"""Field-oriented control: speed PI, MTPA references, dq current PI, HF injection (``docs/models.md``).
 
 Computed at ``t_k`` from the feedback ``(theta, omega, i_ab)`` (sensors or an estimator), the
-output is applied over ``[t_{k+1}, t_{k+2})`` (one-sample computation delay, SPEC section 0),
+output is applied over ``[t_{k+1}, t_{k+2})`` (one-sample computation delay, ``docs/conventions.md``),
 so the dq command is rotated to the middle of that interval, ``theta + 1.5 omega Ts``.
 
 - Two-degree-of-freedom speed PI on ``omega_m`` [rad/s]:

@@ -1,12 +1,14 @@
-r"""Averaged two-level inverter: voltage hexagon, dead time and on-state drop (SPEC section 1).
+r"""Averaged two-level inverter: voltage hexagon, dead time and on-state drop (``docs/models.md``).
 
 The command is an alpha-beta voltage averaged over a sample. The phase references are its
-zero-sequence-free image ``v_abc = T^+ v_ab``; the vector is scaled into the hexagon
-``max(v_abc) - min(v_abc) <= V_dc`` (space-vector modulation). Each phase then loses
-``dv sat(i_s / i_band)`` with ``dv = (T_i / T_sw) V_dc + V_on`` (dead time and on-state drop;
-the error falls linearly to zero within ``+-i_band``, as the switches' output capacitance
-makes it do, and keeps the plant's right-hand side continuous so RK4 converges). The
-zero-sequence part of the error does not drive current and vanishes in the Clarke transform.
+zero-sequence-free image ``v_abc = T^+ v_ab`` (:func:`mhe_drive.signals.inverse_clarke`);
+the vector is scaled into the hexagon ``max(v_abc) - min(v_abc) <= V_dc`` (space-vector
+modulation). Each phase then loses ``dv sat(i_s / i_band)``
+(:func:`mhe_drive.signals.inverter_error_phase`) with ``dv = (T_i / T_sw) V_dc + V_on``
+(dead time and on-state drop, :attr:`InverterParameters.dv`); the error falls linearly to
+zero within ``+-i_band``, as the switches' output capacitance makes it do, and keeps the
+plant's right-hand side continuous so RK4 converges. The zero-sequence part of the error
+does not drive current and vanishes in the Clarke transform.
 """
 
 from __future__ import annotations
@@ -26,6 +28,6 @@ def pack_inverter(inverter: InverterParameters) -> np.ndarray:
     """Pack ``inverter`` into a ``(1,)`` :data:`INVERTER_DTYPE` array."""
     rec = np.zeros(1, dtype=INVERTER_DTYPE)
     rec["V_dc"] = inverter.V_dc
-    rec["dv"] = inverter.V_dc * inverter.T_i / inverter.T_sw + inverter.V_on
+    rec["dv"] = inverter.dv
     rec["i_band"] = inverter.i_band
     return rec

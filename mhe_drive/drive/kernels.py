@@ -1,15 +1,28 @@
 r"""Every compiled (numba) function of the drive and the sample loop, in one module.
 
-numba's on-disk cache is invalidated per source file: a cached function that calls compiled
-code from another file keeps running the old code after that file changes. Keeping all
-compiled code of the simulator here makes the cache exact. The per-concept modules
-(:mod:`~mhe_drive.drive.magnetics`, :mod:`~mhe_drive.drive.inverter`,
+numba's on-disk cache is invalidated per source file, so the simulator's compiled code lives
+here, with one exception: the signal conventions it calls, the ``*_jit`` functions of
+:mod:`mhe_drive.signals` (see ``docs/notes/drive.md`` for what that means for the cache). The
+per-concept modules (:mod:`~mhe_drive.drive.magnetics`, :mod:`~mhe_drive.drive.inverter`,
 :mod:`~mhe_drive.drive.plant`, :mod:`~mhe_drive.drive.sensors`,
 :mod:`~mhe_drive.drive.control`, :mod:`mhe_drive.simulate`) document the models, pack their
 parameters into the records these functions take, and re-export them.
 
-Records (``fx``, ``inv``, ``pl``, ``se``, ``cp``) are elements of the structured arrays built
-by ``pack_flux``, ``pack_inverter``, ``pack_plant``, ``pack_sensors`` and ``pack_control``.
+Records are elements of the structured arrays built by the ``pack_*`` functions:
+
+- ``fx`` flux map (``pack_flux``), ``inv`` inverter (``pack_inverter``), ``se`` sensors
+  (``pack_sensors``), ``cp`` controller (``pack_control``);
+- ``pl`` plant (``pack_plant``): mechanics, ``Ts``, ``n_sub`` and the nested ``pl.fx``,
+  ``pl.inv``;
+- ``dr`` drive (``simulate``): the nested ``dr.pl``, ``dr.se``, ``dr.cp``;
+- ``st`` loop state (``simulate``): plant state ``st.x``, controller integrators ``st.x_c``,
+  the command in force ``st.v_ab`` [V], the last encoder angle ``st.theta_enc`` [rad] and
+  the scratch ``st.work`` (RK4 stages) and ``st.ctrl`` (controller outputs);
+- ``u`` one sample's inputs (``simulate``): references ``u.ref``, standard normal sensor
+  noise ``u.noise`` and the sensed phases ``u.sensed`` (0 or 1).
+
+A piecewise-linear table is a ``(2, m)`` array, breakpoints [s] over values; ``tables`` is
+the pair ``(load, speed)`` of the load torque [N m] and the imposed speed [rad/s].
 """
 
 from __future__ import annotations
@@ -19,8 +32,15 @@ import math
 import numba
 import numpy as np
 
-_SQRT3 = math.sqrt(3.0)
-_TWO_PI = 2.0 * math.pi
+from mhe_drive.signals import (
+    TWO_PI,
+    clarke_jit,
+    inverse_clarke_jit,
+    inverse_park_jit,
+    inverter_error_phase_jit,
+    park_jit,
+    wrap_to_pi_jit,
+)
 
 #: Plant state indices: flux [Wb], electrical speed [rad/s], unwrapped angle [rad], energies [J],
 #: time integral of the applied voltage [V s].
@@ -156,9 +176,7 @@ def flux_from_current(fx, i_d: float, i_q: float) -> tuple[float, float]:
 @numba.njit(cache=True)
 def limit_hexagon(inv, v_a: float, v_b: float) -> tuple[float, float]:
     """Scale the commanded ``v_ab`` [V] into the inverter's voltage hexagon (direction kept)."""
-    p_a = v_a
-    p_b = -0.5 * v_a + 0.5 * _SQRT3 * v_b
-    p_c = -0.5 * v_a - 0.5 * _SQRT3 * v_b
+    p_a, p_b, p_c = inverse_clarke_jit(v_a, v_b)
     span = max(p_a, p_b, p_c) - min(p_a, p_b, p_c)
     if span > inv.V_dc:
         scale = inv.V_dc / span
@@ -174,29 +192,28 @@ def applied_voltage(inv, v_a: float, v_b: float, i_a: float, i_b: float, i_c: fl
     """
     if inv.dv == 0.0:
         return v_a, v_b
-    if inv.i_band > 0.0:
-        e_a = -inv.dv * min(max(i_a / inv.i_band, -1.0), 1.0)
-        e_b = -inv.dv * min(max(i_b / inv.i_band, -1.0), 1.0)
-        e_c = -inv.dv * min(max(i_c / inv.i_band, -1.0), 1.0)
-    else:
-        e_a = -inv.dv * np.sign(i_a)
-        e_b = -inv.dv * np.sign(i_b)
-        e_c = -inv.dv * np.sign(i_c)
-    return v_a + (2.0 * e_a - e_b - e_c) / 3.0, v_b + (e_b - e_c) / _SQRT3
+    e_a, e_b = clarke_jit(
+        inverter_error_phase_jit(i_a, inv.dv, inv.i_band),
+        inverter_error_phase_jit(i_b, inv.dv, inv.i_band),
+        inverter_error_phase_jit(i_c, inv.dv, inv.i_band),
+    )
+    return v_a + e_a, v_b + e_b
 
 
 # ---- plant ---------------------------------------------------------------------------
 
 
 @numba.njit(cache=True)
-def table_segment(tt: np.ndarray, t: float) -> int:
-    """Index ``j`` with ``tt[j] <= t < tt[j+1]`` (``-1`` before the first breakpoint)."""
-    return int(np.searchsorted(tt, t, side="right")) - 1
+def table_segment(tab: np.ndarray, t: float) -> int:
+    """Index ``j`` with ``tab[0, j] <= t < tab[0, j+1]`` (``-1`` before the first breakpoint)."""
+    return int(np.searchsorted(tab[0], t, side="right")) - 1
 
 
 @numba.njit(cache=True)
-def table_value(tt: np.ndarray, yy: np.ndarray, j: int, t: float) -> float:
-    """Value at ``t`` of the linear piece ``j`` of a piecewise-linear table (constant outside)."""
+def table_value(tab: np.ndarray, j: int, t: float) -> float:
+    """Value at ``t`` of the linear piece ``j`` of the table ``tab`` (constant outside)."""
+    tt = tab[0]
+    yy = tab[1]
     if j < 0:
         return yy[0]
     if j >= tt.size - 1:
@@ -208,35 +225,34 @@ def table_value(tt: np.ndarray, yy: np.ndarray, j: int, t: float) -> float:
 def phase_currents(fx, x: np.ndarray) -> tuple[float, float, float, float, float]:
     """``(i_d, i_q, i_a, i_b, i_c)`` [A] of the plant state ``x``."""
     i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
-    c = math.cos(x[THETA])
-    s = math.sin(x[THETA])
-    i_al = c * i_d - s * i_q
-    i_be = s * i_d + c * i_q
-    return i_d, i_q, i_al, -0.5 * i_al + 0.5 * _SQRT3 * i_be, -0.5 * i_al - 0.5 * _SQRT3 * i_be
+    i_a, i_b, i_c = inverse_clarke_jit(*inverse_park_jit(x[THETA], i_d, i_q))
+    return i_d, i_q, i_a, i_b, i_c
 
 
 @numba.njit(cache=True)
-def torque(pl, fx, x: np.ndarray) -> float:
-    """Electromagnetic torque ``T_e = 3/2 n_p (lambda_d i_q - lambda_q i_d)`` [N m] (000 eq. 19)."""
-    i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
-    return 1.5 * pl.n_p * (x[LAM_D] * i_q - x[LAM_Q] * i_d)
+def electromagnetic_torque(n_p: float, lam_d: float, lam_q: float, i_d: float, i_q: float) -> float:
+    """``T_e = 3/2 n_p (lambda_d i_q - lambda_q i_d)`` [N m] (000 eq. 19)."""
+    return 1.5 * n_p * (lam_d * i_q - lam_q * i_d)
 
 
 @numba.njit(cache=True)
-def _derivative(pl, fx, inv, x, v_cmd_a, v_cmd_b, omega_imp, T_L, out) -> None:
+def torque(pl, x: np.ndarray) -> float:
+    """Electromagnetic torque [N m] of the plant state ``x`` (:func:`electromagnetic_torque`)."""
+    i_d, i_q = current_from_flux(pl.fx, x[LAM_D], x[LAM_Q])
+    return electromagnetic_torque(pl.n_p, x[LAM_D], x[LAM_Q], i_d, i_q)
+
+
+@numba.njit(cache=True)
+def _derivative(pl, x, v_cmd_a, v_cmd_b, omega_imp, T_L, out) -> None:
     """``out = dx/dt`` of the plant (module :mod:`mhe_drive.drive.plant`) for the command ``v_cmd``."""
-    i_d, i_q = current_from_flux(fx, x[LAM_D], x[LAM_Q])
-    c = math.cos(x[THETA])
-    s = math.sin(x[THETA])
-    i_al = c * i_d - s * i_q
-    i_be = s * i_d + c * i_q
-    v_a, v_b = applied_voltage(
-        inv, v_cmd_a, v_cmd_b, i_al, -0.5 * i_al + 0.5 * _SQRT3 * i_be, -0.5 * i_al - 0.5 * _SQRT3 * i_be
-    )
-    v_d = c * v_a + s * v_b
-    v_q = -s * v_a + c * v_b
+    theta = x[THETA]
+    # phase_currents, spelled out so that its cos/sin and park_jit's compile to one evaluation
+    i_d, i_q = current_from_flux(pl.fx, x[LAM_D], x[LAM_Q])
+    i_a, i_b, i_c = inverse_clarke_jit(*inverse_park_jit(theta, i_d, i_q))
+    v_a, v_b = applied_voltage(pl.inv, v_cmd_a, v_cmd_b, i_a, i_b, i_c)
+    v_d, v_q = park_jit(theta, v_a, v_b)
     omega = omega_imp if pl.imposed else x[OMEGA]
-    T_e = 1.5 * pl.n_p * (x[LAM_D] * i_q - x[LAM_Q] * i_d)
+    T_e = electromagnetic_torque(pl.n_p, x[LAM_D], x[LAM_Q], i_d, i_q)
     out[LAM_D] = v_d - pl.R * i_d + omega * x[LAM_Q]
     out[LAM_Q] = v_q - pl.R * i_q - omega * x[LAM_D]
     if pl.imposed:
@@ -252,14 +268,17 @@ def _derivative(pl, fx, inv, x, v_cmd_a, v_cmd_b, omega_imp, T_L, out) -> None:
 
 
 @numba.njit(cache=True)
-def advance(pl, fx, inv, x, v_a, v_b, t0, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work) -> tuple[float, float]:
+def advance(pl, x, v_a, v_b, t0, tables, work) -> tuple[float, float]:
     """Integrate ``x`` in place over ``[t0, t0 + Ts)`` for the command ``v_ab`` [V].
 
-    The inverter's error is evaluated at every RK stage (continuous for ``i_band > 0``).
-    Returns the applied alpha-beta voltage averaged over the interval [V]. ``work`` is a
-    ``(5, N_STATE)`` scratch array.
+    ``pl.n_sub`` RK4 sub-steps; the inverter's error is evaluated at every RK stage
+    (continuous for ``i_band > 0``). Returns the applied alpha-beta voltage averaged over the
+    interval [V]. ``work`` is a ``(5, N_STATE)`` scratch array.
     """
-    u_a, u_b = limit_hexagon(inv, v_a, v_b)
+    load, speed = tables
+    Ts = pl.Ts
+    n_sub = pl.n_sub
+    u_a, u_b = limit_hexagon(pl.inv, v_a, v_b)
     h = Ts / n_sub
     k1 = work[0]
     k2 = work[1]
@@ -272,24 +291,24 @@ def advance(pl, fx, inv, x, v_a, v_b, t0, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, wor
         ts = t0 + j * h
         tm = ts + 0.5 * h
         te = ts + h
-        jl = table_segment(tl_t, tm)
-        jw = table_segment(ws_t, tm)
-        TL0 = table_value(tl_t, tl_y, jl, ts)
-        TLm = table_value(tl_t, tl_y, jl, tm)
-        TL1 = table_value(tl_t, tl_y, jl, te)
-        w0 = table_value(ws_t, ws_y, jw, ts)
-        wm = table_value(ws_t, ws_y, jw, tm)
-        w1 = table_value(ws_t, ws_y, jw, te)
-        _derivative(pl, fx, inv, x, u_a, u_b, w0, TL0, k1)
+        jl = table_segment(load, tm)
+        jw = table_segment(speed, tm)
+        TL0 = table_value(load, jl, ts)
+        TLm = table_value(load, jl, tm)
+        TL1 = table_value(load, jl, te)
+        w0 = table_value(speed, jw, ts)
+        wm = table_value(speed, jw, tm)
+        w1 = table_value(speed, jw, te)
+        _derivative(pl, x, u_a, u_b, w0, TL0, k1)
         for n in range(N_STATE):
             xs[n] = x[n] + 0.5 * h * k1[n]
-        _derivative(pl, fx, inv, xs, u_a, u_b, wm, TLm, k2)
+        _derivative(pl, xs, u_a, u_b, wm, TLm, k2)
         for n in range(N_STATE):
             xs[n] = x[n] + 0.5 * h * k2[n]
-        _derivative(pl, fx, inv, xs, u_a, u_b, wm, TLm, k3)
+        _derivative(pl, xs, u_a, u_b, wm, TLm, k3)
         for n in range(N_STATE):
             xs[n] = x[n] + h * k3[n]
-        _derivative(pl, fx, inv, xs, u_a, u_b, w1, TL1, k4)
+        _derivative(pl, xs, u_a, u_b, w1, TL1, k4)
         for n in range(N_STATE):
             x[n] += h / 6.0 * (k1[n] + 2.0 * k2[n] + 2.0 * k3[n] + k4[n])
         if pl.imposed:
@@ -298,26 +317,18 @@ def advance(pl, fx, inv, x, v_a, v_b, t0, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, wor
 
 
 @numba.njit(cache=True)
-def open_loop(pl, fx, inv, x, v_ab, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, states, v_applied) -> None:
+def open_loop(pl, x, v_ab, tables, states, v_applied) -> None:
     """Apply the commands ``v_ab[k]`` in turn; record the states at ``t_k`` and the applied voltages."""
     work = np.empty((5, N_STATE))
     for k in range(v_ab.shape[0]):
         states[k] = x
-        va, vb = advance(
-            pl, fx, inv, x, v_ab[k, 0], v_ab[k, 1], k * Ts, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work
-        )
+        va, vb = advance(pl, x, v_ab[k, 0], v_ab[k, 1], k * pl.Ts, tables, work)
         v_applied[k, 0] = va
         v_applied[k, 1] = vb
     states[v_ab.shape[0]] = x
 
 
 # ---- sensors -------------------------------------------------------------------------
-
-
-@numba.njit(cache=True)
-def wrap_angle(theta: float) -> float:
-    """Angle wrapped to ``[-pi, pi)`` [rad]."""
-    return (theta + math.pi) % _TWO_PI - math.pi
 
 
 @numba.njit(cache=True)
@@ -337,7 +348,7 @@ def encoder_angle(se, theta: float) -> float:
     """Unwrapped electrical angle [rad] as the encoder resolves it (``theta`` unwrapped)."""
     if se.counts == 0.0:
         return theta
-    step = _TWO_PI / se.counts
+    step = TWO_PI / se.counts
     return se.n_p * step * math.floor(theta / se.n_p / step)
 
 
@@ -407,10 +418,7 @@ def control_step(cp, xs, t_k, theta, omega, i_a, i_b, ref, out) -> tuple[float, 
             i_d_ref *= cp.i_max / mag
             i_q_ref *= cp.i_max / mag
         T_ref = 1.5 * cp.n_p * (cp.psi_f + (cp.L_d - cp.L_q) * i_d_ref) * i_q_ref
-    c = math.cos(theta)
-    s = math.sin(theta)
-    i_d = c * i_a + s * i_b
-    i_q = -s * i_a + c * i_b
+    i_d, i_q = park_jit(theta, i_a, i_b)
     e_d = i_d_ref - i_d
     e_q = i_q_ref - i_q
     v_d = cp.Kp_d * e_d + xs[X_D]
@@ -431,10 +439,7 @@ def control_step(cp, xs, t_k, theta, omega, i_a, i_b, ref, out) -> tuple[float, 
     xs[X_D] += cp.Ki_d * cp.Ts * (e_d + (v_d_s - v_d) / cp.Kp_d)
     xs[X_Q] += cp.Ki_q * cp.Ts * (e_q + (v_q_s - v_q) / cp.Kp_q)
     th = theta + 1.5 * omega * cp.Ts if cp.delay else theta
-    c = math.cos(th)
-    s = math.sin(th)
-    v_a = c * v_d_s - s * v_q_s
-    v_b = s * v_d_s + c * v_q_s
+    v_a, v_b = inverse_park_jit(th, v_d_s, v_q_s)
     if V_hf > 0.0:
         t_mid = t_k + 1.5 * cp.Ts
         v_a += V_hf * math.cos(cp.w_hf * t_mid)
@@ -453,39 +458,43 @@ def control_step(cp, xs, t_k, theta, omega, i_a, i_b, ref, out) -> tuple[float, 
 
 
 @numba.njit(cache=True)
-def _measure(k, Ts, pl, fx, se, x, lost_k, noise, enc, tl_t, tl_y, row) -> None:
+def _measure(k, dr, st, u, tables, row) -> None:
     """Record the plant at ``t_k`` and the sensor readings into ``row``."""
-    t = k * Ts
-    i_d, i_q, i_a, i_b, i_c = phase_currents(fx, x)
+    pl = dr.pl
+    se = dr.se
+    x = st.x
+    load = tables[0]
+    t = k * pl.Ts
+    i_d, i_q, i_a, i_b, i_c = phase_currents(pl.fx, x)
     row[C_T] = t
-    row[C_THETA] = wrap_angle(x[THETA])
+    row[C_THETA] = wrap_to_pi_jit(x[THETA])
     row[C_OMEGA] = x[OMEGA]
     row[C_IA] = i_a
     row[C_IB] = i_b
     row[C_IC] = i_c
     row[C_ID] = i_d
     row[C_IQ] = i_q
-    row[C_IAM] = measure_current(se, 0, i_a, k < lost_k[0], noise[0])
-    row[C_IBM] = measure_current(se, 1, i_b, k < lost_k[1], noise[1])
-    row[C_ICM] = measure_current(se, 2, i_c, k < lost_k[2], noise[2])
+    row[C_IAM] = measure_current(se, 0, i_a, u.sensed[0] != 0, u.noise[0])
+    row[C_IBM] = measure_current(se, 1, i_b, u.sensed[1] != 0, u.noise[1])
+    row[C_ICM] = measure_current(se, 2, i_c, u.sensed[2] != 0, u.noise[2])
     if se.encoder:
         th = encoder_angle(se, x[THETA])
         if se.counts == 0.0:
             w = x[OMEGA]
         else:
-            w = (th - enc[0]) / Ts
-        enc[0] = th
-        row[C_THM] = wrap_angle(th)
+            w = (th - st.theta_enc) / pl.Ts
+        st.theta_enc = th
+        row[C_THM] = wrap_to_pi_jit(th)
         row[C_WM] = w
     else:
         row[C_THM] = math.nan
         row[C_WM] = math.nan
-    row[C_TE] = torque(pl, fx, x)
-    row[C_TL] = table_value(tl_t, tl_y, table_segment(tl_t, t), t)
+    row[C_TE] = torque(pl, x)
+    row[C_TL] = table_value(load, table_segment(load, t), t)
     row[C_EIN] = x[E_IN]
     row[C_ECU] = x[E_CU]
     row[C_EMECH] = x[E_MECH]
-    row[C_WMAG] = 1.5 * magnetic_energy(fx, x[0], x[1])
+    row[C_WMAG] = 1.5 * magnetic_energy(pl.fx, x[LAM_D], x[LAM_Q])
 
 
 @numba.njit(cache=True)
@@ -500,21 +509,23 @@ def sensed_i_ab(row) -> tuple[float, float]:
         b = -a - c
     elif math.isnan(c):
         c = -a - b
-    return (2.0 * a - b - c) / 3.0, (b - c) / _SQRT3
+    return clarke_jit(a, b, c)
 
 
 @numba.njit(cache=True)
-def _act(
-    k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, ref, th, w, i_a, i_b, tl_t, tl_y, ws_t, ws_y, work, out, row
-):
-    """Control at ``t_k`` from the feedback, then integrate the plant over ``[t_k, t_{k+1})``."""
-    t = k * Ts
-    v_a, v_b = control_step(cp, xs, t, th, w, i_a, i_b, ref, out)
+def _act(k, dr, st, u, tables, fb, row) -> None:
+    """Control at ``t_k`` from the feedback ``fb = (theta, omega, i_alpha, i_beta)``, then
+    integrate the plant over ``[t_k, t_{k+1})`` with the command in force ``st.v_ab``."""
+    th, w, i_a, i_b = fb
+    t = k * dr.pl.Ts
+    vc = st.v_ab
+    out = st.ctrl
+    v_a, v_b = control_step(dr.cp, st.x_c, t, th, w, i_a, i_b, u.ref, out)
     row[C_VA] = vc[0]
     row[C_VB] = vc[1]
     row[C_IDREF] = out[0]
     row[C_IQREF] = out[1]
-    row[C_WREF] = ref[REF_OMEGA]
+    row[C_WREF] = u.ref[REF_OMEGA]
     row[C_TREF] = out[2]
     row[C_VDC] = out[3]
     row[C_VQC] = out[4]
@@ -522,7 +533,7 @@ def _act(
     row[C_WFB] = w
     row[C_IDFB] = out[5]
     row[C_IQFB] = out[6]
-    ua, ub = advance(pl, fx, inv, x, vc[0], vc[1], t, Ts, n_sub, tl_t, tl_y, ws_t, ws_y, work)
+    ua, ub = advance(dr.pl, st.x, vc[0], vc[1], t, tables, st.work)
     row[C_VAA] = ua
     row[C_VBA] = ub
     vc[0] = v_a
@@ -530,57 +541,26 @@ def _act(
 
 
 @numba.njit(cache=True)
-def run_sensor_loop(
-    Ts, n_sub, pl, fx, se, inv, cp, x, xs, vc, enc, lost_k, noise, refs, tl_t, tl_y, ws_t, ws_y, rec
-):
-    """The whole run with sensor feedback, compiled."""
-    work = np.empty((5, N_STATE))
-    out = np.empty(7)
+def run_sensor_loop(dr_a, st_a, inputs, tables, rec) -> None:
+    """The whole run with sensor feedback, compiled: sample ``k`` takes ``inputs[k]`` and
+    writes ``rec[k]``; the drive and loop-state records as ``(1,)`` arrays."""
+    dr = dr_a[0]
+    st = st_a[0]
     for k in range(rec.shape[0]):
         row = rec[k]
-        _measure(k, Ts, pl, fx, se, x, lost_k, noise[k], enc, tl_t, tl_y, row)
+        _measure(k, dr, st, inputs[k], tables, row)
         i_a, i_b = sensed_i_ab(row)
-        _act(
-            k, Ts, n_sub, pl, fx, inv, cp, x, xs, vc, refs[k], row[C_THM], row[C_WM], i_a, i_b,
-            tl_t, tl_y, ws_t, ws_y, work, out, row,
-        )  # fmt: skip
+        _act(k, dr, st, inputs[k], tables, (row[C_THM], row[C_WM], i_a, i_b), row)
 
 
 @numba.njit(cache=True)
-def measure_sample(k, Ts, pl_a, fx_a, se_a, x, lost_k, noise, enc, tl_t, tl_y, rec) -> None:
-    """:func:`_measure` for sample ``k`` as called from Python: packed ``(1,)`` record arrays
-    (a record scalar costs microseconds to dispatch, an array does not), ``noise`` and
-    ``rec`` whole."""
-    _measure(k, Ts, pl_a[0], fx_a[0], se_a[0], x, lost_k, noise[k], enc, tl_t, tl_y, rec[k])
+def measure_sample(k, dr_a, st_a, inputs, tables, rec) -> None:
+    """:func:`_measure` for sample ``k`` as called from Python: the drive and loop-state
+    records as ``(1,)`` arrays, ``inputs`` and ``rec`` whole."""
+    _measure(k, dr_a[0], st_a[0], inputs[k], tables, rec[k])
 
 
 @numba.njit(cache=True)
-def act_sample(
-    k,
-    Ts,
-    n_sub,
-    pl_a,
-    fx_a,
-    inv_a,
-    cp_a,
-    x,
-    xs,
-    vc,
-    refs,
-    th,
-    w,
-    i_a,
-    i_b,
-    tl_t,
-    tl_y,
-    ws_t,
-    ws_y,
-    work,
-    out,
-    rec,
-) -> None:
+def act_sample(k, dr_a, st_a, inputs, tables, fb, rec) -> None:
     """:func:`_act` for sample ``k`` as called from Python (see :func:`measure_sample`)."""
-    _act(
-        k, Ts, n_sub, pl_a[0], fx_a[0], inv_a[0], cp_a[0], x, xs, vc, refs[k], th, w, i_a, i_b,
-        tl_t, tl_y, ws_t, ws_y, work, out, rec[k],
-    )  # fmt: skip
+    _act(k, dr_a[0], st_a[0], inputs[k], tables, fb, rec[k])

@@ -1,4 +1,4 @@
-r"""The PMSM plant integrated in flux states with RK4 sub-steps (SPEC section 1).
+r"""The PMSM plant integrated in flux states with RK4 sub-steps (``docs/models.md``).
 
 State ``x = [lambda_d, lambda_q, omega, theta, E_in, E_cu, E_mech, U_a, U_b]``:
 
@@ -16,8 +16,9 @@ and the energy integrals ``E_in = int 3/2 v^T i``, ``E_cu = int 3/2 R |i|^2``,
 sample gives the averaged applied voltage). ``theta`` is kept unwrapped. The command is
 constant over the sample; the inverter's error is evaluated at every RK stage from the
 stage's currents (continuous in them for ``i_band > 0``, so RK4 converges). The load
-torque and an imposed speed are piecewise-linear tables evaluated at each RK stage on the
-segment that contains the sub-step's midpoint, so breakpoints on the sub-step grid are exact.
+torque and an imposed speed are piecewise-linear tables (:func:`pack_table`) evaluated at each
+RK stage on the segment that contains the sub-step's midpoint, so breakpoints on the sub-step
+grid are exact.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mhe_drive.drive.inverter import pack_inverter
+from mhe_drive.drive.inverter import INVERTER_DTYPE, pack_inverter
 from mhe_drive.drive.kernels import (
     E_CU,
     E_IN,
@@ -43,7 +44,7 @@ from mhe_drive.drive.kernels import (
     table_value,
     torque,
 )
-from mhe_drive.drive.magnetics import flux_from_current, magnetic_energy, pack_flux
+from mhe_drive.drive.magnetics import FLUX_DTYPE, flux_from_current, magnetic_energy, pack_flux
 from mhe_drive.drive.parameters import DriveParameters
 from mhe_drive.errors import ParameterError
 
@@ -61,6 +62,7 @@ __all__ = [
     "advance",
     "initial_state",
     "pack_plant",
+    "pack_table",
     "phase_currents",
     "plant_response",
     "table_segment",
@@ -68,19 +70,43 @@ __all__ = [
     "torque",
 ]
 
-#: Packed plant record for the compiled code.
-PLANT_DTYPE = np.dtype([("n_p", "f8"), ("R", "f8"), ("J_m", "f8"), ("B", "f8"), ("imposed", "i8")])
+#: Packed plant record for the compiled code: mechanics, the sample period ``Ts`` [s] and the
+#: RK4 sub-steps ``n_sub`` per sample, the flux map ``fx`` and the inverter ``inv``.
+PLANT_DTYPE = np.dtype(
+    [
+        ("n_p", "f8"),
+        ("R", "f8"),
+        ("J_m", "f8"),
+        ("B", "f8"),
+        ("imposed", "i8"),
+        ("Ts", "f8"),
+        ("n_sub", "i8"),
+        ("fx", FLUX_DTYPE),
+        ("inv", INVERTER_DTYPE),
+    ]
+)
 
 
 def pack_plant(drive: DriveParameters, imposed_speed: bool) -> np.ndarray:
-    """Pack the plant's electrical and mechanical constants into a ``(1,)`` :data:`PLANT_DTYPE` array."""
+    """Pack the plant of ``drive`` (motor, flux map, mechanics, inverter, ``Ts``, ``n_sub``) into a
+    ``(1,)`` :data:`PLANT_DTYPE` array; ``imposed_speed``: the speed follows a table (dynamometer)."""
     rec = np.zeros(1, dtype=PLANT_DTYPE)
     rec["n_p"] = drive.motor.n_p
     rec["R"] = drive.motor.R
     rec["J_m"] = drive.mechanics.J_m
     rec["B"] = drive.mechanics.B
     rec["imposed"] = int(imposed_speed)
+    rec["Ts"] = drive.Ts
+    rec["n_sub"] = drive.n_sub
+    rec["fx"] = pack_flux(drive.motor, drive.saturation)
+    rec["inv"] = pack_inverter(drive.inverter)
     return rec
+
+
+def pack_table(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """A piecewise-linear table for the compiled code: the ``(2, m)`` array of the breakpoints
+    ``t`` [s] over the values ``y`` (constant before the first and after the last)."""
+    return np.array([np.asarray(t, dtype=float), np.asarray(y, dtype=float)])
 
 
 @dataclass(frozen=True)
@@ -155,25 +181,18 @@ def plant_response(
     v_ab = np.ascontiguousarray(v_ab, dtype=float)
     if v_ab.ndim != 2 or v_ab.shape[1] != 2 or not np.all(np.isfinite(v_ab)):
         raise ParameterError(f"plant_response: v_ab must be a finite (n, 2) array, got shape {v_ab.shape}")
-    tl_t, tl_y = (
-        (np.zeros(1), np.zeros(1))
-        if load is None
-        else (np.asarray(load[0], float), np.asarray(load[1], float))
+    tables = (
+        pack_table(np.zeros(1), np.zeros(1)) if load is None else pack_table(*load),
+        pack_table(np.zeros(1), np.array([float(omega0)])) if speed is None else pack_table(*speed),
     )
-    if speed is None:
-        ws_t, ws_y = np.zeros(1), np.array([float(omega0)])
-    else:
-        ws_t, ws_y = np.asarray(speed[0], float), np.asarray(speed[1], float)
-    pl = pack_plant(drive, speed is not None)
-    fx = pack_flux(drive.motor, drive.saturation)
-    inv = pack_inverter(drive.inverter)
+    pl = pack_plant(drive, speed is not None)[0]
     x = initial_state(drive, i_dq0, omega0, theta0)
     n = v_ab.shape[0]
     states = np.empty((n + 1, N_STATE))
     v_applied = np.empty((n, 2))
-    open_loop(pl[0], fx[0], inv[0], x, v_ab, drive.Ts, drive.n_sub, tl_t, tl_y, ws_t, ws_y, states, v_applied)
-    f = fx[0]
-    cur = np.array([phase_currents(f, s) for s in states])
+    open_loop(pl, x, v_ab, tables, states, v_applied)
+    fx = pl["fx"]
+    cur = np.array([phase_currents(fx, s) for s in states])
     return PlantResponse(
         t=np.arange(n + 1) * drive.Ts,
         lambda_dq=states[:, [LAM_D, LAM_Q]].copy(),
@@ -181,10 +200,10 @@ def plant_response(
         i_abc=cur[:, 2:].copy(),
         omega=states[:, OMEGA].copy(),
         theta=states[:, THETA].copy(),
-        T_e=np.array([torque(pl[0], f, s) for s in states]),
+        T_e=np.array([torque(pl, s) for s in states]),
         E_in=states[:, E_IN].copy(),
         E_cu=states[:, E_CU].copy(),
         E_mech=states[:, E_MECH].copy(),
-        W_mag=np.array([1.5 * magnetic_energy(f, s[LAM_D], s[LAM_Q]) for s in states]),
+        W_mag=np.array([1.5 * magnetic_energy(fx, s[LAM_D], s[LAM_Q]) for s in states]),
         v_ab_applied=v_applied,
     )

@@ -1,4 +1,4 @@
-r"""Phase-current sensors and the position encoder (SPEC section 1).
+r"""Phase-current sensors and the position encoder (``docs/models.md``).
 
 A sensed phase reads ``q(gain_s i_s + offset_s + noise_std_s n_{k,s})``, ``n`` standard normal
 numbers drawn beforehand from the run's seeded :class:`numpy.random.Generator` (so the
@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from mhe_drive.drive.kernels import encoder_angle, measure_current, wrap_angle
+from mhe_drive.drive.kernels import encoder_angle, measure_current
 from mhe_drive.drive.parameters import SensorParameters
 
-__all__ = ["SENSOR_DTYPE", "encoder_angle", "measure_current", "pack_sensors", "wrap_angle"]
+__all__ = ["SENSOR_DTYPE", "encoder_angle", "measure_current", "pack_sensors"]
 
 #: Packed sensor record for the compiled code.
 SENSOR_DTYPE = np.dtype(
