@@ -19,21 +19,16 @@ from formulations.direct import (
     robustness_factor,
     solve_newton,
 )
+from mhe_drive.signals import park_matrix
 from solvers.errors import InvalidProblemError
 
 # preindl2020 (002 Table I); Omega = 1800 rpm electrical
 MODEL = DirectModel(L_d=10.5e-3, L_q=12.9e-3, psi_f=0.3491, Omega=5 * 2 * math.pi * 30)
 
 
-def park_T(theta: float) -> np.ndarray:
-    """``P(theta)' = [[cos, -sin], [sin, cos]]`` (dq -> alpha-beta)."""
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, -s], [s, c]])
-
-
 def flux_ab(model: DirectModel, theta: float, i_ab: np.ndarray) -> np.ndarray:
     """002 eq. 4 written with the Park transform, independently of the residual's algebra."""
-    P_T = park_T(theta)
+    P_T = park_matrix(theta).T
     L = np.diag([model.L_d, model.L_q])
     return P_T @ (L @ (P_T.T @ i_ab) + np.array([model.psi_f, 0.0]))
 

@@ -12,6 +12,7 @@ from formulations.active_flux import discrete_model, luenberger_gain, luenberger
 from formulations.mhe import MHEWindow, restage_at_speed
 from formulations.mhe_activity import ConstraintActivity, summarize_activity
 from formulations.mhe_parameters import MHEBounds, MHEWeights
+from mhe_drive.signals import rms
 from solvers import InvalidProblemError, SolverSettings, make_solver
 
 R, L_q = 13.2e-3, 416e-6
@@ -283,7 +284,7 @@ def test_plant_arrival_cost_difference_from_the_exact_one_shrinks_with_N() -> No
         window = MHEWindow(N, WEIGHTS, MHEBounds(), prior="kalman", arrival_model="plant")
         window.reset(x0)
         est = run_plant_window(window, ys, Fs, cs, As, bs)
-        gaps.append(np.sqrt(np.mean((est[40:] - exact[40:]) ** 2)))
+        gaps.append(rms(est[40:] - exact[40:]))
     assert gaps[0] > 1e-2
     assert all(b < a for a, b in zip(gaps, gaps[1:])), gaps
     assert gaps[-1] < 0.6 * gaps[0], gaps

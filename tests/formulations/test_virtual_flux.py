@@ -19,14 +19,10 @@ from formulations.virtual_flux_analysis import (
     min_hessian_eigenvalue,
     singular_positions,
 )
+from mhe_drive.signals import inverse_clarke, inverse_park, park_matrix
 from solvers.errors import InvalidProblemError
 
 L_D, L_Q, PSI_F, TS = 10.5e-3, 12.9e-3, 0.3491, 1e-4  # eull2020 (000 Table I)
-
-
-def park(theta: float) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, s], [-s, c]])
 
 
 def model(**kw) -> VirtualFluxModel:
@@ -51,11 +47,10 @@ def random_step(rng: np.random.Generator, m: VirtualFluxModel):
 
 def test_phase_row_is_inverse_park_then_inverse_clarke(rng_seed: int = 1) -> None:
     rng = np.random.default_rng(rng_seed)
-    T = 2.0 / 3.0 * np.array([[1, -0.5, -0.5], [0, math.sqrt(3) / 2, -math.sqrt(3) / 2]])
     for _ in range(20):
         theta = rng.uniform(-10, 10)
         i_dq = rng.normal(size=2)
-        i_abc = np.linalg.pinv(T) @ park(theta).T @ i_dq
+        i_abc = inverse_clarke(*inverse_park(theta, i_dq[0], i_dq[1]))
         for s in range(3):
             assert phase_row(theta, s) @ i_dq == pytest.approx(i_abc[s], abs=1e-12)
 
@@ -63,7 +58,7 @@ def test_phase_row_is_inverse_park_then_inverse_clarke(rng_seed: int = 1) -> Non
 def test_transitions() -> None:
     A = transition_matrix(700.0, TS)
     np.testing.assert_allclose(A, np.eye(2) - TS * 700.0 * J)
-    np.testing.assert_allclose(transition_matrix(700.0, TS, "exact"), park(TS * 700.0))
+    np.testing.assert_allclose(transition_matrix(700.0, TS, "exact"), park_matrix(TS * 700.0))
     with pytest.raises(InvalidProblemError, match="transition"):
         transition_matrix(1.0, TS, "rk4")
 
@@ -255,8 +250,8 @@ def test_exact_data_are_recovered() -> None:
             theta = theta_prev + TS * omega
             lam_prev = m_true.flux(rng.uniform(-10, 10, 2))
             v_ab = rng.uniform(-300, 300, 2)
-            lam_ab = park(theta_prev).T @ lam_prev + TS * v_ab
-            lam = park(theta) @ lam_ab
+            lam_ab = park_matrix(theta_prev).T @ lam_prev + TS * v_ab
+            lam = park_matrix(theta) @ lam_ab
             i_prev = phase_row(theta_prev, 2) @ m_true.current(lam_prev)
             i = phase_row(theta, 2) @ m_true.current(lam)
             step = m.step(
@@ -265,7 +260,7 @@ def test_exact_data_are_recovered() -> None:
                 omega=omega,
                 i_prev=i_prev,
                 i=i,
-                u_dq=park(theta) @ v_ab,
+                u_dq=park_matrix(theta) @ v_ab,
                 lambda_g=lam,
             )
             np.testing.assert_allclose(step.residuals(lam_prev), 0, atol=1e-10)
