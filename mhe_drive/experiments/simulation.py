@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from formulations.mhe import ConstraintActivity
+from formulations.mhe_activity import ConstraintActivity
 from mhe_drive.drive.events import Feedback
 from mhe_drive.drive.parameters import DriveParameters, MotorParameters
 from mhe_drive.drive.profiles import Profile, available_profiles, get_profile
@@ -88,7 +88,7 @@ CONTROLLER_SCHEMA: dict[str, Any] = {
 }
 ERRORS_SCHEMA: dict[str, Any] = {"R": "float", "L_d": "float", "L_q": "float", "psi_f": "float"}
 
-#: constraint groups of the MHE's activity report (its boolean fields, by prefix)
+#: kinds of bound of the MHE's activity report (its boolean fields, by prefix)
 ACTIVITY_GROUPS = tuple(
     dict.fromkeys(
         f.name.split("_")[0] for f in dataclasses.fields(ConstraintActivity) if not f.name.startswith("y_")
@@ -224,16 +224,37 @@ def build_estimator(
         raise ConfigError(f"estimator_options of {name!r}: {type(exc).__name__}: {exc}") from exc
 
 
+def activity_kind(group: str) -> str:
+    """The kind of a bound group of :meth:`ConstraintActivity.groups
+    <formulations.mhe_activity.ConstraintActivity.groups>`: ``"x3"`` -> ``"x"``, ``"psi"`` -> ``"psi"``."""
+    return group.rstrip("0123456789")
+
+
 class RecordingEstimator:
-    """Delegates to an estimator and records, per sample, the wall time of ``step`` and the
-    constraint activity it reports (``Estimate.info["activity"]``: boolean arrays named
-    ``<group>_lower``/``<group>_upper`` or ``<group>``)."""
+    """Delegates to an estimator and records, per sample ``k``, the wall time of ``step`` [s]
+    and, per bound group of the constraint activity it reports (``Estimate.info["activity"]``,
+    a :class:`~formulations.mhe_activity.ConstraintActivity`; groups ``x1..x4``, ``w1..w4``,
+    ``v1, v2``, ``poly``, ``psi`` of :meth:`~formulations.mhe_activity.ConstraintActivity.groups`):
+
+    - ``active_any[group][k]``: a bound of the group is active at any stage of the window;
+    - ``active_newest[group][k]``: at the newest stage (the sample ``k`` itself).
+
+    A group's arrays appear with the first sample that reports activity; samples without a
+    report stay ``False``. :meth:`active_by_kind` merges the groups of one kind (``x``, ``w``,
+    ``v``, ``poly``, ``psi``). Used by the ``simulation`` kinds, and by any case that wraps
+    an estimator in its own layer (e.g. corrupted measurements) inside this one::
+
+        recorder = RecordingEstimator(CorruptedMeasurements(estimator, ...), n)
+        result = simulate(drive, profile, estimator=recorder, ...)
+        fraction = recorder.active_newest["x1"].mean()
+    """
 
     def __init__(self, inner: Estimator, n: int):
         self.inner = inner
         self.provides = inner.provides
         self.turnaround = np.zeros(n)
-        self.activity: dict[str, np.ndarray] = {}
+        self.active_any: dict[str, np.ndarray] = {}
+        self.active_newest: dict[str, np.ndarray] = {}
         self.k = 0
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
@@ -247,16 +268,28 @@ class RecordingEstimator:
         if k < self.turnaround.size:
             self.turnaround[k] = elapsed
             activity = est.info.get("activity") if isinstance(est.info, dict) else None
-            if activity is not None and dataclasses.is_dataclass(activity):
-                for f in dataclasses.fields(activity):
-                    value = np.asarray(getattr(activity, f.name))
-                    if value.dtype != bool:
-                        continue
-                    group = f.name.split("_")[0]
-                    row = self.activity.setdefault(group, np.zeros(self.turnaround.size, dtype=bool))
-                    row[k] |= bool(value.any())
+            if isinstance(activity, ConstraintActivity):
+                self._record_activity(k, activity)
         self.k += 1
         return est
+
+    def _record_activity(self, k: int, activity: ConstraintActivity) -> None:
+        n = self.turnaround.size
+        for group, stages in activity.groups().items():
+            if group not in self.active_any:
+                self.active_any[group] = np.zeros(n, dtype=bool)
+                self.active_newest[group] = np.zeros(n, dtype=bool)
+            self.active_any[group][k] = bool(stages.any())
+            self.active_newest[group][k] = bool(stages[-1])
+
+    def active_by_kind(self) -> dict[str, np.ndarray]:
+        """Kind of bound (``x``, ``w``, ``v``, ``poly``, ``psi``) -> per sample, whether a bound
+        of that kind is active at any stage of the window (the union of its groups)."""
+        out: dict[str, np.ndarray] = {}
+        for group, active in self.active_any.items():
+            kind = activity_kind(group)
+            out[kind] = out[kind] | active if kind in out else active.copy()
+        return out
 
 
 def wrap_to_pi(angle: np.ndarray) -> np.ndarray:
@@ -309,7 +342,7 @@ def evaluate(
         metrics["turnaround_p95_us"] = float(np.percentile(turn_us, 95))
         metrics["iterations_mean"] = float(np.mean(result.iterations[keep]))
         metrics["flagged_fraction"] = float(np.mean(~result.ok[keep]))
-        for group, active in recorder.activity.items():
+        for group, active in recorder.active_by_kind().items():
             metrics[f"active_fraction_{group}"] = float(np.mean(active[keep]))
             series[f"active_{group}"] = active
         series.update(solve_time=result.solve_time, turnaround=recorder.turnaround, ok=result.ok)

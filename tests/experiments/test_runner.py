@@ -365,3 +365,45 @@ def test_bundle_axis_column_holds_the_labels(tmp_path: Path) -> None:
     y = {r["variant"]: r["value"] for r in rows if r["metric"] == "y" and r["seed"] == 0}
     noise = float(np.random.default_rng(0).normal(size=50).mean())
     assert y == {"low": 0.5 * 1 + noise, "high": 2.0 * 5 + noise}
+
+
+def test_recorder_keeps_any_stage_and_newest_stage_activity_per_group() -> None:
+    from formulations.mhe_activity import ConstraintActivity
+    from mhe_drive.estimators.base import Estimate, Measurement
+    from mhe_drive.experiments.simulation import RecordingEstimator
+
+    N = 2
+
+    def activity(k: int) -> ConstraintActivity:
+        none = {"x": np.zeros((N + 1, 4), bool), "w": np.zeros((N, 4), bool), "v": np.zeros((N + 1, 2), bool)}
+        x_upper = none["x"].copy()
+        x_upper[k % (N + 1), 1] = True  # x2 active at stage k mod 3: the newest at k = 2, 5
+        return ConstraintActivity(
+            x_lower=none["x"], x_upper=x_upper, w_lower=none["w"], w_upper=none["w"],
+            v_lower=none["v"], v_upper=none["v"], poly=np.zeros((N + 1, 0), bool),
+            psi=np.zeros(N + 1, bool), y_x=np.zeros((N + 1, 4)), y_w=np.zeros((N, 4)),
+            y_v=np.zeros((N + 1, 2)), y_poly=np.zeros((N + 1, 0)), y_psi=np.zeros(N + 1),
+        )  # fmt: skip
+
+    class Reporting:
+        provides = frozenset({"theta", "omega"})
+
+        def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+            pass
+
+        def step(self, meas: Measurement) -> Estimate:
+            info = {"activity": activity(meas.k)} if meas.k > 0 else {}
+            return Estimate(theta=0.0, omega=0.0, info=info)
+
+    recorder = RecordingEstimator(Reporting(), 6)
+    for k in range(7):  # one sample more than recorded: ignored
+        recorder.step(Measurement(k, k * 1e-4, 1e-4, np.zeros(3), np.zeros(2), np.zeros(2)))
+    groups = ["x1", "x2", "x3", "x4", "w1", "w2", "w3", "w4", "v1", "v2", "poly", "psi"]
+    assert list(recorder.active_any) == groups
+    assert recorder.active_any["x2"].tolist() == [False, True, True, True, True, True]
+    assert recorder.active_newest["x2"].tolist() == [False, False, True, False, False, True]
+    assert not recorder.active_any["x1"].any() and not recorder.active_newest["w1"].any()
+    by_kind = recorder.active_by_kind()
+    assert list(by_kind) == ["x", "w", "v", "poly", "psi"]
+    assert by_kind["x"].tolist() == recorder.active_any["x2"].tolist() and not by_kind["w"].any()
+    assert recorder.turnaround.shape == (6,) and recorder.k == 7
