@@ -12,9 +12,8 @@ from mhe_drive.drive.profiles import get_profile
 from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.signals import clarke, inverse_park, park
 from mhe_drive.simulate import SimulationResult, simulate
-
-SQRT3 = math.sqrt(3.0)
 
 
 class Recorder:
@@ -43,14 +42,13 @@ class SensorEcho(Recorder):
     def step(self, meas: Measurement) -> Estimate:
         self.seen.append(meas)
         a, b, c = meas.i_abc
-        c_, s_ = math.cos(meas.theta), math.sin(meas.theta)
         if int(meas.sensed.sum()) >= 2:
             b = -a - c if math.isnan(b) else b
             c = -a - b if math.isnan(c) else c
-            i_ab = np.array([(2 * a - b - c) / 3.0, (b - c) / SQRT3])
-            self.i_dq = np.array([c_ * i_ab[0] + s_ * i_ab[1], -s_ * i_ab[0] + c_ * i_ab[1]])
+            i_ab = np.array(clarke(a, b, c))
+            self.i_dq = np.array(park(meas.theta, *i_ab))
         else:
-            i_ab = np.array([c_ * self.i_dq[0] - s_ * self.i_dq[1], s_ * self.i_dq[0] + c_ * self.i_dq[1]])
+            i_ab = np.array(inverse_park(meas.theta, *self.i_dq))
         return Estimate(theta=meas.theta, omega=meas.omega, i_ab=i_ab, iterations=1, solve_time=1e-6)
 
 
@@ -99,7 +97,7 @@ def test_measurement_contract(drive, profile) -> None:
     # the command over [t_k, t_k+1) was computed at t_{k-1}: the controller's output is one sample ahead
     th = r.theta_fb[:-1] + 1.5 * r.omega_fb[:-1] * drive.Ts
     v_dq = r.v_dq_ctrl[:-1]
-    v_a = np.cos(th) * v_dq[:, 0] - np.sin(th) * v_dq[:, 1]
+    v_a, _ = inverse_park(th, v_dq[:, 0], v_dq[:, 1])
     hf = r.v_ab[1:, 0] - v_a  # what remains is the HF injection, at most 120 V
     assert np.max(np.abs(hf)) <= 120.0 + 1e-9
 

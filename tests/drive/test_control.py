@@ -12,6 +12,7 @@ from scipy.linalg import expm
 from mhe_drive.drive.control import mtpa_d_current, mtpa_torque, pack_control
 from mhe_drive.drive.profiles import Profile, Table, rpm_to_omega
 from mhe_drive.drive.sets import andersson2018, eull2020, preindl2020
+from mhe_drive.signals import inverse_park
 from mhe_drive.simulate import simulate
 
 J2 = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -158,12 +159,7 @@ def test_hf_injection_amplitude_scales_to_zero_at_fifteen_percent_speed() -> Non
         # commanded voltage minus its fundamental (the controller's dq output rotated back)
         th = r.theta_fb[-n - 1 : -1] + 1.5 * r.omega_fb[-n - 1 : -1] * drive.Ts
         v_dq = r.v_dq_ctrl[-n - 1 : -1]
-        fund = np.column_stack(
-            (
-                np.cos(th) * v_dq[:, 0] - np.sin(th) * v_dq[:, 1],
-                np.sin(th) * v_dq[:, 0] + np.cos(th) * v_dq[:, 1],
-            )
-        )
+        fund = np.column_stack(inverse_park(th, v_dq[:, 0], v_dq[:, 1]))
         hf = r.v_ab[-n:] - fund
         amplitudes.append(float(np.max(np.hypot(hf[:, 0], hf[:, 1]))))
     assert amplitudes[0] == pytest.approx(120.0, rel=1e-9)

@@ -12,6 +12,7 @@ from mhe_drive.drive.inverter import applied_voltage, limit_hexagon, pack_invert
 from mhe_drive.drive.parameters import InverterParameters, SensorParameters
 from mhe_drive.drive.profiles import Profile, Table
 from mhe_drive.drive.sets import preindl2020
+from mhe_drive.signals import wrap_to_pi
 from mhe_drive.simulate import simulate
 
 
@@ -50,7 +51,7 @@ def test_encoder_quantization_and_difference_speed() -> None:
     counts = 1024
     r = _run(SensorParameters(encoder_counts=counts), rpm_omega=200.0)
     step = 5 * 2 * math.pi / counts  # electrical angle per count (5 pole pairs)
-    err = np.angle(np.exp(1j * (r.theta - r.theta_meas)))
+    err = wrap_to_pi(r.theta - r.theta_meas)
     assert np.all(err >= -1e-9) and np.all(err < step + 1e-9)
     # mean of the differenced speed equals the true speed
     assert np.mean(r.omega_meas[1:]) == pytest.approx(200.0, rel=2 * step / (200.0 * r.t[-1]))
