@@ -11,19 +11,16 @@ stationary frame, per sample ``k`` (``Ts`` [s])::
 
 ``v`` [V] is the commanded voltage plus, when ``inverter_dv`` is given, the inverter's
 average voltage error (dead time and on-state drop,
-:class:`~mhe_drive.estimators.virtual_flux.InverterModel`) at the interval's mean current
+:class:`~mhe_drive.estimators._common.InverterModel`) at the interval's mean current
 ``(i_{k-1} + i_k) / 2``; an error left uncompensated enters as a drift that ``u_comp`` only
-removes below ``f_c`` (within the inverter's current band, i.e. at no load, it acts as a
-series resistance about 130 times ``R`` on the 001 drive, and the sensorless loop then
-settles into a 10 Hz, 9 degree limit cycle), ``i`` [A] the measured currents,
-``L = diag(L_d, L_q)`` [H], ``psi_r = [psi_f, 0]`` [Wb]. With the current model exact, the
-voltage-model error obeys ``s^2 + K_p s + K_i = 0``; ``K_p = sqrt(2) w_c``, ``K_i = w_c^2`` put its poles at
+removes below ``f_c``. ``i`` [A] are the measured currents, ``L = diag(L_d, L_q)`` [H],
+``psi_r = [psi_f, 0]`` [Wb]. With the current model exact, the voltage-model error obeys
+``s^2 + K_p s + K_i = 0``; ``K_p = sqrt(2) w_c``, ``K_i = w_c^2`` put its poles at
 ``(-1 +- j) w_c / sqrt(2)``: below ``w_c = 2 pi f_c`` the current model dominates (its flux
 is built at the estimated angle, so it stabilizes the integrator but carries no position
 information), above it the voltage model. A sample with fewer than two sensed phases keeps
 the previous currents.
 """
-
 from __future__ import annotations
 
 import math
@@ -34,11 +31,16 @@ import numpy as np
 
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
-from mhe_drive.estimators.base import Estimate, Measurement, check_motor_and_Ts, config_from_options
-from mhe_drive.estimators.mhe import clarke_currents
+from mhe_drive.estimators._common import (
+    InverterModel,
+    check_motor_and_Ts,
+    clarke_currents,
+    config_from_options,
+)
+from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL
-from mhe_drive.estimators.virtual_flux import InverterModel
+from mhe_drive.signals import inverse_park, park
 
 
 @dataclass(frozen=True)
@@ -128,11 +130,9 @@ class AFObserver:
         self.i_prev = i_ab
         lam_a = self.lambda_s - m.L_q * i_ab
         theta, omega = self.pll.update(float(lam_a[0]) / m.L_q, float(lam_a[1]) / m.L_q)
-        c, s = math.cos(theta), math.sin(theta)
-        i_d = c * i_ab[0] + s * i_ab[1]
-        i_q = -s * i_ab[0] + c * i_ab[1]
+        i_d, i_q = park(theta, i_ab[0], i_ab[1])
         lam_d, lam_q = m.L_d * i_d + m.psi_f, m.L_q * i_q
-        lam_cm = np.array([c * lam_d - s * lam_q, s * lam_d + c * lam_q])
+        lam_cm = np.array(inverse_park(theta, lam_d, lam_q))
         err = lam_cm - self.lambda_s
         self.comp_I = self.comp_I + Ts * self.K_i * err
         self.u_comp = self.K_p * err + self.comp_I

@@ -1,6 +1,6 @@
 r"""The one interface between the simulator (or a recorded log) and every estimator.
 
-Timing (SPEC section 0): currents are sampled at ``t_k = k Ts``; ``v_k`` is the average
+Timing (docs/conventions.md): currents are sampled at ``t_k = k Ts``; ``v_k`` is the average
 voltage applied over ``[t_k, t_{k+1})``. At sample ``k`` an estimator receives a
 :class:`Measurement` holding the currents sampled at ``t_k``, the voltage applied over the
 interval that just ended (``v_ab_prev = v_{k-1}``) and the voltage that is being applied
@@ -17,16 +17,10 @@ quantities; angles are electrical [rad], speeds electrical [rad/s].
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
-from typing import Any, Protocol, TypeVar, runtime_checkable
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
-
-from mhe_drive.drive.parameters import MotorParameters
-from mhe_drive.errors import ConfigError, MheDriveError
-
-T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -115,26 +109,3 @@ class Estimator(Protocol):
         """Process sample ``k`` and return the estimate at ``t_k``."""
         ...
 
-
-def config_from_options(who: str, config_cls: type[T], options: Mapping[str, Any]) -> T:
-    """``config_cls(**options)`` for an estimator configured by a frozen dataclass.
-
-    An option that is not a field of ``config_cls`` raises
-    :class:`~mhe_drive.errors.ConfigError` naming it and the allowed ones; the dataclass
-    checks the values.
-    """
-    allowed = sorted(f.name for f in fields(config_cls))  # type: ignore[arg-type]
-    unknown = sorted(set(options) - set(allowed))
-    if unknown:
-        raise ConfigError(f"unknown option {unknown[0]!r} for estimator {who!r}; allowed: {allowed}")
-    return config_cls(**options)
-
-
-def check_motor_and_Ts(who: str, motor: Any, Ts: Any, *, error: type[MheDriveError] = ConfigError) -> float:
-    """``Ts`` as a float after checking that ``motor`` is :class:`MotorParameters` and ``Ts`` a
-    finite number > 0 [s]; otherwise ``error`` with a message that starts with ``who``."""
-    if not isinstance(motor, MotorParameters):
-        raise error(f"{who}: motor must be MotorParameters, got {type(motor).__name__}")
-    if isinstance(Ts, bool) or not isinstance(Ts, int | float) or not (math.isfinite(Ts) and Ts > 0):
-        raise error(f"{who}: Ts = {Ts!r}: expected a finite number > 0 [s]")
-    return float(Ts)

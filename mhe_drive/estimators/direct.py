@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -38,38 +39,30 @@ from formulations.direct import HESSIANS, DirectModel, NewtonSettings, NewtonSta
 from formulations.fir import BoundedFIRFilter, FIRFilter
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
-from mhe_drive.estimators.base import Estimate, Measurement, check_motor_and_Ts, config_from_options
-from mhe_drive.estimators.dual_pll import DualPLL, DualPLLParameters, wrap_angle
-from solvers import SolverSettings, available_solvers
+from mhe_drive.estimators._common import (
+    check_motor_and_Ts,
+    clarke_currents,
+    config_from_options,
+    solver_settings,
+)
+from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.dual_pll import DualPLL, DualPLLParameters
+from mhe_drive.signals import clarke, inverse_clarke, wrap_to_pi
+from solvers import InvalidSettingsError, SolverSettings, available_solvers
 
 OUTPUT_FILTERS = ("none", "fir", "dual-pll")
 GUESSES = ("raw", "filtered")
-SQRT3 = math.sqrt(3.0)
+#: Default settings of the bounded FIR's QP backend (the keys ``solver_settings`` overrides).
+FIR_SOLVER_SETTINGS: dict[str, Any] = {"eps_abs": 1e-9, "eps_rel": 1e-9}
 
 
-def clarke_measured(i_abc: np.ndarray) -> np.ndarray:
-    """Alpha-beta current from the sensed phases (amplitude-invariant Clarke, SPEC section 0).
-
-    With three sensed phases ``i_ab = T i_abc``; with two, the third follows from
-    ``i_a + i_b + i_c = 0``. Fewer than two sensed phases raise :class:`ParameterError`.
-    """
-    ia, ib, ic = (float(x) for x in i_abc)
-    nan = (math.isnan(ia), math.isnan(ib), math.isnan(ic))
-    if sum(nan) > 1:
+def measured_currents(i_abc: np.ndarray) -> np.ndarray:
+    """Alpha-beta current from the sensed phases (:func:`~mhe_drive.estimators._common.clarke_currents`);
+    fewer than two sensed phases raise :class:`ParameterError`."""
+    i_ab, valid = clarke_currents(i_abc)
+    if not valid:
         raise ParameterError(f"i_abc: direct estimation needs at least two sensed phases, got {i_abc!r}")
-    if nan[0]:
-        ia = -ib - ic
-    elif nan[1]:
-        ib = -ia - ic
-    elif nan[2]:
-        ic = -ia - ib
-    return np.array([(2.0 * ia - ib - ic) / 3.0, (ib - ic) / SQRT3])
-
-
-def inverse_clarke(i_ab: np.ndarray) -> np.ndarray:
-    """Phase quantities ``x_abc = T^+ x_ab`` without zero sequence (SPEC section 0)."""
-    a, b = float(i_ab[0]), float(i_ab[1])
-    return np.array([a, -0.5 * a + 0.5 * SQRT3 * b, -0.5 * a - 0.5 * SQRT3 * b])
+    return i_ab
 
 
 class _PassThrough:
@@ -79,18 +72,18 @@ class _PassThrough:
         self.Ts = Ts
 
     def reset(self, theta0: float, omega0: float) -> None:
-        self.theta, self.omega = wrap_angle(theta0), float(omega0)
+        self.theta, self.omega = wrap_to_pi(theta0), float(omega0)
 
     def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
         self.theta, self.omega = theta, omega
         return theta, omega, True
 
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
-        self.theta, self.omega = wrap_angle(self.theta + d_theta), self.omega + d_omega
+        self.theta, self.omega = wrap_to_pi(self.theta + d_theta), self.omega + d_omega
         return self.theta, self.omega
 
     def coast(self) -> tuple[float, float, bool]:
-        return self.update(wrap_angle(self.theta + self.Ts * self.omega), self.omega)
+        return self.update(wrap_to_pi(self.theta + self.Ts * self.omega), self.omega)
 
 
 class _FIROutput:
@@ -114,11 +107,11 @@ class _FIROutput:
         for j in range(self.fir.N, -1, -1):
             self.theta_buf.appendleft(theta0 - j * self.Ts * omega0)
             self.omega_buf.appendleft(float(omega0))
-        self.theta, self.omega = wrap_angle(theta0), float(omega0)
+        self.theta, self.omega = wrap_to_pi(theta0), float(omega0)
 
     def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
         last = self.theta_buf[0]
-        self.theta_buf.appendleft(last + wrap_angle(theta - last))
+        self.theta_buf.appendleft(last + wrap_to_pi(theta - last))
         self.omega_buf.appendleft(omega)
         ref = self.theta_buf[0]
         th = np.fromiter(self.theta_buf, float, len(self.theta_buf)) - ref
@@ -134,19 +127,19 @@ class _FIROutput:
             shift = 2.0 * math.pi * round(ref / (2.0 * math.pi))
             for j in range(len(self.theta_buf)):
                 self.theta_buf[j] -= shift
-        self.theta, self.omega = wrap_angle(ref + float(xi[2])), float(xi[1])
+        self.theta, self.omega = wrap_to_pi(ref + float(xi[2])), float(xi[1])
         return self.theta, self.omega, ok
 
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
         for j in range(len(self.theta_buf)):
             self.theta_buf[j] += d_theta
             self.omega_buf[j] += d_omega
-        self.theta, self.omega = wrap_angle(self.theta + d_theta), self.omega + d_omega
+        self.theta, self.omega = wrap_to_pi(self.theta + d_theta), self.omega + d_omega
         return self.theta, self.omega
 
     def coast(self) -> tuple[float, float, bool]:
         """A sample without a direct estimate: the window takes the extrapolated output."""
-        return self.update(wrap_angle(self.theta + self.Ts * self.omega), self.omega)
+        return self.update(wrap_to_pi(self.theta + self.Ts * self.omega), self.omega)
 
 
 class _PLLOutput:
@@ -180,7 +173,63 @@ class _PLLOutput:
 
 @dataclass(frozen=True)
 class DirectEstimatorConfig:
-    """Options of :class:`DirectEstimator` (see :func:`make_estimator` for their meaning)."""
+    r"""Options of :class:`DirectEstimator` (defaults need only the nameplate parameters).
+
+    Attributes
+    ----------
+    omega_base : float or None
+        Speed normalization ``Omega`` of ``z = [theta/pi, omega/Omega]`` [rad/s, electrical].
+        Newton's iterates do not depend on it; it sets the scale of ``eps`` and of ``rho``.
+        ``None`` (default): the electrical speed of 1500 rpm, ``n_p 2 pi 25``.
+    max_iter : int
+        Newton iteration cap ``M`` (default 5).
+    eps : float
+        Newton tolerance on ``||grad c||`` (default 1e-4).
+    step : float
+        Newton step size ``gamma`` in (0, 1] (default 1).
+    hessian : {"hybrid", "exact", "gauss-newton"}
+        Hessian of the Newton step, eigenvalue check and robustness factor
+        (:class:`~formulations.direct.NewtonSettings`). Default "hybrid": exact Hessian, with
+        a Gauss-Newton step where it is not positive definite (the paper's plain Newton,
+        "exact", returns the guess there).
+    theta_domain, omega_domain : float
+        Search domain ``D`` (002 eq. 2) around the guess [rad], [rad/s]; a solution outside
+        it is discarded (defaults pi/4 and inf). At standstill ``theta`` and ``theta + pi``
+        fit equally well; the angle domain keeps a noisy sample from jumping between them.
+    rho_min : float
+        Selective-filter threshold on the robustness factor (default 0: off; the paper: 50
+        with its base speed).
+    output_filter : {"none", "fir", "dual-pll"}
+        Output filter (default "fir").
+    guess : {"filtered", "raw"}
+        Newton's guess, which also replaces a rejected sample: the previous filtered output
+        (default) or the previous direct estimate (002: "the (extrapolated) estimate of the
+        previous sample"). With "filtered" a replaced sample lets the output filter predict
+        (the FIR window takes the extrapolated output, the PLL integrates its speed without
+        correction); with "raw" the replaced sample is the previous direct estimate
+        extrapolated, fed to the filter.
+    fir_N : int
+        FIR window ``N`` (``N + 1`` estimates; default 10).
+    alpha_max, omega_max : float
+        Bounds of the FIR fit on acceleration [rad/s^2] and speed [rad/s]; when either is
+        finite the fit is a QP solved by ``solver`` (default inf: closed form).
+    solver : str
+        QP backend of the bounded FIR (default "clarabel").
+    solver_settings : mapping or None
+        Its settings, keys the fields of :class:`solvers.SolverSettings`; a key not given
+        takes :data:`FIR_SOLVER_SETTINGS` (``eps_abs = eps_rel = 1e-9``) or, beyond those,
+        the settings' own default.
+    pll_bandwidth : float
+        Dual-PLL position bandwidth ``f_bw`` [Hz] (default 1000).
+    pll_k2_ratio, pll_k3_ratio : float
+        ``k2/k1`` and ``k3/k1`` (defaults 1e-2 and 1).
+    compensate_resistance : bool
+        Subtract ``R i`` from the voltage (default True).
+    inverter_drop : float
+        Per-phase inverter voltage error ``dv = (T_i / T_sw) V_dc + V_on`` [V] to compensate:
+        ``v_bar -= dv T sign(i_abc)`` with the interval's mean current (default 0: none, as
+        in the paper's results).
+    """
 
     omega_base: float | None = None
     max_iter: int = 5
@@ -195,7 +244,8 @@ class DirectEstimatorConfig:
     fir_N: int = 10
     alpha_max: float = math.inf
     omega_max: float = math.inf
-    fir_solver: str = "clarabel"
+    solver: str = "clarabel"
+    solver_settings: Mapping[str, Any] | None = None
     pll_bandwidth: float = 1000.0
     pll_k2_ratio: float = 1e-2
     pll_k3_ratio: float = 1.0
@@ -241,10 +291,21 @@ class DirectEstimatorConfig:
             )
         if not isinstance(self.compensate_resistance, bool):
             raise ConfigError(f"compensate_resistance = {self.compensate_resistance!r}: expected a bool")
-        if self.output_filter == "fir" and (math.isfinite(self.alpha_max) or math.isfinite(self.omega_max)):
+        if self.bounded_fir:
             solvers = available_solvers()
-            if self.fir_solver not in solvers:
-                raise ConfigError(f"fir_solver = {self.fir_solver!r}: allowed values are {solvers}")
+            if self.solver not in solvers:
+                raise ConfigError(f"solver = {self.solver!r}: allowed values are {solvers}")
+        self.qp_settings()
+
+    @property
+    def bounded_fir(self) -> bool:
+        """The output filter is the bounded FIR (a QP): ``"fir"`` with a finite bound."""
+        bounded = math.isfinite(self.alpha_max) or math.isfinite(self.omega_max)
+        return self.output_filter == "fir" and bounded
+
+    def qp_settings(self) -> SolverSettings:
+        """:data:`FIR_SOLVER_SETTINGS` overridden by ``solver_settings``."""
+        return solver_settings("", self.solver_settings, FIR_SOLVER_SETTINGS)
 
 
 class DirectEstimator:
@@ -289,15 +350,18 @@ class DirectEstimator:
             self.filter = _PassThrough(self.Ts)
         elif config.output_filter == "fir":
             bounded = None
-            if math.isfinite(config.alpha_max) or math.isfinite(config.omega_max):
-                bounded = BoundedFIRFilter(
-                    config.fir_N,
-                    self.Ts,
-                    alpha_max=config.alpha_max,
-                    omega_max=config.omega_max,
-                    solver=config.fir_solver,
-                    settings=SolverSettings(eps_abs=1e-9, eps_rel=1e-9),
-                )
+            if config.bounded_fir:
+                try:
+                    bounded = BoundedFIRFilter(
+                        config.fir_N,
+                        self.Ts,
+                        alpha_max=config.alpha_max,
+                        omega_max=config.omega_max,
+                        solver=config.solver,
+                        settings=config.qp_settings(),
+                    )
+                except InvalidSettingsError as exc:
+                    raise ConfigError(f"solver_settings: {exc}") from exc
             self.filter = _FIROutput(FIRFilter(config.fir_N, self.Ts), bounded, self.Ts)
         else:
             pll = DualPLLParameters(config.pll_bandwidth, config.pll_k2_ratio, config.pll_k3_ratio)
@@ -307,7 +371,7 @@ class DirectEstimator:
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Forget the past; start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s]."""
         self._i_prev: np.ndarray | None = None
-        self._theta_raw, self._omega_raw = wrap_angle(theta0), float(omega0)
+        self._theta_raw, self._omega_raw = wrap_to_pi(theta0), float(omega0)
         self.filter.reset(theta0, omega0)
 
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
@@ -317,13 +381,13 @@ class DirectEstimator:
         filter's state (the FIR window, the PLL outputs) all move by ``d_theta`` [rad] and
         ``d_omega`` [rad/s]. Returns the shifted outputs ``(theta, omega)``.
         """
-        self._theta_raw = wrap_angle(self._theta_raw + d_theta)
+        self._theta_raw = wrap_to_pi(self._theta_raw + d_theta)
         self._omega_raw += d_omega
         return self.filter.offset(d_theta, d_omega)
 
     def step(self, meas: Measurement) -> Estimate:
         """Process sample ``k``: Newton, selective filter, output filter (module docstring)."""
-        i_ab = clarke_measured(meas.i_abc)
+        i_ab = measured_currents(meas.i_abc)
         i_prev = self._i_prev
         self._i_prev = i_ab
         theta_out, omega_out = self.filter.theta, self.filter.omega
@@ -337,7 +401,8 @@ class DirectEstimator:
         if self.config.compensate_resistance:
             v_bar = v_bar - self.motor.R * i_mid
         if self.config.inverter_drop > 0.0:
-            v_bar = v_bar - self.config.inverter_drop * clarke_measured(np.sign(inverse_clarke(i_mid)))
+            sign_abc = np.sign(inverse_clarke(i_mid[0], i_mid[1]))
+            v_bar = v_bar - self.config.inverter_drop * np.array(clarke(*sign_abc))
         if self.config.guess == "raw":
             theta_b, omega_b = self._theta_raw, self._omega_raw
         else:
@@ -349,9 +414,9 @@ class DirectEstimator:
         guessed = res.status in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN)
         rejected = not guessed and res.rho < self.config.rho_min
         if rejected or guessed:
-            theta_raw, omega_raw = wrap_angle(theta_g + half * omega_b), omega_b
+            theta_raw, omega_raw = wrap_to_pi(theta_g + half * omega_b), omega_b
         else:
-            theta_raw, omega_raw = wrap_angle(res.theta + half * res.omega), res.omega
+            theta_raw, omega_raw = wrap_to_pi(res.theta + half * res.omega), res.omega
         self._theta_raw, self._omega_raw = theta_raw, omega_raw
         if (rejected or guessed) and self.config.guess == "filtered":
             theta_f, omega_f, filter_ok = self.filter.coast()  # no information: predict
@@ -372,60 +437,10 @@ class DirectEstimator:
 
 
 def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectEstimator:
-    r"""Direct position/speed estimator of paper 002 for ``motor`` sampled every ``Ts`` s.
+    """Direct position/speed estimator of paper 002 for ``motor`` sampled every ``Ts`` s.
 
-    Options (all optional; defaults need only the nameplate parameters in ``motor``):
-
-    omega_base : float
-        Speed normalization ``Omega`` of ``z = [theta/pi, omega/Omega]`` [rad/s, electrical].
-        Newton's iterates do not depend on it; it sets the scale of ``eps`` and of ``rho``.
-        Default (``None``): the electrical speed of 1500 rpm, ``n_p 2 pi 25``.
-    max_iter : int
-        Newton iteration cap ``M`` (default 5).
-    eps : float
-        Newton tolerance on ``||grad c||`` (default 1e-4).
-    step : float
-        Newton step size ``gamma`` in (0, 1] (default 1).
-    hessian : {"hybrid", "exact", "gauss-newton"}
-        Hessian of the Newton step, eigenvalue check and robustness factor
-        (:class:`~formulations.direct.NewtonSettings`). Default "hybrid": exact Hessian, with
-        a Gauss-Newton step where it is not positive definite (the paper's plain Newton,
-        "exact", returns the guess there, which in closed loop can leave a stale guess to
-        drift during a fast speed reversal).
-    theta_domain, omega_domain : float
-        Search domain ``D`` (002 eq. 2) around the guess [rad], [rad/s]; a solution outside
-        it is discarded (defaults pi/4 and inf). At standstill ``theta`` and ``theta + pi``
-        fit equally well; the angle domain keeps a noisy sample from jumping between them.
-    rho_min : float
-        Selective-filter threshold on the robustness factor (default 0: off; the paper: 50
-        with its base speed).
-    output_filter : {"none", "fir", "dual-pll"}
-        Output filter (default "fir").
-    guess : {"filtered", "raw"}
-        Newton's guess, which also replaces a rejected sample: the previous filtered output
-        (default) or the previous direct estimate (002: "the (extrapolated) estimate of the
-        previous sample"). The filtered guess starts Newton closer to the minimum, so fewer
-        samples fail the Hessian check at standstill; a replaced sample then lets the output
-        filter predict (the FIR window takes the extrapolated output, the PLL integrates its
-        speed without correction), which slows its response to an error. With "raw" the
-        replaced sample is the previous direct estimate extrapolated, fed to the filter.
-    fir_N : int
-        FIR window ``N`` (``N + 1`` estimates; default 10).
-    alpha_max, omega_max : float
-        Bounds of the FIR fit on acceleration [rad/s^2] and speed [rad/s]; when either is
-        finite the fit is a QP solved by ``fir_solver`` (default inf: closed form).
-    fir_solver : str
-        Solver-layer backend for the bounded FIR (default "clarabel").
-    pll_bandwidth : float
-        Dual-PLL position bandwidth ``f_bw`` [Hz] (default 1000).
-    pll_k2_ratio, pll_k3_ratio : float
-        ``k2/k1`` and ``k3/k1`` (defaults 1e-2 and 1).
-    compensate_resistance : bool
-        Subtract ``R i`` from the voltage (default True).
-    inverter_drop : float
-        Per-phase inverter voltage error ``dv = (T_i / T_sw) V_dc + V_on`` [V] to compensate:
-        ``v_bar -= dv T sign(i_abc)`` with the interval's mean current (default 0: none, as
-        in the paper's results).
+    Options are the fields of :class:`DirectEstimatorConfig` (all optional); an unknown one
+    raises :class:`~mhe_drive.errors.ConfigError` naming it and the allowed ones.
     """
     check_motor_and_Ts("direct", motor, Ts, error=ParameterError)
     return DirectEstimator(motor, Ts, config_from_options("direct", DirectEstimatorConfig, options))

@@ -19,7 +19,7 @@ The paper's tuning: ``k1 = 2 pi f_bw``, ``k2 = 1e-2 k1``, ``k3 = k1`` with ``f_b
 Discretization (sample period ``Ts``): each first-order correction uses the zero-order-hold
 equivalent gain ``g = 1 - exp(-k Ts)``, so the discrete loop keeps the continuous time
 constant ``1/k`` and stays stable for any ``k Ts``; angle errors are wrapped to
-``[-pi, pi]``. Units: rad (electrical), rad/s (electrical), s.
+``[-pi, pi)`` (:func:`mhe_drive.signals.wrap_to_pi`). Units: rad (electrical), rad/s (electrical), s.
 """
 
 from __future__ import annotations
@@ -28,11 +28,7 @@ import math
 from dataclasses import dataclass
 
 from mhe_drive.errors import ParameterError
-
-
-def wrap_angle(x: float) -> float:
-    """``x`` wrapped to ``[-pi, pi]`` [rad]."""
-    return math.remainder(x, 2.0 * math.pi)
+from mhe_drive.signals import wrap_to_pi
 
 
 @dataclass(frozen=True)
@@ -100,7 +96,7 @@ class DualPLL:
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Start locked on ``theta0`` [rad] at ``omega0`` [rad/s]."""
-        self.theta_f = wrap_angle(theta0)
+        self.theta_f = wrap_to_pi(theta0)
         self.theta_2 = self.theta_f
         self.omega_lp = float(omega0)
         self.omega_f = float(omega0)
@@ -110,11 +106,11 @@ class DualPLL:
         Ts = self.Ts
         self.omega_lp += self._g3 * (omega_raw - self.omega_lp)
         pred_2 = self.theta_2 + Ts * self.omega_lp
-        e_2 = wrap_angle(theta_raw - pred_2)
-        self.theta_2 = wrap_angle(pred_2 + self._g2 * e_2)
+        e_2 = wrap_to_pi(theta_raw - pred_2)
+        self.theta_2 = wrap_to_pi(pred_2 + self._g2 * e_2)
         self.omega_f = self.omega_lp + self._g2 * e_2 / Ts
         pred = self.theta_f + Ts * self.omega_f
-        self.theta_f = wrap_angle(pred + self._g1 * wrap_angle(theta_raw - pred))
+        self.theta_f = wrap_to_pi(pred + self._g1 * wrap_to_pi(theta_raw - pred))
         return self.theta_f, self.omega_f
 
     def coast(self) -> tuple[float, float]:
@@ -123,13 +119,13 @@ class DualPLL:
         (Feeding the loop its own prediction instead would let the speed-offset loop
         integrate its own correction.)
         """
-        self.theta_2 = wrap_angle(self.theta_2 + self.Ts * self.omega_f)
-        self.theta_f = wrap_angle(self.theta_f + self.Ts * self.omega_f)
+        self.theta_2 = wrap_to_pi(self.theta_2 + self.Ts * self.omega_f)
+        self.theta_f = wrap_to_pi(self.theta_f + self.Ts * self.omega_f)
         return self.theta_f, self.omega_f
 
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
         """Shift the filter outputs by an error (002 Fig. 6 tests); return the shifted outputs."""
-        self.theta_f = wrap_angle(self.theta_f + d_theta)
+        self.theta_f = wrap_to_pi(self.theta_f + d_theta)
         self.omega_lp += d_omega
         self.omega_f += d_omega
         return self.theta_f, self.omega_f

@@ -11,7 +11,7 @@ the interval (the alpha-beta model 000 eq. 13a in the frame of ``theta_k``),
                  u_dq = P(theta_k) (v_ab,k-1 + dv_ab) - R i_hat_{k-1} + u_comp,   A = P(Ts omega),
     correction   i_hat_k = i_pred + l c_s(theta_k) (i_k - c_s(theta_k)' i_pred):
 
-(``dv_ab`` the inverter's error, :class:`~mhe_drive.estimators.virtual_flux.InverterModel`):
+(``dv_ab`` the inverter's error, :class:`~mhe_drive.estimators._common.InverterModel`):
 output injection along the measured phase (the incomplete transformation ``P(theta) C^+``
 of 000 section III-D). The measured-direction error is multiplied by ``1 - l`` per sample,
 ``l = 1 - exp(-2 pi f_o Ts)`` for an observer bandwidth ``f_o``; the other direction decays
@@ -25,7 +25,7 @@ Euler transition ``I - Ts omega J`` is not used here: its eigenvalues have modul
 ``sqrt(1 + Ts^2 omega^2)``, which outgrows the ``L/R`` damping above about 2000 rpm at
 50 us for the paper 000 motor and makes the error dynamics unstable. The PI offset
 compensation is the virtual-flux observer's
-(:class:`~mhe_drive.estimators.virtual_flux.OffsetCompensator`), driven by the innovation
+(:class:`~mhe_drive.estimators._common.OffsetCompensator`), driven by the innovation
 ``i_k - c_s(theta_k)' i_pred``. A linear observer never fails: every sample is ``ok``
 unless no phase is sensed.
 """
@@ -41,8 +41,7 @@ import numpy as np
 from formulations.virtual_flux import phase_row, transition_matrix
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
-from mhe_drive.estimators.base import Estimate, Measurement
-from mhe_drive.estimators.virtual_flux import (
+from mhe_drive.estimators._common import (
     CompensatorGains,
     InverterModel,
     OffsetCompensator,
@@ -51,10 +50,11 @@ from mhe_drive.estimators.virtual_flux import (
     check_number,
     check_options,
     check_phase,
-    park,
     position,
     sensed_phase,
 )
+from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.signals import inverse_park, park
 
 
 def error_transition(motor: MotorParameters, Ts: float, omega: float) -> np.ndarray:
@@ -137,25 +137,23 @@ class LinearCurrentObserver:
             i_pred = self.i_dq
         else:
             w = 0.5 * (self._omega_prev + omega)
-            u_dq = (
-                park(theta) @ (np.asarray(meas.v_ab_prev, dtype=float) + self.inverter.error_ab(self._i_ab))
-                - self.motor.R * self.i_dq
-                + self.compensator.u_comp
-            )
+            v_ab = np.asarray(meas.v_ab_prev, dtype=float) + self.inverter.error_ab(self._i_ab)
+            u_dq = np.array(park(theta, v_ab[0], v_ab[1])) - self.motor.R * self.i_dq
+            u_dq = u_dq + self.compensator.u_comp
             A = transition_matrix(w, self.Ts, "exact")
             lam = A @ (self.L @ self.i_dq + self.psi_r) + self.Ts * u_dq
             i_pred = self.L_inv @ (lam - self.psi_r)
         self._omega_prev = omega
         if s is None:
             self.i_dq = i_pred
-            self._i_ab = park(theta).T @ self.i_dq
+            self._i_ab = np.array(inverse_park(theta, self.i_dq[0], self.i_dq[1]))
             return Estimate(i_ab=self._i_ab, ok=False, info={"i_dq": self.i_dq, "phase": None})
         c_s = phase_row(theta, s)
         y = float(meas.i_abc[s])
         e = y - float(c_s @ i_pred)
         self.i_dq = i_pred + self.gain * c_s * e
         self.compensator.update(e, c_s)
-        self._i_ab = park(theta).T @ self.i_dq
+        self._i_ab = np.array(inverse_park(theta, self.i_dq[0], self.i_dq[1]))
         return Estimate(
             i_ab=self._i_ab,
             info={"i_dq": self.i_dq.copy(), "phase": s, "e": e, "u_comp": self.compensator.u_comp.copy()},

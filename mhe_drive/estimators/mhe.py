@@ -1,6 +1,7 @@
 r"""Constrained active-flux MHE with Luenberger feedback and Q-PLL (paper 001), estimator ``mhe``.
 
-Per sample ``T`` (see :mod:`mhe_drive.estimators.base` for the timing):
+Per sample ``T`` (see :mod:`mhe_drive.estimators.base` for the timing, docs/estimators.md
+for the problem):
 
 1. ``y_T = i_ab`` from the phase currents (Clarke; a missing third phase is completed by
    ``i_a + i_b + i_c = 0``; fewer than two sensed phases, or NaN readings, make the sample
@@ -8,58 +9,34 @@ Per sample ``T`` (see :mod:`mhe_drive.estimators.base` for the timing):
 2. the window (:class:`formulations.mhe.MHEWindow`) takes the transition ``T-1 -> T``
    formed at the previous sample and ``y_T``; its Kalman filter runs alongside (001 eq. 20);
 3. the window QP (001 eq. 15-19) is updated in a persistent solver of the chosen backend
-   and solved, warm-started; on ``kkt-riccati`` the stage arrays go straight into the
-   solver's buffers (``update_stages`` / ``solve_fast``), on every other backend through
-   ``update_problem``. Until ``N + 1`` samples exist the estimate is the Kalman filter's.
-   A failed solve keeps the model prediction ``F_{T-1} x_{T-1} + c_{T-1}`` and flags the
-   sample (``Estimate.ok = False``);
+   and solved, warm-started; on a backend with the stage-wise fast path (``kkt-riccati``)
+   the stage arrays go straight into the solver's buffers (``update_stages`` /
+   ``solve_fast``), on every other backend through ``update_problem``. Until ``N + 1``
+   samples exist the estimate is the Kalman filter's. A failed solve keeps the model
+   prediction ``F_{T-1} x_{T-1} + c_{T-1}`` and flags the sample (``Estimate.ok = False``);
 4. the Q-PLL (001 eq. 8-9) turns the active-flux states ``x_3, x_4`` into angle and speed;
-5. the transition ``T -> T+1`` is formed at the new speed estimate (001 eq. 7, 14 and the
-   speed-scheduled Luenberger gain; ``model_speed``: by default the Q-PLL's integrator
-   ``omega_I``, see below) with ``u_T = v_ab + dv_ab(i_hat_T)``: the commanded
+5. the transition ``T -> T+1`` is formed at the model speed (001 eq. 7, 14 and the
+   speed-scheduled Luenberger gain) with ``u_T = v_ab + dv_ab(i_hat_T)``: the commanded
    voltage plus, when ``inverter_dv`` is given, the inverter's average voltage error
-   (dead time and on-state drop, :class:`~mhe_drive.estimators.virtual_flux.InverterModel`)
-   at the estimated currents.
+   (dead time and on-state drop, :func:`mhe_drive.signals.inverter_error_ab`) at the
+   estimated currents. Within its current band that error is ``-(dv / i_band) i`` per
+   phase, an extra series resistance.
 
-Why the inverter error matters here: within its current band the error is
-``-(dv / i_band) i`` per phase, an extra series resistance (about 1.7 ohm on the 001 drive,
-130 times ``R``). At no load the currents stay inside that band, the model sees a voltage
-``(dv / i_band) i`` that is not the back-EMF, and in closed loop the angle error and the
-currents it causes feed each other (a 10 Hz limit cycle of about 9 degrees on the 001
-drive, for the MHE and the observer alike).
+Model speed (``model_speed``): the Q-PLL's integrator ``omega_I`` (``"integrator"``, the
+default), its frequency state, free of the proportional path ``K_p e`` (it lags the speed
+by ``K_p a / K_i`` under an acceleration ``a``, against which ``sigma_omega`` sizes the flux
+states' process noise), or the PLL's output ``omega_I + K_p e`` (``"pll"``).
 
-Which speed the model takes. The currents observe the back-EMF ``omega psi``; the model
-splits it into the speed it is given and the flux states. The Q-PLL's output
-``omega_I + K_p e`` carries the proportional path's correction, which jumps by
-``K_p e`` (178 rad/s per unit error at 20 Hz) whenever the flux direction does. Near zero
-speed those jumps are as large as the speed itself, the model then fits the EMF with a
-flux shrunk or turned by them, whose direction moves the PLL again: on the 001 profile the
-flux estimate collapsed toward zero at the no-load reversal and the double-angle Q-PLL
-locked on ``theta + pi`` in about one run in ten (N = 5, sensorless). The integrator
-``omega_I`` is the PLL's frequency state, free of that path: with it every run passed the
-reversal. Its cost is a lag of ``K_p a / K_i`` under an acceleration ``a`` (12 rad/s on the
-001 ramp), against which the flux states' process noise is sized (``sigma_omega``).
-``model_speed = "pll"`` takes the output as before.
+Stage speeds (``window_speed``): each stage keeps the transition formed at its own sample
+(``"sample"``, the default: the window is the model as it was run), or every stage is
+re-formed each sample at the newest model speed, with the stored inputs and measurements
+(``"latest"``, :func:`formulations.mhe.restage_at_speed`). At constant speed the two are
+the same window. The Kalman filter of the arrival cost runs forward with each sample's own
+transition in both cases (it summarizes samples that have left the window).
 
-Which speed the window's stages take (``window_speed``). By default each stage keeps the
-transition formed at its own sample (``"sample"``): the window is the model as it was run.
-SPEC section 3 and 001 ("omega is the latest speed estimate"; the problem "for each time
-instance defined and solved online") read as every stage re-formed at the newest speed
-estimate each sample (``"latest"``): ``A_d, B_d`` and ``L`` of all ``N`` stages at the speed of
-the transition ``T-1 -> T``, with the stored inputs and measurements
-(:func:`formulations.mhe.restage_at_speed`). At constant speed the two are the same window.
-The Kalman filter of the arrival cost runs forward with each sample's own transition in
-both cases (it summarizes samples that have left the window). ``"latest"`` loses the angle
-at a sensorless zero crossing more often, the more so the longer the window: there the
-model speed (the integrator, lagging the ramp by ``K_p a / K_i``) has the wrong sign for a
-few milliseconds, every stage then takes that sign, the window fits the back-EMF
-``j omega psi`` with the flux turned by 180 degrees and the double-angle Q-PLL locks on
-``theta + pi`` (on the 001 profile, 40 seeds: 0, 1, 4, 5, 11 runs of 40 for N = 1..5, against
-0-1 with ``"sample"``).
-
-Which model the arrival cost is computed on (``arrival_model``): the window's own, with the
-Luenberger term (``"window"``, the exact arrival cost of the unconstrained problem), or the
-plant's ``A_d`` as 001 eq. 20 prints it (``"plant"``); see :mod:`formulations.mhe`.
+Arrival-cost model (``arrival_model``): the window's own, with the Luenberger term
+(``"window"``, the exact arrival cost of the unconstrained problem), or the plant's ``A_d``
+as 001 eq. 20 prints it (``"plant"``); see :mod:`formulations.mhe`.
 
 Defaults from the nameplate (:class:`~mhe_drive.drive.parameters.MotorParameters` alone),
 with the characteristic current ``I_c = psi_f / L_q`` (the size of the flux states):
@@ -68,15 +45,13 @@ states' process noise is ``Ts sigma_v / L_q`` per sample); speed uncertainty
 ``sigma_omega = 10 R / L_q`` [rad/s] (the flux states' process noise is
 ``Ts sigma_omega I_c``); bounds ``|i_a|, |i_b| <= 1.5 psi_f / L_d`` (1.5 times the
 short-circuit current), flux states within ``psi_max`` (an octagon) with
-``psi_max L_q = 1.5 (psi_f + |L_d - L_q| 1.5 psi_f / L_d)``, the flux-state magnitude at
-and ``|w_j| <= 5 sigma_w,j``; no residual bound unless ``v_max`` is given. The flux-magnitude
-lower bound ``psi_min`` is off by default: it was meant to stop the inverter's voltage errors
-from pulling the flux estimate to zero at low speed, which their compensation now does; near
-zero speed, where the flux is unobservable, its tangent half-plane (a linearization at the
-previous direction) pins the estimate on the bound and lets its direction swing by up to 90
-degrees per sample, which lost the angle in the no-load reversal for ``N >= 3``.
+``psi_max L_q = 1.5 (psi_f + |L_d - L_q| 1.5 psi_f / L_d)``, and ``|w_j| <= 5 sigma_w,j``;
+no residual bound unless ``v_max`` is given, no flux-magnitude lower bound unless
+``psi_min`` is given. Solver settings: ``eps_abs = eps_rel = 1e-7``, at most 4000
+iterations on a first-order backend (:func:`solvers.solver_traits`) and 100 on the others,
+warm start, and on ``kkt-riccati`` its active-set method. Why these choices:
+docs/notes/mhe.md.
 """
-
 from __future__ import annotations
 
 import math
@@ -101,17 +76,25 @@ from formulations.mhe import (
 )
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
-from mhe_drive.estimators.base import Estimate, Measurement, check_motor_and_Ts, config_from_options
+from mhe_drive.estimators._common import (
+    check_choice,
+    check_motor_and_Ts,
+    clarke_currents,
+    config_from_options,
+    make_qp_solver,
+    solver_settings,
+)
+from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
 from mhe_drive.estimators.pll import QuadraturePLL, pll_step
-from solvers import InvalidSettingsError, SolverSettings, available_solvers, make_solver
+from mhe_drive.signals import inverter_error_ab
+from solvers import SolverSettings, available_solvers, solver_traits
 from solvers.solution import SolveStatus
 
-SQRT3 = math.sqrt(3.0)
-#: Backends whose iterations are cheap first-order (ADMM-type) steps: they need many more.
 MODEL_SPEEDS = ("integrator", "pll")
 WINDOW_SPEEDS = ("sample", "latest")
-FIRST_ORDER = frozenset({"osqp", "qpsolvers:osqp", "qpsolvers:scs", "qpsolvers:proxqp"})
+#: Iteration cap of the default settings on a first-order (ADMM-type) backend and on the others.
+MAX_ITER_FIRST_ORDER, MAX_ITER = 4000, 100
 
 
 @dataclass(frozen=True)
@@ -154,11 +137,6 @@ class MHEConfig:
         Luenberger pole placement (:mod:`formulations.active_flux`).
     terms : int
         Terms of the discretization series (001 eq. 14 uses 3).
-    eps : float
-        Solver tolerance (``eps_abs = eps_rel``).
-    max_iter : int or None
-        Solver iteration cap; ``None``: 4000 for the first-order backends
-        (:data:`FIRST_ORDER`), 100 for the others.
     arrival_scale : float
         Arrival cost covariance ``arrival_scale Pi`` (``>= 1``; 1: the Kalman covariance of
         001 eq. 20, :class:`formulations.mhe.MHEWindow`).
@@ -180,10 +158,10 @@ class MHEConfig:
         Current band [A] within which that error falls linearly to zero.
     activity : bool
         Record the constraint activity of every solve in ``Estimate.info["activity"]``.
-    solver_options : dict or None
-        Backend-specific options (``SolverSettings.options``); ``None``: for ``kkt-riccati``
-        ``{"method": "active-set"}`` (an exact active-set method on the Riccati
-        factorization, the fastest on these windows), none for the others.
+    solver_settings : mapping or None
+        Settings of the backend, keys the fields of :class:`solvers.SolverSettings`; a key
+        not given takes the default of :meth:`default_solver_settings` (``options`` as a
+        whole).
     """
 
     N: int = 5
@@ -206,8 +184,6 @@ class MHEConfig:
     kappa: float = KAPPA
     zeta: float = ZETA
     terms: int = 3
-    eps: float = 1e-7
-    max_iter: int | None = None
     model_speed: str = "integrator"
     arrival_scale: float = 1.0
     arrival_model: str = "window"
@@ -215,109 +191,71 @@ class MHEConfig:
     inverter_dv: float = 0.0
     inverter_band: float = 0.1
     activity: bool = False
-    solver_options: Mapping[str, Any] | None = None
+    solver_settings: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
-        def positive(name: str, allow_inf: bool = False, allow_none: bool = False) -> None:
-            v = getattr(self, name)
-            if v is None and allow_none:
-                return
-            ok = isinstance(v, int | float) and not isinstance(v, bool) and v > 0
-            ok = ok and (math.isfinite(v) or (allow_inf and v == math.inf))
-            if not ok:
-                raise ConfigError(f"mhe option {name} = {v!r}: expected a number > 0")
-
-        def integer(name: str, low: int) -> None:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ConfigError(f"mhe option {name} = {v!r}: expected an int >= {low}")
-
-        integer("N", 1)
-        integer("n_polygon", 0)
-        integer("terms", 1)
-        if self.max_iter is not None:
-            integer("max_iter", 1)
-        for name in ("pll_bandwidth", "kappa", "zeta", "eps"):
-            positive(name)
-        for name in ("sigma_i", "sigma_v", "sigma_omega", "sigma0_i", "sigma0_psi"):
-            positive(name, allow_none=True)
-        if self.psi_min is not None and not (
-            isinstance(self.psi_min, int | float)
-            and not isinstance(self.psi_min, bool)
-            and 0 <= self.psi_min < math.inf
+        _check_numbers(self)
+        for name, allowed in (
+            ("pll_error", PLL_ERRORS),
+            ("model_speed", MODEL_SPEEDS),
+            ("arrival_model", ARRIVAL_MODELS),
+            ("window_speed", WINDOW_SPEEDS),
+            ("prior", PRIORS),
         ):
-            raise ConfigError(f"mhe option psi_min = {self.psi_min!r}: expected a number >= 0 [A]")
-        for name in ("i_max", "psi_max"):
-            positive(name, allow_inf=True, allow_none=True)
-        for name in ("w_sigmas", "v_max"):
-            positive(name, allow_inf=True)
-        positive("inverter_band")
-        dv = self.inverter_dv
-        if isinstance(dv, bool) or not isinstance(dv, int | float) or not (math.isfinite(dv) and dv >= 0):
-            raise ConfigError(f"mhe option inverter_dv = {dv!r}: expected a number >= 0 [V]")
-        if self.pll_error not in PLL_ERRORS:
-            raise ConfigError(
-                f"mhe option pll_error = {self.pll_error!r}: allowed values are {list(PLL_ERRORS)}"
-            )
-        a = self.arrival_scale
-        if isinstance(a, bool) or not isinstance(a, int | float) or not (math.isfinite(a) and a >= 1):
-            raise ConfigError(f"mhe option arrival_scale = {a!r}: expected a number >= 1")
-        if self.model_speed not in MODEL_SPEEDS:
-            raise ConfigError(
-                f"mhe option model_speed = {self.model_speed!r}: allowed values are {list(MODEL_SPEEDS)}"
-            )
-        if self.arrival_model not in ARRIVAL_MODELS:
-            raise ConfigError(
-                f"mhe option arrival_model = {self.arrival_model!r}: "
-                f"allowed values are {list(ARRIVAL_MODELS)}"
-            )
-        if self.window_speed not in WINDOW_SPEEDS:
-            raise ConfigError(
-                f"mhe option window_speed = {self.window_speed!r}: allowed values are {list(WINDOW_SPEEDS)}"
-            )
-        if self.prior not in PRIORS:
-            raise ConfigError(f"mhe option prior = {self.prior!r}: allowed values are {list(PRIORS)}")
+            check_choice("mhe option ", name, getattr(self, name), allowed)
         if not isinstance(self.constrained, bool) or not isinstance(self.activity, bool):
             raise ConfigError("mhe options constrained and activity must be bool")
-        if self.solver_options is not None and not isinstance(self.solver_options, Mapping):
-            raise ConfigError(f"mhe option solver_options = {self.solver_options!r}: expected a mapping")
-        solvers = available_solvers()
-        if self.solver not in solvers:
-            raise ConfigError(f"mhe option solver = {self.solver!r}: allowed values are {solvers}")
+        check_choice("mhe option ", "solver", self.solver, available_solvers())
+        self.qp_settings()
+
+    def default_solver_settings(self) -> dict[str, Any]:
+        """The settings of ``solver`` that ``solver_settings`` overrides: ``eps_abs = eps_rel =
+        1e-7``, ``max_iter`` 4000 on a first-order backend (:func:`solvers.solver_traits`) and
+        100 on the others, warm start, and ``options = {"method": "active-set"}`` on
+        ``kkt-riccati`` (its active-set method on the Riccati factorization), none elsewhere."""
+        first_order = solver_traits(self.solver).first_order
+        return {
+            "eps_abs": 1e-7,
+            "eps_rel": 1e-7,
+            "max_iter": MAX_ITER_FIRST_ORDER if first_order else MAX_ITER,
+            "warm_start": True,
+            "options": {"method": "active-set"} if self.solver == "kkt-riccati" else {},
+        }
+
+    def qp_settings(self) -> SolverSettings:
+        """:meth:`default_solver_settings` overridden by ``solver_settings``."""
+        return solver_settings("mhe option ", self.solver_settings, self.default_solver_settings())
 
 
-def clarke_currents(i_abc: np.ndarray) -> tuple[np.ndarray, bool]:
-    """``(i_ab, valid)`` from phase currents with NaN for unsensed phases (amplitude invariant).
+def _check_numbers(cfg: MHEConfig) -> None:
+    """The numeric options of ``cfg``; :class:`ConfigError` naming the first bad one."""
 
-    Two sensed phases are completed by ``i_a + i_b + i_c = 0``; fewer give ``valid = False``.
-    """
-    a, b, c = float(i_abc[0]), float(i_abc[1]), float(i_abc[2])
-    na, nb, nc = math.isnan(a), math.isnan(b), math.isnan(c)
-    if na + nb + nc > 1:
-        return np.zeros(2), False
-    if na:
-        a = -b - c
-    elif nb:
-        b = -a - c
-    elif nc:
-        c = -a - b
-    return np.array([(2.0 * a - b - c) / 3.0, (b - c) / SQRT3]), True
+    def number(name: str, low: int = 0, strict: bool = True, inf: bool = False, none: bool = False) -> None:
+        v = getattr(cfg, name)
+        if v is None and none:
+            return
+        ok = isinstance(v, int | float) and not isinstance(v, bool) and (v > low if strict else v >= low)
+        if not (ok and (math.isfinite(v) or (inf and v == math.inf))):
+            unit = {"psi_min": " [A]", "inverter_dv": " [V]"}.get(name, "")
+            relation = ">" if strict else ">="
+            raise ConfigError(f"mhe option {name} = {v!r}: expected a number {relation} {low}{unit}")
 
-
-@numba.njit(cache=True)
-def inverter_error_ab(i_a: float, i_b: float, dv: float, i_band: float, out: np.ndarray) -> None:
-    """Average alpha-beta voltage error of the inverter at the currents ``i_ab`` [A], into ``out`` [V].
-
-    Per phase ``-dv sat(i_s / i_band)`` (dead time and on-state drop), phases from the inverse
-    Clarke transform, back through the Clarke transform (the zero sequence drops out): the
-    compiled form of :meth:`mhe_drive.estimators.virtual_flux.InverterModel.error_ab`.
-    """
-    i_p = (i_a, -0.5 * i_a + 0.5 * SQRT3 * i_b, -0.5 * i_a - 0.5 * SQRT3 * i_b)
-    e = np.empty(3)
-    for s in range(3):
-        e[s] = -dv * min(max(i_p[s] / i_band, -1.0), 1.0)
-    out[0] = (2.0 * e[0] - e[1] - e[2]) / 3.0
-    out[1] = (e[1] - e[2]) / SQRT3
+    for name, low in (("N", 1), ("n_polygon", 0), ("terms", 1)):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            raise ConfigError(f"mhe option {name} = {v!r}: expected an int >= {low}")
+    for name in ("pll_bandwidth", "kappa", "zeta"):
+        number(name)
+    for name in ("sigma_i", "sigma_v", "sigma_omega", "sigma0_i", "sigma0_psi"):
+        number(name, none=True)
+    number("psi_min", strict=False, none=True)
+    for name in ("i_max", "psi_max"):
+        number(name, inf=True, none=True)
+    for name in ("w_sigmas", "v_max"):
+        number(name, inf=True)
+    number("inverter_band")
+    number("inverter_dv", strict=False)
+    number("arrival_scale", low=1, strict=False)
 
 
 @numba.njit(cache=True)
@@ -332,7 +270,7 @@ def _finish_step(
     ``(theta_T, omega_T, omega_model)``."""
     theta, omega = pll_step(pll_state, x_T[2], x_T[3], K_p, K_i, Ts, single)
     if dv > 0.0:
-        inverter_error_ab(x_T[0], x_T[1], dv, i_band, u)
+        u[0], u[1] = inverter_error_ab(x_T[0], x_T[1], dv, i_band)
     else:
         u[0] = 0.0
         u[1] = 0.0
@@ -343,6 +281,48 @@ def _finish_step(
     if plant:
         luenberger_transition(omega_model, R, L_q, Ts, terms, kappa, zeta, omega_c, u, y, False, A_d, b)
     return theta, omega, omega_model
+
+
+def weights_and_bounds(motor: MotorParameters, Ts: float, cfg: MHEConfig) -> tuple[MHEWeights, MHEBounds]:
+    """The window's weights and bounds: the options of ``cfg``, or the nameplate defaults of the
+    module docstring where they are ``None``."""
+    I_c = motor.psi_f / motor.L_q
+    if motor.R == 0 and (cfg.sigma_v is None or cfg.sigma_omega is None):
+        raise ConfigError("mhe options sigma_v and sigma_omega must be given for a motor with R = 0")
+    sigma_i = cfg.sigma_i if cfg.sigma_i is not None else 0.005 * I_c
+    sigma_v = cfg.sigma_v if cfg.sigma_v is not None else motor.R * I_c
+    sigma_omega = cfg.sigma_omega if cfg.sigma_omega is not None else 10.0 * motor.R / motor.L_q
+    sigma_w_i = Ts * sigma_v / motor.L_q
+    sigma_w_psi = Ts * sigma_omega * I_c
+    weights = MHEWeights.from_noise(
+        sigma_i=sigma_i,
+        sigma_w_i=sigma_w_i,
+        sigma_w_psi=sigma_w_psi,
+        sigma0_i=cfg.sigma0_i if cfg.sigma0_i is not None else 0.1 * I_c,
+        sigma0_psi=cfg.sigma0_psi if cfg.sigma0_psi is not None else 0.5 * I_c,
+    )
+    i_max = cfg.i_max if cfg.i_max is not None else 1.5 * motor.psi_f / motor.L_d
+    lam_max = motor.psi_f + abs(motor.L_d - motor.L_q) * (1.5 * motor.psi_f / motor.L_d)
+    psi_max = cfg.psi_max if cfg.psi_max is not None else 1.5 * lam_max / motor.L_q
+    psi_min = cfg.psi_min if cfg.psi_min is not None else 0.0
+    if not psi_min < psi_max:
+        raise ConfigError(f"mhe options psi_min = {psi_min!r} must be < psi_max = {psi_max!r} [A]")
+    if not cfg.constrained:
+        return weights, MHEBounds()
+    x_max = np.array([i_max, i_max, psi_max, psi_max])
+    w_max = cfg.w_sigmas * np.array([sigma_w_i, sigma_w_i, sigma_w_psi, sigma_w_psi])
+    bounds = MHEBounds(
+        x_lb=-x_max,
+        x_ub=x_max,
+        w_lb=-w_max,
+        w_ub=w_max,
+        v_lb=np.full(2, -cfg.v_max),
+        v_ub=np.full(2, cfg.v_max),
+        psi_max=psi_max,
+        n_polygon=cfg.n_polygon,
+        psi_min=psi_min,
+    )
+    return weights, bounds
 
 
 class MHEEstimator:
@@ -364,45 +344,8 @@ class MHEEstimator:
     def __init__(self, motor: MotorParameters, Ts: float, config: MHEConfig) -> None:
         self.Ts = check_motor_and_Ts("mhe", motor, Ts)
         self.motor = motor
-        self.config = config
-        cfg = config
-        I_c = motor.psi_f / motor.L_q
-        if motor.R == 0 and (cfg.sigma_v is None or cfg.sigma_omega is None):
-            raise ConfigError("mhe options sigma_v and sigma_omega must be given for a motor with R = 0")
-        sigma_i = cfg.sigma_i if cfg.sigma_i is not None else 0.005 * I_c
-        sigma_v = cfg.sigma_v if cfg.sigma_v is not None else motor.R * I_c
-        sigma_omega = cfg.sigma_omega if cfg.sigma_omega is not None else 10.0 * motor.R / motor.L_q
-        sigma_w_i = self.Ts * sigma_v / motor.L_q
-        sigma_w_psi = self.Ts * sigma_omega * I_c
-        self.weights = MHEWeights.from_noise(
-            sigma_i=sigma_i,
-            sigma_w_i=sigma_w_i,
-            sigma_w_psi=sigma_w_psi,
-            sigma0_i=cfg.sigma0_i if cfg.sigma0_i is not None else 0.1 * I_c,
-            sigma0_psi=cfg.sigma0_psi if cfg.sigma0_psi is not None else 0.5 * I_c,
-        )
-        i_max = cfg.i_max if cfg.i_max is not None else 1.5 * motor.psi_f / motor.L_d
-        lam_max = motor.psi_f + abs(motor.L_d - motor.L_q) * (1.5 * motor.psi_f / motor.L_d)
-        psi_max = cfg.psi_max if cfg.psi_max is not None else 1.5 * lam_max / motor.L_q
-        psi_min = cfg.psi_min if cfg.psi_min is not None else 0.0
-        if not psi_min < psi_max:
-            raise ConfigError(f"mhe options psi_min = {psi_min!r} must be < psi_max = {psi_max!r} [A]")
-        if cfg.constrained:
-            x_max = np.array([i_max, i_max, psi_max, psi_max])
-            w_max = cfg.w_sigmas * np.array([sigma_w_i, sigma_w_i, sigma_w_psi, sigma_w_psi])
-            self.bounds = MHEBounds(
-                x_lb=-x_max,
-                x_ub=x_max,
-                w_lb=-w_max,
-                w_ub=w_max,
-                v_lb=np.full(2, -cfg.v_max),
-                v_ub=np.full(2, cfg.v_max),
-                psi_max=psi_max,
-                n_polygon=cfg.n_polygon,
-                psi_min=psi_min,
-            )
-        else:
-            self.bounds = MHEBounds()
+        self.config = cfg = config
+        self.weights, self.bounds = weights_and_bounds(motor, self.Ts, cfg)
         self.window = MHEWindow(
             cfg.N,
             self.weights,
@@ -412,19 +355,8 @@ class MHEEstimator:
             arrival_model=cfg.arrival_model,  # type: ignore[arg-type]
         )
         self.pll = QuadraturePLL(self.Ts, cfg.pll_bandwidth, cfg.pll_error)
-        max_iter = cfg.max_iter if cfg.max_iter is not None else 4000 if cfg.solver in FIRST_ORDER else 100
-        if cfg.solver_options is not None:
-            options = dict(cfg.solver_options)
-        else:
-            options = {"method": "active-set"} if cfg.solver == "kkt-riccati" else {}
-        try:
-            settings = SolverSettings(
-                eps_abs=cfg.eps, eps_rel=cfg.eps, max_iter=max_iter, warm_start=True, options=options
-            )
-            self.solver = make_solver(cfg.solver, settings)
-        except InvalidSettingsError as exc:
-            raise ConfigError(f"mhe option solver_options: {exc}") from exc
-        self._fast = hasattr(self.solver, "solve_fast") and hasattr(self.solver, "update_stages")
+        self.solver = make_qp_solver("mhe option ", cfg.solver, cfg.qp_settings())
+        self._fast = self.solver.fast_path
         self._omega_c = cfg.kappa * motor.R / motor.L_q
         self._u = np.zeros(2)
         # The window's stage arrays that change every sample (rewritten in place, so the

@@ -1,7 +1,7 @@
 r"""Normalized quadrature PLL on an active-flux vector (paper 001 eq. 8-9).
 
 The active-flux states ``x_3 = |psi| cos(theta)``, ``x_4 = |psi| sin(theta)`` give the error
-(001 eq. 8 as corrected in SPEC section 3 — the paper prints ``x_2^2`` for ``x_3^2``)
+(001 eq. 8 as corrected in docs/papers.md — the paper prints ``x_2^2`` for ``x_3^2``)
 
     e = (2 x_3 x_4 cos(2 th) - sin(2 th) (x_3^2 - x_4^2)) / (x_3^2 + x_4^2) = sin(2 (theta - th)),
 
@@ -40,6 +40,7 @@ import numba
 import numpy as np
 
 from mhe_drive.errors import ParameterError
+from mhe_drive.signals import wrap_to_pi_jit
 
 ERRORS = ("double", "single")
 
@@ -77,8 +78,7 @@ def pll_step(
     omega_k = state[1] + K_p * e
     state[1] += Ts * K_i * e
     state[2] = omega_k
-    nxt = theta_k + Ts * omega_k
-    state[0] = (nxt + math.pi) % (2.0 * math.pi) - math.pi
+    state[0] = wrap_to_pi_jit(theta_k + Ts * omega_k)
     return theta_k, omega_k
 
 

@@ -4,58 +4,51 @@ The drive keeps its position sensor and one phase current sensor; the observer e
 the dq flux and returns the alpha-beta currents, which the field-oriented controller can
 use in place of the missing sensors (000 Fig. 1-2).
 
-At sample ``k`` (SPEC section 4, 000 eq. 15-20), with the stored previous estimate
+At sample ``k`` (docs/estimators.md, 000 eq. 15-20), with the stored previous estimate
 ``lambda_hat_{k-1}``, angle ``theta_{k-1}`` and phase current ``i_{k-1}``:
 
 1. model input over ``[t_{k-1}, t_k)``: ``u_dq = P(theta_m) (v_ab,k-1 + dv_ab) + u_comp -
    R i_dq_hat,k-1`` [V] (the resistive term only with ``resistive_drop=True``; 000 neglects
-   it; ``dv_ab`` the inverter's dead-time error of :class:`InverterModel`, zero by default). The voltage is
+   it; ``dv_ab`` the inverter's dead-time error of
+   :class:`~mhe_drive.estimators._common.InverterModel`, zero by default). The voltage is
    constant in alpha-beta over the interval, so its dq value depends on the frame: with the
    Euler transition ``A = I - Ts omega J`` (000 eq. 18) the mid-interval angle
    ``theta_m = theta_k - Ts omega / 2`` makes the model second-order accurate (the
-   ``-(Ts omega)^2/2 lambda`` error of ``A`` cancels against the back-EMF term's rotation;
-   with ``P(theta_k)`` the flux model is off by about 5 V at 1400 rpm and the estimate by
-   tenths of an ampere), and with the exact rotation ``A = P(Ts omega)`` the alpha-beta model
+   ``-(Ts omega)^2/2 lambda`` error of ``A`` cancels against the back-EMF term's rotation),
+   and with the exact rotation ``A = P(Ts omega)`` the alpha-beta model
    ``lambda_ab+ = lambda_ab + Ts u_ab`` (000 eq. 13a) is exact in the frame ``theta_m = theta_k``;
 2. the prediction ``lambda_g = A lambda_hat_{k-1} + Ts u_dq``;
 3. the 2-variable problem of :mod:`formulations.virtual_flux`, solved by the paper's Newton
    iteration (000 eq. 22-23; ``gamma = 1`` by default, which reaches the minimizer, or the
-   paper's damped step ``gamma = "1/lambda_max"`` with ``eps = 0.1``, which moves the
-   estimate from ``lambda_g`` towards the minimizer by ``gamma`` ~ 3e-5 per sample in SI) or
-   by a QP backend (needed when flux or current bounds are set); a failed solve keeps
-   ``lambda_g`` and flags the sample (``Estimate.ok = False``);
+   paper's damped step ``gamma = "1/lambda_max"``, which moves the estimate from
+   ``lambda_g`` towards the minimizer by ``gamma`` per sample) or by a QP backend (needed
+   when flux or current bounds are set); a failed solve keeps ``lambda_g`` and flags the
+   sample (``Estimate.ok = False``);
 4. ``i_dq_hat = L^-1 (lambda_hat_k - psi_r)``, ``i_ab_hat = P(theta_k)' i_dq_hat``;
 5. PI offset compensation (000 section III-D): ``e = i_k - c_s(theta_k)' i_dq``,
    ``e_dq = c_s(theta_k) e`` (the incomplete transformation ``P(theta) C^+ e``), and
    ``u_comp = K_p e_dq + K_i sum(Ts e_dq)`` [V], applied from the next sample on as a
    voltage on the flux model: in steady state every parameter error of the linear model
    (R, L_d, L_q, psi_f) is equivalent to a constant dq voltage error, which the integrator
-   removes. The paper does not say which estimated current ``i_dq`` enters ``e``; the
-   default is the prediction's, ``L^-1 (lambda_g - psi_r)`` (``comp_error="prediction"``),
-   because the optimized estimate fits the measured phase almost exactly (its weight is
-   ``~1/L^2`` against ``rho``) and leaves the integrator next to nothing to act on
-   (``comp_error="estimate"``, kept for comparison). Gains: ``K_p = 4 zeta L_Sigma w_c``,
+   removes. The estimated current ``i_dq`` in ``e`` is by default the prediction's,
+   ``L^-1 (lambda_g - psi_r)`` (``comp_error="prediction"``), or the optimized estimate's
+   (``comp_error="estimate"``). Gains: ``K_p = 4 zeta L_Sigma w_c``,
    ``K_i = 2 L_Sigma w_c^2`` (``w_c = 2 pi f_c``, ``L_Sigma = (L_d + L_q)/2``) place the
    loop's poles at ``w_c`` at standstill, where the flux error integrates the voltage error and
    the mean of ``e_dq`` is ``L_Sigma^-1 d_lambda / 2``; at speed the rotation couples the
-   axes, so ``f_c`` is a gain scale rather than the bandwidth. The default 400 Hz was chosen on
-   closed-loop torque steps at 1400 rpm with the Table I parameter errors and ``gamma = 1``
-   (experiment ``paper000_comp_bandwidth``: faster settling than 100 or 200 Hz, the same
-   steady ripple). With the paper's damped step (``gamma = "1/lambda_max"``) the compensation
-   does nearly all the correcting, and 400 Hz makes the speed step from 600 rpm unstable: the
-   paper 000 cases pair that step with 200 Hz. The loop also
+   axes, so ``f_c`` is a gain scale rather than the bandwidth (default 400 Hz). The loop also
    passes the second harmonic of ``e_dq`` that the paper notes.
 
 ``omega`` in ``A`` is the mean of the speed readings at ``k-1`` and ``k``. Suffixes:
 ``_ab`` stationary frame, ``_dq`` rotor frame; angles electrical [rad], speeds [rad/s].
+How the defaults were chosen: docs/notes/virtual-flux.md.
 """
-
 from __future__ import annotations
 
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -64,121 +57,35 @@ import solvers
 from formulations.virtual_flux import (
     FILTER_METRICS,
     GAMMA_RULE,
-    PHASES,
     TRANSITIONS,
     VirtualFluxModel,
     phase_row,
     transition_matrix,
 )
 from mhe_drive.drive.parameters import MotorParameters
-from mhe_drive.errors import ConfigError, ParameterError
-from mhe_drive.estimators.base import Estimate, Measurement, check_motor_and_Ts
+from mhe_drive.errors import ConfigError
+from mhe_drive.estimators._common import (
+    CompensatorGains,
+    InverterModel,
+    OffsetCompensator,
+    check_choice,
+    check_inverter,
+    check_motor,
+    check_number,
+    check_options,
+    check_phase,
+    make_qp_solver,
+    position,
+    sensed_phase,
+    solver_settings,
+)
+from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.signals import inverse_park, park
 
 #: Solver name of the paper's Newton iteration (every other name is a QP backend).
 NEWTON = "newton"
 #: Which estimated current the offset compensation compares with the measurement.
 COMP_ERRORS = ("prediction", "estimate")
-
-
-def park(theta: float) -> np.ndarray:
-    """``P(theta) = [[cos, sin], [-sin, cos]]``: ``x_dq = P(theta) x_ab``."""
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, s], [-s, c]])
-
-
-@dataclass(frozen=True)
-class CompensatorGains:
-    """Gains of the PI offset compensator ``u_comp = K_p e_dq + K_i int e_dq``.
-
-    Attributes
-    ----------
-    K_p : float
-        Proportional gain [V/A = ohm], >= 0.
-    K_i : float
-        Integral gain [V/(A s) = ohm/s], >= 0 (0 with ``K_p = 0`` disables compensation).
-    """
-
-    K_p: float
-    K_i: float
-
-    @classmethod
-    def from_bandwidth(cls, L_sigma: float, f_c: float, zeta: float = 1.0) -> CompensatorGains:
-        """``K_p = 4 zeta L_Sigma w_c``, ``K_i = 2 L_Sigma w_c^2`` with ``w_c = 2 pi f_c`` (module
-        docstring); ``L_sigma`` [H], ``f_c`` [Hz] (0: no compensation), ``zeta`` [-]."""
-        w_c = 2.0 * math.pi * f_c
-        return cls(K_p=4.0 * zeta * L_sigma * w_c, K_i=2.0 * L_sigma * w_c**2)
-
-
-class OffsetCompensator:
-    """PI offset compensation on the measured phase's error (000 section III-D).
-
-    ``e_dq = c_s(theta) e`` [A], ``u_comp = K_p e_dq + K_i sum_k Ts e_dq`` [V].
-    """
-
-    def __init__(self, gains: CompensatorGains, Ts: float) -> None:
-        self.gains = gains
-        self.Ts = Ts
-        self.integral = np.zeros(2)
-        self.u_comp = np.zeros(2)
-
-    def reset(self) -> None:
-        self.integral = np.zeros(2)
-        self.u_comp = np.zeros(2)
-
-    def update(self, e: float, c_s: np.ndarray) -> np.ndarray:
-        """Take the error ``e`` [A] of the phase with output row ``c_s``; return ``u_comp`` [V]."""
-        e_dq = c_s * e
-        self.integral = self.integral + self.Ts * e_dq
-        self.u_comp = self.gains.K_p * e_dq + self.gains.K_i * self.integral
-        return self.u_comp
-
-
-#: Clarke transform (amplitude invariant) and its right inverse (SPEC section 0).
-CLARKE = 2.0 / 3.0 * np.array([[1.0, -0.5, -0.5], [0.0, math.sqrt(3.0) / 2.0, -math.sqrt(3.0) / 2.0]])
-INV_CLARKE = np.array([[1.0, 0.0], [-0.5, math.sqrt(3.0) / 2.0], [-0.5, -math.sqrt(3.0) / 2.0]])
-
-
-@dataclass(frozen=True)
-class InverterModel:
-    """The inverter's average voltage error as the observer models it (SPEC section 1).
-
-    Per phase ``-dv sat(i_s / i_band)`` [V] with ``dv = (T_i / T_sw) V_dc + V_on`` (dead
-    time and on-state drop), in alpha-beta through the Clarke transform (the zero sequence
-    drops out). ``dv = 0`` models an ideal inverter.
-    """
-
-    dv: float = 0.0
-    i_band: float = 0.1
-
-    def error_ab(self, i_ab: np.ndarray) -> np.ndarray:
-        """Average alpha-beta voltage error for the currents ``i_ab`` [A] -> [V]."""
-        if self.dv == 0.0:
-            return np.zeros(2)
-        i_abc = INV_CLARKE @ i_ab
-        return CLARKE @ (-self.dv * np.clip(i_abc / self.i_band, -1.0, 1.0))
-
-
-def sensed_phase(meas: Measurement, phase: int | None) -> int | None:
-    """The phase the observer uses at this sample: ``phase`` if fixed, else the lowest sensed one.
-
-    A fixed phase whose reading is NaN is an error (the configuration does not match the
-    drive); with no sensed phase at all the answer is ``None``.
-    """
-    if phase is not None:
-        if math.isnan(float(meas.i_abc[phase])):
-            raise ParameterError(
-                f"phase {'abc'[phase]!r} was configured but its current sensor reads NaN at sample {meas.k}"
-            )
-        return phase
-    sensed = np.flatnonzero(meas.sensed)
-    return int(sensed[0]) if sensed.size else None
-
-
-def position(meas: Measurement, who: str) -> tuple[float, float]:
-    """``(theta, omega)`` of the position sensor; NaN is an error (the observer needs the sensor)."""
-    if not (math.isfinite(meas.theta) and math.isfinite(meas.omega)):
-        raise ParameterError(f"{who} needs the position sensor: theta/omega is NaN at sample {meas.k}")
-    return float(meas.theta), float(meas.omega)
 
 
 class VirtualFluxObserver:
@@ -218,7 +125,7 @@ class VirtualFluxObserver:
     filter_metric : {"flux", "current"}
         Metric of the filter term (:class:`formulations.virtual_flux.VirtualFluxModel`).
     solver_settings : SolverSettings or None
-        Settings of a QP backend.
+        Settings of a QP backend (``None`` for Newton).
     """
 
     provides = frozenset({"i_ab"})
@@ -308,15 +215,15 @@ class VirtualFluxObserver:
             # first sample: nothing to pair the measurement with; the initial state stands
             i_dq = i_dq_prev
             info0 = {"lambda_dq": self.lambda_dq.copy(), "i_dq": i_dq, "phase": s}
-            return Estimate(i_ab=park(theta).T @ i_dq, info=info0)
+            return Estimate(i_ab=np.array(inverse_park(theta, i_dq[0], i_dq[1])), info=info0)
         theta_prev, omega_prev, i_abc_prev = prev
         w = 0.5 * (omega_prev + omega)
         A = transition_matrix(w, self.Ts, model.transition)
         frame = theta if model.transition == "exact" else theta - 0.5 * self.Ts * w
         v_ab = np.asarray(meas.v_ab_prev, dtype=float) + self.inverter.error_ab(
-            park(theta_prev).T @ i_dq_prev
+            np.array(inverse_park(theta_prev, i_dq_prev[0], i_dq_prev[1]))
         )
-        u_dq = park(frame) @ v_ab
+        u_dq = np.array(park(frame, v_ab[0], v_ab[1]))
         u_dq = u_dq + self.compensator.u_comp
         if self.resistive_drop:
             u_dq = u_dq - self.motor.R * i_dq_prev
@@ -347,7 +254,7 @@ class VirtualFluxObserver:
             self.compensator.update(e, c_s)
             info.update(e=e, u_comp=self.compensator.u_comp.copy())
         return Estimate(
-            i_ab=park(theta).T @ i_dq,
+            i_ab=np.array(inverse_park(theta, i_dq[0], i_dq[1])),
             ok=ok,
             solve_time=solve_time,
             iterations=iterations,
@@ -373,56 +280,13 @@ OPTIONS: dict[str, tuple[Any, str]] = {
     "current_bounds": (None, "(lower[2], upper[2]) box on i_dq [A]"),
     "transition": ("euler", "flux model discretization: 'euler' (000 eq. 18) or 'exact'"),
     "filter_metric": ("flux", "filter term on the 'flux' (000 eq. 20, rho in A^2/Wb^2) or the 'current'"),
-    "solver_settings": (None, "solvers.SolverSettings of a QP backend"),
+    "solver_settings": (None, "QP backend settings: SolverSettings fields overriding the backend's defaults"),
 }
 
 
-def check_options(options: dict[str, Any], allowed: dict[str, tuple[Any, str]], who: str) -> dict[str, Any]:
-    """Defaults filled in; an unknown option raises :class:`ConfigError` naming the allowed ones."""
-    unknown = sorted(set(options) - set(allowed))
-    if unknown:
-        raise ConfigError(f"{who}: unknown option {unknown[0]!r}; allowed: {sorted(allowed)}")
-    return {key: options.get(key, default) for key, (default, _) in allowed.items()}
 
-
-def check_number(
-    who: str, key: str, value: Any, *, low: float, high: float = math.inf, strict: bool = False
-) -> float:
-    """A real number in ``[low, high]`` (``(low, high]`` when ``strict``), else :class:`ConfigError`."""
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = (value > low if strict else value >= low) and value <= high
-    if not ok:
-        side = "(" if strict else "["
-        raise ConfigError(f"{who}: {key} = {value!r}: expected a number in {side}{low}, {high}]")
-    return float(value)
-
-
-def check_phase(who: str, value: Any) -> int | None:
-    if value is None:
-        return None
-    if value not in PHASES:
-        raise ConfigError(f"{who}: phase = {value!r}: allowed values are {list(PHASES)} or None")
-    return PHASES[value]
-
-
-def check_inverter(who: str, o: Mapping[str, Any]) -> InverterModel:
-    dv = check_number(who, "inverter_dv", o["inverter_dv"], low=0.0)
-    band = check_number(who, "inverter_band", o["inverter_band"], low=0.0, strict=True)
-    return InverterModel(dv=dv, i_band=band)
-
-
-def check_motor(who: str, motor: Any, Ts: Any) -> float:
-    """:func:`~mhe_drive.estimators.base.check_motor_and_Ts`, and ``Ts <= 1`` s."""
-    return check_number(who, "Ts", check_motor_and_Ts(who, motor, Ts), low=0.0, high=1.0, strict=True)
-
-
-def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> VirtualFluxObserver:
-    """The virtual-flux observer for ``motor`` sampled every ``Ts`` seconds (options: :data:`OPTIONS`)."""
-    who = "virtual-flux"
-    Ts = check_motor(who, motor, Ts)
-    o = check_options(options, OPTIONS, who)
-    rho = check_number(who, "rho", o["rho"], low=0.0)
+def _newton_options(who: str, o: Mapping[str, Any]) -> tuple[float | str, float, int]:
+    """``(gamma, eps, max_iter)`` of the Newton iteration, checked."""
     gamma = o["gamma"]
     if isinstance(gamma, str) and gamma != GAMMA_RULE:
         raise ConfigError(f"{who}: gamma = {gamma!r}: expected a number in (0, 1] or {GAMMA_RULE!r}")
@@ -432,18 +296,12 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> Virtual
     max_iter = o["max_iter"]
     if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
         raise ConfigError(f"{who}: max_iter = {max_iter!r}: expected an int >= 1")
-    if not isinstance(o["resistive_drop"], bool):
-        raise ConfigError(f"{who}: resistive_drop = {o['resistive_drop']!r}: expected True or False")
-    f_c = check_number(who, "comp_bandwidth", o["comp_bandwidth"], low=0.0, high=0.1 / Ts)
-    zeta = check_number(who, "comp_damping", o["comp_damping"], low=0.0, strict=True)
-    if o["comp_error"] not in COMP_ERRORS:
-        raise ConfigError(f"{who}: comp_error = {o['comp_error']!r}: allowed values are {list(COMP_ERRORS)}")
-    if o["filter_metric"] not in FILTER_METRICS:
-        raise ConfigError(
-            f"{who}: filter_metric = {o['filter_metric']!r}: allowed values are {list(FILTER_METRICS)}"
-        )
-    if o["transition"] not in TRANSITIONS:
-        raise ConfigError(f"{who}: transition = {o['transition']!r}: allowed values are {list(TRANSITIONS)}")
+    return gamma, eps, max_iter
+
+
+def _solver(who: str, o: Mapping[str, Any], gamma: float | str) -> tuple[str, solvers.SolverSettings | None]:
+    """The solver name (``None``: Newton, or clarabel with bounds) and a QP backend's settings
+    (the backend's own defaults, overridden by ``solver_settings``)."""
     bounded = o["flux_bounds"] is not None or o["current_bounds"] is not None
     solver = o["solver"]
     if solver is None:
@@ -459,11 +317,28 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> Virtual
         raise ConfigError(
             f"{who}: solver = 'newton' cannot take flux_bounds/current_bounds; choose a QP solver"
         )
-    settings = o["solver_settings"]
-    if settings is not None and not isinstance(settings, solvers.SolverSettings):
-        raise ConfigError(
-            f"{who}: solver_settings must be solvers.SolverSettings, got {type(settings).__name__}"
-        )
+    if solver == NEWTON:
+        return solver, None
+    settings = solver_settings(f"{who}: ", o["solver_settings"], {})
+    make_qp_solver(f"{who}: ", solver, settings)  # the backend checks its options now
+    return solver, settings
+
+
+def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> VirtualFluxObserver:
+    """The virtual-flux observer for ``motor`` sampled every ``Ts`` seconds (options: :data:`OPTIONS`)."""
+    who = "virtual-flux"
+    Ts = check_motor(who, motor, Ts)
+    o = check_options(options, OPTIONS, who)
+    rho = check_number(who, "rho", o["rho"], low=0.0)
+    gamma, eps, max_iter = _newton_options(who, o)
+    if not isinstance(o["resistive_drop"], bool):
+        raise ConfigError(f"{who}: resistive_drop = {o['resistive_drop']!r}: expected True or False")
+    f_c = check_number(who, "comp_bandwidth", o["comp_bandwidth"], low=0.0, high=0.1 / Ts)
+    zeta = check_number(who, "comp_damping", o["comp_damping"], low=0.0, strict=True)
+    check_choice(f"{who}: ", "comp_error", o["comp_error"], COMP_ERRORS)
+    check_choice(f"{who}: ", "filter_metric", o["filter_metric"], FILTER_METRICS)
+    check_choice(f"{who}: ", "transition", o["transition"], TRANSITIONS)
+    solver, settings = _solver(who, o, gamma)
     gains = CompensatorGains.from_bandwidth(0.5 * (motor.L_d + motor.L_q), f_c, zeta)
     try:
         return VirtualFluxObserver(

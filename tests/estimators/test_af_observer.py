@@ -88,8 +88,9 @@ def test_closed_loop_sensorless_short_run() -> None:
 
 def test_inverter_error_is_added_at_the_mean_current() -> None:
     """The voltage integrated over ``[t_{k-1}, t_k)`` is ``v + dv_ab((i_{k-1} + i_k) / 2)``."""
+    from mhe_drive.estimators._common import InverterModel
     from mhe_drive.estimators.base import Measurement
-    from mhe_drive.estimators.virtual_flux import INV_CLARKE, InverterModel
+    from mhe_drive.signals import inverse_clarke
 
     dv, band = 2.56, 1.5
     i_ab = [np.array([0.5, 0.2]), np.array([0.7, -0.1])]
@@ -98,7 +99,8 @@ def test_inverter_error_is_added_at_the_mean_current() -> None:
     for name, opts in (("plain", {}), ("comp", {"inverter_dv": dv, "inverter_band": band})):
         est = make_estimator(MOTOR, Ts, **opts)
         for k, i in enumerate(i_ab):
-            est.step(Measurement(k=k, t=k * Ts, Ts=Ts, i_abc=INV_CLARKE @ i, v_ab_prev=v, v_ab=v))
+            i_abc = np.array(inverse_clarke(*i))
+            est.step(Measurement(k=k, t=k * Ts, Ts=Ts, i_abc=i_abc, v_ab_prev=v, v_ab=v))
         lam[name] = est.lambda_s.copy()
     err = InverterModel(dv=dv, i_band=band).error_ab(0.5 * (i_ab[0] + i_ab[1]))
     np.testing.assert_allclose(lam["comp"] - lam["plain"], Ts * err, rtol=1e-9, atol=1e-15)

@@ -17,7 +17,7 @@ from scipy.integrate import simpson
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
 from mhe_drive.estimators.base import Estimator, Measurement
-from mhe_drive.estimators.direct import clarke_measured, make_estimator
+from mhe_drive.estimators.direct import make_estimator, measured_currents
 from mhe_drive.estimators.dual_pll import DualPLL, DualPLLParameters
 from mhe_drive.estimators.registry import make_estimator as make_by_name
 
@@ -204,13 +204,13 @@ def test_bounded_fir_holds_the_speed_bound(data_600) -> None:
 
 def test_two_sensed_phases_give_the_same_current() -> None:
     i_abc = np.array([3.0, -1.0, -2.0])
-    ref = clarke_measured(i_abc)
+    ref = measured_currents(i_abc)
     for s in range(3):
         partial = i_abc.copy()
         partial[s] = np.nan
-        np.testing.assert_allclose(clarke_measured(partial), ref, rtol=1e-12)
+        np.testing.assert_allclose(measured_currents(partial), ref, rtol=1e-12)
     with pytest.raises(ParameterError, match="two sensed phases"):
-        clarke_measured(np.array([1.0, np.nan, np.nan]))
+        measured_currents(np.array([1.0, np.nan, np.nan]))
 
 
 def test_options_are_validated() -> None:
@@ -220,8 +220,8 @@ def test_options_are_validated() -> None:
         make_estimator(MOTOR, Ts, output_filter="kalman")
     with pytest.raises(ConfigError, match="fir_N"):
         make_estimator(MOTOR, Ts, fir_N=-1)
-    with pytest.raises(ConfigError, match="fir_solver"):
-        make_estimator(MOTOR, Ts, omega_max=100.0, fir_solver="nope")
+    with pytest.raises(ConfigError, match="solver = 'nope'"):
+        make_estimator(MOTOR, Ts, omega_max=100.0, solver="nope")
     with pytest.raises(ConfigError, match="rho_min"):
         make_estimator(MOTOR, Ts, rho_min=-1.0)
     with pytest.raises(ParameterError, match="Ts"):
@@ -231,14 +231,14 @@ def test_options_are_validated() -> None:
 def test_inverter_drop_compensation_removes_the_dead_time_bias() -> None:
     """The plant gets the command plus the dead-time error ``-dv T sign(i_abc)``; the estimator
     sees the command. Compensating ``dv`` removes the resulting error."""
-    from mhe_drive.estimators.direct import inverse_clarke
+    from mhe_drive.signals import clarke, inverse_clarke
 
     dv = 2.4  # (T_i / T_sw) V_dc of preindl2020 [V]
     t, theta, omega, i_ab, v_applied = synthetic(200, omega0=200.0)
     v_cmd = v_applied.copy()
     for k in range(200):
         i_mean = 0.5 * (i_ab[k] + i_ab[k + 1])
-        v_cmd[k] += dv * clarke_measured(np.sign(inverse_clarke(i_mean)))  # what was commanded
+        v_cmd[k] += dv * np.array(clarke(*np.sign(inverse_clarke(*i_mean))))  # what was commanded
     data = (t, theta, omega, i_ab, v_cmd)
     plain = make_estimator(MOTOR, Ts, output_filter="fir", omega_base=OMEGA_BASE)
     comp = make_estimator(MOTOR, Ts, output_filter="fir", omega_base=OMEGA_BASE, inverter_drop=dv)

@@ -15,8 +15,9 @@ from mhe_drive.drive.events import Feedback
 from mhe_drive.drive.profiles import get_profile
 from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
+from mhe_drive.estimators._common import InverterModel, clarke_currents
 from mhe_drive.estimators.base import Estimator, Measurement
-from mhe_drive.estimators.mhe import clarke_currents, make_estimator
+from mhe_drive.estimators.mhe import make_estimator
 from mhe_drive.estimators.pll import QuadraturePLL, pll_error
 from mhe_drive.experiments.simulation import wrap_to_pi
 from mhe_drive.logs import RecordedLog, measurements
@@ -101,8 +102,8 @@ def test_unknown_and_bad_options_are_config_errors() -> None:
         make_estimator(MOTOR, Ts, solver="gurobi")
     with pytest.raises(ConfigError, match="prior"):
         make_estimator(MOTOR, Ts, prior="smooth")
-    with pytest.raises(ConfigError, match="solver_options"):
-        make_estimator(MOTOR, Ts, solver="osqp", solver_options={"no_such_option": 1})
+    with pytest.raises(ConfigError, match="solver_settings"):
+        make_estimator(MOTOR, Ts, solver="osqp", solver_settings={"options": {"no_such_option": 1}})
     with pytest.raises(ConfigError, match="sigma_v"):
         make_estimator(replace(MOTOR, R=0.0), Ts)
 
@@ -188,9 +189,11 @@ FIRST_ORDER = ("osqp", "qpsolvers:osqp", "qpsolvers:scs")
 def test_every_backend_gives_the_same_estimates(torque_step_log, backend: str) -> None:
     """0.2 s, N = 3, constrained: every backend's angle within its tolerance of kkt-riccati's."""
     run, log = torque_step_log
-    ref = run_log(make_estimator(MOTOR, Ts, N=3, eps=1e-9), run, log)
+    tight = {"eps_abs": 1e-9, "eps_rel": 1e-9}
+    ref = run_log(make_estimator(MOTOR, Ts, N=3, solver_settings=tight), run, log)
     eps = 1e-6 if backend in FIRST_ORDER else 1e-8
-    out = run_log(make_estimator(MOTOR, Ts, N=3, solver=backend, eps=eps), run, log)
+    qp = {"eps_abs": eps, "eps_rel": eps}
+    out = run_log(make_estimator(MOTOR, Ts, N=3, solver=backend, solver_settings=qp), run, log)
     assert out["ok"].all()
     tol = 1e-3 if backend in FIRST_ORDER else 1e-5  # rad
     assert np.abs(wrap_to_pi(out["theta"] - ref["theta"])).max() < tol
@@ -288,7 +291,6 @@ def test_inverter_error_enters_the_model_input() -> None:
     ``u = v_ab + dv_ab(i_hat)``: the difference from an uncompensated estimator fed the same
     sample is ``B_d dv_ab`` (the same speed, the same estimate)."""
     from formulations.active_flux import discrete_model
-    from mhe_drive.estimators.virtual_flux import InverterModel
 
     dv, band = 2.56, 1.5
     i_abc = np.array([0.6, -0.2, -0.4])
@@ -309,14 +311,12 @@ def test_inverter_error_enters_the_model_input() -> None:
 
 
 def test_compiled_inverter_error_is_the_inverter_model() -> None:
-    from mhe_drive.estimators.mhe import inverter_error_ab
-    from mhe_drive.estimators.virtual_flux import InverterModel
+    from mhe_drive.signals import inverter_error_ab
 
     rng = np.random.default_rng(11)
     model = InverterModel(dv=2.56, i_band=1.5)
-    out = np.empty(2)
     for i_ab in rng.normal(scale=2.0, size=(50, 2)):
-        inverter_error_ab(float(i_ab[0]), float(i_ab[1]), model.dv, model.i_band, out)
+        out = np.array(inverter_error_ab(float(i_ab[0]), float(i_ab[1]), model.dv, model.i_band))
         np.testing.assert_allclose(out, model.error_ab(i_ab), rtol=1e-12, atol=1e-14)
 
 

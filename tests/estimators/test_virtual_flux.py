@@ -8,17 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-import solvers
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
+from mhe_drive.estimators._common import CompensatorGains, InverterModel, OffsetCompensator
 from mhe_drive.estimators.base import Estimator, Measurement
 from mhe_drive.estimators.registry import make_estimator as make_named
-from mhe_drive.estimators.virtual_flux import (
-    CompensatorGains,
-    InverterModel,
-    OffsetCompensator,
-    make_estimator,
-)
+from mhe_drive.estimators.virtual_flux import make_estimator
 
 MOTOR = MotorParameters(n_p=5, R=0.4, L_d=10.5e-3, L_q=12.9e-3, psi_f=0.3491)  # 000 Table I
 TS = 50e-6
@@ -127,7 +122,7 @@ def test_compensation_removes_the_table_i_error_bias() -> None:
 
 
 def test_newton_and_qp_backends_give_the_same_estimates() -> None:
-    tight = solvers.SolverSettings(eps_abs=1e-10, eps_rel=1e-10)
+    tight = {"eps_abs": 1e-10, "eps_rel": 1e-10}
     ests = {
         "newton": make_estimator(MOTOR, TS, rho=10.0),
         "osqp": make_estimator(MOTOR, TS, rho=10.0, solver="osqp", solver_settings=tight),
@@ -147,7 +142,7 @@ def test_newton_and_qp_backends_give_the_same_estimates() -> None:
 def test_current_bounds_hold_and_change_nothing_while_inactive() -> None:
     kw = {"n": 500, "omega": OMEGA, "i_dq_ref": step_ref}
     free = make_estimator(MOTOR, TS, rho=10.0, comp_bandwidth=0.0)
-    tight = solvers.SolverSettings(eps_abs=1e-10, eps_rel=1e-10)
+    tight = {"eps_abs": 1e-10, "eps_rel": 1e-10}
     loose = make_estimator(
         MOTOR, TS, rho=10.0, comp_bandwidth=0.0, current_bounds=([-50, -50], [50, 50]), solver_settings=tight
     )
