@@ -19,7 +19,8 @@ removes below ``f_c``. ``i`` [A] are the measured currents, ``L = diag(L_d, L_q)
 ``(-1 +- j) w_c / sqrt(2)``: below ``w_c = 2 pi f_c`` the current model dominates (its flux
 is built at the estimated angle, so it stabilizes the integrator but carries no position
 information), above it the voltage model. A sample with fewer than two sensed phases keeps
-the previous currents.
+the previous currents. Measurements behind the inverter-error compensation:
+docs/notes/mhe.md.
 """
 from __future__ import annotations
 

@@ -173,7 +173,8 @@ class _PLLOutput:
 
 @dataclass(frozen=True)
 class DirectEstimatorConfig:
-    r"""Options of :class:`DirectEstimator` (defaults need only the nameplate parameters).
+    r"""Options of :class:`DirectEstimator` (defaults need only the nameplate parameters; why
+    they are what they are: docs/notes/direct.md).
 
     Attributes
     ----------

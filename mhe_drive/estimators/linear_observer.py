@@ -22,8 +22,8 @@ determined by L/R" of 000 section I). The error dynamics
 
 are stable for ``0 < l < 2`` over the speed range (tested by their Lyapunov exponent). The
 Euler transition ``I - Ts omega J`` is not used here: its eigenvalues have modulus
-``sqrt(1 + Ts^2 omega^2)``, which outgrows the ``L/R`` damping above about 2000 rpm at
-50 us for the paper 000 motor and makes the error dynamics unstable. The PI offset
+``sqrt(1 + Ts^2 omega^2)``, which outgrows the ``L/R`` damping at high speed and makes the
+error dynamics unstable (docs/notes/virtual-flux.md). The PI offset
 compensation is the virtual-flux observer's
 (:class:`~mhe_drive.estimators._common.OffsetCompensator`), driven by the innovation
 ``i_k - c_s(theta_k)' i_pred``. A linear observer never fails: every sample is ``ok``

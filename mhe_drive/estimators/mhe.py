@@ -125,8 +125,7 @@ class MHEConfig:
         State bounds [A] (``inf`` for none); defaults in the module docstring.
     psi_min : float or None
         Lower bound of the flux-state magnitude [A] (tangent half-plane at the previous
-        window's flux direction, :mod:`formulations.mhe`); ``None`` or 0: none (the default,
-        see the module docstring).
+        window's flux direction, :mod:`formulations.mhe`); ``None`` or 0: none (the default).
     n_polygon : int
         The flux bound is a ``2 n_polygon``-gon (0: the box only).
     w_sigmas : float
