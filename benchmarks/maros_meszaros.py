@@ -11,9 +11,9 @@ Usage (from the repository root, as a module: run as a script, the sibling
 solved by Clarabel at eps 1e-10 (the reference), then by every available backend at
 ``--eps``; a backend solves a problem when its status is usable and its objective
 ``f = 1/2 x'Px + q'x`` is within ``--tol`` (default 1e-6) of the reference relative to
-``max(1, |f_ref|)``. The constant ``r`` is left out of the comparison: on HS268 and S268
-``f + r`` is about 1e-7 while ``f`` is about -1.4e4, so adding ``r`` would turn a 1e-10
-relative error of ``f`` into a 1e-6 one of ``f + r``. Printed per backend: solved /
+``max(1, |f_ref|)``. The constant ``r`` is left out of the comparison: where ``f + r`` almost
+cancels, a tiny relative error of ``f`` would be a large one of ``f + r``
+(docs/notes/solvers.md). Printed per backend: solved /
 total, failures by status, median solve time. ``--verbose`` adds the per-problem table.
 ``kkt-riccati`` takes stage-wise problems only and is skipped.
 """
@@ -75,7 +75,13 @@ def solve(name: str, qp: QP, settings: SolverSettings) -> QPSolution:
     return solver.solve()
 
 
-def main(argv: list[str] | None = None) -> int:
+#: One problem's result: backend, problem, status, relative objective error, solve time [s].
+ResultRow = tuple[str, str, str, float, float]
+#: One backend's summary: name, solved, total, failures by status, median solve time [s].
+SummaryRow = tuple[str, int, int, dict[str, int], float]
+
+
+def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, list[Problem]]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", default=os.environ.get("MAROS_MESZAROS_DIR"), help="folder of .mat files")
     parser.add_argument("--backends", default=None, help="comma-separated backend names (default: all)")
@@ -89,8 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     files = sorted(Path(args.data).glob("*.mat"))
     if not files:
         parser.error(f"no .mat files in {args.data}")
-    problems = [load(f) for f in files]
+    return args, [load(f) for f in files]
 
+
+def reference_objectives(problems: list[Problem]) -> dict[str, float]:
+    """Clarabel's objective at eps 1e-10 for every problem it solves."""
     ref_settings = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=1000)
     refs: dict[str, float] = {}
     for p in problems:
@@ -99,36 +108,51 @@ def main(argv: list[str] | None = None) -> int:
             refs[p.name] = ref.objective
         else:
             print(f"reference: Clarabel gives {ref.status.name} on {p.name}; problem left out")
+    return refs
+
+
+def run_backend(
+    name: str, problems: list[Problem], refs: dict[str, float], settings: SolverSettings, tol: float
+) -> tuple[SummaryRow, list[ResultRow]]:
+    """Every referenced problem solved by backend ``name``: its summary and per-problem rows."""
+    solved = 0
+    fails: Counter[str] = Counter()
+    times = []
+    rows: list[ResultRow] = []
+    for p in problems:
+        if p.name not in refs:
+            continue
+        sol = solve(name, p.qp, settings)
+        times.append(sol.solve_time)
+        f_ref = refs[p.name]
+        err = abs(sol.objective - f_ref) / max(1.0, abs(f_ref)) if sol.status.ok else float("nan")
+        good = sol.status.ok and err <= tol
+        solved += good
+        if not good:
+            fails["WRONG_OBJECTIVE" if sol.status.ok else sol.status.name] += 1
+        rows.append((name, p.name, sol.status.name, err, sol.solve_time))
+    median = float(np.median(times)) if times else float("nan")
+    return (name, solved, len(refs), dict(fails), median), rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, problems = parse_args(argv)
+    refs = reference_objectives(problems)
     names = available_solvers() if args.backends is None else args.backends.split(",")
     settings = SolverSettings(eps_abs=args.eps, eps_rel=args.eps, max_iter=args.max_iter)
     print(f"{len(refs)} of {len(problems)} problems with a Clarabel reference (eps 1e-10)")
     print(f"backends at eps {args.eps:g}, max_iter {args.max_iter}; solved = usable status and")
     print(f"|f - f_ref| <= {args.tol:g} max(1, |f_ref|), f = 1/2 x'Px + q'x\n")
 
-    rows: list[tuple[str, str, str, float, float]] = []
-    summary = []
+    rows: list[ResultRow] = []
+    summary: list[SummaryRow] = []
     for name in names:
         if name in STAGED_ONLY:
             print(f"{name}: skipped (takes StagedQP only)")
             continue
-        solved = 0
-        fails: Counter[str] = Counter()
-        times = []
-        for p in problems:
-            if p.name not in refs:
-                continue
-            sol = solve(name, p.qp, settings)
-            times.append(sol.solve_time)
-            f_ref = refs[p.name]
-            err = abs(sol.objective - f_ref) / max(1.0, abs(f_ref)) if sol.status.ok else float("nan")
-            good = sol.status.ok and err <= args.tol
-            solved += good
-            if not good:
-                fails["WRONG_OBJECTIVE" if sol.status.ok else sol.status.name] += 1
-            rows.append((name, p.name, sol.status.name, err, sol.solve_time))
-        summary.append(
-            (name, solved, len(refs), dict(fails), float(np.median(times)) if times else float("nan"))
-        )
+        backend_summary, backend_rows = run_backend(name, problems, refs, settings, args.tol)
+        summary.append(backend_summary)
+        rows.extend(backend_rows)
 
     print(f"{'backend':22s} {'solved':>9s} {'median solve [ms]':>18s}  failures")
     for name, solved, total, by_status, med in summary:

@@ -1,6 +1,6 @@
 r"""Solve time of every QP backend on MHE-shaped windows along a drive trajectory.
 
-The windows are those of the active-flux MHE (SPEC section 3, paper 001): state
+The windows are those of the active-flux MHE (docs/estimators.md, paper 001): state
 ``x = [i_a, i_b, lambda_a cos(theta)/L_q, lambda_a sin(theta)/L_q]``, the continuous model of
 001 eq. 7 at the speed of each sample, discretized by the three-term series of 001 eq. 14
 (``S = h I + A h^2/2 + A^2 h^3/6``, ``A_d = I + A S``, ``B_d = S B``) with a Luenberger term
@@ -50,6 +50,7 @@ from dataclasses import dataclass, replace  # noqa: E402
 import numpy as np  # noqa: E402
 
 import solvers  # noqa: E402
+from mhe_drive.signals import inverse_park  # noqa: E402
 from solvers import SolverSettings, StagedQP  # noqa: E402
 from solvers.kkt.riccati import RiccatiKKTSolver  # noqa: E402
 
@@ -101,7 +102,7 @@ def trajectory(samples: int, d: DriveData, rng: np.random.Generator) -> dict[str
     i_dq = np.stack([-0.3 * np.ones(samples), np.ones(samples)], axis=1) * (d.i_peak / np.sqrt(1.09))
     lam_a = d.psi_f + (d.L_d - d.L_q) * i_dq[:, 0]
     cos, sin = np.cos(theta), np.sin(theta)
-    i_ab = np.stack([cos * i_dq[:, 0] - sin * i_dq[:, 1], sin * i_dq[:, 0] + cos * i_dq[:, 1]], axis=1)
+    i_ab = np.stack(inverse_park(theta, i_dq[:, 0], i_dq[:, 1]), axis=1)
     x = np.concatenate([i_ab, np.stack([cos, sin], axis=1) * (lam_a / d.L_q)[:, None]], axis=1)
     v = np.zeros((samples, 2))
     for k in range(samples - 1):
@@ -254,55 +255,22 @@ def run_backend(
     )
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="short run: 60 samples, N in {1, 5, 50}")
-    ap.add_argument("--N", type=int, nargs="+", help="horizons (default 1 2 5 10 20 50)")
-    ap.add_argument("--backends", nargs="+", help="backend names (default: every available one)")
-    ap.add_argument("--samples", type=int, help="samples along the trajectory (default 300)")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument(
-        "--eps", type=float, default=1e-6, help="eps_abs = eps_rel of every backend (default 1e-6)"
-    )
-    args = ap.parse_args(argv)
-    horizons = args.N or ((1, 5, 50) if args.quick else HORIZONS)
-    samples = args.samples or (60 if args.quick else 300)
-    backends = args.backends or (solvers.available_solvers() + [FAST, FAST_AS])
-    settings = SolverSettings(eps_abs=args.eps, eps_rel=args.eps, max_iter=200, warm_start=True)
-    ref_settings = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, warm_start=False)
-    exact_settings = replace(ref_settings, options={"method": "active-set"})
-    d = DriveData()
-    rows: list[Row] = []
-    skipped: dict[str, str] = {}
-    for N in horizons:
-        rng = np.random.default_rng(args.seed)
-        problems = [StagedQP(**w) for w in windows(N, samples + N, d, rng)]
-        refs = [solvers.solve(p, "clarabel", ref_settings).x for p in problems]
-        exact_solver = RiccatiKKTSolver(exact_settings)
-        exact_solver.setup(private_copy(problems[0]))
-        exact = []
-        for p in problems:
-            exact_solver.update_problem(p)
-            sol = exact_solver.solve()
-            if not sol.status.ok:
-                sys.exit(f"N = {N}: the exact reference failed ({sol.status.value})")
-            exact.append(sol.x)
-        ref_gap = max(rel_x_error(r, e) for r, e in zip(refs, exact))
-        active = np.mean([_bounds_active(p, r) for p, r in zip(problems, refs)])
-        print(
-            f"N = {N}: {len(problems)} windows, bounds active in {100 * active:.0f} % of them,"
-            f" Clarabel at 1e-10 within {ref_gap:.1e} of the exact KKT points",
-            flush=True,
-        )
-        for name in backends:
-            try:
-                row = run_backend(name, N, problems, refs, exact, settings)
-            except ImportError as exc:  # backend listed but its module or package is missing
-                skipped[name] = str(exc)
-                continue
-            rows.append(row)
-            print(f"  {name}: median {np.median(row.solve_us):.1f} us", flush=True)
-    print()
+def exact_references(N: int, problems: list[StagedQP], settings: SolverSettings) -> list[np.ndarray]:
+    """The exact KKT point of every window: the active-set method of ``kkt-riccati``, cold."""
+    exact_solver = RiccatiKKTSolver(settings)
+    exact_solver.setup(private_copy(problems[0]))
+    exact = []
+    for p in problems:
+        exact_solver.update_problem(p)
+        sol = exact_solver.solve()
+        if not sol.status.ok:
+            sys.exit(f"N = {N}: the exact reference failed ({sol.status.value})")
+        exact.append(sol.x)
+    return exact
+
+
+def print_table(rows: list[Row], horizons: tuple[int, ...]) -> None:
+    """One block per ``N``, the backends sorted by median solve time."""
     header = (
         f"{'backend':24s} {'N':>3s} {'median us':>10s} {'p95 us':>9s} {'step us':>8s}"
         f" {'iters':>5s} {'err clar':>8s} {'err kkt':>8s} {'fail':>4s} {'x fastest':>9s}"
@@ -323,6 +291,10 @@ def main(argv: list[str] | None = None) -> None:
                 f" {med / best:9.2f}"
             )
         print()
+
+
+def print_ratios(rows: list[Row]) -> None:
+    """The hot paths against OSQP and DAQP at N = 5, and their growth from N = 5 to 50."""
     for hot in (FAST, FAST_AS):
         fast = {r.N: float(np.median(r.solve_us)) for r in rows if r.backend == hot}
         if 5 in fast:
@@ -332,6 +304,55 @@ def main(argv: list[str] | None = None) -> None:
                     print(f"N = 5: median {other} / {hot} = {o[0] / fast[5]:.1f}")
             if 50 in fast:
                 print(f"{hot}: median time(N=50) / time(N=5) = {fast[50] / fast[5]:.2f}")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="short run: 60 samples, N in {1, 5, 50}")
+    ap.add_argument("--N", type=int, nargs="+", help="horizons (default 1 2 5 10 20 50)")
+    ap.add_argument("--backends", nargs="+", help="backend names (default: every available one)")
+    ap.add_argument("--samples", type=int, help="samples along the trajectory (default 300)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--eps", type=float, default=1e-6, help="eps_abs = eps_rel of every backend (default 1e-6)"
+    )
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    horizons = tuple(args.N or ((1, 5, 50) if args.quick else HORIZONS))
+    samples = args.samples or (60 if args.quick else 300)
+    backends = args.backends or (solvers.available_solvers() + [FAST, FAST_AS])
+    settings = SolverSettings(eps_abs=args.eps, eps_rel=args.eps, max_iter=200, warm_start=True)
+    ref_settings = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, warm_start=False)
+    exact_settings = replace(ref_settings, options={"method": "active-set"})
+    d = DriveData()
+    rows: list[Row] = []
+    skipped: dict[str, str] = {}
+    for N in horizons:
+        rng = np.random.default_rng(args.seed)
+        problems = [StagedQP(**w) for w in windows(N, samples + N, d, rng)]
+        refs = [solvers.solve(p, "clarabel", ref_settings).x for p in problems]
+        exact = exact_references(N, problems, exact_settings)
+        ref_gap = max(rel_x_error(r, e) for r, e in zip(refs, exact))
+        active = np.mean([_bounds_active(p, r) for p, r in zip(problems, refs)])
+        print(
+            f"N = {N}: {len(problems)} windows, bounds active in {100 * active:.0f} % of them,"
+            f" Clarabel at 1e-10 within {ref_gap:.1e} of the exact KKT points",
+            flush=True,
+        )
+        for name in backends:
+            try:
+                row = run_backend(name, N, problems, refs, exact, settings)
+            except ImportError as exc:  # backend listed but its module or package is missing
+                skipped[name] = str(exc)
+                continue
+            rows.append(row)
+            print(f"  {name}: median {np.median(row.solve_us):.1f} us", flush=True)
+    print()
+    print_table(rows, horizons)
+    print_ratios(rows)
     for name, why in skipped.items():
         print(f"skipped {name}: {why}")
 

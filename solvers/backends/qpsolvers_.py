@@ -28,8 +28,8 @@ cannot be unbounded): PRIMAL_INFEASIBLE. DAQP and HiGHS give no code through qps
 ERROR, the honest answer. HiGHS reports an unbounded QP as optimal with a capped,
 non-stationary ``x`` (e.g. ``x_j = 1e7``), so for it a "found" answer whose stationarity
 residual ``||P x + q + A'y||_inf`` exceeds ``max(1e-4, 1e3 eps) (1 + ||q||_inf + ||P x||_inf)``
-is reported as ERROR (table flag ``check_stationarity``; HiGHS's correct answers have
-residuals up to 1e-5, e.g. 7.7e-6 on Maros-Meszaros HS118, the capped ones about 1).
+is reported as ERROR (table flag ``check_stationarity``; the threshold lies between the
+residuals of HiGHS's correct answers and those of the capped ones, docs/notes/solvers.md).
 An exception raised by qpsolvers or the inner solver (e.g. quadprog's "P is not positive
 definite") is a failure of that solver: ERROR.
 """
@@ -222,7 +222,8 @@ INNER: dict[str, InnerSolver] = {
             "max_iter": (("max_iter", same),),
         },
         options=frozenset({"backend", "rho", "mu_eq", "mu_in", "check_duality_gap"}),
-        # without the duality-gap check ProxQP stops on residuals alone, 1e-6 off at eps 1e-10
+        # with the duality-gap check ProxQP does not stop on small residuals alone
+        # (docs/notes/solvers.md)
         defaults={"check_duality_gap": True},
         warm=True,
         first_order=True,

@@ -341,8 +341,8 @@ def riccati_solve(
             for l in range(nx):
                 acc += B[k, l, i] * u[l]
             hw[i] = acc
-        # kff = -(L L')^{-1} hw: _chol_solve written out on the stage slices; calling it on
-        # views made the N = 5 fast path 0.4-0.5 us slower (9.5 -> 10.0 us median, measured)
+        # kff = -(L L')^{-1} hw: _chol_solve written out on the stage slices, without
+        # views (the faster of the two on the hot path, docs/notes/solvers.md)
         for i in range(nw):
             acc = hw[i]
             for l in range(i):
