@@ -8,18 +8,13 @@ the results folder); an interrupted run ends with 130 and can be resumed.
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import tomllib
 from collections.abc import Sequence
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NoReturn
 
-import numpy as np
-
-from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import MheDriveError
 from solvers.errors import InvalidSettingsError, SolverUnavailableError, UnknownSolverError
 
@@ -326,114 +321,18 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return key, value
 
 
-#: estimators that read the position sensor (theta, omega columns of the log)
-NEEDS_POSITION_SENSOR = frozenset({"virtual-flux", "linear-observer"})
-
-
-@dataclass(frozen=True)
-class OfflineRun:
-    """Estimates of one estimator over a recorded log, and error metrics against its truth."""
-
-    t: np.ndarray
-    columns: dict[str, np.ndarray]
-    ok: np.ndarray
-    solve_time: np.ndarray
-    metrics: dict[str, float]
-
-    @property
-    def n(self) -> int:
-        return int(self.t.size)
-
-
-def estimate_log(
-    log_path: str | Path,
-    motor: MotorParameters,
-    name: str,
-    options: dict[str, Any],
-    *,
-    init_from_truth: bool = False,
-) -> OfflineRun:
-    """Run estimator ``name`` on a recorded log (:mod:`mhe_drive.logs`), sample by sample.
-
-    The estimator sees exactly the :class:`~mhe_drive.estimators.base.Measurement` sequence
-    it would see in simulation. With ``init_from_truth`` it starts from the log's first
-    ``theta``/``omega``; otherwise from its own default state.
-    """
-    from mhe_drive.errors import ConfigError
-    from mhe_drive.estimators.registry import ESTIMATORS, make_estimator
-    from mhe_drive.experiments.simulation import wrap_to_pi
-    from mhe_drive.logs import measurements, read_log
-
-    if name not in ESTIMATORS:
-        raise ConfigError(f"--estimator {name!r}: allowed values are {sorted(ESTIMATORS)}")
-    log = read_log(log_path)
-    has_truth = log.theta is not None and log.omega is not None
-    if name in NEEDS_POSITION_SENSOR and not has_truth:
-        raise ConfigError(
-            f"--estimator {name!r} reads the position sensor: the log needs columns theta and omega"
-        )
-    if init_from_truth and not has_truth:
-        raise ConfigError("--init-from-truth needs the log's theta and omega columns")
-    estimator = make_estimator(name, motor, log.Ts, **options)
-    if init_from_truth and log.theta is not None and log.omega is not None:
-        estimator.reset(float(log.theta[0]), float(log.omega[0]))
-    n = len(log)
-    theta_hat = np.full(n, np.nan)
-    omega_hat = np.full(n, np.nan)
-    i_ab_hat = np.full((n, 2), np.nan)
-    ok = np.ones(n, dtype=bool)
-    solve_time = np.zeros(n)
-    for meas in measurements(log):
-        est = estimator.step(meas)
-        k = meas.k
-        theta_hat[k], omega_hat[k] = est.theta, est.omega
-        if est.i_ab is not None:
-            i_ab_hat[k] = est.i_ab
-        ok[k] = est.ok
-        solve_time[k] = est.solve_time
-    columns: dict[str, np.ndarray] = {}
-    metrics: dict[str, float] = {}
-    if {"theta", "omega"} <= estimator.provides:
-        columns.update(theta_hat=theta_hat, omega_hat=omega_hat)
-        if log.theta is not None and log.omega is not None:
-            err = np.degrees(wrap_to_pi(theta_hat - log.theta))
-            metrics["theta_err_rms_deg"] = float(np.sqrt(np.mean(err**2)))
-            metrics["theta_err_max_deg"] = float(np.max(np.abs(err)))
-            metrics["omega_err_rms"] = float(np.sqrt(np.mean((omega_hat - log.omega) ** 2)))
-    if "i_ab" in estimator.provides:
-        columns.update(i_alpha_hat=i_ab_hat[:, 0], i_beta_hat=i_ab_hat[:, 1])
-        if len(log.sensed) == 3:
-            a, b, c = log.i_abc.T
-            i_ab = np.column_stack(((2 * a - b - c) / 3, (b - c) / np.sqrt(3.0)))
-            metrics["i_err_rms_vs_measured"] = float(np.sqrt(np.mean(np.sum((i_ab_hat - i_ab) ** 2, axis=1))))
-    metrics["flagged_fraction"] = float(np.mean(~ok))
-    metrics["solve_time_median_us"] = float(1e6 * np.median(solve_time))
-    return OfflineRun(log.t, columns, ok, solve_time, metrics)
-
-
-def write_estimates(path: str | Path, run: OfflineRun) -> None:
-    """CSV: ``t``, the estimates, ``status`` (``ok`` or ``flagged``), ``solve_time`` [s]."""
-    names = ["t", *run.columns, "status", "solve_time"]
-    with open(path, "w", newline="") as fh:
-        writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(names)
-        for k in range(run.n):
-            row = [repr(float(run.t[k]))] + [repr(float(col[k])) for col in run.columns.values()]
-            writer.writerow([*row, "ok" if run.ok[k] else "flagged", repr(float(run.solve_time[k]))])
-
-
 def cmd_estimate(args: argparse.Namespace) -> int:
     from mhe_drive.errors import ConfigError
+    from mhe_drive.estimators.registry import ESTIMATORS
     from mhe_drive.experiments.config import load_motor
-    from mhe_drive.experiments.simulation import SOLVER_OPTION
+    from mhe_drive.experiments.offline import estimate_log, write_estimates
 
     motor = load_motor(args.motor)
     options = dict(parse_assignment(item) for item in args.set)
     if args.solver is not None:
-        key = SOLVER_OPTION.get(args.estimator)
-        if key is None:
+        if args.estimator in ESTIMATORS and not ESTIMATORS[args.estimator].takes_solver:
             raise ConfigError(f"--solver: estimator {args.estimator!r} solves no QP")
-        options[key] = args.solver
+        options["solver"] = args.solver
     run = estimate_log(args.log, motor, args.estimator, options, init_from_truth=args.init_from_truth)
     try:
         write_estimates(args.out, run)

@@ -11,7 +11,6 @@ benchmark), timed in the same process, interleaved with the others.
 from __future__ import annotations
 
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, TextIO
@@ -22,8 +21,8 @@ from mhe_drive.drive.profiles import available_profiles, get_profile
 from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Measurement
-from mhe_drive.estimators.registry import available_estimators, make_estimator
-from mhe_drive.experiments.simulation import SOLVER_OPTION
+from mhe_drive.estimators.registry import available_estimators, estimator_entry, make_estimator
+from mhe_drive.experiments.simulation import RecordingEstimator, run_estimator
 from mhe_drive.logs import RecordedLog, measurements
 from mhe_drive.simulate import simulate
 
@@ -77,30 +76,28 @@ def configurations(
     names = list(estimators) if estimators else available_estimators()
     out = []
     for name in names:
-        solver_key = SOLVER_OPTION.get(name)
-        solver_values: list[str | None] = list(solvers) if solvers and solver_key else [None]
+        takes_solver = estimator_entry(name).takes_solver
+        solver_values: list[str | None] = list(solvers) if solvers and takes_solver else [None]
         horizon_values: list[int | None] = list(horizons) if horizons and name == "mhe" else [None]
         for solver in solver_values:
             for N in horizon_values:
                 opts: list[tuple[str, Any]] = []
                 if N is not None:
                     opts.append(("N", N))
-                if solver is not None and solver_key is not None:
-                    opts.append((solver_key, solver))
+                if solver is not None:
+                    opts.append(("solver", solver))
                 out.append(BenchConfig(name, tuple(opts)))
     return out
 
 
 def time_steps(config: BenchConfig, meas: Sequence[Measurement], drive: Any) -> np.ndarray:
-    """Wall time [s] of each ``step`` of a fresh estimator over ``meas``."""
+    """Wall time [s] of each ``step`` of a fresh estimator over ``meas``, started at the first
+    measurement's angle and speed."""
     estimator = make_estimator(config.estimator, drive.motor, drive.Ts, **dict(config.options))
     estimator.reset(meas[0].theta, meas[0].omega)
-    times = np.empty(len(meas))
-    for k, m in enumerate(meas):
-        t0 = time.perf_counter()
-        estimator.step(m)
-        times[k] = time.perf_counter() - t0
-    return times
+    recorder = RecordingEstimator(estimator, len(meas))
+    run_estimator(recorder, meas, len(meas))
+    return recorder.turnaround
 
 
 def run_bench(

@@ -30,9 +30,8 @@ drive's ``i_dq_track_rms`` [A] and, for speed control, ``omega_track_rms`` [elec
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -44,49 +43,35 @@ from mhe_drive.drive.profiles import Profile, available_profiles, get_profile
 from mhe_drive.drive.sets import DRIVES, drive_parameters
 from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
-from mhe_drive.estimators.registry import ESTIMATORS, make_estimator
+from mhe_drive.estimators.registry import ESTIMATORS, estimator_entry, make_estimator
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
-from mhe_drive.simulate import SimulationResult, simulate
+from mhe_drive.experiments.inline_tables import (
+    CONTROLLER_SCHEMA,
+    ERRORS_SCHEMA,
+    MOTOR_SCHEMA,
+    PLANT_SCHEMA,
+    check_table,
+)
+from mhe_drive.signals import max_abs, rms, wrap_to_pi
+from mhe_drive.simulate import simulate
+from mhe_drive.simulation_result import EstimatorTrace, SimulationResult
 
-#: the option of each estimator's factory that names its QP backend
-SOLVER_OPTION = {"mhe": "solver", "virtual-flux": "solver", "direct": "fir_solver"}
+__all__ = [
+    "CASE_KINDS",
+    "RecordingEstimator",
+    "build_drive",
+    "build_estimator",
+    "estimator_metrics",
+    "evaluate",
+    "run_estimator",
+    "wrap_to_pi",
+]
+
 FEEDBACKS = {
     "position": Feedback.SENSORLESS,
     "current": Feedback.CURRENT_OBSERVER,
     "both": Feedback.ESTIMATOR,
 }
-
-# Schemas of the inline tables: key -> "float" | "int" | "bool" | "triple" | "phases" | sub-table.
-MOTOR_SCHEMA: dict[str, Any] = {"n_p": "int", "R": "float", "L_d": "float", "L_q": "float", "psi_f": "float"}
-PLANT_SCHEMA: dict[str, Any] = {
-    "Ts": "float",
-    "n_sub": "int",
-    "ideal": "bool",
-    "inverter": {"V_dc": "float", "T_sw": "float", "T_i": "float", "V_on": "float"},
-    "sensors": {
-        "phases": "phases",
-        "gain": "triple",
-        "offset": "triple",
-        "noise_std": "triple",
-        "adc_bits": "int",
-        "adc_full_scale": "float",
-        "encoder": "bool",
-        "encoder_counts": "int",
-    },
-    "mechanics": {"J_m": "float", "B": "float"},
-}
-CONTROLLER_SCHEMA: dict[str, Any] = {
-    "f_i": "float",
-    "f_w": "float",
-    "i_max": "float",
-    "mtpa": "bool",
-    "decoupling": "bool",
-    "delay_compensation": "bool",
-    "V_hf": "float",
-    "f_hf": "float",
-    "hf_speed_fraction": "float",
-}
-ERRORS_SCHEMA: dict[str, Any] = {"R": "float", "L_d": "float", "L_q": "float", "psi_f": "float"}
 
 #: kinds of bound of the MHE's activity report (its boolean fields, by prefix)
 ACTIVITY_GROUPS = tuple(
@@ -111,51 +96,6 @@ METRICS = (
     "i_dq_track_rms",
     "omega_track_rms",
 )
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def check_table(where: str, table: Mapping[str, Any], schema: Mapping[str, Any]) -> dict[str, Any]:
-    """Check an inline table against ``schema``; returns it with numbers as floats where declared."""
-    out: dict[str, Any] = {}
-    for key, value in table.items():
-        name = f"{where}.{key}"
-        if key not in schema:
-            raise ConfigError(f"unknown key {name!r}; allowed: {sorted(schema)}")
-        spec = schema[key]
-        if isinstance(spec, dict):
-            if not isinstance(value, dict):
-                raise ConfigError(f"{name} = {value!r}: expected a table with keys {sorted(spec)}")
-            out[key] = check_table(name, value, spec)
-        elif spec == "float":
-            if not _is_number(value) or not math.isfinite(value):
-                raise ConfigError(f"{name} = {value!r}: expected a finite number")
-            out[key] = float(value)
-        elif spec == "int":
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(f"{name} = {value!r}: expected an int")
-            out[key] = value
-        elif spec == "bool":
-            if not isinstance(value, bool):
-                raise ConfigError(f"{name} = {value!r}: expected true or false")
-            out[key] = value
-        elif spec == "triple":
-            if _is_number(value):
-                value = [value] * 3
-            if not (isinstance(value, list) and len(value) == 3 and all(_is_number(v) for v in value)):
-                raise ConfigError(
-                    f"{name} = {value!r}: expected a number or a list of 3 numbers (phases a, b, c)"
-                )
-            out[key] = tuple(float(v) for v in value)
-        elif spec == "phases":
-            if not (
-                isinstance(value, list) and value and all(type(v) is int and v in (0, 1, 2) for v in value)
-            ):
-                raise ConfigError(f"{name} = {value!r}: expected a non-empty list of phases from [0, 1, 2]")
-            out[key] = tuple(value)
-    return out
 
 
 def build_drive(
@@ -199,6 +139,20 @@ def estimator_motor(motor: MotorParameters, errors: Mapping[str, Any]) -> MotorP
         raise ConfigError(f"estimator_errors = {dict(errors)!r}: {exc}") from exc
 
 
+def with_solver(name: str, options: Mapping[str, Any], solver: str, where: str = "solver") -> dict[str, Any]:
+    """``options`` with ``solver`` (a QP backend name) as the option ``solver`` of estimator
+    ``name`` (every estimator whose entry ``takes_solver``); unchanged for an empty ``solver``."""
+    out = dict(options)
+    if not solver:
+        return out
+    if not estimator_entry(name).takes_solver:
+        raise ConfigError(f"{where} = {solver!r}: estimator {name!r} solves no QP; leave {where} empty")
+    if "solver" in out:
+        raise ConfigError(f"{where} = {solver!r} and estimator_options.solver both set; keep one")
+    out["solver"] = solver
+    return out
+
+
 def build_estimator(
     name: str, drive: DriveParameters, options: Mapping[str, Any], errors: Mapping[str, Any], solver: str
 ) -> Estimator | None:
@@ -207,14 +161,7 @@ def build_estimator(
         if options or errors or solver:
             raise ConfigError("estimator = 'none' takes no estimator_options, estimator_errors or solver")
         return None
-    options = dict(options)
-    if solver:
-        key = SOLVER_OPTION.get(name)
-        if key is None:
-            raise ConfigError(f"solver = {solver!r}: estimator {name!r} solves no QP; leave solver empty")
-        if key in options:
-            raise ConfigError(f"solver = {solver!r} and estimator_options.{key} both set; keep one")
-        options[key] = solver
+    options = with_solver(name, options, solver)
     motor = estimator_motor(drive.motor, errors)
     try:
         return make_estimator(name, motor, drive.Ts, **options)
@@ -292,17 +239,58 @@ class RecordingEstimator:
         return out
 
 
-def wrap_to_pi(angle: np.ndarray) -> np.ndarray:
-    """Angles [rad] wrapped to ``[-pi, pi)``, elementwise (angle errors of estimates)."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+def run_estimator(estimator: Estimator, measurements: Iterable[Measurement], n: int) -> EstimatorTrace:
+    """Step ``estimator`` through ``measurements`` (a recorded log's, or a run's), keeping each
+    estimate at its sample ``meas.k`` of an ``n``-sample :class:`EstimatorTrace` (the record
+    :func:`~mhe_drive.simulate.simulate` keeps of the estimator it runs in its loop). The
+    estimator is not reset: it starts from the state it is in."""
+    trace = EstimatorTrace(n)
+    for meas in measurements:
+        trace.record(meas.k, estimator.step(meas))
+    return trace
 
 
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(x)))) if x.size else math.nan
+def estimator_metrics(
+    trace: EstimatorTrace | SimulationResult,
+    keep: np.ndarray,
+    *,
+    theta: np.ndarray | None = None,
+    omega: np.ndarray | None = None,
+    i_ab: np.ndarray | None = None,
+    turnaround: np.ndarray | None = None,
+) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """The estimator's metrics over the samples ``keep`` (bool, per sample) and its error series.
 
-
-def _max_abs(x: np.ndarray) -> float:
-    return float(np.max(np.abs(x))) if x.size else math.nan
+    For each truth given (``theta`` [rad], ``omega`` [rad/s], ``i_ab`` (n, 2) [A]): the error
+    of the estimate, its RMS and largest magnitude (``theta_err_rms_deg``,
+    ``theta_err_max_deg`` in electrical degrees, wrapped to [-180, 180); ``omega_err_rms``,
+    ``omega_err_max``; ``i_err_rms``, ``i_err_max`` of the alpha-beta error's magnitude) and
+    the series ``theta_err_deg``, ``omega_err``, ``i_err``. Then the solver's
+    ``solve_time_median_us``, ``solve_time_p95_us``, with ``turnaround`` [s] per sample
+    ``turnaround_median_us``, ``turnaround_p95_us``, and ``iterations_mean``,
+    ``flagged_fraction`` (samples whose solve failed).
+    """
+    metrics: dict[str, float] = {}
+    series: dict[str, np.ndarray] = {}
+    if theta is not None:
+        series["theta_err_deg"] = err = np.degrees(wrap_to_pi(trace.theta_hat - theta))
+        metrics.update(theta_err_rms_deg=rms(err[keep]), theta_err_max_deg=max_abs(err[keep]))
+    if omega is not None:
+        series["omega_err"] = err = trace.omega_hat - omega
+        metrics.update(omega_err_rms=rms(err[keep]), omega_err_max=max_abs(err[keep]))
+    if i_ab is not None:
+        series["i_err"] = err = np.linalg.norm(trace.i_ab_hat - i_ab, axis=1)
+        metrics.update(i_err_rms=rms(err[keep]), i_err_max=max_abs(err[keep]))
+    solve_us = 1e6 * trace.solve_time[keep]
+    metrics["solve_time_median_us"] = float(np.median(solve_us))
+    metrics["solve_time_p95_us"] = float(np.percentile(solve_us, 95))
+    if turnaround is not None:
+        turn_us = 1e6 * turnaround[keep]
+        metrics["turnaround_median_us"] = float(np.median(turn_us))
+        metrics["turnaround_p95_us"] = float(np.percentile(turn_us, 95))
+    metrics["iterations_mean"] = float(np.mean(trace.iterations[keep]))
+    metrics["flagged_fraction"] = float(np.mean(~trace.ok[keep]))
+    return metrics, series
 
 
 def evaluate(
@@ -317,38 +305,28 @@ def evaluate(
         raise ConfigError(f"skip = {skip!r}: leaves no sample of the {result.t.size} of the run")
     metrics: dict[str, float] = {}
     series: dict[str, np.ndarray] = {"t": result.t, "omega": result.omega, "T_e": result.T_e}
-    provides = recorder.provides if recorder is not None else frozenset()
-    if "theta" in provides:
-        err_deg = np.degrees(wrap_to_pi(result.theta_hat - result.theta))
-        metrics["theta_err_rms_deg"] = _rms(err_deg[keep])
-        metrics["theta_err_max_deg"] = _max_abs(err_deg[keep])
-        series.update(theta=result.theta, theta_hat=result.theta_hat, theta_err_deg=err_deg)
-    if "omega" in provides:
-        err_w = result.omega_hat - result.omega
-        metrics["omega_err_rms"] = _rms(err_w[keep])
-        metrics["omega_err_max"] = _max_abs(err_w[keep])
-        series.update(omega_hat=result.omega_hat, omega_err=err_w)
-    if "i_ab" in provides:
-        err_i = np.linalg.norm(result.i_ab_hat - result.i_ab, axis=1)
-        metrics["i_err_rms"] = _rms(err_i[keep])
-        metrics["i_err_max"] = _max_abs(err_i[keep])
-        series["i_err"] = err_i
     if recorder is not None:
-        solve_us = 1e6 * result.solve_time[keep]
-        turn_us = 1e6 * recorder.turnaround[keep]
-        metrics["solve_time_median_us"] = float(np.median(solve_us))
-        metrics["solve_time_p95_us"] = float(np.percentile(solve_us, 95))
-        metrics["turnaround_median_us"] = float(np.median(turn_us))
-        metrics["turnaround_p95_us"] = float(np.percentile(turn_us, 95))
-        metrics["iterations_mean"] = float(np.mean(result.iterations[keep]))
-        metrics["flagged_fraction"] = float(np.mean(~result.ok[keep]))
+        provides = recorder.provides
+        metrics, errors = estimator_metrics(
+            result,
+            keep,
+            theta=result.theta if "theta" in provides else None,
+            omega=result.omega if "omega" in provides else None,
+            i_ab=result.i_ab if "i_ab" in provides else None,
+            turnaround=recorder.turnaround,
+        )
+        if "theta" in provides:
+            series.update(theta=result.theta, theta_hat=result.theta_hat)
+        if "omega" in provides:
+            series["omega_hat"] = result.omega_hat
+        series.update(errors)
         for group, active in recorder.active_by_kind().items():
             metrics[f"active_fraction_{group}"] = float(np.mean(active[keep]))
             series[f"active_{group}"] = active
         series.update(solve_time=result.solve_time, turnaround=recorder.turnaround, ok=result.ok)
-    metrics["i_dq_track_rms"] = _rms(np.linalg.norm(result.i_dq_ref - result.i_dq, axis=1)[keep])
+    metrics["i_dq_track_rms"] = rms(np.linalg.norm(result.i_dq_ref - result.i_dq, axis=1)[keep])
     if profile.mode == "speed":
-        metrics["omega_track_rms"] = _rms((result.omega_ref - result.omega)[keep])
+        metrics["omega_track_rms"] = rms((result.omega_ref - result.omega)[keep])
         series["omega_ref"] = result.omega_ref
     return CaseResult(metrics=metrics, series=series)
 
