@@ -13,10 +13,13 @@ import tomllib
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from mhe_drive.errors import MheDriveError
 from solvers.errors import InvalidSettingsError, SolverUnavailableError, UnknownSolverError
+
+if TYPE_CHECKING:
+    from mhe_drive.experiments.config import ExperimentConfig
 
 #: errors that are the user's mistake: one line, exit code 2
 USER_ERRORS: tuple[type[Exception], ...] = (
@@ -82,32 +85,26 @@ examples:
 """
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="mhe-drive",
-        description="Optimization-based state estimation for PMSM drives: experiments, offline "
-        "estimation on recorded logs, benchmarks.",
-    )
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    fmt = argparse.RawDescriptionHelpFormatter
-
+def _add_list(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "list",
         help="estimators, solvers and experiments available here",
         epilog=LIST_EXAMPLES,
-        formatter_class=fmt,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--experiments", default="experiments", help="folder of experiment files (default: %(default)s)"
     )
 
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run",
         help="run an experiment file (sweeps, seeds, parallel, resumable)",
         description="Run every case and seed of an experiment file and write a results folder: "
         "config, metadata, the long table (CSV, Parquet), figures and a Markdown report.",
         epilog=RUN_EXAMPLES,
-        formatter_class=fmt,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("experiment", nargs="?", help="experiment file (TOML); optional with --resume")
     p.add_argument("--quick", action="store_true", help="the file's quick form ([quick] overrides)")
@@ -123,14 +120,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-report", action="store_true", help="write the table but no figures or report")
 
+
+def _add_report(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "report",
         help="rebuild the table, figures and report of a results folder",
         epilog=REPORT_EXAMPLES,
-        formatter_class=fmt,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("results", help="results folder written by mhe-drive run")
 
+
+def _add_estimate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "estimate",
         help="run an estimator on a recorded log",
@@ -138,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(t, theta_hat, omega_hat or i_alpha_hat, i_beta_hat, status, solve_time); with ground "
         "truth in the log, print the error metrics.",
         epilog=ESTIMATE_EXAMPLES,
-        formatter_class=fmt,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("log", help="recorded log, .csv or .npz")
     p.add_argument("--motor", required=True, help="motor parameters (TOML: n_p, R, L_d, L_q, psi_f)")
@@ -156,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-from-truth", action="store_true", help="start from the log's first theta/omega")
     p.add_argument("--out", required=True, help="output CSV")
 
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
         help="per-sample turnaround of the estimators and solvers",
@@ -163,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
         "median and 95th percentile per sample, and the ratio to the active-flux observer timed in "
         "the same process.",
         epilog=BENCH_EXAMPLES,
-        formatter_class=fmt,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--estimator", action="append", help="estimator to time (repeatable; default: all available)"
@@ -173,6 +176,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=2000, help="samples per run (default: %(default)s)")
     p.add_argument("--repeats", type=int, default=3, help="runs per configuration (default: %(default)s)")
     p.add_argument("--drive", default="andersson2018", help="drive parameter set (default: %(default)s)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of every subcommand (usage errors: one line, exit code 2)."""
+    parser = _Parser(
+        prog="mhe-drive",
+        description="Optimization-based state estimation for PMSM drives: experiments, offline "
+        "estimation on recorded logs, benchmarks.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (_add_list, _add_run, _add_report, _add_estimate, _add_bench):
+        add(sub)
     return parser
 
 
@@ -226,22 +241,33 @@ def _default_out(name: str, quick: bool) -> Path:
     return Path("results") / f"{name}{'-quick' if quick else ''}-{stamp}"
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def _run_config(args: argparse.Namespace) -> ExperimentConfig:
+    """The configuration to run: the experiment file's, or the one stored in ``--resume DIR``."""
     from mhe_drive.errors import ConfigError
     from mhe_drive.experiments.config import load_experiment
     from mhe_drive.experiments.results import ResultsDir
-    from mhe_drive.experiments.runner import run_experiment
 
     if args.experiment is None and args.resume is None:
         raise ConfigError("give an experiment file, or --resume DIR")
     if args.resume is not None and args.out is not None:
         raise ConfigError("--resume DIR writes into DIR; leave out --out")
     if args.experiment is not None:
-        config = load_experiment(args.experiment, quick=args.quick)
-    else:
-        config = ResultsDir(args.resume).load_config()
-        if args.quick and not config.quick:
-            raise ConfigError(f"--quick: the run in {args.resume!r} is the full form")
+        return load_experiment(args.experiment, quick=args.quick)
+    config = ResultsDir(args.resume).load_config()
+    if args.quick and not config.quick:
+        raise ConfigError(f"--quick: the run in {args.resume!r} is the full form")
+    return config
+
+
+def _print_figure_failures(failures: Sequence[tuple[str, str]]) -> None:
+    for name, message in failures:
+        print(f"warning: figure {name!r} failed: {message}", file=sys.stderr)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from mhe_drive.experiments.runner import run_experiment
+
+    config = _run_config(args)
     if args.check:
         cases = config.expand()
         print(
@@ -249,15 +275,12 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"{len(cases) * len(config.seeds)} run(s) of {config.kind}"
         )
         return 0
-    out = (
-        Path(args.resume)
-        if args.resume is not None
-        else Path(args.out or _default_out(config.name, config.quick))
-    )
+    resume = args.resume is not None
+    out = Path(args.resume) if resume else Path(args.out or _default_out(config.name, config.quick))
     results, summary = run_experiment(
         config,
         out,
-        resume=args.resume is not None,
+        resume=resume,
         jobs=args.jobs,
         executor=args.executor,
         scheduler=args.scheduler,
@@ -275,18 +298,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.no_report:
         from mhe_drive.experiments.report import build_report  # matplotlib only when drawing
 
-        outcome = build_report(results)
-        for name, message in outcome.figures.failures:
-            print(f"warning: figure {name!r} failed: {message}", file=sys.stderr)
+        _print_figure_failures(build_report(results).figures.failures)
     print(f"{config.name}: {summary.done} of {summary.total} runs finished ({summary.ran} now) -> {out}")
     print(f"  table: {out / 'results.csv'}, {out / 'results.parquet'}")
     if not args.no_report:
         print(f"  report: {out / 'report.md'}")
-    if summary.failed:
-        for case_id, seed, path in summary.failed:
-            print(f"failed: case {case_id}, seed {seed}: traceback in {path}", file=sys.stderr)
-        return EXIT_FAILED
-    return 0
+    for case_id, seed, path in summary.failed:
+        print(f"failed: case {case_id}, seed {seed}: traceback in {path}", file=sys.stderr)
+    return EXIT_FAILED if summary.failed else 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -297,8 +316,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     results.load_config()  # a clear error if this is not a results folder
     results.write_table(results.assemble_table())
     outcome = build_report(results)
-    for name, message in outcome.figures.failures:
-        print(f"warning: figure {name!r} failed: {message}", file=sys.stderr)
+    _print_figure_failures(outcome.figures.failures)
     print(f"{outcome.path} ({len(outcome.figures.figures)} figures, {outcome.missing} runs missing)")
     return EXIT_FAILED if outcome.figures.failures else 0
 

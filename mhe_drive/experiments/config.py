@@ -186,21 +186,8 @@ def _canonical(value: Any) -> str:
     return json.dumps(value, sort_keys=True, default=str)
 
 
-def parse_experiment(
-    text: str, *, quick: bool = False, source_name: str = "experiment file"
-) -> ExperimentConfig:
-    """Parse and check the structure of an experiment file's text (see the module docstring).
-
-    The parameters are not checked against the case kind here; :func:`expand_cases` does it.
-    """
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source_name} is not valid TOML: {exc}") from exc
-    _check_keys("", data, TABLES)
-    if "experiment" not in data:
-        raise ConfigError("missing table [experiment] (with name, kind and seeds)")
-    exp = _expect_table("experiment", data["experiment"])
+def _parse_header(exp: Mapping[str, Any]) -> dict[str, Any]:
+    """The checked keys of the ``[experiment]`` table: name, kind, description, seeds, metrics."""
     _check_keys("experiment.", exp, EXPERIMENT_KEYS)
     for key in ("name", "kind"):
         if key not in exp:
@@ -218,25 +205,38 @@ def parse_experiment(
     if not isinstance(description, str):
         raise ConfigError(f"experiment.description = {description!r}: expected a string")
     seeds = _parse_seeds("experiment.seeds", exp.get("seeds", 1))
-    metrics_value = exp.get("metrics", [])
-    if not isinstance(metrics_value, list) or not all(isinstance(m, str) for m in metrics_value):
-        raise ConfigError(f"experiment.metrics = {metrics_value!r}: expected a list of metric names")
-    parameters = dict(_expect_table("parameters", data.get("parameters", {})))
-    sweep = _parse_sweep("sweep", data.get("sweep", {}))
-    if quick and "quick" in data:
-        q = _expect_table("quick", data["quick"])
-        _check_keys("quick.", q, QUICK_KEYS)
-        if "seeds" in q:
-            seeds = _parse_seeds("quick.seeds", q["seeds"])
-        for key, value in _expect_table("quick.parameters", q.get("parameters", {})).items():
-            parameters[key] = value
-            sweep.pop(key, None)
-        for axis, values in _parse_sweep("quick.sweep", q.get("sweep", {})).items():
-            sweep[axis] = values
-            parameters.pop(axis, None)
-    elif "quick" in data:
-        q = _expect_table("quick", data["quick"])
-        _check_keys("quick.", q, QUICK_KEYS)
+    metrics = exp.get("metrics", [])
+    if not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics):
+        raise ConfigError(f"experiment.metrics = {metrics!r}: expected a list of metric names")
+    return {"name": name, "kind": kind, "description": description, "seeds": seeds, "metrics": tuple(metrics)}
+
+
+def _apply_quick(
+    data: Mapping[str, Any],
+    quick: bool,
+    header: dict[str, Any],
+    parameters: dict[str, Any],
+    sweep: dict[str, tuple[Any, ...]],
+) -> None:
+    """Check the ``[quick]`` table; with ``quick``, apply it (see the module docstring)."""
+    if "quick" not in data:
+        return
+    q = _expect_table("quick", data["quick"])
+    _check_keys("quick.", q, QUICK_KEYS)
+    if not quick:
+        return
+    if "seeds" in q:
+        header["seeds"] = _parse_seeds("quick.seeds", q["seeds"])
+    for key, value in _expect_table("quick.parameters", q.get("parameters", {})).items():
+        parameters[key] = value
+        sweep.pop(key, None)
+    for axis, values in _parse_sweep("quick.sweep", q.get("sweep", {})).items():
+        sweep[axis] = values
+        parameters.pop(axis, None)
+
+
+def _check_names(parameters: Mapping[str, Any], sweep: Mapping[str, tuple[Any, ...]]) -> None:
+    """No reserved column name; no axis that is also a fixed parameter or sets a key of another axis."""
     for key in list(parameters) + list(sweep):
         if key in RESERVED_COLUMNS:
             raise ConfigError(
@@ -248,17 +248,28 @@ def parse_experiment(
         root = axis.split(".")[0]
         if "." in axis and root in sweep:
             raise ConfigError(f"sweep axis {axis!r} sets a key of the sweep axis {root!r}; keep one")
-    return ExperimentConfig(
-        name=name,
-        kind=kind,
-        description=description,
-        seeds=seeds,
-        parameters=parameters,
-        sweep=sweep,
-        metrics=tuple(metrics_value),
-        quick=quick,
-        source=text,
-    )
+
+
+def parse_experiment(
+    text: str, *, quick: bool = False, source_name: str = "experiment file"
+) -> ExperimentConfig:
+    """Parse and check the structure of an experiment file's text (see the module docstring).
+
+    The parameters are not checked against the case kind here; :func:`expand_cases` does it.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source_name} is not valid TOML: {exc}") from exc
+    _check_keys("", data, TABLES)
+    if "experiment" not in data:
+        raise ConfigError("missing table [experiment] (with name, kind and seeds)")
+    header = _parse_header(_expect_table("experiment", data["experiment"]))
+    parameters = dict(_expect_table("parameters", data.get("parameters", {})))
+    sweep = _parse_sweep("sweep", data.get("sweep", {}))
+    _apply_quick(data, quick, header, parameters, sweep)
+    _check_names(parameters, sweep)
+    return ExperimentConfig(**header, parameters=parameters, sweep=sweep, quick=quick, source=text)
 
 
 def load_experiment(path: str | Path, *, quick: bool = False) -> ExperimentConfig:

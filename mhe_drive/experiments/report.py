@@ -11,12 +11,17 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mhe_drive.experiments.figures import FigureSet, draw_all, ordered_unique, summarize
 from mhe_drive.experiments.results import ResultsDir
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+    from mhe_drive.experiments.config import ExperimentConfig
 
 METRICS_PER_TABLE = 6
 IMAGE_SUFFIXES = (".png", ".svg", ".jpg", ".jpeg")
@@ -54,19 +59,10 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines
 
 
-def build_report(results: ResultsDir) -> ReportOutcome:
-    """Draw the figures and write ``report.md``; returns what was drawn and how many tasks are missing."""
+def _summary_lines(results: ResultsDir, n_cases: int, missing: int) -> list[str]:
+    """The title, description and what ran: kind, cases, seeds, creation, commit, versions."""
     config = results.load_config()
     meta = results.load_metadata()
-    table = results.load_table()
-    figures = draw_all(results)
-    stored = results.stored_cases()
-    missing = [
-        (entry["case"], seed)
-        for entry in stored
-        for seed in config.seeds
-        if not results.is_done(entry["key"], seed)
-    ]
     lines = [f"# {config.name}", ""]
     if config.description:
         lines += [config.description, ""]
@@ -76,16 +72,18 @@ def build_report(results: ResultsDir) -> ReportOutcome:
         commit += " (with uncommitted changes)"
     seeds = list(config.seeds)
     seed_text = f"{len(seeds)} ({seeds[0]}..{seeds[-1]})" if seeds == list(range(len(seeds))) else str(seeds)
-    lines += [
+    return lines + [
         f"- case kind: `{config.kind}`" + (" (quick form)" if config.quick else ""),
-        f"- cases: {len(stored)}, seeds: {seed_text}, finished: {len(stored) * len(seeds) - len(missing)}"
-        f" of {len(stored) * len(seeds)}",
+        f"- cases: {n_cases}, seeds: {seed_text}, finished: {n_cases * len(seeds) - missing}"
+        f" of {n_cases * len(seeds)}",
         f"- created: {meta.get('created_utc', 'unknown')}, commit: `{commit}`",
         "- versions: " + ", ".join(f"{k} {v}" for k, v in meta.get("versions", {}).items() if v is not None),
         "",
-        "## Configuration",
-        "",
     ]
+
+
+def _configuration_lines(config: ExperimentConfig) -> list[str]:
+    lines = ["## Configuration", ""]
     if config.parameters:
         lines += markdown_table(
             ["parameter", "value"], [[k, _value(v)] for k, v in config.parameters.items()]
@@ -97,23 +95,31 @@ def build_report(results: ResultsDir) -> ReportOutcome:
             [[k, ", ".join(_value(v) for v in vs)] for k, vs in config.sweep.items()],
         )
         lines.append("")
-    lines += ["## Results", ""]
+    return lines
+
+
+def _results_lines(table: pa.Table) -> list[str]:
+    """Tables of at most :data:`METRICS_PER_TABLE` metrics: one row per case, mean ± std (n)."""
+    lines = ["## Results", ""]
     if table.num_rows == 0:
-        lines += ["No case has finished.", ""]
-    else:
-        groups = summarize(table)
-        cases = ordered_unique(table.column("case").to_pylist())
-        metrics = ordered_unique(table.column("metric").to_pylist())
-        for start in range(0, len(metrics), METRICS_PER_TABLE):
-            chunk = metrics[start : start + METRICS_PER_TABLE]
-            rows = [[case] + [_cell(groups.get((case, m), np.array([]))) for m in chunk] for case in cases]
-            lines += markdown_table(["case", *chunk], rows)
-            lines.append("")
-        lines += [
-            "Cells: mean ± sample standard deviation over seeds (n seeds). The full long table is "
-            "`results.csv` / `results.parquet`.",
-            "",
-        ]
+        return lines + ["No case has finished.", ""]
+    groups = summarize(table)
+    cases = ordered_unique(table.column("case").to_pylist())
+    metrics = ordered_unique(table.column("metric").to_pylist())
+    for start in range(0, len(metrics), METRICS_PER_TABLE):
+        chunk = metrics[start : start + METRICS_PER_TABLE]
+        rows = [[case] + [_cell(groups.get((case, m), np.array([]))) for m in chunk] for case in cases]
+        lines += markdown_table(["case", *chunk], rows)
+        lines.append("")
+    return lines + [
+        "Cells: mean ± sample standard deviation over seeds (n seeds). The full long table is "
+        "`results.csv` / `results.parquet`.",
+        "",
+    ]
+
+
+def _figure_lines(figures: FigureSet) -> list[str]:
+    lines: list[str] = []
     if figures.figures:
         lines += ["## Figures", ""]
         for title, path in figures.figures:
@@ -123,6 +129,11 @@ def build_report(results: ResultsDir) -> ReportOutcome:
         lines += ["## Figures that failed", ""]
         lines += [f"- {name}: {message}" for name, message in figures.failures]
         lines.append("")
+    return lines
+
+
+def _unfinished_lines(results: ResultsDir, missing: int) -> list[str]:
+    lines: list[str] = []
     errors = results.errors()
     if errors:
         lines += ["## Failed cases", ""]
@@ -132,10 +143,23 @@ def build_report(results: ResultsDir) -> ReportOutcome:
         lines += [
             "## Not finished",
             "",
-            f"{len(missing)} (case, seed) pairs have no result; "
-            "`mhe-drive run --resume <this folder>` runs them.",
+            f"{missing} (case, seed) pairs have no result; `mhe-drive run --resume <this folder>` runs them.",
             "",
         ]
+    return lines
+
+
+def build_report(results: ResultsDir) -> ReportOutcome:
+    """Draw the figures and write ``report.md``; returns what was drawn and how many tasks are missing."""
+    config = results.load_config()
+    figures = draw_all(results)
+    stored = results.stored_cases()
+    missing = sum(1 for entry in stored for seed in config.seeds if not results.is_done(entry["key"], seed))
+    lines = _summary_lines(results, len(stored), missing)
+    lines += _configuration_lines(config)
+    lines += _results_lines(results.load_table())
+    lines += _figure_lines(figures)
+    lines += _unfinished_lines(results, missing)
     path = results.path / "report.md"
     path.write_text("\n".join(lines))
-    return ReportOutcome(path, figures, len(missing))
+    return ReportOutcome(path, figures, missing)

@@ -16,7 +16,7 @@ import multiprocessing
 import signal
 import sys
 import traceback
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -119,7 +119,7 @@ def pending_tasks(
     ]
 
 
-def _local_outcomes(payloads: Sequence[Payload], jobs: int, kind: str) -> Iterator[TaskOutcome]:
+def _local_outcomes(payloads: Sequence[Payload], jobs: int, kind: str) -> Generator[TaskOutcome, None, None]:
     """Serial in this process, or on ``jobs`` worker processes.
 
     Workers are forked from a fork server that has imported the kind's module once (with
@@ -136,7 +136,7 @@ def _local_outcomes(payloads: Sequence[Payload], jobs: int, kind: str) -> Iterat
         yield from pool.imap_unordered(_execute_packed, payloads, chunksize=1)
 
 
-def _dask_outcomes(payloads: Sequence[Payload], scheduler: str) -> Iterator[TaskOutcome]:
+def _dask_outcomes(payloads: Sequence[Payload], scheduler: str) -> Generator[TaskOutcome, None, None]:
     from distributed import Client, as_completed
 
     try:
@@ -149,6 +149,60 @@ def _dask_outcomes(payloads: Sequence[Payload], scheduler: str) -> Iterator[Task
             yield future.result()
     finally:
         client.close()
+
+
+def _check_options(jobs: int, executor: str, scheduler: str | None) -> None:
+    if executor not in EXECUTORS:
+        raise ConfigError(f"--executor {executor!r}: allowed values are {list(EXECUTORS)}")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ConfigError(f"--jobs {jobs!r}: expected an int >= 1")
+    if executor == "dask" and not scheduler:
+        raise ConfigError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+
+
+def _progress_bar(name: str, total: int, done: int, stream: TextIO | None, progress: bool) -> tqdm:
+    """Tasks finished of ``total`` with the ETA, on ``stream`` (stderr by default)."""
+    return tqdm(
+        total=total,
+        initial=done,
+        desc=name,
+        unit="case",
+        file=sys.stderr if stream is None else stream,
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+
+
+def _outcomes(
+    kind: str, tasks: Sequence[tuple[Case, int, bool]], jobs: int, executor: str, scheduler: str | None
+) -> Generator[TaskOutcome, None, None]:
+    """The outcome of every task, in completion order, from where ``executor`` runs them."""
+    payloads = [(i, kind, dict(case.params), seed, keep) for i, (case, seed, keep) in enumerate(tasks)]
+    if scheduler and executor == "dask":
+        return _dask_outcomes(payloads, scheduler)
+    return _local_outcomes(payloads, jobs, kind)
+
+
+def _store(
+    outcome: TaskOutcome,
+    task: tuple[Case, int, bool],
+    results: ResultsDir,
+    summary: RunSummary,
+    on_result: Callable[[Case, int], None] | None,
+) -> None:
+    """Write one task's result (or its traceback) and count it."""
+    case, seed, keep = task
+    if outcome.config_error is not None:
+        raise ConfigError(f"{outcome.config_error} (case {case.case_id}, seed {seed})")
+    if outcome.result is None:
+        path = results.write_error(case, seed, outcome.error or "no result")
+        summary.failed.append((case.case_id, seed, path))
+        return
+    results.write_case(case, seed, outcome.result, keep_series=keep)
+    summary.done += 1
+    summary.ran += 1
+    if on_result is not None:
+        on_result(case, seed)
 
 
 def run_tasks(
@@ -192,53 +246,23 @@ def run_tasks(
         Bad ``jobs``/``executor``/``scheduler``, or a case raised ConfigError while running
         (the tasks finished before it are kept).
     """
-    if executor not in EXECUTORS:
-        raise ConfigError(f"--executor {executor!r}: allowed values are {list(EXECUTORS)}")
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ConfigError(f"--jobs {jobs!r}: expected an int >= 1")
-    if executor == "dask" and not scheduler:
-        raise ConfigError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
-    stream = sys.stderr if stream is None else stream
+    _check_options(jobs, executor, scheduler)
     tasks = pending_tasks(config, cases, results, save_series=save_series)
     total = len(cases) * len(config.seeds)
     summary = RunSummary(total=total, done=total - len(tasks))
-    payloads = [(i, config.kind, dict(case.params), seed, keep) for i, (case, seed, keep) in enumerate(tasks)]
-    bar = tqdm(
-        total=total,
-        initial=summary.done,
-        desc=config.name,
-        unit="case",
-        file=stream,
-        disable=not progress,
-        dynamic_ncols=True,
-    )
-    if scheduler and executor == "dask":
-        outcomes = _dask_outcomes(payloads, scheduler)
-    else:
-        outcomes = _local_outcomes(payloads, jobs, config.kind)
+    bar = _progress_bar(config.name, total, summary.done, stream, progress)
+    outcomes = _outcomes(config.kind, tasks, jobs, executor, scheduler)
     try:
         with _sigterm_as_interrupt():
             for outcome in outcomes:
-                case, seed, keep = tasks[outcome.index]
-                if outcome.config_error is not None:
-                    raise ConfigError(f"{outcome.config_error} (case {case.case_id}, seed {seed})")
+                _store(outcome, tasks[outcome.index], results, summary, on_result)
                 if outcome.result is None:
-                    path = results.write_error(case, seed, outcome.error or "no result")
-                    summary.failed.append((case.case_id, seed, path))
                     bar.set_postfix(failed=len(summary.failed))
-                else:
-                    results.write_case(case, seed, outcome.result, keep_series=keep)
-                    summary.done += 1
-                    summary.ran += 1
-                    if on_result is not None:
-                        on_result(case, seed)
                 bar.update(1)
     except KeyboardInterrupt:
         summary.interrupted = True
     finally:
-        close = getattr(outcomes, "close", None)
-        if close is not None:
-            close()
+        outcomes.close()
         bar.close()
     return summary
 
