@@ -19,3 +19,11 @@ nav:
   - Defaults: defaults.md
   - Notes:
       - notes/index.md
+      - notes/drive.md
+      - notes/mhe.md
+      - notes/virtual-flux.md
+      - notes/direct.md
+      - notes/solvers.md
+      - notes/paper000.md
+      - notes/paper001.md
+      - notes/paper002.md
