@@ -139,16 +139,16 @@ def estimator_motor(motor: MotorParameters, errors: Mapping[str, Any]) -> MotorP
         raise ConfigError(f"estimator_errors = {dict(errors)!r}: {exc}") from exc
 
 
-def with_solver(name: str, options: Mapping[str, Any], solver: str, where: str = "solver") -> dict[str, Any]:
+def with_solver(name: str, options: Mapping[str, Any], solver: str) -> dict[str, Any]:
     """``options`` with ``solver`` (a QP backend name) as the option ``solver`` of estimator
     ``name`` (every estimator whose entry ``takes_solver``); unchanged for an empty ``solver``."""
     out = dict(options)
     if not solver:
         return out
     if not estimator_entry(name).takes_solver:
-        raise ConfigError(f"{where} = {solver!r}: estimator {name!r} solves no QP; leave {where} empty")
+        raise ConfigError(f"solver = {solver!r}: estimator {name!r} solves no QP; leave solver empty")
     if "solver" in out:
-        raise ConfigError(f"{where} = {solver!r} and estimator_options.solver both set; keep one")
+        raise ConfigError(f"solver = {solver!r} and estimator_options.solver both set; keep one")
     out["solver"] = solver
     return out
 

@@ -354,6 +354,19 @@ def test_simulation_kind_validation(params: dict, message: str) -> None:
         find_case_kind("simulation.closed_loop").validate(params)
 
 
+def test_every_kind_is_found_through_the_one_table() -> None:
+    from mhe_drive.experiments.cases import KIND_MODULES, all_case_kinds, find_case_kind, kind_module
+
+    kinds = all_case_kinds()
+    assert {"simulation.closed_loop", "simulation.open_loop"} <= set(kinds)
+    assert {name.split(".")[0] for name in kinds} == set(KIND_MODULES)
+    for name, kind in kinds.items():
+        assert find_case_kind(name) is kind
+    assert kind_module("paper001.horizon_sweep") == "mhe_drive.papers.p001"
+    with pytest.raises(ConfigError, match=r"no experiment module 'paper9'; allowed: \['paper000'"):
+        find_case_kind("paper9.x")
+
+
 def test_bundle_axis_column_holds_the_labels(tmp_path: Path) -> None:
     text = TEXT.replace(
         "b = [1, 2, 3, 4]", 'variant = [{ label = "low", b = 1 }, { label = "high", b = 5, a = 2.0 }]'
