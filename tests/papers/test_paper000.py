@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -12,24 +13,34 @@ import pytest
 
 from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
-from mhe_drive.experiments.cases import find_case_kind
-from mhe_drive.experiments.paper000 import (
-    CASE_KINDS,
-    FIGURES,
-    PAPER_TABLE_II,
-    PARAM_CASES,
-    observer_motor,
-    paper_ripple,
-    recovery_time,
-    ripple,
-)
+from mhe_drive.experiments.config import load_experiment
+from mhe_drive.experiments.figures import FigureInput
+from mhe_drive.papers.p000 import figures
+from mhe_drive.papers.p000.cases import CASE_KINDS
+from mhe_drive.papers.p000.measures import recovery_time, ripple
+from mhe_drive.papers.p000.reference import PAPER_TABLE_II, PARAM_CASES, observer_motor, paper_ripple
 
 ROOT = Path(__file__).resolve().parents[2]
 
+#: the settings of the paper 000 experiment files: the paper's Newton step (000 eq. 22-23,
+#: gamma = 1/lambda_max(H), eps = 0.1) and the 200 Hz PI offset compensation
+PAPER_OPTIONS = {
+    "virtual-flux": {"gamma": "1/lambda_max", "eps": 0.1, "comp_bandwidth": 200.0},
+    "linear-observer": {"bandwidth": 1000.0, "comp_bandwidth": 200.0},
+}
 
-def run(kind: str, seed: int = 0, **params):
-    k = CASE_KINDS[kind]
-    return k.run(seed=seed, **k.validate(params))
+
+def validated(kind: str, options: dict[str, Any] | None = None, **params: Any) -> dict[str, Any]:
+    """The kind's validated parameters; a simulation kind's observer takes the experiment
+    files' settings with ``options`` over them."""
+    if kind != "identifiability":
+        estimator = params.get("estimator", "virtual-flux")
+        params["estimator_options"] = {**PAPER_OPTIONS[estimator], **(options or {})}
+    return CASE_KINDS[kind].validate(params)
+
+
+def run(kind: str, options: dict[str, Any] | None = None, seed: int = 0, **params: Any):
+    return CASE_KINDS[kind].run(seed=seed, **validated(kind, options, **params))
 
 
 def long_table(kind: str, results: dict[str, object], axes: dict[str, dict[str, object]]) -> pd.DataFrame:
@@ -60,9 +71,10 @@ def test_table_ii_cases_and_paper_values() -> None:
     assert err.L_d == pytest.approx(1.2 * motor.L_d) and err.L_q == pytest.approx(1.4 * motor.L_q)
     assert err.psi_f == pytest.approx(1.1 * motor.psi_f)
     assert observer_motor(motor, "0.6Lq").L_q == pytest.approx(0.6 * motor.L_q)
-    # SPEC: optimization rho=10 0.237-0.340 A, rho=0.01 0.216-0.392 A, linear 0.266-0.279 A
+    # Table II (docs/papers.md): optimization rho=10 0.233-0.340 A, rho=0.01 0.216-0.392 A,
+    # linear 0.266-0.279 A
     cols = np.array(list(PAPER_TABLE_II.values()))
-    # the paper's table has 0.233 A for 1.4 L_q in the rho = 10 column (SPEC's range says 0.237)
+    # the rho = 10 column's smallest value is 1.4 L_q's 0.233 A, below 0.8 L_d's 0.237 A
     assert cols[:, 0].min() == 0.233 and cols[:, 0].max() == 0.340
     assert cols[:, 1].min() == 0.216 and cols[:, 1].max() == 0.392
     assert cols[:, 2].min() == 0.266 and cols[:, 2].max() == 0.279
@@ -86,13 +98,13 @@ def test_steps_with_table_i_errors_are_stable_for_both_rho() -> None:
     paper, eq. 20 as printed (flux metric) and the paper's Newton step (the cases' default),
     in quick forms: a torque step at 1400 rpm and a speed step 600 -> 800 rpm."""
     for rho in (10.0, 0.01):
-        res = run("torque_step", param_case="tableI", rho=rho, settle=0.03, after=0.015)
+        res = run("torque_step", {"rho": rho}, param_case="tableI", settle=0.03, after=0.015)
         m = res.metrics
         assert m["stable"] == 1.0, (rho, m)
         assert m["flagged_frac"] == 0.0
         assert m["i_max"] < 20.0
         assert set(res.series) >= {"t", "i_q", "i_q_hat", "i_q_ref", "T_e"}
-        s = run("speed_step", param_case="tableI", rho=rho, settle=0.03, after=0.05).metrics
+        s = run("speed_step", {"rho": rho}, param_case="tableI", settle=0.03, after=0.05).metrics
         assert s["stable"] == 1.0 and abs(s["final_speed_err_rpm"]) < 2.0, (rho, s)
 
 
@@ -100,25 +112,25 @@ def test_flux_metric_rho_001_is_not_usable_at_the_minimizer() -> None:
     """The literal 000 eq. 20 in SI with rho = 0.01, solved to the minimizer (gamma = 1): sensor
     noise through the ill-conditioned J_h gives amperes of estimation error (reported, not
     hidden); the paper's damped step does not."""
-    exact = run("ripple", rho=0.01, gamma=1.0, eps=1e-12, settle=0.02, window=0.01).metrics
+    exact = run("ripple", {"rho": 0.01, "gamma": 1.0, "eps": 1e-12}, settle=0.02, window=0.01).metrics
     assert exact["est_err_rms"] > 1.0
-    damped = run("ripple", rho=0.01, settle=0.02, window=0.01).metrics
+    damped = run("ripple", {"rho": 0.01}, settle=0.02, window=0.01).metrics
     assert damped["est_err_rms"] < 0.5
     # the damped step moves the estimate by gamma ~ 3e-5 towards the minimizer: rho, which only
     # moves the minimizer, leaves the steady state unchanged to within a percent
-    damped_10 = run("ripple", rho=10.0, settle=0.02, window=0.01).metrics
+    damped_10 = run("ripple", {"rho": 10.0}, settle=0.02, window=0.01).metrics
     assert damped_10["ripple"] == pytest.approx(damped["ripple"], rel=1e-2)
 
 
 def test_bad_newton_options_are_config_errors_before_running() -> None:
     with pytest.raises(ConfigError, match="gamma"):
-        CASE_KINDS["torque_step"].validate({"gamma": "1/lambda_min"})
+        CASE_KINDS["torque_step"].validate({"estimator_options": {"gamma": "1/lambda_min"}})
     with pytest.raises(ConfigError, match="gamma"):
-        CASE_KINDS["ripple"].validate({"gamma": 1.5})
+        CASE_KINDS["ripple"].validate({"estimator_options": {"gamma": 1.5}})
 
 
 def test_sensor_loss_recovers_within_5_ms() -> None:
-    res = run("sensor_loss", t_loss=0.04, after=0.02, gamma=1.0, eps=1e-12, comp_bandwidth=400.0)
+    res = run("sensor_loss", {"gamma": 1.0, "eps": 1e-12, "comp_bandwidth": 400.0}, t_loss=0.04, after=0.02)
     m = res.metrics
     assert m["stable"] == 1.0 and abs(m["i_q_mean_after"] - 10.0) < 0.5  # no stop, torque kept
     assert m["recovery_ms"] <= 5.0
@@ -131,7 +143,7 @@ def test_damped_step_alone_drifts_unless_the_model_has_r_i() -> None:
     """Run alongside a sensor-fed loop (no feedback of its currents), the paper's damped step
     integrates the neglected R i_true with nothing to damp it; with R i in the model it holds."""
     bare = run("sensor_loss", t_loss=0.06, after=0.005).metrics
-    with_r = run("sensor_loss", t_loss=0.06, after=0.005, resistive_drop=True).metrics
+    with_r = run("sensor_loss", {"resistive_drop": True}, t_loss=0.06, after=0.005).metrics
     assert with_r["est_err_before"] < 0.2
     assert bare["est_err_before"] > 5 * with_r["est_err_before"]
 
@@ -139,60 +151,70 @@ def test_damped_step_alone_drifts_unless_the_model_has_r_i() -> None:
 def test_low_speed_needs_the_voltage_errors_modelled() -> None:
     """20 rpm, 20 ms: with R i and the dead-time voltage in the model the estimate holds; the
     paper's observer (neither) drifts, as the unmeasured direction is open loop there."""
-    good = run("low_speed", duration=0.02, resistive_drop=True, dead_time_comp=True).metrics
+    good = run("low_speed", {"resistive_drop": True}, duration=0.02, dead_time_comp=True).metrics
     bare = run("low_speed", duration=0.02).metrics
     assert good["est_err_rms"] < 0.1
     assert bare["est_err_rms"] > 2 * good["est_err_rms"]
 
 
 def test_linear_observer_ripple_case() -> None:
-    m = run("ripple", observer="linear", settle=0.02, window=0.01).metrics
+    m = run("ripple", estimator="linear-observer", settle=0.02, window=0.01).metrics
     assert m["stable"] == 1.0
-    assert paper_ripple("linear", 0.0, "nominal") == PAPER_TABLE_II["nominal"][2]
-    assert paper_ripple("optimization", 10.0, "0.6Lq") == 0.289
-    assert paper_ripple("optimization", 0.01, "0.6Lq") == 0.392
+    assert paper_ripple("linear-observer", 0.0, "nominal") == PAPER_TABLE_II["nominal"][2]
+    assert paper_ripple("virtual-flux", 10.0, "0.6Lq") == 0.289
+    assert paper_ripple("virtual-flux", 0.01, "0.6Lq") == 0.392
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("paper000_*.toml")), ids=lambda p: p.stem)
 def test_experiment_files_validate(path: Path) -> None:
     cfg = tomllib.loads(path.read_text())
-    kind = find_case_kind(cfg["experiment"]["kind"])
-    fixed = dict(cfg.get("parameters", {}))
-    for quick_params in (cfg.get("quick", {}).get("parameters", {}),):
-        fixed.update(quick_params)
-    first = {axis: values[0] for axis, values in cfg.get("sweep", {}).items()}
-    kind.validate({**fixed, **first})
+    for quick in (False, True):
+        config = load_experiment(path, quick=quick)
+        assert config.kind.startswith("paper000.")
+        assert config.expand()
     assert "quick" in cfg
 
 
 def test_figures_draw_from_quick_results(tmp_path: Path) -> None:
-    results = {"phase=a": run("identifiability", n_theta=37, n_omega=21)}
+    params = {"phase=a": validated("identifiability", n_theta=37, n_omega=21)}
+    results = {"phase=a": CASE_KINDS["identifiability"].run(seed=0, **params["phase=a"])}
     table = long_table("identifiability", results, {"phase=a": {"phase": "a"}})
     series = {case: res.series for case, res in results.items()}
-    drawn = [
-        p
-        for name in ("fig3_det_jacobian", "fig4_det_hessian")
-        for p in FIGURES[name](table, series, tmp_path)
-    ]
+    data = FigureInput(table, series, params, tmp_path)
+    drawn = [p for figure in (figures.figure_det_jacobian, figures.figure_det_hessian) for p in figure(data)]
     assert len(drawn) == 2 and all(p.stat().st_size > 10_000 for p in drawn)
-    assert FIGURES["table2_ripple"](table, series, tmp_path) == []  # not this kind's figure
-    ripple_runs = {
-        f"param_case={c}": run("ripple", param_case=c, settle=0.01, window=0.005)
-        for c in ("nominal", "tableI")
+    assert figures.figure_table_ii not in CASE_KINDS["identifiability"].figures  # not this kind's figure
+    assert figures.figure_table_ii(data) == []  # and it draws nothing from these results
+    cases = {f"param_case={c}": c for c in ("nominal", "tableI")}
+    ripple_params = {
+        case: validated("ripple", param_case=c, settle=0.01, window=0.005) for case, c in cases.items()
     }
-    axes = {
-        f"param_case={c}": {"param_case": c, "observer": "optimization", "rho": 10.0, "window": 0.005}
-        for c in ("nominal", "tableI")
-    }
+    ripple_runs = {case: CASE_KINDS["ripple"].run(seed=0, **p) for case, p in ripple_params.items()}
+    axes = {case: {"param_case": c, "window": 0.005} for case, c in cases.items()}
     table2 = long_table("ripple", ripple_runs, axes)
-    [path] = FIGURES["table2_ripple"](table2, {}, tmp_path)
+    [path] = figures.figure_table_ii(FigureInput(table2, {}, ripple_params, tmp_path))
     assert path.name == "table2_ripple.png" and path.stat().st_size > 10_000
 
 
 def test_rho_sweep_figure(tmp_path: Path) -> None:
-    runs = {f"rho={r}": run("ripple", rho=r, settle=0.01, window=0.005) for r in (1.0, 10.0, 100.0)}
+    params = {
+        f"rho={r}": validated("ripple", {"rho": r}, settle=0.01, window=0.005) for r in (1.0, 10.0, 100.0)
+    }
+    runs = {case: CASE_KINDS["ripple"].run(seed=0, **p) for case, p in params.items()}
     axes = {f"rho={r}": {"rho": r, "param_case": "nominal", "window": 0.005} for r in (1.0, 10.0, 100.0)}
     table = long_table("ripple", runs, axes)
-    [path] = FIGURES["rho_sweep"](table, {}, tmp_path)
+    [path] = figures.figure_rho_sweep(FigureInput(table, {}, params, tmp_path))
     assert path.name == "rho_sweep.png" and path.stat().st_size > 10_000
-    assert FIGURES["rho_sweep"](table[table["rho"] != 100.0], {}, tmp_path) == []  # two values: no sweep
+    two = FigureInput(table[table["rho"] != 100.0], {}, params, tmp_path)
+    assert figures.figure_rho_sweep(two) == []  # two values: no sweep
+
+
+def test_options_the_case_derives_are_not_estimator_options() -> None:
+    """The sensed phase and, with dead_time_comp, the inverter error come from the drive; the
+    same key in estimator_options is a ConfigError before anything runs."""
+    kind = CASE_KINDS["ripple"]
+    with pytest.raises(ConfigError, match="phase"):
+        kind.validate({"estimator_options": {"phase": "b"}})
+    with pytest.raises(ConfigError, match="inverter_dv"):
+        kind.validate({"dead_time_comp": True, "estimator_options": {"inverter_dv": 1.0}})
+    assert kind.validate({"estimator_options": {"inverter_dv": 1.0}})["dead_time_comp"] is False

@@ -10,11 +10,20 @@ import pytest
 
 from mhe_drive.errors import ConfigError
 from mhe_drive.experiments.config import load_experiment
-from mhe_drive.experiments.paper001 import CASE_KINDS, PAPER_TABLE_II, CorruptedMeasurements, horizon_table
 from mhe_drive.experiments.report import build_report
 from mhe_drive.experiments.runner import run_experiment
+from mhe_drive.papers.p001.cases import CASE_KINDS, CorruptedMeasurements
+from mhe_drive.papers.p001.figures import horizon_table
+from mhe_drive.papers.p001.reference import PAPER_TABLE_II
 
 EXPERIMENTS = sorted((Path(__file__).parents[2] / "experiments").glob("paper001_*.toml"))
+
+
+def horizon(N: int) -> dict:
+    """The parameters of horizon ``N``: the MHE, or for ``N = 0`` the active-flux observer."""
+    if N == 0:
+        return {"estimator": "af-observer", "estimator_options": {}}
+    return {"estimator": "mhe", "estimator_options": {"N": N}}
 
 
 def run_kind(kind: str, seed: int = 0, **params):
@@ -38,11 +47,11 @@ def test_every_paper_experiment_exists() -> None:
 
 def test_parameters_are_validated() -> None:
     with pytest.raises(ConfigError, match="N"):
-        CASE_KINDS["horizon_sweep"].validate({"N": -1})
+        CASE_KINDS["horizon_sweep"].validate({"estimator_options": {"N": -1}})
     with pytest.raises(ConfigError, match="unknown parameter"):
         CASE_KINDS["torque_step"].validate({"horizon": 3})
     with pytest.raises(ConfigError, match="solver"):
-        CASE_KINDS["horizon_sweep"].validate({"solver": "no-such-backend"})
+        CASE_KINDS["horizon_sweep"].validate({"estimator_options": {"solver": "no-such-backend"}})
 
 
 def test_quick_horizon_sweep_runs_and_draws_table_ii(tmp_path: Path) -> None:
@@ -73,8 +82,8 @@ def test_horizon_table_statistics() -> None:
                 ("theta_err_rms_nozc_deg", v / 2),
                 ("turnaround_median_us", 10.0 * (seed + 1)),
             ):
-                rows.append({"case": f"N={N}", "N": N, "seed": seed, "metric": metric, "value": value})
-    t = horizon_table(pd.DataFrame(rows))
+                rows.append({"case": f"N={N}", "seed": seed, "metric": metric, "value": value})
+    t = horizon_table(pd.DataFrame(rows), {f"N={N}": horizon(N) for N in (0, 3)})
     row3 = t[t["N"] == 3].iloc[0]
     assert row3["rms_mean_deg"] == 3.0 and row3["rms_std_deg"] == pytest.approx(math.sqrt(2.0))
     assert row3["rms_vs_observer_pct"] == pytest.approx(-40.0)
@@ -91,7 +100,7 @@ def test_quick_forms_run_and_draw(tmp_path: Path, name: str) -> None:
 
 
 def test_outlier_case_reports_activity_and_corruption() -> None:
-    res = run_kind("outliers", duration=0.05, skip=0.0, N=3, p_outlier=0.05, p_drop=0.02)
+    res = run_kind("outliers", duration=0.05, skip=0.0, **horizon(3), p_outlier=0.05, p_drop=0.02)
     m = res.metrics
     assert 0.02 < m["corrupted_fraction"] < 0.15
     assert "active_fraction_w1" in m and "active_newest_fraction_w1" in m
@@ -132,25 +141,37 @@ def test_no_load_limit_cycle_needs_the_inverter_error_compensated() -> None:
     resistance 130 times R, so the no-load current loop and the estimator feed each other)."""
     rms = {}
     for comp in (True, False):
-        r = run_kind("pll_bandwidth", N=0, duration=0.6, skip=0.3, rpm=1000.0, inverter_comp=comp)
+        r = run_kind("pll_bandwidth", **horizon(0), duration=0.6, skip=0.3, rpm=1000.0, inverter_comp=comp)
         rms[comp] = r.metrics["theta_err_rms_deg"]
     assert rms[True] < 1.5
     assert rms[False] > 3 * rms[True]
 
 
 def test_arrival_model_and_window_speed_reach_the_mhe() -> None:
-    """The case parameters set the MHE's options; bad values are ConfigErrors naming them."""
+    """The case's estimator_options set the MHE's options; bad values are ConfigErrors naming them."""
     from mhe_drive.drive.sets import drive_parameters
-    from mhe_drive.experiments.paper001 import _estimator
+    from mhe_drive.papers.p001.cases import _estimator
 
     kind = CASE_KINDS["horizon_sweep"]
     for name in ("arrival_model", "window_speed"):
         with pytest.raises(ConfigError, match=name):
-            kind.validate({name: "exact"})
+            kind.validate({"estimator_options": {name: "exact"}})
     drive = drive_parameters("andersson2018")
-    p = kind.validate({"N": 2, "arrival_model": "plant", "window_speed": "latest"})
-    est = _estimator(drive.motor, drive.Ts, p, {})
+    options = {"N": 2, "arrival_model": "plant", "window_speed": "latest"}
+    p = kind.validate({"estimator_options": options, "inverter_comp": False})
+    est = _estimator(drive, p)
     assert est.config.arrival_model == "plant" and est.config.window_speed == "latest"
     assert est.window.arrival_model == "plant"
-    default = _estimator(drive.motor, drive.Ts, kind.validate({"N": 2}), {})
+    default = _estimator(drive, kind.validate({"estimator_options": {"N": 2}, "inverter_comp": False}))
     assert default.config.arrival_model == "window" and default.config.window_speed == "sample"
+
+
+def test_options_the_case_derives_are_not_estimator_options() -> None:
+    """The inverter error (with inverter_comp) and the outlier case's activity come from the
+    case; the same key in estimator_options is a ConfigError before anything runs."""
+    with pytest.raises(ConfigError, match="inverter_band"):
+        CASE_KINDS["torque_step"].validate({"estimator_options": {"inverter_band": 1.0}})
+    CASE_KINDS["torque_step"].validate({"inverter_comp": False, "estimator_options": {"inverter_band": 1.0}})
+    with pytest.raises(ConfigError, match="activity"):
+        CASE_KINDS["outliers"].validate({"estimator_options": {"activity": False}})
+    CASE_KINDS["horizon_sweep"].validate({"estimator_options": {"activity": True}})

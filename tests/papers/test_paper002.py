@@ -10,22 +10,23 @@ import pytest
 
 from mhe_drive.errors import ConfigError
 from mhe_drive.experiments.config import load_experiment
-from mhe_drive.experiments.paper002 import (
-    CASE_KINDS,
-    FIGURES,
-    PAPER_RISE_SAMPLES,
-    practical_bandwidth_khz,
-    rise_time_samples,
-)
+from mhe_drive.experiments.figures import FigureInput
 from mhe_drive.experiments.report import build_report
 from mhe_drive.experiments.runner import run_experiment
+from mhe_drive.papers.p002.cases import CASE_KINDS
+from mhe_drive.papers.p002.measures import practical_bandwidth_khz, rise_time_samples
+from mhe_drive.papers.p002.reference import PAPER_RISE_SAMPLES
 
 Ts = 50e-6
 EXPERIMENTS = sorted((Path(__file__).parents[2] / "experiments").glob("paper002_*.toml"))
+#: the selective filter of the paper 002 experiment files (the paper's rho_min = 50)
+PAPER_OPTIONS = {"rho_min": 50.0}
 
 
-def run_kind(kind: str, seed: int = 0, **params):
+def run_kind(kind: str, seed: int = 0, options: dict | None = None, **params):
+    """A case of ``kind`` with the experiment files' estimator options, ``options`` over them."""
     k = CASE_KINDS[kind]
+    params["estimator_options"] = {**PAPER_OPTIONS, **(options or {})}
     return k.run(seed=seed, **k.validate(params))
 
 
@@ -50,7 +51,7 @@ def test_rise_time_of_closed_form_responses() -> None:
 @pytest.fixture(scope="module")
 def convergence() -> dict[str, dict[str, float]]:
     return {
-        f: dict(run_kind("convergence", output_filter=f, feedback="sensor").metrics)
+        f: dict(run_kind("convergence", options={"output_filter": f}, feedback="sensor").metrics)
         for f in ("none", "fir", "dual-pll")
     }
 
@@ -86,7 +87,7 @@ def test_fir_speed_error_converges_faster_than_its_position_error(convergence) -
 @pytest.mark.parametrize("output_filter", ["fir", "dual-pll"])
 def test_sensorless_speed_control_through_standstill_and_the_first_step(output_filter: str) -> None:
     """Standstill start (injection on), then the -0.6 pu step at 10 ms: stays locked."""
-    r = run_kind("speed_control", output_filter=output_filter, duration=0.03)
+    r = run_kind("speed_control", options={"output_filter": output_filter}, duration=0.03)
     assert r.metrics["stable"] == 1.0
     assert r.metrics["theta_err_max_pct"] < 25.0
     assert r.metrics["lowspeed_theta_err_rms_pct"] < 10.0
@@ -110,8 +111,7 @@ def test_selective_filter_reduces_the_worst_case_error_at_standstill() -> None:
             run_kind(
                 "rho_sweep",
                 seed=s,
-                rho_min=rho_min,
-                output_filter="none",
+                options={"rho_min": rho_min, "output_filter": "none"},
                 noise_std=0.02,
                 compensation="resistance+inverter",
             ).metrics
@@ -127,8 +127,8 @@ def test_selective_filter_reduces_the_worst_case_error_at_standstill() -> None:
 
 
 def test_fir_sweep_reports_bandwidth_and_less_noise_with_longer_windows() -> None:
-    short = run_kind("fir_sweep", fir_N=0, duration=0.02, noise_std=0.02).metrics
-    long = run_kind("fir_sweep", fir_N=10, duration=0.02, noise_std=0.02).metrics
+    short = run_kind("fir_sweep", options={"fir_N": 0}, duration=0.02, noise_std=0.02).metrics
+    long = run_kind("fir_sweep", options={"fir_N": 10}, duration=0.02, noise_std=0.02).metrics
     assert short["pbw_omega_khz"] == pytest.approx(6.8)
     assert long["pbw_omega_khz"] < short["pbw_omega_khz"]
     assert long["theta_err_rms_pct"] < 0.6 * short["theta_err_rms_pct"]
@@ -143,7 +143,7 @@ def test_fir_tracks_the_1khz_speed_variation_better_than_the_dual_pll() -> None:
     (1 kHz, with the selective filter's rejected samples coasting) much less."""
     gain = {}
     for f in ("fir", "dual-pll"):
-        r = run_kind("triangle", output_filter=f, duration=0.01, noise_std=0.02)
+        r = run_kind("triangle", options={"output_filter": f}, duration=0.01, noise_std=0.02)
         gain[f] = r.metrics["gain_fundamental"]
         assert set(r.series) >= {"t", "omega", "omega_hat", "theta_err_deg"}
     assert 0.7 < gain["fir"] < 1.5
@@ -155,7 +155,7 @@ def test_fir_tracks_the_1khz_speed_variation_better_than_the_dual_pll() -> None:
 
 def test_parameters_are_validated() -> None:
     with pytest.raises(ConfigError, match="output_filter"):
-        CASE_KINDS["speed_control"].validate({"output_filter": "kalman"})
+        CASE_KINDS["speed_control"].validate({"estimator_options": {"output_filter": "kalman"}})
     with pytest.raises(ConfigError, match="unknown parameter 'rho'"):
         CASE_KINDS["rho_sweep"].validate({"rho": 1.0})
     with pytest.raises(ConfigError, match="compensation"):
@@ -182,7 +182,11 @@ def test_quick_rho_sweep_runs_and_draws_fig8(tmp_path: Path) -> None:
 def test_figures_draw_only_for_their_kind(tmp_path: Path) -> None:
     pd = pytest.importorskip("pandas")  # the report step's table type (optional dependency)
     rows = []
+    params = {}
     for N in (0, 5, 10):
+        params[f"fir_N={N}"] = CASE_KINDS["fir_sweep"].validate(
+            {"estimator_options": {"fir_N": N, "rho_min": 50.0}}
+        )
         for metric, value in (("theta_err_max_pct", 10.0 / (N + 1)), ("pbw_omega_khz", 6.8 / (N + 1))):
             rows.append(
                 {
@@ -194,8 +198,16 @@ def test_figures_draw_only_for_their_kind(tmp_path: Path) -> None:
                     "value": value,
                 }
             )
-    table = pd.DataFrame(rows)
-    drawn = {name: fig(table, {}, tmp_path) for name, fig in FIGURES.items()}
-    assert [p.name for p in drawn["fig9_fir_sweep"]] == ["fig9_fir_sweep.png"]
-    assert all(not paths for name, paths in drawn.items() if name != "fig9_fir_sweep")
+    data = FigureInput(pd.DataFrame(rows), {}, params, tmp_path)
+    drawn = {fig.__name__: fig(data) for kind in CASE_KINDS.values() for fig in kind.figures}
+    assert [p.name for p in drawn["figure_fir_sweep"]] == ["fig9_fir_sweep.png"]
+    assert all(not paths for name, paths in drawn.items() if name != "figure_fir_sweep")
     assert (tmp_path / "fig9_fir_sweep.png").stat().st_size > 1000
+
+
+def test_options_the_case_derives_are_not_estimator_options() -> None:
+    """omega_base, compensate_resistance and inverter_drop come from the drive and the case's
+    compensation; the same key in estimator_options is a ConfigError before anything runs."""
+    for key, value in (("omega_base", 100.0), ("compensate_resistance", False), ("inverter_drop", 1.0)):
+        with pytest.raises(ConfigError, match=key):
+            CASE_KINDS["rho_sweep"].validate({"estimator_options": {key: value}})
