@@ -58,13 +58,16 @@ from mhe_drive.simulation_result import EstimatorTrace, SimulationResult
 
 __all__ = [
     "CASE_KINDS",
+    "METRICS",
     "RecordingEstimator",
+    "activity_kind",
     "build_drive",
     "build_estimator",
     "estimator_metrics",
+    "estimator_motor",
     "evaluate",
     "run_estimator",
-    "wrap_to_pi",
+    "with_solver",
 ]
 
 FEEDBACKS = {
