@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 #: the settings of the paper 000 experiment files: the paper's Newton step (000 eq. 22-23,
 #: gamma = 1/lambda_max(H), eps = 0.1) and the 200 Hz PI offset compensation
-PAPER_OPTIONS = {
+PAPER_OPTIONS: dict[str, dict[str, Any]] = {
     "virtual-flux": {"gamma": "1/lambda_max", "eps": 0.1, "comp_bandwidth": 200.0},
     "linear-observer": {"bandwidth": 1000.0, "comp_bandwidth": 200.0},
 }
@@ -43,10 +43,10 @@ def run(kind: str, options: dict[str, Any] | None = None, seed: int = 0, **param
     return CASE_KINDS[kind].run(seed=seed, **validated(kind, options, **params))
 
 
-def long_table(kind: str, results: dict[str, object], axes: dict[str, dict[str, object]]) -> pd.DataFrame:
+def long_table(kind: str, results: dict[str, Any], axes: dict[str, dict[str, object]]) -> pd.DataFrame:
     rows = []
     for case, res in results.items():
-        for metric, value in res.metrics.items():  # type: ignore[attr-defined]
+        for metric, value in res.metrics.items():
             rows.append({"case": case, **axes[case], "seed": 0, "metric": metric, "value": value})
     return pd.DataFrame(rows)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -159,10 +160,10 @@ def test_arrival_model_and_window_speed_reach_the_mhe() -> None:
     drive = drive_parameters("andersson2018")
     options = {"N": 2, "arrival_model": "plant", "window_speed": "latest"}
     p = kind.validate({"estimator_options": options, "inverter_comp": False})
-    est = _estimator(drive, p)
+    est: Any = _estimator(drive, p)
     assert est.config.arrival_model == "plant" and est.config.window_speed == "latest"
     assert est.window.arrival_model == "plant"
-    default = _estimator(drive, kind.validate({"estimator_options": {"N": 2}, "inverter_comp": False}))
+    default: Any = _estimator(drive, kind.validate({"estimator_options": {"N": 2}, "inverter_comp": False}))
     assert default.config.arrival_model == "window" and default.config.window_speed == "sample"
 
 
