@@ -14,6 +14,10 @@ Every transform is written once, with numpy operators, so it takes floats or arr
 (elementwise); the ``*_jit`` twins are the same functions compiled by numba, for the compiled
 kernels. Suffixes: ``_a, _b, _c`` phases, ``_alpha, _beta`` stationary frame, ``_d, _q`` rotor
 frame.
+
+numba's on-disk cache keys a kernel on its own file only: after an edit here, delete the
+``__pycache__/*.nbi``/``*.nbc`` files of the modules whose kernels call the ``*_jit`` twins
+(``drive/kernels.py``, ``estimators/mhe.py``, ``estimators/pll.py``), or they keep the old code.
 """
 
 from __future__ import annotations
@@ -61,8 +65,15 @@ def park_matrix(theta: Any) -> np.ndarray:
 
 
 def wrap_to_pi(angle: Any) -> Any:
-    """Angle [rad] wrapped to ``[-pi, pi)``, elementwise."""
-    return (angle + math.pi) % TWO_PI - math.pi
+    """Angle [rad] wrapped to ``[-pi, pi)``, elementwise, without rounding.
+
+    ``r = fmod(angle, 2 pi)`` is exact, and so is the one shift by ``2 pi`` that brings ``r``
+    into range (Sterbenz: both operands within a factor 2 of each other); an angle already in
+    range comes back unchanged. The result equals ``math.remainder(angle, 2 pi)`` except at
+    ``+pi``, which maps to ``-pi``.
+    """
+    r = np.fmod(angle, TWO_PI)
+    return r - TWO_PI * (r >= math.pi) + TWO_PI * (r < -math.pi)
 
 
 def inverter_dv(V_dc: float, T_i: float, T_sw: float, V_on: float) -> float:
