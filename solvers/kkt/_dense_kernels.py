@@ -17,6 +17,14 @@ and the corrector) and solved with iterative refinement against the unregularize
 matrix (``rho = delta = 0``), which makes redundant equality rows and singular ``P``
 harmless.
 
+That refinement measures residuals on the reduced matrix, whose entries grow like
+``max W ~ 1/mu`` near the optimum, so its rounding error (about ``eps |G'WG| |dx|``) ends
+up in the dual residual ``P dx + E'dyE + G'dz + r_d`` of the step and keeps it above
+tight tolerances. The step is therefore refined once more on the unreduced Newton
+equations (residuals of ``P dx + E'dyE + G'dz = -r_d``, ``E dx = -r_e``,
+``G dx + ds = -r_g``, ``Z ds + S dz = -r_c``, which contain no ``W``), each correction
+solved with the same factor, for as long as the largest residual shrinks.
+
 Status codes returned by the kernels (mapped to ``SolveStatus`` in ``dense.py``).
 """
 
@@ -183,12 +191,11 @@ def _factor(K0: np.ndarray, n: int, rho: float, delta: float, LU: np.ndarray, pi
 
 
 @_jit
-def _newton(
+def _reduced_step(
     K0: np.ndarray,
     LU: np.ndarray,
     piv: np.ndarray,
     G: np.ndarray,
-    E: np.ndarray,
     s: np.ndarray,
     z: np.ndarray,
     r_d: np.ndarray,
@@ -196,7 +203,7 @@ def _newton(
     r_g: np.ndarray,
     r_c: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Newton step for residuals ``(r_d, r_e, r_g, r_c)``: returns ``(dx, dyE, dz, ds)``."""
+    """One solve of the Newton system through the reduced matrix: ``(dx, dyE, dz, ds)``."""
     n = r_d.size
     me = r_e.size
     t = (z * r_g - r_c) / s  # S^-1 (Z r_g - r_c)
@@ -209,6 +216,49 @@ def _newton(
     Gdx = G @ dx
     dz = (z / s) * Gdx + t
     ds = -r_g - Gdx
+    return dx, dyE, dz, ds
+
+
+@_jit
+def _newton(
+    K0: np.ndarray,
+    LU: np.ndarray,
+    piv: np.ndarray,
+    P: np.ndarray,
+    G: np.ndarray,
+    E: np.ndarray,
+    s: np.ndarray,
+    z: np.ndarray,
+    r_d: np.ndarray,
+    r_e: np.ndarray,
+    r_g: np.ndarray,
+    r_c: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Newton step for residuals ``(r_d, r_e, r_g, r_c)``: returns ``(dx, dyE, dz, ds)``.
+
+    The step solves ``P dx + E'dyE + G'dz = -r_d``, ``E dx = -r_e``, ``G dx + ds = -r_g``,
+    ``Z ds + S dz = -r_c``, refined on these unreduced equations (see the module docstring).
+    """
+    dx, dyE, dz, ds = _reduced_step(K0, LU, piv, G, s, z, r_d, r_e, r_g, r_c)
+    f_d = r_d + P @ dx + E.T @ dyE + G.T @ dz
+    f_e = r_e + E @ dx
+    f_g = r_g + G @ dx + ds
+    f_c = r_c + z * ds + s * dz
+    fn = max(_norm_inf(f_d), _norm_inf(f_e), _norm_inf(f_g), _norm_inf(f_c))
+    for _ in range(REFINE_STEPS):
+        if fn == 0.0:
+            break
+        cx, cy, cz, cs = _reduced_step(K0, LU, piv, G, s, z, f_d, f_e, f_g, f_c)
+        dx_n, dy_n, dz_n, ds_n = dx + cx, dyE + cy, dz + cz, ds + cs
+        fd_n = r_d + P @ dx_n + E.T @ dy_n + G.T @ dz_n
+        fe_n = r_e + E @ dx_n
+        fg_n = r_g + G @ dx_n + ds_n
+        fc_n = r_c + z * ds_n + s * dz_n
+        fn_n = max(_norm_inf(fd_n), _norm_inf(fe_n), _norm_inf(fg_n), _norm_inf(fc_n))
+        if not fn_n < fn:
+            break
+        dx, dyE, dz, ds = dx_n, dy_n, dz_n, ds_n
+        f_d, f_e, f_g, f_c, fn = fd_n, fe_n, fg_n, fc_n, fn_n
     return dx, dyE, dz, ds
 
 
@@ -362,13 +412,13 @@ def ipm_dense(
         if not _factor(K0, n, rho, delta, LU, piv):
             return SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR, it
         r_c = s * z
-        dx_a, dy_a, dz_a, ds_a = _newton(K0, LU, piv, G, E, s, z, r_d, r_e, r_g, r_c)
+        dx_a, dy_a, dz_a, ds_a = _newton(K0, LU, piv, P, G, E, s, z, r_d, r_e, r_g, r_c)
         a_aff = min(_max_step(s, ds_a), _max_step(z, dz_a))
         mu_aff = ((s + a_aff * ds_a) @ (z + a_aff * dz_a)) / mi
         sigma = (mu_aff / mu) ** 3
         sigma = min(max(sigma, 0.0), 1.0)
         r_c = s * z + ds_a * dz_a - sigma * mu
-        dx, dyE, dz, ds = _newton(K0, LU, piv, G, E, s, z, r_d, r_e, r_g, r_c)
+        dx, dyE, dz, ds = _newton(K0, LU, piv, P, G, E, s, z, r_d, r_e, r_g, r_c)
 
         # -- dual infeasibility certificate on the direction or the iterate -----------
         for d in (dx, x):
