@@ -75,7 +75,6 @@ from formulations._mhe_kernels import (
     kalman_update,
     restage_at_speed,
 )
-from formulations.mhe_activity import ConstraintActivity, summarize_activity
 from formulations.mhe_parameters import NW, NX, NY, MHEBounds, MHEWeights
 from solvers import StagedQP
 from solvers.errors import InvalidProblemError
@@ -83,18 +82,11 @@ from solvers.errors import InvalidProblemError
 __all__ = [
     "ARRIVAL_MODELS",
     "C_OUT",
-    "NW",
-    "NX",
-    "NY",
     "PRIORS",
-    "ConstraintActivity",
-    "MHEBounds",
-    "MHEWeights",
     "MHEWindow",
     "kalman_predict",
     "kalman_update",
     "restage_at_speed",
-    "summarize_activity",
 ]
 
 PRIORS = ("kalman", "window")

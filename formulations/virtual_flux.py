@@ -461,28 +461,3 @@ class ObserverStep:
 _NO_INPUT = np.zeros(2)
 #: Placeholder start point of the compiled ``newton_kernel`` when it computes the start itself.
 _NO_START = np.zeros(2)
-
-
-#: The analysis functions, moved to :mod:`formulations.virtual_flux_analysis` and still
-#: importable from here under their old path.
-_MOVED_TO_ANALYSIS = frozenset(
-    {
-        "det_hessian",
-        "det_jacobian",
-        "det_jacobian_extended",
-        "hessian_grid",
-        "jacobian_condition",
-        "jacobian_grid",
-        "min_hessian_eigenvalue",
-        "singular_positions",
-    }
-)
-
-
-def __getattr__(name: str) -> Any:
-    """The names of :data:`_MOVED_TO_ANALYSIS`, from :mod:`formulations.virtual_flux_analysis`."""
-    if name in _MOVED_TO_ANALYSIS:
-        from formulations import virtual_flux_analysis
-
-        return getattr(virtual_flux_analysis, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

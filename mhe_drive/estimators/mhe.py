@@ -64,16 +64,9 @@ import numba
 import numpy as np
 
 from formulations.active_flux import KAPPA, ZETA, luenberger_transition
-from formulations.mhe import (
-    ARRIVAL_MODELS,
-    NX,
-    PRIORS,
-    ConstraintActivity,
-    MHEBounds,
-    MHEWeights,
-    MHEWindow,
-    restage_at_speed,
-)
+from formulations.mhe import ARRIVAL_MODELS, PRIORS, MHEWindow, restage_at_speed
+from formulations.mhe_activity import ConstraintActivity
+from formulations.mhe_parameters import NX, MHEBounds, MHEWeights
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators._common import (

@@ -13,8 +13,8 @@ from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.af_observer import make_estimator
 from mhe_drive.estimators.registry import make_estimator as make_named
-from mhe_drive.experiments.simulation import wrap_to_pi
 from mhe_drive.logs import RecordedLog, measurements
+from mhe_drive.signals import wrap_to_pi
 from mhe_drive.simulate import simulate
 
 DRIVE = drive_parameters("andersson2018")

@@ -19,8 +19,8 @@ from mhe_drive.estimators._common import InverterModel, clarke_currents
 from mhe_drive.estimators.base import Estimator, Measurement
 from mhe_drive.estimators.mhe import make_estimator
 from mhe_drive.estimators.pll import QuadraturePLL, pll_error
-from mhe_drive.experiments.simulation import wrap_to_pi
 from mhe_drive.logs import RecordedLog, measurements
+from mhe_drive.signals import wrap_to_pi
 from mhe_drive.simulate import simulate
 from solvers import available_solvers
 

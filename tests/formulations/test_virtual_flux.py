@@ -425,13 +425,3 @@ def test_current_filter_metric_weights_the_implied_current() -> None:
     Jh = m.jacobian(theta, theta + TS * omega, omega)
     A = transition_matrix(omega, TS)
     np.testing.assert_allclose(H, 2 * (Jh.T @ Jh + 0.3 * A.T @ m.L_inv**2 @ A), rtol=1e-12)
-
-
-def test_analysis_names_keep_their_old_import_path() -> None:
-    import formulations.virtual_flux as vf
-    import formulations.virtual_flux_analysis as analysis
-
-    for name in ("det_jacobian", "singular_positions", "det_hessian", "jacobian_grid"):
-        assert getattr(vf, name) is getattr(analysis, name)
-    with pytest.raises(AttributeError):
-        vf.no_such_name  # noqa: B018

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from formulations.virtual_flux import singular_positions
+from formulations.virtual_flux_analysis import singular_positions
 from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.experiments.figures import FigureInput, new_figure, save_png, slug
 from mhe_drive.papers.options import option

@@ -18,9 +18,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from formulations.virtual_flux import (
-    FILTER_METRICS,
-    VirtualFluxModel,
+from formulations.virtual_flux import FILTER_METRICS, VirtualFluxModel
+from formulations.virtual_flux_analysis import (
     det_hessian,
     det_jacobian,
     det_jacobian_extended,
