@@ -334,16 +334,30 @@ def _bundle_axes(config: ExperimentConfig, kind: CaseKind) -> set[str]:
             if label is not None and not isinstance(label, str):
                 raise ConfigError(f"sweep.{axis}: label = {label!r}: expected a string")
             labels.append(label if label is not None else _canonical(value))
-            for key in keys:
-                clash = [a for a in config.sweep if a != axis and a.split(".")[0] == key.split(".")[0]]
-                if clash:
-                    raise ConfigError(
-                        f"sweep.{axis} sets {key!r}, which the sweep axis {clash[0]!r} also sets"
-                    )
         if len(set(labels)) != len(labels):
             raise ConfigError(f"sweep.{axis}: labels must be distinct, got {labels}")
         bundles.add(axis)
+    _check_bundle_keys(config, bundles)
     return bundles
+
+
+def _overlap(a: str, b: str) -> bool:
+    """Two dotted keys set the same value: equal, or one a table that holds the other."""
+    return a == b or a.startswith(b + ".") or b.startswith(a + ".")
+
+
+def _check_bundle_keys(config: ExperimentConfig, bundles: set[str]) -> None:
+    """A key a bundle axis sets may be set by no other axis: not by a plain axis of the same or
+    an enclosing/enclosed dotted name, nor by another bundle axis."""
+    sets: dict[str, set[str]] = {
+        axis: {k for value in values for k in value if k != "label"} if axis in bundles else {axis}
+        for axis, values in config.sweep.items()
+    }
+    for axis in bundles:
+        for key in sorted(sets[axis]):
+            clash = [a for a in config.sweep if a != axis and any(_overlap(key, k) for k in sets[a])]
+            if clash:
+                raise ConfigError(f"sweep.{axis} sets {key!r}, which the sweep axis {clash[0]!r} also sets")
 
 
 def expand_cases(config: ExperimentConfig) -> list[Case]:

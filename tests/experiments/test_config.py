@@ -223,6 +223,27 @@ def test_bundle_axis_sets_several_parameters_together() -> None:
     assert cases[3].axes == {"variant": "b-n3", "gain": 2}
 
 
+def test_bundle_axis_beside_a_plain_axis_of_another_key_of_the_same_table() -> None:
+    text = BUNDLES.replace("gain = [1, 2]", '"opts.y" = [1, 2]')
+    cases = parse_experiment(text).expand()
+    assert cases[3].params["opts"] == {"x": 1, "y": 2}
+
+
+@pytest.mark.parametrize(
+    "axis",
+    [
+        '"opts.x" = [1, 2]',  # the same key
+        "opts = [{}, { y = 1 }]",  # the table that holds it
+        'other = [{ label = "p", "opts.x" = 2 }, { label = "q", gain = 1 }]',  # another bundle
+    ],
+)
+def test_bundle_axis_key_set_by_another_axis_is_refused(axis: str) -> None:
+    text = BUNDLES.replace("gain = [1, 2]", axis)
+    clash = r"sets 'opts.x', which the sweep axis '(opts.x|opts|other)' also sets"
+    with pytest.raises(ConfigError, match=clash):
+        parse_experiment(text).expand()
+
+
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
