@@ -57,6 +57,8 @@ examples:
 ESTIMATE_EXAMPLES = """\
 examples:
   mhe-drive estimate bench_log.csv --motor motor.toml --estimator mhe --out est.csv
+  mhe-drive estimate examples/sample_log.csv --motor examples/motor.toml --estimator mhe \\
+      --truth examples/sample_truth.csv --skip 0.05 --out est.csv
   mhe-drive estimate run.npz --motor motor.toml --estimator mhe --solver osqp --set N=3 --out est.csv
   mhe-drive estimate run.csv --motor motor.toml --estimator direct --init-from-truth --out est.csv
 
@@ -64,6 +66,9 @@ log (CSV or NPZ): t [s, uniform], v_alpha, v_beta [V, average over [t_k, t_k+1)]
   i_a, i_b, i_c [A at t_k; leave out the column of a phase without a sensor],
   optional theta [rad, electrical] and omega [rad/s, electrical] (ground truth).
 motor file (TOML): n_p = 5, R = 0.4, L_d = 10.5e-3, L_q = 12.9e-3, psi_f = 0.3491 (SI).
+output CSV: t, the estimates, status (ok/flagged), locked (1/0, empty if not reported), solve_time.
+exit codes: 0 done (a warning line on stderr if the estimate never locked or lost lock),
+  1 the estimator raised mid-run (rows up to that sample written), 2 a user mistake.
 """
 
 REPORT_EXAMPLES = """\
@@ -155,6 +160,14 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
         help="estimator option (TOML value: N=3, rho=0.01, mode='fir'); repeatable",
     )
     p.add_argument("--init-from-truth", action="store_true", help="start from the log's first theta/omega")
+    p.add_argument(
+        "--truth",
+        metavar="FILE",
+        help="ground truth for the metrics only (CSV/NPZ: t, theta, omega); the estimator never sees it",
+    )
+    p.add_argument(
+        "--skip", type=float, default=0.0, help="start-up interval left out of the metrics [s] (default: 0)"
+    )
     p.add_argument("--out", required=True, help="output CSV")
 
 
@@ -351,14 +364,31 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         if args.estimator in ESTIMATORS and not ESTIMATORS[args.estimator].takes_solver:
             raise ConfigError(f"--solver: estimator {args.estimator!r} solves no QP")
         options["solver"] = args.solver
-    run = estimate_log(args.log, motor, args.estimator, options, init_from_truth=args.init_from_truth)
+    run = estimate_log(
+        args.log,
+        motor,
+        args.estimator,
+        options,
+        init_from_truth=args.init_from_truth,
+        truth=args.truth,
+        skip=args.skip,
+    )
     try:
         write_estimates(args.out, run)
     except OSError as exc:
         raise ConfigError(f"--out {args.out!r}: cannot write ({exc.strerror})") from exc
+    if run.failure is not None:
+        print(
+            f"mhe-drive estimate: error: {run.failure.message()}; {run.n} rows written to {args.out}",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
     print(f"{args.estimator} on {Path(args.log).name}: {run.n} samples -> {args.out}")
     for name, value in run.metrics.items():
         print(f"  {name} = {value:.6g}")
+    warning = run.lock.warning(float(run.t[0])) if run.lock is not None and run.n else None
+    if warning is not None:
+        print(warning, file=sys.stderr)
     return 0
 
 

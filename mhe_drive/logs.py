@@ -235,3 +235,38 @@ def measurements(log: RecordedLog) -> Iterator[Measurement]:
             theta=float(log.theta[k]) if log.theta is not None else math.nan,
             omega=float(log.omega[k]) if log.omega is not None else math.nan,
         )
+
+
+def read_truth(path: str | Path, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Read a ground-truth file for a log sampled at ``t`` [s]: CSV (header row) or NPZ with
+    columns ``t``, ``theta`` [rad, electrical], ``omega`` [rad/s, electrical], one row per row
+    of the log, at the same times (to within a thousandth of a sample period).
+
+    Raises
+    ------
+    LogFormatError
+        A missing column, another row count, times that differ from the log's, a non-finite value.
+    """
+    path = Path(path)
+    kind = _format(path)
+    if not path.exists():
+        raise LogFormatError(f"truth file {path.name!r} does not exist")
+    if kind == "npz":
+        with np.load(path, allow_pickle=False) as z:
+            cols = {name: np.asarray(z[name], dtype=float).ravel() for name in z.files}
+    else:
+        cols = _read_csv(path)
+    for name in ("t", "theta", "omega"):
+        if name not in cols:
+            raise LogFormatError(f"{path.name}: truth needs columns t, theta, omega; {name!r} is missing")
+        bad = np.flatnonzero(~np.isfinite(cols[name]))
+        if bad.size:
+            raise LogFormatError(f"{path.name}: column {name!r} is not finite (NaN/inf) at row {int(bad[0])}")
+    if cols["t"].size != t.size:
+        raise LogFormatError(f"{path.name}: {cols['t'].size} rows, the log has {t.size}")
+    Ts = (t[-1] - t[0]) / max(t.size - 1, 1)
+    off = np.flatnonzero(np.abs(cols["t"] - t) > 1e-3 * Ts)
+    if off.size:
+        r = int(off[0])
+        raise LogFormatError(f"{path.name}: t[{r}] = {cols['t'][r]!r} differs from the log's {t[r]!r}")
+    return cols["theta"], cols["omega"]

@@ -22,7 +22,10 @@ to [-180, 180)), ``omega_err_rms``, ``omega_err_max`` [electrical rad/s], ``i_er
 ``i_err_max`` [A] (magnitude of the alpha-beta current error), ``solve_time_median_us``,
 ``solve_time_p95_us`` (the estimator's solver time), ``turnaround_median_us``,
 ``turnaround_p95_us`` (wall time of the whole ``step`` call), ``iterations_mean``,
-``flagged_fraction`` (samples whose solve failed), ``active_fraction_<group>`` (samples with
+``flagged_fraction`` (flagged samples: a failed solve, a non-finite state or input),
+``locked_fraction`` (samples the estimator reports locked, ``Estimate.info["locked"]``) and
+``resets`` (samples on which it re-initialized itself, ``info["reset"]``) when it reports
+them, ``active_fraction_<group>`` (samples with
 a bound of that group active, when the estimator reports constraint activity), and the
 drive's ``i_dq_track_rms`` [A] and, for speed control, ``omega_track_rms`` [electrical rad/s].
 """
@@ -65,6 +68,7 @@ __all__ = [
     "build_estimator",
     "estimator_metrics",
     "estimator_motor",
+    "lock_metrics",
     "evaluate",
     "run_estimator",
     "with_solver",
@@ -95,6 +99,8 @@ METRICS = (
     "turnaround_p95_us",
     "iterations_mean",
     "flagged_fraction",
+    "locked_fraction",
+    "resets",
     *(f"active_fraction_{group}" for group in ACTIVITY_GROUPS),
     "i_dq_track_rms",
     "omega_track_rms",
@@ -271,7 +277,7 @@ def estimator_metrics(
     the series ``theta_err_deg``, ``omega_err``, ``i_err``. Then the solver's
     ``solve_time_median_us``, ``solve_time_p95_us``, with ``turnaround`` [s] per sample
     ``turnaround_median_us``, ``turnaround_p95_us``, and ``iterations_mean``,
-    ``flagged_fraction`` (samples whose solve failed).
+    ``flagged_fraction`` (flagged samples), and :func:`lock_metrics`.
     """
     metrics: dict[str, float] = {}
     series: dict[str, np.ndarray] = {}
@@ -293,7 +299,25 @@ def estimator_metrics(
         metrics["turnaround_p95_us"] = float(np.percentile(turn_us, 95))
     metrics["iterations_mean"] = float(np.mean(trace.iterations[keep]))
     metrics["flagged_fraction"] = float(np.mean(~trace.ok[keep]))
+    metrics.update(lock_metrics(trace.info, keep))
     return metrics, series
+
+
+def lock_metrics(info: Mapping[str, np.ndarray], keep: np.ndarray) -> dict[str, float]:
+    """``locked_fraction`` (samples of ``keep`` the estimator reports locked, of those it reports
+    on) and ``resets`` (samples of ``keep`` on which it re-initialized itself), from the per-sample
+    ``info["locked"]``, ``info["reset"]`` (1.0, 0.0 or NaN where absent); empty when the estimator
+    reports neither."""
+    metrics: dict[str, float] = {}
+    locked, reset = info.get("locked"), info.get("reset")
+    if locked is not None:
+        reported = keep & ~np.isnan(locked)
+        metrics["locked_fraction"] = (
+            float(np.mean(locked[reported] > 0.5)) if reported.any() else float("nan")
+        )
+    if locked is not None or reset is not None:
+        metrics["resets"] = float(np.sum(reset[keep] > 0.5)) if reset is not None else 0.0
+    return metrics
 
 
 def evaluate(

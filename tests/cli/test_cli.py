@@ -189,7 +189,7 @@ def test_estimate_on_a_simulated_log_equals_the_estimator_in_the_simulation(
         "mhe": ["theta_hat", "omega_hat", "i_alpha_hat", "i_beta_hat"],
         "virtual-flux": ["i_alpha_hat", "i_beta_hat"],
     }.get(estimator, ["theta_hat", "omega_hat"])
-    assert list(cols) == ["t", *expected, "status", "solve_time"]
+    assert list(cols) == ["t", *expected, "status", "locked", "solve_time"]
     np.testing.assert_array_equal(np.array(cols["t"], dtype=float), result.t)
     assert cols["status"] == ["ok" if ok else "flagged" for ok in result.ok]
     if "i_alpha_hat" in cols:
