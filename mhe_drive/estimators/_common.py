@@ -263,3 +263,28 @@ def position(meas: Measurement, who: str) -> tuple[float, float]:
     if not (math.isfinite(meas.theta) and math.isfinite(meas.omega)):
         raise ParameterError(f"{who} needs the position sensor: theta/omega is NaN at sample {meas.k}")
     return float(meas.theta), float(meas.omega)
+
+
+# -- sanity of the readings of the position estimators ---------------------------------------------
+
+
+def short_circuit_current(motor: MotorParameters) -> float:
+    """``psi_f / min(L_d, L_q)`` [A]: the largest current the magnet alone drives through the
+    machine, the current scale against which a reading is judged absurd."""
+    return motor.psi_f / min(motor.L_d, motor.L_q)
+
+
+def currents_absurd(i_ab: np.ndarray, limit: float) -> bool:
+    """Whether an alpha-beta current reading [A] is non-finite or beyond ``limit`` [A]."""
+    a, b = float(i_ab[0]), float(i_ab[1])
+    return not (abs(a) <= limit and abs(b) <= limit)
+
+
+def check_phase_count(who: str, meas: Measurement, at_least: int = 2) -> None:
+    """:class:`ConfigError` unless at least ``at_least`` phase currents are sensed at ``meas``
+    (an estimator that needs them refuses a drive or log without them)."""
+    n = int(np.count_nonzero(meas.sensed))
+    if n < at_least:
+        raise ConfigError(
+            f"{who} needs at least {at_least} sensed phase currents; the first sample has {n}"
+        )
