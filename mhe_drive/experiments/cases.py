@@ -154,6 +154,7 @@ KIND_MODULES: dict[str, str] = {
     "paper000": "mhe_drive.papers.p000",
     "paper001": "mhe_drive.papers.p001",
     "paper002": "mhe_drive.papers.p002",
+    "generalization": "mhe_drive.experiments.generalization",
 }
 
 
