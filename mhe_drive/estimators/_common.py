@@ -288,3 +288,53 @@ def check_phase_count(who: str, meas: Measurement, at_least: int = 2) -> None:
         raise ConfigError(
             f"{who} needs at least {at_least} sensed phase currents; the first sample has {n}"
         )
+
+
+# -- the one-sensor observers' health: sensor configuration, input checks, lock --------------
+
+
+def one_phase_sensors(meas: Measurement, phase: int | None, who: str) -> None:
+    """Check the first sample of a one-phase observer against its sensors.
+
+    :class:`ConfigError` (one line naming ``who``) when the position sensor reads NaN
+    (``theta``/``omega``: the observer needs the encoder) or no phase current is sensed (the
+    configured ``phase``, or any phase when ``phase`` is None).
+    """
+    if not (math.isfinite(meas.theta) and math.isfinite(meas.omega)):
+        raise ConfigError(f"{who} needs the encoder angle and speed: theta/omega is NaN at sample {meas.k}")
+    if phase is not None and math.isnan(float(meas.i_abc[phase])):
+        raise ConfigError(f"{who}: phase {'abc'[phase]!r} was configured but its current sensor reads NaN")
+    if phase is None and not np.any(meas.sensed):
+        raise ConfigError(f"{who} needs one phase current sensor; no phase is sensed")
+
+
+def absurd_current(value: float, i_scale: float) -> bool:
+    """A sensed current [A] that is not finite or beyond ``100 i_scale`` (no motor carries it)."""
+    return not (math.isfinite(value) and abs(value) <= 100.0 * i_scale)
+
+
+class ResidualLock:
+    """Lock status of a current observer from its measured-phase residuals ``e`` [A].
+
+    ``m_k = m_{k-1} + (e_k^2 - m_{k-1}) / n`` (the mean square over about ``n`` samples);
+    locked when ``m_k <= tol^2`` and at least ``n`` residuals were taken since :meth:`reset`.
+    """
+
+    def __init__(self, tol: float, n: int = 16) -> None:
+        self.tol2 = tol * tol
+        self.n = n
+        self.reset()
+
+    def reset(self) -> None:
+        self.mean_square = 0.0
+        self.count = 0
+
+    def update(self, e: float) -> bool:
+        """Take the residual ``e`` of one sample; return the lock status."""
+        self.count += 1
+        self.mean_square += (e * e - self.mean_square) / min(self.count, self.n)
+        return self.locked
+
+    @property
+    def locked(self) -> bool:
+        return self.count >= self.n and self.mean_square <= self.tol2
