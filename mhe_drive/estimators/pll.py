@@ -140,3 +140,141 @@ class QuadraturePLL:
         The angle is wrapped to ``[-pi, pi)``.
         """
         return pll_step(self.state, x3, x4, self.K_p, self.K_i, self.Ts, self.error == "single")
+
+
+# -- acquisition (flying start) and lock status ------------------------------------------------
+
+
+class FluxCircleFit:
+    r"""Flying start: the active flux of a turning machine from the voltage model alone.
+
+    The voltage model integrated from an unknown start, ``p = int (v - R i) dt - L_q i``
+    (trapezoidal current, ``v`` the interval's voltage), is the active flux plus an unknown
+    constant: ``p = lambda_a + c``. A PM machine's active flux lies on the d axis with the
+    magnitude ``|lambda_a| = psi_f + (L_d - L_q) i_d``, so at speed ``p`` runs on a circle of
+    that radius around ``c``. The circle is fitted by linear least squares (Kasa),
+    ``|p|^2 = 2 p . c + (r^2 - |c|^2)``, on sums with exponential forgetting (time constant
+    ``tau``). Then ``lambda_a = p - c`` gives the angle ``atan2`` without the ``pi``
+    ambiguity of the double-angle error (``psi_f > 0`` fixes the sign), and its rotation
+    per sample the speed ``omega = atan2(q_{k-1} x q_k, q_{k-1} . q_k) / Ts`` (both about the
+    newest centre, ``q_j = p_j - c_k``; first-order
+    filtered at ``1 / tau_w``). The fit is ``done`` when the arc spans enough (the smaller
+    principal spread of ``p`` is at least ``spread`` times the nominal radius: about 120
+    degrees of arc), the fitted radius is within ``radius_tol`` of the nominal one and at
+    least ``n_min`` samples (2 ms, 20 at least) are in.
+    """
+
+    def __init__(self, Ts: float, R: float, L_q: float, tau: float = 0.1, tau_w: float = 1e-3) -> None:
+        self.Ts, self.R, self.L_q = float(Ts), float(R), float(L_q)
+        self.forget = math.exp(-Ts / tau)
+        self.alpha_w = 1.0 - math.exp(-Ts / tau_w)
+        self.spread, self.radius_tol = 0.1, 0.1
+        self.n_min = max(20, round(2e-3 / Ts))
+        self.reset(np.zeros(2))
+
+    def reset(self, lambda_s0: np.ndarray) -> None:
+        """Start the voltage-model integral at ``lambda_s0`` [Wb] and forget the fit."""
+        self.lambda_s = np.asarray(lambda_s0, dtype=float).copy()
+        self.S = np.zeros((3, 3))
+        self.b = np.zeros(3)
+        self.center = np.zeros(2)
+        self.radius = 0.0
+        self.p_prev: np.ndarray | None = None
+        self.history = np.zeros((self.n_min, 2))
+        self.i_prev: np.ndarray | None = None
+        self.omega = 0.0
+        self.n = 0
+
+    def update(self, i_ab: np.ndarray, v_prev: np.ndarray) -> np.ndarray:
+        """Take sample ``k`` (currents [A], the voltage of the interval that ended [V]); return
+        the active-flux estimate ``lambda_a = p - c`` [Wb]."""
+        if self.i_prev is not None:
+            self.lambda_s += self.Ts * (v_prev - self.R * 0.5 * (self.i_prev + i_ab))
+        self.i_prev = i_ab.copy()
+        p = self.lambda_s - self.L_q * i_ab
+        z = np.array([p[0], p[1], 1.0])
+        self.S = self.forget * self.S + np.outer(z, z)
+        self.b = self.forget * self.b + z * (p[0] * p[0] + p[1] * p[1])
+        self.n += 1
+        if self.n >= 3:
+            det = np.linalg.det(self.S)
+            if det > 1e-12 * self.S[2, 2] ** 3 * max(self.S[0, 0], self.S[1, 1], 1e-30) ** 2:
+                u = np.linalg.solve(self.S, self.b)
+                self.center = 0.5 * u[:2]
+                self.radius = math.sqrt(max(u[2] + self.center @ self.center, 0.0))
+        q = p - self.center
+        if self.p_prev is not None:
+            qp = self.p_prev - self.center
+            rate = math.atan2(qp[0] * q[1] - qp[1] * q[0], qp[0] * q[0] + qp[1] * q[1]) / self.Ts
+            self.omega += self.alpha_w * (rate - self.omega) if self.n > 2 else rate - self.omega
+        self.p_prev = p
+        self.history[self.n % self.history.shape[0]] = p
+        return q
+
+    def arc_speed(self) -> float:
+        """The mean rotation rate [rad/s] about the newest centre over the last ``n_min``
+        samples: the speed handed over to the PLL, free of the filter's lag."""
+        m = min(self.n, self.history.shape[0])
+        order = (np.arange(self.n - m + 1, self.n + 1)) % self.history.shape[0]
+        q = self.history[order] - self.center
+        turn = np.arctan2(q[:-1, 0] * q[1:, 1] - q[:-1, 1] * q[1:, 0], np.sum(q[:-1] * q[1:], axis=1))
+        return float(turn.sum()) / ((m - 1) * self.Ts) if m > 1 else self.omega
+
+    def done(self, radius_nominal: float) -> bool:
+        """Whether the fit can be trusted: the arc spans enough and the radius is the nominal
+        ``|lambda_a|`` [Wb] within ``radius_tol``."""
+        if self.n < self.n_min or not radius_nominal > 0.0:
+            return False
+        w = self.S[2, 2]
+        mx, my = self.S[0, 2] / w, self.S[1, 2] / w
+        cxx, cyy, cxy = self.S[0, 0] / w - mx * mx, self.S[1, 1] / w - my * my, self.S[0, 1] / w - mx * my
+        lam_min = 0.5 * (cxx + cyy) - math.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+        spread_ok = lam_min >= (self.spread * radius_nominal) ** 2
+        return spread_ok and abs(self.radius / radius_nominal - 1.0) <= self.radius_tol
+
+
+class LockMonitor:
+    r"""Lock status and ``pi``-lock detection of a Q-PLL on an active-flux vector.
+
+    Per sample, from the flux vector ``x = (x_3, x_4)`` and the PLL's angle ``th``: the
+    magnitude ratio ``rho = |x| / x_nom`` (``x_nom`` the nameplate's active flux in the
+    vector's units) and the alignment ``cos(angle(x) - th)``, ``sin(angle(x) - th)``. Both
+    ``|rho - 1|`` and ``|sin|`` are first-order filtered (time constant ``tau``). Locked:
+    aligned (``cos > 0``), ``|rho - 1|`` filtered below ``rho_tol`` and ``|sin|`` filtered
+    below ``sin_tol``. A ``pi`` lock, the flux pointing against the PLL angle (``cos < 0``
+    with ``rho > 1/2``) on ``n_pi`` consecutive samples, is reported once (``flip``) and the
+    count restarts; the caller turns the PLL by ``pi``. Lost: ``rho`` outside
+    ``[1/2, 2]`` on ``n_lost`` consecutive samples.
+    """
+
+    def __init__(self, Ts: float, tau: float = 5e-3, pi_time: float = 2e-3, lost_time: float = 10e-3) -> None:
+        self.alpha = 1.0 - math.exp(-Ts / tau)
+        self.n_pi = max(3, round(pi_time / Ts))
+        self.n_lost = max(3, round(lost_time / Ts))
+        self.rho_tol, self.sin_tol = 0.15, math.sin(math.radians(10.0))
+        self.reset()
+
+    def reset(self) -> None:
+        self.rho_err, self.sin_err = 1.0, 1.0
+        self.count_pi = self.count_lost = 0
+        self.locked = False
+
+    def update(self, x3: float, x4: float, theta: float, x_nom: float) -> tuple[bool, bool, bool]:
+        """``(locked, flip, lost)`` of this sample (class docstring)."""
+        mag = math.hypot(x3, x4)
+        if not (mag > 0.0 and x_nom > 0.0):
+            self.count_lost += 1
+            self.locked = False
+            return False, False, self.count_lost >= self.n_lost
+        c, s = math.cos(theta), math.sin(theta)
+        cos_e, sin_e = (x3 * c + x4 * s) / mag, (x4 * c - x3 * s) / mag
+        rho = mag / x_nom
+        self.rho_err += self.alpha * (abs(rho - 1.0) - self.rho_err)
+        self.sin_err += self.alpha * (abs(sin_e) - self.sin_err)
+        self.count_pi = self.count_pi + 1 if (cos_e < 0.0 and rho > 0.5) else 0
+        flip = self.count_pi >= self.n_pi
+        if flip:
+            self.count_pi = 0
+        self.count_lost = self.count_lost + 1 if not 0.5 <= rho <= 2.0 else 0
+        self.locked = cos_e > 0.0 and self.rho_err < self.rho_tol and self.sin_err < self.sin_tol
+        return self.locked, flip, self.count_lost >= self.n_lost
