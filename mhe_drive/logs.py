@@ -268,5 +268,7 @@ def read_truth(path: str | Path, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     off = np.flatnonzero(np.abs(cols["t"] - t) > 1e-3 * Ts)
     if off.size:
         r = int(off[0])
-        raise LogFormatError(f"{path.name}: t[{r}] = {cols['t'][r]!r} differs from the log's {t[r]!r}")
+        raise LogFormatError(
+            f"{path.name}: t[{r}] = {float(cols['t'][r])!r} differs from the log's {float(t[r])!r}"
+        )
     return cols["theta"], cols["omega"]

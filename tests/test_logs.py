@@ -109,3 +109,22 @@ def test_write_log_leaves_out_unsensed_phases(tmp_path) -> None:
     assert log.sensed == (0, 2) and log.Ts == 5e-5 and log.theta is None
     m = list(measurements(log))
     assert np.isnan(m[1].i_abc[1]) and m[1].i_abc[2] == -1.0
+
+
+def test_read_truth_checks_rows_and_times(tmp_path) -> None:
+    from mhe_drive.logs import read_truth
+
+    t = np.arange(4) * 1e-4
+    good = tmp_path / "truth.csv"
+    good.write_text("t,theta,omega\n" + "".join(f"{float(v)!r},{0.1 * k},5.0\n" for k, v in enumerate(t)))
+    theta, omega = read_truth(good, t)
+    np.testing.assert_allclose(theta, [0.0, 0.1, 0.2, 0.3])
+    np.testing.assert_allclose(omega, 5.0)
+    with pytest.raises(LogFormatError, match="4 rows, the log has 5"):
+        read_truth(good, np.arange(5) * 1e-4)
+    with pytest.raises(LogFormatError, match=r"t\[1\] = 0.0001 differs"):
+        read_truth(good, np.arange(4) * 2e-4)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,theta\n0,0\n0.0001,0\n")
+    with pytest.raises(LogFormatError, match="'omega' is missing"):
+        read_truth(bad, t[:2])

@@ -420,3 +420,40 @@ def test_recorder_keeps_any_stage_and_newest_stage_activity_per_group() -> None:
     assert list(by_kind) == ["x", "w", "v", "poly", "psi"]
     assert by_kind["x"].tolist() == recorder.active_any["x2"].tolist() and not by_kind["w"].any()
     assert recorder.turnaround.shape == (6,) and recorder.k == 7
+
+
+class _Locking:
+    """Reports ``locked`` from sample 20 on and a reset (flagged) at sample 40."""
+
+    provides = frozenset({"theta", "omega"})
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        pass
+
+    def step(self, meas):
+        from mhe_drive.estimators.base import Estimate
+
+        return Estimate(
+            theta=0.0, omega=0.0, ok=meas.k != 40, info={"locked": meas.k >= 20, "reset": meas.k == 40}
+        )
+
+
+def test_simulated_runs_count_locked_samples_resets_and_flagged_samples() -> None:
+    from mhe_drive.drive.profiles import get_profile
+    from mhe_drive.drive.sets import drive_parameters
+    from mhe_drive.experiments.simulation import RecordingEstimator, evaluate, lock_metrics
+    from mhe_drive.simulate import simulate
+
+    drive, profile = drive_parameters("andersson2018"), get_profile("andersson2018-torque-step")
+    recorder = RecordingEstimator(_Locking(), 80)
+    result = simulate(drive, profile, duration=80 * drive.Ts, estimator=recorder)
+    metrics = evaluate(result, recorder, profile, skip=0.0).metrics
+    assert metrics["locked_fraction"] == pytest.approx(60 / 80)
+    assert metrics["resets"] == 1.0 and metrics["flagged_fraction"] == pytest.approx(1 / 80)
+    late = evaluate(result, recorder, profile, skip=41 * drive.Ts).metrics
+    assert late["locked_fraction"] == 1.0 and late["resets"] == 0.0
+    # an estimator that reports neither has neither metric
+    assert lock_metrics({}, np.ones(5, dtype=bool)) == {}
+    # locked reported on some samples only: the fraction is over those
+    partial = lock_metrics({"locked": np.array([np.nan, 1.0, 0.0, 1.0])}, np.ones(4, dtype=bool))
+    assert partial == {"locked_fraction": pytest.approx(2 / 3), "resets": 0.0}
