@@ -331,6 +331,8 @@ class NewtonResult:
         ``c = r'r`` at the returned point [V^2].
     grad_norm : float
         ``||grad c||`` at the returned point.
+    cost_guess : float
+        ``c`` at the guess [V^2]: the prediction residual an estimator's lock test uses.
     """
 
     theta: float
@@ -340,17 +342,14 @@ class NewtonResult:
     rho: float
     cost: float
     grad_norm: float
+    cost_guess: float = math.nan
 
 
 def solve_newton(
-    model: DirectModel,
-    theta_g: float,
-    omega_g: float,
-    i_ab: np.ndarray,
-    di_ab: np.ndarray,
-    v_bar: np.ndarray,
+    model: DirectModel, theta_g: float, omega_g: float,
+    i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray,
     settings: NewtonSettings | None = None,
-) -> NewtonResult:
+) -> NewtonResult:  # fmt: skip
     r"""Minimize ``c = ||r||^2`` (002 eq. 2, 6) by Newton's method from the guess.
 
     ``z <- z - gamma H_c^-1 grad c`` from ``z_g = (theta_g / pi, omega_g / Omega)``, at most
@@ -370,15 +369,16 @@ def solve_newton(
     i_ab, di_ab, v_bar
         Current [A], current derivative [A/s], compensated voltage [V] (alpha-beta).
     settings
-        Iteration cap, tolerance, step size.
+        Iteration cap, tolerance, step size. The result's ``cost_guess`` is ``c`` at the guess.
     """
     s = NewtonSettings() if settings is None else settings
     z1_g, z2_g = model.normalize(theta_g, omega_g)
     z1, z2 = z1_g, z2_g
     exact = s.hessian != "gauss-newton"
-    n = 0
+    n, cost0 = 0, math.nan
     while True:
         _, _, g1, g2, h11, h12, h22, cost = _derivatives_at(model, z1, z2, i_ab, di_ab, v_bar, exact)
+        cost0 = cost if n == 0 else cost0
         grad_norm = math.hypot(g1, g2)
         lam = lambda_min_2x2(h11, h12, h22)
         final = grad_norm <= s.eps or n == s.max_iter
@@ -388,16 +388,47 @@ def solve_newton(
             lam = lambda_min_2x2(h11, h12, h22)
         if not lam > 0.0:  # also catches NaN
             _, _, g1, g2, _, _, _, cost_g = _derivatives_at(model, z1_g, z2_g, i_ab, di_ab, v_bar, exact)
-            return NewtonResult(theta_g, omega_g, NewtonStatus.NOT_CONVEX, n, 0.0, cost_g, math.hypot(g1, g2))
+            status = NewtonStatus.NOT_CONVEX
+            return NewtonResult(theta_g, omega_g, status, n, 0.0, cost_g, math.hypot(g1, g2), cost0)
         if final:
             status = NewtonStatus.CONVERGED if grad_norm <= s.eps else NewtonStatus.MAX_ITER
             theta, omega = model.denormalize(z1, z2)
             if abs(theta - theta_g) > s.theta_domain or abs(omega - omega_g) > s.omega_domain:
                 _, _, g1, g2, _, _, _, cost_g = _derivatives_at(model, z1_g, z2_g, i_ab, di_ab, v_bar, exact)
                 status = NewtonStatus.OUT_OF_DOMAIN
-                return NewtonResult(theta_g, omega_g, status, n, 0.0, cost_g, math.hypot(g1, g2))
-            return NewtonResult(theta, omega, status, n, 0.5 * math.sqrt(lam), cost, grad_norm)
+                return NewtonResult(theta_g, omega_g, status, n, 0.0, cost_g, math.hypot(g1, g2), cost0)
+            return NewtonResult(theta, omega, status, n, 0.5 * math.sqrt(lam), cost, grad_norm, cost0)
         det = h11 * h22 - h12 * h12
         z1 -= s.step * (h22 * g1 - h12 * g2) / det
         z2 -= s.step * (h11 * g2 - h12 * g1) / det
         n += 1
+
+
+def coarse_search(
+    model: DirectModel, i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray, n_grid: int = 36
+) -> tuple[float, float, float]:
+    r"""Global minimum of ``c = r'r`` (002 eq. 2, 6) over the angle, by a grid, for one sample.
+
+    The residual is affine in the speed, ``r = a(theta) + omega b(theta)`` with
+    ``a = (L_S I + L_D Qm(2 theta)) di - v_bar`` and
+    ``b = 2 L_D Qm'(2 theta) i + psi_f [-sin theta, cos theta]``, so for each angle the best
+    speed is ``omega* = -a'b / b'b`` and the concentrated cost ``a'a - (a'b)^2 / b'b``. As
+    ``a(theta + pi) = a(theta)`` and ``b(theta + pi) = -b(theta)``, ``(theta + pi, -omega*)``
+    fits every sample exactly as well as ``(theta, omega*)``: the grid covers ``[0, pi)``
+    (``n_grid`` angles) and the caller picks the polarity. Returns ``(theta, omega*, c)``
+    at the best grid angle [rad, rad/s, V^2].
+    """
+    th = np.arange(n_grid) * (math.pi / n_grid)
+    c1, s1, c2, s2 = np.cos(th), np.sin(th), np.cos(2.0 * th), np.sin(2.0 * th)
+    L_S, L_D, psi = model.L_S, model.L_D, model.psi_f
+    ia, ib, da, db = float(i_ab[0]), float(i_ab[1]), float(di_ab[0]), float(di_ab[1])
+    a_a = L_S * da + L_D * (c2 * da + s2 * db) - float(v_bar[0])
+    a_b = L_S * db + L_D * (s2 * da - c2 * db) - float(v_bar[1])
+    b_a = 2.0 * L_D * (-s2 * ia + c2 * ib) - psi * s1
+    b_b = 2.0 * L_D * (c2 * ia + s2 * ib) + psi * c1
+    ab = a_a * b_a + a_b * b_b
+    bb = b_a * b_a + b_b * b_b
+    bb = np.maximum(bb, 1e-300)
+    cost = a_a * a_a + a_b * a_b - ab * ab / bb
+    j = int(np.argmin(cost))
+    return float(th[j]), float(-ab[j] / bb[j]), float(cost[j])

@@ -28,15 +28,22 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from formulations.direct import HESSIANS, DirectModel, NewtonSettings, NewtonStatus, solve_newton
-from formulations.fir import BoundedFIRFilter, FIRFilter
+from formulations.direct import (
+    HESSIANS,
+    DirectModel,
+    NewtonResult,
+    NewtonSettings,
+    NewtonStatus,
+    coarse_search,
+    residual,
+    solve_newton,
+)
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
 from mhe_drive.estimators._common import (
@@ -46,14 +53,22 @@ from mhe_drive.estimators._common import (
     solver_settings,
 )
 from mhe_drive.estimators.base import Estimate, Measurement
-from mhe_drive.estimators.dual_pll import DualPLL, DualPLLParameters
+from mhe_drive.estimators.dual_pll import (
+    LOCK_LOST,
+    DualPLLParameters,
+    LockMonitor,
+    OutputFilter,
+    make_output_filter,
+)
 from mhe_drive.signals import clarke, inverse_clarke, wrap_to_pi
-from solvers import InvalidSettingsError, SolverSettings, available_solvers
+from solvers import SolverSettings, available_solvers
 
 OUTPUT_FILTERS = ("none", "fir", "dual-pll")
 GUESSES = ("raw", "filtered")
 #: Default settings of the bounded FIR's QP backend (the keys ``solver_settings`` overrides).
 FIR_SOLVER_SETTINGS: dict[str, Any] = {"eps_abs": 1e-9, "eps_rel": 1e-9}
+#: Consecutive consistent samples that end a coarse search.
+ACQUIRE_SAMPLES = 10
 
 
 def measured_currents(i_abc: np.ndarray) -> np.ndarray:
@@ -63,112 +78,6 @@ def measured_currents(i_abc: np.ndarray) -> np.ndarray:
     if not valid:
         raise ParameterError(f"i_abc: direct estimation needs at least two sensed phases, got {i_abc!r}")
     return i_ab
-
-
-class _PassThrough:
-    """No output filter: the output is the raw estimate."""
-
-    def __init__(self, Ts: float) -> None:
-        self.Ts = Ts
-
-    def reset(self, theta0: float, omega0: float) -> None:
-        self.theta, self.omega = wrap_to_pi(theta0), float(omega0)
-
-    def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
-        self.theta, self.omega = theta, omega
-        return theta, omega, True
-
-    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
-        self.theta, self.omega = wrap_to_pi(self.theta + d_theta), self.omega + d_omega
-        return self.theta, self.omega
-
-    def coast(self) -> tuple[float, float, bool]:
-        return self.update(wrap_to_pi(self.theta + self.Ts * self.omega), self.omega)
-
-
-class _FIROutput:
-    """FIR least-squares output filter over the last ``N + 1`` raw estimates (002 eq. 7-11).
-
-    Angles are stored unwrapped (each new angle is placed within pi of the previous one) and
-    handed to the fit relative to the newest, so the numbers stay small.
-    """
-
-    def __init__(self, fir: FIRFilter, bounded: BoundedFIRFilter | None, Ts: float) -> None:
-        self.fir = fir
-        self.bounded = bounded
-        self.Ts = Ts
-        self.theta_buf: deque[float] = deque(maxlen=fir.N + 1)
-        self.omega_buf: deque[float] = deque(maxlen=fir.N + 1)
-
-    def reset(self, theta0: float, omega0: float) -> None:
-        """Fill the window with the history of a constant-speed motion ending at ``theta0``."""
-        self.theta_buf.clear()
-        self.omega_buf.clear()
-        for j in range(self.fir.N, -1, -1):
-            self.theta_buf.appendleft(theta0 - j * self.Ts * omega0)
-            self.omega_buf.appendleft(float(omega0))
-        self.theta, self.omega = wrap_to_pi(theta0), float(omega0)
-
-    def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
-        last = self.theta_buf[0]
-        self.theta_buf.appendleft(last + wrap_to_pi(theta - last))
-        self.omega_buf.appendleft(omega)
-        ref = self.theta_buf[0]
-        th = np.fromiter(self.theta_buf, float, len(self.theta_buf)) - ref
-        om = np.fromiter(self.omega_buf, float, len(self.omega_buf))
-        ok = True
-        if self.bounded is None:
-            xi = self.fir.fit(th, om)
-        else:
-            sol = self.bounded.solve(th, om)
-            ok = sol.status.ok
-            xi = sol.x if ok else np.array([0.0, omega, 0.0])  # failed solve: pass the raw estimate
-        if abs(ref) > 64.0 * math.pi:  # rebase the stored angles by whole turns
-            shift = 2.0 * math.pi * round(ref / (2.0 * math.pi))
-            for j in range(len(self.theta_buf)):
-                self.theta_buf[j] -= shift
-        self.theta, self.omega = wrap_to_pi(ref + float(xi[2])), float(xi[1])
-        return self.theta, self.omega, ok
-
-    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
-        for j in range(len(self.theta_buf)):
-            self.theta_buf[j] += d_theta
-            self.omega_buf[j] += d_omega
-        self.theta, self.omega = wrap_to_pi(self.theta + d_theta), self.omega + d_omega
-        return self.theta, self.omega
-
-    def coast(self) -> tuple[float, float, bool]:
-        """A sample without a direct estimate: the window takes the extrapolated output."""
-        return self.update(wrap_to_pi(self.theta + self.Ts * self.omega), self.omega)
-
-
-class _PLLOutput:
-    """Dual-PLL output filter (002 Fig. 3)."""
-
-    def __init__(self, pll: DualPLL) -> None:
-        self.pll = pll
-
-    def reset(self, theta0: float, omega0: float) -> None:
-        self.pll.reset(theta0, omega0)
-
-    def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
-        th, om = self.pll.update(theta, omega)
-        return th, om, True
-
-    def coast(self) -> tuple[float, float, bool]:
-        th, om = self.pll.coast()
-        return th, om, True
-
-    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
-        return self.pll.offset(d_theta, d_omega)
-
-    @property
-    def theta(self) -> float:
-        return self.pll.theta_f
-
-    @property
-    def omega(self) -> float:
-        return self.pll.omega_f
 
 
 @dataclass(frozen=True)
@@ -220,8 +129,9 @@ class DirectEstimatorConfig:
         Its settings, keys the fields of :class:`solvers.SolverSettings`; a key not given
         takes :data:`FIR_SOLVER_SETTINGS` (``eps_abs = eps_rel = 1e-9``) or, beyond those,
         the settings' own default.
-    pll_bandwidth : float
-        Dual-PLL position bandwidth ``f_bw`` [Hz] (default 1000).
+    pll_bandwidth : float or None
+        Dual-PLL position bandwidth ``f_bw`` [Hz]; ``None`` (default): ``1 / (20 Ts)``, the
+        paper's 1 kHz at 20 kHz (its highest stable bandwidth, 1/20 of the sampling rate).
     pll_k2_ratio, pll_k3_ratio : float
         ``k2/k1`` and ``k3/k1`` (defaults 1e-2 and 1).
     compensate_resistance : bool
@@ -230,6 +140,13 @@ class DirectEstimatorConfig:
         Per-phase inverter voltage error ``dv = (T_i / T_sw) V_dc + V_on`` [V] to compensate:
         ``v_bar -= dv T sign(i_abc)`` with the interval's mean current (default 0: none, as
         in the paper's results).
+    acquisition : bool
+        Flying start and re-acquisition (default True): the coarse search over the angle
+        while the prediction residual says the estimate is lost, and the polarity check
+        (:class:`LockMonitor`); False runs Newton from the guess only, as the paper does.
+    sigma_v : float or None
+        Residual noise scale of the lock test [V]; ``None`` (default): ``2 L_S sigma_i / Ts``,
+        the difference quotient's noise for a current noise ``sigma_i = 0.005 psi_f / L_q``.
     """
 
     omega_base: float | None = None
@@ -247,11 +164,13 @@ class DirectEstimatorConfig:
     omega_max: float = math.inf
     solver: str = "clarabel"
     solver_settings: Mapping[str, Any] | None = None
-    pll_bandwidth: float = 1000.0
+    pll_bandwidth: float | None = None
     pll_k2_ratio: float = 1e-2
     pll_k3_ratio: float = 1.0
     compensate_resistance: bool = True
     inverter_drop: float = 0.0
+    acquisition: bool = True
+    sigma_v: float | None = None
 
     def __post_init__(self) -> None:
         def number(name: str, *, low: float, strict: bool, allow_inf: bool = False) -> None:
@@ -275,7 +194,9 @@ class DirectEstimatorConfig:
         number("omega_domain", low=0.0, strict=True, allow_inf=True)
         number("alpha_max", low=0.0, strict=True, allow_inf=True)
         number("omega_max", low=0.0, strict=True, allow_inf=True)
-        number("pll_bandwidth", low=0.0, strict=True)
+        for name in ("pll_bandwidth", "sigma_v"):
+            if getattr(self, name) is not None:
+                number(name, low=0.0, strict=True)
         number("pll_k2_ratio", low=0.0, strict=True)
         number("pll_k3_ratio", low=0.0, strict=True)
         for name, low in (("max_iter", 1), ("fir_N", 0)):
@@ -290,8 +211,9 @@ class DirectEstimatorConfig:
             raise ConfigError(
                 f"output_filter = {self.output_filter!r}: allowed values are {list(OUTPUT_FILTERS)}"
             )
-        if not isinstance(self.compensate_resistance, bool):
-            raise ConfigError(f"compensate_resistance = {self.compensate_resistance!r}: expected a bool")
+        for name in ("compensate_resistance", "acquisition"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} = {getattr(self, name)!r}: expected a bool")
         if self.bounded_fir:
             solvers = available_solvers()
             if self.solver not in solvers:
@@ -309,6 +231,36 @@ class DirectEstimatorConfig:
         return solver_settings("", self.solver_settings, FIR_SOLVER_SETTINGS)
 
 
+def nameplate_config(
+    motor: MotorParameters, Ts: float, config: DirectEstimatorConfig
+) -> DirectEstimatorConfig:
+    """``config`` with the nameplate rules filled in where it says ``None`` (docs/defaults.md):
+    ``omega_base = n_p 2 pi 25``, ``pll_bandwidth = 1 / (20 Ts)``,
+    ``sigma_v = 2 L_S (0.005 psi_f / L_q) / Ts``."""
+    sigma_v = (motor.L_d + motor.L_q) * 0.005 * (motor.psi_f / motor.L_q) / Ts  # 2 L_S sigma_i / Ts
+    return replace(
+        config,
+        omega_base=motor.n_p * 2.0 * math.pi * 25.0 if config.omega_base is None else config.omega_base,
+        pll_bandwidth=1.0 / (20.0 * Ts) if config.pll_bandwidth is None else config.pll_bandwidth,
+        sigma_v=sigma_v if config.sigma_v is None else config.sigma_v,
+    )
+
+
+def _output_filter(config: DirectEstimatorConfig, Ts: float) -> OutputFilter:
+    assert config.pll_bandwidth is not None
+    pll = DualPLLParameters(config.pll_bandwidth, config.pll_k2_ratio, config.pll_k3_ratio)
+    bounds = (config.alpha_max, config.omega_max) if config.bounded_fir else None
+    return make_output_filter(
+        config.output_filter,
+        Ts,
+        fir_N=config.fir_N,
+        bounds=bounds,
+        solver=config.solver,
+        settings=config.qp_settings(),
+        pll=pll,
+    )
+
+
 class DirectEstimator:
     """Direct position/speed estimator (002) implementing the :class:`Estimator` protocol.
 
@@ -323,9 +275,12 @@ class DirectEstimator:
 
     Diagnostics in ``Estimate.info``: ``rho`` (robustness factor of this sample's solution),
     ``theta_raw``/``omega_raw`` (after the selective filter), ``rejected`` (selective filter
-    fired), ``newton`` (:class:`~formulations.direct.NewtonStatus` value), ``filter_ok``.
-    ``Estimate.ok`` is False when the sample's estimate is the guess (Hessian not positive
-    definite, or rejected by the selective filter) or the bounded FIR's QP failed.
+    fired), ``newton`` (:class:`~formulations.direct.NewtonStatus` value), ``filter_ok``,
+    ``locked`` (:class:`LockMonitor`), ``searching`` (the coarse search ran), ``flipped`` (the
+    polarity check turned the estimate by pi), ``reset`` (re-initialized after a non-finite
+    state). ``Estimate.ok`` is False when the sample's estimate is the guess (Hessian not
+    positive definite, or rejected by the selective filter), the bounded FIR's QP failed, or
+    the input or the state was not finite.
     """
 
     provides = frozenset({"theta", "omega"})
@@ -333,11 +288,9 @@ class DirectEstimator:
     def __init__(self, motor: MotorParameters, Ts: float, config: DirectEstimatorConfig) -> None:
         self.Ts = check_motor_and_Ts("direct", motor, Ts, error=ParameterError)
         self.motor = motor
-        omega_base = config.omega_base
-        if omega_base is None:  # the electrical speed of 1500 rpm
-            omega_base = motor.n_p * 2.0 * math.pi * 25.0
-        self.config = replace(config, omega_base=omega_base)
-        self.model = DirectModel(L_d=motor.L_d, L_q=motor.L_q, psi_f=motor.psi_f, Omega=omega_base)
+        self.config = config = nameplate_config(motor, self.Ts, config)
+        assert config.omega_base is not None and config.sigma_v is not None
+        self.model = DirectModel(L_d=motor.L_d, L_q=motor.L_q, psi_f=motor.psi_f, Omega=config.omega_base)
         self.newton = NewtonSettings(
             max_iter=config.max_iter,
             eps=config.eps,
@@ -346,34 +299,26 @@ class DirectEstimator:
             theta_domain=config.theta_domain,
             omega_domain=config.omega_domain,
         )
-        self.filter: _PassThrough | _FIROutput | _PLLOutput
-        if config.output_filter == "none":
-            self.filter = _PassThrough(self.Ts)
-        elif config.output_filter == "fir":
-            bounded = None
-            if config.bounded_fir:
-                try:
-                    bounded = BoundedFIRFilter(
-                        config.fir_N,
-                        self.Ts,
-                        alpha_max=config.alpha_max,
-                        omega_max=config.omega_max,
-                        solver=config.solver,
-                        settings=config.qp_settings(),
-                    )
-                except InvalidSettingsError as exc:
-                    raise ConfigError(f"solver_settings: {exc}") from exc
-            self.filter = _FIROutput(FIRFilter(config.fir_N, self.Ts), bounded, self.Ts)
-        else:
-            pll = DualPLLParameters(config.pll_bandwidth, config.pll_k2_ratio, config.pll_k3_ratio)
-            self.filter = _PLLOutput(DualPLL(pll, self.Ts))
+        self.newton_search = replace(self.newton, theta_domain=math.inf, omega_domain=math.inf)
+        self.i_limit = 100.0 * motor.psi_f / min(motor.L_d, motor.L_q)  # 100 short-circuit currents
+        self.omega_limit = 100.0 * config.omega_base
+        self.filter = _output_filter(config, self.Ts)
+        self.lock = LockMonitor(config.sigma_v, self.Ts)
+        self._sensed: int | None = None
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
-        """Forget the past; start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s]."""
+        """Forget the past; start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s].
+
+        ``(0, 0)`` means no knowledge: the estimate counts as not locked, and (with
+        ``acquisition``) a wrong start is left by the coarse search and the polarity check.
+        """
         self._i_prev: np.ndarray | None = None
         self._theta_raw, self._omega_raw = wrap_to_pi(theta0), float(omega0)
         self.filter.reset(theta0, omega0)
+        self.lock.reset(known=(theta0, omega0) != (0.0, 0.0))
+        self._searching = False
+        self._acquired = 0
 
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
         """Shift the estimator's state by an estimation error, as in 002 Fig. 6.
@@ -386,31 +331,110 @@ class DirectEstimator:
         self._omega_raw += d_omega
         return self.filter.offset(d_theta, d_omega)
 
-    def step(self, meas: Measurement) -> Estimate:
-        """Process sample ``k``: Newton, selective filter, output filter (module docstring)."""
-        i_ab = measured_currents(meas.i_abc)
-        i_prev = self._i_prev
-        self._i_prev = i_ab
-        theta_out, omega_out = self.filter.theta, self.filter.omega
-        if i_prev is None:  # first sample: no current derivative yet
-            return Estimate(theta=theta_out, omega=omega_out, ok=True, info={"startup": True})
-        Ts = self.Ts
-        half = 0.5 * Ts
-        i_mid = 0.5 * (i_prev + i_ab)
-        di_ab = (i_ab - i_prev) / Ts
+    def _currents(self, meas: Measurement) -> np.ndarray | None:
+        """The alpha-beta current, or None for an unusable sample (a non-finite value, beyond
+        100 short-circuit currents, or fewer sensed phases than at the first sample). Fewer
+        than two sensed phases at the first sample: :class:`ConfigError`."""
+        sensed = int(np.count_nonzero(~np.isnan(meas.i_abc)))
+        if self._sensed is None:
+            if sensed < 2:
+                raise ConfigError(f"direct needs two or three sensed phase currents, got {sensed}")
+            self._sensed = sensed
+        i_ab, valid = clarke_currents(meas.i_abc)
+        if not valid or sensed < self._sensed or not float(np.max(np.abs(i_ab))) <= self.i_limit:
+            return None
+        return i_ab
+
+    def _flagged(self, reset: bool) -> Estimate:
+        """A sample without a usable estimate: the output filter predicts (or restarts)."""
+        self._i_prev = None
+        if reset:
+            self.reset()
+        theta, omega = self.filter.theta, self.filter.omega
+        if not reset:
+            theta, omega, _ = self.filter.coast()
+        info = {"locked": False, "reset": reset, "searching": self._searching}
+        return Estimate(theta=theta, omega=omega, ok=False, info=info)
+
+    def _v_bar(self, meas: Measurement, i_mid: np.ndarray) -> np.ndarray:
+        """``v - R i - dv`` (module docstring)."""
         v_bar = np.asarray(meas.v_ab_prev, dtype=float)
         if self.config.compensate_resistance:
             v_bar = v_bar - self.motor.R * i_mid
         if self.config.inverter_drop > 0.0:
             sign_abc = np.sign(inverse_clarke(i_mid[0], i_mid[1]))
             v_bar = v_bar - self.config.inverter_drop * np.array(clarke(*sign_abc))
+        return v_bar
+
+    def _solve(
+        self, theta_g: float, omega_g: float, i_mid: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
+    ) -> NewtonResult:
+        """Newton from the guess; while searching, from the coarse search's best angle (of the
+        two polarities the one nearer the guess), with no search domain."""
+        if not self._searching:
+            return solve_newton(self.model, theta_g, omega_g, i_mid, di_ab, v_bar, self.newton)
+        theta_c, omega_c, _ = coarse_search(self.model, i_mid, di_ab, v_bar)
+        if abs(wrap_to_pi(theta_c - theta_g)) > 0.5 * math.pi:
+            theta_c, omega_c = wrap_to_pi(theta_c + math.pi), -omega_c
+        res = solve_newton(self.model, theta_c, omega_c, i_mid, di_ab, v_bar, self.newton_search)
+        cost_g = float(np.sum(residual(self.model, theta_g, omega_g, i_mid, di_ab, v_bar) ** 2))
+        return replace(res, cost_guess=cost_g)
+
+    def _filter(self, theta_raw: float, omega_raw: float, replaced: bool) -> tuple[float, float, bool]:
+        """The output filter's step; while searching, a raw estimate more than pi/4 from the
+        filter's prediction restarts the filter on it."""
+        if self._searching and not replaced:
+            pred = self.filter.theta + self.Ts * self.filter.omega
+            if abs(wrap_to_pi(theta_raw - pred)) > 0.25 * math.pi:
+                self._acquired = 0
+                self.filter.reset(theta_raw, omega_raw)
+                return self.filter.theta, self.filter.omega, True
+            self._acquired += 1
+            if self._acquired >= ACQUIRE_SAMPLES:
+                self._searching = False
+        if replaced and self.config.guess == "filtered":
+            return self.filter.coast()  # no information: predict
+        return self.filter.update(theta_raw, omega_raw)
+
+    def _supervise(self, res: NewtonResult, solved: bool, theta_f: float, omega_f: float) -> bool:
+        """Lock monitor, search trigger and polarity check; True when the output was flipped."""
+        self.lock.update(res.cost_guess, res.rho, solved)
+        if not self.config.acquisition:
+            return False
+        if not self._searching and self.lock.cost >= LOCK_LOST:
+            self._searching, self._acquired = True, 0
+        if not self.lock.polarity(theta_f, omega_f):
+            return False
+        self._theta_raw, self._omega_raw = wrap_to_pi(self._theta_raw + math.pi), -self._omega_raw
+        self.filter.reset(theta_f + math.pi, -omega_f)
+        return True
+
+    def step(self, meas: Measurement) -> Estimate:
+        """Process sample ``k``: Newton, selective filter, output filter (module docstring)."""
+        i_ab = self._currents(meas)
+        if i_ab is None:
+            return self._flagged(reset=False)
+        i_prev = self._i_prev
+        self._i_prev = i_ab
+        theta_out, omega_out = self.filter.theta, self.filter.omega
+        if i_prev is None:  # first sample: no current derivative yet
+            start = {"startup": True, "locked": False, "reset": False, "searching": self._searching}
+            return Estimate(theta=theta_out, omega=omega_out, ok=True, info=start)
+        Ts = self.Ts
+        half = 0.5 * Ts
+        i_mid = 0.5 * (i_prev + i_ab)
+        di_ab = (i_ab - i_prev) / Ts
+        v_bar = self._v_bar(meas, i_mid)
+        if not (math.isfinite(v_bar[0]) and math.isfinite(v_bar[1])):
+            return self._flagged(reset=False)
         if self.config.guess == "raw":
             theta_b, omega_b = self._theta_raw, self._omega_raw
         else:
             theta_b, omega_b = theta_out, omega_out
         theta_g = theta_b + half * omega_b  # midpoint of [t_{k-1}, t_k)
+        searching = self._searching
         t0 = time.perf_counter()
-        res = solve_newton(self.model, theta_g, omega_b, i_mid, di_ab, v_bar, self.newton)
+        res = self._solve(theta_g, omega_b, i_mid, di_ab, v_bar)
         solve_time = time.perf_counter() - t0
         guessed = res.status in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN)
         rejected = not guessed and res.rho < self.config.rho_min
@@ -419,10 +443,12 @@ class DirectEstimator:
         else:
             theta_raw, omega_raw = wrap_to_pi(res.theta + half * res.omega), res.omega
         self._theta_raw, self._omega_raw = theta_raw, omega_raw
-        if (rejected or guessed) and self.config.guess == "filtered":
-            theta_f, omega_f, filter_ok = self.filter.coast()  # no information: predict
-        else:
-            theta_f, omega_f, filter_ok = self.filter.update(theta_raw, omega_raw)
+        theta_f, omega_f, filter_ok = self._filter(theta_raw, omega_raw, rejected or guessed)
+        if not (math.isfinite(theta_f) and abs(omega_f) <= self.omega_limit):
+            return self._flagged(reset=True)
+        flipped = self._supervise(res, not (rejected or guessed), theta_f, omega_f)
+        if flipped:
+            theta_f, omega_f = self.filter.theta, self.filter.omega
         info: dict[str, Any] = {
             "rho": res.rho,
             "theta_raw": theta_raw,
@@ -430,11 +456,20 @@ class DirectEstimator:
             "rejected": rejected,
             "newton": res.status.value,
             "filter_ok": filter_ok,
+            "locked": self.locked,
+            "searching": searching,
+            "flipped": flipped,
+            "reset": False,
         }
         ok = filter_ok and not rejected and not guessed
         return Estimate(
             theta=theta_f, omega=omega_f, ok=ok, solve_time=solve_time, iterations=res.iterations, info=info
         )
+
+    @property
+    def locked(self) -> bool:
+        """Tracking (no search running), polarity confirmed, residuals consistent (:class:`LockMonitor`)."""
+        return not self._searching and self.lock.polarity_known and self.lock.consistent
 
 
 def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> DirectEstimator:

@@ -20,15 +20,25 @@ Discretization (sample period ``Ts``): each first-order correction uses the zero
 equivalent gain ``g = 1 - exp(-k Ts)``, so the discrete loop keeps the continuous time
 constant ``1/k`` and stays stable for any ``k Ts``; angle errors are wrapped to
 ``[-pi, pi)`` (:func:`mhe_drive.signals.wrap_to_pi`). Units: rad (electrical), rad/s (electrical), s.
+
+The module also holds the direct estimator's three output filters behind one interface
+(``reset``, ``update``, ``coast``, ``offset``, ``theta``, ``omega``): :class:`PassThrough`,
+:class:`FIROutput` (002 eq. 7-11) and :class:`PLLOutput` (this dual PLL), and the lock
+status that supervises them (:class:`LockMonitor`).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
-from mhe_drive.errors import ParameterError
+import numpy as np
+
+from formulations.fir import BoundedFIRFilter, FIRFilter
+from mhe_drive.errors import ConfigError, ParameterError
 from mhe_drive.signals import wrap_to_pi
+from solvers import InvalidSettingsError, SolverSettings
 
 
 @dataclass(frozen=True)
@@ -129,3 +139,212 @@ class DualPLL:
         self.omega_lp += d_omega
         self.omega_f += d_omega
         return self.theta_f, self.omega_f
+
+
+# -- the direct estimator's output filters behind one interface ---------------------------------
+
+
+class PassThrough:
+    """No output filter: the output is the raw estimate."""
+
+    def __init__(self, Ts: float) -> None:
+        self.Ts = Ts
+
+    def reset(self, theta0: float, omega0: float) -> None:
+        self.theta, self.omega = wrap_to_pi(theta0), float(omega0)
+
+    def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
+        self.theta, self.omega = theta, omega
+        return theta, omega, True
+
+    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
+        self.theta, self.omega = wrap_to_pi(self.theta + d_theta), self.omega + d_omega
+        return self.theta, self.omega
+
+    def coast(self) -> tuple[float, float, bool]:
+        return self.update(wrap_to_pi(self.theta + self.Ts * self.omega), self.omega)
+
+
+class FIROutput:
+    """FIR least-squares output filter over the last ``N + 1`` raw estimates (002 eq. 7-11).
+
+    Angles are stored unwrapped (each new angle is placed within pi of the previous one) and
+    handed to the fit relative to the newest, so the numbers stay small.
+    """
+
+    def __init__(self, fir: FIRFilter, bounded: BoundedFIRFilter | None, Ts: float) -> None:
+        self.fir = fir
+        self.bounded = bounded
+        self.Ts = Ts
+        self.theta_buf: deque[float] = deque(maxlen=fir.N + 1)
+        self.omega_buf: deque[float] = deque(maxlen=fir.N + 1)
+
+    def reset(self, theta0: float, omega0: float) -> None:
+        """Fill the window with the history of a constant-speed motion ending at ``theta0``."""
+        self.theta_buf.clear()
+        self.omega_buf.clear()
+        for j in range(self.fir.N, -1, -1):
+            self.theta_buf.appendleft(theta0 - j * self.Ts * omega0)
+            self.omega_buf.appendleft(float(omega0))
+        self.theta, self.omega = wrap_to_pi(theta0), float(omega0)
+
+    def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
+        last = self.theta_buf[0]
+        self.theta_buf.appendleft(last + wrap_to_pi(theta - last))
+        self.omega_buf.appendleft(omega)
+        ref = self.theta_buf[0]
+        th = np.fromiter(self.theta_buf, float, len(self.theta_buf)) - ref
+        om = np.fromiter(self.omega_buf, float, len(self.omega_buf))
+        ok = True
+        if self.bounded is None:
+            xi = self.fir.fit(th, om)
+        else:
+            sol = self.bounded.solve(th, om)
+            ok = sol.status.ok
+            xi = sol.x if ok else np.array([0.0, omega, 0.0])  # failed solve: pass the raw estimate
+        if abs(ref) > 64.0 * math.pi:  # rebase the stored angles by whole turns
+            shift = 2.0 * math.pi * round(ref / (2.0 * math.pi))
+            for j in range(len(self.theta_buf)):
+                self.theta_buf[j] -= shift
+        self.theta, self.omega = wrap_to_pi(ref + float(xi[2])), float(xi[1])
+        return self.theta, self.omega, ok
+
+    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
+        for j in range(len(self.theta_buf)):
+            self.theta_buf[j] += d_theta
+            self.omega_buf[j] += d_omega
+        self.theta, self.omega = wrap_to_pi(self.theta + d_theta), self.omega + d_omega
+        return self.theta, self.omega
+
+    def coast(self) -> tuple[float, float, bool]:
+        """A sample without a direct estimate: the window takes the extrapolated output."""
+        return self.update(wrap_to_pi(self.theta + self.Ts * self.omega), self.omega)
+
+
+class PLLOutput:
+    """Dual-PLL output filter (002 Fig. 3)."""
+
+    def __init__(self, pll: DualPLL) -> None:
+        self.pll = pll
+
+    def reset(self, theta0: float, omega0: float) -> None:
+        self.pll.reset(theta0, omega0)
+
+    def update(self, theta: float, omega: float) -> tuple[float, float, bool]:
+        th, om = self.pll.update(theta, omega)
+        return th, om, True
+
+    def coast(self) -> tuple[float, float, bool]:
+        th, om = self.pll.coast()
+        return th, om, True
+
+    def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
+        return self.pll.offset(d_theta, d_omega)
+
+    @property
+    def theta(self) -> float:
+        return self.pll.theta_f
+
+    @property
+    def omega(self) -> float:
+        return self.pll.omega_f
+
+
+# -- the direct estimator's lock status ---------------------------------------------------------
+
+#: The lock test (:class:`LockMonitor`): EWMA length [samples]; the prediction residual
+#: ``c_g / (2 sigma_v^2)`` below which the estimate counts as locked and above which the
+#: coarse search starts; the least ``rho / sigma_v``; the longest polarity block [s].
+LOCK_SAMPLES = 20
+LOCK_COST = 4.0
+LOCK_LOST = 16.0
+LOCK_RHO = 2.0
+POLARITY_BLOCK = 0.1
+
+
+class LockMonitor:
+    r"""Lock status from the estimator's own residuals, and the polarity check.
+
+    Per sample (EWMA over ``LOCK_SAMPLES``): the prediction residual ``c_g / (2 sigma_v^2)``
+    (the cost of 002 eq. 2 at Newton's guess, capped at 100), the robustness factor
+    ``rho / sigma_v`` (002 section III-A: the angle error of one sample is about
+    ``pi sigma_v / rho``) and the fraction of samples with a Newton solution. Polarity: the
+    residual of every sample is the same at ``(theta + pi, -omega)`` as at ``(theta, omega)``,
+    only the motion tells them apart; over a block in which the estimated speed integrates
+    to ``|B| = |sum omega Ts| >= pi/4``, the estimated angle must have advanced by
+    ``A ~ B``. ``A B < 0`` is the other polarity (flip); ``A ~ B`` confirms it.
+    """
+
+    def __init__(self, sigma_v: float, Ts: float) -> None:
+        self.sigma_v, self.Ts = sigma_v, Ts
+        self.g = 1.0 / LOCK_SAMPLES
+        self.reset(known=False)
+
+    def reset(self, known: bool) -> None:
+        """``known``: start locked (a given start state) or from no knowledge."""
+        self.cost, self.rho, self.solved = (0.0, 100.0, 1.0) if known else (LOCK_COST, 0.0, 0.0)
+        self.polarity_known = known
+        self.block_a = self.block_b = 0.0
+        self.block_n = 0
+        self.theta_prev = math.nan
+
+    @property
+    def consistent(self) -> bool:
+        """Residuals, robustness and solved fraction all within the lock limits."""
+        return self.cost < LOCK_COST and self.rho > LOCK_RHO and self.solved > 0.5
+
+    def update(self, cost_guess: float, rho: float, solved: bool) -> None:
+        g, sv = self.g, self.sigma_v
+        x = cost_guess / (2.0 * sv * sv) if math.isfinite(cost_guess) else 100.0
+        self.cost += g * (min(x, 100.0) - self.cost)
+        self.rho += g * (min(rho / sv, 100.0) - self.rho)
+        self.solved += g * (float(solved) - self.solved)
+
+    def polarity(self, theta: float, omega: float) -> bool:
+        """Take the filtered output; True when it has the wrong polarity (flip it)."""
+        if math.isfinite(self.theta_prev):
+            self.block_a += wrap_to_pi(theta - self.theta_prev)
+            self.block_b += omega * self.Ts
+            self.block_n += 1
+        self.theta_prev = theta
+        a, b = self.block_a, self.block_b
+        if abs(b) < 0.25 * math.pi and self.block_n * self.Ts < POLARITY_BLOCK:
+            return False
+        flip = abs(b) >= 0.25 * math.pi and a * b < 0.0
+        if abs(b) >= 0.25 * math.pi and abs(a - b) < 0.5 * abs(b):
+            self.polarity_known = True
+        self.block_a = self.block_b = 0.0
+        self.block_n = 0
+        if flip:
+            self.theta_prev = math.nan
+        return flip
+
+
+OutputFilter = PassThrough | FIROutput | PLLOutput
+
+
+def make_output_filter(
+    kind: str,
+    Ts: float,
+    *,
+    fir_N: int,
+    bounds: tuple[float, float] | None,
+    solver: str,
+    settings: SolverSettings,
+    pll: DualPLLParameters,
+) -> OutputFilter:
+    """The output filter ``kind`` (``"none"``, ``"fir"``, ``"dual-pll"``); ``bounds`` =
+    ``(alpha_max, omega_max)`` makes the FIR the bounded QP fit (None: the closed form)."""
+    if kind == "none":
+        return PassThrough(Ts)
+    if kind == "dual-pll":
+        return PLLOutput(DualPLL(pll, Ts))
+    bounded = None
+    if bounds is not None:
+        try:
+            bounded = BoundedFIRFilter(
+                fir_N, Ts, alpha_max=bounds[0], omega_max=bounds[1], solver=solver, settings=settings
+            )
+        except InvalidSettingsError as exc:
+            raise ConfigError(f"solver_settings: {exc}") from exc
+    return FIROutput(FIRFilter(fir_N, Ts), bounded, Ts)
