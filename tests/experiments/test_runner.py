@@ -363,7 +363,7 @@ def test_every_kind_is_found_through_the_one_table() -> None:
     for name, kind in kinds.items():
         assert find_case_kind(name) is kind
     assert kind_module("paper001.horizon_sweep") == "mhe_drive.papers.p001"
-    with pytest.raises(ConfigError, match=r"no experiment module 'paper9'; allowed: \['paper000'"):
+    with pytest.raises(ConfigError, match=r"no experiment module 'paper9'; allowed: \[.*'paper000', "):
         find_case_kind("paper9.x")
 
 
