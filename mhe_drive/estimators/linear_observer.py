@@ -27,7 +27,10 @@ error dynamics unstable (docs/notes/virtual-flux.md). The PI offset
 compensation is the virtual-flux observer's
 (:class:`~mhe_drive.estimators._common.OffsetCompensator`), driven by the innovation
 ``i_k - c_s(theta_k)' i_pred``. A linear observer never fails: every sample is ``ok``
-unless no phase is sensed.
+unless no phase is sensed or the sample is unusable
+(non-finite encoder or voltage, a current beyond ``100 psi_f / L_d``); a prediction beyond
+``5 psi_f / L_d`` re-initializes the observer (``info["reset"]``). ``info["locked"]``: the
+innovation's RMS over about 16 samples is below ``0.02 psi_f / L_d``.
 """
 
 from __future__ import annotations
@@ -45,16 +48,29 @@ from mhe_drive.estimators._common import (
     CompensatorGains,
     InverterModel,
     OffsetCompensator,
+    ResidualLock,
+    absurd_current,
     check_inverter,
     check_motor,
     check_number,
     check_options,
     check_phase,
-    position,
+    one_phase_sensors,
     sensed_phase,
 )
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.signals import inverse_park, park
+
+#: Default observer bandwidth ``f_o = BANDWIDTH_FRACTION / Ts`` [Hz] (1000 Hz at 20 kHz).
+BANDWIDTH_FRACTION = 1.0 / 20.0
+#: Default compensation bandwidth ``f_c = COMP_FRACTION / Ts`` [Hz], the virtual-flux observer's.
+COMP_FRACTION = 1.0 / 80.0
+#: A prediction beyond ``MAX_CURRENT psi_f / L_d`` (or not finite) has diverged: re-initialize.
+MAX_CURRENT = 5.0
+#: Locked: the innovation's RMS over about ``LOCK_SAMPLES`` samples is at most
+#: ``LOCK_TOLERANCE psi_f / L_d``.
+LOCK_TOLERANCE = 0.02
+LOCK_SAMPLES = 16
 
 
 def error_transition(motor: MotorParameters, Ts: float, omega: float) -> np.ndarray:
@@ -121,51 +137,75 @@ class LinearCurrentObserver:
         self.psi_r = np.array([motor.psi_f, 0.0])
         self.compensator = OffsetCompensator(gains, Ts)
         self.inverter = inverter
+        #: current scale psi_f / L_d [A] of the divergence and input checks
+        self.i_scale = motor.psi_f / motor.L_d
+        self._lock = ResidualLock(LOCK_TOLERANCE * self.i_scale, LOCK_SAMPLES)
+        self._started = False
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Zero current estimate and compensation; ``theta0``, ``omega0`` come from the sensor."""
+        self._restart()
+        self._lock.reset()
+        self._started = False
+
+    def _restart(self) -> None:
         self.i_dq = np.zeros(2)
         self._i_ab = np.zeros(2)  # the previous estimate in alpha-beta (for the inverter error)
         self.compensator.reset()
         self._omega_prev: float | None = None
 
-    def step(self, meas: Measurement) -> Estimate:
-        theta, omega = position(meas, "the linear observer")
-        s = sensed_phase(meas, self.phase)
+    def _predict(self, meas: Measurement) -> np.ndarray:
+        """``i_pred`` of the module docstring (the state itself on the first sample)."""
         if self._omega_prev is None:
-            i_pred = self.i_dq
-        else:
-            w = 0.5 * (self._omega_prev + omega)
-            v_ab = np.asarray(meas.v_ab_prev, dtype=float) + self.inverter.error_ab(self._i_ab)
-            u_dq = np.array(park(theta, v_ab[0], v_ab[1])) - self.motor.R * self.i_dq
-            u_dq = u_dq + self.compensator.u_comp
-            A = transition_matrix(w, self.Ts, "exact")
-            lam = A @ (self.L @ self.i_dq + self.psi_r) + self.Ts * u_dq
-            i_pred = self.L_inv @ (lam - self.psi_r)
-        self._omega_prev = omega
-        if s is None:
-            self.i_dq = i_pred
+            return self.i_dq
+        w = 0.5 * (self._omega_prev + meas.omega)
+        v_ab = np.asarray(meas.v_ab_prev, dtype=float) + self.inverter.error_ab(self._i_ab)
+        u_dq = np.array(park(meas.theta, v_ab[0], v_ab[1])) - self.motor.R * self.i_dq
+        u_dq = u_dq + self.compensator.u_comp
+        A = transition_matrix(w, self.Ts, "exact")
+        lam = A @ (self.L @ self.i_dq + self.psi_r) + self.Ts * u_dq
+        return self.L_inv @ (lam - self.psi_r)
+
+    def step(self, meas: Measurement) -> Estimate:
+        if not self._started:
+            one_phase_sensors(meas, self.phase, "the linear observer")
+            self._started = True
+        s = self.phase if self.phase is not None else sensed_phase(meas, None)
+        info: dict[str, Any] = {"phase": s, "reset": False}
+        position_ok = math.isfinite(meas.theta) and math.isfinite(meas.omega)
+        if not (position_ok and np.isfinite(np.asarray(meas.v_ab_prev, dtype=float)).all()):
+            self._omega_prev = None  # the model restarts from the held state
+            return Estimate(i_ab=self._i_ab.copy(), ok=False, info={**info, "locked": self._lock.locked})
+        theta = float(meas.theta)
+        i_pred = self._predict(meas)
+        self._omega_prev = float(meas.omega)
+        if not (np.isfinite(i_pred).all() and np.hypot(i_pred[0], i_pred[1]) <= MAX_CURRENT * self.i_scale):
+            self._restart()
+            self._lock.reset()
+            info["reset"] = True
+            return Estimate(i_ab=self._i_ab.copy(), ok=False, info={**info, "locked": False})
+        if s is None or absurd_current(float(meas.i_abc[s]), self.i_scale):
+            self.i_dq = i_pred  # no usable measurement: the model prediction, flagged
             self._i_ab = np.array(inverse_park(theta, self.i_dq[0], self.i_dq[1]))
-            return Estimate(i_ab=self._i_ab, ok=False, info={"i_dq": self.i_dq, "phase": None})
+            info.update(i_dq=self.i_dq.copy(), locked=self._lock.locked)
+            return Estimate(i_ab=self._i_ab.copy(), ok=False, info=info)
         c_s = phase_row(theta, s)
-        y = float(meas.i_abc[s])
-        e = y - float(c_s @ i_pred)
+        e = float(meas.i_abc[s]) - float(c_s @ i_pred)
         self.i_dq = i_pred + self.gain * c_s * e
         self.compensator.update(e, c_s)
         self._i_ab = np.array(inverse_park(theta, self.i_dq[0], self.i_dq[1]))
-        return Estimate(
-            i_ab=self._i_ab,
-            info={"i_dq": self.i_dq.copy(), "phase": s, "e": e, "u_comp": self.compensator.u_comp.copy()},
-        )
+        locked = self._lock.update(e)
+        info.update(i_dq=self.i_dq.copy(), e=e, u_comp=self.compensator.u_comp.copy(), locked=locked)
+        return Estimate(i_ab=self._i_ab.copy(), info=info)
 
 
 #: option -> (default, one-line description); the defaults need only the nameplate parameters.
 OPTIONS: dict[str, tuple[Any, str]] = {
-    "bandwidth": (1000.0, "output-injection bandwidth f_o [Hz]: gain l = 1 - exp(-2 pi f_o Ts)"),
+    "bandwidth": (None, "output-injection bandwidth f_o [Hz]: l = 1 - exp(-2 pi f_o Ts); None: 1/(20 Ts)"),
     "gain": (None, "output-injection gain l in (0, 2), overrides bandwidth"),
     "phase": (None, "sensed phase 'a', 'b' or 'c'; None: the lowest-index sensed phase"),
-    "comp_bandwidth": (400.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
+    "comp_bandwidth": (None, "PI offset compensation bandwidth [Hz], 0 disables it; None: 1/(80 Ts)"),
     "inverter_dv": (0.0, "inverter voltage error (T_i/T_sw) V_dc + V_on to compensate [V], 0: none"),
     "inverter_band": (0.1, "current band of the inverter error's sign [A]"),
     "comp_damping": (1.0, "PI offset compensation damping"),
@@ -178,13 +218,15 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> LinearC
     Ts = check_motor(who, motor, Ts)
     o = check_options(options, OPTIONS, who)
     if o["gain"] is None:
-        f_o = check_number(who, "bandwidth", o["bandwidth"], low=0.0, strict=True)
+        f_o = BANDWIDTH_FRACTION / Ts if o["bandwidth"] is None else o["bandwidth"]
+        f_o = check_number(who, "bandwidth", f_o, low=0.0, strict=True)
         gain = 1.0 - math.exp(-2.0 * math.pi * f_o * Ts)
     else:
         gain = check_number(who, "gain", o["gain"], low=0.0, high=2.0, strict=True)
         if gain == 2.0:
             raise ConfigError(f"{who}: gain = 2.0: expected a number in (0, 2)")
-    f_c = check_number(who, "comp_bandwidth", o["comp_bandwidth"], low=0.0, high=0.1 / Ts)
+    f_c = COMP_FRACTION / Ts if o["comp_bandwidth"] is None else o["comp_bandwidth"]
+    f_c = check_number(who, "comp_bandwidth", f_c, low=0.0, high=0.1 / Ts)
     zeta = check_number(who, "comp_damping", o["comp_damping"], low=0.0, strict=True)
     gains = CompensatorGains.from_bandwidth(0.5 * (motor.L_d + motor.L_q), f_c, zeta)
     return LinearCurrentObserver(

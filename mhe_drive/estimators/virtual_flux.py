@@ -68,6 +68,8 @@ from mhe_drive.estimators._common import (
     CompensatorGains,
     InverterModel,
     OffsetCompensator,
+    ResidualLock,
+    absurd_current,
     check_choice,
     check_inverter,
     check_motor,
@@ -75,7 +77,7 @@ from mhe_drive.estimators._common import (
     check_options,
     check_phase,
     make_qp_solver,
-    position,
+    one_phase_sensors,
     sensed_phase,
     solver_settings,
 )
@@ -86,6 +88,12 @@ from mhe_drive.signals import inverse_park, park
 NEWTON = "newton"
 #: Which estimated current the offset compensation compares with the measurement.
 COMP_ERRORS = ("prediction", "estimate")
+#: An estimate beyond ``MAX_CURRENT psi_f / L_d`` (or not finite) has diverged: re-initialize.
+MAX_CURRENT = 5.0
+#: Locked: the measured phase's prediction residual RMS over about ``LOCK_SAMPLES`` samples
+#: is at most ``LOCK_TOLERANCE psi_f / L_d``.
+LOCK_TOLERANCE = 0.02
+LOCK_SAMPLES = 16
 
 
 class VirtualFluxObserver:
@@ -175,6 +183,9 @@ class VirtualFluxObserver:
             for s in range(3)
         ]
         self.compensator = OffsetCompensator(gains, Ts)
+        #: current scale psi_f / L_d [A] of the divergence and input checks
+        self.i_scale = motor.psi_f / motor.L_d
+        self._lock = ResidualLock(LOCK_TOLERANCE * self.i_scale, LOCK_SAMPLES)
         self._settings = solver_settings
         self._qp_solvers: dict[int, solvers.BaseSolver] = {}
         self.reset()
@@ -184,6 +195,13 @@ class VirtualFluxObserver:
 
         ``theta0`` and ``omega0`` are not needed: the position sensor gives them every sample.
         """
+        self._restart()
+        self._lock.reset()
+        self._started = False
+        self._i_ab = np.zeros(2)
+
+    def _restart(self) -> None:
+        """Re-initialize the state: the flux of zero current, no compensation, nothing stored."""
         self.lambda_dq = self.models[0].psi_r.copy()
         self.compensator.reset()
         self._prev: tuple[float, float, np.ndarray] | None = None  # theta, omega, i_abc at k-1
@@ -204,85 +222,122 @@ class VirtualFluxObserver:
         sol = qp_solver.solve()
         return (step.predict(sol.x) if sol.status.ok else None), sol.iterations
 
-    def step(self, meas: Measurement) -> Estimate:
-        theta, omega = position(meas, "the virtual-flux observer")
-        s = sensed_phase(meas, self.phase)
-        model = self.models[0 if s is None else s]
+    def _prediction(self, meas: Measurement, prev: tuple, model: VirtualFluxModel) -> tuple:
+        """``(lambda_g, u_dq, omega)`` of steps 1-2 (module docstring) from the stored sample."""
+        theta_prev, omega_prev, _ = prev
         i_dq_prev = model.current(self.lambda_dq)
-        prev = self._prev
-        self._prev = (theta, omega, np.array(meas.i_abc, dtype=float))
-        if prev is None:
-            # first sample: nothing to pair the measurement with; the initial state stands
-            i_dq = i_dq_prev
-            info0 = {"lambda_dq": self.lambda_dq.copy(), "i_dq": i_dq, "phase": s}
-            return Estimate(i_ab=np.array(inverse_park(theta, i_dq[0], i_dq[1])), info=info0)
-        theta_prev, omega_prev, i_abc_prev = prev
-        w = 0.5 * (omega_prev + omega)
+        w = 0.5 * (omega_prev + meas.omega)
         A = transition_matrix(w, self.Ts, model.transition)
-        frame = theta if model.transition == "exact" else theta - 0.5 * self.Ts * w
+        frame = meas.theta if model.transition == "exact" else meas.theta - 0.5 * self.Ts * w
         v_ab = np.asarray(meas.v_ab_prev, dtype=float) + self.inverter.error_ab(
             np.array(inverse_park(theta_prev, i_dq_prev[0], i_dq_prev[1]))
         )
-        u_dq = np.array(park(frame, v_ab[0], v_ab[1]))
-        u_dq = u_dq + self.compensator.u_comp
+        u_dq = np.array(park(frame, v_ab[0], v_ab[1])) + self.compensator.u_comp
         if self.resistive_drop:
             u_dq = u_dq - self.motor.R * i_dq_prev
-        lambda_g = A @ self.lambda_dq + self.Ts * u_dq
-        ok, iterations, solve_time = False, 0, 0.0
-        lam: np.ndarray | None = None
-        if s is not None and not math.isnan(float(i_abc_prev[s])):
+        return A @ self.lambda_dq + self.Ts * u_dq, u_dq, w
+
+    def _usable(self, meas: Measurement, s: int) -> bool:
+        """Whether the sample's encoder, voltage and phase-s current are finite and sane."""
+        if not (math.isfinite(meas.theta) and math.isfinite(meas.omega)):
+            return False
+        if not np.isfinite(np.asarray(meas.v_ab_prev, dtype=float)).all():
+            return False
+        return not absurd_current(float(meas.i_abc[s]), self.i_scale)
+
+    def _flagged(self, theta: float, info: dict[str, Any]) -> Estimate:
+        """A flagged sample: the last estimate held (in the frame of ``theta`` when finite)."""
+        if math.isfinite(theta):
+            i_dq = self.models[0].current(self.lambda_dq)
+            self._i_ab = np.array(inverse_park(theta, i_dq[0], i_dq[1]))
+        info.update(lambda_dq=self.lambda_dq.copy(), locked=self._lock.locked)
+        return Estimate(i_ab=self._i_ab.copy(), ok=False, info=info)
+
+    def step(self, meas: Measurement) -> Estimate:
+        if not self._started:
+            one_phase_sensors(meas, self.phase, "the virtual-flux observer")
+            self._started = True
+        s = self.phase if self.phase is not None else sensed_phase(meas, None)
+        info: dict[str, Any] = {"phase": s, "reset": False}
+        if s is None or not self._usable(meas, s):
+            self._prev = None  # nothing to pair the next sample with
+            return self._flagged(meas.theta, info)
+        model = self.models[s]
+        theta, prev = float(meas.theta), self._prev
+        self._prev = (theta, float(meas.omega), np.array(meas.i_abc, dtype=float))
+        if prev is None:
+            # first usable sample: nothing to pair the measurement with; the state stands
+            return self._first(theta, info)
+        lambda_g, u_dq, w = self._prediction(meas, prev, model)
+        lam, iterations, solve_time = None, 0, 0.0
+        if np.isfinite(lambda_g).all() and np.isfinite(u_dq).all():
             step = model.step(
-                theta_prev=theta_prev,
-                theta=theta,
-                omega=w,
-                i_prev=float(i_abc_prev[s]),
-                i=float(meas.i_abc[s]),
-                u_dq=u_dq,
-                lambda_g=lambda_g,
-            )
+                theta_prev=prev[0], theta=theta, omega=w, i_prev=float(prev[2][s]),
+                i=float(meas.i_abc[s]), u_dq=u_dq, lambda_g=lambda_g,
+            )  # fmt: skip
             t0 = time.perf_counter()
             lam, iterations = self._solve(step, s)
             solve_time = time.perf_counter() - t0
-            ok = lam is not None
-        self.lambda_dq = lam if lam is not None else lambda_g
-        i_dq = model.current(self.lambda_dq)
-        info: dict[str, Any] = {"lambda_dq": self.lambda_dq.copy(), "i_dq": i_dq, "phase": s}
-        if s is not None:
-            c_s = phase_row(theta, s)
-            i_ref = model.current(lambda_g) if self.comp_error == "prediction" else i_dq
-            e = float(meas.i_abc[s]) - float(c_s @ i_ref)
-            self.compensator.update(e, c_s)
-            info.update(e=e, u_comp=self.compensator.u_comp.copy())
-        return Estimate(
-            i_ab=np.array(inverse_park(theta, i_dq[0], i_dq[1])),
-            ok=ok,
-            solve_time=solve_time,
-            iterations=iterations,
-            info=info,
-        )
+        candidate = lam if lam is not None else lambda_g
+        i_dq = model.current(candidate)
+        if not (np.isfinite(i_dq).all() and np.hypot(i_dq[0], i_dq[1]) <= MAX_CURRENT * self.i_scale):
+            self._restart()
+            self._lock.reset()
+            info["reset"] = True
+            return self._flagged(theta, info)
+        self.lambda_dq = candidate
+        c_s = phase_row(theta, s)
+        i_ref = model.current(lambda_g) if self.comp_error == "prediction" else i_dq
+        e = float(meas.i_abc[s]) - float(c_s @ i_ref)
+        self.compensator.update(e, c_s)
+        self._i_ab = np.array(inverse_park(theta, i_dq[0], i_dq[1]))
+        info.update(
+            lambda_dq=self.lambda_dq.copy(), i_dq=i_dq, e=e, u_comp=self.compensator.u_comp.copy(),
+            locked=self._lock.update(e),
+        )  # fmt: skip
+        ok, i_ab = lam is not None, self._i_ab.copy()
+        return Estimate(i_ab=i_ab, ok=ok, solve_time=solve_time, iterations=iterations, info=info)
+
+    def _first(self, theta: float, info: dict[str, Any]) -> Estimate:
+        """The first usable sample: the initial state in the frame of ``theta``, not flagged."""
+        i_dq = self.models[0].current(self.lambda_dq)
+        self._i_ab = np.array(inverse_park(theta, i_dq[0], i_dq[1]))
+        info.update(lambda_dq=self.lambda_dq.copy(), i_dq=i_dq, locked=False)
+        return Estimate(i_ab=self._i_ab.copy(), info=info)
 
 
 #: option -> (default, one-line description); the defaults need only the nameplate parameters.
 OPTIONS: dict[str, tuple[Any, str]] = {
-    "rho": (10.0, "filter-term weight of 000 eq. 20 [A^2/Wb^2], >= 0"),
+    "rho": (None, "filter weight of 000 eq. 20 [A^2/Wb^2 on the flux], >= 0; None: 1/(L_d L_q)"),
     "phase": (None, "sensed phase 'a', 'b' or 'c'; None: the lowest-index sensed phase"),
     "solver": (None, "'newton' (000 eq. 22-23) or a QP backend; None: newton, or clarabel with bounds"),
     "gamma": (1.0, f"Newton step multiplier (000 eq. 22) in (0, 1], or {GAMMA_RULE!r}: the paper's rule"),
     "eps": (1e-12, "Newton threshold on ||dx||^2 / ||x||^2 (000 eq. 23)"),
     "max_iter": (20, "Newton iteration cap"),
-    "resistive_drop": (False, "subtract R i_dq_hat in the flux model (000 neglects it)"),
+    "resistive_drop": (True, "subtract R i_dq_hat in the flux model (000 neglects it: false)"),
     "inverter_dv": (0.0, "inverter voltage error (T_i/T_sw) V_dc + V_on to compensate [V], 0: none"),
     "inverter_band": (0.1, "current band of the inverter error's sign [A]"),
-    "comp_bandwidth": (400.0, "PI offset compensation bandwidth [Hz], 0 disables it"),
+    "comp_bandwidth": (None, "PI offset compensation bandwidth [Hz], 0 disables it; None: 1/(80 Ts)"),
     "comp_damping": (1.0, "PI offset compensation damping"),
     "comp_error": ("prediction", "current the PI compares with the measurement: 'prediction' or 'estimate'"),
     "flux_bounds": (None, "(lower[2], upper[2]) box on lambda_dq [Wb]"),
     "current_bounds": (None, "(lower[2], upper[2]) box on i_dq [A]"),
-    "transition": ("euler", "flux model discretization: 'euler' (000 eq. 18) or 'exact'"),
+    "transition": ("exact", "flux model discretization: 'exact' rotation or 'euler' (000 eq. 18)"),
     "filter_metric": ("flux", "filter term on the 'flux' (000 eq. 20, rho in A^2/Wb^2) or the 'current'"),
     "solver_settings": (None, "QP backend settings: SolverSettings fields overriding the backend's defaults"),
 }
 
+
+
+#: Default compensation bandwidth ``f_c = COMP_FRACTION / Ts`` [Hz] (250 Hz at 20 kHz).
+COMP_FRACTION = 1.0 / 80.0
+
+
+def default_rho(motor: MotorParameters, filter_metric: str) -> float:
+    """The nameplate rule for ``rho``: ``1 / (L_d L_q)`` [A^2/Wb^2] on the flux metric, so the
+    filter term weighs a flux change like the residuals weigh the current it implies; 1 on
+    the current metric (the same balance, dimensionless)."""
+    return 1.0 if filter_metric == "current" else 1.0 / (motor.L_d * motor.L_q)
 
 
 def _newton_options(who: str, o: Mapping[str, Any]) -> tuple[float | str, float, int]:
@@ -329,11 +384,13 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> Virtual
     who = "virtual-flux"
     Ts = check_motor(who, motor, Ts)
     o = check_options(options, OPTIONS, who)
-    rho = check_number(who, "rho", o["rho"], low=0.0)
+    rho = default_rho(motor, o["filter_metric"]) if o["rho"] is None else o["rho"]
+    rho = check_number(who, "rho", rho, low=0.0)
     gamma, eps, max_iter = _newton_options(who, o)
     if not isinstance(o["resistive_drop"], bool):
         raise ConfigError(f"{who}: resistive_drop = {o['resistive_drop']!r}: expected True or False")
-    f_c = check_number(who, "comp_bandwidth", o["comp_bandwidth"], low=0.0, high=0.1 / Ts)
+    f_c = COMP_FRACTION / Ts if o["comp_bandwidth"] is None else o["comp_bandwidth"]
+    f_c = check_number(who, "comp_bandwidth", f_c, low=0.0, high=0.1 / Ts)
     zeta = check_number(who, "comp_damping", o["comp_damping"], low=0.0, strict=True)
     check_choice(f"{who}: ", "comp_error", o["comp_error"], COMP_ERRORS)
     check_choice(f"{who}: ", "filter_metric", o["filter_metric"], FILTER_METRICS)

@@ -107,7 +107,25 @@ def test_protocol_and_registry() -> None:
         theta=0.0,
         omega=0.0,
     )
-    assert not est.step(meas).ok  # no sensed phase: prediction only, flagged
+    with pytest.raises(ConfigError, match="no phase is sensed"):
+        est.step(meas)
+    with pytest.raises(ConfigError, match="encoder"):
+        est.step(replace(meas, theta=np.nan, i_abc=np.array([1.0, np.nan, np.nan])))
+
+
+def test_absurd_sample_is_flagged_and_an_exploding_prediction_resets() -> None:
+    est = make_named("linear-observer", MOTOR, TS, phase="a")
+    base = Measurement(
+        k=0, t=0.0, Ts=TS, i_abc=np.array([0.0, np.nan, np.nan]), v_ab_prev=np.zeros(2),
+        v_ab=np.zeros(2), theta=0.0, omega=0.0,
+    )  # fmt: skip
+    assert est.step(base).ok and not est.step(base).info["locked"]
+    glitch = est.step(replace(base, i_abc=np.array([1e300, np.nan, np.nan])))
+    assert not glitch.ok and np.isfinite(glitch.i_ab).all() and not glitch.info["reset"]
+    huge = est.step(replace(base, v_ab_prev=np.array([1e12, 0.0])))  # the prediction explodes
+    assert not huge.ok and huge.info["reset"] and np.all(huge.i_ab == 0.0)
+    states = [est.step(base) for _ in range(40)]
+    assert all(e.ok for e in states) and states[-1].info["locked"]
 
 
 @pytest.mark.parametrize(

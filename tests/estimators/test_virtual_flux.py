@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mhe_drive.drive.parameters import MotorParameters
-from mhe_drive.errors import ConfigError, ParameterError
+from mhe_drive.errors import ConfigError
 from mhe_drive.estimators._common import CompensatorGains, InverterModel, OffsetCompensator
 from mhe_drive.estimators.base import Estimator, Measurement
 from mhe_drive.estimators.registry import make_estimator as make_named
@@ -159,7 +159,7 @@ def test_current_bounds_hold_and_change_nothing_while_inactive() -> None:
 
 def test_failed_solve_keeps_the_prediction_and_flags_the_sample() -> None:
     """rho = 0 at standstill: the Hessian is singular (000 Theorem 3), Newton reports failure."""
-    est = make_estimator(MOTOR, TS, rho=0.0, comp_bandwidth=0.0)
+    est = make_estimator(MOTOR, TS, rho=0.0, comp_bandwidth=0.0, resistive_drop=False)
     _, ok, infos = run(est, n=20, omega=0.0, i_dq_ref=lambda k: (0.0, 5.0), rng=np.random.default_rng(4))
     assert not ok[1:].any()
     lam = np.array([info["lambda_dq"] for info in infos])
@@ -200,11 +200,13 @@ def test_protocol_registry_and_position_sensor() -> None:
     meas = Measurement(
         k=0, t=0.0, Ts=TS, i_abc=np.array([1.0, np.nan, np.nan]), v_ab_prev=np.zeros(2), v_ab=np.zeros(2)
     )
-    with pytest.raises(ParameterError, match="position sensor"):
+    with pytest.raises(ConfigError, match="encoder"):
         est.step(meas)
     fixed = make_estimator(MOTOR, TS, phase="b")
-    with pytest.raises(ParameterError, match="'b'"):
+    with pytest.raises(ConfigError, match="'b'"):
         fixed.step(replace(meas, theta=0.0, omega=0.0))
+    with pytest.raises(ConfigError, match="no phase is sensed"):
+        est.step(replace(meas, theta=0.0, omega=0.0, i_abc=np.full(3, np.nan)))
 
 
 @pytest.mark.parametrize(
@@ -250,3 +252,97 @@ def test_inverter_model_is_the_clarke_transform_of_the_phase_errors() -> None:
     np.testing.assert_array_equal(InverterModel().error_ab(np.array([5.0, -3.0])), 0.0)
     with pytest.raises(ConfigError, match="inverter_band"):
         make_estimator(MOTOR, TS, inverter_dv=2.1, inverter_band=0.0)
+
+
+# -- a motor nobody tuned the observer for ---------------------------------------------------------
+
+
+def scaled_drive(R_pu: float, Ts: float, saliency: float | None = None):
+    """The paper 000 drive with ``R`` at ``R_pu`` per unit (of ``omega_rated psi_f / I_rated``),
+    sampled every ``Ts``, optionally with ``L_q = saliency L_d``."""
+    from mhe_drive.drive.sets import drive_parameters
+
+    d = drive_parameters("eull2020")
+    m = d.motor
+    w_r = d.rated.omega(m.n_p)
+    motor = replace(m, R=R_pu * w_r * m.psi_f / d.rated.current, L_q=saliency * m.L_d if saliency else m.L_q)
+    inverter = replace(d.inverter, T_sw=Ts)
+    return replace(d, motor=motor, Ts=Ts, inverter=inverter, control=replace(d.control, f_i=min(1e3, 0.05 / Ts)))
+
+
+def open_loop(drive, estimator, *, duration: float = 0.15, speed_pu: float = 0.5):
+    """``i_q`` 0 -> rated at 0.05 s, speed imposed; the observer alongside the sensor-fed drive."""
+    from mhe_drive.drive.events import Feedback
+    from mhe_drive.drive.profiles import Profile, Table
+    from mhe_drive.simulate import simulate
+
+    profile = Profile(
+        name="step", description="", drive=drive.name, duration=duration, mode="current",
+        i_q_ref=Table.steps(0.0, [(0.05, drive.rated.current)]),
+        speed=Table.constant(speed_pu * drive.rated.omega(drive.motor.n_p)),
+    )  # fmt: skip
+    return simulate(drive, profile, estimator=estimator, feedback=Feedback.SENSORS, seed=0)
+
+
+def current_error_pct(res, drive) -> np.ndarray:
+    T = np.array([[1.0, -0.5, -0.5], [0.0, math.sqrt(3) / 2, -math.sqrt(3) / 2]]) * (2.0 / 3.0)
+    i_ab = res.i_abc @ T.T
+    return 100.0 * np.linalg.norm(res.i_ab_hat - i_ab, axis=1) / drive.rated.current
+
+
+def test_high_resistance_motor_tracks_with_the_defaults() -> None:
+    """R at 7 % per unit (the paper's motor has 1.2 %): the default model carries R i; the
+    paper's neglect of it leaves a steady error of about a quarter of rated current."""
+    drive = scaled_drive(0.07, 50e-6)
+    est = make_named("virtual-flux", drive.motor, drive.Ts, phase="a")
+    res = open_loop(drive, est)
+    err = current_error_pct(res, drive)[res.t >= 0.1]
+    assert np.isfinite(err).all() and np.sqrt(np.mean(err**2)) < 5.0
+    assert not np.any(res.info["reset"])
+
+
+@pytest.mark.parametrize("rho", [0.01, 10.0])
+def test_a_diverging_combination_flags_and_resets_instead_of_raising(rho: float) -> None:
+    """A salient motor at 8 kHz with the paper's Euler model and 400 Hz compensation diverged
+    (to 1e100 A marked ok; with rho = 0.01 to inf, and the problem check raised)."""
+    drive = scaled_drive(0.07, 125e-6, saliency=2.5)
+    est = make_named(
+        "virtual-flux", drive.motor, drive.Ts, phase="a", rho=rho, comp_bandwidth=400.0, transition="euler"
+    )
+    res = open_loop(drive, est, speed_pu=0.8)
+    i_hat = np.linalg.norm(res.i_ab_hat, axis=1)
+    assert np.isfinite(i_hat).all()
+    assert i_hat.max() <= 5.0 * drive.motor.psi_f / drive.motor.L_d
+    reset = np.asarray(res.info["reset"], dtype=bool)
+    assert reset.any() and not res.ok[reset].any()
+
+
+def test_an_absurd_current_sample_is_flagged_and_tracking_goes_on() -> None:
+    est = make_estimator(MOTOR, TS, phase="a")
+    out = []
+    for meas, i_dq in synthetic_run(MOTOR, n=1500, omega=OMEGA, i_dq_ref=lambda k: (0.0, 10.0),
+                                    rng=np.random.default_rng(7), noise=0.05):  # fmt: skip
+        if meas.k == 1000:
+            meas = replace(meas, i_abc=np.array([1e300, np.nan, np.nan]))
+        e = est.step(meas)
+        out.append((e.ok, np.linalg.norm(park(meas.theta) @ e.i_ab - i_dq), e.info["locked"]))
+    ok, err, locked = (np.array(v) for v in zip(*out))
+    assert not ok[1000] and np.isfinite(err).all()
+    # the glitch moved nothing: the error keeps converging from where it was
+    assert err[1000:1100].max() <= 1.05 * err[990:1000].max()
+    assert err[-100:].mean() < 0.7 * err[990:1000].mean()
+    assert not locked[:10].any() and locked[-100:].all()
+
+
+def test_locked_once_the_estimate_matches_the_measured_phase() -> None:
+    """Started at zero current with 10 A flowing: not locked until the estimate has converged."""
+    est = make_estimator(MOTOR, TS, phase="a")
+    locked, err = [], []
+    for meas, i_dq in synthetic_run(MOTOR, n=2000, omega=OMEGA, i_dq_ref=lambda k: (0.0, 10.0),
+                                    rng=np.random.default_rng(8), noise=0.05):  # fmt: skip
+        e = est.step(meas)
+        locked.append(e.info["locked"])
+        err.append(np.linalg.norm(park(meas.theta) @ e.i_ab - i_dq))
+    first = int(np.argmax(locked))
+    assert not locked[0] and locked[first] and all(locked[first + 200 :])
+    assert err[0] > 5.0 and np.mean(err[-200:]) < 0.5
