@@ -126,6 +126,8 @@ class AFObserver:
         self.monitor = LockMonitor(self.Ts)
         self.i_limit = ABSURD * short_circuit_current(motor)
         self._checked = False
+        #: below this speed [rad/s] neither the pi correction nor re-acquisition acts
+        self.omega_low = 10.0 * motor.R / motor.L_q
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
@@ -206,6 +208,8 @@ class AFObserver:
             float(lam_a[0]), float(lam_a[1]), theta, m.psi_f + (m.L_d - m.L_q) * i_d
         )
         info: dict[str, Any] = {"lambda_a": lam_a, "locked": locked}
+        if abs(self.pll.omega_I) < self.omega_low:  # the flux's direction is not observable
+            return theta, omega, info
         if self.config.acquisition and flip:
             self.pll.state[0] = wrap_to_pi(self.pll.state[0] + math.pi)
             info["pi_corrected"] = True

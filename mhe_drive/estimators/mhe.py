@@ -52,202 +52,56 @@ iterations on a first-order backend (:func:`solvers.solver_traits`) and 100 on t
 warm start, and on ``kkt-riccati`` its active-set method. Why these choices:
 docs/notes/mhe.md.
 """
+
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import replace
 from typing import Any
 
 import numba
 import numpy as np
 
-from formulations.active_flux import KAPPA, ZETA, luenberger_transition
-from formulations.mhe import ARRIVAL_MODELS, PRIORS, MHEWindow, restage_at_speed
+from formulations.active_flux import luenberger_transition
+from formulations.mhe import MHEWindow, restage_at_speed
 from formulations.mhe_activity import ConstraintActivity
-from formulations.mhe_parameters import NX, MHEBounds, MHEWeights
+from formulations.mhe_parameters import NX
 from mhe_drive.drive.parameters import MotorParameters
-from mhe_drive.errors import ConfigError
 from mhe_drive.estimators._common import (
-    check_choice,
     check_motor_and_Ts,
+    check_phase_count,
     clarke_currents,
     config_from_options,
+    currents_absurd,
     make_qp_solver,
-    solver_settings,
+    short_circuit_current,
 )
 from mhe_drive.estimators.base import Estimate, Measurement
-from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
-from mhe_drive.estimators.pll import QuadraturePLL, pll_step
-from mhe_drive.signals import inverter_error_ab
-from solvers import SolverSettings, available_solvers, solver_traits
+from mhe_drive.estimators.mhe_config import (
+    ABSURD,
+    MAX_ITER,
+    MAX_ITER_FIRST_ORDER,
+    MODEL_SPEEDS,
+    WINDOW_SPEEDS,
+    MHEConfig,
+    weights_and_bounds,
+)
+from mhe_drive.estimators.pll import FluxCircleFit, LockMonitor, QuadraturePLL, pll_step
+from mhe_drive.signals import inverter_error_ab, wrap_to_pi
 from solvers.solution import SolveStatus
 
-MODEL_SPEEDS = ("integrator", "pll")
-WINDOW_SPEEDS = ("sample", "latest")
-#: Iteration cap of the default settings on a first-order (ADMM-type) backend and on the others.
-MAX_ITER_FIRST_ORDER, MAX_ITER = 4000, 100
-
-
-@dataclass(frozen=True)
-class MHEConfig:
-    """Options of the ``mhe`` estimator (the keyword options of :func:`make_estimator`).
-
-    Attributes
-    ----------
-    N : int
-        Horizon (001 eq. 17), ``>= 1``.
-    solver : str
-        Backend name (:func:`solvers.available_solvers`).
-    prior : str
-        Arrival-cost prior mean: ``"window"`` (previous window) or ``"kalman"``.
-    constrained : bool
-        Whether the boxes X, W (and V if ``v_max``) are imposed; ``False`` solves the
-        unconstrained window.
-    pll_bandwidth : float
-        Q-PLL bandwidth ``f_b`` [Hz] (001 uses 20 Hz).
-    pll_error : str
-        Q-PLL error: ``"double"`` (001 eq. 8) or ``"single"`` (:mod:`mhe_drive.estimators.pll`).
-    sigma_i, sigma_v, sigma_omega : float or None
-        Current-sensor noise [A], voltage error [V], speed uncertainty [rad/s]; ``None``
-        for the nameplate defaults (module docstring).
-    sigma0_i, sigma0_psi : float or None
-        Initial uncertainty of the current and flux states [A]; defaults ``0.1 I_c``, ``0.5 I_c``.
-    i_max, psi_max : float or None
-        State bounds [A] (``inf`` for none); defaults in the module docstring.
-    psi_min : float or None
-        Lower bound of the flux-state magnitude [A] (tangent half-plane at the previous
-        window's flux direction, :mod:`formulations.mhe`); ``None`` or 0: none (the default).
-    n_polygon : int
-        The flux bound is a ``2 n_polygon``-gon (0: the box only).
-    w_sigmas : float
-        ``|w_j| <= w_sigmas sigma_w,j`` (``inf`` for no bound).
-    v_max : float
-        Residual bound ``|v_j| <= v_max`` [A] (``inf``: none).
-    kappa, zeta : float
-        Luenberger pole placement (:mod:`formulations.active_flux`).
-    terms : int
-        Terms of the discretization series (001 eq. 14 uses 3).
-    arrival_scale : float
-        Arrival cost covariance ``arrival_scale Pi`` (``>= 1``; 1: the Kalman covariance of
-        001 eq. 20, :class:`formulations.mhe.MHEWindow`).
-    arrival_model : str
-        Model of the Kalman filter that gives the arrival cost and the ``"kalman"`` prior:
-        ``"window"`` (the window's model with the Luenberger term: the exact arrival cost) or
-        ``"plant"`` (001 eq. 20 as printed, ``A_d`` alone; :mod:`formulations.mhe`).
-    window_speed : str
-        Speed of the window's stage transitions: ``"sample"`` (each stage at the speed
-        estimate it was formed at) or ``"latest"`` (every stage re-formed at the newest speed
-        estimate each sample; module docstring).
-    model_speed : str
-        Speed the model and the Luenberger gain are formed at: ``"integrator"`` (the Q-PLL's
-        ``omega_I``) or ``"pll"`` (its output; module docstring).
-    inverter_dv : float
-        Per-phase inverter voltage error ``(T_i / T_sw) V_dc + V_on`` [V] added to the
-        commanded voltage (0: none).
-    inverter_band : float
-        Current band [A] within which that error falls linearly to zero.
-    activity : bool
-        Record the constraint activity of every solve in ``Estimate.info["activity"]``.
-    solver_settings : mapping or None
-        Settings of the backend, keys the fields of :class:`solvers.SolverSettings`; a key
-        not given takes the default of :meth:`default_solver_settings` (``options`` as a
-        whole).
-    """
-
-    N: int = 5
-    solver: str = "kkt-riccati"
-    prior: str = "window"
-    constrained: bool = True
-    pll_bandwidth: float = 20.0
-    pll_error: str = "double"
-    sigma_i: float | None = None
-    sigma_v: float | None = None
-    sigma_omega: float | None = None
-    sigma0_i: float | None = None
-    sigma0_psi: float | None = None
-    i_max: float | None = None
-    psi_max: float | None = None
-    psi_min: float | None = None
-    n_polygon: int = 4
-    w_sigmas: float = 5.0
-    v_max: float = math.inf
-    kappa: float = KAPPA
-    zeta: float = ZETA
-    terms: int = 3
-    model_speed: str = "integrator"
-    arrival_scale: float = 1.0
-    arrival_model: str = "window"
-    window_speed: str = "sample"
-    inverter_dv: float = 0.0
-    inverter_band: float = 0.1
-    activity: bool = False
-    solver_settings: Mapping[str, Any] | None = None
-
-    def __post_init__(self) -> None:
-        _check_numbers(self)
-        for name, allowed in (
-            ("pll_error", PLL_ERRORS),
-            ("model_speed", MODEL_SPEEDS),
-            ("arrival_model", ARRIVAL_MODELS),
-            ("window_speed", WINDOW_SPEEDS),
-            ("prior", PRIORS),
-        ):
-            check_choice("mhe option ", name, getattr(self, name), allowed)
-        if not isinstance(self.constrained, bool) or not isinstance(self.activity, bool):
-            raise ConfigError("mhe options constrained and activity must be bool")
-        check_choice("mhe option ", "solver", self.solver, available_solvers())
-        self.qp_settings()
-
-    def default_solver_settings(self) -> dict[str, Any]:
-        """The settings of ``solver`` that ``solver_settings`` overrides: ``eps_abs = eps_rel =
-        1e-7``, ``max_iter`` 4000 on a first-order backend (:func:`solvers.solver_traits`) and
-        100 on the others, warm start, and ``options = {"method": "active-set"}`` on
-        ``kkt-riccati`` (its active-set method on the Riccati factorization), none elsewhere."""
-        first_order = solver_traits(self.solver).first_order
-        return {
-            "eps_abs": 1e-7,
-            "eps_rel": 1e-7,
-            "max_iter": MAX_ITER_FIRST_ORDER if first_order else MAX_ITER,
-            "warm_start": True,
-            "options": {"method": "active-set"} if self.solver == "kkt-riccati" else {},
-        }
-
-    def qp_settings(self) -> SolverSettings:
-        """:meth:`default_solver_settings` overridden by ``solver_settings``."""
-        return solver_settings("mhe option ", self.solver_settings, self.default_solver_settings())
-
-
-def _check_numbers(cfg: MHEConfig) -> None:
-    """The numeric options of ``cfg``; :class:`ConfigError` naming the first bad one."""
-
-    def number(name: str, low: int = 0, strict: bool = True, inf: bool = False, none: bool = False) -> None:
-        v = getattr(cfg, name)
-        if v is None and none:
-            return
-        ok = isinstance(v, int | float) and not isinstance(v, bool) and (v > low if strict else v >= low)
-        if not (ok and (math.isfinite(v) or (inf and v == math.inf))):
-            unit = {"psi_min": " [A]", "inverter_dv": " [V]"}.get(name, "")
-            relation = ">" if strict else ">="
-            raise ConfigError(f"mhe option {name} = {v!r}: expected a number {relation} {low}{unit}")
-
-    for name, low in (("N", 1), ("n_polygon", 0), ("terms", 1)):
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < low:
-            raise ConfigError(f"mhe option {name} = {v!r}: expected an int >= {low}")
-    for name in ("pll_bandwidth", "kappa", "zeta"):
-        number(name)
-    for name in ("sigma_i", "sigma_v", "sigma_omega", "sigma0_i", "sigma0_psi"):
-        number(name, none=True)
-    number("psi_min", strict=False, none=True)
-    for name in ("i_max", "psi_max"):
-        number(name, inf=True, none=True)
-    for name in ("w_sigmas", "v_max"):
-        number(name, inf=True)
-    number("inverter_band")
-    number("inverter_dv", strict=False)
-    number("arrival_scale", low=1, strict=False)
+__all__ = [
+    "ABSURD",
+    "MAX_ITER",
+    "MAX_ITER_FIRST_ORDER",
+    "MODEL_SPEEDS",
+    "WINDOW_SPEEDS",
+    "MHEConfig",
+    "MHEEstimator",
+    "make_estimator",
+    "weights_and_bounds",
+]
 
 
 @numba.njit(cache=True)
@@ -275,46 +129,9 @@ def _finish_step(
     return theta, omega, omega_model
 
 
-def weights_and_bounds(motor: MotorParameters, Ts: float, cfg: MHEConfig) -> tuple[MHEWeights, MHEBounds]:
-    """The window's weights and bounds: the options of ``cfg``, or the nameplate defaults of the
-    module docstring where they are ``None``."""
-    I_c = motor.psi_f / motor.L_q
-    if motor.R == 0 and (cfg.sigma_v is None or cfg.sigma_omega is None):
-        raise ConfigError("mhe options sigma_v and sigma_omega must be given for a motor with R = 0")
-    sigma_i = cfg.sigma_i if cfg.sigma_i is not None else 0.005 * I_c
-    sigma_v = cfg.sigma_v if cfg.sigma_v is not None else motor.R * I_c
-    sigma_omega = cfg.sigma_omega if cfg.sigma_omega is not None else 10.0 * motor.R / motor.L_q
-    sigma_w_i = Ts * sigma_v / motor.L_q
-    sigma_w_psi = Ts * sigma_omega * I_c
-    weights = MHEWeights.from_noise(
-        sigma_i=sigma_i,
-        sigma_w_i=sigma_w_i,
-        sigma_w_psi=sigma_w_psi,
-        sigma0_i=cfg.sigma0_i if cfg.sigma0_i is not None else 0.1 * I_c,
-        sigma0_psi=cfg.sigma0_psi if cfg.sigma0_psi is not None else 0.5 * I_c,
-    )
-    i_max = cfg.i_max if cfg.i_max is not None else 1.5 * motor.psi_f / motor.L_d
-    lam_max = motor.psi_f + abs(motor.L_d - motor.L_q) * (1.5 * motor.psi_f / motor.L_d)
-    psi_max = cfg.psi_max if cfg.psi_max is not None else 1.5 * lam_max / motor.L_q
-    psi_min = cfg.psi_min if cfg.psi_min is not None else 0.0
-    if not psi_min < psi_max:
-        raise ConfigError(f"mhe options psi_min = {psi_min!r} must be < psi_max = {psi_max!r} [A]")
-    if not cfg.constrained:
-        return weights, MHEBounds()
-    x_max = np.array([i_max, i_max, psi_max, psi_max])
-    w_max = cfg.w_sigmas * np.array([sigma_w_i, sigma_w_i, sigma_w_psi, sigma_w_psi])
-    bounds = MHEBounds(
-        x_lb=-x_max,
-        x_ub=x_max,
-        w_lb=-w_max,
-        w_ub=w_max,
-        v_lb=np.full(2, -cfg.v_max),
-        v_ub=np.full(2, cfg.v_max),
-        psi_max=psi_max,
-        n_polygon=cfg.n_polygon,
-        psi_min=psi_min,
-    )
-    return weights, bounds
+def x0_flux(x: np.ndarray) -> np.ndarray:
+    """The flux states ``x_3, x_4`` [A] of a state vector."""
+    return np.asarray(x[2:4], dtype=float)
 
 
 class MHEEstimator:
@@ -359,14 +176,32 @@ class MHEEstimator:
             self._changed.update(C=win.C, d_lb=win.d_lb)
         elif win.n_v:  # the residual bounds follow y; the polygon's are constant
             self._changed.update(d_lb=win.d_lb, d_ub=win.d_ub)
+        self.fit = FluxCircleFit(self.Ts, motor.R, motor.L_q)
+        self.monitor = LockMonitor(self.Ts)
+        self.i_limit = ABSURD * short_circuit_current(motor)
+        self.v_limit = ABSURD * motor.psi_f / self.Ts
+        self.x_limit = ABSURD * max(float(np.max(np.abs(self.bounds.x_ub))) if cfg.constrained else 0.0,
+                                    short_circuit_current(motor))  # fmt: skip
+        self._theta_acq = 0.0
+        #: below this speed [rad/s] neither the pi correction nor re-acquisition acts
+        self.omega_low = 10.0 * motor.R / motor.L_q
         self.reset()
 
     # -- protocol ------------------------------------------------------------------------
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
-        """Start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s], zero current."""
+        """Start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s], zero current; with
+        ``acquisition``, ``theta0 = omega0 = 0`` (no knowledge) starts the flying start."""
         I_c = self.motor.psi_f / self.motor.L_q
-        x0 = np.array([0.0, 0.0, I_c * math.cos(theta0), I_c * math.sin(theta0)])
+        self._start(np.array([0.0, 0.0, I_c * math.cos(theta0), I_c * math.sin(theta0)]), theta0, omega0)
+        self.monitor.reset()
+        self.acquiring = self.config.acquisition and theta0 == 0.0 and omega0 == 0.0
+        if self.acquiring:
+            self.fit.reset(self.motor.L_q * x0_flux(self._x))
+        self.k = 0
+
+    def _start(self, x0: np.ndarray, theta0: float, omega0: float) -> None:
+        """The window, the Q-PLL and the transitions started from ``x0`` at the next sample."""
         self.window.reset(x0)
         self.pll.reset(theta0, omega0)
         self._F = np.eye(NX)
@@ -378,12 +213,73 @@ class MHEEstimator:
         self._omega_model = omega0
         self._x = x0.copy()
         self._set_up = False
-        self.k = 0
 
     def step(self, meas: Measurement) -> Estimate:
         """Process sample ``k`` (see the module docstring) and return the estimate at ``t_k``."""
-        cfg = self.config
+        if self.k == 0:
+            check_phase_count("mhe", meas)
         y, valid = clarke_currents(meas.i_abc)
+        rejected = valid and currents_absurd(y, self.i_limit)
+        if rejected:  # an absurd reading is a missing measurement
+            y, valid = np.zeros(2), False
+        v_ok = not (currents_absurd(meas.v_ab, self.v_limit) or currents_absurd(meas.v_ab_prev, self.v_limit))
+        if not v_ok:
+            return self._diverged()
+        if self.acquiring:
+            est = self._acquire(meas, y, valid)
+        else:
+            est = self._track(meas, y, valid)
+        if not (math.isfinite(est.theta) and math.isfinite(est.omega)) or currents_absurd(
+            self._x, self.x_limit
+        ):
+            return self._diverged()
+        if rejected:
+            return replace(est, ok=False)
+        return est
+
+    def _diverged(self) -> Estimate:
+        """Re-initialize after a non-finite or exploding state or input: to the flying start with
+        ``acquisition``, else at the last angle and speed; a flagged sample with ``reset``."""
+        theta, omega = (0.0, 0.0) if self.config.acquisition else (self.pll.theta, self.pll.omega_I)
+        if not (math.isfinite(theta) and math.isfinite(omega)):
+            theta, omega = 0.0, 0.0
+        k = self.k
+        self.reset(theta, omega)
+        self.k = k + 1
+        return Estimate(
+            theta=theta, omega=omega, i_ab=np.zeros(2), ok=False, info={"locked": False, "reset": True}
+        )
+
+    def _acquire(self, meas: Measurement, y: np.ndarray, valid: bool) -> Estimate:
+        """A flying-start sample (:class:`~mhe_drive.estimators.pll.FluxCircleFit` on the measured
+        currents); once the fit is done the window restarts from its flux, angle and speed."""
+        fit, m = self.fit, self.motor
+        self.k += 1
+        if not valid:
+            return Estimate(theta=self._theta_acq, omega=fit.omega, i_ab=self._x[:2].copy(),
+                            info={"full": False, "locked": False, "acquiring": True})  # fmt: skip
+        lam = fit.update(y, np.asarray(meas.v_ab_prev, dtype=float))
+        theta = math.atan2(float(lam[1]), float(lam[0]))
+        omega = fit.omega
+        self._theta_acq = theta
+        i_d = float(y[0]) * math.cos(theta) + float(y[1]) * math.sin(theta)
+        self._x = np.concatenate((y, lam / m.L_q))
+        if fit.done(m.psi_f + (m.L_d - m.L_q) * i_d):
+            omega = fit.arc_speed()
+            step = self.Ts * omega
+            c, s = math.cos(step), math.sin(step)
+            flux = np.array([c * lam[0] - s * lam[1], s * lam[0] + c * lam[1]]) / m.L_q
+            self._start(np.concatenate((y, flux)), float(wrap_to_pi(theta + step)), omega)
+            self.monitor.reset()
+            self.acquiring = False
+        return Estimate(
+            theta=theta, omega=omega, i_ab=y.copy(), info={"full": False, "locked": False, "acquiring": True}
+        )
+
+    def _track(self, meas: Measurement, y: np.ndarray, valid: bool) -> Estimate:
+        """Steps 2-5 of the module docstring, with the lock status and, with ``acquisition``, the
+        ``pi``-lock correction and re-acquisition when the flux is lost."""
+        cfg = self.config
         win = self.window
         if cfg.arrival_model == "plant":
             win.advance(self._F, self._c, y, valid, self._A_plant, self._b_plant)
@@ -425,6 +321,7 @@ class MHEEstimator:
             self._u_win[:-1] = self._u_win[1:]
             self._u_win[-1] = self._u
         self.k += 1
+        self._lock(x_T, theta, info)
         return Estimate(
             theta=theta,
             omega=omega,
@@ -434,6 +331,25 @@ class MHEEstimator:
             iterations=iterations,
             info=info,
         )
+
+    def _lock(self, x_T: np.ndarray, theta: float, info: dict[str, Any]) -> None:
+        """``info["locked"]`` from the flux states (:class:`~mhe_drive.estimators.pll.LockMonitor`);
+        with ``acquisition`` a ``pi`` lock turns the Q-PLL by ``pi`` and a lost flux restarts
+        the flying start."""
+        m = self.motor
+        i_d = float(x_T[0]) * math.cos(theta) + float(x_T[1]) * math.sin(theta)
+        x_nom = (m.psi_f + (m.L_d - m.L_q) * i_d) / m.L_q
+        locked, flip, lost = self.monitor.update(float(x_T[2]), float(x_T[3]), theta, x_nom)
+        info["locked"] = locked
+        if not self.config.acquisition or abs(self.pll.omega_I) < self.omega_low:
+            return  # near standstill the flux's direction is not observable: no correction
+        if flip:
+            self.pll.state[0] = wrap_to_pi(self.pll.state[0] + math.pi)
+            info["pi_corrected"] = True
+        elif lost:
+            self.acquiring = True
+            self.fit.reset(m.L_q * (x_T[2:] + x_T[:2]))
+            info["reacquire"] = True
 
     # -- internals -----------------------------------------------------------------------
 

@@ -295,8 +295,9 @@ def test_inverter_error_enters_the_model_input() -> None:
     dv, band = 2.56, 1.5
     i_abc = np.array([0.6, -0.2, -0.4])
     m = Measurement(k=0, t=0.0, Ts=Ts, i_abc=i_abc, v_ab_prev=np.zeros(2), v_ab=np.array([3.0, -1.0]))
-    plain = make_estimator(MOTOR, Ts, N=2)
-    comp = make_estimator(MOTOR, Ts, N=2, inverter_dv=dv, inverter_band=band)
+    # started at the given state (no flying start): the first sample forms the transition
+    plain = make_estimator(MOTOR, Ts, N=2, acquisition=False)
+    comp = make_estimator(MOTOR, Ts, N=2, inverter_dv=dv, inverter_band=band, acquisition=False)
     e_plain, e_comp = plain.step(m), comp.step(m)
     assert e_plain.omega == e_comp.omega
     np.testing.assert_array_equal(plain._x, comp._x)
