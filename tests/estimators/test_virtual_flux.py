@@ -267,7 +267,8 @@ def scaled_drive(R_pu: float, Ts: float, saliency: float | None = None):
     w_r = d.rated.omega(m.n_p)
     motor = replace(m, R=R_pu * w_r * m.psi_f / d.rated.current, L_q=saliency * m.L_d if saliency else m.L_q)
     inverter = replace(d.inverter, T_sw=Ts)
-    return replace(d, motor=motor, Ts=Ts, inverter=inverter, control=replace(d.control, f_i=min(1e3, 0.05 / Ts)))
+    control = replace(d.control, f_i=min(1e3, 0.05 / Ts))
+    return replace(d, motor=motor, Ts=Ts, inverter=inverter, control=control)
 
 
 def open_loop(drive, estimator, *, duration: float = 0.15, speed_pu: float = 0.5):
