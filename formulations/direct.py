@@ -386,7 +386,7 @@ def solve_newton(
             # an iterate where the cost is not convex: take the Gauss-Newton step instead
             _, _, _, _, h11, h12, h22, _ = _derivatives_at(model, z1, z2, i_ab, di_ab, v_bar, False)
             lam = lambda_min_2x2(h11, h12, h22)
-        if not lam > 0.0:  # also catches NaN
+        if not (lam > 0.0 and h11 * h22 > h12 * h12):  # also catches NaN and a zero determinant
             _, _, g1, g2, _, _, _, cost_g = _derivatives_at(model, z1_g, z2_g, i_ab, di_ab, v_bar, exact)
             status = NewtonStatus.NOT_CONVEX
             return NewtonResult(theta_g, omega_g, status, n, 0.0, cost_g, math.hypot(g1, g2), cost0)

@@ -41,7 +41,6 @@ from formulations.direct import (
     NewtonSettings,
     NewtonStatus,
     coarse_search,
-    residual,
     solve_newton,
 )
 from mhe_drive.drive.parameters import MotorParameters
@@ -54,7 +53,6 @@ from mhe_drive.estimators._common import (
 )
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.dual_pll import (
-    LOCK_LOST,
     DualPLLParameters,
     LockMonitor,
     OutputFilter,
@@ -140,6 +138,11 @@ class DirectEstimatorConfig:
         Per-phase inverter voltage error ``dv = (T_i / T_sw) V_dc + V_on`` [V] to compensate:
         ``v_bar -= dv T sign(i_abc)`` with the interval's mean current (default 0: none, as
         in the paper's results).
+    speed_chord : bool
+        Read the model's speed as the chord of the flux circle (default True): at constant
+        speed the interval's mean back-EMF is ``omega psi_f sin(omega Ts/2) / (omega Ts/2)``,
+        so Newton's ``omega_m`` is ``(2/Ts) sin(omega Ts/2)`` and ``omega = (2/Ts)
+        asin(omega_m Ts/2)`` (3 % at ``omega Ts = 0.84``; False: ``omega = omega_m``, the paper).
     acquisition : bool
         Flying start and re-acquisition (default True): the coarse search over the angle
         while the prediction residual says the estimate is lost, and the polarity check
@@ -169,6 +172,7 @@ class DirectEstimatorConfig:
     pll_k3_ratio: float = 1.0
     compensate_resistance: bool = True
     inverter_drop: float = 0.0
+    speed_chord: bool = True
     acquisition: bool = True
     sigma_v: float | None = None
 
@@ -211,7 +215,7 @@ class DirectEstimatorConfig:
             raise ConfigError(
                 f"output_filter = {self.output_filter!r}: allowed values are {list(OUTPUT_FILTERS)}"
             )
-        for name in ("compensate_resistance", "acquisition"):
+        for name in ("compensate_resistance", "acquisition", "speed_chord"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} = {getattr(self, name)!r}: expected a bool")
         if self.bounded_fir:
@@ -264,14 +268,8 @@ def _output_filter(config: DirectEstimatorConfig, Ts: float) -> OutputFilter:
 class DirectEstimator:
     """Direct position/speed estimator (002) implementing the :class:`Estimator` protocol.
 
-    Parameters
-    ----------
-    motor : MotorParameters
-        The estimator's own copy of the motor model (``L_d``, ``L_q``, ``psi_f``, ``R``).
-    Ts : float
-        Sample period [s].
-    config : DirectEstimatorConfig
-        Options.
+    Parameters: ``motor`` (its own copy of the model: ``L_d``, ``L_q``, ``psi_f``, ``R``), the
+    sample period ``Ts`` [s] and the options ``config`` (:class:`DirectEstimatorConfig`).
 
     Diagnostics in ``Estimate.info``: ``rho`` (robustness factor of this sample's solution),
     ``theta_raw``/``omega_raw`` (after the selective filter), ``rejected`` (selective filter
@@ -366,6 +364,18 @@ class DirectEstimator:
             v_bar = v_bar - self.config.inverter_drop * np.array(clarke(*sign_abc))
         return v_bar
 
+    def _chord(self, omega: float) -> float:
+        """The model speed ``(2/Ts) sin(omega Ts/2)`` of a speed (``speed_chord``)."""
+        if not self.config.speed_chord:
+            return omega
+        return math.sin(0.5 * self.Ts * omega) * (2.0 / self.Ts)
+
+    def _unchord(self, omega_m: float) -> float:
+        """The speed ``(2/Ts) asin(omega_m Ts/2)`` of a model speed (``speed_chord``)."""
+        if not self.config.speed_chord:
+            return omega_m
+        return math.asin(max(-1.0, min(1.0, 0.5 * self.Ts * omega_m))) * (2.0 / self.Ts)
+
     def _solve(
         self, theta_g: float, omega_g: float, i_mid: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
     ) -> NewtonResult:
@@ -376,9 +386,7 @@ class DirectEstimator:
         theta_c, omega_c, _ = coarse_search(self.model, i_mid, di_ab, v_bar)
         if abs(wrap_to_pi(theta_c - theta_g)) > 0.5 * math.pi:
             theta_c, omega_c = wrap_to_pi(theta_c + math.pi), -omega_c
-        res = solve_newton(self.model, theta_c, omega_c, i_mid, di_ab, v_bar, self.newton_search)
-        cost_g = float(np.sum(residual(self.model, theta_g, omega_g, i_mid, di_ab, v_bar) ** 2))
-        return replace(res, cost_guess=cost_g)
+        return solve_newton(self.model, theta_c, omega_c, i_mid, di_ab, v_bar, self.newton_search)
 
     def _filter(self, theta_raw: float, omega_raw: float, replaced: bool) -> tuple[float, float, bool]:
         """The output filter's step; while searching, a raw estimate more than pi/4 from the
@@ -396,12 +404,13 @@ class DirectEstimator:
             return self.filter.coast()  # no information: predict
         return self.filter.update(theta_raw, omega_raw)
 
-    def _supervise(self, res: NewtonResult, solved: bool, theta_f: float, omega_f: float) -> bool:
+    def _supervise(self, res: NewtonResult, innovation: float, theta_f: float, omega_f: float) -> bool:
         """Lock monitor, search trigger and polarity check; True when the output was flipped."""
-        self.lock.update(res.cost_guess, res.rho, solved)
+        solved = res.status not in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN)
+        self.lock.update(res.cost, innovation, res.rho, solved and res.rho >= self.config.rho_min)
         if not self.config.acquisition:
             return False
-        if not self._searching and self.lock.cost >= LOCK_LOST:
+        if not self._searching and self.lock.lost:
             self._searching, self._acquired = True, 0
         if not self.lock.polarity(theta_f, omega_f):
             return False
@@ -434,19 +443,21 @@ class DirectEstimator:
         theta_g = theta_b + half * omega_b  # midpoint of [t_{k-1}, t_k)
         searching = self._searching
         t0 = time.perf_counter()
-        res = self._solve(theta_g, omega_b, i_mid, di_ab, v_bar)
+        res = self._solve(theta_g, self._chord(omega_b), i_mid, di_ab, v_bar)
         solve_time = time.perf_counter() - t0
         guessed = res.status in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN)
         rejected = not guessed and res.rho < self.config.rho_min
         if rejected or guessed:
             theta_raw, omega_raw = wrap_to_pi(theta_g + half * omega_b), omega_b
         else:
-            theta_raw, omega_raw = wrap_to_pi(res.theta + half * res.omega), res.omega
+            omega_raw = self._unchord(res.omega)
+            theta_raw = wrap_to_pi(res.theta + half * omega_raw)
         self._theta_raw, self._omega_raw = theta_raw, omega_raw
         theta_f, omega_f, filter_ok = self._filter(theta_raw, omega_raw, rejected or guessed)
         if not (math.isfinite(theta_f) and abs(omega_f) <= self.omega_limit):
             return self._flagged(reset=True)
-        flipped = self._supervise(res, not (rejected or guessed), theta_f, omega_f)
+        innovation = wrap_to_pi(theta_raw - theta_g - half * omega_b)
+        flipped = self._supervise(res, innovation, theta_f, omega_f)
         if flipped:
             theta_f, omega_f = self.filter.theta, self.filter.omega
         info: dict[str, Any] = {

@@ -252,12 +252,13 @@ class PLLOutput:
 
 # -- the direct estimator's lock status ---------------------------------------------------------
 
-#: The lock test (:class:`LockMonitor`): EWMA length [samples]; the prediction residual
-#: ``c_g / (2 sigma_v^2)`` below which the estimate counts as locked and above which the
-#: coarse search starts; the least ``rho / sigma_v``; the longest polarity block [s].
+#: The lock test (:class:`LockMonitor`): EWMA length [samples]; the solution's residual
+#: ``c / (2 sigma_v^2)`` below which the estimate counts as locked and above which the
+#: coarse search starts; the mean angle innovation [rad] likewise; the least
+#: ``rho / sigma_v``; the longest polarity block [s].
 LOCK_SAMPLES = 20
-LOCK_COST = 4.0
-LOCK_LOST = 16.0
+LOCK_COST, LOST_COST = 1.5, 3.0
+LOCK_INNOVATION, LOST_INNOVATION = 0.25, 0.6
 LOCK_RHO = 2.0
 POLARITY_BLOCK = 0.1
 
@@ -265,14 +266,17 @@ POLARITY_BLOCK = 0.1
 class LockMonitor:
     r"""Lock status from the estimator's own residuals, and the polarity check.
 
-    Per sample (EWMA over ``LOCK_SAMPLES``): the prediction residual ``c_g / (2 sigma_v^2)``
-    (the cost of 002 eq. 2 at Newton's guess, capped at 100), the robustness factor
-    ``rho / sigma_v`` (002 section III-A: the angle error of one sample is about
-    ``pi sigma_v / rho``) and the fraction of samples with a Newton solution. Polarity: the
-    residual of every sample is the same at ``(theta + pi, -omega)`` as at ``(theta, omega)``,
-    only the motion tells them apart; over a block in which the estimated speed integrates
-    to ``|B| = |sum omega Ts| >= pi/4``, the estimated angle must have advanced by
-    ``A ~ B``. ``A B < 0`` is the other polarity (flip); ``A ~ B`` confirms it.
+    Per sample (EWMA over ``LOCK_SAMPLES``): the residual at Newton's solution
+    ``c / (2 sigma_v^2)`` (002 eq. 2, capped at 100; two equations in two unknowns fit
+    exactly at the minimum, so a residual well above the noise is a wrong local minimum or a
+    failed solve), the angle innovation ``|theta_raw - theta_pred|`` against the output
+    filter's prediction, the robustness factor ``rho / sigma_v`` (002 section III-A: the
+    angle error of one sample is about ``pi sigma_v / rho``) and the fraction of samples with
+    a Newton solution. Polarity: the residual of every sample is the same at
+    ``(theta + pi, -omega)`` as at ``(theta, omega)``, only the motion tells them apart; over
+    a block in which the estimated speed integrates to ``|B| = |sum omega Ts| >= pi/4``, the
+    estimated angle must have advanced by ``A ~ B``. ``A B < 0`` is the other polarity
+    (flip); ``A ~ B`` confirms it.
     """
 
     def __init__(self, sigma_v: float, Ts: float) -> None:
@@ -281,8 +285,12 @@ class LockMonitor:
         self.reset(known=False)
 
     def reset(self, known: bool) -> None:
-        """``known``: start locked (a given start state) or from no knowledge."""
-        self.cost, self.rho, self.solved = (0.0, 100.0, 1.0) if known else (LOCK_COST, 0.0, 0.0)
+        """``known``: start locked (a given start state) or from no knowledge (on the lock
+        limits, neither locked nor lost until the samples say which)."""
+        if known:
+            self.cost, self.innovation, self.rho, self.solved = 0.0, 0.0, 100.0, 1.0
+        else:
+            self.cost, self.innovation, self.rho, self.solved = LOCK_COST, LOCK_INNOVATION, 0.0, 0.5
         self.polarity_known = known
         self.block_a = self.block_b = 0.0
         self.block_n = 0
@@ -290,13 +298,21 @@ class LockMonitor:
 
     @property
     def consistent(self) -> bool:
-        """Residuals, robustness and solved fraction all within the lock limits."""
-        return self.cost < LOCK_COST and self.rho > LOCK_RHO and self.solved > 0.5
+        """Residual, innovation, robustness and solved fraction all within the lock limits."""
+        good = self.cost < LOCK_COST and self.innovation < LOCK_INNOVATION
+        return good and self.rho > LOCK_RHO and self.solved > 0.5
 
-    def update(self, cost_guess: float, rho: float, solved: bool) -> None:
+    @property
+    def lost(self) -> bool:
+        """Residual or innovation beyond the lost limits, or most samples unsolved."""
+        return self.cost >= LOST_COST or self.innovation >= LOST_INNOVATION or self.solved < 0.25
+
+    def update(self, cost: float, innovation: float, rho: float, solved: bool) -> None:
+        """Take one sample's solution cost [V^2], innovation [rad], ``rho`` [V] and success."""
         g, sv = self.g, self.sigma_v
-        x = cost_guess / (2.0 * sv * sv) if math.isfinite(cost_guess) else 100.0
+        x = cost / (2.0 * sv * sv) if math.isfinite(cost) else 100.0
         self.cost += g * (min(x, 100.0) - self.cost)
+        self.innovation += g * (min(abs(innovation), math.pi) - self.innovation)
         self.rho += g * (min(rho / sv, 100.0) - self.rho)
         self.solved += g * (float(solved) - self.solved)
 
