@@ -29,7 +29,7 @@ from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, MheDriveError
 from mhe_drive.estimators.base import Estimate, Estimator
 from mhe_drive.estimators.registry import ESTIMATORS, make_estimator
-from mhe_drive.experiments.simulation import estimator_metrics
+from mhe_drive.experiments.simulation import estimator_metrics, record_lock
 from mhe_drive.logs import CURRENTS, RecordedLog, measurements, read_log, read_truth
 from mhe_drive.signals import clarke
 from mhe_drive.simulation_result import EstimatorTrace
@@ -172,6 +172,7 @@ def _step_all(estimator: Estimator, log: RecordedLog) -> tuple[EstimatorTrace, R
         except Exception as exc:  # noqa: BLE001 - the estimator's failure ends the run, reported
             return trace, RunFailure(meas.k, meas.t, f"{type(exc).__name__}: {' '.join(str(exc).split())}")
         trace.record(meas.k, est)
+        record_lock(trace.info, meas.k, est.info, len(log))
         if not _finite(estimator.provides, est):
             trace.ok[meas.k] = False
     return trace, None
@@ -257,7 +258,13 @@ def estimate_log(
     metrics: dict[str, float] = {}
     keep = (log.t >= log.t[0] + skip - 1e-12) & (np.arange(len(log)) < n)
     if keep.any():
-        everything, _ = estimator_metrics(trace, keep, **truth_columns)
+        everything, _ = estimator_metrics(
+            trace,
+            keep,
+            theta=truth_columns.get("theta"),
+            omega=truth_columns.get("omega"),
+            i_ab=truth_columns.get("i_ab"),
+        )
         metrics = {shown: everything[key] for key, shown in OFFLINE_METRICS.items() if key in everything}
     locked = trace.info["locked"][:n] if "locked" in trace.info else None
     return OfflineRun(

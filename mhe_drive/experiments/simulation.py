@@ -69,6 +69,7 @@ __all__ = [
     "estimator_metrics",
     "estimator_motor",
     "lock_metrics",
+    "record_lock",
     "evaluate",
     "run_estimator",
     "with_solver",
@@ -196,9 +197,11 @@ class RecordingEstimator:
     - ``active_newest[group][k]``: at the newest stage (the sample ``k`` itself).
 
     A group's arrays appear with the first sample that reports activity; samples without a
-    report stay ``False``. :meth:`active_by_kind` merges the groups of one kind (``x``, ``w``,
-    ``v``, ``poly``, ``psi``). Used by the ``simulation`` kinds, and by any case that wraps
-    an estimator in its own layer (e.g. corrupted measurements) inside this one::
+    report stay ``False``. ``lock_info["locked"]``, ``lock_info["reset"]``: the estimate's
+    ``info`` entries of those names per sample (1.0, 0.0, NaN where absent; :func:`record_lock`).
+    :meth:`active_by_kind` merges the groups of one kind (``x``, ``w``, ``v``, ``poly``, ``psi``).
+    Used by the ``simulation`` kinds, and by any case that wraps an estimator in its own layer
+    (e.g. corrupted measurements) inside this one::
 
         recorder = RecordingEstimator(CorruptedMeasurements(estimator, ...), n)
         result = simulate(drive, profile, estimator=recorder, ...)
@@ -211,6 +214,7 @@ class RecordingEstimator:
         self.turnaround = np.zeros(n)
         self.active_any: dict[str, np.ndarray] = {}
         self.active_newest: dict[str, np.ndarray] = {}
+        self.lock_info: dict[str, np.ndarray] = {}
         self.k = 0
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
@@ -226,6 +230,8 @@ class RecordingEstimator:
             activity = est.info.get("activity") if isinstance(est.info, dict) else None
             if isinstance(activity, ConstraintActivity):
                 self._record_activity(k, activity)
+            if isinstance(est.info, dict):
+                record_lock(self.lock_info, k, est.info, self.turnaround.size)
         self.k += 1
         return est
 
@@ -267,6 +273,7 @@ def estimator_metrics(
     omega: np.ndarray | None = None,
     i_ab: np.ndarray | None = None,
     turnaround: np.ndarray | None = None,
+    lock_info: Mapping[str, np.ndarray] | None = None,
 ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """The estimator's metrics over the samples ``keep`` (bool, per sample) and its error series.
 
@@ -277,7 +284,8 @@ def estimator_metrics(
     the series ``theta_err_deg``, ``omega_err``, ``i_err``. Then the solver's
     ``solve_time_median_us``, ``solve_time_p95_us``, with ``turnaround`` [s] per sample
     ``turnaround_median_us``, ``turnaround_p95_us``, and ``iterations_mean``,
-    ``flagged_fraction`` (flagged samples), and :func:`lock_metrics`.
+    ``flagged_fraction`` (flagged samples), and :func:`lock_metrics` of ``lock_info``
+    (default: ``trace.info``; :attr:`RecordingEstimator.lock_info` keeps them whatever their type).
     """
     metrics: dict[str, float] = {}
     series: dict[str, np.ndarray] = {}
@@ -299,8 +307,21 @@ def estimator_metrics(
         metrics["turnaround_p95_us"] = float(np.percentile(turn_us, 95))
     metrics["iterations_mean"] = float(np.mean(trace.iterations[keep]))
     metrics["flagged_fraction"] = float(np.mean(~trace.ok[keep]))
-    metrics.update(lock_metrics(trace.info, keep))
+    metrics.update(lock_metrics(trace.info if lock_info is None else lock_info, keep))
     return metrics, series
+
+
+LOCK_KEYS = ("locked", "reset")  # the boolean entries of Estimate.info the lock metrics read
+
+
+def record_lock(info: dict[str, np.ndarray], k: int, est_info: Mapping[str, Any], n: int) -> None:
+    """Keep ``est_info["locked"]``, ``est_info["reset"]`` of sample ``k`` (any truth value:
+    Python or numpy bool, 0/1) as 1.0/0.0 in ``info[key][k]`` (arrays of ``n``, NaN where absent)."""
+    for key in LOCK_KEYS:
+        if key in est_info:
+            if key not in info:
+                info[key] = np.full(n, np.nan)
+            info[key][k] = 1.0 if bool(est_info[key]) else 0.0
 
 
 def lock_metrics(info: Mapping[str, np.ndarray], keep: np.ndarray) -> dict[str, float]:
@@ -341,6 +362,7 @@ def evaluate(
             omega=result.omega if "omega" in provides else None,
             i_ab=result.i_ab if "i_ab" in provides else None,
             turnaround=recorder.turnaround,
+            lock_info=recorder.lock_info,
         )
         if "theta" in provides:
             series.update(theta=result.theta, theta_hat=result.theta_hat)

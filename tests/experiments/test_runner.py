@@ -423,7 +423,7 @@ def test_recorder_keeps_any_stage_and_newest_stage_activity_per_group() -> None:
 
 
 class _Locking:
-    """Reports ``locked`` from sample 20 on and a reset (flagged) at sample 40."""
+    """Reports ``locked`` (a numpy bool) from sample 20 on and a reset (flagged) at sample 40."""
 
     provides = frozenset({"theta", "omega"})
 
@@ -434,7 +434,10 @@ class _Locking:
         from mhe_drive.estimators.base import Estimate
 
         return Estimate(
-            theta=0.0, omega=0.0, ok=meas.k != 40, info={"locked": meas.k >= 20, "reset": meas.k == 40}
+            theta=0.0,
+            omega=0.0,
+            ok=meas.k != 40,
+            info={"locked": np.bool_(meas.k >= 20), "reset": meas.k == 40},
         )
 
 
