@@ -275,11 +275,11 @@ def _readme_example() -> list[str]:
     return argv[1:]
 
 
-@pytest.mark.slow
 def test_the_readme_example_on_the_sample_log(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Run as written (from the repository root): < 3 degrees RMS after 50 ms, no --init-from-truth."""
+    """Run as written (from the repository root): < 3 degrees RMS after 50 ms, no --init-from-truth
+    (the whole 0.5 s log: a few seconds)."""
     argv = _readme_example()
     assert "--init-from-truth" not in argv
     monkeypatch.chdir(ROOT)
