@@ -3,9 +3,10 @@ r"""Estimators on a family of drives nobody tuned them for (:mod:`mhe_drive.driv
 Every case builds member ``motor`` of ``motor_family(family_size, family_seed)``, its scaled
 drive (:func:`~mhe_drive.drive.family.scaled_drive`) and runs it open loop on its sensors
 (``Feedback.SENSORS``), the estimator alongside with its defaults only: the factory gets the
-nameplate motor and ``Ts``, no option. ``virtual-flux`` and ``linear-observer`` see one phase
-current (phase a: :class:`OnePhase` hides the other two readings of the measurement; the drive
-still controls on its three sensors) and the encoder.
+nameplate motor and ``Ts``, no option. The estimator sees its own sensors
+(:class:`SensorView`): ``virtual-flux`` and ``linear-observer`` one phase current (phase a;
+the other two readings hidden, while the drive still controls on its three sensors) and the
+encoder; the position estimators the three currents and no encoder.
 
 Case kinds:
 
@@ -55,7 +56,7 @@ from mhe_drive.drive.family import (
 from mhe_drive.drive.parameters import DriveParameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
-from mhe_drive.estimators.registry import make_estimator
+from mhe_drive.estimators.registry import estimator_entry, make_estimator
 from mhe_drive.experiments import generalization_figures as figures
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
 from mhe_drive.experiments.simulation import RecordingEstimator
@@ -69,7 +70,7 @@ __all__ = [
     "LOCK_TOLERANCE_DEG",
     "ONE_PHASE_ESTIMATORS",
     "ColdStart",
-    "OnePhase",
+    "SensorView",
     "lock_time",
     "pi_lock",
 ]
@@ -87,22 +88,29 @@ NUMERICAL_ERRORS = (InvalidProblemError, ArithmeticError, np.linalg.LinAlgError)
 _DECIMATE_TO = 400
 
 
-class OnePhase:
-    """Delegates to ``inner`` with only phase ``phase`` of the currents visible (the other
-    readings NaN, as for phases without a sensor)."""
+class SensorView:
+    """Delegates to ``inner`` with the measurement reduced to the estimator's own sensors:
+    with ``phase`` (0, 1, 2 for a, b, c) only that phase's current (the other readings NaN, as
+    for phases without a sensor); without ``encoder`` no angle and speed (NaN)."""
 
-    def __init__(self, inner: Estimator, phase: int = 0):
+    def __init__(self, inner: Estimator, *, phase: int | None = None, encoder: bool = True):
         self.inner = inner
         self.provides = inner.provides
         self.phase = phase
+        self.encoder = encoder
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         self.inner.reset(theta0, omega0)
 
     def step(self, meas: Measurement) -> Estimate:
-        i_abc = np.full(3, np.nan)
-        i_abc[self.phase] = meas.i_abc[self.phase]
-        return self.inner.step(replace(meas, i_abc=i_abc))
+        changes: dict[str, Any] = {}
+        if self.phase is not None:
+            i_abc = np.full(3, np.nan)
+            i_abc[self.phase] = meas.i_abc[self.phase]
+            changes["i_abc"] = i_abc
+        if not self.encoder:
+            changes.update(theta=math.nan, omega=math.nan)
+        return self.inner.step(replace(meas, **changes))
 
 
 class ColdStart:
@@ -153,10 +161,14 @@ def _member(p: Mapping[str, Any]) -> FamilyMember:
 
 
 def _estimator(name: str, drive: DriveParameters, cold: bool) -> Estimator:
-    """The registry's ``name`` on the nameplate motor and ``Ts`` with its defaults."""
-    est: Estimator = make_estimator(name, drive.motor, drive.Ts)
-    if name in ONE_PHASE_ESTIMATORS:
-        est = OnePhase(est)
+    """The registry's ``name`` on the nameplate motor and ``Ts`` with its defaults, seeing its
+    own sensors (:class:`SensorView`: phase a alone for :data:`ONE_PHASE_ESTIMATORS`, the
+    encoder only for an estimator that needs it), reset to ``(0, 0)`` when ``cold``."""
+    est: Estimator = SensorView(
+        make_estimator(name, drive.motor, drive.Ts),
+        phase=0 if name in ONE_PHASE_ESTIMATORS else None,
+        encoder=estimator_entry(name).needs_position,
+    )
     return ColdStart(est) if cold else est
 
 
@@ -252,7 +264,7 @@ def run_cold_start(*, seed: int, **p: Any) -> CaseResult:
     drive = scaled_drive(member)
     theta0 = 2.0 * math.pi * p["theta0_index"] / COLD_START_ANGLES
     profile = cold_start_profile(member, p["speed_pu"], theta0)
-    estimator = ColdStart(make_estimator(p["estimator"], drive.motor, drive.Ts))
+    estimator = _estimator(p["estimator"], drive, cold=True)
     try:
         result = simulate(drive, profile, estimator=estimator, feedback=Feedback.SENSORS, seed=seed)
     except NUMERICAL_ERRORS:

@@ -14,7 +14,7 @@ from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.experiments.cases import find_case_kind
 from mhe_drive.experiments.figures import FigureInput
-from mhe_drive.experiments.generalization import ColdStart, OnePhase, lock_time, pi_lock
+from mhe_drive.experiments.generalization import ColdStart, SensorView, lock_time, pi_lock
 from mhe_drive.experiments.generalization_figures import cold_table, figure_goals, goal, goal_table
 
 RUN = find_case_kind("generalization.run")
@@ -69,27 +69,30 @@ class _Probe:
 
     def __init__(self) -> None:
         self.resets: list[tuple[float, float]] = []
-        self.seen: list[np.ndarray] = []
+        self.seen: list[Measurement] = []
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         self.resets.append((theta0, omega0))
 
     def step(self, meas: Measurement) -> Estimate:
-        self.seen.append(meas.i_abc)
+        self.seen.append(meas)
         return Estimate()
 
 
 def test_wrappers_hide_phases_and_the_initial_state():
     probe = _Probe()
-    est = ColdStart(OnePhase(probe))
+    est = ColdStart(SensorView(probe, phase=0, encoder=False))
     est.reset(1.0, 200.0)
     meas = Measurement(
-        k=0, t=0.0, Ts=1e-4, i_abc=np.array([1.0, 2.0, -3.0]), v_ab_prev=np.zeros(2), v_ab=np.zeros(2)
-    )
+        k=0, t=0.0, Ts=1e-4, i_abc=np.array([1.0, 2.0, -3.0]), v_ab_prev=np.zeros(2), v_ab=np.zeros(2),
+        theta=0.5, omega=100.0,
+    )  # fmt: skip
     est.step(meas)
     assert probe.resets == [(0.0, 0.0)]
-    assert probe.seen[0][0] == 1.0 and np.isnan(probe.seen[0][1:]).all()
-    assert meas.i_abc[1] == 2.0  # the drive's own measurement is untouched
+    seen = probe.seen[0]
+    assert seen.i_abc[0] == 1.0 and np.isnan(seen.i_abc[1:]).all()
+    assert np.isnan(seen.theta) and np.isnan(seen.omega)
+    assert meas.i_abc[1] == 2.0 and meas.theta == 0.5  # the drive's own measurement is untouched
 
 
 def test_pi_lock_on_synthetic_errors():
