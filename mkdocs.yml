@@ -27,3 +27,4 @@ nav:
       - notes/paper000.md
       - notes/paper001.md
       - notes/paper002.md
+      - notes/generalization.md
