@@ -405,30 +405,41 @@ def solve_newton(
 
 
 def coarse_search(
-    model: DirectModel, i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray, n_grid: int = 36
+    model: DirectModel,
+    i_ab: np.ndarray,
+    di_ab: np.ndarray,
+    v_bar: np.ndarray,
+    shift: np.ndarray | None = None,
+    n_grid: int = 36,
 ) -> tuple[float, float, float]:
-    r"""Global minimum of ``c = r'r`` (002 eq. 2, 6) over the angle, by a grid, for one sample.
+    r"""Global minimum of ``c = sum_j r_j' r_j`` (002 eq. 2, 6) over the angle, by a grid.
 
-    The residual is affine in the speed, ``r = a(theta) + omega b(theta)`` with
-    ``a = (L_S I + L_D Qm(2 theta)) di - v_bar`` and
-    ``b = 2 L_D Qm'(2 theta) i + psi_f [-sin theta, cos theta]``, so for each angle the best
-    speed is ``omega* = -a'b / b'b`` and the concentrated cost ``a'a - (a'b)^2 / b'b``. As
-    ``a(theta + pi) = a(theta)`` and ``b(theta + pi) = -b(theta)``, ``(theta + pi, -omega*)``
-    fits every sample exactly as well as ``(theta, omega*)``: the grid covers ``[0, pi)``
-    (``n_grid`` angles) and the caller picks the polarity. Returns ``(theta, omega*, c)``
-    at the best grid angle [rad, rad/s, V^2].
+    ``i_ab``, ``di_ab``, ``v_bar`` hold one sample (shape ``(2,)``) or ``K`` samples (shape
+    ``(K, 2)``, newest first) taken at the angles ``theta - shift_j`` [rad] (``shift``, shape
+    ``(K,)``, e.g. ``omega j Ts``; default 0) with one speed. The residual is affine in the
+    speed, ``r_j = a_j(theta) + omega b_j(theta)`` with
+    ``a_j = (L_S I + L_D Qm(2 theta_j)) di_j - v_bar_j`` and
+    ``b_j = 2 L_D Qm'(2 theta_j) i_j + psi_f [-sin theta_j, cos theta_j]``, so for each angle
+    the best speed is ``omega* = -sum a'b / sum b'b`` and the concentrated cost
+    ``sum a'a - (sum a'b)^2 / sum b'b``. One sample (two equations) fits almost any angle
+    with its own speed; several samples at one speed carry the injection's saliency
+    information at standstill. As ``a(theta + pi) = a(theta)`` and
+    ``b(theta + pi) = -b(theta)``, ``(theta + pi, -omega*)`` fits exactly as well as
+    ``(theta, omega*)``: the grid covers ``[0, pi)`` (``n_grid`` angles) and the caller picks
+    the polarity. Returns ``(theta, omega*, c)`` at the best grid angle [rad, rad/s, V^2].
     """
-    th = np.arange(n_grid) * (math.pi / n_grid)
+    I, D, V = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (i_ab, di_ab, v_bar))
+    sh = np.zeros(I.shape[0]) if shift is None else np.asarray(shift, dtype=float)
+    th = (np.arange(n_grid) * (math.pi / n_grid))[:, None] - sh[None, :]  # (n_grid, K)
     c1, s1, c2, s2 = np.cos(th), np.sin(th), np.cos(2.0 * th), np.sin(2.0 * th)
     L_S, L_D, psi = model.L_S, model.L_D, model.psi_f
-    ia, ib, da, db = float(i_ab[0]), float(i_ab[1]), float(di_ab[0]), float(di_ab[1])
-    a_a = L_S * da + L_D * (c2 * da + s2 * db) - float(v_bar[0])
-    a_b = L_S * db + L_D * (s2 * da - c2 * db) - float(v_bar[1])
+    ia, ib, da, db = I[:, 0], I[:, 1], D[:, 0], D[:, 1]
+    a_a = L_S * da + L_D * (c2 * da + s2 * db) - V[:, 0]
+    a_b = L_S * db + L_D * (s2 * da - c2 * db) - V[:, 1]
     b_a = 2.0 * L_D * (-s2 * ia + c2 * ib) - psi * s1
     b_b = 2.0 * L_D * (c2 * ia + s2 * ib) + psi * c1
-    ab = a_a * b_a + a_b * b_b
-    bb = b_a * b_a + b_b * b_b
-    bb = np.maximum(bb, 1e-300)
-    cost = a_a * a_a + a_b * a_b - ab * ab / bb
+    ab = np.sum(a_a * b_a + a_b * b_b, axis=1)
+    bb = np.maximum(np.sum(b_a * b_a + b_b * b_b, axis=1), 1e-300)
+    cost = np.sum(a_a * a_a + a_b * a_b, axis=1) - ab * ab / bb
     j = int(np.argmin(cost))
-    return float(th[j]), float(-ab[j] / bb[j]), float(cost[j])
+    return float(th[j, 0] + sh[0]), float(-ab[j] / bb[j]), float(cost[j])

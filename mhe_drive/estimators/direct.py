@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
@@ -65,8 +66,9 @@ OUTPUT_FILTERS = ("none", "fir", "dual-pll")
 GUESSES = ("raw", "filtered")
 #: Default settings of the bounded FIR's QP backend (the keys ``solver_settings`` overrides).
 FIR_SOLVER_SETTINGS: dict[str, Any] = {"eps_abs": 1e-9, "eps_rel": 1e-9}
-#: Consecutive consistent samples that end a coarse search.
+#: Consecutive consistent samples that end a coarse search; the samples it fits at once.
 ACQUIRE_SAMPLES = 10
+SEARCH_SAMPLES = 16
 
 
 def measured_currents(i_abc: np.ndarray) -> np.ndarray:
@@ -297,7 +299,6 @@ class DirectEstimator:
             theta_domain=config.theta_domain,
             omega_domain=config.omega_domain,
         )
-        self.newton_search = replace(self.newton, theta_domain=math.inf, omega_domain=math.inf)
         self.i_limit = 100.0 * motor.psi_f / min(motor.L_d, motor.L_q)  # 100 short-circuit currents
         self.omega_limit = 100.0 * config.omega_base
         self.filter = _output_filter(config, self.Ts)
@@ -317,6 +318,7 @@ class DirectEstimator:
         self.lock.reset(known=(theta0, omega0) != (0.0, 0.0))
         self._searching = False
         self._acquired = 0
+        self._window: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=SEARCH_SAMPLES)
 
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
         """Shift the estimator's state by an estimation error, as in 002 Fig. 6.
@@ -354,8 +356,7 @@ class DirectEstimator:
         info = {"locked": False, "reset": reset, "searching": self._searching}
         return Estimate(theta=theta, omega=omega, ok=False, info=info)
 
-    def _v_bar(self, meas: Measurement, i_mid: np.ndarray) -> np.ndarray:
-        """``v - R i - dv`` (module docstring)."""
+    def _v_bar(self, meas: Measurement, i_mid: np.ndarray) -> np.ndarray:  # v - R i - dv
         v_bar = np.asarray(meas.v_ab_prev, dtype=float)
         if self.config.compensate_resistance:
             v_bar = v_bar - self.motor.R * i_mid
@@ -366,27 +367,30 @@ class DirectEstimator:
 
     def _chord(self, omega: float) -> float:
         """The model speed ``(2/Ts) sin(omega Ts/2)`` of a speed (``speed_chord``)."""
-        if not self.config.speed_chord:
-            return omega
-        return math.sin(0.5 * self.Ts * omega) * (2.0 / self.Ts)
+        return math.sin(0.5 * self.Ts * omega) * (2.0 / self.Ts) if self.config.speed_chord else omega
 
-    def _unchord(self, omega_m: float) -> float:
-        """The speed ``(2/Ts) asin(omega_m Ts/2)`` of a model speed (``speed_chord``)."""
-        if not self.config.speed_chord:
-            return omega_m
-        return math.asin(max(-1.0, min(1.0, 0.5 * self.Ts * omega_m))) * (2.0 / self.Ts)
+    def _unchord(self, w: float) -> float:
+        """The speed ``(2/Ts) asin(w Ts/2)`` of a model speed ``w`` (``speed_chord``)."""
+        x = max(-1.0, min(1.0, 0.5 * self.Ts * w))
+        return math.asin(x) * (2.0 / self.Ts) if self.config.speed_chord else w
 
     def _solve(
         self, theta_g: float, omega_g: float, i_mid: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
     ) -> NewtonResult:
-        """Newton from the guess; while searching, from the coarse search's best angle (of the
-        two polarities the one nearer the guess), with no search domain."""
+        """Newton from the guess; while searching, from the coarse search's best angle over the
+        last ``SEARCH_SAMPLES`` samples of the search (of the two polarities the one nearer the
+        guess) within the search domain around it; a failed step returns that point."""
         if not self._searching:
             return solve_newton(self.model, theta_g, omega_g, i_mid, di_ab, v_bar, self.newton)
+        self._window.appendleft((i_mid, di_ab, v_bar))
         theta_c, omega_c, _ = coarse_search(self.model, i_mid, di_ab, v_bar)
+        if len(self._window) > 1:  # the last samples at one speed, rotated by it
+            shift = omega_c * self.Ts * np.arange(len(self._window))
+            I, D, V = (np.array(x) for x in zip(*self._window))
+            theta_c, omega_c, _ = coarse_search(self.model, I, D, V, shift)
         if abs(wrap_to_pi(theta_c - theta_g)) > 0.5 * math.pi:
             theta_c, omega_c = wrap_to_pi(theta_c + math.pi), -omega_c
-        return solve_newton(self.model, theta_c, omega_c, i_mid, di_ab, v_bar, self.newton_search)
+        return solve_newton(self.model, theta_c, omega_c, i_mid, di_ab, v_bar, self.newton)
 
     def _filter(self, theta_raw: float, omega_raw: float, replaced: bool) -> tuple[float, float, bool]:
         """The output filter's step; while searching, a raw estimate more than pi/4 from the
@@ -412,6 +416,7 @@ class DirectEstimator:
             return False
         if not self._searching and self.lock.lost:
             self._searching, self._acquired = True, 0
+            self._window.clear()
         if not self.lock.polarity(theta_f, omega_f):
             return False
         self._theta_raw, self._omega_raw = wrap_to_pi(self._theta_raw + math.pi), -self._omega_raw
@@ -445,7 +450,8 @@ class DirectEstimator:
         t0 = time.perf_counter()
         res = self._solve(theta_g, self._chord(omega_b), i_mid, di_ab, v_bar)
         solve_time = time.perf_counter() - t0
-        guessed = res.status in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN)
+        # while searching, a failed Newton step leaves the coarse search's point, not the guess
+        guessed = res.status in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN) and not searching
         rejected = not guessed and res.rho < self.config.rho_min
         if rejected or guessed:
             theta_raw, omega_raw = wrap_to_pi(theta_g + half * omega_b), omega_b
