@@ -292,3 +292,22 @@ def test_nameplate_defaults_run_sensorless_through_standstill_and_a_speed_step()
     err = np.remainder(res.theta_hat - res.theta + math.pi, 2 * math.pi) - math.pi
     assert np.abs(err).max() < 1.0  # rad: never losing lock (pi/2 and beyond)
     assert res.omega[-1] < -0.5 * drive.rated.omega(drive.motor.n_p) * 0.6  # following the step
+
+
+def test_a_zero_newton_determinant_is_not_a_division_by_zero() -> None:
+    """Before: ZeroDivisionError (a family motor at zero current from the guess (0, 0), a
+    recorded log without ground truth): the closed-form eigenvalue was positive but the
+    determinant rounded to zero. Now the sample is the guess, status not convex."""
+    from formulations.direct import DirectModel, NewtonSettings, NewtonStatus, solve_newton
+
+    model = DirectModel(
+        L_d=0.0017801089385390484,
+        L_q=0.0051855065311869645,
+        psi_f=0.07946718393471443,
+        Omega=785.3981633974482,
+    )
+    settings = NewtonSettings(hessian="hybrid", theta_domain=math.pi / 4)
+    i_ab, di_ab = np.array([-3.469446951953614e-18, 0.0]), np.array([755.7732274781331, 0.0])
+    v_bar = np.array([-53.476393282276035, -32.29215684577574])
+    res = solve_newton(model, 0.0, 0.0, i_ab, di_ab, v_bar, settings)
+    assert res.status is NewtonStatus.NOT_CONVEX and (res.theta, res.omega) == (0.0, 0.0)

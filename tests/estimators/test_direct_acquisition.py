@@ -87,7 +87,8 @@ def test_cold_start_at_speed_locks_within_50_ms_not_on_theta_plus_pi(speed_pu: f
 
 
 def test_a_log_without_ground_truth_runs(tmp_path) -> None:
-    """Before: ZeroDivisionError in Newton (surface motor, zero current: a zero determinant)."""
+    """Before: Newton stayed at the guess (0, 0), the estimate 3 rad off at the end (and on a
+    family motor a zero determinant raised ZeroDivisionError: test_direct.py)."""
     res = simulate(SURFACE, turning(SURFACE, 0.3, 1.0, duration=0.04, i_q=0.0), feedback=Feedback.SENSORS)
     log = tmp_path / "log.csv"
     write_log(log, t=res.t, v_ab=res.v_ab, i_abc=res.i_abc_meas)
