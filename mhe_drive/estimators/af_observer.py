@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 
 from mhe_drive.drive.parameters import MotorParameters
@@ -37,15 +38,25 @@ from mhe_drive.estimators._common import (
     InverterModel,
     check_motor_and_Ts,
     check_phase_count,
-    clarke_currents,
     config_from_options,
-    currents_absurd,
     short_circuit_current,
 )
 from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.pll import (
+    CURRENTS_ABSURD,
+    CURRENTS_OK,
+    FLIP,
+    LOCKED,
+    LOST,
+    FluxCircleFit,
+    LockMonitor,
+    QuadraturePLL,
+    lock_step,
+    pll_step,
+    sensed_currents,
+)
 from mhe_drive.estimators.pll import ERRORS as PLL_ERRORS
-from mhe_drive.estimators.pll import FluxCircleFit, LockMonitor, QuadraturePLL
-from mhe_drive.signals import inverse_park, park, wrap_to_pi
+from mhe_drive.signals import inverter_error_ab, wrap_to_pi
 
 #: a reading beyond this multiple of the short-circuit current is absurd; a flux beyond this
 #: multiple of ``psi_f`` has diverged
@@ -104,6 +115,62 @@ class AFObserverConfig:
                 raise ConfigError(f"af-observer option {name} = {v!r}: expected a number {bound} [{unit}]")
 
 
+#: status bits of :func:`_track_step` beyond :data:`~mhe_drive.estimators.pll.LOCKED`,
+#: ``FLIP``, ``LOST``: the flux or the outputs diverged, the current reading was absurd
+DIVERGED, REJECTED = 8, 16
+
+
+@numba.njit(cache=True)
+def _track_step(
+    i_abc: np.ndarray, v_prev: np.ndarray, st: np.ndarray, par: np.ndarray, pll_state: np.ndarray,
+    mon: np.ndarray, mon_par: np.ndarray, single: bool, correct: bool,
+) -> tuple[float, float, int]:  # fmt: skip
+    """One tracking sample of the observer of the module docstring in one compiled call: the
+    readings (:func:`~mhe_drive.estimators.pll.sensed_currents`; a missing or absurd reading
+    keeps the previous currents), the voltage model, the Q-PLL, the current-model
+    correction, the lock status (:func:`~mhe_drive.estimators.pll.lock_step`, with
+    ``correct`` the ``pi`` turn) and the divergence test (a non-finite flux or output, or
+    ``|lambda_s|`` beyond ``par[13]``).
+
+    ``st = [lambda_s (2), i_prev (2), u_comp (2), comp_I (2), lambda_a (2), has_prev, i_ab (2)]``
+    and ``pll_state``, ``mon`` are updated in place; ``par = [R, L_d, L_q, psi_f, Ts, K_p, K_i,
+    dv, i_band, i_limit, omega_low, -, -, lambda_limit]``. Returns ``(theta_k, omega_k, bits)``.
+    """
+    R, L_d, L_q, psi_f, Ts, K_p, K_i = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
+    i_ab = st[11:13]
+    code = sensed_currents(i_abc, par[9], i_ab)
+    has_prev = st[10] > 0.0
+    if code != CURRENTS_OK:
+        i_ab[0] = st[2] if has_prev else 0.0
+        i_ab[1] = st[3] if has_prev else 0.0
+    if has_prev:
+        v0, v1 = v_prev[0], v_prev[1]
+        if par[7] > 0.0:
+            e0, e1 = inverter_error_ab(0.5 * (st[2] + i_ab[0]), 0.5 * (st[3] + i_ab[1]), par[7], par[8])
+            v0, v1 = v0 + e0, v1 + e1
+        r = R * 0.5
+        st[0] = st[0] + Ts * (v0 - r * (st[2] + i_ab[0]) + st[4])
+        st[1] = st[1] + Ts * (v1 - r * (st[3] + i_ab[1]) + st[5])
+    st[2], st[3], st[10] = i_ab[0], i_ab[1], 1.0
+    st[8], st[9] = st[0] - L_q * i_ab[0], st[1] - L_q * i_ab[1]
+    theta, omega = pll_step(pll_state, st[8] / L_q, st[9] / L_q, par[11], par[12], Ts, single)
+    c, s = math.cos(theta), math.sin(theta)
+    i_d, i_q = c * i_ab[0] + s * i_ab[1], -s * i_ab[0] + c * i_ab[1]
+    lam_d, lam_q = L_d * i_d + psi_f, L_q * i_q
+    err0, err1 = (c * lam_d - s * lam_q) - st[0], (s * lam_d + c * lam_q) - st[1]
+    g = Ts * K_i
+    st[6], st[7] = st[6] + g * err0, st[7] + g * err1
+    st[4], st[5] = K_p * err0 + st[6], K_p * err1 + st[7]
+    x_nom = psi_f + (L_d - L_q) * i_d
+    bits = lock_step(mon, mon_par, pll_state, st[8], st[9], theta, x_nom, par[10], correct)
+    finite = math.isfinite(st[0]) and math.isfinite(st[1]) and math.isfinite(theta) and math.isfinite(omega)
+    if not (finite and max(abs(st[0]), abs(st[1])) <= par[13]):
+        bits |= DIVERGED
+    if code == CURRENTS_ABSURD:
+        bits |= REJECTED
+    return theta, omega, bits
+
+
 class AFObserver:
     """The ``af-observer`` estimator (see the module docstring); build it with :func:`make_estimator`."""
 
@@ -111,7 +178,7 @@ class AFObserver:
 
     def __init__(self, motor: MotorParameters, Ts: float, config: AFObserverConfig) -> None:
         self.Ts = check_motor_and_Ts("af-observer", motor, Ts)
-        self.motor = motor
+        self.motor = m = motor
         self.config = config
         w_c = 2.0 * math.pi * config.comp_bandwidth
         if w_c * self.Ts > 0.5:
@@ -128,16 +195,22 @@ class AFObserver:
         self._checked = False
         #: below this speed [rad/s] neither the pi correction nor re-acquisition acts
         self.omega_low = 10.0 * motor.R / motor.L_q
+        #: the state of :func:`_track_step`; ``lambda_s`` [Wb] is a view of it
+        self._st = np.zeros(13)
+        self.lambda_s = self._st[0:2]
+        self._par = np.array([
+            m.R, m.L_d, m.L_q, m.psi_f, self.Ts, self.K_p, self.K_i, self.inverter.dv, self.inverter.i_band,
+            self.i_limit, self.omega_low, self.pll.K_p, self.pll.K_i, ABSURD * m.psi_f,
+        ])  # fmt: skip
+        self._single = config.pll_error == "single"
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Start at angle ``theta0`` [rad] and speed ``omega0`` [rad/s] with zero current;
         with ``acquisition``, ``theta0 = omega0 = 0`` (no knowledge) starts the flying start."""
         psi_f = self.motor.psi_f
-        self.lambda_s = np.array([psi_f * math.cos(theta0), psi_f * math.sin(theta0)])
-        self.comp_I = np.zeros(2)
-        self.u_comp = np.zeros(2)
-        self.i_prev: np.ndarray | None = None
+        self._st[:] = 0.0
+        self.lambda_s[:] = (psi_f * math.cos(theta0), psi_f * math.sin(theta0))
         self.pll.reset(theta0, omega0)
         self.monitor.reset()
         self.acquiring = self.config.acquisition and theta0 == 0.0 and omega0 == 0.0
@@ -149,75 +222,56 @@ class AFObserver:
         if not self._checked:
             check_phase_count("af-observer", meas)
             self._checked = True
-        i_ab, valid = clarke_currents(meas.i_abc)
-        rejected = valid and currents_absurd(i_ab, self.i_limit)
-        if rejected or not valid:
-            i_ab = self.i_prev if self.i_prev is not None else np.zeros(2)
-        v = np.asarray(meas.v_ab_prev, dtype=float)
-        if self.inverter.dv > 0.0 and self.i_prev is not None:
-            v = v + self.inverter.error_ab(0.5 * (self.i_prev + i_ab))
         if self.acquiring:
-            theta, omega, info = self._acquire(i_ab, v)
-        else:
-            theta, omega, info = self._track(i_ab, v)
-        if not (np.all(np.isfinite(self.lambda_s)) and math.isfinite(theta) and math.isfinite(omega)
-                and float(np.abs(self.lambda_s).max()) <= ABSURD * self.motor.psi_f):  # fmt: skip
-            self.reset()
-            return Estimate(theta=0.0, omega=0.0, ok=False, info={"locked": False, "reset": True})
-        return Estimate(theta=theta, omega=omega, ok=not rejected, info=info)
-
-    def _nominal_flux(self, i_ab: np.ndarray, theta: float) -> float:
-        """``|lambda_a| = psi_f + (L_d - L_q) i_d`` [Wb] at angle ``theta``."""
-        m = self.motor
-        i_d = float(i_ab[0]) * math.cos(theta) + float(i_ab[1]) * math.sin(theta)
-        return m.psi_f + (m.L_d - m.L_q) * i_d
-
-    def _acquire(self, i_ab: np.ndarray, v: np.ndarray) -> tuple[float, float, dict[str, Any]]:
-        """A flying-start sample: the angle of the fitted active flux (:class:`FluxCircleFit`),
-        its rotation the speed; hand over to the tracking observer once the fit is done."""
-        fit = self.fit
-        lam_a = fit.update(i_ab, v)
-        theta = math.atan2(float(lam_a[1]), float(lam_a[0]))
-        omega = fit.omega
-        self.lambda_s = lam_a + self.motor.L_q * i_ab
-        self.i_prev = i_ab
-        if fit.done(self._nominal_flux(i_ab, theta)):
-            self.acquiring = False
-            omega = fit.arc_speed()
-            self.comp_I = np.zeros(2)
-            self.u_comp = np.zeros(2)
-            self.pll.reset(float(wrap_to_pi(theta + self.Ts * omega)), omega)
-        return theta, omega, {"lambda_a": lam_a, "locked": False, "acquiring": True}
-
-    def _track(self, i_ab: np.ndarray, v: np.ndarray) -> tuple[float, float, dict[str, Any]]:
-        """A sample of the observer of the module docstring, with the lock status and, with
-        ``acquisition``, the ``pi``-lock correction and re-acquisition when the flux is lost."""
-        m, Ts = self.motor, self.Ts
-        if self.i_prev is not None:
-            self.lambda_s = self.lambda_s + Ts * (v - m.R * 0.5 * (self.i_prev + i_ab) + self.u_comp)
-        self.i_prev = i_ab
-        lam_a = self.lambda_s - m.L_q * i_ab
-        theta, omega = self.pll.update(float(lam_a[0]) / m.L_q, float(lam_a[1]) / m.L_q)
-        i_d, i_q = park(theta, i_ab[0], i_ab[1])
-        lam_d, lam_q = m.L_d * i_d + m.psi_f, m.L_q * i_q
-        lam_cm = np.array(inverse_park(theta, lam_d, lam_q))
-        err = lam_cm - self.lambda_s
-        self.comp_I = self.comp_I + Ts * self.K_i * err
-        self.u_comp = self.K_p * err + self.comp_I
-        locked, flip, lost = self.monitor.update(
-            float(lam_a[0]), float(lam_a[1]), theta, m.psi_f + (m.L_d - m.L_q) * i_d
-        )
-        info: dict[str, Any] = {"lambda_a": lam_a, "locked": locked}
-        if abs(self.pll.omega_I) < self.omega_low:  # the flux's direction is not observable
-            return theta, omega, info
-        if self.config.acquisition and flip:
-            self.pll.state[0] = wrap_to_pi(self.pll.state[0] + math.pi)
+            return self._acquire(meas)
+        theta, omega, bits = _track_step(
+            meas.i_abc, meas.v_ab_prev, self._st, self._par, self.pll.state, self.monitor.state,
+            self.monitor.par, self._single, self.config.acquisition,
+        )  # fmt: skip
+        if bits & DIVERGED:
+            return self._diverged()
+        info: dict[str, Any] = {"lambda_a": self._st[8:10].copy(), "locked": bool(bits & LOCKED)}
+        if bits & FLIP:
             info["pi_corrected"] = True
-        elif self.config.acquisition and lost:
+        elif bits & LOST:
             self.acquiring = True
             self.fit.reset(self.lambda_s)
             info["reacquire"] = True
-        return theta, omega, info
+        return Estimate(theta=theta, omega=omega, ok=not bits & REJECTED, info=info)
+
+    def _diverged(self) -> Estimate:
+        """Re-initialize after a non-finite or exploding flux or output: a flagged sample."""
+        self.reset()
+        return Estimate(theta=0.0, omega=0.0, ok=False, info={"locked": False, "reset": True})
+
+    def _acquire(self, meas: Measurement) -> Estimate:
+        """A flying-start sample: the angle of the fitted active flux (:class:`FluxCircleFit`),
+        its rotation the speed; hand over to the tracking observer once the fit is done."""
+        fit, m, st = self.fit, self.motor, self._st
+        i_ab = np.empty(2)
+        code = sensed_currents(meas.i_abc, self.i_limit, i_ab)
+        has_prev = st[10] > 0.0
+        if code != CURRENTS_OK:
+            i_ab[:] = st[2:4] if has_prev else 0.0
+        v = np.asarray(meas.v_ab_prev, dtype=float)
+        if self.inverter.dv > 0.0 and has_prev:
+            v = v + self.inverter.error_ab(0.5 * (st[2:4] + i_ab))
+        lam_a = fit.update(i_ab, v)
+        theta = math.atan2(float(lam_a[1]), float(lam_a[0]))
+        omega = fit.omega
+        self.lambda_s[:] = lam_a + m.L_q * i_ab
+        st[2:4], st[10] = i_ab, 1.0
+        i_d = float(i_ab[0]) * math.cos(theta) + float(i_ab[1]) * math.sin(theta)
+        if fit.done(m.psi_f + (m.L_d - m.L_q) * i_d):
+            self.acquiring = False
+            omega = fit.arc_speed()
+            st[4:8] = 0.0
+            self.pll.reset(float(wrap_to_pi(theta + self.Ts * omega)), omega)
+        if not (math.isfinite(theta) and math.isfinite(omega) and np.all(np.isfinite(self.lambda_s))
+                and float(np.abs(self.lambda_s).max()) <= ABSURD * m.psi_f):  # fmt: skip
+            return self._diverged()
+        info = {"lambda_a": lam_a, "locked": False, "acquiring": True}
+        return Estimate(theta=theta, omega=omega, ok=code != CURRENTS_ABSURD, info=info)
 
 
 def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> AFObserver:

@@ -71,7 +71,6 @@ from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.estimators._common import (
     check_motor_and_Ts,
     check_phase_count,
-    clarke_currents,
     config_from_options,
     currents_absurd,
     make_qp_solver,
@@ -87,7 +86,19 @@ from mhe_drive.estimators.mhe_config import (
     MHEConfig,
     weights_and_bounds,
 )
-from mhe_drive.estimators.pll import FluxCircleFit, LockMonitor, QuadraturePLL, pll_step
+from mhe_drive.estimators.pll import (
+    CURRENTS_ABSURD,
+    CURRENTS_OK,
+    FLIP,
+    LOCKED,
+    LOST,
+    FluxCircleFit,
+    LockMonitor,
+    QuadraturePLL,
+    lock_step,
+    pll_step,
+    sensed_currents,
+)
 from mhe_drive.signals import inverter_error_ab, wrap_to_pi
 from solvers.solution import SolveStatus
 
@@ -104,16 +115,25 @@ __all__ = [
 ]
 
 
+#: status bits of :func:`_finish_step` beyond :data:`~mhe_drive.estimators.pll.LOCKED`,
+#: ``FLIP``, ``LOST``: a non-finite output or a current state beyond its limit
+DIVERGED = 8
+
+
 @numba.njit(cache=True)
 def _finish_step(
     x_T, pll_state, K_p, K_i, Ts, single, v_ab, dv, i_band,
     R, L_q, terms, kappa, zeta, omega_c, y, valid, F, c, u, integrator_speed, plant, A_d, b,
+    mon, mon_par, lam_nom, omega_low, correct, x_limit,
 ):  # fmt: skip
     """Steps 4-5 of the module docstring in one compiled call: the Q-PLL on ``x_T[2:]``, the
     input ``u = v_ab + dv_ab(x_T[:2])`` and the next transition ``F, c`` (in place) at the
     PLL's speed output or, with ``integrator_speed``, its integrator; with ``plant`` also the
-    plant's transition ``A_d, b = B_d u`` (no Luenberger term) at the same speed. Returns
-    ``(theta_T, omega_T, omega_model)``."""
+    plant's transition ``A_d, b = B_d u`` (no Luenberger term) at the same speed. Then the
+    lock status of the flux states (:func:`~mhe_drive.estimators.pll.lock_step` against
+    ``x_nom = (psi_f + (L_d - L_q) i_d) / L_q``, ``lam_nom = (psi_f, L_d - L_q)``; with
+    ``correct`` the ``pi`` turn) and the divergence test (a non-finite angle or speed, or a
+    current state beyond ``x_limit``). Returns ``(theta_T, omega_T, omega_model, bits)``."""
     theta, omega = pll_step(pll_state, x_T[2], x_T[3], K_p, K_i, Ts, single)
     if dv > 0.0:
         u[0], u[1] = inverter_error_ab(x_T[0], x_T[1], dv, i_band)
@@ -126,7 +146,28 @@ def _finish_step(
     luenberger_transition(omega_model, R, L_q, Ts, terms, kappa, zeta, omega_c, u, y, valid, F, c)
     if plant:
         luenberger_transition(omega_model, R, L_q, Ts, terms, kappa, zeta, omega_c, u, y, False, A_d, b)
-    return theta, omega, omega_model
+    i_d = x_T[0] * math.cos(theta) + x_T[1] * math.sin(theta)
+    x_nom = (lam_nom[0] + lam_nom[1] * i_d) / L_q
+    bits = lock_step(mon, mon_par, pll_state, x_T[2], x_T[3], theta, x_nom, omega_low, correct)
+    finite = math.isfinite(theta) and math.isfinite(omega)
+    if not (finite and abs(x_T[0]) <= x_limit and abs(x_T[1]) <= x_limit):
+        bits |= DIVERGED
+    return theta, omega, omega_model, bits
+
+
+#: code of :func:`_readings` beyond those of :func:`~mhe_drive.estimators.pll.sensed_currents`
+VOLTAGE_ABSURD = 3
+
+
+@numba.njit(cache=True)
+def _readings(i_abc, v_ab, v_ab_prev, i_limit, v_limit, y):  # fmt: skip
+    """Step 1 of the module docstring and the input test in one compiled call:
+    :func:`~mhe_drive.estimators.pll.sensed_currents` into ``y``, or ``VOLTAGE_ABSURD`` when a
+    component of either voltage [V] is non-finite or beyond ``v_limit``."""
+    for v in (v_ab, v_ab_prev):
+        if not (abs(v[0]) <= v_limit and abs(v[1]) <= v_limit):
+            return VOLTAGE_ABSURD
+    return sensed_currents(i_abc, i_limit, y)
 
 
 def x0_flux(x: np.ndarray) -> np.ndarray:
@@ -183,6 +224,10 @@ class MHEEstimator:
         self.x_limit = ABSURD * max(float(np.max(np.abs(self.bounds.x_ub))) if cfg.constrained else 0.0,
                                     short_circuit_current(motor))  # fmt: skip
         self._theta_acq = 0.0
+        self._single = cfg.pll_error == "single"
+        self._integrator_speed = cfg.model_speed == "integrator"
+        self._plant = cfg.arrival_model == "plant"
+        self._lam_nom = np.array([motor.psi_f, motor.L_d - motor.L_q])
         #: below this speed [rad/s] neither the pi correction nor re-acquisition acts
         self.omega_low = 10.0 * motor.R / motor.L_q
         self.reset()
@@ -218,21 +263,24 @@ class MHEEstimator:
         """Process sample ``k`` (see the module docstring) and return the estimate at ``t_k``."""
         if self.k == 0:
             check_phase_count("mhe", meas)
-        y, valid = clarke_currents(meas.i_abc)
-        rejected = valid and currents_absurd(y, self.i_limit)
-        if rejected:  # an absurd reading is a missing measurement
-            y, valid = np.zeros(2), False
-        v_ok = not (currents_absurd(meas.v_ab, self.v_limit) or currents_absurd(meas.v_ab_prev, self.v_limit))
-        if not v_ok:
+        y = np.empty(2)
+        code = _readings(meas.i_abc, meas.v_ab, meas.v_ab_prev, self.i_limit, self.v_limit, y)
+        if code == VOLTAGE_ABSURD:
             return self._diverged()
+        rejected = code == CURRENTS_ABSURD
+        if rejected:  # an absurd reading is a missing measurement
+            y[:] = 0.0
+        valid = code == CURRENTS_OK
         if self.acquiring:
             est = self._acquire(meas, y, valid)
+            if not (math.isfinite(est.theta) and math.isfinite(est.omega)) or currents_absurd(
+                self._x, self.x_limit
+            ):
+                return self._diverged()
         else:
             est = self._track(meas, y, valid)
-        if not (math.isfinite(est.theta) and math.isfinite(est.omega)) or currents_absurd(
-            self._x, self.x_limit
-        ):
-            return self._diverged()
+            if est.info.get("reset"):
+                return est
         if rejected:
             return replace(est, ok=False)
         return est
@@ -310,45 +358,33 @@ class MHEEstimator:
         else:
             x_T = win.x_filt.copy()
         self._x = x_T
-        m, pll = self.motor, self.pll
-        theta, omega, self._omega_model = _finish_step(
-            x_T, pll.state, pll.K_p, pll.K_i, self.Ts, pll.error == "single",
+        m, pll, mon = self.motor, self.pll, self.monitor
+        theta, omega, self._omega_model, bits = _finish_step(
+            x_T, pll.state, pll.K_p, pll.K_i, self.Ts, self._single,
             np.asarray(meas.v_ab, dtype=float), float(cfg.inverter_dv), float(cfg.inverter_band),
             m.R, m.L_q, cfg.terms, cfg.kappa, cfg.zeta, self._omega_c, y, valid, self._F, self._c, self._u,
-            cfg.model_speed == "integrator", cfg.arrival_model == "plant", self._A_plant, self._b_plant,
+            self._integrator_speed, self._plant, self._A_plant, self._b_plant,
+            mon.state, mon.par, self._lam_nom, self.omega_low, cfg.acquisition, self.x_limit,
         )  # fmt: skip
         if cfg.window_speed == "latest":
             self._u_win[:-1] = self._u_win[1:]
             self._u_win[-1] = self._u
         self.k += 1
-        self._lock(x_T, theta, info)
-        return Estimate(
-            theta=theta,
-            omega=omega,
-            i_ab=x_T[:2].copy(),
-            ok=ok,
-            solve_time=solve_time,
-            iterations=iterations,
-            info=info,
-        )
+        if bits & DIVERGED:
+            return self._diverged()
+        self._lock(bits, x_T, info)
+        return Estimate(theta=theta, omega=omega, i_ab=x_T[:2].copy(), ok=ok, solve_time=solve_time,
+                        iterations=iterations, info=info)  # fmt: skip
 
-    def _lock(self, x_T: np.ndarray, theta: float, info: dict[str, Any]) -> None:
-        """``info["locked"]`` from the flux states (:class:`~mhe_drive.estimators.pll.LockMonitor`);
-        with ``acquisition`` a ``pi`` lock turns the Q-PLL by ``pi`` and a lost flux restarts
-        the flying start."""
-        m = self.motor
-        i_d = float(x_T[0]) * math.cos(theta) + float(x_T[1]) * math.sin(theta)
-        x_nom = (m.psi_f + (m.L_d - m.L_q) * i_d) / m.L_q
-        locked, flip, lost = self.monitor.update(float(x_T[2]), float(x_T[3]), theta, x_nom)
-        info["locked"] = locked
-        if not self.config.acquisition or abs(self.pll.omega_I) < self.omega_low:
-            return  # near standstill the flux's direction is not observable: no correction
-        if flip:
-            self.pll.state[0] = wrap_to_pi(self.pll.state[0] + math.pi)
+    def _lock(self, bits: int, x_T: np.ndarray, info: dict[str, Any]) -> None:
+        """``info["locked"]`` from the status bits of :func:`_finish_step`; after a ``pi`` turn
+        ``info["pi_corrected"]``, and a lost flux restarts the flying start from the last one."""
+        info["locked"] = bool(bits & LOCKED)
+        if bits & FLIP:
             info["pi_corrected"] = True
-        elif lost:
+        elif bits & LOST:
             self.acquiring = True
-            self.fit.reset(m.L_q * (x_T[2:] + x_T[:2]))
+            self.fit.reset(self.motor.L_q * (x_T[2:] + x_T[:2]))
             info["reacquire"] = True
 
     # -- internals -----------------------------------------------------------------------

@@ -40,7 +40,7 @@ import numba
 import numpy as np
 
 from mhe_drive.errors import ParameterError
-from mhe_drive.signals import wrap_to_pi_jit
+from mhe_drive.signals import clarke_jit, wrap_to_pi_jit
 
 ERRORS = ("double", "single")
 
@@ -177,7 +177,7 @@ class FluxCircleFit:
         self.lambda_s = np.asarray(lambda_s0, dtype=float).copy()
         self.S = np.zeros((3, 3))
         self.b = np.zeros(3)
-        self.center = np.zeros(2)
+        self.center: np.ndarray = np.zeros(2)
         self.radius = 0.0
         self.p_prev: np.ndarray | None = None
         self.history = np.zeros((self.n_min, 2))
@@ -233,6 +233,56 @@ class FluxCircleFit:
         return spread_ok and abs(self.radius / radius_nominal - 1.0) <= self.radius_tol
 
 
+#: bits of the status word of :func:`lock_step` and of the estimators' compiled steps
+LOCKED, FLIP, LOST = 1, 2, 4
+
+
+@numba.njit(cache=True)
+def monitor_step(mon: np.ndarray, par: np.ndarray, x3: float, x4: float, theta: float, x_nom: float) -> int:
+    """One sample of :class:`LockMonitor` on its state ``mon = [rho_err, sin_err, count_pi,
+    count_lost]`` (updated in place) with ``par = [alpha, n_pi, n_lost, rho_tol, sin_tol]``;
+    returns the bits ``LOCKED | FLIP | LOST`` of this sample."""
+    mag = math.hypot(x3, x4)
+    if not (mag > 0.0 and x_nom > 0.0):
+        mon[3] += 1.0
+        return LOST if mon[3] >= par[2] else 0
+    c, s = math.cos(theta), math.sin(theta)
+    cos_e, sin_e = (x3 * c + x4 * s) / mag, (x4 * c - x3 * s) / mag
+    rho = mag / x_nom
+    mon[0] += par[0] * (abs(rho - 1.0) - mon[0])
+    mon[1] += par[0] * (abs(sin_e) - mon[1])
+    mon[2] = mon[2] + 1.0 if (cos_e < 0.0 and rho > 0.5) else 0.0
+    bits = 0
+    if mon[2] >= par[1]:
+        bits |= FLIP
+        mon[2] = 0.0
+    mon[3] = mon[3] + 1.0 if not 0.5 <= rho <= 2.0 else 0.0
+    if mon[3] >= par[2]:
+        bits |= LOST
+    if cos_e > 0.0 and mon[0] < par[3] and mon[1] < par[4]:
+        bits |= LOCKED
+    return bits
+
+
+@numba.njit(cache=True)
+def lock_step(
+    mon: np.ndarray, par: np.ndarray, pll_state: np.ndarray, x3: float, x4: float, theta: float,
+    x_nom: float, omega_low: float, correct: bool,
+) -> int:  # fmt: skip
+    """:func:`monitor_step`, then the estimators' response: with ``correct`` and the PLL's
+    integrator ``|omega_I| >= omega_low`` (below it the flux's direction is not observable), a
+    ``pi`` lock turns the PLL's next angle ``pll_state[0]`` by ``pi`` (the ``FLIP`` bit stays
+    set) and a lost flux, unless flipped, leaves ``LOST`` set for the caller to re-acquire;
+    otherwise both bits are cleared. Returns the status bits."""
+    bits = monitor_step(mon, par, x3, x4, theta, x_nom)
+    if not correct or abs(pll_state[1]) < omega_low:
+        return bits & LOCKED
+    if bits & FLIP:
+        pll_state[0] = wrap_to_pi_jit(pll_state[0] + math.pi)
+        return bits & (LOCKED | FLIP)
+    return bits
+
+
 class LockMonitor:
     r"""Lock status and ``pi``-lock detection of a Q-PLL on an active-flux vector.
 
@@ -252,29 +302,49 @@ class LockMonitor:
         self.n_pi = max(3, round(pi_time / Ts))
         self.n_lost = max(3, round(lost_time / Ts))
         self.rho_tol, self.sin_tol = 0.15, math.sin(math.radians(10.0))
+        #: ``[alpha, n_pi, n_lost, rho_tol, sin_tol]`` for :func:`monitor_step`
+        self.par = np.array([self.alpha, self.n_pi, self.n_lost, self.rho_tol, self.sin_tol], dtype=float)
+        #: ``[rho_err, sin_err, count_pi, count_lost]``
+        self.state = np.zeros(4)
         self.reset()
 
     def reset(self) -> None:
-        self.rho_err, self.sin_err = 1.0, 1.0
-        self.count_pi = self.count_lost = 0
+        self.state[:] = (1.0, 1.0, 0.0, 0.0)
         self.locked = False
 
     def update(self, x3: float, x4: float, theta: float, x_nom: float) -> tuple[bool, bool, bool]:
         """``(locked, flip, lost)`` of this sample (class docstring)."""
-        mag = math.hypot(x3, x4)
-        if not (mag > 0.0 and x_nom > 0.0):
-            self.count_lost += 1
-            self.locked = False
-            return False, False, self.count_lost >= self.n_lost
-        c, s = math.cos(theta), math.sin(theta)
-        cos_e, sin_e = (x3 * c + x4 * s) / mag, (x4 * c - x3 * s) / mag
-        rho = mag / x_nom
-        self.rho_err += self.alpha * (abs(rho - 1.0) - self.rho_err)
-        self.sin_err += self.alpha * (abs(sin_e) - self.sin_err)
-        self.count_pi = self.count_pi + 1 if (cos_e < 0.0 and rho > 0.5) else 0
-        flip = self.count_pi >= self.n_pi
-        if flip:
-            self.count_pi = 0
-        self.count_lost = self.count_lost + 1 if not 0.5 <= rho <= 2.0 else 0
-        self.locked = cos_e > 0.0 and self.rho_err < self.rho_tol and self.sin_err < self.sin_tol
-        return self.locked, flip, self.count_lost >= self.n_lost
+        bits = monitor_step(self.state, self.par, float(x3), float(x4), float(theta), float(x_nom))
+        self.locked = bool(bits & LOCKED)
+        return self.locked, bool(bits & FLIP), bool(bits & LOST)
+
+
+# -- the readings ------------------------------------------------------------------------------
+
+#: codes of :func:`sensed_currents`
+CURRENTS_OK, CURRENTS_MISSING, CURRENTS_ABSURD = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def sensed_currents(i_abc: np.ndarray, limit: float, i_ab: np.ndarray) -> int:
+    """The alpha-beta currents [A] of phase readings with NaN for unsensed phases, written to
+    ``i_ab``: two sensed phases are completed by ``i_a + i_b + i_c = 0`` (as
+    :func:`~mhe_drive.estimators._common.clarke_currents`). Returns ``CURRENTS_MISSING`` (and
+    ``i_ab = 0``) for fewer than two sensed phases, ``CURRENTS_ABSURD`` when a component is
+    non-finite or beyond ``limit`` [A], else ``CURRENTS_OK``."""
+    a, b, c = i_abc[0], i_abc[1], i_abc[2]
+    na, nb, nc = math.isnan(a), math.isnan(b), math.isnan(c)
+    if int(na) + int(nb) + int(nc) > 1:
+        i_ab[0] = 0.0
+        i_ab[1] = 0.0
+        return CURRENTS_MISSING
+    if na:
+        a = -b - c
+    elif nb:
+        b = -a - c
+    elif nc:
+        c = -a - b
+    i_ab[0], i_ab[1] = clarke_jit(a, b, c)
+    if not (abs(i_ab[0]) <= limit and abs(i_ab[1]) <= limit):
+        return CURRENTS_ABSURD
+    return CURRENTS_OK
