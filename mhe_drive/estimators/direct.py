@@ -384,7 +384,7 @@ class DirectEstimator:
             return solve_newton(self.model, theta_g, omega_g, i_mid, di_ab, v_bar, self.newton)
         self._window.appendleft((i_mid, di_ab, v_bar))
         theta_c, omega_c, _ = coarse_search(self.model, i_mid, di_ab, v_bar)
-        if len(self._window) > 1:  # the last samples at one speed, rotated by it
+        if abs(omega_c) * self.Ts * len(self._window) < 0.25 * math.pi:  # the last samples, one speed
             shift = omega_c * self.Ts * np.arange(len(self._window))
             I, D, V = (np.array(x) for x in zip(*self._window))
             theta_c, omega_c, _ = coarse_search(self.model, I, D, V, shift)
