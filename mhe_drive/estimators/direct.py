@@ -66,6 +66,7 @@ OUTPUT_FILTERS = ("none", "fir", "dual-pll")
 GUESSES = ("raw", "filtered")
 #: Default settings of the bounded FIR's QP backend (the keys ``solver_settings`` overrides).
 FIR_SOLVER_SETTINGS: dict[str, Any] = {"eps_abs": 1e-9, "eps_rel": 1e-9}
+TWO_PI = 2.0 * math.pi
 #: Consecutive consistent samples that end a coarse search; the samples it fits at once.
 ACQUIRE_SAMPLES = 10
 SEARCH_SAMPLES = 16
@@ -335,13 +336,15 @@ class DirectEstimator:
         """The alpha-beta current, or None for an unusable sample (a non-finite value, beyond
         100 short-circuit currents, or fewer sensed phases than at the first sample). Fewer
         than two sensed phases at the first sample: :class:`ConfigError`."""
-        sensed = int(np.count_nonzero(~np.isnan(meas.i_abc)))
+        a, b, c = (float(x) for x in meas.i_abc)
+        sensed = 3 - math.isnan(a) - math.isnan(b) - math.isnan(c)
         if self._sensed is None:
             if sensed < 2:
                 raise ConfigError(f"direct needs two or three sensed phase currents, got {sensed}")
             self._sensed = sensed
         i_ab, valid = clarke_currents(meas.i_abc)
-        if not valid or sensed < self._sensed or not float(np.max(np.abs(i_ab))) <= self.i_limit:
+        lim = self.i_limit
+        if not (valid and sensed >= self._sensed and abs(i_ab[0]) <= lim and abs(i_ab[1]) <= lim):
             return None
         return i_ab
 
@@ -462,7 +465,7 @@ class DirectEstimator:
         theta_f, omega_f, filter_ok = self._filter(theta_raw, omega_raw, rejected or guessed)
         if not (math.isfinite(theta_f) and abs(omega_f) <= self.omega_limit):
             return self._flagged(reset=True)
-        innovation = wrap_to_pi(theta_raw - theta_g - half * omega_b)
+        innovation = math.remainder(theta_raw - theta_g - half * omega_b, TWO_PI)
         flipped = self._supervise(res, innovation, theta_f, omega_f)
         if flipped:
             theta_f, omega_f = self.filter.theta, self.filter.omega

@@ -319,7 +319,7 @@ class LockMonitor:
     def polarity(self, theta: float, omega: float) -> bool:
         """Take the filtered output; True when it has the wrong polarity (flip it)."""
         if math.isfinite(self.theta_prev):
-            self.block_a += wrap_to_pi(theta - self.theta_prev)
+            self.block_a += math.remainder(theta - self.theta_prev, 2.0 * math.pi)
             self.block_b += omega * self.Ts
             self.block_n += 1
         self.theta_prev = theta
