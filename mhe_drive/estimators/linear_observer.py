@@ -36,6 +36,7 @@ innovation's RMS over about 16 samples is below ``0.02 psi_f / L_d``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -49,7 +50,6 @@ from mhe_drive.estimators._common import (
     InverterModel,
     OffsetCompensator,
     ResidualLock,
-    absurd_current,
     check_inverter,
     check_motor,
     check_number,
@@ -65,8 +65,12 @@ from mhe_drive.signals import inverse_park, park
 BANDWIDTH_FRACTION = 1.0 / 20.0
 #: Default compensation bandwidth ``f_c = COMP_FRACTION / Ts`` [Hz], the virtual-flux observer's.
 COMP_FRACTION = 1.0 / 80.0
+#: Default inverter band ``BAND_FRACTION psi_f / L_d`` [A].
+BAND_FRACTION = 0.003
 #: A prediction beyond ``MAX_CURRENT psi_f / L_d`` (or not finite) has diverged: re-initialize.
 MAX_CURRENT = 5.0
+#: A sensed current beyond ``ABSURD_CURRENT psi_f / L_d`` (or not finite) is not used.
+ABSURD_CURRENT = 100.0
 #: Locked: the innovation's RMS over about ``LOCK_SAMPLES`` samples is at most
 #: ``LOCK_TOLERANCE psi_f / L_d``.
 LOCK_TOLERANCE = 0.02
@@ -139,6 +143,8 @@ class LinearCurrentObserver:
         self.inverter = inverter
         #: current scale psi_f / L_d [A] of the divergence and input checks
         self.i_scale = motor.psi_f / motor.L_d
+        self._i_max2 = (MAX_CURRENT * self.i_scale) ** 2
+        self._i_absurd = ABSURD_CURRENT * self.i_scale
         self._lock = ResidualLock(LOCK_TOLERANCE * self.i_scale, LOCK_SAMPLES)
         self._started = False
         self.reset()
@@ -173,31 +179,33 @@ class LinearCurrentObserver:
             self._started = True
         s = self.phase if self.phase is not None else sensed_phase(meas, None)
         info: dict[str, Any] = {"phase": s, "reset": False}
-        position_ok = math.isfinite(meas.theta) and math.isfinite(meas.omega)
-        if not (position_ok and np.isfinite(np.asarray(meas.v_ab_prev, dtype=float)).all()):
+        v = meas.v_ab_prev
+        if not math.isfinite(meas.theta + meas.omega + float(v[0]) + float(v[1])):
             self._omega_prev = None  # the model restarts from the held state
             return Estimate(i_ab=self._i_ab.copy(), ok=False, info={**info, "locked": self._lock.locked})
         theta = float(meas.theta)
         i_pred = self._predict(meas)
         self._omega_prev = float(meas.omega)
-        if not (np.isfinite(i_pred).all() and np.hypot(i_pred[0], i_pred[1]) <= MAX_CURRENT * self.i_scale):
+        a, b = float(i_pred[0]), float(i_pred[1])
+        if not a * a + b * b <= self._i_max2:  # False for NaN
             self._restart()
             self._lock.reset()
             info["reset"] = True
             return Estimate(i_ab=self._i_ab.copy(), ok=False, info={**info, "locked": False})
-        if s is None or absurd_current(float(meas.i_abc[s]), self.i_scale):
+        y = float(meas.i_abc[s]) if s is not None else math.nan
+        if s is None or not abs(y) <= self._i_absurd:  # no phase, NaN, or beyond ABSURD_CURRENT psi_f / L_d
             self.i_dq = i_pred  # no usable measurement: the model prediction, flagged
             self._i_ab = np.array(inverse_park(theta, self.i_dq[0], self.i_dq[1]))
             info.update(i_dq=self.i_dq.copy(), locked=self._lock.locked)
             return Estimate(i_ab=self._i_ab.copy(), ok=False, info=info)
         c_s = phase_row(theta, s)
-        e = float(meas.i_abc[s]) - float(c_s @ i_pred)
+        e = y - float(c_s @ i_pred)
         self.i_dq = i_pred + self.gain * c_s * e
         self.compensator.update(e, c_s)
         self._i_ab = np.array(inverse_park(theta, self.i_dq[0], self.i_dq[1]))
         locked = self._lock.update(e)
         info.update(i_dq=self.i_dq.copy(), e=e, u_comp=self.compensator.u_comp.copy(), locked=locked)
-        return Estimate(i_ab=self._i_ab.copy(), info=info)
+        return Estimate(i_ab=self._i_ab, info=info)  # replaced each sample, never changed in place
 
 
 #: option -> (default, one-line description); the defaults need only the nameplate parameters.
@@ -207,9 +215,17 @@ OPTIONS: dict[str, tuple[Any, str]] = {
     "phase": (None, "sensed phase 'a', 'b' or 'c'; None: the lowest-index sensed phase"),
     "comp_bandwidth": (None, "PI offset compensation bandwidth [Hz], 0 disables it; None: 1/(80 Ts)"),
     "inverter_dv": (0.0, "inverter voltage error (T_i/T_sw) V_dc + V_on to compensate [V], 0: none"),
-    "inverter_band": (0.1, "current band of the inverter error's sign [A]"),
+    "inverter_band": (None, "current band of the inverter error's sign [A]; None: 0.003 psi_f / L_d"),
     "comp_damping": (1.0, "PI offset compensation damping"),
 }
+
+
+def inverter_options(motor: MotorParameters, o: Mapping[str, Any]) -> dict[str, Any]:
+    """``o`` with the nameplate rule for ``inverter_band`` when it is None: ``0.003 psi_f / L_d``
+    [A] (0.1 A on the paper 000 motor, about 1 % of a typical rated current)."""
+    if o["inverter_band"] is not None:
+        return dict(o)
+    return {**o, "inverter_band": BAND_FRACTION * motor.psi_f / motor.L_d}
 
 
 def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> LinearCurrentObserver:
@@ -229,6 +245,6 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> LinearC
     f_c = check_number(who, "comp_bandwidth", f_c, low=0.0, high=0.1 / Ts)
     zeta = check_number(who, "comp_damping", o["comp_damping"], low=0.0, strict=True)
     gains = CompensatorGains.from_bandwidth(0.5 * (motor.L_d + motor.L_q), f_c, zeta)
-    return LinearCurrentObserver(
-        motor, Ts, gain=gain, phase=check_phase(who, o["phase"]), gains=gains, inverter=check_inverter(who, o)
-    )
+    inverter = check_inverter(who, inverter_options(motor, o))
+    phase = check_phase(who, o["phase"])
+    return LinearCurrentObserver(motor, Ts, gain=gain, phase=phase, gains=gains, inverter=inverter)

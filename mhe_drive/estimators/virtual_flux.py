@@ -69,7 +69,6 @@ from mhe_drive.estimators._common import (
     InverterModel,
     OffsetCompensator,
     ResidualLock,
-    absurd_current,
     check_choice,
     check_inverter,
     check_motor,
@@ -82,6 +81,7 @@ from mhe_drive.estimators._common import (
     solver_settings,
 )
 from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.linear_observer import inverter_options
 from mhe_drive.signals import inverse_park, park
 
 #: Solver name of the paper's Newton iteration (every other name is a QP backend).
@@ -90,6 +90,8 @@ NEWTON = "newton"
 COMP_ERRORS = ("prediction", "estimate")
 #: An estimate beyond ``MAX_CURRENT psi_f / L_d`` (or not finite) has diverged: re-initialize.
 MAX_CURRENT = 5.0
+#: A sensed current beyond ``ABSURD_CURRENT psi_f / L_d`` (or not finite) is not used.
+ABSURD_CURRENT = 100.0
 #: Locked: the measured phase's prediction residual RMS over about ``LOCK_SAMPLES`` samples
 #: is at most ``LOCK_TOLERANCE psi_f / L_d``.
 LOCK_TOLERANCE = 0.02
@@ -185,6 +187,8 @@ class VirtualFluxObserver:
         self.compensator = OffsetCompensator(gains, Ts)
         #: current scale psi_f / L_d [A] of the divergence and input checks
         self.i_scale = motor.psi_f / motor.L_d
+        self._i_max2 = (MAX_CURRENT * self.i_scale) ** 2
+        self._i_absurd = ABSURD_CURRENT * self.i_scale
         self._lock = ResidualLock(LOCK_TOLERANCE * self.i_scale, LOCK_SAMPLES)
         self._settings = solver_settings
         self._qp_solvers: dict[int, solvers.BaseSolver] = {}
@@ -239,11 +243,10 @@ class VirtualFluxObserver:
 
     def _usable(self, meas: Measurement, s: int) -> bool:
         """Whether the sample's encoder, voltage and phase-s current are finite and sane."""
-        if not (math.isfinite(meas.theta) and math.isfinite(meas.omega)):
+        v = meas.v_ab_prev
+        if not math.isfinite(meas.theta + meas.omega + float(v[0]) + float(v[1])):
             return False
-        if not np.isfinite(np.asarray(meas.v_ab_prev, dtype=float)).all():
-            return False
-        return not absurd_current(float(meas.i_abc[s]), self.i_scale)
+        return abs(float(meas.i_abc[s])) <= self._i_absurd  # False for NaN
 
     def _flagged(self, theta: float, info: dict[str, Any]) -> Estimate:
         """A flagged sample: the last estimate held (in the frame of ``theta`` when finite)."""
@@ -270,7 +273,7 @@ class VirtualFluxObserver:
             return self._first(theta, info)
         lambda_g, u_dq, w = self._prediction(meas, prev, model)
         lam, iterations, solve_time = None, 0, 0.0
-        if np.isfinite(lambda_g).all() and np.isfinite(u_dq).all():
+        if math.isfinite(lambda_g[0] + lambda_g[1] + u_dq[0] + u_dq[1]):
             step = model.step(
                 theta_prev=prev[0], theta=theta, omega=w, i_prev=float(prev[2][s]),
                 i=float(meas.i_abc[s]), u_dq=u_dq, lambda_g=lambda_g,
@@ -280,7 +283,8 @@ class VirtualFluxObserver:
             solve_time = time.perf_counter() - t0
         candidate = lam if lam is not None else lambda_g
         i_dq = model.current(candidate)
-        if not (np.isfinite(i_dq).all() and np.hypot(i_dq[0], i_dq[1]) <= MAX_CURRENT * self.i_scale):
+        a, b = float(i_dq[0]), float(i_dq[1])
+        if not a * a + b * b <= self._i_max2:  # False for NaN
             self._restart()
             self._lock.reset()
             info["reset"] = True
@@ -295,7 +299,7 @@ class VirtualFluxObserver:
             lambda_dq=self.lambda_dq.copy(), i_dq=i_dq, e=e, u_comp=self.compensator.u_comp.copy(),
             locked=self._lock.update(e),
         )  # fmt: skip
-        ok, i_ab = lam is not None, self._i_ab.copy()
+        ok, i_ab = lam is not None, self._i_ab  # replaced, never changed in place
         return Estimate(i_ab=i_ab, ok=ok, solve_time=solve_time, iterations=iterations, info=info)
 
     def _first(self, theta: float, info: dict[str, Any]) -> Estimate:
@@ -316,7 +320,7 @@ OPTIONS: dict[str, tuple[Any, str]] = {
     "max_iter": (20, "Newton iteration cap"),
     "resistive_drop": (True, "subtract R i_dq_hat in the flux model (000 neglects it: false)"),
     "inverter_dv": (0.0, "inverter voltage error (T_i/T_sw) V_dc + V_on to compensate [V], 0: none"),
-    "inverter_band": (0.1, "current band of the inverter error's sign [A]"),
+    "inverter_band": (None, "current band of the inverter error's sign [A]; None: 0.003 psi_f / L_d"),
     "comp_bandwidth": (None, "PI offset compensation bandwidth [Hz], 0 disables it; None: 1/(80 Ts)"),
     "comp_damping": (1.0, "PI offset compensation damping"),
     "comp_error": ("prediction", "current the PI compares with the measurement: 'prediction' or 'estimate'"),
@@ -408,7 +412,7 @@ def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> Virtual
             eps=eps,
             max_iter=max_iter,
             resistive_drop=o["resistive_drop"],
-            inverter=check_inverter(who, o),
+            inverter=check_inverter(who, inverter_options(motor, o)),
             gains=gains,
             comp_error=o["comp_error"],
             flux_bounds=o["flux_bounds"],
