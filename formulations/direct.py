@@ -37,6 +37,8 @@ import numpy as np
 from formulations._checks import positive
 from solvers.errors import InvalidProblemError
 
+#: A 2-vector of the residual's inputs: an array of shape (2,) or a pair of floats.
+Pair = np.ndarray | tuple[float, float]
 THETA_BASE = math.pi  #: position normalization ``Theta`` (002 section II-C) [rad]
 HESSIANS = ("exact", "gauss-newton", "hybrid")
 
@@ -113,7 +115,7 @@ class CostDerivatives:
 
 
 def _terms(
-    model: DirectModel, theta: float, omega: float, i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
+    model: DirectModel, theta: float, omega: float, i_ab: Pair, di_ab: Pair, v_bar: Pair
 ) -> tuple[float, ...]:
     """Residual and its theta/omega partial derivatives, all as scalars (the hot path)."""
     L_S, L_D, psi = model.L_S, model.L_D, model.psi_f
@@ -168,9 +170,9 @@ def _derivatives_at(
     model: DirectModel,
     z1: float,
     z2: float,
-    i_ab: np.ndarray,
-    di_ab: np.ndarray,
-    v_bar: np.ndarray,
+    i_ab: Pair,
+    di_ab: Pair,
+    v_bar: Pair,
     exact: bool = True,
 ) -> tuple[float, float, float, float, float, float, float, float]:
     """``(r_a, r_b, g1, g2, h11, h12, h22, cost)`` in normalized units, as scalars.
@@ -347,7 +349,7 @@ class NewtonResult:
 
 def solve_newton(
     model: DirectModel, theta_g: float, omega_g: float,
-    i_ab: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray,
+    i_ab: Pair, di_ab: Pair, v_bar: Pair,
     settings: NewtonSettings | None = None,
 ) -> NewtonResult:  # fmt: skip
     r"""Minimize ``c = ||r||^2`` (002 eq. 2, 6) by Newton's method from the guess.
@@ -406,9 +408,9 @@ def solve_newton(
 
 def coarse_search(
     model: DirectModel,
-    i_ab: np.ndarray,
-    di_ab: np.ndarray,
-    v_bar: np.ndarray,
+    i_ab: Pair,
+    di_ab: Pair,
+    v_bar: Pair,
     shift: np.ndarray | None = None,
     n_grid: int = 36,
 ) -> tuple[float, float, float]:

@@ -41,6 +41,7 @@ from formulations.direct import (
     NewtonResult,
     NewtonSettings,
     NewtonStatus,
+    Pair,
     coarse_search,
     solve_newton,
 )
@@ -48,7 +49,6 @@ from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
 from mhe_drive.estimators._common import (
     check_motor_and_Ts,
-    clarke_currents,
     config_from_options,
     solver_settings,
 )
@@ -70,15 +70,6 @@ TWO_PI = 2.0 * math.pi
 #: Consecutive consistent samples that end a coarse search; the samples it fits at once.
 ACQUIRE_SAMPLES = 10
 SEARCH_SAMPLES = 16
-
-
-def measured_currents(i_abc: np.ndarray) -> np.ndarray:
-    """Alpha-beta current from the sensed phases (:func:`~mhe_drive.estimators._common.clarke_currents`);
-    fewer than two sensed phases raise :class:`ParameterError`."""
-    i_ab, valid = clarke_currents(i_abc)
-    if not valid:
-        raise ParameterError(f"i_abc: direct estimation needs at least two sensed phases, got {i_abc!r}")
-    return i_ab
 
 
 @dataclass(frozen=True)
@@ -304,22 +295,20 @@ class DirectEstimator:
         self.omega_limit = 100.0 * config.omega_base
         self.filter = _output_filter(config, self.Ts)
         self.lock = LockMonitor(config.sigma_v, self.Ts)
+        self._chord = config.speed_chord
         self._sensed: int | None = None
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
-        """Forget the past; start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s].
-
-        ``(0, 0)`` means no knowledge: the estimate counts as not locked, and (with
-        ``acquisition``) a wrong start is left by the coarse search and the polarity check.
-        """
-        self._i_prev: np.ndarray | None = None
+        """Forget the past; start from angle ``theta0`` [rad] and speed ``omega0`` [rad/s];
+        ``(0, 0)`` is no knowledge (not locked; the acquisition finds angle and polarity)."""
+        self._i_prev: tuple[float, float] | None = None
         self._theta_raw, self._omega_raw = wrap_to_pi(theta0), float(omega0)
         self.filter.reset(theta0, omega0)
         self.lock.reset(known=(theta0, omega0) != (0.0, 0.0))
         self._searching = False
         self._acquired = 0
-        self._window: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=SEARCH_SAMPLES)
+        self._window: deque[tuple[Pair, Pair, Pair]] = deque(maxlen=SEARCH_SAMPLES)
 
     def offset(self, d_theta: float, d_omega: float) -> tuple[float, float]:
         """Shift the estimator's state by an estimation error, as in 002 Fig. 6.
@@ -332,21 +321,29 @@ class DirectEstimator:
         self._omega_raw += d_omega
         return self.filter.offset(d_theta, d_omega)
 
-    def _currents(self, meas: Measurement) -> np.ndarray | None:
-        """The alpha-beta current, or None for an unusable sample (a non-finite value, beyond
-        100 short-circuit currents, or fewer sensed phases than at the first sample). Fewer
-        than two sensed phases at the first sample: :class:`ConfigError`."""
-        a, b, c = (float(x) for x in meas.i_abc)
-        sensed = 3 - math.isnan(a) - math.isnan(b) - math.isnan(c)
+    def _currents(self, meas: Measurement) -> tuple[float, float] | None:
+        """The alpha-beta current (:func:`~mhe_drive.estimators._common.clarke_currents` on
+        floats); None for a non-finite value, one beyond 100 short-circuit currents or fewer
+        sensed phases than the first sample, which must have two: else :class:`ConfigError`."""
+        i = meas.i_abc
+        a, b, c = float(i[0]), float(i[1]), float(i[2])
+        na, nb, nc = math.isnan(a), math.isnan(b), math.isnan(c)
+        sensed = 3 - na - nb - nc
         if self._sensed is None:
             if sensed < 2:
                 raise ConfigError(f"direct needs two or three sensed phase currents, got {sensed}")
             self._sensed = sensed
-        i_ab, valid = clarke_currents(meas.i_abc)
-        lim = self.i_limit
-        if not (valid and sensed >= self._sensed and abs(i_ab[0]) <= lim and abs(i_ab[1]) <= lim):
+        if sensed < self._sensed or sensed < 2:
             return None
-        return i_ab
+        if na:
+            a = -b - c
+        elif nb:
+            b = -a - c
+        elif nc:
+            c = -a - b
+        i_alpha, i_beta = clarke(a, b, c)
+        lim = self.i_limit
+        return (i_alpha, i_beta) if abs(i_alpha) <= lim and abs(i_beta) <= lim else None
 
     def _flagged(self, reset: bool) -> Estimate:
         """A sample without a usable estimate: the output filter predicts (or restarts)."""
@@ -359,27 +356,24 @@ class DirectEstimator:
         info = {"locked": False, "reset": reset, "searching": self._searching}
         return Estimate(theta=theta, omega=omega, ok=False, info=info)
 
-    def _v_bar(self, meas: Measurement, i_mid: np.ndarray) -> np.ndarray:  # v - R i - dv
-        v_bar = np.asarray(meas.v_ab_prev, dtype=float)
+    def _v_bar(self, meas: Measurement, i_mid: tuple[float, float]) -> tuple[float, float]:
+        """``v - R i - dv`` (module docstring), on plain floats."""
+        v0, v1 = float(meas.v_ab_prev[0]), float(meas.v_ab_prev[1])
         if self.config.compensate_resistance:
-            v_bar = v_bar - self.motor.R * i_mid
+            R = self.motor.R
+            v0, v1 = v0 - R * i_mid[0], v1 - R * i_mid[1]
         if self.config.inverter_drop > 0.0:
-            sign_abc = np.sign(inverse_clarke(i_mid[0], i_mid[1]))
-            v_bar = v_bar - self.config.inverter_drop * np.array(clarke(*sign_abc))
-        return v_bar
-
-    def _chord(self, omega: float) -> float:
-        """The model speed ``(2/Ts) sin(omega Ts/2)`` of a speed (``speed_chord``)."""
-        return math.sin(0.5 * self.Ts * omega) * (2.0 / self.Ts) if self.config.speed_chord else omega
+            dv = self.config.inverter_drop
+            s_a, s_b = clarke(*np.sign(inverse_clarke(i_mid[0], i_mid[1])))
+            v0, v1 = v0 - dv * float(s_a), v1 - dv * float(s_b)
+        return v0, v1
 
     def _unchord(self, w: float) -> float:
-        """The speed ``(2/Ts) asin(w Ts/2)`` of a model speed ``w`` (``speed_chord``)."""
-        x = max(-1.0, min(1.0, 0.5 * self.Ts * w))
-        return math.asin(x) * (2.0 / self.Ts) if self.config.speed_chord else w
+        """The speed ``(2/Ts) asin(w Ts/2)`` of a model speed ``w`` (``speed_chord``; the model
+        speed of a speed ``omega`` is ``(2/Ts) sin(omega Ts/2)``)."""
+        return math.asin(max(-1.0, min(1.0, 0.5 * self.Ts * w))) * (2.0 / self.Ts)
 
-    def _solve(
-        self, theta_g: float, omega_g: float, i_mid: np.ndarray, di_ab: np.ndarray, v_bar: np.ndarray
-    ) -> NewtonResult:
+    def _solve(self, theta_g: float, omega_g: float, i_mid: Pair, di_ab: Pair, v_bar: Pair) -> NewtonResult:
         """Newton from the guess; while searching, from the coarse search's best angle over the
         last ``SEARCH_SAMPLES`` samples of the search (of the two polarities the one nearer the
         guess) within the search domain around it; a failed step returns that point."""
@@ -411,9 +405,10 @@ class DirectEstimator:
             return self.filter.coast()  # no information: predict
         return self.filter.update(theta_raw, omega_raw)
 
-    def _supervise(self, res: NewtonResult, innovation: float, theta_f: float, omega_f: float) -> bool:
+    def _supervise(
+        self, res: NewtonResult, solved: bool, innovation: float, theta_f: float, omega_f: float
+    ) -> bool:
         """Lock monitor, search trigger and polarity check; True when the output was flipped."""
-        solved = res.status not in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN)
         self.lock.update(res.cost, innovation, res.rho, solved and res.rho >= self.config.rho_min)
         if not self.config.acquisition:
             return False
@@ -439,8 +434,8 @@ class DirectEstimator:
             return Estimate(theta=theta_out, omega=omega_out, ok=True, info=start)
         Ts = self.Ts
         half = 0.5 * Ts
-        i_mid = 0.5 * (i_prev + i_ab)
-        di_ab = (i_ab - i_prev) / Ts
+        i_mid = (0.5 * (i_prev[0] + i_ab[0]), 0.5 * (i_prev[1] + i_ab[1]))
+        di_ab = ((i_ab[0] - i_prev[0]) / Ts, (i_ab[1] - i_prev[1]) / Ts)
         v_bar = self._v_bar(meas, i_mid)
         if not (math.isfinite(v_bar[0]) and math.isfinite(v_bar[1])):
             return self._flagged(reset=False)
@@ -448,25 +443,26 @@ class DirectEstimator:
             theta_b, omega_b = self._theta_raw, self._omega_raw
         else:
             theta_b, omega_b = theta_out, omega_out
-        theta_g = theta_b + half * omega_b  # midpoint of [t_{k-1}, t_k)
-        searching = self._searching
+        theta_g, searching = theta_b + half * omega_b, self._searching  # midpoint of [t_{k-1}, t_k)
         t0 = time.perf_counter()
-        res = self._solve(theta_g, self._chord(omega_b), i_mid, di_ab, v_bar)
+        omega_m = math.sin(half * omega_b) * (2.0 / Ts) if self._chord else omega_b
+        res = self._solve(theta_g, omega_m, i_mid, di_ab, v_bar)
         solve_time = time.perf_counter() - t0
         # while searching, a failed Newton step leaves the coarse search's point, not the guess
-        guessed = res.status in (NewtonStatus.NOT_CONVEX, NewtonStatus.OUT_OF_DOMAIN) and not searching
+        failed = res.status is NewtonStatus.NOT_CONVEX or res.status is NewtonStatus.OUT_OF_DOMAIN
+        guessed = failed and not searching
         rejected = not guessed and res.rho < self.config.rho_min
         if rejected or guessed:
             theta_raw, omega_raw = wrap_to_pi(theta_g + half * omega_b), omega_b
         else:
-            omega_raw = self._unchord(res.omega)
+            omega_raw = self._unchord(res.omega) if self._chord else res.omega
             theta_raw = wrap_to_pi(res.theta + half * omega_raw)
         self._theta_raw, self._omega_raw = theta_raw, omega_raw
         theta_f, omega_f, filter_ok = self._filter(theta_raw, omega_raw, rejected or guessed)
         if not (math.isfinite(theta_f) and abs(omega_f) <= self.omega_limit):
             return self._flagged(reset=True)
         innovation = math.remainder(theta_raw - theta_g - half * omega_b, TWO_PI)
-        flipped = self._supervise(res, innovation, theta_f, omega_f)
+        flipped = self._supervise(res, not failed, innovation, theta_f, omega_f)
         if flipped:
             theta_f, omega_f = self.filter.theta, self.filter.omega
         info: dict[str, Any] = {

@@ -16,8 +16,9 @@ from scipy.integrate import simpson
 
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, ParameterError
+from mhe_drive.estimators._common import clarke_currents
 from mhe_drive.estimators.base import Estimator, Measurement
-from mhe_drive.estimators.direct import make_estimator, measured_currents
+from mhe_drive.estimators.direct import make_estimator
 from mhe_drive.estimators.dual_pll import DualPLL, DualPLLParameters
 from mhe_drive.estimators.registry import make_estimator as make_by_name
 
@@ -204,13 +205,16 @@ def test_bounded_fir_holds_the_speed_bound(data_600) -> None:
 
 def test_two_sensed_phases_give_the_same_current() -> None:
     i_abc = np.array([3.0, -1.0, -2.0])
-    ref = measured_currents(i_abc)
+    est = make_estimator(MOTOR, Ts)
+    ref, _ = clarke_currents(i_abc)
     for s in range(3):
         partial = i_abc.copy()
         partial[s] = np.nan
-        np.testing.assert_allclose(measured_currents(partial), ref, rtol=1e-12)
-    with pytest.raises(ParameterError, match="two sensed phases"):
-        measured_currents(np.array([1.0, np.nan, np.nan]))
+        est.reset()
+        est._sensed = None
+        meas = Measurement(k=0, t=0.0, Ts=Ts, i_abc=partial, v_ab_prev=np.zeros(2), v_ab=np.zeros(2))
+        np.testing.assert_allclose(est._currents(meas), ref, rtol=1e-12)
+        np.testing.assert_allclose(clarke_currents(partial)[0], ref, rtol=1e-12)
 
 
 def test_options_are_validated() -> None:
