@@ -324,7 +324,7 @@ class DirectEstimator:
     def _currents(self, meas: Measurement) -> tuple[float, float] | None:
         """The alpha-beta current (:func:`~mhe_drive.estimators._common.clarke_currents` on
         floats); None for a non-finite value, one beyond 100 short-circuit currents or fewer
-        sensed phases than the first sample, which must have two: else :class:`ConfigError`."""
+        than two sensed phases (at the first sample: :class:`ConfigError`)."""
         i = meas.i_abc
         a, b, c = float(i[0]), float(i[1]), float(i[2])
         na, nb, nc = math.isnan(a), math.isnan(b), math.isnan(c)
@@ -333,7 +333,7 @@ class DirectEstimator:
             if sensed < 2:
                 raise ConfigError(f"direct needs two or three sensed phase currents, got {sensed}")
             self._sensed = sensed
-        if sensed < self._sensed or sensed < 2:
+        if sensed < 2:  # a phase lost mid-run: two still serve
             return None
         if na:
             a = -b - c

@@ -115,11 +115,14 @@ def test_an_absurd_sample_is_flagged_and_the_run_goes_on(turning_run) -> None:
     bad_k = 600
     i_abc = res.i_abc_meas.copy()
     i_abc[bad_k] = [1e300, -1e300, 0.0]
+    i_abc[bad_k + 100, 1:] = np.nan  # one phase left for a sample
+    i_abc[bad_k + 300 :, 2] = np.nan  # phase c lost for good: a and b serve
     v_ab = res.v_ab.copy()
     v_ab[bad_k + 200] = [np.inf, 0.0]
     trace = _replay(make_estimator("direct", DRIVE.motor, DRIVE.Ts), res, i_abc, v_ab)
     assert np.all(np.isfinite(trace.theta_hat)) and np.all(np.isfinite(trace.omega_hat))
-    assert not trace.ok[bad_k] and not trace.ok[bad_k + 201]
+    assert not trace.ok[bad_k] and not trace.ok[bad_k + 100] and not trace.ok[bad_k + 201]
+    assert trace.ok[bad_k + 310 :].all()
     assert trace.info["locked"][bad_k - 1] == 1.0 and trace.info["locked"][-1] == 1.0
     err = wrap_to_pi(trace.theta_hat - res.theta)
     assert np.abs(err[bad_k + 250 :]).max() < FIVE_DEG
