@@ -36,8 +36,15 @@ At sample ``k`` (docs/estimators.md, 000 eq. 15-20), with the stored previous es
    ``K_i = 2 L_Sigma w_c^2`` (``w_c = 2 pi f_c``, ``L_Sigma = (L_d + L_q)/2``) place the
    loop's poles at ``w_c`` at standstill, where the flux error integrates the voltage error and
    the mean of ``e_dq`` is ``L_Sigma^-1 d_lambda / 2``; at speed the rotation couples the
-   axes, so ``f_c`` is a gain scale rather than the bandwidth (default 400 Hz). The loop also
-   passes the second harmonic of ``e_dq`` that the paper notes.
+   axes, so ``f_c`` is a gain scale rather than the bandwidth (default ``1 / (80 Ts)``). The
+   loop also passes the second harmonic of ``e_dq`` that the paper notes.
+
+Health (the same rules as the linear observer's): a sample whose encoder, voltage or sensed
+current is not finite, or whose current is beyond ``100 psi_f / L_d``, is not used (flagged,
+the estimate held, the next sample starts a new pair); an estimate beyond ``5 psi_f / L_d`` or
+not finite re-initializes the observer to zero current (flagged, ``info["reset"]``);
+``info["locked"]``: the RMS of the prediction residual ``e`` over about 16 samples is at most
+``0.02 psi_f / L_d``. No encoder or no sensed phase at the first sample is a ConfigError.
 
 ``omega`` in ``A`` is the mean of the speed readings at ``k-1`` and ``k``. Suffixes:
 ``_ab`` stationary frame, ``_dq`` rotor frame; angles electrical [rad], speeds [rad/s].
