@@ -22,10 +22,18 @@ from mhe_drive.papers.p000.reference import PAPER_TABLE_II, PARAM_CASES, observe
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: the settings of the paper 000 experiment files: the paper's Newton step (000 eq. 22-23,
-#: gamma = 1/lambda_max(H), eps = 0.1) and the 200 Hz PI offset compensation
+#: the settings of the paper 000 experiment files: the paper's model (R i neglected, the Euler
+#: transition of 000 eq. 18, rho = 10), its Newton step (000 eq. 22-23, gamma = 1/lambda_max(H),
+#: eps = 0.1) and the 200 Hz PI offset compensation
 PAPER_OPTIONS: dict[str, dict[str, Any]] = {
-    "virtual-flux": {"gamma": "1/lambda_max", "eps": 0.1, "comp_bandwidth": 200.0},
+    "virtual-flux": {
+        "rho": 10.0,
+        "resistive_drop": False,
+        "transition": "euler",
+        "gamma": "1/lambda_max",
+        "eps": 0.1,
+        "comp_bandwidth": 200.0,
+    },
     "linear-observer": {"bandwidth": 1000.0, "comp_bandwidth": 200.0},
 }
 

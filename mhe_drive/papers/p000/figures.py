@@ -155,6 +155,11 @@ def figure_sensor_loss(data: FigureInput) -> list[Path]:
     )
 
 
+def _rho(value: Any) -> float:
+    """A case's ``rho``; NaN where the case leaves it to the estimator's nameplate rule."""
+    return math.nan if value is None else float(value)
+
+
 def _settings(data: FigureInput, table: Any) -> Any:
     """``table`` with the columns ``estimator``, ``rho``, ``filter_metric`` (NaN for the linear
     observer) and ``param_case`` of each case, read from its parameters."""
@@ -163,7 +168,7 @@ def _settings(data: FigureInput, table: Any) -> Any:
         flux = p.get("estimator") == "virtual-flux"
         rows[case] = {
             "estimator": p.get("estimator"),
-            "rho": float(option(p, "rho")) if flux else math.nan,
+            "rho": _rho(option(p, "rho")) if flux else math.nan,
             "filter_metric": option(p, "filter_metric") if flux else "",
             "param_case": p.get("param_case"),
         }
