@@ -51,6 +51,7 @@ from mhe_drive.estimators.pll import (
     FluxCircleFit,
     LockMonitor,
     QuadraturePLL,
+    default_bandwidth,
     lock_step,
     pll_step,
     sensed_currents,
@@ -69,8 +70,9 @@ class AFObserverConfig:
 
     Attributes
     ----------
-    pll_bandwidth : float
-        Q-PLL bandwidth [Hz] (001 uses 20 Hz).
+    pll_bandwidth : float or None
+        Q-PLL bandwidth [Hz]; ``None``: ``min(100 Hz, 1 / (40 Ts))``
+        (:func:`~mhe_drive.estimators.pll.default_bandwidth`; 001 uses 20 Hz).
     comp_bandwidth : float
         ``f_c`` [Hz] of the voltage compensation ``u_comp`` (the voltage/current model
         crossover); default 5 Hz.
@@ -86,7 +88,7 @@ class AFObserverConfig:
         observer as printed, started wherever :meth:`AFObserver.reset` puts it.
     """
 
-    pll_bandwidth: float = 20.0
+    pll_bandwidth: float | None = None
     comp_bandwidth: float = 5.0
     pll_error: str = "double"
     inverter_dv: float = 0.0
@@ -109,6 +111,8 @@ class AFObserverConfig:
             ("inverter_band", "A", False),
         ):
             v = getattr(self, name)
+            if v is None and name == "pll_bandwidth":
+                continue
             ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
             if not (ok and (v > 0 or (zero_ok and v == 0))):
                 bound = ">= 0" if zero_ok else "> 0"
@@ -187,7 +191,8 @@ class AFObserver:
             )
         self.K_p = math.sqrt(2.0) * w_c
         self.K_i = w_c * w_c
-        self.pll = QuadraturePLL(self.Ts, config.pll_bandwidth, config.pll_error)
+        f_b = config.pll_bandwidth if config.pll_bandwidth is not None else default_bandwidth(self.Ts)
+        self.pll = QuadraturePLL(self.Ts, f_b, config.pll_error)
         self.inverter = InverterModel(dv=float(config.inverter_dv), i_band=float(config.inverter_band))
         self.fit = FluxCircleFit(self.Ts, motor.R, motor.L_q)
         self.monitor = LockMonitor(self.Ts)

@@ -95,6 +95,7 @@ from mhe_drive.estimators.pll import (
     FluxCircleFit,
     LockMonitor,
     QuadraturePLL,
+    default_bandwidth,
     lock_step,
     pll_step,
     sensed_currents,
@@ -204,7 +205,8 @@ class MHEEstimator:
             arrival_scale=float(cfg.arrival_scale),
             arrival_model=cfg.arrival_model,  # type: ignore[arg-type]
         )
-        self.pll = QuadraturePLL(self.Ts, cfg.pll_bandwidth, cfg.pll_error)
+        f_b = cfg.pll_bandwidth if cfg.pll_bandwidth is not None else default_bandwidth(self.Ts)
+        self.pll = QuadraturePLL(self.Ts, f_b, cfg.pll_error)
         self.solver = make_qp_solver("mhe option ", cfg.solver, cfg.qp_settings())
         self._fast = self.solver.fast_path
         self._omega_c = cfg.kappa * motor.R / motor.L_q

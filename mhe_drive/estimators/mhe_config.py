@@ -44,8 +44,9 @@ class MHEConfig:
     constrained : bool
         Whether the boxes X, W (and V if ``v_max``) are imposed; ``False`` solves the
         unconstrained window.
-    pll_bandwidth : float
-        Q-PLL bandwidth ``f_b`` [Hz] (001 uses 20 Hz).
+    pll_bandwidth : float or None
+        Q-PLL bandwidth ``f_b`` [Hz]; ``None``: ``min(100 Hz, 1 / (40 Ts))``
+        (:func:`~mhe_drive.estimators.pll.default_bandwidth`; 001 uses 20 Hz).
     pll_error : str
         Q-PLL error: ``"double"`` (001 eq. 8) or ``"single"`` (:mod:`mhe_drive.estimators.pll`).
     sigma_i, sigma_v, sigma_omega : float or None
@@ -102,7 +103,7 @@ class MHEConfig:
     solver: str = "kkt-riccati"
     prior: str = "window"
     constrained: bool = True
-    pll_bandwidth: float = 20.0
+    pll_bandwidth: float | None = None
     pll_error: str = "double"
     sigma_i: float | None = None
     sigma_v: float | None = None
@@ -179,9 +180,9 @@ def _check_numbers(cfg: MHEConfig) -> None:
         v = getattr(cfg, name)
         if isinstance(v, bool) or not isinstance(v, int) or v < low:
             raise ConfigError(f"mhe option {name} = {v!r}: expected an int >= {low}")
-    for name in ("pll_bandwidth", "kappa", "zeta"):
+    for name in ("kappa", "zeta"):
         number(name)
-    for name in ("sigma_i", "sigma_v", "sigma_omega", "sigma0_i", "sigma0_psi"):
+    for name in ("pll_bandwidth", "sigma_i", "sigma_v", "sigma_omega", "sigma0_i", "sigma0_psi"):
         number(name, none=True)
     number("psi_min", strict=False, none=True)
     for name in ("i_max", "psi_max"):

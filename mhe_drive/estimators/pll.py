@@ -43,6 +43,24 @@ from mhe_drive.errors import ParameterError
 from mhe_drive.signals import clarke_jit, wrap_to_pi_jit
 
 ERRORS = ("double", "single")
+#: the nameplate rule of the active-flux estimators' ``pll_bandwidth`` (:func:`default_bandwidth`)
+BANDWIDTH_MAX, BANDWIDTH_TS = 100.0, 1.0 / 40.0
+
+
+def default_bandwidth(Ts: float) -> float:
+    """The default Q-PLL bandwidth [Hz] of ``mhe`` and ``af-observer`` at the sample period
+    ``Ts`` [s]: ``f_b = min(100 Hz, 1 / (40 Ts))``.
+
+    The lag of the PLL behind a constant electrical acceleration ``a`` is ``a / w_b^2``
+    (the loop 001 eq. 9 is type 2), so ``f_b`` must be high for a drive that reaches rated
+    speed in a fraction of a second; above it the flux-angle ripple of the voltage model
+    (uncompensated inverter error, sensor noise through ``L_q i``) passes into the angle.
+    100 Hz is where the family of docs/defaults.md is best for the MHE (its angle error
+    grows again at 0.02 / Ts, i.e. 320-400 Hz at 16-20 kHz); ``1 / (40 Ts)``
+    (``w_b Ts <= 0.16``) keeps the forward-Euler loop near its continuous poles at slow
+    sampling.
+    """
+    return min(BANDWIDTH_MAX, BANDWIDTH_TS / Ts)
 
 
 @numba.njit(cache=True)

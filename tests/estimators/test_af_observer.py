@@ -20,6 +20,10 @@ from mhe_drive.simulate import simulate
 DRIVE = drive_parameters("andersson2018")
 MOTOR = DRIVE.motor
 Ts = DRIVE.Ts
+#: paper 001's Q-PLL bandwidth: the tests on its drive check the observer as the paper runs it
+#: (the nameplate default, 100 Hz at 8 kHz, passes more of the uncompensated inverter error's
+#: angle ripple: up to 10 deg on these logs)
+PAPER = {"pll_bandwidth": 20.0}
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +49,7 @@ def test_options_are_validated() -> None:
 
 def test_open_loop_on_a_log(steady_log) -> None:
     run, log = steady_log
-    err = angle_error_deg(make_estimator(MOTOR, Ts), run, log)
+    err = angle_error_deg(make_estimator(MOTOR, Ts, **PAPER), run, log)
     assert err[400:].max() < 8.0
     assert np.sqrt(np.mean(err[400:] ** 2)) < 4.0
 
@@ -55,8 +59,8 @@ def test_compensation_removes_a_voltage_offset(steady_log) -> None:
     current-model compensation holds the flux, a much weaker one does not."""
     run, log = steady_log
     biased = replace(log, v_ab=log.v_ab + np.array([3.0, 0.0]))
-    err_comp = angle_error_deg(make_estimator(MOTOR, Ts, comp_bandwidth=5.0), run, biased)
-    err_weak = angle_error_deg(make_estimator(MOTOR, Ts, comp_bandwidth=0.05), run, biased)
+    err_comp = angle_error_deg(make_estimator(MOTOR, Ts, comp_bandwidth=5.0, **PAPER), run, biased)
+    err_weak = angle_error_deg(make_estimator(MOTOR, Ts, comp_bandwidth=0.05, **PAPER), run, biased)
     assert err_comp[-800:].max() < 10.0
     assert err_weak[-800:].max() > 2 * err_comp[-800:].max()
 
@@ -64,7 +68,7 @@ def test_compensation_removes_a_voltage_offset(steady_log) -> None:
 def test_flux_estimate_is_the_active_flux(steady_log) -> None:
     """|lambda_a| tracks psi_f + (L_d - L_q) i_d (001 eq. 1) in steady state."""
     run, log = steady_log
-    est = make_estimator(MOTOR, Ts)
+    est = make_estimator(MOTOR, Ts, **PAPER)
     est.reset(float(run.theta[0]), float(run.omega[0]))
     mag = np.array([np.hypot(*est.step(m).info["lambda_a"]) for m in measurements(log)])
     lam_a = MOTOR.psi_f + (MOTOR.L_d - MOTOR.L_q) * run.i_dq[:, 0]
@@ -106,3 +110,29 @@ def test_inverter_error_is_added_at_the_mean_current() -> None:
     np.testing.assert_allclose(lam["comp"] - lam["plain"], Ts * err, rtol=1e-9, atol=1e-15)
     with pytest.raises(ConfigError, match="inverter_dv"):
         make_estimator(MOTOR, Ts, inverter_dv=-0.5)
+
+
+def test_pll_bandwidth_default_is_the_nameplate_rule() -> None:
+    """``min(100 Hz, 1 / (40 Ts))``: 100 Hz at 8 kHz, 50 Hz at 2 kHz; an explicit value stays."""
+    assert make_estimator(MOTOR, 1.0 / 8000.0).pll.bandwidth == pytest.approx(100.0)
+    assert make_estimator(MOTOR, 1.0 / 2000.0).pll.bandwidth == pytest.approx(50.0)
+    assert make_estimator(MOTOR, Ts, pll_bandwidth=20.0).pll.bandwidth == 20.0
+    assert make_named("mhe", MOTOR, 1.0 / 8000.0).pll.bandwidth == pytest.approx(100.0)
+
+
+def test_default_pll_follows_a_speed_ramp_that_20_hz_loses() -> None:
+    """Family motor 2 (4 kHz): the 0.3 -> 0.8 pu speed ramp at rated torque. Paper 001's
+    20 Hz Q-PLL lags by ``a / w_b^2`` (radians here); the default stays within 3 deg RMS."""
+    from mhe_drive.drive.family import family_profile, motor_family, scaled_drive
+
+    member = motor_family(40, 0)[2]
+    drive = scaled_drive(member)
+    profile = family_profile(member, "speed_step")
+    rms = {}
+    for label, options in (("20 Hz", {"pll_bandwidth": 20.0}), ("default", {})):
+        est = make_estimator(drive.motor, drive.Ts, **options)
+        run = simulate(drive, profile, estimator=est, feedback=Feedback.SENSORS, seed=0)
+        err = np.degrees(wrap_to_pi(run.theta_hat - run.theta))[run.t >= 0.05]
+        rms[label] = float(np.sqrt(np.mean(err**2)))
+    assert rms["20 Hz"] > 30.0
+    assert rms["default"] < 3.0

@@ -27,6 +27,10 @@ from solvers import available_solvers
 DRIVE = drive_parameters("andersson2018")
 MOTOR = DRIVE.motor
 Ts = DRIVE.Ts
+#: paper 001's Q-PLL bandwidth, for the tests of the estimator as the paper runs it on its drive
+#: (with the nameplate default, 100 Hz at 8 kHz, the angle passes more flux-angle ripple near
+#: a torque step and slips through a full turn near zero speed in the sensorless reversal)
+PAPER = {"pll_bandwidth": 20.0}
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +127,7 @@ def test_clarke_completes_a_missing_phase() -> None:
 
 def test_open_loop_on_a_log_tracks_angle_and_current(torque_step_log) -> None:
     run, log = torque_step_log
-    est = make_estimator(MOTOR, Ts, N=3)
+    est = make_estimator(MOTOR, Ts, N=3, **PAPER)
     est.reset(float(run.theta[0]), float(run.omega[0]))
     psi, out_l = [], {"theta": [], "i_ab": [], "ok": []}
     for m in measurements(log):
@@ -226,7 +230,7 @@ def test_missing_samples_keep_the_estimate_going(torque_step_log) -> None:
     rng = np.random.default_rng(5)
     drop = rng.random(len(log)) < 0.05
     i_abc[drop] = np.nan
-    out = run_log(make_estimator(MOTOR, Ts, N=3), run, replace(log, i_abc=i_abc))
+    out = run_log(make_estimator(MOTOR, Ts, N=3, **PAPER), run, replace(log, i_abc=i_abc))
     assert out["ok"].all()
     assert np.degrees(np.abs(wrap_to_pi(out["theta"] - run.theta)))[400:].max() < 8.0
 
@@ -373,7 +377,12 @@ def test_sensorless_no_load_reversal_keeps_the_angle(seed: int) -> None:
     (With ``model_speed = "pll"`` seed 5 of this run locks on theta + pi.)"""
     inv = DRIVE.inverter
     est = make_estimator(
-        MOTOR, Ts, N=5, inverter_dv=inv.V_dc * inv.T_i / inv.T_sw + inv.V_on, inverter_band=inv.i_band
+        MOTOR,
+        Ts,
+        N=5,
+        inverter_dv=inv.V_dc * inv.T_i / inv.T_sw + inv.V_on,
+        inverter_band=inv.i_band,
+        **PAPER,
     )
     run = simulate(
         DRIVE, _reversal_profile(300.0, 0.3), estimator=est, feedback=Feedback.SENSORLESS, seed=seed
