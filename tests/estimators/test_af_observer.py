@@ -12,6 +12,7 @@ from mhe_drive.drive.profiles import get_profile
 from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.af_observer import make_estimator
+from mhe_drive.estimators.mhe import make_estimator as make_mhe
 from mhe_drive.estimators.registry import make_estimator as make_named
 from mhe_drive.logs import RecordedLog, measurements
 from mhe_drive.signals import wrap_to_pi
@@ -117,7 +118,7 @@ def test_pll_bandwidth_default_is_the_nameplate_rule() -> None:
     assert make_estimator(MOTOR, 1.0 / 8000.0).pll.bandwidth == pytest.approx(100.0)
     assert make_estimator(MOTOR, 1.0 / 2000.0).pll.bandwidth == pytest.approx(50.0)
     assert make_estimator(MOTOR, Ts, pll_bandwidth=20.0).pll.bandwidth == 20.0
-    assert make_named("mhe", MOTOR, 1.0 / 8000.0).pll.bandwidth == pytest.approx(100.0)
+    assert make_mhe(MOTOR, 1.0 / 8000.0).pll.bandwidth == pytest.approx(100.0)
 
 
 def test_default_pll_follows_a_speed_ramp_that_20_hz_loses() -> None:
