@@ -20,11 +20,17 @@ from mhe_drive.papers.p001.reference import PAPER_TABLE_II
 EXPERIMENTS = sorted((Path(__file__).parents[2] / "experiments").glob("paper001_*.toml"))
 
 
+#: the settings the paper 001 experiment files state for both estimators: the paper's 20 Hz
+#: Q-PLL, started from the true state (no flying start)
+PAPER_OPTIONS = {"pll_bandwidth": 20.0, "acquisition": False}
+
+
 def horizon(N: int) -> dict:
-    """The parameters of horizon ``N``: the MHE, or for ``N = 0`` the active-flux observer."""
+    """The parameters of horizon ``N`` with the paper's settings: the MHE, or for ``N = 0`` the
+    active-flux observer."""
     if N == 0:
-        return {"estimator": "af-observer", "estimator_options": {}}
-    return {"estimator": "mhe", "estimator_options": {"N": N}}
+        return {"estimator": "af-observer", "estimator_options": dict(PAPER_OPTIONS)}
+    return {"estimator": "mhe", "estimator_options": {**PAPER_OPTIONS, "N": N}}
 
 
 def run_kind(kind: str, seed: int = 0, **params):
