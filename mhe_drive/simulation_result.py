@@ -245,7 +245,7 @@ class EstimatorTrace:
         self.info: dict[str, np.ndarray] = {}
 
     def record(self, k: int, est: object) -> None:
-        """Keep the estimate ``est`` of sample ``k``; every real scalar entry of ``est.info`` goes
+        """Keep the estimate ``est`` of sample ``k``; every real or boolean scalar entry of ``est.info`` goes
         to ``info[key][k]``. Raises :class:`MheDriveError` unless ``est`` is an :class:`Estimate`."""
         if not isinstance(est, Estimate):
             raise MheDriveError(
@@ -259,7 +259,7 @@ class EstimatorTrace:
         self.solve_time[k] = est.solve_time
         self.iterations[k] = est.iterations
         for key, value in est.info.items():
-            if isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, complex):
+            if isinstance(value, int | float | np.integer | np.floating | np.bool_):
                 if key not in self.info:
                     self.info[key] = np.full(self.theta_hat.size, np.nan)
                 self.info[key][k] = value

@@ -203,3 +203,15 @@ def test_scalar_estimator_info_is_kept_per_sample(drive, profile, tmp_path) -> N
     r.save_npz(tmp_path / "i.npz")
     with np.load(tmp_path / "i.npz") as z:
         np.testing.assert_array_equal(z["info_rho"], r.info["rho"])
+
+
+def test_trace_keeps_numpy_and_python_booleans_of_info() -> None:
+    from mhe_drive.estimators.base import Estimate
+    from mhe_drive.simulation_result import EstimatorTrace
+
+    trace = EstimatorTrace(3)
+    trace.record(0, Estimate(info={"locked": np.True_, "reset": False}))
+    trace.record(1, Estimate(info={"locked": np.False_, "reset": True}))
+    assert list(trace.info["locked"][:2]) == [1.0, 0.0]
+    assert list(trace.info["reset"][:2]) == [0.0, 1.0]
+    assert np.isnan(trace.info["locked"][2])
