@@ -1,0 +1,45 @@
+"""Every paper experiment's quick form gives the table it gave before the estimators' defaults
+followed the nameplate.
+
+``data/quick_forms.csv`` holds the non-timing metrics of each paper file's quick form (case in
+sweep order, seed, metric) as the code computed them before that change; the paper files state
+the papers' own settings explicitly, so a default that changes for other motors must leave
+these numbers alone. Metrics added since are not compared. The numbers are reproducible bit
+for bit on one platform; on another (a different libm or BLAS), the chaotic case of
+``paper000_newton_step`` (gamma = 1, rho = 0.01, the unstable configuration that file shows)
+can move by its own size, and the other cases by rounding.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from mhe_drive.experiments.config import load_experiment
+
+ROOT = Path(__file__).resolve().parents[2]
+REFERENCE = pd.read_csv(Path(__file__).parent / "data" / "quick_forms.csv")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stem", sorted(REFERENCE["file"].unique()))
+def test_paper_quick_form_gives_the_stored_table(stem: str) -> None:
+    config = load_experiment(ROOT / "experiments" / f"{stem}.toml", quick=True)
+    kind = config.case_kind()
+    got: dict[tuple[int, int, str], float] = {}
+    for case in config.expand():
+        for seed in config.seeds:
+            for metric, value in kind.run(seed=seed, **case.params).metrics.items():
+                got[(case.index, seed, metric)] = float(value)
+    ref = REFERENCE[REFERENCE["file"] == stem]
+    for row in ref.itertuples():
+        key = (int(row.case), int(row.seed), str(row.metric))
+        assert key in got, f"{stem}: no {key}"
+        want, have = float(row.value), got[key]
+        if math.isnan(want):
+            assert math.isnan(have), f"{stem} {key}: {have} instead of NaN"
+        else:
+            assert have == pytest.approx(want, rel=1e-12, abs=1e-300), f"{stem} {key}"
