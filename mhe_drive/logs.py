@@ -185,6 +185,17 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
     return {name: data[:, j].copy() for j, name in enumerate(header)}
 
 
+def _read_columns(path: Path, what: str) -> dict[str, np.ndarray]:
+    """The columns of a CSV or NPZ file (``what`` names it in the error of a missing file)."""
+    kind = _format(path)
+    if not path.exists():
+        raise LogFormatError(f"{what} file {path.name!r} does not exist")
+    if kind == "npz":
+        with np.load(path, allow_pickle=False) as z:
+            return {name: np.asarray(z[name], dtype=float).ravel() for name in z.files}
+    return _read_csv(path)
+
+
 def read_log(path: str | Path) -> RecordedLog:
     """Read and validate a log.
 
@@ -195,14 +206,7 @@ def read_log(path: str | Path) -> RecordedLog:
         non-uniform ``t`` (names the row), a NaN or infinite value (names the column and row).
     """
     path = Path(path)
-    kind = _format(path)
-    if not path.exists():
-        raise LogFormatError(f"log file {path.name!r} does not exist")
-    if kind == "npz":
-        with np.load(path, allow_pickle=False) as z:
-            cols = {name: np.asarray(z[name], dtype=float).ravel() for name in z.files}
-    else:
-        cols = _read_csv(path)
+    cols = _read_columns(path, "log")
     _validate(cols, path.name)
     t = cols["t"]
     n = t.size
@@ -248,14 +252,7 @@ def read_truth(path: str | Path, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         A missing column, another row count, times that differ from the log's, a non-finite value.
     """
     path = Path(path)
-    kind = _format(path)
-    if not path.exists():
-        raise LogFormatError(f"truth file {path.name!r} does not exist")
-    if kind == "npz":
-        with np.load(path, allow_pickle=False) as z:
-            cols = {name: np.asarray(z[name], dtype=float).ravel() for name in z.files}
-    else:
-        cols = _read_csv(path)
+    cols = _read_columns(path, "truth")
     for name in ("t", "theta", "omega"):
         if name not in cols:
             raise LogFormatError(f"{path.name}: truth needs columns t, theta, omega; {name!r} is missing")
