@@ -353,7 +353,7 @@ def _check_bundle_keys(config: ExperimentConfig, bundles: set[str]) -> None:
         axis: {k for value in values for k in value if k != "label"} if axis in bundles else {axis}
         for axis, values in config.sweep.items()
     }
-    for axis in bundles:
+    for axis in (a for a in config.sweep if a in bundles):  # file order: one message for one file
         for key in sorted(sets[axis]):
             clash = [a for a in config.sweep if a != axis and any(_overlap(key, k) for k in sets[a])]
             if clash:
