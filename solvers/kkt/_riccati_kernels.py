@@ -468,9 +468,12 @@ def _residuals(
 
 @_jit
 def _max_step(v: np.ndarray, dv: np.ndarray, a: float) -> float:
-    for i in range(v.size):
-        if dv.flat[i] < 0.0:
-            t = -v.flat[i] / dv.flat[i]
+    """Largest ``alpha <= a`` with ``v + alpha dv >= 0`` (same-shaped C-contiguous arrays)."""
+    vf = v.reshape(-1)
+    df = dv.reshape(-1)
+    for i in range(vf.size):
+        if df[i] < 0.0:
+            t = -vf[i] / df[i]
             if t < a:
                 a = t
     return a
@@ -479,8 +482,9 @@ def _max_step(v: np.ndarray, dv: np.ndarray, a: float) -> float:
 @_jit
 def _inf(v: np.ndarray) -> float:
     out = 0.0
-    for i in range(v.size):
-        a = abs(v.flat[i])
+    f = v.reshape(-1)
+    for i in range(f.size):
+        a = abs(f[i])
         if a > out:
             out = a
     return out
@@ -1608,3 +1612,41 @@ def shift_active(act: np.ndarray, N: int, nx: int, nw: int, nc: int, steps: int)
                 src = k + steps
                 act[start + k * width + i] = act[start + src * width + i] if src < stages else 0
         start += stages * width
+
+
+@_jit
+def multipliers_from_slacks(
+    zx: np.ndarray, zw: np.ndarray, sx: np.ndarray, sw: np.ndarray, nc: int, y: np.ndarray, act: np.ndarray
+) -> None:
+    """Bound multipliers ``y = z_upper - z_lower`` of an interior-point answer and its active
+    set ``act`` (+1 / -1 where the upper / lower multiplier exceeds its slack, else 0), in the
+    canonical row order: x rows, w rows, C rows."""
+    N1 = zx.shape[0]
+    N = zw.shape[0]
+    nx = (zx.shape[1] - 2 * nc) // 2
+    nw = zw.shape[1] // 2
+    p = 0
+    for k in range(N1):
+        for i in range(nx):
+            _multiplier(zx[k, i], zx[k, nx + i], sx[k, i], sx[k, nx + i], y, act, p)
+            p += 1
+    for k in range(N):
+        for i in range(nw):
+            _multiplier(zw[k, i], zw[k, nw + i], sw[k, i], sw[k, nw + i], y, act, p)
+            p += 1
+    for k in range(N1):
+        for i in range(nc):
+            j = 2 * nx + i
+            _multiplier(zx[k, j], zx[k, j + nc], sx[k, j], sx[k, j + nc], y, act, p)
+            p += 1
+
+
+@_jit
+def _multiplier(z_up: float, z_lo: float, s_up: float, s_lo: float, y: np.ndarray, act: np.ndarray, p: int) -> None:
+    y[p] = z_up - z_lo
+    if z_up > s_up:
+        act[p] = 1
+    elif z_lo > s_lo:
+        act[p] = -1
+    else:
+        act[p] = 0

@@ -365,26 +365,8 @@ class RiccatiKKTSolver(BaseSolver):
 
     def _multipliers_from_slacks(self) -> None:
         """Bound multipliers ``y = z_upper - z_lower`` and the active set of an IPM answer."""
-        nx, nw, nc = self._dims[1], self._dims[2], self._dims[3]  # type: ignore[index]
         v = self._v
-        zx, zw, sx, sw = v["zx"], v["zw"], v["sx"], v["sw"]
-        y = self._y
-        nX, nW = zx.shape[0] * nx, zw.shape[0] * nw
-        y[:nX] = (zx[:, :nx] - zx[:, nx : 2 * nx]).reshape(-1)
-        y[nX : nX + nW] = (zw[:, :nw] - zw[:, nw:]).reshape(-1)
-        y[nX + nW :] = (zx[:, 2 * nx : 2 * nx + nc] - zx[:, 2 * nx + nc :]).reshape(-1)
-        # held rows: a multiplier clearly above the complementarity level of its row
-        up = np.concatenate(
-            [
-                (zx[:, :nx] > sx[:, :nx]).reshape(-1),
-                (zw[:, :nw] > sw[:, :nw]).reshape(-1),
-                (zx[:, 2 * nx : 2 * nx + nc] > sx[:, 2 * nx : 2 * nx + nc]).reshape(-1),
-            ]
-        )
-        lo = np.concatenate([(zx[:, nx : 2 * nx] > sx[:, nx : 2 * nx]).reshape(-1),
-                             (zw[:, nw:] > sw[:, nw:]).reshape(-1),
-                             (zx[:, 2 * nx + nc :] > sx[:, 2 * nx + nc :]).reshape(-1)])  # fmt: skip
-        self._act[:] = np.where(up, 1, np.where(lo, -1, 0))
+        K.multipliers_from_slacks(v["zx"], v["zw"], v["sx"], v["sw"], self._dims[3], self._y, self._act)  # type: ignore[index]
 
     def _allocate(self, staged: StagedQP) -> None:
         dims = (staged.N, staged.nx, staged.nw, staged.nc)
