@@ -39,6 +39,7 @@ import numpy as np
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidSettingsError
 from solvers.kkt import _dense_kernels as K
+from solvers.kkt.sparse import SparseIPM, split_scaled
 from solvers.problem import QP
 from solvers.settings import KKT_MAX_ITER, SolverSettings
 from solvers.solution import SolveStatus
@@ -53,7 +54,14 @@ STATUS = {
 }
 
 DEFAULT_REGULARIZATION = 1e-9
+#: Default of the sparse path (QDLDL pivots without a dynamic floor: 1e-9 lets QRECIPE
+#: and QSCTAP1 of the Maros-Meszaros set break down, 1e-8 solves them; as Clarabel's).
+SPARSE_REGULARIZATION = 1e-8
 DEFAULT_SCALING_ITERATIONS = 10
+FACTORIZATIONS = ("auto", "dense", "sparse")
+#: ``factorization="auto"`` factors sparse from this size of the KKT matrix ``n + m`` on
+#: (``benchmarks/kkt_sparse.py``: below it the compiled dense LU is the faster).
+SPARSE_FROM = 150
 #: Scaling factors are clipped to [1/SCALE_LIMIT, SCALE_LIMIT] per pass.
 SCALE_LIMIT = 1e4
 
@@ -97,19 +105,30 @@ class KKTSolver(BaseSolver):
     """Dense primal-dual interior-point QP solver (see the module docstring)."""
 
     name: ClassVar[str] = "kkt"
-    known_options: ClassVar[frozenset[str]] = frozenset({"regularization", "scaling_iterations"})
+    known_options: ClassVar[frozenset[str]] = frozenset({"regularization", "scaling_iterations", "factorization"})
 
     def __init__(self, settings: SolverSettings | None = None) -> None:
         super().__init__(settings)
         opts = self.settings.options
         reg = opts.get("regularization", DEFAULT_REGULARIZATION)
+        self._reg_given = "regularization" in opts
         if not isinstance(reg, int | float) or not np.isfinite(reg) or reg < 0:
             raise InvalidSettingsError(f"option regularization must be a finite number >= 0, got {reg!r}")
         iters = opts.get("scaling_iterations", DEFAULT_SCALING_ITERATIONS)
         if isinstance(iters, bool) or not isinstance(iters, int) or iters < 0:
             raise InvalidSettingsError(f"option scaling_iterations must be an int >= 0, got {iters!r}")
+        factorization = opts.get("factorization", "auto")
+        if factorization not in FACTORIZATIONS:
+            raise InvalidSettingsError(f"option factorization must be one of {FACTORIZATIONS}, got {factorization!r}")
         self._reg = float(reg)
         self._scaling_iterations = iters
+        self._factorization = factorization
+        self._sparse: SparseIPM | None = None
+
+    def _use_sparse(self, qp: QP) -> bool:
+        if self._factorization == "auto":
+            return qp.n + qp.m >= SPARSE_FROM
+        return self._factorization == "sparse"
 
     def _setup(self, qp: QP) -> None:
         self._load(qp)
@@ -118,6 +137,12 @@ class KKTSolver(BaseSolver):
         self._load(qp)
 
     def _load(self, qp: QP) -> None:
+        if self._use_sparse(qp):
+            split, self._rows, self._scale = split_scaled(qp, self._scaling_iterations)
+            reg = self._reg if self._reg_given else SPARSE_REGULARIZATION
+            self._sparse = SparseIPM(split, reg, reg)
+            return
+        self._sparse = None
         P = qp.P_dense
         A = qp.A_dense
         D, E, c = ruiz_scaling(P, qp.q, A, self._scaling_iterations)
@@ -144,16 +169,24 @@ class KKTSolver(BaseSolver):
         self._scale = (D, E, c)
 
     def _solve(self) -> RawResult:
+        st = self.settings
+        if self._sparse is not None:
+            code, iters = self._sparse.run(float(st.eps_abs), float(st.eps_rel), st.max_iter_or(KKT_MAX_ITER))
+            x, yE, s, z = self._sparse.answer
+            return self._result(code, iters, x, yE, z)
         Ps, qs, Es, bs, Gs, hs, d_inv, e_inv, g_inv, c_inv = self._data
-        eq, up, lo = self._rows
         n, me, mi = qs.size, bs.size, hs.size
         x, yE, s, z = np.zeros(n), np.zeros(me), np.zeros(mi), np.zeros(mi)
-        st = self.settings
         code, iters = K.ipm_dense(
             Ps, qs, Es, bs, Gs, hs, d_inv, e_inv, g_inv, c_inv,
             float(st.eps_abs), float(st.eps_rel), st.max_iter_or(KKT_MAX_ITER), self._reg, self._reg,
             x, yE, s, z,
         )  # fmt: skip
+        return self._result(code, iters, x, yE, z)
+
+    def _result(self, code: int, iters: int, x: np.ndarray, yE: np.ndarray, z: np.ndarray) -> RawResult:
+        """The unscaled answer in the canonical convention from the split iterate."""
+        eq, up, lo = self._rows
         status = STATUS[code]
         if not status.ok:
             return RawResult(None, None, status, iters)

@@ -1,0 +1,444 @@
+r"""The sparse linear algebra of solver ``kkt``: the same interior-point method as
+:func:`solvers.kkt._dense_kernels.ipm_dense`, with its Newton systems factored sparse.
+
+The method (Mehrotra's predictor-corrector on the split QP ``E x = b``, ``G x + s = h``,
+``s >= 0``; CVXOPT's initial point; stopping test on the unscaled residuals; Farkas and
+unbounded-ray certificates; the stall rule) is the dense kernel's, line for line; only the
+linear algebra differs. Each Newton system is solved through the quasi-definite matrix::
+
+    [P + rho I   E'        G'           ] [dx ]   [-r_d               ]
+    [E           -delta I  0            ] [dyE] = [-r_e               ]
+    [G           0         -S/Z - delta I] [dz ]   [-r_g + r_c / z     ],   ds = -r_g - G dx,
+
+whose pattern does not change over the iterations (only the last diagonal block does).
+It is factored by QDLDL (``qdldl``: LDL' of a quasi-definite matrix, AMD ordering): the
+ordering and the symbolic factorization are computed once per setup, each iteration
+writes the new diagonal into the matrix' ``data`` array and refactors numerically (one
+factorization shared by the predictor and the corrector). The regularization ``rho``,
+``delta`` is removed by iterative refinement on the unreduced Newton equations
+(``P dx + E'dyE + G'dz = -r_d``, ``E dx = -r_e``, ``G dx + ds = -r_g``,
+``Z ds + S dz = -r_c``), for as long as the largest residual shrinks, as in the dense path.
+
+Why QDLDL (measured on the KKT matrices of the Maros-Meszaros problems QSCTAP1, QSHIP04S,
+QSCSD6 and the MHE window at N = 200, ``benchmarks/kkt_sparse.py --factor``): the numeric
+refactorization with a fixed pattern takes 0.1-0.3 of the time of scipy's SuperLU
+(``splu``), which repeats the column ordering and the symbolic analysis on every call and
+pivots; CHOLMOD (scikit-sparse) needs the SuiteSparse system library, and its LDL' of an
+indefinite matrix without pivoting offers nothing QDLDL does not for a quasi-definite one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import qdldl
+import scipy.sparse as sp
+from numba import njit
+
+from solvers.kkt._dense_kernels import (
+    DUAL_INFEASIBLE,
+    EPS_INFEASIBLE,
+    EPS_SINGULAR,
+    MAX_ITER,
+    NUMERICAL_ERROR,
+    PRIMAL_INFEASIBLE,
+    REFINE_STEPS,
+    SOLVED,
+    SOLVED_INACCURATE,
+    STALL_STEP,
+    STEP_FRACTION,
+)
+from solvers.problem import QP
+
+#: Scaling factors are clipped to [1/SCALE_LIMIT, SCALE_LIMIT] per pass (as in ``dense.py``).
+SCALE_LIMIT = 1e4
+
+
+@njit(cache=True, nogil=True)
+def _ruiz_passes(Pp, Pi, Px, Ap, Ai, Ax, m, iterations, limit):  # type: ignore[no-untyped-def]
+    """Ruiz passes on CSC arrays (values scaled in place): returns ``(D, E)``."""
+    n = Pp.size - 1
+    D = np.ones(n)
+    E = np.ones(m)
+    col = np.empty(n)
+    row = np.empty(m)
+    for _ in range(iterations):
+        col[:] = 0.0
+        row[:] = 0.0
+        for j in range(n):
+            for k in range(Pp[j], Pp[j + 1]):
+                col[j] = max(col[j], abs(Px[k]))
+            for k in range(Ap[j], Ap[j + 1]):
+                a = abs(Ax[k])
+                col[j] = max(col[j], a)
+                row[Ai[k]] = max(row[Ai[k]], a)
+        for j in range(n):
+            col[j] = min(max(1.0 / np.sqrt(col[j] if col[j] > 0 else 1.0), 1.0 / limit), limit)
+            D[j] *= col[j]
+        for i in range(m):
+            row[i] = min(max(1.0 / np.sqrt(row[i] if row[i] > 0 else 1.0), 1.0 / limit), limit)
+            E[i] *= row[i]
+        for j in range(n):
+            for k in range(Pp[j], Pp[j + 1]):
+                Px[k] *= col[Pi[k]] * col[j]
+            for k in range(Ap[j], Ap[j + 1]):
+                Ax[k] *= row[Ai[k]] * col[j]
+    return D, E
+
+
+def ruiz_scaling_sparse(
+    P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, iterations: int
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`solvers.kkt.dense.ruiz_scaling` on sparse ``P`` (full, symmetric) and ``A``."""
+    n = q.size
+    P, A = P.tocsc(), A.tocsc()
+    Px = P.data.astype(float)
+    D, E = _ruiz_passes(P.indptr, P.indices, Px, A.indptr, A.indices, A.data.astype(float),
+                        A.shape[0], iterations, SCALE_LIMIT)  # fmt: skip
+    if iterations == 0:
+        return D, E, 1.0
+    colmax = np.zeros(n)
+    cols = np.repeat(np.arange(n), np.diff(P.indptr))
+    np.maximum.at(colmax, cols, np.abs(Px))
+    p_norm = float(np.mean(colmax)) if n else 0.0
+    q_norm = float(np.abs(D * q).max(initial=0.0))
+    scale = max(p_norm, q_norm)
+    c = 1.0 / scale if scale > 0 else 1.0
+    return D, E, float(np.clip(c, 1.0 / SCALE_LIMIT, SCALE_LIMIT))
+
+
+@dataclass
+class SplitQP:
+    """The scaled split problem and the maps of its residuals to the unscaled ones (see
+    :func:`solvers.kkt._dense_kernels.ipm_dense` for the meaning of each field)."""
+
+    P: sp.csc_matrix
+    q: np.ndarray
+    E: sp.csc_matrix
+    b: np.ndarray
+    G: sp.csc_matrix
+    h: np.ndarray
+    d_inv: np.ndarray
+    e_inv: np.ndarray
+    g_inv: np.ndarray
+    c_inv: float
+
+
+@njit(cache=True, nogil=True)
+def _gram_terms(Gp, Gi, Gx):  # type: ignore[no-untyped-def]
+    """The terms of ``G'WG`` (``G`` in CSR): for every row ``r`` and pair of its columns
+    ``i <= j``, ``(i, j, r, G_ri G_rj)``."""
+    count = 0
+    for r in range(Gp.size - 1):
+        k = Gp[r + 1] - Gp[r]
+        count += k * (k + 1) // 2
+    ii = np.empty(count, np.int64)
+    jj = np.empty(count, np.int64)
+    rr = np.empty(count, np.int64)
+    vv = np.empty(count)
+    t = 0
+    for r in range(Gp.size - 1):
+        for a in range(Gp[r], Gp[r + 1]):
+            for b in range(Gp[r], Gp[r + 1]):
+                i, j = Gi[a], Gi[b]
+                if i <= j:
+                    ii[t], jj[t], rr[t], vv[t] = i, j, r, Gx[a] * Gx[b]
+                    t += 1
+    return ii, jj, rr, vv
+
+
+def _positions(K: sp.csc_matrix, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Index into ``K.data`` (CSC, sorted indices) of the entries ``(rows, cols)``."""
+    nk = K.shape[0]
+    keys = K.indices.astype(np.int64) + nk * np.repeat(np.arange(nk, dtype=np.int64), np.diff(K.indptr))
+    return np.searchsorted(keys, rows.astype(np.int64) + nk * cols.astype(np.int64))
+
+
+class ReducedKKT:
+    """The reduced Newton matrix of the module docstring, factored by QDLDL.
+
+    The pattern (upper triangle of ``P``, ``G'G``, ``E'`` and every diagonal entry) is
+    built and analysed once; :meth:`factor` writes ``P + G'WG + rho I`` into the
+    matrix' ``data`` (one weighted sum over the precomputed terms of ``G'G``) and
+    refactors numerically.
+    """
+
+    def __init__(self, d: SplitQP, rho: float, delta: float) -> None:
+        n, me, mi = d.q.size, d.b.size, d.h.size
+        self.n, self.me, self.mi = n, me, mi
+        nk = n + me
+        G = d.G.tocsr()
+        G.sort_indices()
+        gi, gj, self.g_row, self.g_val = _gram_terms(G.indptr, G.indices, G.data)
+        upper = sp.bmat([[sp.triu(d.P, format="csc"), d.E.T], [sp.csc_matrix((me, n)), sp.csc_matrix((me, me))]],
+                        format="csc")  # fmt: skip
+        gram = sp.csc_matrix((np.ones(gi.size), (gi, gj)), shape=(nk, nk))
+        # the union pattern, every diagonal entry stored (absolute values: no cancellation)
+        pattern = (abs(upper) + gram + sp.eye(nk, format="csc")).tocsc()
+        pattern.sort_indices()
+        self.K = sp.csc_matrix((np.zeros(pattern.nnz), pattern.indices, pattern.indptr), shape=(nk, nk))
+        up = upper.tocoo()
+        base = np.zeros(pattern.nnz)
+        np.add.at(base, _positions(self.K, up.row, up.col), up.data)
+        diag = self.K.indptr[1:] - 1  # upper triangle, sorted rows: the diagonal is last
+        base[diag[:n]] += rho
+        base[diag[n:]] -= delta
+        self.base = base
+        self.g_pos = _positions(self.K, gi, gj)
+        self.solver: qdldl.Solver | None = None
+
+    def factor(self, W: np.ndarray) -> bool:
+        """Refactor with ``W = Z/S``; False when the factorization breaks down."""
+        self.K.data[:] = self.base + np.bincount(self.g_pos, weights=self.g_val * W[self.g_row],
+                                                 minlength=self.base.size)  # fmt: skip
+        try:
+            if self.solver is None:
+                self.solver = qdldl.Solver(self.K, upper=True)
+            else:
+                self.solver.update(self.K, upper=True)
+        except ValueError:
+            return False
+        return True
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        assert self.solver is not None
+        return self.solver.solve(rhs)
+
+
+def _inf(v: np.ndarray) -> float:
+    return float(np.max(np.abs(v), initial=0.0))
+
+
+class SparseIPM:
+    """:func:`solvers.kkt._dense_kernels.ipm_dense` on a :class:`SplitQP` with sparse
+    matrices and the Newton systems factored by :class:`ReducedKKT`."""
+
+    def __init__(self, d: SplitQP, rho: float, delta: float) -> None:
+        self.d = d
+        self.P = d.P.tocsr()
+        self.E, self.ET = d.E.tocsr(), d.E.T.tocsr()
+        self.G, self.GT = d.G.tocsr(), d.G.T.tocsr()
+        self.kkt = ReducedKKT(d, rho, delta)
+        n, me, mi = self.kkt.n, self.kkt.me, self.kkt.mi
+        Z = sp.csr_matrix
+        # M [x; y; z] = [Px + E'y + G'z; Ex; Gx]: the Newton residuals in one product
+        self.M = sp.bmat(
+            [[d.P, d.E.T, d.G.T], [d.E, Z((me, me)), Z((me, mi))], [d.G, Z((mi, me)), Z((mi, mi))]],
+            format="csr",
+        )
+        self.AS = sp.vstack([d.E, d.G], format="csr")
+        self.AT = self.AS.T.tocsr()
+
+    # -- linear algebra -------------------------------------------------------------------
+
+    def _kkt_solve(self, s: np.ndarray, z: np.ndarray, r_d, r_e, r_g, r_c) -> tuple:  # type: ignore[no-untyped-def]
+        """One solve of the Newton system through the reduced factor: ``(dx, dyE, dz, ds)``."""
+        n = self.kkt.n
+        t = (z * r_g - r_c) / s  # S^-1 (Z r_g - r_c)
+        v = self.kkt.solve(np.concatenate([-r_d - self.GT @ t, -r_e]))
+        dx = v[:n]
+        Gdx = self.G @ dx
+        return dx, v[n:], (z / s) * Gdx + t, -r_g - Gdx
+
+    def _newton(self, s: np.ndarray, z: np.ndarray, r_d, r_e, r_g, r_c) -> tuple:  # type: ignore[no-untyped-def]
+        """Newton step for residuals ``(r_d, r_e, r_g, r_c)``, refined on the unreduced
+        equations for as long as the largest residual shrinks."""
+        step = self._kkt_solve(s, z, r_d, r_e, r_g, r_c)
+        f = self._newton_residuals(s, z, r_d, r_e, r_g, r_c, step)
+        fn = max(_inf(v) for v in f)
+        tiny = 1e-15 * max(1.0, _inf(r_d), _inf(r_e), _inf(r_g), _inf(r_c))
+        for _ in range(REFINE_STEPS):
+            if fn <= tiny:
+                break
+            corr = self._kkt_solve(s, z, *f)
+            new = tuple(a + b for a, b in zip(step, corr, strict=True))
+            f_new = self._newton_residuals(s, z, r_d, r_e, r_g, r_c, new)
+            fn_new = max(_inf(v) for v in f_new)
+            if not fn_new < fn:
+                break
+            step, f, fn = new, f_new, fn_new
+        return step
+
+    def _newton_residuals(self, s, z, r_d, r_e, r_g, r_c, step) -> tuple:  # type: ignore[no-untyped-def]
+        dx, dy, dz, ds = step
+        n, me = self.kkt.n, self.kkt.me
+        Mv = self.M @ np.concatenate([dx, dy, dz])
+        return (r_d + Mv[:n], r_e + Mv[n : n + me], r_g + Mv[n + me :] + ds, r_c + z * ds + s * dz)
+
+    # -- the method -----------------------------------------------------------------------
+
+    def initial_point(self) -> tuple[np.ndarray, ...] | int:
+        """CVXOPT's initial point ``(x, yE, s, z)``, or a status code when it ends the solve
+        (the equality-only case, whose one solve is the answer), or NUMERICAL_ERROR."""
+        d, n, me, mi = self.d, self.kkt.n, self.kkt.me, self.kkt.mi
+        if not self.kkt.factor(np.ones(mi)):
+            return NUMERICAL_ERROR
+        # min 1/2x'Px + q'x + 1/2||Gx - h||^2 s.t. Ex = b, as a Newton step from 0 with s = z = 1
+        one = np.ones(mi)
+        x, yE, z, _ = self._newton(one, one, d.q, -d.b, -d.h, np.zeros(mi))
+        if mi == 0:
+            return self._equality_only(x, yE)
+        s = -(d.G @ x - d.h)
+        z = -s.copy()
+        a_p = -np.min(s)
+        if a_p >= 0.0:
+            s += 1.0 + a_p
+        a_d = -np.min(z)
+        if a_d >= 0.0:
+            z += 1.0 + a_d
+        # the shifts aim at min 1; with huge bounds (|h| ~ 1e17) rounding can leave a 0
+        s[s <= 0.0] = 1.0
+        z[z <= 0.0] = 1.0
+        return x, yE, s, z
+
+    def _equality_only(self, x: np.ndarray, yE: np.ndarray) -> int:
+        """Status of the one KKT solve of an equality-only problem (``x, yE`` kept)."""
+        d = self.d
+        self._answer = (x, yE, np.zeros(0), np.zeros(0))
+        r_d = self.P @ x + d.q + self.ET @ yE
+        r_e = self.E @ x - d.b
+        pres, dres = _inf(d.e_inv * r_e), _inf(d.d_inv * r_d)
+        p_scale = max(_inf(d.e_inv * (self.E @ x)), _inf(d.e_inv * d.b))
+        d_scale = max(_inf(d.d_inv * (self.P @ x)), _inf(d.d_inv * d.q), _inf(d.d_inv * (self.ET @ yE)))
+        if not (np.isfinite(pres) and np.isfinite(dres)):
+            return NUMERICAL_ERROR
+        p_ok = pres <= self._eps[0] + self._eps[1] * p_scale
+        d_ok = dres <= self._eps[0] + self._eps[1] * d_scale
+        if p_ok and d_ok:
+            return SOLVED
+        xn = _inf(x)
+        if xn > 0.0:
+            v = x / xn
+            if d.q @ v < -EPS_SINGULAR and _inf(self.P @ v) <= EPS_SINGULAR and _inf(self.E @ v) <= EPS_SINGULAR:
+                return DUAL_INFEASIBLE
+        yn = _inf(yE)
+        if yn > 0.0 and _inf(self.ET @ yE) / yn <= EPS_SINGULAR and (d.b @ yE) / yn < -EPS_SINGULAR:
+            return PRIMAL_INFEASIBLE
+        return DUAL_INFEASIBLE if p_ok else PRIMAL_INFEASIBLE
+
+    def run(self, eps_abs: float, eps_rel: float, max_iter: int) -> tuple[int, int]:
+        """The interior-point method; returns ``(status, iterations)``, the iterate in
+        :attr:`answer` ``(x, yE, s, z)``."""
+        self._eps = (eps_abs, eps_rel)
+        start = self.initial_point()
+        if isinstance(start, int):
+            return start, (0 if start == NUMERICAL_ERROR else 1)
+        x, yE, s, z = start
+        self._answer = start
+        stalls = 0
+        for it in range(max_iter):
+            code, inaccurate, res = self._check(x, yE, s, z)
+            if code >= 0:
+                return code, it
+            r_d, r_e, r_g, dres_bad = res
+            if not self.kkt.factor(z / s):
+                return (SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR), it
+            mi = s.size
+            mu = (s @ z) / mi
+            dx, dy, dz, ds = self._newton(s, z, r_d, r_e, r_g, s * z)
+            a_aff = min(_max_step(s, ds), _max_step(z, dz))
+            sigma = min(max((((s + a_aff * ds) @ (z + a_aff * dz)) / mi / mu) ** 3, 0.0), 1.0)
+            dx, dy, dz, ds = self._newton(s, z, r_d, r_e, r_g, s * z + ds * dz - sigma * mu)
+            if dres_bad and (self._unbounded(dx) or self._unbounded(x)):
+                return DUAL_INFEASIBLE, it
+            alpha = min(1.0, STEP_FRACTION * min(_max_step(s, ds), _max_step(z, dz)))
+            if alpha < STALL_STEP:
+                stalls += 1
+                if stalls >= 3:
+                    return (SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR), it
+            else:
+                stalls = 0
+            x, yE, z, s = x + alpha * dx, yE + alpha * dy, z + alpha * dz, s + alpha * ds
+            self._answer = (x, yE, s, z)
+        return MAX_ITER, max_iter
+
+    @property
+    def answer(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The last iterate ``(x, yE, s, z)`` of the scaled split problem."""
+        return self._answer
+
+    def _check(self, x, yE, s, z) -> tuple[int, bool, tuple]:  # type: ignore[no-untyped-def]
+        """Stopping test and primal certificate: ``(status or -1, inaccurate, residuals)``."""
+        d = self.d
+        eps_abs, eps_rel = self._eps
+        me = self.kkt.me
+        Px = self.P @ x
+        Ay = self.AT @ np.concatenate([yE, z])  # E'y + G'z
+        Ax = self.AS @ x
+        Ex, Gx = Ax[:me], Ax[me:]
+        r_d, r_e, r_g = Px + d.q + Ay, Ex - d.b, Gx + s - d.h
+        pres = max(_inf(d.e_inv * r_e), _inf(d.g_inv * r_g))
+        dres = _inf(d.d_inv * r_d)
+        gap = d.c_inv * (s @ z)
+        pobj = d.c_inv * (0.5 * (x @ Px) + d.q @ x)
+        dobj = d.c_inv * (-0.5 * (x @ Px) - d.b @ yE - d.h @ z)
+        p_scale = max(_inf(d.e_inv * Ex), _inf(d.e_inv * d.b), _inf(d.g_inv * Gx), _inf(d.g_inv * d.h))
+        d_scale = max(_inf(d.d_inv * Px), _inf(d.d_inv * d.q), _inf(d.d_inv * Ay))
+        o_scale = max(1.0, min(abs(pobj), abs(dobj)))
+        res = (r_d, r_e, r_g, dres > eps_abs + eps_rel * d_scale)
+        if not (np.isfinite(pres) and np.isfinite(dres) and np.isfinite(gap)):
+            return NUMERICAL_ERROR, False, res
+        p_bad = pres > eps_abs + eps_rel * p_scale
+        if not p_bad and not res[3] and gap <= eps_abs + eps_rel * o_scale:
+            return SOLVED, False, res
+        lo_abs = np.sqrt(eps_abs) if eps_abs > 0 else 1e-5
+        lo_rel = np.sqrt(eps_rel) if eps_rel > 0 else 1e-5
+        inaccurate = bool(
+            pres <= lo_abs + lo_rel * p_scale
+            and dres <= lo_abs + lo_rel * d_scale
+            and gap <= lo_abs + lo_rel * o_scale
+        )
+        ynorm = max(_inf(yE), _inf(z))
+        if ynorm > 0.0 and p_bad:
+            if _inf(Ay) / ynorm <= EPS_INFEASIBLE and (d.b @ yE + d.h @ z) / ynorm < -EPS_INFEASIBLE:
+                return PRIMAL_INFEASIBLE, inaccurate, res
+        return -1, inaccurate, res
+
+    def _unbounded(self, v: np.ndarray) -> bool:
+        """Is ``v`` (normalized) a ray of unbounded descent (the dual certificate)?"""
+        vn = _inf(v)
+        if not vn > 0.0:
+            return False
+        u = v / vn
+        d = self.d
+        return bool(
+            d.q @ u < -EPS_INFEASIBLE
+            and _inf(self.P @ u) <= EPS_INFEASIBLE
+            and _inf(self.E @ u) <= EPS_INFEASIBLE
+            and np.max(self.G @ u, initial=-np.inf) <= EPS_INFEASIBLE
+        )
+
+
+def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
+    """Largest ``alpha <= 1`` with ``v + alpha dv >= 0``."""
+    neg = dv < 0.0
+    if not neg.any():
+        return 1.0
+    return float(min(1.0, np.min(-v[neg] / dv[neg])))
+
+
+def split_scaled(qp: QP, iterations: int) -> tuple[SplitQP, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray, float]]:
+    """The scaled split problem of ``qp`` (as ``dense.py`` builds it, sparse), its row sets
+    ``(eq, up, lo)`` and the scaling ``(D, E, c)``."""
+    D, E, c = ruiz_scaling_sparse(qp.P, qp.q, qp.A, iterations)
+    Dm, Em = sp.diags(D), sp.diags(E)
+    Ps = (c * (Dm @ qp.P @ Dm)).tocsc()
+    As = (Em @ qp.A @ Dm).tocsr()
+    ls, us = E * qp.l, E * qp.u
+    eq = np.flatnonzero(qp.l == qp.u)
+    up = np.flatnonzero(np.isfinite(qp.u) & (qp.l != qp.u))
+    lo = np.flatnonzero(np.isfinite(qp.l) & (qp.l != qp.u))
+    split = SplitQP(
+        P=Ps,
+        q=c * D * qp.q,
+        E=As[eq].tocsc(),
+        b=ls[eq].copy(),
+        G=sp.vstack([As[up], -As[lo]], format="csc"),
+        h=np.concatenate([us[up], -ls[lo]]),
+        d_inv=1.0 / (c * D),
+        e_inv=1.0 / E[eq],
+        g_inv=1.0 / np.concatenate([E[up], E[lo]]),
+        c_inv=1.0 / c,
+    )
+    return split, (eq, up, lo), (D, E, c)
