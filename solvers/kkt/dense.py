@@ -54,14 +54,11 @@ STATUS = {
 }
 
 DEFAULT_REGULARIZATION = 1e-9
-#: Default of the sparse path (QDLDL pivots without a dynamic floor: 1e-9 lets QRECIPE
-#: and QSCTAP1 of the Maros-Meszaros set break down, 1e-8 solves them; as Clarabel's).
-SPARSE_REGULARIZATION = 1e-8
 DEFAULT_SCALING_ITERATIONS = 10
 FACTORIZATIONS = ("auto", "dense", "sparse")
 #: ``factorization="auto"`` factors sparse from this size of the KKT matrix ``n + m`` on
 #: (``benchmarks/kkt_sparse.py``: below it the compiled dense LU is the faster).
-SPARSE_FROM = 150
+SPARSE_FROM = 300
 #: Scaling factors are clipped to [1/SCALE_LIMIT, SCALE_LIMIT] per pass.
 SCALE_LIMIT = 1e4
 
@@ -111,7 +108,6 @@ class KKTSolver(BaseSolver):
         super().__init__(settings)
         opts = self.settings.options
         reg = opts.get("regularization", DEFAULT_REGULARIZATION)
-        self._reg_given = "regularization" in opts
         if not isinstance(reg, int | float) or not np.isfinite(reg) or reg < 0:
             raise InvalidSettingsError(f"option regularization must be a finite number >= 0, got {reg!r}")
         iters = opts.get("scaling_iterations", DEFAULT_SCALING_ITERATIONS)
@@ -139,8 +135,7 @@ class KKTSolver(BaseSolver):
     def _load(self, qp: QP) -> None:
         if self._use_sparse(qp):
             split, self._rows, self._scale = split_scaled(qp, self._scaling_iterations)
-            reg = self._reg if self._reg_given else SPARSE_REGULARIZATION
-            self._sparse = SparseIPM(split, reg, reg)
+            self._sparse = SparseIPM(split, self._reg, self._reg)
             return
         self._sparse = None
         P = qp.P_dense

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import qdldl
 import scipy.sparse as sp
+import scipy.sparse.linalg as sla
 from numba import njit
 
 from solvers.kkt._dense_kernels import (
@@ -51,6 +52,9 @@ from solvers.kkt._dense_kernels import (
 )
 from solvers.problem import QP
 
+#: A refined Newton step must meet its equations to this (relative to the right-hand side)...
+ACCEPT = 1e-9
+#: ... or the matrix is factored again by a pivoting LU.
 #: Scaling factors are clipped to [1/SCALE_LIMIT, SCALE_LIMIT] per pass (as in ``dense.py``).
 SCALE_LIMIT = 1e4
 
@@ -113,11 +117,11 @@ class SplitQP:
     """The scaled split problem and the maps of its residuals to the unscaled ones (see
     :func:`solvers.kkt._dense_kernels.ipm_dense` for the meaning of each field)."""
 
-    P: sp.csc_matrix
+    P: sp.csr_matrix
     q: np.ndarray
-    E: sp.csc_matrix
+    E: sp.csr_matrix
     b: np.ndarray
-    G: sp.csc_matrix
+    G: sp.csr_matrix
     h: np.ndarray
     d_inv: np.ndarray
     e_inv: np.ndarray
@@ -148,13 +152,6 @@ def _gram_terms(Gp, Gi, Gx):  # type: ignore[no-untyped-def]
     return ii, jj, rr, vv
 
 
-def _positions(K: sp.csc_matrix, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Index into ``K.data`` (CSC, sorted indices) of the entries ``(rows, cols)``."""
-    nk = K.shape[0]
-    keys = K.indices.astype(np.int64) + nk * np.repeat(np.arange(nk, dtype=np.int64), np.diff(K.indptr))
-    return np.searchsorted(keys, rows.astype(np.int64) + nk * cols.astype(np.int64))
-
-
 class ReducedKKT:
     """The reduced Newton matrix of the module docstring, factored by QDLDL.
 
@@ -171,39 +168,74 @@ class ReducedKKT:
         G = d.G.tocsr()
         G.sort_indices()
         gi, gj, self.g_row, self.g_val = _gram_terms(G.indptr, G.indices, G.data)
-        upper = sp.bmat([[sp.triu(d.P, format="csc"), d.E.T], [sp.csc_matrix((me, n)), sp.csc_matrix((me, me))]],
-                        format="csc")  # fmt: skip
-        gram = sp.csc_matrix((np.ones(gi.size), (gi, gj)), shape=(nk, nk))
-        # the union pattern, every diagonal entry stored (absolute values: no cancellation)
-        pattern = (abs(upper) + gram + sp.eye(nk, format="csc")).tocsc()
-        pattern.sort_indices()
-        self.K = sp.csc_matrix((np.zeros(pattern.nnz), pattern.indices, pattern.indptr), shape=(nk, nk))
-        up = upper.tocoo()
-        base = np.zeros(pattern.nnz)
-        np.add.at(base, _positions(self.K, up.row, up.col), up.data)
-        diag = self.K.indptr[1:] - 1  # upper triangle, sorted rows: the diagonal is last
+        Pc, Ec = d.P.tocoo(), d.E.tocoo()
+        upper = Pc.row <= Pc.col
+        # the entries of P (upper), E' and the diagonal; keys col * nk + row sort as CSC does
+        rows = np.concatenate([Pc.row[upper], Ec.col, np.arange(nk)]).astype(np.int64)
+        cols = np.concatenate([Pc.col[upper], n + Ec.row, np.arange(nk)]).astype(np.int64)
+        vals = np.concatenate([Pc.data[upper], Ec.data, np.zeros(nk)])
+        g_keys = gi + nk * gj
+        keys = np.unique(np.concatenate([rows + nk * cols, g_keys]))
+        indptr = np.zeros(nk + 1, np.int64)
+        np.cumsum(np.bincount(keys // nk, minlength=nk), out=indptr[1:])
+        self.K = sp.csc_matrix((np.zeros(keys.size), keys % nk, indptr), shape=(nk, nk))
+        base = np.bincount(np.searchsorted(keys, rows + nk * cols), weights=vals, minlength=keys.size)
+        diag = indptr[1:] - 1  # upper triangle, sorted rows: the diagonal is last
         base[diag[:n]] += rho
         base[diag[n:]] -= delta
         self.base = base
-        self.g_pos = _positions(self.K, gi, gj)
+        self.diag, self.rho, self.delta = diag, rho, delta
+        self.g_pos = np.searchsorted(keys, g_keys)
         self.solver: qdldl.Solver | None = None
 
-    def factor(self, W: np.ndarray) -> bool:
-        """Refactor with ``W = Z/S``; False when the factorization breaks down."""
-        self.K.data[:] = self.base + np.bincount(self.g_pos, weights=self.g_val * W[self.g_row],
-                                                 minlength=self.base.size)  # fmt: skip
+    def factor(self, W: np.ndarray, pivoting: bool = False) -> bool:
+        """Refactor with ``W = Z/S`` (by QDLDL, or with ``pivoting`` by SuperLU); False when
+        the factorization breaks down."""
+        data = self.K.data
+        data[:] = self.base + np.bincount(self.g_pos, weights=self.g_val * W[self.g_row], minlength=self.base.size)
+        self._lu = None
         try:
-            if self.solver is None:
+            if pivoting:
+                full = (self.K + sp.triu(self.K, 1, format="csc").T).tocsc()
+                self._lu = sla.splu(full)
+            elif self.solver is None:
                 self.solver = qdldl.Solver(self.K, upper=True)
             else:
                 self.solver.update(self.K, upper=True)
-        except ValueError:
+        except (ValueError, RuntimeError):
             return False
         return True
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
+        if self._lu is not None:
+            return self._lu.solve(rhs)
         assert self.solver is not None
         return self.solver.solve(rhs)
+
+
+@njit(cache=True, nogil=True)
+def _csr_mv(indptr, indices, data, x):  # type: ignore[no-untyped-def]
+    """``y = M x`` for ``M`` in CSR arrays."""
+    m = indptr.size - 1
+    y = np.zeros(m)
+    for i in range(m):
+        acc = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            acc += data[k] * x[indices[k]]
+        y[i] = acc
+    return y
+
+
+class _CSR:
+    """A CSR matrix whose product with a vector is one compiled call (scipy's ``@`` costs
+    more in its Python layer than the product itself at these sizes)."""
+
+    def __init__(self, M: sp.spmatrix) -> None:
+        M = sp.csr_matrix(M)
+        self.indptr, self.indices, self.data = M.indptr, M.indices, M.data.astype(float)
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        return _csr_mv(self.indptr, self.indices, self.data, x)  # type: ignore[no-any-return]
 
 
 def _inf(v: np.ndarray) -> float:
@@ -216,19 +248,10 @@ class SparseIPM:
 
     def __init__(self, d: SplitQP, rho: float, delta: float) -> None:
         self.d = d
-        self.P = d.P.tocsr()
-        self.E, self.ET = d.E.tocsr(), d.E.T.tocsr()
-        self.G, self.GT = d.G.tocsr(), d.G.T.tocsr()
+        self.P = _CSR(d.P)
+        self.E, self.ET = _CSR(d.E), _CSR(d.E.T)
+        self.G, self.GT = _CSR(d.G), _CSR(d.G.T)
         self.kkt = ReducedKKT(d, rho, delta)
-        n, me, mi = self.kkt.n, self.kkt.me, self.kkt.mi
-        Z = sp.csr_matrix
-        # M [x; y; z] = [Px + E'y + G'z; Ex; Gx]: the Newton residuals in one product
-        self.M = sp.bmat(
-            [[d.P, d.E.T, d.G.T], [d.E, Z((me, me)), Z((me, mi))], [d.G, Z((mi, me)), Z((mi, mi))]],
-            format="csr",
-        )
-        self.AS = sp.vstack([d.E, d.G], format="csr")
-        self.AT = self.AS.T.tocsr()
 
     # -- linear algebra -------------------------------------------------------------------
 
@@ -241,9 +264,31 @@ class SparseIPM:
         Gdx = self.G @ dx
         return dx, v[n:], (z / s) * Gdx + t, -r_g - Gdx
 
+    def _factored_newton(self, s: np.ndarray, z: np.ndarray, r_d, r_e, r_g, r_c) -> tuple | None:  # type: ignore[no-untyped-def]
+        """Factor at ``W = Z/S`` and take the (predictor) Newton step. When the refined step
+        still misses its equations by more than ``ACCEPT`` (relative), QDLDL (which does not
+        pivot) has lost a pivot: the step is taken again with a pivoting LU (SuperLU) of the
+        same matrix, and the better of the two kept. None when a factorization fails."""
+        W = z / s
+        scale = max(1.0, _inf(r_d), _inf(r_e), _inf(r_g), _inf(r_c))
+        if not self.kkt.factor(W):
+            return None
+        step = self._newton(s, z, r_d, r_e, r_g, r_c)
+        if self._miss <= ACCEPT * scale:
+            return step
+        first, miss = step, self._miss
+        if not self.kkt.factor(W, pivoting=True):
+            return None
+        step = self._newton(s, z, r_d, r_e, r_g, r_c)
+        if self._miss > miss:  # keep the better (and QDLDL's factor for the corrector)
+            self.kkt.factor(W)
+            step, self._miss = first, miss
+        return step
+
     def _newton(self, s: np.ndarray, z: np.ndarray, r_d, r_e, r_g, r_c) -> tuple:  # type: ignore[no-untyped-def]
         """Newton step for residuals ``(r_d, r_e, r_g, r_c)``, refined on the unreduced
-        equations for as long as the largest residual shrinks."""
+        equations for as long as the largest residual shrinks (the last residual in
+        ``_miss``)."""
         step = self._kkt_solve(s, z, r_d, r_e, r_g, r_c)
         f = self._newton_residuals(s, z, r_d, r_e, r_g, r_c, step)
         fn = max(_inf(v) for v in f)
@@ -258,13 +303,17 @@ class SparseIPM:
             if not fn_new < fn:
                 break
             step, f, fn = new, f_new, fn_new
+        self._miss = fn
         return step
 
     def _newton_residuals(self, s, z, r_d, r_e, r_g, r_c, step) -> tuple:  # type: ignore[no-untyped-def]
         dx, dy, dz, ds = step
-        n, me = self.kkt.n, self.kkt.me
-        Mv = self.M @ np.concatenate([dx, dy, dz])
-        return (r_d + Mv[:n], r_e + Mv[n : n + me], r_g + Mv[n + me :] + ds, r_c + z * ds + s * dz)
+        return (
+            r_d + self.P @ dx + self.ET @ dy + self.GT @ dz,
+            r_e + self.E @ dx,
+            r_g + self.G @ dx + ds,
+            r_c + z * ds + s * dz,
+        )
 
     # -- the method -----------------------------------------------------------------------
 
@@ -332,14 +381,16 @@ class SparseIPM:
             if code >= 0:
                 return code, it
             r_d, r_e, r_g, dres_bad = res
-            if not self.kkt.factor(z / s):
+            pred = self._factored_newton(s, z, r_d, r_e, r_g, s * z)
+            if pred is None:
                 return (SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR), it
             mi = s.size
             mu = (s @ z) / mi
-            dx, dy, dz, ds = self._newton(s, z, r_d, r_e, r_g, s * z)
+            dx, dy, dz, ds = pred
             a_aff = min(_max_step(s, ds), _max_step(z, dz))
             sigma = min(max((((s + a_aff * ds) @ (z + a_aff * dz)) / mi / mu) ** 3, 0.0), 1.0)
-            dx, dy, dz, ds = self._newton(s, z, r_d, r_e, r_g, s * z + ds * dz - sigma * mu)
+            r_c = s * z + ds * dz - sigma * mu
+            dx, dy, dz, ds = self._newton(s, z, r_d, r_e, r_g, r_c)
             if dres_bad and (self._unbounded(dx) or self._unbounded(x)):
                 return DUAL_INFEASIBLE, it
             alpha = min(1.0, STEP_FRACTION * min(_max_step(s, ds), _max_step(z, dz)))
@@ -362,11 +413,9 @@ class SparseIPM:
         """Stopping test and primal certificate: ``(status or -1, inaccurate, residuals)``."""
         d = self.d
         eps_abs, eps_rel = self._eps
-        me = self.kkt.me
         Px = self.P @ x
-        Ay = self.AT @ np.concatenate([yE, z])  # E'y + G'z
-        Ax = self.AS @ x
-        Ex, Gx = Ax[:me], Ax[me:]
+        Ay = self.ET @ yE + self.GT @ z
+        Ex, Gx = self.E @ x, self.G @ x
         r_d, r_e, r_g = Px + d.q + Ay, Ex - d.b, Gx + s - d.h
         pres = max(_inf(d.e_inv * r_e), _inf(d.g_inv * r_g))
         dres = _inf(d.d_inv * r_d)
@@ -421,20 +470,31 @@ def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
 def split_scaled(qp: QP, iterations: int) -> tuple[SplitQP, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray, float]]:
     """The scaled split problem of ``qp`` (as ``dense.py`` builds it, sparse), its row sets
     ``(eq, up, lo)`` and the scaling ``(D, E, c)``."""
+    n, m = qp.n, qp.m
     D, E, c = ruiz_scaling_sparse(qp.P, qp.q, qp.A, iterations)
-    Dm, Em = sp.diags(D), sp.diags(E)
-    Ps = (c * (Dm @ qp.P @ Dm)).tocsc()
-    As = (Em @ qp.A @ Dm).tocsr()
+    Pc = qp.P.tocoo()
+    Ps = sp.csr_matrix((c * D[Pc.row] * Pc.data * D[Pc.col], (Pc.row, Pc.col)), shape=(n, n))
+    is_eq = qp.l == qp.u
+    is_up = np.isfinite(qp.u) & ~is_eq
+    is_lo = np.isfinite(qp.l) & ~is_eq
+    eq, up, lo = np.flatnonzero(is_eq), np.flatnonzero(is_up), np.flatnonzero(is_lo)
+    # position of a row in E, among G's upper rows, among G's lower rows
+    at_eq, at_up, at_lo = np.zeros(m, np.int64), np.zeros(m, np.int64), np.zeros(m, np.int64)
+    at_eq[eq], at_up[up], at_lo[lo] = np.arange(eq.size), np.arange(up.size), np.arange(lo.size)
+    Ac = qp.A.tocoo()
+    v = E[Ac.row] * Ac.data * D[Ac.col]
+    ke, ku, kl = is_eq[Ac.row], is_up[Ac.row], is_lo[Ac.row]
+    Es = sp.csr_matrix((v[ke], (at_eq[Ac.row[ke]], Ac.col[ke])), shape=(eq.size, n))
+    g_rows = np.concatenate([at_up[Ac.row[ku]], up.size + at_lo[Ac.row[kl]]])
+    g_cols = np.concatenate([Ac.col[ku], Ac.col[kl]])
+    Gs = sp.csr_matrix((np.concatenate([v[ku], -v[kl]]), (g_rows, g_cols)), shape=(up.size + lo.size, n))
     ls, us = E * qp.l, E * qp.u
-    eq = np.flatnonzero(qp.l == qp.u)
-    up = np.flatnonzero(np.isfinite(qp.u) & (qp.l != qp.u))
-    lo = np.flatnonzero(np.isfinite(qp.l) & (qp.l != qp.u))
     split = SplitQP(
         P=Ps,
         q=c * D * qp.q,
-        E=As[eq].tocsc(),
-        b=ls[eq].copy(),
-        G=sp.vstack([As[up], -As[lo]], format="csc"),
+        E=Es,
+        b=ls[eq],
+        G=Gs,
         h=np.concatenate([us[up], -ls[lo]]),
         d_inv=1.0 / (c * D),
         e_inv=1.0 / E[eq],
