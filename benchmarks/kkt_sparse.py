@@ -69,7 +69,11 @@ def random_sparse(rng: np.random.Generator, n: int) -> QP:
 def problems(data: str | None) -> list[tuple[str, str, QP]]:
     """``(class, name, qp)`` of every problem of the module docstring."""
     rng = np.random.default_rng(0)
-    out = [("random", f"random n={n} #{i}", random_sparse(rng, n)) for n in (100, 300, 1000, 2000) for i in range(2)]
+    out = [
+        ("random", f"random n={n} #{i}", random_sparse(rng, n))
+        for n in (100, 300, 1000, 2000)
+        for i in range(2)
+    ]
     for N in (25, 50, 200):
         staged = staged_feasible(np.random.default_rng(N), N=N, nx=4, nw=4, nc=1)
         out.append(("mhe", f"mhe N={N}", staged.to_qp()))
@@ -96,8 +100,13 @@ def timed(qp: QP, backend: str, eps: float, repeats: int) -> tuple[float, float,
 def compare(data: str | None, eps: float, repeats: int) -> None:
     probs = problems(data)
     solve(probs[0][2], "kkt", SolverSettings())  # compile / load the kernels
-    print(f"eps {eps:g}, {repeats} repeats, wall time of solve (setup + solve), reference Clarabel at 1e-10\n")
-    print(f"{'class':7s} {'problem':18s} {'n':>5s} {'m':>5s} {'kkt ms':>9s} {'clarabel ms':>12s} {'ratio':>7s} {'kkt':>4s} {'cl':>4s}")
+    print(
+        f"eps {eps:g}, {repeats} repeats, wall time of solve (setup + solve), reference Clarabel at 1e-10\n"
+    )
+    print(
+        f"{'class':7s} {'problem':18s} {'n':>5s} {'m':>5s} {'kkt ms':>9s} {'clarabel ms':>12s}"
+        f" {'ratio':>7s} {'kkt':>4s} {'cl':>4s}"
+    )
     rows = []
     for cls, name, qp in probs:
         ref = solve(qp, "clarabel", SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=500))
@@ -117,15 +126,21 @@ def compare(data: str | None, eps: float, repeats: int) -> None:
             continue
         ratios = [r[1] / r[2] for r in sel]
         both = sum(r[3] and r[4] for r in sel)
-        print(f"{cls:7s} {len(sel):3d} problems: median kkt {np.median([r[1] for r in sel]) * 1e3:8.2f} ms,"
-              f" clarabel {np.median([r[2] for r in sel]) * 1e3:8.2f} ms, median ratio {np.median(ratios):5.2f},"
-              f" solved kkt {sum(r[3] for r in sel)}, clarabel {sum(r[4] for r in sel)},"
-              f" clarabel-solved not solved by kkt {sum(r[4] and not r[3] for r in sel)} (both {both})")  # fmt: skip
+        t_k = np.median([r[1] for r in sel]) * 1e3
+        t_c = np.median([r[2] for r in sel]) * 1e3
+        missed = sum(r[4] and not r[3] for r in sel)
+        print(f"{cls:7s} {len(sel):3d} problems: median kkt {t_k:8.2f} ms, clarabel {t_c:8.2f} ms,"
+              f" median ratio {np.median(ratios):5.2f}, solved kkt {sum(r[3] for r in sel)},"
+              f" clarabel {sum(r[4] for r in sel)}, clarabel only {missed} (both {both})")  # fmt: skip
 
 
 def factor_times(data: str | None) -> None:
     """One refactorization by QDLDL and by SuperLU of the Newton matrix of a few problems."""
-    probs = [p for p in problems(data) if p[1] in ("mhe N=200", "random n=2000 #0", "QSCTAP1", "QSHIP04S", "QSCSD6")]
+    probs = [
+        p
+        for p in problems(data)
+        if p[1] in ("mhe N=200", "random n=2000 #0", "QSCTAP1", "QSHIP04S", "QSCSD6")
+    ]
     print(f"{'problem':18s} {'size':>6s} {'qdldl ms':>9s} {'splu ms':>8s} {'ratio':>6s}")
     for _, name, qp in probs:
         split, _, _ = split_scaled(qp, 10)

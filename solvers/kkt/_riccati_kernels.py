@@ -1642,7 +1642,9 @@ def multipliers_from_slacks(
 
 
 @_jit
-def _multiplier(z_up: float, z_lo: float, s_up: float, s_lo: float, y: np.ndarray, act: np.ndarray, p: int) -> None:
+def _multiplier(
+    z_up: float, z_lo: float, s_up: float, s_lo: float, y: np.ndarray, act: np.ndarray, p: int
+) -> None:
     y[p] = z_up - z_lo
     if z_up > s_up:
         act[p] = 1

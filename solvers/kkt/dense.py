@@ -1,7 +1,8 @@
 r"""The project's own QP solver for any :class:`~solvers.problem.QP`: solver name ``kkt``.
 
 A primal-dual interior-point method with Mehrotra's predictor-corrector, whose Newton
-systems are solved by LU of the (reduced) KKT matrix; the kernels are compiled with numba
+systems are solved by LU of the (reduced) KKT matrix (dense, or sparse for larger
+problems: option ``factorization``); the dense kernels are compiled with numba
 (:mod:`solvers.kkt._dense_kernels`, which states the method and the linear algebra).
 
 Rows of ``l <= A x <= u`` are split into equalities (``l_i == u_i``), finite upper and finite
@@ -24,7 +25,10 @@ residuals below the square roots of the tolerances is ``SOLVED_INACCURATE``.
 
 Options (``SolverSettings.options``): ``regularization`` (static diagonal regularization
 of the scaled KKT matrix, default 1e-9; refinement removes its effect),
-``scaling_iterations`` (Ruiz passes, default 10; 0 disables scaling).
+``scaling_iterations`` (Ruiz passes, default 10; 0 disables scaling), ``factorization``
+(``"dense"``: the compiled LU above; ``"sparse"``: the same method with the KKT matrix
+factored sparse by QDLDL, :mod:`solvers.kkt.sparse`; ``"auto"``, the default: sparse from
+``n + m >= SPARSE_FROM`` on, where it is the faster, ``benchmarks/kkt_sparse.py``).
 
 The interior-point method does not use a warm start: a previous optimum lies on the
 boundary of the feasible set, which is the worst starting point for a barrier method.
@@ -99,10 +103,13 @@ def ruiz_scaling(
 
 
 class KKTSolver(BaseSolver):
-    """Dense primal-dual interior-point QP solver (see the module docstring)."""
+    """Primal-dual interior-point QP solver, dense or sparse KKT factorization (see the
+    module docstring)."""
 
     name: ClassVar[str] = "kkt"
-    known_options: ClassVar[frozenset[str]] = frozenset({"regularization", "scaling_iterations", "factorization"})
+    known_options: ClassVar[frozenset[str]] = frozenset(
+        {"regularization", "scaling_iterations", "factorization"}
+    )
 
     def __init__(self, settings: SolverSettings | None = None) -> None:
         super().__init__(settings)
@@ -115,7 +122,9 @@ class KKTSolver(BaseSolver):
             raise InvalidSettingsError(f"option scaling_iterations must be an int >= 0, got {iters!r}")
         factorization = opts.get("factorization", "auto")
         if factorization not in FACTORIZATIONS:
-            raise InvalidSettingsError(f"option factorization must be one of {FACTORIZATIONS}, got {factorization!r}")
+            raise InvalidSettingsError(
+                f"option factorization must be one of {FACTORIZATIONS}, got {factorization!r}"
+            )
         self._reg = float(reg)
         self._scaling_iterations = iters
         self._factorization = factorization

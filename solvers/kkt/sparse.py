@@ -1,30 +1,38 @@
-r"""The sparse linear algebra of solver ``kkt``: the same interior-point method as
-:func:`solvers.kkt._dense_kernels.ipm_dense`, with its Newton systems factored sparse.
+r"""The sparse linear algebra of solver ``kkt``: the interior-point method of
+:func:`solvers.kkt._dense_kernels.ipm_dense` with its Newton systems factored sparse.
 
 The method (Mehrotra's predictor-corrector on the split QP ``E x = b``, ``G x + s = h``,
-``s >= 0``; CVXOPT's initial point; stopping test on the unscaled residuals; Farkas and
-unbounded-ray certificates; the stall rule) is the dense kernel's, line for line; only the
-linear algebra differs. Each Newton system is solved through the quasi-definite matrix::
+``s >= 0``; CVXOPT's initial point; the stopping test on the unscaled residuals; the Farkas
+and unbounded-ray certificates; the stall rule) is the dense kernel's, step for step; only
+the linear algebra differs. Each Newton system is reduced as in the dense path to::
 
-    [P + rho I   E'        G'           ] [dx ]   [-r_d               ]
-    [E           -delta I  0            ] [dyE] = [-r_e               ]
-    [G           0         -S/Z - delta I] [dz ]   [-r_g + r_c / z     ],   ds = -r_g - G dx,
+    [P + G'WG + rho I   E'      ] [dx ]   [-r_d - G't]
+    [E                  -delta I] [dyE] = [-r_e      ],   W = Z/S,  t = S^-1 (Z r_g - r_c),
 
-whose pattern does not change over the iterations (only the last diagonal block does).
-It is factored by QDLDL (``qdldl``: LDL' of a quasi-definite matrix, AMD ordering): the
-ordering and the symbolic factorization are computed once per setup, each iteration
-writes the new diagonal into the matrix' ``data`` array and refactors numerically (one
-factorization shared by the predictor and the corrector). The regularization ``rho``,
-``delta`` is removed by iterative refinement on the unreduced Newton equations
-(``P dx + E'dyE + G'dz = -r_d``, ``E dx = -r_e``, ``G dx + ds = -r_g``,
-``Z ds + S dz = -r_c``), for as long as the largest residual shrinks, as in the dense path.
+whose pattern (``P``, ``G'G``, ``E'``, the diagonal) does not change over the iterations.
+It is factored by QDLDL (``qdldl``: LDL' of a quasi-definite matrix with AMD ordering,
+symbolic analysis on the first factorization, numeric refactorization after): per
+iteration the new ``G'WG`` is one weighted sum over the precomputed terms of ``G'G``
+written into the matrix' ``data`` array, then one refactorization serves the predictor
+and the corrector. The regularization is removed by iterative refinement on the
+unreduced Newton equations (``P dx + E'dyE + G'dz = -r_d``, ``E dx = -r_e``,
+``G dx + ds = -r_g``, ``Z ds + S dz = -r_c``) for as long as the largest residual shrinks,
+as in the dense path. QDLDL does not pivot: when the refined predictor still misses its
+equations by more than ``ACCEPT`` (relative), the same matrix is factored by scipy's
+SuperLU (partial pivoting) and the better step kept (on the Maros-Meszaros set that
+happens in the last iterations of the hard problems only).
 
-Why QDLDL (measured on the KKT matrices of the Maros-Meszaros problems QSCTAP1, QSHIP04S,
-QSCSD6 and the MHE window at N = 200, ``benchmarks/kkt_sparse.py --factor``): the numeric
-refactorization with a fixed pattern takes 0.1-0.3 of the time of scipy's SuperLU
-(``splu``), which repeats the column ordering and the symbolic analysis on every call and
-pivots; CHOLMOD (scikit-sparse) needs the SuiteSparse system library, and its LDL' of an
-indefinite matrix without pivoting offers nothing QDLDL does not for a quasi-definite one.
+Why QDLDL, the reduced matrix and the switch (``benchmarks/kkt_sparse.py``):
+
+* one refactorization by QDLDL takes 0.01-0.07 of the time of SuperLU (``splu``, which
+  orders and analyses on every call) on the Newton matrices of QSCTAP1, QSHIP04S, QSCSD6
+  and the MHE window at N = 200 (``--factor``); CHOLMOD (scikit-sparse) would need the
+  SuiteSparse system library for an LDL' that, on a quasi-definite matrix, is QDLDL's;
+* the unreduced quasi-definite matrix (``[[P, E', G'], [E, -delta, 0], [G, 0, -S/Z]]``,
+  Clarabel's form) lost pivots without the dynamic regularization that the ``qdldl``
+  package does not offer: 8 of the Maros-Meszaros problems of 100-2000 variables that
+  Clarabel solves ended in NUMERICAL_ERROR; the reduced one solves all of them;
+* below ``n + m = 300`` the compiled dense LU is faster (``solvers.kkt.dense.SPARSE_FROM``).
 """
 
 from __future__ import annotations
@@ -35,8 +43,8 @@ import numpy as np
 import qdldl
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
-from numba import njit
 
+from solvers.kkt import _sparse_kernels as K
 from solvers.kkt._dense_kernels import (
     DUAL_INFEASIBLE,
     EPS_INFEASIBLE,
@@ -59,38 +67,6 @@ ACCEPT = 1e-9
 SCALE_LIMIT = 1e4
 
 
-@njit(cache=True, nogil=True)
-def _ruiz_passes(Pp, Pi, Px, Ap, Ai, Ax, m, iterations, limit):  # type: ignore[no-untyped-def]
-    """Ruiz passes on CSC arrays (values scaled in place): returns ``(D, E)``."""
-    n = Pp.size - 1
-    D = np.ones(n)
-    E = np.ones(m)
-    col = np.empty(n)
-    row = np.empty(m)
-    for _ in range(iterations):
-        col[:] = 0.0
-        row[:] = 0.0
-        for j in range(n):
-            for k in range(Pp[j], Pp[j + 1]):
-                col[j] = max(col[j], abs(Px[k]))
-            for k in range(Ap[j], Ap[j + 1]):
-                a = abs(Ax[k])
-                col[j] = max(col[j], a)
-                row[Ai[k]] = max(row[Ai[k]], a)
-        for j in range(n):
-            col[j] = min(max(1.0 / np.sqrt(col[j] if col[j] > 0 else 1.0), 1.0 / limit), limit)
-            D[j] *= col[j]
-        for i in range(m):
-            row[i] = min(max(1.0 / np.sqrt(row[i] if row[i] > 0 else 1.0), 1.0 / limit), limit)
-            E[i] *= row[i]
-        for j in range(n):
-            for k in range(Pp[j], Pp[j + 1]):
-                Px[k] *= col[Pi[k]] * col[j]
-            for k in range(Ap[j], Ap[j + 1]):
-                Ax[k] *= row[Ai[k]] * col[j]
-    return D, E
-
-
 def ruiz_scaling_sparse(
     P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, iterations: int
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -98,7 +74,7 @@ def ruiz_scaling_sparse(
     n = q.size
     P, A = P.tocsc(), A.tocsc()
     Px = P.data.astype(float)
-    D, E = _ruiz_passes(P.indptr, P.indices, Px, A.indptr, A.indices, A.data.astype(float),
+    D, E = K.ruiz_passes(P.indptr, P.indices, Px, A.indptr, A.indices, A.data.astype(float),
                         A.shape[0], iterations, SCALE_LIMIT)  # fmt: skip
     if iterations == 0:
         return D, E, 1.0
@@ -129,29 +105,6 @@ class SplitQP:
     c_inv: float
 
 
-@njit(cache=True, nogil=True)
-def _gram_terms(Gp, Gi, Gx):  # type: ignore[no-untyped-def]
-    """The terms of ``G'WG`` (``G`` in CSR): for every row ``r`` and pair of its columns
-    ``i <= j``, ``(i, j, r, G_ri G_rj)``."""
-    count = 0
-    for r in range(Gp.size - 1):
-        k = Gp[r + 1] - Gp[r]
-        count += k * (k + 1) // 2
-    ii = np.empty(count, np.int64)
-    jj = np.empty(count, np.int64)
-    rr = np.empty(count, np.int64)
-    vv = np.empty(count)
-    t = 0
-    for r in range(Gp.size - 1):
-        for a in range(Gp[r], Gp[r + 1]):
-            for b in range(Gp[r], Gp[r + 1]):
-                i, j = Gi[a], Gi[b]
-                if i <= j:
-                    ii[t], jj[t], rr[t], vv[t] = i, j, r, Gx[a] * Gx[b]
-                    t += 1
-    return ii, jj, rr, vv
-
-
 class ReducedKKT:
     """The reduced Newton matrix of the module docstring, factored by QDLDL.
 
@@ -167,7 +120,7 @@ class ReducedKKT:
         nk = n + me
         G = d.G.tocsr()
         G.sort_indices()
-        gi, gj, self.g_row, self.g_val = _gram_terms(G.indptr, G.indices, G.data)
+        gi, gj, self.g_row, self.g_val = K.gram_terms(G.indptr, G.indices, G.data)
         Pc, Ec = d.P.tocoo(), d.E.tocoo()
         upper = Pc.row <= Pc.col
         # the entries of P (upper), E' and the diagonal; keys col * nk + row sort as CSC does
@@ -179,7 +132,9 @@ class ReducedKKT:
         indptr = np.zeros(nk + 1, np.int64)
         np.cumsum(np.bincount(keys // nk, minlength=nk), out=indptr[1:])
         self.K = sp.csc_matrix((np.zeros(keys.size), keys % nk, indptr), shape=(nk, nk))
-        base = np.bincount(np.searchsorted(keys, rows + nk * cols), weights=vals, minlength=keys.size)
+        base: np.ndarray = np.bincount(
+            np.searchsorted(keys, rows + nk * cols), weights=vals, minlength=keys.size
+        ).astype(float)
         diag = indptr[1:] - 1  # upper triangle, sorted rows: the diagonal is last
         base[diag[:n]] += rho
         base[diag[n:]] -= delta
@@ -192,7 +147,9 @@ class ReducedKKT:
         """Refactor with ``W = Z/S`` (by QDLDL, or with ``pivoting`` by SuperLU); False when
         the factorization breaks down."""
         data = self.K.data
-        data[:] = self.base + np.bincount(self.g_pos, weights=self.g_val * W[self.g_row], minlength=self.base.size)
+        data[:] = self.base + np.bincount(
+            self.g_pos, weights=self.g_val * W[self.g_row], minlength=self.base.size
+        )
         self._lu = None
         try:
             if pivoting:
@@ -213,19 +170,6 @@ class ReducedKKT:
         return self.solver.solve(rhs)
 
 
-@njit(cache=True, nogil=True)
-def _csr_mv(indptr, indices, data, x):  # type: ignore[no-untyped-def]
-    """``y = M x`` for ``M`` in CSR arrays."""
-    m = indptr.size - 1
-    y = np.zeros(m)
-    for i in range(m):
-        acc = 0.0
-        for k in range(indptr[i], indptr[i + 1]):
-            acc += data[k] * x[indices[k]]
-        y[i] = acc
-    return y
-
-
 class _CSR:
     """A CSR matrix whose product with a vector is one compiled call (scipy's ``@`` costs
     more in its Python layer than the product itself at these sizes)."""
@@ -235,7 +179,7 @@ class _CSR:
         self.indptr, self.indices, self.data = M.indptr, M.indices, M.data.astype(float)
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
-        return _csr_mv(self.indptr, self.indices, self.data, x)  # type: ignore[no-any-return]
+        return K.csr_mv(self.indptr, self.indices, self.data, x)  # type: ignore[no-any-return]
 
 
 def _inf(v: np.ndarray) -> float:
@@ -252,6 +196,9 @@ class SparseIPM:
         self.E, self.ET = _CSR(d.E), _CSR(d.E.T)
         self.G, self.GT = _CSR(d.G), _CSR(d.G.T)
         self.kkt = ReducedKKT(d, rho, delta)
+        self._miss = 0.0
+        self._eps = (0.0, 0.0)
+        self._answer: tuple[np.ndarray, ...] = ()
 
     # -- linear algebra -------------------------------------------------------------------
 
@@ -320,7 +267,7 @@ class SparseIPM:
     def initial_point(self) -> tuple[np.ndarray, ...] | int:
         """CVXOPT's initial point ``(x, yE, s, z)``, or a status code when it ends the solve
         (the equality-only case, whose one solve is the answer), or NUMERICAL_ERROR."""
-        d, n, me, mi = self.d, self.kkt.n, self.kkt.me, self.kkt.mi
+        d, mi = self.d, self.kkt.mi
         if not self.kkt.factor(np.ones(mi)):
             return NUMERICAL_ERROR
         # min 1/2x'Px + q'x + 1/2||Gx - h||^2 s.t. Ex = b, as a Newton step from 0 with s = z = 1
@@ -359,7 +306,11 @@ class SparseIPM:
         xn = _inf(x)
         if xn > 0.0:
             v = x / xn
-            if d.q @ v < -EPS_SINGULAR and _inf(self.P @ v) <= EPS_SINGULAR and _inf(self.E @ v) <= EPS_SINGULAR:
+            if (
+                d.q @ v < -EPS_SINGULAR
+                and _inf(self.P @ v) <= EPS_SINGULAR
+                and _inf(self.E @ v) <= EPS_SINGULAR
+            ):
                 return DUAL_INFEASIBLE
         yn = _inf(yE)
         if yn > 0.0 and _inf(self.ET @ yE) / yn <= EPS_SINGULAR and (d.b @ yE) / yn < -EPS_SINGULAR:
@@ -405,7 +356,7 @@ class SparseIPM:
         return MAX_ITER, max_iter
 
     @property
-    def answer(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def answer(self) -> tuple[np.ndarray, ...]:
         """The last iterate ``(x, yE, s, z)`` of the scaled split problem."""
         return self._answer
 
@@ -467,7 +418,9 @@ def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
     return float(min(1.0, np.min(-v[neg] / dv[neg])))
 
 
-def split_scaled(qp: QP, iterations: int) -> tuple[SplitQP, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray, float]]:
+def split_scaled(
+    qp: QP, iterations: int
+) -> tuple[SplitQP, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray, float]]:
     """The scaled split problem of ``qp`` (as ``dense.py`` builds it, sparse), its row sets
     ``(eq, up, lo)`` and the scaling ``(D, E, c)``."""
     n, m = qp.n, qp.m

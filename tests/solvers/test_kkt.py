@@ -1,4 +1,5 @@
-"""The dense interior-point solver ``kkt`` against Clarabel, closed forms and one KKT solve.
+"""The interior-point solver ``kkt`` (dense and sparse factorization) against Clarabel,
+closed forms, one KKT solve and each other.
 
 The Maros-Meszaros check reads the problem folder from ``MAROS_MESZAROS_DIR`` (skipped
 without it): three small problems in the default run, all of them under ``-m slow``.
@@ -178,7 +179,10 @@ def test_updated_equals_fresh() -> None:
     np.testing.assert_allclose(updated.x, fresh.x, atol=1e-12)
 
 
-@pytest.mark.parametrize("options", [{"regularization": -1.0}, {"scaling_iterations": 1.5}, {"unknown": 1}])
+@pytest.mark.parametrize(
+    "options",
+    [{"regularization": -1.0}, {"scaling_iterations": 1.5}, {"unknown": 1}, {"factorization": "lu"}],
+)
 def test_bad_options(options: dict) -> None:
     with pytest.raises(InvalidSettingsError):
         make_solver("kkt", SolverSettings(options=options))
@@ -189,6 +193,120 @@ def test_without_scaling_same_answer() -> None:
     a = solve(qp, "kkt", TIGHT)
     b = solve(qp, "kkt", SolverSettings(eps_abs=1e-10, eps_rel=1e-10, options={"scaling_iterations": 0}))
     assert rel_x(a.x, b.x) <= 1e-8
+
+
+# -- the sparse factorization ---------------------------------------------------------------
+
+SPARSE = {"factorization": "sparse"}
+DENSE = {"factorization": "dense"}
+
+
+def random_sparse(rng: np.random.Generator, n: int, m: int) -> QP:
+    """A sparse ``feasible``-family QP: ``P = M'M / 2 + 0.1 I`` (``M`` about 2 nonzeros a
+    row), ``A`` about 3 nonzeros a row, rows of every kind (10 % equalities) around a
+    feasible point."""
+    M = sp.random(n, n, density=2.0 / n, random_state=rng, data_rvs=rng.standard_normal)
+    P = (M.T @ M / 2.0 + 0.1 * sp.eye(n)).tocsc()
+    A = sp.random(m, n, density=3.0 / n, random_state=rng, data_rvs=rng.standard_normal).tocsc()
+    Ax = A @ rng.standard_normal(n)
+    kind = rng.choice(5, size=m, p=[0.1, 0.4, 0.2, 0.2, 0.1])
+    lo, hi = Ax - rng.uniform(0.1, 1.0, m), Ax + rng.uniform(0.1, 1.0, m)
+    l = np.where(kind == 0, Ax, np.where((kind == 2) | (kind == 4), -np.inf, lo))
+    u = np.where(kind == 0, Ax, np.where((kind == 3) | (kind == 4), np.inf, hi))
+    return QP(P=P, q=2.0 * rng.standard_normal(n), A=A, l=l, u=u)
+
+
+def with_options(eps: float, options: dict) -> SolverSettings:
+    return SolverSettings(eps_abs=eps, eps_rel=eps, max_iter=200, options=options)
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("size", [(30, 30), (120, 90)])
+def test_sparse_equals_dense(seed: int, size: tuple[int, int]) -> None:
+    """The same iterations on the same data: the sparse path's answer is the dense path's."""
+    qp = random_sparse(np.random.default_rng(seed), *size)
+    assert np.any(qp.l == qp.u)
+    a = solve(qp, "kkt", with_options(1e-10, DENSE))
+    b = solve(qp, "kkt", with_options(1e-10, SPARSE))
+    assert a.status is SolveStatus.SOLVED and b.status is SolveStatus.SOLVED
+    assert rel_x(b.x, a.x) <= 1e-9
+    assert rel_x(b.y, a.y) <= 1e-8
+    ref = solve(qp, "clarabel", TIGHT)
+    assert rel_f(b.objective, ref.objective) <= 1e-8
+
+
+def test_sparse_equals_dense_redundant_equalities() -> None:
+    """Duplicated equality rows and a singular P on the sparse path."""
+    rng = np.random.default_rng(7)
+    n = 6
+    E = rng.standard_normal((2, n))
+    E = np.vstack([E, E[0], 2.0 * E[1]])
+    P = np.zeros((n, n))
+    P[:3, :3] = np.eye(3)
+    b = E @ rng.standard_normal(n)
+    qp = QP(P=P, q=rng.standard_normal(n), A=np.vstack([E, np.eye(n)]),
+            l=np.concatenate([b, -np.ones(n)]), u=np.concatenate([b, np.ones(n)]))  # fmt: skip
+    a = solve(qp, "kkt", with_options(1e-10, DENSE))
+    s = solve(qp, "kkt", with_options(1e-10, SPARSE))
+    assert s.status is SolveStatus.SOLVED
+    assert rel_f(s.objective, a.objective) <= 1e-9
+    assert rel_x(s.x, a.x) <= 1e-6
+
+
+def test_sparse_equality_only_is_one_solve() -> None:
+    rng = np.random.default_rng(3)
+    n, m = 7, 3
+    M = rng.standard_normal((n, n))
+    P = M @ M.T + np.eye(n)
+    q, A, b = rng.standard_normal(n), rng.standard_normal((m, n)), rng.standard_normal(m)
+    sol = solve(QP(P=P, q=q, A=A, l=b, u=b), "kkt", with_options(1e-10, SPARSE))
+    xy = np.linalg.solve(np.block([[P, A.T], [A, np.zeros((m, m))]]), np.concatenate([-q, b]))
+    assert sol.status is SolveStatus.SOLVED and sol.iterations == 1
+    np.testing.assert_allclose(sol.x, xy[:n], rtol=0, atol=1e-10 * (1 + np.abs(xy).max()))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_sparse_infeasibility(seed: int) -> None:
+    st = with_options(1e-8, SPARSE)
+    assert (
+        solve(random_primal_infeasible(np.random.default_rng(seed)), "kkt", st).status
+        is SolveStatus.PRIMAL_INFEASIBLE
+    )
+    assert (
+        solve(random_dual_infeasible(np.random.default_rng(seed)), "kkt", st).status
+        is SolveStatus.DUAL_INFEASIBLE
+    )
+    inconsistent = QP(P=np.eye(2), q=[0.0, 0.0], A=[[1.0, 1.0], [1.0, 1.0]], l=[1.0, 2.0], u=[1.0, 2.0])
+    assert solve(inconsistent, "kkt", st).status is SolveStatus.PRIMAL_INFEASIBLE
+    unbounded = QP(P=np.diag([1.0, 0.0]), q=[0.0, 1.0], A=[[1.0, 0.0]], l=[1.0], u=[1.0])
+    assert solve(unbounded, "kkt", st).status is SolveStatus.DUAL_INFEASIBLE
+
+
+def test_sparse_updated_equals_fresh() -> None:
+    rng = np.random.default_rng(5)
+    qp = random_sparse(rng, 40, 30)
+    s = make_solver("kkt", with_options(1e-10, SPARSE))
+    s.setup(qp)
+    s.solve()
+    q2 = qp.q + rng.standard_normal(qp.n)
+    s.update(q=q2)
+    fresh = solve(QP(P=qp.P, q=q2, A=qp.A, l=qp.l, u=qp.u), "kkt", with_options(1e-10, SPARSE))
+    np.testing.assert_allclose(s.solve().x, fresh.x, atol=1e-12)
+
+
+def test_auto_factorization_by_size() -> None:
+    """``auto`` takes the dense path below ``SPARSE_FROM`` and the sparse one from it on
+    (the same answer either way)."""
+    from solvers.kkt.dense import SPARSE_FROM
+
+    small = random_sparse(np.random.default_rng(1), 20, 20)
+    large = random_sparse(np.random.default_rng(1), SPARSE_FROM, 20)
+    for qp, sparse in ((small, False), (large, True)):
+        s = make_solver("kkt", TIGHT)
+        s.setup(qp)
+        assert (s._sparse is not None) is sparse  # type: ignore[attr-defined]
+        ref = solve(qp, "kkt", with_options(1e-10, SPARSE if not sparse else DENSE))
+        assert rel_x(s.solve().x, ref.x) <= 1e-9
 
 
 # -- Maros-Meszaros -------------------------------------------------------------------------

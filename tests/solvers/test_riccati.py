@@ -337,3 +337,44 @@ def test_riccati_recursion_is_stage_local() -> None:
     np.testing.assert_array_equal(v["Pm"][1:], P_before[1:])
     np.testing.assert_array_equal(v["Kg"][1:], K_before[1:])
     assert not np.array_equal(v["Kg"][0], K_before[0])
+
+
+@pytest.mark.parametrize("warm", [False, True])
+def test_interior_point_at_eps_1e8_is_within_1e6_of_the_exact_point(warm: bool) -> None:
+    """Bounded windows (bounds active): the interior point's answer at eps 1e-8, cold or
+    warm started along a sequence, is within 1e-6 (relative, in x and w) of the exact KKT
+    point, the active-set method's answer, which the dense ``kkt`` at 1e-12 confirms (to 1e-7)."""
+    windows = sequence(np.random.default_rng(8), 5, 6)
+    ipm = RiccatiKKTSolver(SolverSettings(eps_abs=1e-8, eps_rel=1e-8, warm_start=warm))
+    exact = RiccatiKKTSolver(settings("active-set"))
+    ipm.setup(windows[0])
+    exact.setup(windows[0])
+    held = 0
+    for p in windows:
+        ipm.update_problem(p)
+        exact.update_problem(p)
+        res, ref = ipm.solve_fast(), exact.solve_fast()
+        assert res.status is SolveStatus.SOLVED and ref.status is SolveStatus.SOLVED
+        dense = solve(p, "kkt", SolverSettings(eps_abs=1e-12, eps_rel=1e-12))
+        x_d, w_d = p.split(dense.x)
+        z_ref = np.concatenate([ref.x.ravel(), ref.w.ravel()])
+        assert rel_x(np.concatenate([x_d.ravel(), w_d.ravel()]), z_ref) <= 1e-7
+        assert rel_x(np.concatenate([res.x.ravel(), res.w.ravel()]), z_ref) <= 1e-6
+        held += int(np.count_nonzero(exact.active_set))
+    assert held > 0
+
+
+def test_interior_point_multipliers_and_active_set_from_slacks() -> None:
+    """The bound multipliers of an interior-point answer are ``z_upper - z_lower`` and its
+    active set holds the rows whose multiplier exceeds the slack: equal to the active-set
+    method's at a nondegenerate optimum."""
+    p = window(np.random.default_rng(9), 6)
+    ipm = RiccatiKKTSolver(TIGHT)
+    ipm.setup(p)
+    res = ipm.solve_fast()
+    exact = RiccatiKKTSolver(settings("active-set"))
+    exact.setup(p)
+    ref = exact.solve_fast()
+    np.testing.assert_array_equal(ipm.active_set, exact.active_set)
+    for mine, theirs in ((res.y_x, ref.y_x), (res.y_w, ref.y_w), (res.y_d, ref.y_d)):
+        assert rel_x(mine, theirs) <= 1e-6
