@@ -6,6 +6,11 @@ A persistent solver is made by :func:`solvers.make_solver`, then::
     solver.update(q=..., u=...)      # new values, same sparsity
     sol = solver.solve()             # warm-started from the previous solution if enabled
 
+Set up with a :class:`~solvers.problem.StagedQP`, every backend also takes the per-sample
+path ``solver.update_stages(A=..., q=...)``: the new stage arrays are scattered into the
+canonical QP's native data through a :class:`~solvers.staged_layout.StagedLayout` computed at
+setup, with no sparse matrix built or re-validated, and handed to the backend's ``_update``.
+
 Backends subclass :class:`BaseSolver` and implement ``_setup``, ``_update`` and ``_solve``;
 the base class validates input, measures ``setup_time`` and ``solve_time`` the same way for
 every backend (``time.perf_counter`` around the backend's own call) and builds the
@@ -25,6 +30,7 @@ from solvers.errors import InvalidProblemError, SolverUsageError
 from solvers.problem import QP, Matrix, StagedQP
 from solvers.settings import SolverSettings
 from solvers.solution import QPSolution, SolveStatus
+from solvers.staged_layout import FIELDS, StagedLayout
 
 
 @dataclass(frozen=True)
@@ -83,6 +89,10 @@ class BaseSolver(abc.ABC):
         self._staged: StagedQP | None = None
         self._setup_time = 0.0
         self._last: QPSolution | None = None
+        #: Stage layout of the set-up window and the native data of the current problem
+        #: (None when not set up with a StagedQP, or after a non-stage-wise update).
+        self._stage_layout: StagedLayout | None = None
+        self._native: np.ndarray | None = None
 
     # -- public API -----------------------------------------------------------------------
 
@@ -110,6 +120,11 @@ class BaseSolver(abc.ABC):
             raise TypeError(f"setup expects a QP or StagedQP, got {type(problem).__name__}")
         self._qp = qp
         self._last = None
+        self._stage_layout = self._native = None
+        if self._staged is not None and type(self).update_stages is BaseSolver.update_stages:
+            self._stage_layout = StagedLayout(self._staged)
+            self._native = self._stage_layout.buffer
+            self._stage_layout.scatter(self._native.copy(), (None,) * len(FIELDS))  # compile / load the kernel
         t0 = time.perf_counter()
         self._setup(qp)
         self._setup_time = time.perf_counter() - t0
@@ -127,6 +142,7 @@ class BaseSolver(abc.ABC):
         new = self.qp.with_values(P=P, q=q, A=A, l=l, u=u)
         self._qp = new
         self._staged = None
+        self._native = None  # the canonical data may no longer be stage-wise
         self._update(
             new,
             changed={
@@ -155,7 +171,53 @@ class BaseSolver(abc.ABC):
             )
         self._qp = old.with_values(P=qp.P, q=qp.q, A=qp.A, l=qp.l, u=qp.u)
         self._staged = staged
+        layout = self._stage_layout
+        same_shape = staged is not None and layout is not None and staged.N == layout.N and (
+            staged.nx, staged.nw, staged.nc) == (layout.nx, layout.nw, layout.nc)  # fmt: skip
+        self._native = layout.pack(self._qp) if same_shape else None  # type: ignore[union-attr]
         self._update(self._qp, changed=dict.fromkeys(("P", "q", "A", "l", "u"), True))
+
+    def update_stages(
+        self,
+        A: np.ndarray | None = None,
+        B: np.ndarray | None = None,
+        c: np.ndarray | None = None,
+        Q: np.ndarray | None = None,
+        q: np.ndarray | None = None,
+        R: np.ndarray | None = None,
+        r: np.ndarray | None = None,
+        x_lb: np.ndarray | None = None,
+        x_ub: np.ndarray | None = None,
+        w_lb: np.ndarray | None = None,
+        w_ub: np.ndarray | None = None,
+        C: np.ndarray | None = None,
+        d_lb: np.ndarray | None = None,
+        d_ub: np.ndarray | None = None,
+    ) -> None:
+        """New values of some stage arrays of the window set up (the per-sample path).
+
+        Each given array must have exactly the stacked shape of the ``StagedQP`` field of
+        the same name (``A (N, nx, nx)``, ``x_lb (N+1, nx)``, ...; no broadcasting); the
+        others keep their values. The values are checked as a ``StagedQP`` checks them
+        (finite, no NaN bound, symmetric ``Q_k``/``R_k``, ``lb <= ub``:
+        :class:`~solvers.errors.InvalidProblemError`, the problem unchanged). They are
+        scattered into the canonical QP's native data (:mod:`solvers.staged_layout`) and
+        pushed to the backend; ``qp`` and ``problem`` then describe the new window.
+        Needs a solver set up with a ``StagedQP`` (and no canonical ``update`` since).
+        """
+        layout, buf = self._stage_layout, self._native
+        if layout is None or buf is None:
+            raise SolverUsageError(
+                f"{self.name}: update_stages needs a solver set up with a StagedQP (and updated only"
+                " stage-wise or through update_problem(StagedQP) since)"
+            )
+        new = buf.copy()
+        changed = layout.scatter(new, (A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub))
+        qp = layout.qp_of(new)
+        self._native = new
+        self._qp = qp
+        self._staged = layout.staged_of(new, qp)
+        self._update(qp, changed)
 
     def solve(self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None = None) -> QPSolution:
         """Solve the current problem; never raises for a solver failure (see ``status``).
@@ -213,7 +275,14 @@ class BaseSolver(abc.ABC):
 
     @abc.abstractmethod
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
-        """Push new values of ``qp`` (flags say which fields changed) to the backend."""
+        """Push new values of ``qp`` (flags say which fields changed) to the backend.
+
+        ``qp`` keeps the sparsity pattern of the setup, so ``qp.P_upper.data`` and
+        ``qp.A.data`` line up with the arrays the backend was set up with. On the
+        ``update_stages`` path it is built without re-validation and shares its pattern
+        arrays with the setup's; it is called once per sample there, so read only what
+        the flags say changed.
+        """
 
     def _warm_start(self, guess: tuple[np.ndarray, np.ndarray] | None) -> None:  # noqa: B027
         """Hand a primal-dual guess to the backend before the timed solve (default: ignore)."""

@@ -397,10 +397,8 @@ class MHEEstimator:
         if not self._set_up:
             solver.setup(win.staged())
             self._set_up = True
-        elif self._fast:
-            solver.update_stages(**self._changed)  # type: ignore[attr-defined]
         else:
-            solver.update_problem(win.staged())
+            solver.update_stages(**self._changed)
         activity = None
         if self._fast:
             t0 = time.perf_counter()

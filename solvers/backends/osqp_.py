@@ -7,6 +7,13 @@ of ``P`` (upper triangle) and ``A`` on the sparsity pattern of the setup (OSQP's
 ``update(q, l, u, Px, Ax)``), which keeps the factorization's symbolic analysis. Infinite
 bounds are clipped to OSQP's infinity (``OSQP_INFTY``, 1e30).
 
+Per-sample calls go to the compiled solver object under the Python wrapper
+(``OSQP._solver``: ``update_data_vec``, ``update_data_mat``, ``warm_start``, ``solve``,
+``info``, ``solution``), which is what the wrapper's ``update`` and ``solve`` call; the
+wrapper adds about 25 us per solve (it builds a namespace of every ``info`` field) and
+keeps a cache for OSQP's derivatives, which this backend does not use. Without that
+object (another OSQP version) the wrapper is called.
+
 Warm start: the previous solution, or the ``(x, y)`` given to ``solve``, is handed to
 ``warm_start``; without a guess the iterate is reset to zero so that a solve never
 depends on a hidden earlier iterate. Solution polishing is on by default (option
@@ -89,6 +96,8 @@ class OSQPSolver(BaseSolver):
     def _setup(self, qp: QP) -> None:
         self._solver = osqp.OSQP()
         self._setup_failure = None
+        self._ext: Any = None
+        self._zeros = (np.zeros(qp.n), np.zeros(qp.m))
         try:
             # OSQP 1.x keeps the arrays it is set up with and writes later updates into
             # them: hand it copies, or the caller's QP would change under its feet.
@@ -107,37 +116,51 @@ class OSQPSolver(BaseSolver):
             self._setup_failure = (
                 SETUP_ERRORS.get(code, SolveStatus.ERROR) if isinstance(code, int) else SolveStatus.ERROR
             )
+            return
+        ext = getattr(self._solver, "_solver", None)
+        if all(hasattr(ext, k) for k in ("update_data_vec", "update_data_mat", "solve", "info", "solution")):
+            self._ext = ext
 
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
         if self._setup_failure is not None:
             self._setup(qp)
             return
-        kwargs: dict[str, np.ndarray] = {}
-        if changed["q"]:
-            kwargs["q"] = qp.q
+        q = qp.q if changed["q"] else None
+        l = u = None
         if changed["l"] or changed["u"]:
-            kwargs["l"] = np.maximum(qp.l, -OSQP_INFTY)
-            kwargs["u"] = np.minimum(qp.u, OSQP_INFTY)
-        if changed["P"]:
-            kwargs["Px"] = qp.P_upper.data
-        if changed["A"]:
-            kwargs["Ax"] = qp.A.data
-        if kwargs:
-            self._solver.update(**kwargs)
+            # clipped copies (OSQP copies them in turn)
+            l = np.maximum(qp.l, -OSQP_INFTY)
+            u = np.minimum(qp.u, OSQP_INFTY)
+        Px = qp.P_upper.data if changed["P"] else None
+        Ax = qp.A.data if changed["A"] else None
+        ext = self._ext
+        if ext is None:
+            kwargs = {k: v for k, v in (("q", q), ("l", l), ("u", u), ("Px", Px), ("Ax", Ax)) if v is not None}
+            if kwargs:
+                self._solver.update(**kwargs)
+            return
+        if q is not None or l is not None:
+            ext.update_data_vec(q=q, l=l, u=u)
+        if Px is not None or Ax is not None:
+            ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
 
     def _warm_start(self, guess: tuple[np.ndarray, np.ndarray] | None) -> None:
         if self._setup_failure is not None:
             return
-        qp = self.qp
-        if guess is None:
-            self._solver.warm_start(x=np.zeros(qp.n), y=np.zeros(qp.m))
-        else:
-            self._solver.warm_start(x=guess[0], y=guess[1])
+        x, y = self._zeros if guess is None else guess
+        (self._ext or self._solver).warm_start(x=x, y=y)
 
     def _solve(self) -> RawResult:
         if self._setup_failure is not None:
             return RawResult(None, None, self._setup_failure)
+        ext = self._ext
         with quiet(self.settings.verbose):
-            res = self._solver.solve(raise_error=False)
-        status = STATUS.get(int(res.info.status_val), SolveStatus.ERROR)
-        return RawResult(res.x, res.y, status, int(res.info.iter))
+            if ext is None:
+                res = self._solver.solve(raise_error=False)
+                info, x, y = res.info, res.x, res.y
+            else:
+                ext.solve()
+                info, sol = ext.info, ext.solution
+                x, y = sol.x, sol.y  # fresh arrays on every access
+        status = STATUS.get(int(info.status_val), SolveStatus.ERROR)
+        return RawResult(x, y, status, int(info.iter))
