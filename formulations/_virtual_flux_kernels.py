@@ -1,7 +1,8 @@
 """Compiled kernels of the virtual-flux observer problem (:mod:`formulations.virtual_flux`).
 
-:func:`step_arrays` builds one sample's ``(G, b, A, d)`` (000 eq. 12, 18-20) and
-:func:`newton_kernel` runs the paper's damped Newton iteration (000 eq. 22-23) on it.
+:func:`step_arrays` builds one sample's ``(G, b, A, d)`` (000 eq. 12, 18-20),
+:func:`newton_kernel` runs the paper's damped Newton iteration (000 eq. 22-23) on it and
+:func:`stage_arrays` forms its QP as the stage arrays of a one-stage window.
 """
 
 from __future__ import annotations
@@ -83,3 +84,52 @@ def newton_kernel(
         if small:
             return x, A @ x + d, j, True, g_step
     return x, A @ x + d, max_iter, False, g_step
+
+
+@numba.njit(cache=True)
+def stage_arrays(G, b, A, d, lambda_g, Nw, W, rho, L_inv, psi_r, flux_lb, flux_ub, has_flux, cur_lb, cur_ub, has_cur):  # fmt: skip
+    """The one-stage arrays of :meth:`~formulations.virtual_flux.ObserverStep.staged`:
+    ``Q (1, 2, 2) = P``, ``q (1, 2)``, ``C (1, nc, 2)``, ``d_lb, d_ub (1, nc)`` (the flux box
+    rows ``A``, then the current box rows ``L^-1 A``), new arrays."""
+    Q = np.zeros((1, 2, 2))
+    q = np.zeros((1, 2))
+    NG = np.zeros((2, 2))
+    WA = np.zeros((2, 2))
+    for i in range(2):
+        for j in range(2):
+            for k in range(2):
+                NG[i, j] += Nw[i, k] * G[k, j]
+                WA[i, j] += W[i, k] * A[k, j]
+    r = lambda_g - d
+    for i in range(2):
+        for j in range(i, 2):
+            s = 0.0
+            for k in range(2):
+                s += G[k, i] * NG[k, j] + rho * A[k, i] * WA[k, j]
+            Q[0, i, j] = 2.0 * s
+            Q[0, j, i] = 2.0 * s
+        s = 0.0
+        for k in range(2):
+            s += NG[k, i] * b[k] + rho * WA[k, i] * r[k]
+        q[0, i] = -2.0 * s
+    nc = 2 * (int(has_flux) + int(has_cur))
+    C = np.zeros((1, nc, 2))
+    d_lb = np.zeros((1, nc))
+    d_ub = np.zeros((1, nc))
+    row = 0
+    if has_flux:
+        for i in range(2):
+            C[0, row, :] = A[i, :]
+            d_lb[0, row] = flux_lb[i] - d[i]
+            d_ub[0, row] = flux_ub[i] - d[i]
+            row += 1
+    if has_cur:
+        for i in range(2):
+            off = 0.0
+            for k in range(2):
+                C[0, row, k] = L_inv[i, 0] * A[0, k] + L_inv[i, 1] * A[1, k]
+                off += L_inv[i, k] * (d[k] - psi_r[k])
+            d_lb[0, row] = cur_lb[i] - off
+            d_ub[0, row] = cur_ub[i] - off
+            row += 1
+    return Q, q, C, d_lb, d_ub

@@ -52,7 +52,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
 from formulations._checks import check_phase, positive
-from formulations._virtual_flux_kernels import newton_kernel, step_arrays
+from formulations._virtual_flux_kernels import newton_kernel, stage_arrays, step_arrays
 from solvers.errors import InvalidProblemError
 from solvers.problem import QP, StagedQP
 
@@ -399,6 +399,19 @@ class ObserverStep:
             d_ub=hi[None],
         )
 
+    def stage_update(self) -> dict[str, np.ndarray]:
+        """The changing arrays of :meth:`staged` (``Q, q, C, d_lb, d_ub``, computed in one
+        compiled call), as keyword arguments of a solver's ``update_stages`` for a solver set
+        up with an earlier sample's :meth:`staged`."""
+        m = self.model
+        fb, cb = m.flux_bounds, m.current_bounds
+        Q, q, C, d_lb, d_ub = stage_arrays(
+            self.G, self.b, self.A, self.d, self.lambda_g, m.N, m.W, m.rho, m.L_inv, m.psi_r,
+            _NO_BOX if fb is None else fb[0], _NO_BOX if fb is None else fb[1], fb is not None,
+            _NO_BOX if cb is None else cb[0], _NO_BOX if cb is None else cb[1], cb is not None,
+        )  # fmt: skip
+        return {"Q": Q, "q": q, "C": C, "d_lb": d_lb, "d_ub": d_ub}
+
     def qp_data(self) -> dict[str, object]:
         """Keyword arguments of a persistent solver's ``update`` for this sample."""
         C, lo, hi = self.constraints()
@@ -459,5 +472,7 @@ class ObserverStep:
 
 #: The zero input of :meth:`VirtualFluxModel.jacobian`'s call to the compiled ``step_arrays``.
 _NO_INPUT = np.zeros(2)
+#: Stand-in bound of :meth:`ObserverStep.stage_update`'s compiled call for a box not given.
+_NO_BOX = np.zeros(2)
 #: Placeholder start point of the compiled ``newton_kernel`` when it computes the start itself.
 _NO_START = np.zeros(2)

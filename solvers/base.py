@@ -88,6 +88,7 @@ class BaseSolver(abc.ABC):
         self._qp: QP | None = None
         self._staged: StagedQP | None = None
         self._setup_time = 0.0
+        self._update_time = 0.0
         self._last: QPSolution | None = None
         #: Stage layout of the set-up window and the native data of the current problem
         #: (None when not set up with a StagedQP, or after a non-stage-wise update).
@@ -102,6 +103,13 @@ class BaseSolver(abc.ABC):
         if self._qp is None:
             raise SolverUsageError(f"{self.name}: call setup(problem) before using the solver")
         return self._qp
+
+    @property
+    def update_time(self) -> float:
+        """Wall time [s] of the backend's own part of the last update (``time.perf_counter``
+        around its ``_update`` hook: e.g. OSQP's refactorization, Clarabel's data update),
+        0 before any update."""
+        return self._update_time
 
     @property
     def problem(self) -> QP | StagedQP:
@@ -120,6 +128,7 @@ class BaseSolver(abc.ABC):
             raise TypeError(f"setup expects a QP or StagedQP, got {type(problem).__name__}")
         self._qp = qp
         self._last = None
+        self._update_time = 0.0
         self._stage_layout = self._native = None
         if self._staged is not None and type(self).update_stages is BaseSolver.update_stages:
             self._stage_layout = StagedLayout(self._staged)
@@ -143,6 +152,7 @@ class BaseSolver(abc.ABC):
         self._qp = new
         self._staged = None
         self._native = None  # the canonical data may no longer be stage-wise
+        t0 = time.perf_counter()
         self._update(
             new,
             changed={
@@ -153,6 +163,7 @@ class BaseSolver(abc.ABC):
                 "u": u is not None,
             },
         )
+        self._update_time = time.perf_counter() - t0
 
     def update_problem(self, problem: QP | StagedQP) -> None:
         """Replace the whole problem by one of the same structure (same dimensions, pattern)."""
@@ -175,7 +186,9 @@ class BaseSolver(abc.ABC):
         same_shape = staged is not None and layout is not None and staged.N == layout.N and (
             staged.nx, staged.nw, staged.nc) == (layout.nx, layout.nw, layout.nc)  # fmt: skip
         self._native = layout.pack(self._qp) if same_shape else None  # type: ignore[union-attr]
+        t0 = time.perf_counter()
         self._update(self._qp, changed=dict.fromkeys(("P", "q", "A", "l", "u"), True))
+        self._update_time = time.perf_counter() - t0
 
     def update_stages(
         self,
@@ -217,7 +230,9 @@ class BaseSolver(abc.ABC):
         self._native = new
         self._qp = qp
         self._staged = layout.staged_of(new, qp)
+        t0 = time.perf_counter()
         self._update(qp, changed)
+        self._update_time = time.perf_counter() - t0
 
     def solve(self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None = None) -> QPSolution:
         """Solve the current problem; never raises for a solver failure (see ``status``).

@@ -113,17 +113,22 @@ class QP:
             A = _as_csc("A", self.A, (m, n))
             l = _as_vector("l", -np.inf * np.ones(m) if self.l is None else self.l, m, allow_inf=True)
             u = _as_vector("u", np.inf * np.ones(m) if self.u is None else self.u, m, allow_inf=True)
-            bad = np.flatnonzero(l > u)
-            if bad.size:
-                i = int(bad[0])
-                raise InvalidProblemError(f"l > u in row {i}: l = {l[i]:.6g} > u = {u[i]:.6g}")
-            if np.any(l == np.inf) or np.any(u == -np.inf):
-                raise InvalidProblemError("l = +inf or u = -inf: the constraint set is empty")
+            _check_sides(l, u)
         object.__setattr__(self, "P", P)
         object.__setattr__(self, "q", q)
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "l", l)
         object.__setattr__(self, "u", u)
+
+    @classmethod
+    def trusted(cls, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray,
+                **cached: Any) -> QP:  # fmt: skip
+        """A QP of data already known to be valid (CSC with sorted indices, symmetric ``P``,
+        float vectors, ``l <= u`` with no empty side), built without the checks of the
+        constructor; ``cached`` presets derived values (``P_upper``, ``P_dense``, ...)."""
+        qp = object.__new__(cls)
+        qp.__dict__.update(P=P, q=q, A=A, l=l, u=u, **cached)
+        return qp
 
     @property
     def n(self) -> int:
@@ -182,6 +187,13 @@ class QP:
             l = _as_vector("l", l, m, allow_inf=True)
         if u is not None:
             u = _as_vector("u", u, m, allow_inf=True)
+        if P is None and A is None:  # new vectors only: the matrices (checked) are shared
+            new_l = self.l if l is None else l
+            new_u = self.u if u is None else u
+            if l is not None or u is not None:
+                _check_sides(new_l, new_u)
+            kept = {k: v for k, v in self.__dict__.items() if k in ("P_upper", "P_dense", "A_dense")}
+            return QP.trusted(self.P, self.q if q is None else q, self.A, new_l, new_u, **kept)
         if P is not None:
             P = _on_pattern("P", self.P, _as_csc("P", P, self.P.shape))
         if A is not None:
@@ -193,6 +205,15 @@ class QP:
             l=self.l if l is None else l,
             u=self.u if u is None else u,
         )
+
+
+def _check_sides(l: np.ndarray, u: np.ndarray) -> None:
+    bad = np.flatnonzero(l > u)
+    if bad.size:
+        i = int(bad[0])
+        raise InvalidProblemError(f"l > u in row {i}: l = {l[i]:.6g} > u = {u[i]:.6g}")
+    if np.any(l == np.inf) or np.any(u == -np.inf):
+        raise InvalidProblemError("l = +inf or u = -inf: the constraint set is empty")
 
 
 def _pattern_keys(mat: sp.csc_matrix) -> np.ndarray:

@@ -66,15 +66,6 @@ def csc_like(template: sp.csc_matrix, data: np.ndarray) -> sp.csc_matrix:
     return mat
 
 
-def trusted_qp(P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray,
-               P_upper: sp.csc_matrix) -> QP:  # fmt: skip
-    """A :class:`QP` of data known to be valid (CSC, sorted, symmetric ``P``, ``l <= u``),
-    built without the checks of ``QP.__post_init__``; ``P_upper`` is its upper triangle."""
-    qp = object.__new__(QP)
-    qp.__dict__.update(P=P, q=q, A=A, l=l, u=u, P_upper=P_upper)
-    return qp
-
-
 def _read_only(a: np.ndarray) -> np.ndarray:
     a.flags.writeable = False
     return a
@@ -94,6 +85,9 @@ class StagedLayout:
         self.N, self.nx, self.nw, self.nc = staged.N, staged.nx, staged.nw, staged.nc
         self.n, self.m = qp.n, qp.m
         self.shapes = {name: getattr(staged, name).shape for name in FIELDS}
+        self._shape_list = [self.shapes[name] for name in FIELDS]
+        self._empty_args = [_EMPTY[len(self.shapes[name])] for name in FIELDS]
+        self._changed: dict[int, dict[str, bool]] = {}  # flags by bit mask of the given fields
         mats = tuple(
             sp.csc_matrix((M.data.copy(), _read_only(M.indices.copy()), _read_only(M.indptr.copy())), shape=M.shape)
             for M in (qp.P_upper, qp.P, qp.A)
@@ -178,23 +172,27 @@ class StagedLayout:
         :class:`~solvers.errors.InvalidProblemError` for bad values (``buf`` is then partly
         written: scatter into a copy).
         """
-        args = []
-        changed = dict.fromkeys(("P", "q", "A", "l", "u"), False)
-        for name, v in zip(FIELDS, values, strict=True):
+        args = list(self._empty_args)
+        shapes = self._shape_list
+        mask = 0
+        for i, v in enumerate(values):
             if v is None:
-                args.append(_EMPTY[len(self.shapes[name])])
                 continue
-            if type(v) is not np.ndarray or v.dtype is not _F64 or v.shape != self.shapes[name]:
-                v = self._coerce(name, v)
-            args.append(v)
-            for key in CHANGES[name]:
-                changed[key] = True
+            if type(v) is not np.ndarray or v.dtype is not _F64 or v.shape != shapes[i]:
+                v = self._coerce(FIELDS[i], v)
+            args[i] = v
+            mask |= 1 << i
         code = K.scatter(buf, self.pos, self.table, self.l0, self.u0, self.m, SYMMETRY_RTOL, *args)
         if code:
             kind, f = divmod(int(code), 16)
             where = "the bounds" if f == K.BOUNDS_FIELD else FIELDS[f]
             raise InvalidProblemError(f"update_stages: {where} {_ERRORS[kind]}")
-        return changed
+        changed = self._changed.get(mask)
+        if changed is None:
+            given = [name for i, name in enumerate(FIELDS) if mask >> i & 1]
+            changed = {key: any(key in CHANGES[name] for name in given) for key in ("P", "q", "A", "l", "u")}
+            self._changed[mask] = changed
+        return dict(changed)
 
     def _coerce(self, name: str, v: Any) -> np.ndarray:
         try:
@@ -219,7 +217,7 @@ class StagedLayout:
         """The canonical :class:`QP` whose data is ``buf`` (shared: never write ``buf`` again)."""
         s = self.segments
         Pu, P, A = (csc_like(t, buf[seg]) for t, seg in zip(self.templates, s[:3], strict=True))
-        return trusted_qp(P, buf[s[3]], A, buf[s[4]], buf[s[5]], Pu)
+        return QP.trusted(P, buf[s[3]], A, buf[s[4]], buf[s[5]], P_upper=Pu)
 
     def staged_of(self, buf: np.ndarray, qp: QP) -> StagedQP:
         """The ``StagedQP`` whose canonical form is ``qp = qp_of(buf)``; its stage arrays are

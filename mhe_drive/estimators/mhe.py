@@ -9,9 +9,11 @@ for the problem):
 2. the window (:class:`formulations.mhe.MHEWindow`) takes the transition ``T-1 -> T``
    formed at the previous sample and ``y_T``; its Kalman filter runs alongside (001 eq. 20);
 3. the window QP (001 eq. 15-19) is updated in a persistent solver of the chosen backend
-   and solved, warm-started; on a backend with the stage-wise fast path (``kkt-riccati``)
-   the stage arrays go straight into the solver's buffers (``update_stages`` /
-   ``solve_fast``), on every other backend through ``update_problem``. Until ``N + 1``
+   and solved, warm-started: the stage arrays that changed go to the solver through
+   ``update_stages`` (scattered into the backend's data, :mod:`solvers.staged_layout`),
+   then ``solve_fast`` on a backend with the stage-wise fast path (``kkt-riccati``), else
+   ``solve``; ``Estimate.solve_time`` is the backend's own time (its update and its
+   solve). Until ``N + 1``
    samples exist the estimate is the Kalman filter's. A failed solve keeps the model
    prediction ``F_{T-1} x_{T-1} + c_{T-1}`` and flags the sample (``Estimate.ok = False``);
 4. the Q-PLL (001 eq. 8-9) turns the active-flux states ``x_3, x_4`` into angle and speed;
@@ -209,6 +211,7 @@ class MHEEstimator:
         self.pll = QuadraturePLL(self.Ts, f_b, cfg.pll_error)
         self.solver = make_qp_solver("mhe option ", cfg.solver, cfg.qp_settings())
         self._fast = self.solver.fast_path
+        self._x_index = self.window.template.x_index
         self._omega_c = cfg.kappa * motor.R / motor.L_q
         self._u = np.zeros(2)
         # The window's stage arrays that change every sample (rewritten in place, so the
@@ -408,12 +411,14 @@ class MHEEstimator:
                 activity = ConstraintActivity.from_stages(win, res.x, res.w, res.y_x, res.y_w, res.y_d)
             return res.x, res.status, res.iterations, solve_time, activity
         sol = solver.solve()
+        # the backend's own calls this sample: its update (e.g. a refactorization) and solve
+        solve_time = solver.update_time + sol.solve_time
         if not sol.status.ok:
-            return np.empty((0, NX)), sol.status, sol.iterations, sol.solve_time, None
-        x, _ = win.template.split(sol.x)
+            return np.empty((0, NX)), sol.status, sol.iterations, solve_time, None
+        x = sol.x[self._x_index]
         if self.config.activity:
             activity = ConstraintActivity.of(win, sol)
-        return x, sol.status, sol.iterations, sol.solve_time, activity
+        return x, sol.status, sol.iterations, solve_time, activity
 
 
 def make_estimator(motor: MotorParameters, Ts: float, **options: Any) -> MHEEstimator:

@@ -218,20 +218,30 @@ class VirtualFluxObserver:
         self._prev: tuple[float, float, np.ndarray] | None = None  # theta, omega, i_abc at k-1
         self._qp_solvers = {}
 
-    def _solve(self, step, s: int) -> tuple[np.ndarray | None, int]:
-        """The estimate ``lambda_k`` (None on failure) and the iteration count."""
+    def _solve(self, step, s: int) -> tuple[np.ndarray | None, int, float]:
+        """The estimate ``lambda_k`` (None on failure), the iteration count and the solver's
+        time [s]: Newton's whole call, or a QP backend's own update and solve."""
         if self.solver_name == NEWTON:
+            t0 = time.perf_counter()
             res = step.newton(gamma=self.gamma, eps=self.eps, max_iter=self.max_iter)
-            return (res.lambda_dq if res.converged else None), res.iterations
+            return (res.lambda_dq if res.converged else None), res.iterations, time.perf_counter() - t0
         qp_solver = self._qp_solvers.get(s)
         if qp_solver is None:
             qp_solver = solvers.make_solver(self.solver_name, self._settings)
             qp_solver.setup(step.staged())
             self._qp_solvers[s] = qp_solver
+            update_time = 0.0
         else:
-            qp_solver.update_problem(step.staged())
+            qp_solver.update_stages(**step.stage_update())  # no rebuild of the QP
+            update_time = qp_solver.update_time
+        if qp_solver.fast_path:
+            t0 = time.perf_counter()
+            res = qp_solver.solve_fast()  # type: ignore[attr-defined]
+            solve_time = time.perf_counter() - t0
+            return (step.predict(res.x[0]) if res.status.ok else None), res.iterations, solve_time
         sol = qp_solver.solve()
-        return (step.predict(sol.x) if sol.status.ok else None), sol.iterations
+        lam = step.predict(sol.x) if sol.status.ok else None
+        return lam, sol.iterations, update_time + sol.solve_time
 
     def _prediction(self, meas: Measurement, prev: tuple, model: VirtualFluxModel) -> tuple:
         """``(lambda_g, u_dq, omega)`` of steps 1-2 (module docstring) from the stored sample."""
@@ -285,9 +295,7 @@ class VirtualFluxObserver:
                 theta_prev=prev[0], theta=theta, omega=w, i_prev=float(prev[2][s]),
                 i=float(meas.i_abc[s]), u_dq=u_dq, lambda_g=lambda_g,
             )  # fmt: skip
-            t0 = time.perf_counter()
-            lam, iterations = self._solve(step, s)
-            solve_time = time.perf_counter() - t0
+            lam, iterations, solve_time = self._solve(step, s)
         candidate = lam if lam is not None else lambda_g
         i_dq = model.current(candidate)
         a, b = float(i_dq[0]), float(i_dq[1])

@@ -8,6 +8,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 
 from solvers.problem import QP
@@ -31,12 +32,25 @@ class RowSides:
         eq = np.asarray(qp.l == qp.u)
         return cls(eq=eq, upper=np.isfinite(qp.u) & ~eq, lower=np.isfinite(qp.l) & ~eq)
 
+    def match(self, l: np.ndarray, u: np.ndarray) -> bool:
+        """Whether bounds ``l``, ``u`` have this row layout (one compiled pass)."""
+        return bool(_same_sides(l, u, self.eq, self.upper, self.lower))
+
     def same_as(self, other: RowSides) -> bool:
         return (
             np.array_equal(self.eq, other.eq)
             and np.array_equal(self.upper, other.upper)
             and np.array_equal(self.lower, other.lower)
         )
+
+
+@numba.njit(cache=True)
+def _same_sides(l, u, eq, upper, lower):  # fmt: skip
+    for i in range(l.size):
+        e = l[i] == u[i]
+        if e != eq[i] or (np.isfinite(u[i]) and not e) != upper[i] or (np.isfinite(l[i]) and not e) != lower[i]:
+            return False
+    return True
 
 
 #: How a ``SolverSettings`` field becomes backend options: field -> list of

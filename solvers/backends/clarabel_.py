@@ -25,6 +25,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import clarabel
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -68,6 +69,29 @@ DEFAULTS: dict[str, Any] = {"presolve_enable": False}
 
 def _native_names() -> frozenset[str]:
     return frozenset(k for k in dir(clarabel.DefaultSettings()) if not k.startswith("_") and k != "default")
+
+
+@numba.njit(cache=True)
+def _signed_gather(data, src, sign):  # fmt: skip
+    """``sign * data[src]`` (a new array)."""
+    out = np.empty(src.size)
+    for i in range(src.size):
+        out[i] = sign[i] * data[src[i]]
+    return out
+
+
+@numba.njit(cache=True)
+def _conic_rhs(l, u, eq_rows, up_rows, lo_rows):  # fmt: skip
+    """``b_c = [u_eq, u_up, -l_lo]`` (a new array)."""
+    ne, nu = eq_rows.size, up_rows.size
+    out = np.empty(ne + nu + lo_rows.size)
+    for i in range(ne):
+        out[i] = u[eq_rows[i]]
+    for i in range(nu):
+        out[ne + i] = u[up_rows[i]]
+    for i in range(lo_rows.size):
+        out[ne + nu + i] = -l[lo_rows[i]]
+    return out
 
 
 class _ConicMap:
@@ -117,10 +141,10 @@ class _ConicMap:
         return sp.csc_matrix((self.A_c_data(qp), self.rows_c, np.cumsum(indptr)), shape=(self.m_c, self.n))
 
     def A_c_data(self, qp: QP) -> np.ndarray:
-        return self.sign * qp.A.data[self.src]
+        return _signed_gather(qp.A.data, self.src, self.sign)
 
     def b_c(self, qp: QP) -> np.ndarray:
-        return np.concatenate([qp.u[self.eq_rows], qp.u[self.up_rows], -qp.l[self.lo_rows]])
+        return _conic_rhs(qp.l, qp.u, self.eq_rows, self.up_rows, self.lo_rows)
 
     def y(self, z: np.ndarray, m: int) -> np.ndarray:
         ne, nu = self.eq_rows.size, self.up_rows.size
@@ -152,6 +176,8 @@ class ClarabelSolver(BaseSolver):
         self._solver = clarabel.DefaultSolver(
             qp.P_upper, qp.q, self._map.A_c(qp), self._map.b_c(qp), self._map.cones, self._settings
         )
+        self._m = qp.m
+        self._updatable = bool(self._solver.is_data_update_allowed())
         self.builds += 1
 
     def _setup(self, qp: QP) -> None:
@@ -160,13 +186,14 @@ class ClarabelSolver(BaseSolver):
 
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
         cmap = self._map
-        if not cmap.sides.same_as(RowSides.of(qp)) or not self._solver.is_data_update_allowed():
+        bounds = changed["l"] or changed["u"]
+        if not self._updatable or (bounds and not cmap.sides.match(qp.l, qp.u)):
             self._build(qp)
             return
         kwargs: dict[str, np.ndarray] = {}
         if changed["q"]:
             kwargs["q"] = qp.q
-        if changed["l"] or changed["u"]:
+        if bounds:
             kwargs["b"] = cmap.b_c(qp)
         if changed["P"]:
             kwargs["P"] = qp.P_upper.data
@@ -179,5 +206,5 @@ class ClarabelSolver(BaseSolver):
         res = self._solver.solve()
         status = STATUS.get(res.status, SolveStatus.ERROR)
         x = np.asarray(res.x, dtype=float)
-        y = self._map.y(np.asarray(res.z, dtype=float), self.qp.m)
+        y = self._map.y(np.asarray(res.z, dtype=float), self._m)
         return RawResult(x, y, status, int(res.iterations))

@@ -13,8 +13,9 @@ solve fail together with the Parameter ``F``, so they are not used). The structu
 ``(n, m)``, the patterns of ``P`` and ``A`` and the row layout (equalities, finite upper
 and lower sides); the compiled problem for a structure is cached in this module (a bounded
 table shared by the instances of this process), so ``update`` and a new solver on a
-same-structure problem only set values. A cached problem holds the values of the last
-solve: use one solver per thread.
+same-structure problem only set values: an update sets the Parameters of the fields that
+changed (a new ``P`` costs an eigendecomposition), and a solve first sets them all again
+if another solver filled the shared problem since. Use one solver per thread.
 
 The inner solver is the option ``solver`` (a cvxpy solver name, default ``"CLARABEL"``);
 ``solver_options`` passes native keyword arguments to it. Duals: cvxpy's ``dual_value`` of
@@ -107,6 +108,8 @@ class _Compiled:
     q: cp.Parameter
     blocks: list[tuple[np.ndarray, cp.Parameter, cp.Parameter, cp.Constraint]]  # rows, A, bound, con
     signs: list[float]
+    #: the solver whose values the Parameters hold (the table is shared between solvers)
+    owner: Any = None
 
 
 def _structure(qp: QP, sides: RowSides) -> tuple[Any, ...]:
@@ -205,24 +208,40 @@ class CvxpySolver(BaseSolver):
         self._kwargs = {k: v for k, v in self._kwargs.items() if v is not None}
 
     def _setup(self, qp: QP) -> None:
-        self._compiled = _cached(qp, RowSides.of(qp))
+        self._sides = RowSides.of(qp)
+        self._compiled = _cached(qp, self._sides)
+        self._m = qp.m
+        self._set_values(qp, dict.fromkeys(("P", "q", "A", "l", "u"), True))
 
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
-        self._compiled = _cached(qp, RowSides.of(qp))
+        if (changed["l"] or changed["u"]) and not self._sides.match(qp.l, qp.u):
+            self._setup(qp)  # another row layout: another compiled problem
+            return
+        self._set_values(qp, changed)
 
-    def _set_values(self, qp: QP, c: _Compiled) -> None:
-        c.q.value = qp.q
-        if c.F is not None:
+    def _set_values(self, qp: QP, changed: dict[str, bool]) -> None:
+        """The Parameters of the compiled problem from ``qp``, those the flags say changed
+        (a cached problem is shared: every solve sets them again before solving)."""
+        c = self._compiled
+        if c.owner is not self:
+            changed = dict.fromkeys(changed, True)
+            c.owner = self
+        if changed["q"]:
+            c.q.value = qp.q
+        if c.F is not None and changed["P"]:
             c.F.value = _factor(qp.P_dense)
-        A = qp.A.tocsr()
-        for (rows, A_k, bound, _), sign in zip(c.blocks, c.signs, strict=True):
-            A_k.value = A[rows].toarray()
-            bound.value = qp.l[rows] if sign < 0 else qp.u[rows]
+        if changed["A"]:
+            A = qp.A.tocsr()
+            for rows, A_k, _, _ in c.blocks:
+                A_k.value = A[rows].toarray()
+        if changed["l"] or changed["u"]:
+            for (rows, _, bound, _), sign in zip(c.blocks, c.signs, strict=True):
+                bound.value = qp.l[rows] if sign < 0 else qp.u[rows]
 
     def _solve(self) -> RawResult:
         c = self._compiled
-        qp = self.qp
-        self._set_values(qp, c)
+        if c.owner is not self:  # the cached problem was last filled by another solver
+            self._set_values(self.qp, dict.fromkeys(("P", "q", "A", "l", "u"), True))
         try:
             with warnings.catch_warnings():
                 # cvxpy warns on inaccurate answers; the status says it.
@@ -240,7 +259,7 @@ class CvxpySolver(BaseSolver):
         iterations = int(iters) if iters is not None else 0
         if not status.ok:
             return RawResult(None, None, status, iterations)
-        y = np.zeros(qp.m)
+        y = np.zeros(self._m)
         for (rows, _, _, con), sign in zip(c.blocks, c.signs, strict=True):
             dual = con.dual_value
             if dual is None:
