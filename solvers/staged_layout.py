@@ -14,8 +14,8 @@ A per-sample update then writes the new stage values into a copy of the buffer w
 compiled call (:func:`solvers._staged_kernels.scatter`, which also checks what
 ``QP``/``StagedQP`` would: finite data, no NaN bound, symmetric ``Q_k``/``R_k``,
 ``l <= u``), and :meth:`StagedLayout.qp_of` wraps the buffer as a :class:`QP` that shares
-the setup's sparsity pattern (``indices``/``indptr``, read-only) without building or
-validating sparse matrices again. :meth:`StagedLayout.staged_of` wraps the same buffer as
+the setup's sparsity pattern (``indices``/``indptr``: do not change them in place) without
+building or validating sparse matrices again. :meth:`StagedLayout.staged_of` wraps the same buffer as
 a ``StagedQP`` whose stage arrays are read back from it on first access. A buffer is never
 written after it has been wrapped, so the problems handed out stay what they were.
 """
@@ -66,11 +66,6 @@ def csc_like(template: sp.csc_matrix, data: np.ndarray) -> sp.csc_matrix:
     return mat
 
 
-def _read_only(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
-    return a
-
-
 class StagedLayout:
     """Positions of every stage entry in the native data of the canonical QP (module docstring).
 
@@ -89,7 +84,7 @@ class StagedLayout:
         self._empty_args = [_EMPTY[len(self.shapes[name])] for name in FIELDS]
         self._changed: dict[int, dict[str, bool]] = {}  # flags by bit mask of the given fields
         mats = tuple(
-            sp.csc_matrix((M.data.copy(), _read_only(M.indices.copy()), _read_only(M.indptr.copy())), shape=M.shape)
+            sp.csc_matrix((M.data.copy(), M.indices.copy(), M.indptr.copy()), shape=M.shape)
             for M in (qp.P_upper, qp.P, qp.A)
         )
         self.templates: tuple[sp.csc_matrix, sp.csc_matrix, sp.csc_matrix] = mats  # type: ignore[assignment]
