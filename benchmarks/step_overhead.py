@@ -72,7 +72,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
             over = step - solve
             out[label].append(
                 [float(np.median(step)), float(np.percentile(step, 95)), float(np.median(solve)),
-                 float(np.percentile(solve, 95)), float(np.median(over)), float(np.percentile(over, 95)), t.ok]
+                 float(np.percentile(solve, 95)), float(np.median(over)), float(np.percentile(over, 95)),
+                 t.ok]
             )  # fmt: skip
     return out
 
@@ -80,16 +81,23 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
 def _configs(backends: list[str], vf_backends: list[str], samples: int) -> list[list[Any]]:
     configs: list[list[Any]] = []
     for b in backends:
-        configs.append([f"mhe {b}", "andersson2018", "mhe", {"N": 5, "solver": b}, min(samples, SLOW.get(b, samples))])
+        configs.append(
+            [f"mhe {b}", "andersson2018", "mhe", {"N": 5, "solver": b}, min(samples, SLOW.get(b, samples))]
+        )
     configs.append(["vf newton", "eull2020", "virtual-flux", {"phase": "a", "rho": 10.0}, samples])
     for b in vf_backends:
-        configs.append([f"vf {b}", "eull2020", "virtual-flux", {"phase": "a", "rho": 10.0, "solver": b}, samples])
+        configs.append(
+            [f"vf {b}", "eull2020", "virtual-flux", {"phase": "a", "rho": 10.0, "solver": b}, samples]
+        )
     return configs
 
 
 def _on_tree(tree: str, spec: dict[str, Any]) -> dict[str, Any]:
     """:func:`measure` run by its source in a subprocess with ``tree`` first on the path."""
-    code = inspect.getsource(measure) + "\nimport json, sys\nprint(json.dumps(measure(json.loads(sys.argv[1]))))\n"
+    code = (
+        inspect.getsource(measure)
+        + "\nimport json, sys\nprint(json.dumps(measure(json.loads(sys.argv[1]))))\n"
+    )
     env = {**os.environ, "PYTHONPATH": tree}
     done = subprocess.run(
         [sys.executable, "-c", "from __future__ import annotations\n" + code, json.dumps(spec)],
@@ -117,10 +125,19 @@ def osqp_on_windows(samples: int) -> dict[str, float]:
         steps.append(time.perf_counter() - t0)
         if est.window.full:
             qp = est.solver.qp
-            windows.append((qp.P_upper, qp.q, qp.A, np.maximum(qp.l, -OSQP_INFTY), np.minimum(qp.u, OSQP_INFTY)))
+            windows.append(
+                (qp.P_upper, qp.q, qp.A, np.maximum(qp.l, -OSQP_INFTY), np.minimum(qp.u, OSQP_INFTY))
+            )
     bare = osqp.OSQP()
     P, q, A, l, u = windows[0]
-    bare.setup(P=P.copy(), q=q.copy(), A=A.copy(), l=l, u=u, **{**DEFAULTS, **translate_settings(est.solver.settings, SETTINGS)})
+    bare.setup(
+        P=P.copy(),
+        q=q.copy(),
+        A=A.copy(),
+        l=l,
+        u=u,
+        **{**DEFAULTS, **translate_settings(est.solver.settings, SETTINGS)},
+    )
     ext = bare._solver  # the compiled solver the wrapper calls
     both, alone = [], []
     for P, q, A, l, u in windows[1:]:
@@ -149,7 +166,10 @@ def _table(title: str, res: dict[str, Any], labels: list[str]) -> None:
             continue
         r = np.median(np.array(res[label]), axis=0)
         ratio = r[0] / r[2] if r[2] > 0 else float("nan")
-        print(f"{label:18s} {r[0]:9.1f} {r[1]:8.1f} {r[2]:10.1f} {r[3]:8.1f} {r[4]:9.1f} {r[5]:8.1f} {ratio:10.2f} {r[6]:5.2f}")
+        print(
+            f"{label:18s} {r[0]:9.1f} {r[1]:8.1f} {r[2]:10.1f} {r[3]:8.1f} {r[4]:9.1f} {r[5]:8.1f}"
+            f" {ratio:10.2f} {r[6]:5.2f}"
+        )
     if "vf newton" in res:
         base = float(np.median(np.array(res["vf newton"]), axis=0)[4])
         for label in labels:
@@ -170,7 +190,10 @@ def main() -> None:
     vf = [b for b in VF_BACKENDS if b in have and (args.backends is None or b in args.backends)]
     configs = _configs(backends, vf, args.samples)
     labels = [c[0] for c in configs]
-    print(f"MHE N = 5 on andersson2018, virtual flux on eull2020; {args.samples} samples, {args.repeats} repeats")
+    print(
+        f"MHE N = 5 on andersson2018, virtual flux on eull2020; {args.samples} samples,"
+        f" {args.repeats} repeats"
+    )
     if os.getloadavg()[0] > 1.0:
         print(f"load average {os.getloadavg()[0]:.1f}: figures are slower than on an idle machine")
     mine: dict[str, list] = {label: [] for label in labels}
@@ -192,8 +215,14 @@ def main() -> None:
     if "osqp" in backends:
         r = osqp_on_windows(args.samples)
         print("\nOSQP on the MHE's windows (compiled solver object, warm started by OSQP):")
-        print(f"  update + solve {r['update_solve']:.1f} us, solve {r['solve']:.1f} us; MHE step {r['step']:.1f} us")
-        print(f"  MHE step / (update + solve) = {r['step'] / r['update_solve']:.2f}, step / solve = {r['step'] / r['solve']:.2f}")
+        print(
+            f"  update + solve {r['update_solve']:.1f} us, solve {r['solve']:.1f} us;"
+            f" MHE step {r['step']:.1f} us"
+        )
+        print(
+            f"  MHE step / (update + solve) = {r['step'] / r['update_solve']:.2f},"
+            f" step / solve = {r['step'] / r['solve']:.2f}"
+        )
 
 
 if __name__ == "__main__":

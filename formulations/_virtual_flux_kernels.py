@@ -87,7 +87,9 @@ def newton_kernel(
 
 
 @numba.njit(cache=True)
-def stage_arrays(G, b, A, d, lambda_g, Nw, W, rho, L_inv, psi_r, flux_lb, flux_ub, has_flux, cur_lb, cur_ub, has_cur):  # fmt: skip
+def stage_arrays(
+    G, b, A, d, lambda_g, Nw, W, rho, L_inv, psi_r, flux_lb, flux_ub, has_flux, cur_lb, cur_ub, has_cur
+):  # fmt: skip
     """The one-stage arrays of :meth:`~formulations.virtual_flux.ObserverStep.staged`:
     ``Q (1, 2, 2) = P``, ``q (1, 2)``, ``C (1, nc, 2)``, ``d_lb, d_ub (1, nc)`` (the flux box
     rows ``A``, then the current box rows ``L^-1 A``), new arrays."""

@@ -98,7 +98,9 @@ def _bounds(buf, l0, u0, m):
 
 
 @numba.njit(cache=True)
-def scatter(buf, pos, table, l0, u0, m, rtol, A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub):  # fmt: skip
+def scatter(
+    buf, pos, table, l0, u0, m, rtol, A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub
+):  # fmt: skip
     """Write the given stage arrays (size 0: not given) into ``buf``; an error code, or 0.
 
     Matrices and ``c, q, r`` must be finite, bounds free of NaN, ``Q_k`` and ``R_k``

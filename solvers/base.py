@@ -133,7 +133,9 @@ class BaseSolver(abc.ABC):
         if self._staged is not None and type(self).update_stages is BaseSolver.update_stages:
             self._stage_layout = StagedLayout(self._staged)
             self._native = self._stage_layout.buffer
-            self._stage_layout.scatter(self._native.copy(), (None,) * len(FIELDS))  # compile / load the kernel
+            self._stage_layout.scatter(
+                self._native.copy(), (None,) * len(FIELDS)
+            )  # compile / load the kernel
         t0 = time.perf_counter()
         self._setup(qp)
         self._setup_time = time.perf_counter() - t0

@@ -100,8 +100,8 @@ class QPSolution:
             status.ok
             and x is not None
             and y is not None
-            and bool(np.all(np.isfinite(x)))
-            and bool(np.all(np.isfinite(y)))
+            and bool(np.isfinite(x).all())
+            and bool(np.isfinite(y).all())
         )
         if not usable:
             bad = status if not status.ok else SolveStatus.NUMERICAL_ERROR

@@ -41,7 +41,6 @@ CHANGES: dict[str, tuple[str, ...]] = {
     "d_ub": ("u",),
 }  # fmt: skip
 _EMPTY = {3: np.empty((0, 0, 0)), 2: np.empty((0, 0))}
-_F64 = np.dtype(np.float64)
 _ERRORS = {
     K.NAN: "contains NaN",
     K.NONFINITE: "must be finite",
@@ -124,7 +123,9 @@ class StagedLayout:
             keys = cols.astype(np.int64) * M.shape[0] + rows.astype(np.int64)
             have = _pattern_keys(M)
             p = np.searchsorted(have, keys)
-            found = (p < have.size) & (have[np.minimum(p, max(have.size - 1, 0))] == keys) if have.size else p < 0
+            found = (
+                (p < have.size) & (have[np.minimum(p, max(have.size - 1, 0))] == keys) if have.size else p < 0
+            )
             if every and not found.all():
                 raise InvalidProblemError("internal: a stage entry has no place in the canonical pattern")
             return np.where(found, o + p, -1)
@@ -173,7 +174,7 @@ class StagedLayout:
         for i, v in enumerate(values):
             if v is None:
                 continue
-            if type(v) is not np.ndarray or v.dtype is not _F64 or v.shape != shapes[i]:
+            if type(v) is not np.ndarray or v.dtype.type is not np.float64 or v.shape != shapes[i]:
                 v = self._coerce(FIELDS[i], v)
             args[i] = v
             mask |= 1 << i
@@ -210,8 +211,8 @@ class StagedLayout:
 
     def qp_of(self, buf: np.ndarray) -> QP:
         """The canonical :class:`QP` whose data is ``buf`` (shared: never write ``buf`` again)."""
-        s = self.segments
-        Pu, P, A = (csc_like(t, buf[seg]) for t, seg in zip(self.templates, s[:3], strict=True))
+        s, t = self.segments, self.templates
+        Pu, P, A = csc_like(t[0], buf[s[0]]), csc_like(t[1], buf[s[1]]), csc_like(t[2], buf[s[2]])
         return QP.trusted(P, buf[s[3]], A, buf[s[4]], buf[s[5]], P_upper=Pu)
 
     def staged_of(self, buf: np.ndarray, qp: QP) -> StagedQP:
@@ -272,3 +273,11 @@ class BufferedStagedQP(StagedQP):
     @property
     def nc(self) -> int:
         return self._layout.nc
+
+    @property
+    def n(self) -> int:
+        return self._layout.n
+
+    @property
+    def m(self) -> int:
+        return self._layout.m

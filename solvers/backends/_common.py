@@ -48,7 +48,11 @@ class RowSides:
 def _same_sides(l, u, eq, upper, lower):  # fmt: skip
     for i in range(l.size):
         e = l[i] == u[i]
-        if e != eq[i] or (np.isfinite(u[i]) and not e) != upper[i] or (np.isfinite(l[i]) and not e) != lower[i]:
+        if (
+            e != eq[i]
+            or (np.isfinite(u[i]) and not e) != upper[i]
+            or (np.isfinite(l[i]) and not e) != lower[i]
+        ):
             return False
     return True
 

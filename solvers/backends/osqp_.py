@@ -135,7 +135,9 @@ class OSQPSolver(BaseSolver):
         Ax = qp.A.data if changed["A"] else None
         ext = self._ext
         if ext is None:
-            kwargs = {k: v for k, v in (("q", q), ("l", l), ("u", u), ("Px", Px), ("Ax", Ax)) if v is not None}
+            kwargs = {
+                k: v for k, v in (("q", q), ("l", l), ("u", u), ("Px", Px), ("Ax", Ax)) if v is not None
+            }
             if kwargs:
                 self._solver.update(**kwargs)
             return
@@ -148,7 +150,7 @@ class OSQPSolver(BaseSolver):
         if self._setup_failure is not None:
             return
         x, y = self._zeros if guess is None else guess
-        (self._ext or self._solver).warm_start(x=x, y=y)
+        (self._solver if self._ext is None else self._ext).warm_start(x=x, y=y)
 
     def _solve(self) -> RawResult:
         if self._setup_failure is not None:

@@ -84,7 +84,9 @@ def test_virtual_flux_trajectory_equals_the_rebuild_path(backend: str) -> None:
     out = []
     for est in (fast, ref):
         rows = []
-        for meas, _ in synthetic_run(VF_MOTOR, n=400, omega=OMEGA, i_dq_ref=step_ref, rng=np.random.default_rng(3)):
+        for meas, _ in synthetic_run(
+            VF_MOTOR, n=400, omega=OMEGA, i_dq_ref=step_ref, rng=np.random.default_rng(3)
+        ):
             e = est.step(meas)
             assert e.ok
             rows.append(e.info["i_dq"])
@@ -128,7 +130,22 @@ def test_a_window_staged_qp_is_what_update_stages_received(log) -> None:
             window = est.window.staged()
             problem = est.solver.problem
             assert isinstance(problem, StagedQP)
-            for name in ("A", "B", "c", "Q", "q", "R", "r", "x_lb", "x_ub", "w_lb", "w_ub", "C", "d_lb", "d_ub"):
+            for name in (
+                "A",
+                "B",
+                "c",
+                "Q",
+                "q",
+                "R",
+                "r",
+                "x_lb",
+                "x_ub",
+                "w_lb",
+                "w_ub",
+                "C",
+                "d_lb",
+                "d_ub",
+            ):
                 assert np.array_equal(getattr(problem, name), getattr(window, name)), name
         if k > 40:
             break

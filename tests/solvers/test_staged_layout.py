@@ -37,10 +37,21 @@ def random_window(rng: np.random.Generator, N: int, nx: int, nw: int, nc: int) -
     w_lb, w_ub = box((N, nw))
     d_lb, d_ub = box((N + 1, nc))
     return StagedQP(
-        A=rng.standard_normal((N, nx, nx)), B=rng.standard_normal((N, nx, nw)), c=rng.standard_normal((N, nx)),
-        Q=sym(N + 1, nx), q=rng.standard_normal((N + 1, nx)), R=sym(N, nw), r=rng.standard_normal((N, nw)),
-        x_lb=x_lb, x_ub=x_ub, w_lb=w_lb, w_ub=w_ub, C=rng.standard_normal((N + 1, nc, nx)), d_lb=d_lb, d_ub=d_ub,
-    )  # fmt: skip
+        A=rng.standard_normal((N, nx, nx)),
+        B=rng.standard_normal((N, nx, nw)),
+        c=rng.standard_normal((N, nx)),
+        Q=sym(N + 1, nx),
+        q=rng.standard_normal((N + 1, nx)),
+        R=sym(N, nw),
+        r=rng.standard_normal((N, nw)),
+        x_lb=x_lb,
+        x_ub=x_ub,
+        w_lb=w_lb,
+        w_ub=w_ub,
+        C=rng.standard_normal((N + 1, nc, nx)),
+        d_lb=d_lb,
+        d_ub=d_ub,
+    )
 
 
 def _fields(s: StagedQP, names: tuple[str, ...] = FIELDS) -> dict[str, np.ndarray]:
@@ -114,7 +125,9 @@ def test_scatter_rejects_what_stagedqp_rejects() -> None:
 
 def _settings(name: str) -> SolverSettings:
     base = spec(name).settings
-    return SolverSettings(eps_abs=base.eps_abs, eps_rel=base.eps_rel, max_iter=base.max_iter, warm_start=False)
+    return SolverSettings(
+        eps_abs=base.eps_abs, eps_rel=base.eps_rel, max_iter=base.max_iter, warm_start=False
+    )
 
 
 def _windows(seed: int) -> tuple[StagedQP, StagedQP]:
