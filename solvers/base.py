@@ -131,11 +131,9 @@ class BaseSolver(abc.ABC):
         self._update_time = 0.0
         self._stage_layout = self._native = None
         if self._staged is not None and type(self).update_stages is BaseSolver.update_stages:
-            self._stage_layout = StagedLayout(self._staged)
-            self._native = self._stage_layout.buffer
-            self._stage_layout.scatter(
-                self._native.copy(), (None,) * len(FIELDS)
-            )  # compile / load the kernel
+            layout = StagedLayout(self._staged)
+            layout.scatter(layout.buffer.copy(), (None,) * len(FIELDS))  # compiles / loads the kernel
+            self._stage_layout, self._native = layout, layout.buffer
         t0 = time.perf_counter()
         self._setup(qp)
         self._setup_time = time.perf_counter() - t0
@@ -185,9 +183,10 @@ class BaseSolver(abc.ABC):
         self._qp = old.with_values(P=qp.P, q=qp.q, A=qp.A, l=qp.l, u=qp.u)
         self._staged = staged
         layout = self._stage_layout
-        same_shape = staged is not None and layout is not None and staged.N == layout.N and (
-            staged.nx, staged.nw, staged.nc) == (layout.nx, layout.nw, layout.nc)  # fmt: skip
-        self._native = layout.pack(self._qp) if same_shape else None  # type: ignore[union-attr]
+        dims = None if staged is None else (staged.N, staged.nx, staged.nw, staged.nc)
+        self._native = None  # stage-wise again only for a window of the set-up shape
+        if layout is not None and dims == (layout.N, layout.nx, layout.nw, layout.nc):
+            self._native = layout.pack(self._qp)
         t0 = time.perf_counter()
         self._update(self._qp, changed=dict.fromkeys(("P", "q", "A", "l", "u"), True))
         self._update_time = time.perf_counter() - t0

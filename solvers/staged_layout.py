@@ -107,9 +107,19 @@ class StagedLayout:
         self.pos = np.concatenate(chunks).astype(np.int64) if chunks else np.zeros(0, dtype=np.int64)
         self.table = table
         self.buffer = self.pack(qp)
-        for name in FIELDS:  # the layout reproduces the window it was made from
-            if not np.array_equal(self.gather(name, self.buffer), getattr(staged, name)):
-                raise InvalidProblemError(f"internal: the layout of {name} does not match StagedQP.to_qp")
+        self._check(staged)
+
+    def _check(self, staged: StagedQP) -> None:
+        """The layout reproduces the window it was made from, both ways (a guard against a
+        change of ``StagedQP.to_qp`` that this layout would not follow)."""
+        blank = self.buffer.copy()
+        blank[self.pos[self.pos >= 0]] = np.nan
+        self.scatter(blank, tuple(getattr(staged, name) for name in FIELDS))
+        same = np.array_equal(blank, self.buffer) and all(
+            np.array_equal(self.gather(name, self.buffer), getattr(staged, name)) for name in FIELDS
+        )
+        if not same:
+            raise InvalidProblemError("internal: the stage layout does not match StagedQP.to_qp")
 
     def _destinations(self, s: StagedQP, off: np.ndarray) -> dict[str, tuple[list[np.ndarray], bool]]:
         """Field -> (position arrays shaped like the field, one per destination; negated)."""
