@@ -7,8 +7,9 @@ parameter against the kind's declaration *before anything runs*, expands the swe
 cases, and calls ``kind.run(seed=..., **params)`` once per case and seed.
 
 Metric names: wall-clock measurements (which differ from run to run) carry ``solve_time``,
-``turnaround`` or ``wall_time`` in their name (see :func:`is_timing_metric`); every other
-metric is a deterministic function of the case's parameters and seed.
+``step_time``, ``overhead``, ``turnaround`` or ``wall_time`` in their name (see
+:func:`is_timing_metric`); every other metric is a deterministic function of the case's
+parameters and seed.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import numpy as np
 from mhe_drive.errors import ConfigError
 
 if TYPE_CHECKING:
-    from mhe_drive.experiments.figures import FigureFunction
+    from mhe_drive.experiments.figures import FigureFunction, FigureInput
 
 _KIND = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*")
 
@@ -93,7 +94,7 @@ class CaseResult:
     series: Mapping[str, np.ndarray] = field(default_factory=dict)
 
 
-TIMING_MARKERS = ("solve_time", "turnaround", "wall_time")
+TIMING_MARKERS = ("solve_time", "step_time", "overhead", "turnaround", "wall_time")
 
 
 def is_timing_metric(name: str) -> bool:
@@ -124,6 +125,10 @@ class CaseKind:
     figures
         The kind's own figures (:data:`~mhe_drive.experiments.figures.FigureFunction`), drawn
         by the report of an experiment of this kind after the generic ones.
+    report
+        The kind's own report sections: each takes the same
+        :class:`~mhe_drive.experiments.figures.FigureInput` as a figure function and returns
+        Markdown lines, written after the generic results tables.
     """
 
     run: Callable[..., CaseResult]
@@ -132,6 +137,7 @@ class CaseKind:
     check: Callable[[Mapping[str, Any]], None] | None = None
     metrics: tuple[str, ...] = ()
     figures: tuple[FigureFunction, ...] = ()
+    report: tuple[Callable[[FigureInput], list[str]], ...] = ()
 
     def validate(self, params: Mapping[str, Any]) -> dict[str, Any]:
         """Complete ``params`` with defaults and check each; unknown keys are errors."""
@@ -155,6 +161,7 @@ KIND_MODULES: dict[str, str] = {
     "paper001": "mhe_drive.papers.p001",
     "paper002": "mhe_drive.papers.p002",
     "generalization": "mhe_drive.experiments.generalization",
+    "solvers": "mhe_drive.experiments.solver_comparison",
 }
 
 

@@ -15,6 +15,9 @@ An experiment file has four tables::
     [sweep]                          # axes -> lists of values, cartesian product, in file order
     estimator = ["af-observer", "mhe"]
     "estimator_options.N" = [1, 2]   # a dotted axis sets one key of a table parameter
+    # solver = "all"                 # every allowed value of the parameter, as the kind
+                                     # declares them when the file is read (e.g. every QP
+                                     # backend installed here)
 
     [quick]                          # overrides of the quick form (mhe-drive run --quick)
     seeds = 1
@@ -169,10 +172,28 @@ def _parse_seeds(where: str, value: Any) -> tuple[int, ...]:
     raise ConfigError(f"{where} = {value!r}: expected an int (number of seeds) or a list of ints")
 
 
-def _parse_sweep(where: str, value: Any) -> dict[str, tuple[Any, ...]]:
+#: a sweep axis written as this string takes every allowed value of its parameter
+ALL_VALUES = "all"
+
+
+def _all_values(kind_name: str, where: str, axis: str) -> list[Any]:
+    """The allowed values of the kind's parameter ``axis`` (a sweep axis written ``"all"``)."""
+    param = find_case_kind(kind_name).parameters.get(axis)
+    allowed = param.allowed() if param is not None else None
+    if not allowed:
+        raise ConfigError(
+            f"{where}.{axis} = {ALL_VALUES!r}: only a parameter of {kind_name!r} with a declared list of "
+            "allowed values can sweep all of them; give a list of values"
+        )
+    return list(allowed)
+
+
+def _parse_sweep(where: str, value: Any, kind_name: str = "") -> dict[str, tuple[Any, ...]]:
     table = _expect_table(where, value)
     sweep: dict[str, tuple[Any, ...]] = {}
     for axis, values in table.items():
+        if values == ALL_VALUES and kind_name:
+            values = _all_values(kind_name, where, axis)
         if not isinstance(values, list) or not values:
             raise ConfigError(f"{where}.{axis} = {values!r}: expected a non-empty list of values")
         encoded = [_canonical(v) for v in values]
@@ -230,7 +251,7 @@ def _apply_quick(
     for key, value in _expect_table("quick.parameters", q.get("parameters", {})).items():
         parameters[key] = value
         sweep.pop(key, None)
-    for axis, values in _parse_sweep("quick.sweep", q.get("sweep", {})).items():
+    for axis, values in _parse_sweep("quick.sweep", q.get("sweep", {}), header["kind"]).items():
         sweep[axis] = values
         parameters.pop(axis, None)
 
@@ -266,7 +287,7 @@ def parse_experiment(
         raise ConfigError("missing table [experiment] (with name, kind and seeds)")
     header = _parse_header(_expect_table("experiment", data["experiment"]))
     parameters = dict(_expect_table("parameters", data.get("parameters", {})))
-    sweep = _parse_sweep("sweep", data.get("sweep", {}))
+    sweep = _parse_sweep("sweep", data.get("sweep", {}), header["kind"])
     _apply_quick(data, quick, header, parameters, sweep)
     _check_names(parameters, sweep)
     return ExperimentConfig(**header, parameters=parameters, sweep=sweep, quick=quick, source=text)

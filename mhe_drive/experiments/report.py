@@ -2,8 +2,10 @@
 
 Sections: what ran (kind, seeds, cases, versions, commit), the fixed parameters and sweep
 axes, one table per group of metrics (rows: cases; cells: mean over seeds, with the standard
-deviation and the number of seeds when there are several), the figures, and the cases that
-failed or have not run yet.
+deviation and the number of seeds when there are several; "not reported" where a case has no
+value of that metric), the case kind's own sections (:attr:`CaseKind.report
+<mhe_drive.experiments.cases.CaseKind.report>`), the figures, and the cases that failed or
+have not run yet.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mhe_drive.experiments.figures import FigureSet, draw_all, ordered_unique, summarize
+from mhe_drive.experiments.figures import FigureInput, FigureSet, draw_all, ordered_unique, summarize
 from mhe_drive.experiments.results import ResultsDir
 
 if TYPE_CHECKING:
@@ -24,6 +26,7 @@ if TYPE_CHECKING:
     from mhe_drive.experiments.config import ExperimentConfig
 
 METRICS_PER_TABLE = 6
+NOT_REPORTED = "not reported"
 IMAGE_SUFFIXES = (".png", ".svg", ".jpg", ".jpeg")
 
 
@@ -40,7 +43,7 @@ def _fmt(x: float) -> str:
 
 def _cell(values: np.ndarray) -> str:
     if values.size == 0:
-        return ""
+        return NOT_REPORTED
     if values.size == 1:
         return _fmt(float(values[0]))
     return f"{_fmt(float(np.mean(values)))} ± {_fmt(float(np.std(values, ddof=1)))} (n={values.size})"
@@ -118,6 +121,25 @@ def _results_lines(table: pa.Table) -> list[str]:
     ]
 
 
+def _kind_lines(results: ResultsDir, config: ExperimentConfig) -> list[str]:
+    """The case kind's own report sections; one that raises is named, not raised."""
+    sections = config.case_kind().report
+    if not sections:
+        return []
+    data = FigureInput(
+        results.load_table().to_pandas(), results.series_by_case(), results.case_params(),
+        results.path / "figures",
+    )  # fmt: skip
+    lines: list[str] = []
+    for section in sections:
+        try:
+            lines += section(data)
+        except Exception as exc:  # one broken section must not cost the report the rest
+            name = getattr(section, "__name__", repr(section))
+            lines += [f"Report section {name} failed: {type(exc).__name__}: {exc}", ""]
+    return lines
+
+
 def _figure_lines(figures: FigureSet) -> list[str]:
     lines: list[str] = []
     if figures.figures:
@@ -158,6 +180,7 @@ def build_report(results: ResultsDir) -> ReportOutcome:
     lines = _summary_lines(results, len(stored), missing)
     lines += _configuration_lines(config)
     lines += _results_lines(results.load_table())
+    lines += _kind_lines(results, config)
     lines += _figure_lines(figures)
     lines += _unfinished_lines(results, missing)
     path = results.path / "report.md"
