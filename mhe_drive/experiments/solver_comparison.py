@@ -256,26 +256,28 @@ class Replay:
         return run_estimator(estimator, meas, len(self.meas))
 
 
-def estimator_options(params: Mapping[str, Any], backend: str) -> dict[str, Any]:
-    """The estimator's options on ``backend``, with :func:`matched_settings` when asked for."""
+def estimator_options(params: Mapping[str, Any], backend: str, reference: bool = False) -> dict[str, Any]:
+    """The estimator's options on ``backend``: with ``matched_accuracy``, or for the ``reference``
+    estimate, ``solver_settings`` = :func:`matched_settings`; else as given."""
     options = dict(params["estimator_options"])
     if "solver" in options:
         raise ConfigError("estimator_options.solver: the backend is the parameter solver; leave it out")
-    if params["matched_accuracy"]:
-        if "solver_settings" in options:
-            raise ConfigError(
-                "estimator_options.solver_settings and matched_accuracy = true both set the backend's "
-                "settings; keep one (matched_accuracy = false to give your own)"
-            )
+    if params["matched_accuracy"] and "solver_settings" in options:
+        raise ConfigError(
+            "estimator_options.solver_settings and matched_accuracy = true both set the backend's "
+            "settings; keep one (matched_accuracy = false to give your own)"
+        )
+    if params["matched_accuracy"] or reference:
         options["solver_settings"] = matched_settings(backend)
     return options
 
 
-def make(params: Mapping[str, Any], drive: DriveParameters, backend: str) -> Estimator:
+def make(
+    params: Mapping[str, Any], drive: DriveParameters, backend: str, reference: bool = False
+) -> Estimator:
     """The case's estimator on ``backend`` (see :func:`estimator_options`)."""
-    estimator = build_estimator(
-        params["estimator"], drive, estimator_options(params, backend), params["estimator_errors"], backend
-    )
+    options = estimator_options(params, backend, reference)
+    estimator = build_estimator(params["estimator"], drive, options, params["estimator_errors"], backend)
     if estimator is None:  # the parameter's choices exclude "none"
         raise ConfigError("solvers.comparison needs an estimator that solves a QP")
     return estimator
@@ -327,7 +329,7 @@ def run_comparison(*, seed: int, **params: Any) -> CaseResult:
     series = {"t": result.t, "solve_time": trace.solve_time, "step_time": step_time,
               "timed": timed_samples(trace.solve_time, keep), "ok": trace.ok}  # fmt: skip
     if "theta" in provides:
-        reference = replay.run(make(params, replay.drive, params["reference"]))
+        reference = replay.run(make(params, replay.drive, params["reference"], reference=True))
         diff = np.degrees(wrap_to_pi(trace.theta_hat - reference.theta_hat))
         metrics["theta_diff_rms_deg"] = rms(diff[keep])
         series.update(theta_diff_deg=diff, theta_err_deg=errors["theta_err_deg"])
@@ -398,7 +400,7 @@ def _check(params: Mapping[str, Any]) -> None:
             "replays a recorded run and supports none"
         )
     make(params, drive, params["solver"])
-    make(params, drive, params["reference"])
+    make(params, drive, params["reference"], reference=True)
 
 
 CASE_KINDS = {

@@ -175,31 +175,39 @@ def comparison_section(data: FigureInput) -> list[str]:
     return lines
 
 
-def step_time_figure(data: FigureInput) -> list[Path]:
-    """Empirical CDF of the per-sample step time, one curve per backend, one panel per group."""
-    groups = _groups(data)
-    panels = [(label, [c for c in cases if c in data.series]) for label, cases in groups.items()]
+def draw_step_times(data: FigureInput) -> Any:
+    """The figure of :func:`step_time_figure`, or ``None`` when no case has step times."""
+    panels = [(label, [c for c in cases if c in data.series]) for label, cases in _groups(data).items()]
     panels = [(label, cases) for label, cases in panels if cases]
     if not panels:
-        return []
+        return None
     _, period = _common(data)
     fig, axes = new_figure(len(panels), width=8.0, height=4.2)
     for ax, (label, cases) in zip(axes[:, 0], panels):
         for i, case in enumerate(cases):
             series = data.series[case]
-            timed = np.asarray(series["timed"], dtype=bool)
-            t_us = np.sort(1e6 * np.asarray(series["step_time"], dtype=float)[timed])
-            if t_us.size == 0:
-                continue
-            frac = np.arange(1, t_us.size + 1) / t_us.size
-            style = ("-", "--", ":")[(i // 10) % 3]
-            ax.step(t_us, frac, where="post", ls=style, color=f"C{i % 10}", label=_backend(data, case))
+            t_us = np.sort(
+                1e6 * np.asarray(series["step_time"], dtype=float)[np.asarray(series["timed"], bool)]
+            )
+            if t_us.size:
+                fraction = np.arange(1, t_us.size + 1) / t_us.size
+                style = ("-", "--", ":")[(i // 10) % 3]
+                ax.step(
+                    t_us, fraction, where="post", ls=style, color=f"C{i % 10}", label=_backend(data, case)
+                )
         if math.isfinite(period):
             ax.axvline(period, color="k", lw=0.8, ls="-.", label=f"sample period {period:.0f} us")
         ax.set_xscale("log")
         ax.set_xlabel("step time per sample [us] (log scale)")
         ax.set_ylabel("fraction of samples <= time")
-        ax.set_title(f"Estimator step time per sample ({label})", fontsize=10)
+        ax.set_title(f"Estimator step time per sample, empirical CDF ({label})", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    return [save_png(fig, data.out_dir, "step_time_cdf")]
+    return fig
+
+
+def step_time_figure(data: FigureInput) -> list[Path]:
+    """Empirical CDF of the per-sample step time, one curve per backend (named by the backend),
+    one panel per group, the sample period marked; ``figures/step_time_cdf.png``."""
+    fig = draw_step_times(data)
+    return [] if fig is None else [save_png(fig, data.out_dir, "step_time_cdf")]
