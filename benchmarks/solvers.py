@@ -26,10 +26,21 @@ windows, against Clarabel at eps 1e-10 and against the exact KKT point of the wi
 active-set method of ``kkt-riccati`` at eps 1e-10, cold); benchmarks/README.md says how to
 read them.
 
+Then the MHE in the loop (``--part loop``; kind ``solvers.comparison``,
+:mod:`mhe_drive.experiments.solver_comparison`, the same code as
+``experiments/solver_comparison.toml``): per backend and N, on one sensor-fed run of the
+``andersson2018`` torque step that every backend sees the same, the backend's solve time
+(``Estimate.solve_time``), the estimator's whole ``step()`` time and their difference, the
+overhead (p50 / p95 / max), iterations, the error against the exact KKT point of each window
+(Clarabel at eps 1e-12, cold) and the angle difference from the estimate on ``kkt-riccati``,
+each backend at the eps that gives it the same accuracy (``matched_settings``). Printed as the
+experiment report's section, with the sample period and the backends too slow for it, or
+flagging more than 1 % of their samples, named in words.
+
 Usage::
 
     python -m benchmarks.solvers [--quick] [--N 5 50] [--backends kkt-riccati osqp]
-                                 [--samples 300] [--eps 1e-6]
+                                 [--samples 300] [--eps 1e-6] [--part windows|loop|both]
 
 (run from the repository root as a module: as a script, this file's name would shadow the
 ``solvers`` package).
@@ -46,10 +57,15 @@ import argparse  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Iterator  # noqa: E402
 from dataclasses import dataclass, replace  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
 
 import solvers  # noqa: E402
+from mhe_drive.experiments.figures import FigureInput  # noqa: E402
+from mhe_drive.experiments.solver_comparison import CASE_KINDS  # noqa: E402
+from mhe_drive.experiments.solver_comparison_report import comparison_section  # noqa: E402
 from mhe_drive.signals import inverse_park  # noqa: E402
 from solvers import SolverSettings, StagedQP  # noqa: E402
 from solvers.kkt.riccati import RiccatiKKTSolver  # noqa: E402
@@ -57,6 +73,9 @@ from solvers.kkt.riccati import RiccatiKKTSolver  # noqa: E402
 FAST = "kkt-riccati[fast]"
 FAST_AS = "kkt-riccati[fast,active-set]"
 HORIZONS = (1, 2, 5, 10, 20, 50)
+LOOP_HORIZONS = (1, 5)  # the MHE in the loop (N = 2 with --quick)
+LOOP_PROFILE = "andersson2018-torque-step"
+LOOP_TS = 1.0 / 8000.0  # s, the andersson2018 drive's sample period
 _FIELDS = ("A", "B", "c", "Q", "q", "R", "r", "x_lb", "x_ub", "w_lb", "w_ub", "C", "d_lb", "d_ub")
 
 
@@ -273,7 +292,7 @@ def print_table(rows: list[Row], horizons: tuple[int, ...]) -> None:
     """One block per ``N``, the backends sorted by median solve time."""
     header = (
         f"{'backend':24s} {'N':>3s} {'median us':>10s} {'p95 us':>9s} {'step us':>8s}"
-        f" {'iters':>5s} {'err clar':>8s} {'err kkt':>8s} {'fail':>4s} {'x fastest':>9s}"
+        f" {'iters':>12s} {'err clar':>8s} {'err kkt':>8s} {'fail':>4s} {'x fastest':>9s}"
     )
     print(header)
     print("-" * len(header))
@@ -285,9 +304,10 @@ def print_table(rows: list[Row], horizons: tuple[int, ...]) -> None:
         for r in sorted(group, key=lambda r: float(np.median(r.solve_us))):
             med = float(np.median(r.solve_us))
             step = f"{np.median(r.step_us):8.1f}" if r.step_us is not None else f"{'':8s}"
+            its = f"{np.median(r.iterations):12.0f}" if np.any(r.iterations > 0) else f"{'not reported':>12s}"
             print(
                 f"{r.backend:24s} {N:3d} {med:10.1f} {np.percentile(r.solve_us, 95):9.1f} {step}"
-                f" {np.median(r.iterations):5.0f} {r.error:8.1e} {r.error_exact:8.1e} {r.failures:4d}"
+                f" {its} {r.error:8.1e} {r.error_exact:8.1e} {r.failures:4d}"
                 f" {med / best:9.2f}"
             )
         print()
@@ -316,14 +336,57 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument(
         "--eps", type=float, default=1e-6, help="eps_abs = eps_rel of every backend (default 1e-6)"
     )
+    ap.add_argument(
+        "--part",
+        choices=("windows", "loop", "both"),
+        default="both",
+        help="the backends on the windows alone, the MHE in the loop, or both (default)",
+    )
     return ap.parse_args(argv)
+
+
+def loop_comparison(backends: list[str], horizons: tuple[int, ...], samples: int, seed: int) -> list[str]:
+    """The MHE in the loop on every backend and N (see the module docstring): the report section."""
+    kind = CASE_KINDS["comparison"]
+    rows: list[dict[str, object]] = []
+    params: dict[str, dict[str, object]] = {}
+    for N in horizons:
+        for name in backends:
+            case = f"solver={name},N={N}"
+            p = kind.validate(
+                {"profile": LOOP_PROFILE, "duration": samples * LOOP_TS, "solver": name,
+                 "estimator_options": {"N": N}, "kkt_every": 1 if samples <= 100 else 5}
+            )  # fmt: skip
+            metrics = kind.run(seed=seed, **p).metrics
+            params[case] = p
+            rows += [{"case": case, "solver": name, "N": N, "seed": seed, "metric": k, "value": v}
+                     for k, v in metrics.items()]  # fmt: skip
+            print(
+                f"  {name}, N = {N}: step p50 {metrics.get('step_time_p50_us', float('nan')):.1f} us",
+                flush=True,
+            )
+    return comparison_section(FigureInput(pd.DataFrame(rows), {}, params, out_dir=Path(".")))
 
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    horizons = tuple(args.N or ((1, 5, 50) if args.quick else HORIZONS))
     samples = args.samples or (60 if args.quick else 300)
-    backends = args.backends or (solvers.available_solvers() + [FAST, FAST_AS])
+    if args.part in ("windows", "both"):
+        horizons = tuple(args.N or ((1, 5, 50) if args.quick else HORIZONS))
+        windows_table(
+            args, horizons, samples, args.backends or (solvers.available_solvers() + [FAST, FAST_AS])
+        )
+    if args.part in ("loop", "both"):
+        horizons = tuple(args.N or ((2,) if args.quick else LOOP_HORIZONS))
+        backends = [b for b in (args.backends or solvers.available_solvers()) if b not in (FAST, FAST_AS)]
+        print(f"\nMHE in the loop, {samples} samples of {LOOP_PROFILE}:", flush=True)
+        print("\n".join(loop_comparison(backends, horizons, samples, args.seed)))
+
+
+def windows_table(
+    args: argparse.Namespace, horizons: tuple[int, ...], samples: int, backends: list[str]
+) -> None:
+    """Every backend on the MHE-shaped windows alone (the first part of the module docstring)."""
     settings = SolverSettings(eps_abs=args.eps, eps_rel=args.eps, max_iter=200, warm_start=True)
     ref_settings = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, warm_start=False)
     exact_settings = replace(ref_settings, options={"method": "active-set"})

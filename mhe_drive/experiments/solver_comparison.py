@@ -23,7 +23,7 @@ One case runs:
    same log, same settings rule.
 
 Settings: with ``matched_accuracy`` (the default) each backend takes
-:func:`matched_settings`, eps chosen so that every backend's answers are within
+:func:`matched_settings` (:data:`MATCHED`), eps and options chosen so that every backend's answers are within
 ``target_error`` of the exact KKT points (the ``kkt_error_max`` column verifies it, and the
 report names a backend that misses it); without it, the estimator's own defaults or
 ``estimator_options.solver_settings``.
@@ -80,26 +80,25 @@ WARMUP = 40
 STAGED_FIELDS = ("A", "B", "c", "Q", "q", "R", "r", "x_lb", "x_ub", "w_lb", "w_ub", "C", "d_lb", "d_ub")
 QUANTILES = (("p50", 50.0), ("p95", 95.0), ("max", 100.0))
 
-#: eps_abs = eps_rel per backend with ``matched_accuracy``; any other backend takes
-#: :data:`EPS_FIRST_ORDER` when :func:`solvers.solver_traits` calls it first-order, else
-#: :data:`EPS_DEFAULT`. Chosen by measurement (docs/qp.md, "Comparing backends").
-MATCHED_EPS: dict[str, float] = {
-    "kkt-riccati": 1e-7,  # the active-set method: exact up to rounding at any eps
-    "qpsolvers:daqp": 1e-7,  # active set
-    "qpsolvers:quadprog": 1e-7,  # active set (exact; no eps of its own)
-    "qpsolvers:highs": 1e-7,  # active set
+#: ``solver_settings`` per backend with ``matched_accuracy``: eps_abs = eps_rel and any option
+#: that accuracy needs. A backend not listed takes :data:`EPS_DEFAULT` (every kind of method
+#: reached the target at it on the MHE windows). Chosen by measurement (docs/qp.md, "Comparing
+#: backends"): at the MHE's default 1e-7, interior-point and first-order backends were up to
+#: 5e-5 from the exact KKT points over a 0.15 s run; at 1e-9 within 1.2e-7.
+MATCHED: dict[str, dict[str, Any]] = {
+    # active-set methods: exact up to rounding at their default eps
+    "kkt-riccati": {"eps_abs": 1e-7, "eps_rel": 1e-7},  # the MHE's default: its active-set method
+    "qpsolvers:daqp": {"eps_abs": 1e-7, "eps_rel": 1e-7},
+    "qpsolvers:quadprog": {"eps_abs": 1e-7, "eps_rel": 1e-7},
+    # HiGHS regularizes its QP by 1e-7 by default: 4e-5 from the exact points at any eps
+    "qpsolvers:highs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "options": {"qp_regularization_value": 1e-12}},
 }
 EPS_DEFAULT = 1e-9
-EPS_FIRST_ORDER = 1e-9
 
 
 def matched_settings(backend: str) -> dict[str, Any]:
-    """The ``solver_settings`` of ``backend`` with ``matched_accuracy`` (see :data:`MATCHED_EPS`)."""
-    if backend in MATCHED_EPS:
-        eps = MATCHED_EPS[backend]
-    else:
-        eps = EPS_FIRST_ORDER if solvers.solver_traits(backend).first_order else EPS_DEFAULT
-    return {"eps_abs": eps, "eps_rel": eps}
+    """The ``solver_settings`` of ``backend`` with ``matched_accuracy`` (see :data:`MATCHED`)."""
+    return dict(MATCHED.get(backend, {"eps_abs": EPS_DEFAULT, "eps_rel": EPS_DEFAULT}))
 
 
 def copy_problem(problem: QP | StagedQP) -> QP | StagedQP:
