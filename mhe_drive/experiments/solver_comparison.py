@@ -23,10 +23,11 @@ One case runs:
    same log, same settings rule.
 
 Settings: with ``matched_accuracy`` (the default) each backend takes
-:func:`matched_settings` (:data:`MATCHED`), eps and options chosen so that every backend's answers are within
-``target_error`` of the exact KKT points (the ``kkt_error_max`` column verifies it, and the
-report names a backend that misses it); without it, the estimator's own defaults or
-``estimator_options.solver_settings``.
+:func:`matched_settings` (:data:`MATCHED`), eps and options chosen so that every backend's
+answers are within ``target_error`` of the exact KKT points (the ``kkt_error_max`` column
+verifies it, and the report names a backend that misses it); without it, the estimator's own
+defaults or ``estimator_options.solver_settings``. The reference estimate always takes its
+matched settings.
 
 Metrics (samples after ``skip``; times over the samples on which the backend was called,
 except the first, which includes its setup): ``sample_period_us``; ``solve_time_p50_us``,
@@ -84,7 +85,7 @@ QUANTILES = (("p50", 50.0), ("p95", 95.0), ("max", 100.0))
 #: that accuracy needs. A backend not listed takes :data:`EPS_DEFAULT` (every kind of method
 #: reached the target at it on the MHE windows). Chosen by measurement (docs/qp.md, "Comparing
 #: backends"): at the MHE's default 1e-7, interior-point and first-order backends were up to
-#: 5e-5 from the exact KKT points over a 0.15 s run; at 1e-9 within 1.2e-7.
+#: 5e-5 from the exact KKT points over a 0.15 s run; at 1e-9 within 4.3e-7.
 MATCHED: dict[str, dict[str, Any]] = {
     # active-set methods: exact up to rounding at their default eps
     "kkt-riccati": {"eps_abs": 1e-7, "eps_rel": 1e-7},  # the MHE's default: its active-set method
@@ -121,7 +122,8 @@ class WindowCapture:
     def __init__(self, inner: Any) -> None:
         self.inner = inner
         self.windows: list[tuple[QP | StagedQP, np.ndarray | None]] = []
-        self._staged: StagedQP | None = None
+        self._staged: StagedQP | None = None  # the fast path's problem, followed
+        self._given: QP | StagedQP | None = None  # the problem last given whole
 
     def __getattr__(self, name: str) -> Any:
         if name == "inner":  # not set yet (e.g. while being copied)
@@ -130,6 +132,7 @@ class WindowCapture:
 
     def setup(self, problem: QP | StagedQP) -> None:
         self.inner.setup(problem)
+        self._given = problem
         self._staged = None
         if isinstance(problem, StagedQP):
             self._staged = StagedQP(**{k: np.array(getattr(problem, k)) for k in STAGED_FIELDS})
@@ -138,6 +141,14 @@ class WindowCapture:
         if self._staged is None:
             raise ConfigError("the stage-wise fast path before setup(StagedQP): nothing to follow")
         return self._staged
+
+    def update_problem(self, problem: QP | StagedQP) -> None:
+        self.inner.update_problem(problem)
+        self._given = problem
+
+    def update(self, **values: Any) -> None:
+        self.inner.update(**values)
+        self._given = None  # the canonical problem changed in place: read it back at the solve
 
     def update_stages(self, **stages: np.ndarray) -> None:
         self.inner.update_stages(**stages)
@@ -148,7 +159,8 @@ class WindowCapture:
 
     def solve(self, *args: Any, **kwargs: Any) -> Any:
         sol = self.inner.solve(*args, **kwargs)
-        self.windows.append((copy_problem(self.inner.problem), sol.x.copy() if sol.status.ok else None))
+        solved = self._given if self._given is not None else self.inner.problem
+        self.windows.append((copy_problem(solved), sol.x.copy() if sol.status.ok else None))
         return sol
 
     def solve_fast(self, *args: Any, **kwargs: Any) -> Any:
