@@ -7,7 +7,7 @@ parameter against the kind's declaration *before anything runs*, expands the swe
 cases, and calls ``kind.run(seed=..., **params)`` once per case and seed.
 
 Metric names: wall-clock measurements (which differ from run to run) carry ``solve_time``,
-``step_time``, ``overhead``, ``turnaround`` or ``wall_time`` in their name (see
+``step_time``, ``overhead``, ``turnaround``, ``wall_time`` or ``load_average`` in their name (see
 :func:`is_timing_metric`); every other metric is a deterministic function of the case's
 parameters and seed.
 """
@@ -94,7 +94,7 @@ class CaseResult:
     series: Mapping[str, np.ndarray] = field(default_factory=dict)
 
 
-TIMING_MARKERS = ("solve_time", "step_time", "overhead", "turnaround", "wall_time")
+TIMING_MARKERS = ("solve_time", "step_time", "overhead", "turnaround", "wall_time", "load_average")
 
 
 def is_timing_metric(name: str) -> bool:

@@ -36,12 +36,14 @@ of the per-sample ``step - solve``); ``iterations_p50``, ``iterations_max`` (abs
 backend reports none: it reports 0 on every solved sample); ``kkt_error_p50``,
 ``kkt_error_max``, ``kkt_windows`` (windows checked); ``theta_diff_rms_deg`` (RMS of the
 wrapped angle difference from the reference backend's estimate [electrical deg]);
-``flagged_fraction`` (``Estimate.ok`` false); and the errors against the simulated truth
-``theta_err_rms_deg``, ``omega_err_rms``, ``i_err_rms``.
+``flagged_fraction`` (``Estimate.ok`` false); the errors against the simulated truth
+``theta_err_rms_deg``, ``omega_err_rms``, ``i_err_rms``; and ``load_average_1min``, the
+machine's load after the timed pass (times on a loaded machine include waits for a CPU).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -323,6 +325,16 @@ def _accuracy_pass(params: Mapping[str, Any], replay: Replay) -> dict[str, float
     return metrics
 
 
+def load_average() -> dict[str, float]:
+    """``load_average_1min``, the machine's 1-minute load average (Unix; nothing elsewhere), and
+    ``load_average_cpus``, its CPU count: the times of a loaded machine include waits for a CPU."""
+    try:
+        load = float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return {}
+    return {"load_average_1min": load, "load_average_cpus": float(os.cpu_count() or 0)}
+
+
 def run_comparison(*, seed: int, **params: Any) -> CaseResult:
     """One case (see the module docstring)."""
     replay = Replay.of(params, seed)
@@ -335,7 +347,7 @@ def run_comparison(*, seed: int, **params: Any) -> CaseResult:
         omega=result.omega if "omega" in provides else None, i_ab=result.i_ab if "i_ab" in provides else None,
     )  # fmt: skip
     metrics = {"sample_period_us": 1e6 * replay.drive.Ts, **solver_eps(estimator)}
-    metrics |= timing_metrics(trace.solve_time, step_time, trace.iterations, keep)
+    metrics |= timing_metrics(trace.solve_time, step_time, trace.iterations, keep) | load_average()
     metrics |= _accuracy_pass(params, replay)
     series = {"t": result.t, "solve_time": trace.solve_time, "step_time": step_time,
               "timed": timed_samples(trace.solve_time, keep), "ok": trace.ok}  # fmt: skip
@@ -354,6 +366,8 @@ METRICS = (
     "eps_abs",
     "eps_rel",
     *(f"{what}_{tag}_us" for what in ("solve_time", "step_time", "overhead") for tag, _ in QUANTILES),
+    "load_average_1min",
+    "load_average_cpus",
     "iterations_p50",
     "iterations_max",
     "kkt_windows",

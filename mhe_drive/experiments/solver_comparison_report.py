@@ -33,6 +33,8 @@ def _groups(data: FigureInput) -> dict[str, list[str]]:
     first = table.drop_duplicates("case")
     axes = [c for c in first.columns if c not in ("case", "seed", "metric", "value", "solver")]
     varying = [c for c in axes if first[c].astype(str).nunique() > 1]
+    if not varying:  # one group: name it by the dotted sweep axes (fixed parameters have no dots)
+        varying = [c for c in axes if "." in c]
     groups: dict[str, list[str]] = {}
     for _, row in first.iterrows():
         label = ", ".join(f"{c} = {row[c]}" for c in varying) or "all cases"
@@ -167,6 +169,15 @@ def comparison_section(data: FigureInput) -> list[str]:
         f"(target: KKT error <= {target:.0e}).",
         "",
     ]
+    loads = [v["load_average_1min"] for v in values.values() if "load_average_1min" in v]
+    cpus = max((v.get("load_average_cpus", 0.0) for v in values.values()), default=0.0)
+    if loads:
+        lines += [
+            f"Load average (1 min) of the machine after the timed runs: {min(loads):.1f} to "
+            f"{max(loads):.1f} on {cpus:.0f} CPUs; above the CPU count the times include waits "
+            "for a CPU and overstate what each backend costs (compare backends of one run).",
+            "",
+        ]
     for label, cases in _groups(data).items():
         rows = [(_backend(data, c), values.get(c, {})) for c in cases]
         lines += [f"### {label}", ""] if label != "all cases" else []
