@@ -116,6 +116,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--check", action="store_true", help="validate every case and exit, run nothing")
     p.add_argument("--out", help="results folder (default: results/<name>-<UTC timestamp>)")
     p.add_argument(
+        "--force", action="store_true", help="overwrite a non-empty --out (the run's own files in it)"
+    )
+    p.add_argument(
         "--resume", metavar="DIR", help="finish an interrupted run in DIR (only missing cases run)"
     )
     p.add_argument("--jobs", type=int, default=1, help="local worker processes (default: %(default)s)")
@@ -264,6 +267,8 @@ def _run_config(args: argparse.Namespace) -> ExperimentConfig:
         raise ConfigError("give an experiment file, or --resume DIR")
     if args.resume is not None and args.out is not None:
         raise ConfigError("--resume DIR writes into DIR; leave out --out")
+    if args.resume is not None and args.force:
+        raise ConfigError("--force overwrites a folder for a new run; --resume keeps DIR's results")
     if args.experiment is not None:
         return load_experiment(args.experiment, quick=args.quick)
     config = ResultsDir(args.resume).load_config()
@@ -294,6 +299,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         config,
         out,
         resume=resume,
+        force=args.force,
         jobs=args.jobs,
         executor=args.executor,
         scheduler=args.scheduler,
@@ -327,6 +333,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     results = ResultsDir(args.results)
     results.load_config()  # a clear error if this is not a results folder
+    for case_id, seed, path, problem in results.damaged_cases():
+        print(f"warning: case {case_id}, seed {seed}: {path} is {problem}; left out", file=sys.stderr)
     results.write_table(results.assemble_table())
     outcome = build_report(results)
     _print_figure_failures(outcome.figures.failures)
@@ -356,13 +364,19 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from mhe_drive.errors import ConfigError
     from mhe_drive.estimators.registry import ESTIMATORS
     from mhe_drive.experiments.config import load_motor
+    from mhe_drive.experiments.folder import check_output_path
     from mhe_drive.experiments.offline import estimate_log, write_estimates
 
+    check_output_path(args.out, {"log": args.log, "--motor": args.motor, "--truth": args.truth})
     motor = load_motor(args.motor)
     options = dict(parse_assignment(item) for item in args.set)
     if args.solver is not None:
         if args.estimator in ESTIMATORS and not ESTIMATORS[args.estimator].takes_solver:
             raise ConfigError(f"--solver: estimator {args.estimator!r} solves no QP")
+        if "solver" in options and options["solver"] != args.solver:
+            raise ConfigError(
+                f"--solver {args.solver!r} and --set solver={options['solver']!r} disagree; give one"
+            )
         options["solver"] = args.solver
     run = estimate_log(
         args.log,

@@ -6,7 +6,8 @@ Layout::
     config.json            the resolved configuration (quick form applied) and its cases, each
                            with its validated parameters
     metadata.json          package versions, git commit, seeds, creation time (no host names, no paths)
-    cases/KEY-seedS.json   one file per finished (case, seed): its metrics, renamed into place
+    cases/KEY-seedS.json   one file per finished (case, seed): its metrics and their SHA-256
+                           checksum, renamed into place
     series/KEY-seedS.npz   per-sample series of a case (the first seed of each case; all with
                            --save-series)
     errors/KEY-seedS.txt   traceback of a case that raised (removed when it later succeeds)
@@ -14,11 +15,14 @@ Layout::
     results.parquet        the same table
     figures/*.png          figures (rebuilt by ``mhe-drive report``)
     report.md              the Markdown report
+    run.lock               PID and host of the run or resume in progress (removed when it ends)
 
 Each finished case is written atomically (temporary file, ``fsync``, ``os.replace``), so a
 run killed at any instant leaves only whole case files, and the table is always assembled
 from them in the experiment's case and seed order: a resumed run gives the same table as an
-uninterrupted one.
+uninterrupted one. A case file that is truncated, not the schema or fails its checksum counts
+as not finished (``--resume`` runs it again; reports name it): see
+:mod:`mhe_drive.experiments.folder`.
 """
 
 from __future__ import annotations
@@ -30,7 +34,6 @@ import math
 import os
 import platform
 import subprocess
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -45,6 +48,15 @@ import pyarrow.parquet as pq
 from mhe_drive.errors import ConfigError
 from mhe_drive.experiments.cases import CaseResult
 from mhe_drive.experiments.config import Case, ExperimentConfig
+from mhe_drive.experiments.folder import (
+    LOCK_FILE,
+    atomic_write_bytes,
+    atomic_write_text,
+    record_problem,
+    seal,
+)
+
+__all__ = ["CaseRecord", "ResultsDir", "atomic_write_bytes", "atomic_write_text", "table_to_csv"]
 
 VERSIONED_PACKAGES = (
     "mhe-drive",
@@ -63,25 +75,6 @@ VERSIONED_PACKAGES = (
 )
 TABLE_CSV = "results.csv"
 TABLE_PARQUET = "results.parquet"
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see either nothing or the whole file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def git_commit() -> dict[str, Any]:
@@ -168,15 +161,22 @@ class ResultsDir:
 
     @classmethod
     def create(
-        cls, path: str | Path, config: ExperimentConfig, cases: Sequence[Case], *, save_series: bool
+        cls,
+        path: str | Path,
+        config: ExperimentConfig,
+        cases: Sequence[Case],
+        *,
+        save_series: bool,
+        force: bool = False,
     ) -> ResultsDir:
-        """Start a new results folder; refuses a folder that already holds a run."""
+        """Start a new results folder in ``path`` (created if missing).
+
+        Refuses (:class:`ConfigError`) a folder that already holds a run, or that holds
+        anything else, unless ``force``: then the entries a run writes are removed first
+        (other files are left alone).
+        """
         out = cls(path)
-        if out.config_file.exists():
-            raise ConfigError(
-                f"--out {str(out.path)!r} already holds a run; resume it with --resume "
-                "or choose another folder"
-            )
+        out.check_new(force=force)
         out.path.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out.path / "experiment.toml", config.source)
         payload = {
@@ -196,6 +196,30 @@ class ResultsDir:
         meta = run_metadata(config, save_series=save_series)
         atomic_write_text(out.path / "metadata.json", json.dumps(meta, indent=2) + "\n")
         return out
+
+    def check_new(self, *, force: bool) -> None:
+        """Refuse to start a run in a folder that is not empty (see :meth:`create`)."""
+        from mhe_drive.experiments.folder import clear_results
+
+        if self.path.exists() and not self.path.is_dir():
+            raise ConfigError(f"--out {str(self.path)!r} is a file, not a folder")
+        if not self.path.is_dir():
+            return
+        content = [n for n in os.listdir(self.path) if n != LOCK_FILE and not n.startswith(f".{LOCK_FILE}.")]
+        if not content:
+            return
+        if not force:
+            where = str(self.path)
+            if self.config_file.exists():
+                raise ConfigError(
+                    f"--out {where!r} already holds a run; resume it with --resume {where}, "
+                    "or --force overwrites it"
+                )
+            raise ConfigError(
+                f"--out {where!r} is not empty and not a results folder; choose another folder, "
+                "or --force overwrites it"
+            )
+        clear_results(self.path)
 
     @property
     def config_file(self) -> Path:
@@ -240,8 +264,30 @@ class ResultsDir:
     def error_file(self, key: str, seed: int) -> Path:
         return self.path / "errors" / f"{key}-seed{seed}.txt"
 
+    def case_problem(self, key: str, seed: int) -> str | None:
+        """What is wrong with the case file of (``key``, ``seed``): ``"missing"``, ``"truncated
+        or not JSON"``, ... (:func:`~mhe_drive.experiments.folder.record_problem`); ``None``
+        if it is sound."""
+        return record_problem(self.case_file(key, seed), key, seed)
+
     def is_done(self, key: str, seed: int) -> bool:
-        return self.case_file(key, seed).is_file()
+        """Whether (``key``, ``seed``) has a sound case file."""
+        return self.case_problem(key, seed) is None
+
+    def damaged_cases(self) -> list[tuple[str, int, Path, str]]:
+        """``(case id, seed, file, problem)`` of every case file that exists but is not sound,
+        in case then seed order."""
+        config = self.load_config()
+        damaged = []
+        for entry in self.stored_cases():
+            for seed in config.seeds:
+                path = self.case_file(entry["key"], seed)
+                if not (path.exists() or path.is_symlink()):
+                    continue
+                problem = self.case_problem(entry["key"], seed)
+                if problem is not None:
+                    damaged.append((str(entry["case"]), seed, path, problem))
+        return damaged
 
     def write_case(self, case: Case, seed: int, result: CaseResult, *, keep_series: bool) -> None:
         """Store a finished case: series first, then the metrics file that marks it finished."""
@@ -251,7 +297,7 @@ class ResultsDir:
             arrays = {name: np.asarray(v) for name, v in result.series.items()}
             np.savez(buf, **arrays)  # type: ignore[arg-type]  # numpy stubs take **kwds for allow_pickle
             atomic_write_bytes(self.series_file(case.key, seed), buf.getvalue())
-        record = {"case": case.case_id, "key": case.key, "seed": seed, "metrics": metrics}
+        record = seal({"case": case.case_id, "key": case.key, "seed": seed, "metrics": metrics})
         atomic_write_text(self.case_file(case.key, seed), json.dumps(record) + "\n")
         self.error_file(case.key, seed).unlink(missing_ok=True)
 
@@ -265,6 +311,10 @@ class ResultsDir:
         return sorted(folder.glob("*.txt")) if folder.is_dir() else []
 
     def read_case(self, key: str, seed: int) -> CaseRecord:
+        """The stored case; :class:`ConfigError` naming the file and its problem if it is not sound."""
+        problem = self.case_problem(key, seed)
+        if problem is not None:
+            raise ConfigError(f"case file {str(self.case_file(key, seed))!r}: {problem}")
         data = json.loads(self.case_file(key, seed).read_text())
         return CaseRecord(data["case"], data["key"], int(data["seed"]), dict(data["metrics"]))
 

@@ -1,7 +1,7 @@
 """Run an experiment's cases: in this process, in local worker processes, or on a Dask cluster.
 
-A task is one (case, seed). Tasks whose result file already exists in the results folder are
-skipped, which is all that resuming needs: every finished task is written atomically the
+A task is one (case, seed). Tasks whose result file already exists in the results folder (and
+is sound: whole, the schema, its checksum) are skipped, which is all that resuming needs: every finished task is written atomically the
 moment its result reaches this process (see :mod:`mhe_drive.experiments.results`), so an
 interrupt (Ctrl-C, SIGTERM) or a kill loses only the tasks still running.
 
@@ -26,9 +26,11 @@ from tqdm import tqdm
 from mhe_drive.errors import ConfigError
 from mhe_drive.experiments.cases import CaseResult, find_case_kind, kind_module
 from mhe_drive.experiments.config import Case, ExperimentConfig
+from mhe_drive.experiments.folder import FolderCreation, locked, remove_stale_temporaries
 from mhe_drive.experiments.results import ResultsDir
 
 EXECUTORS = ("local", "dask")
+MAX_DAMAGED_LINES = 20
 #: (task index, case kind, parameters, seed, keep the series)
 Payload = tuple[int, str, Mapping[str, Any], int, bool]
 
@@ -267,23 +269,70 @@ def run_tasks(
     return summary
 
 
+def _report_damaged(results: ResultsDir, stream: TextIO | None) -> None:
+    """One line per case file that is damaged and will run again (at most 20, then a count)."""
+    damaged = results.damaged_cases()
+    out = sys.stderr if stream is None else stream
+    for case_id, seed, path, problem in damaged[:MAX_DAMAGED_LINES]:
+        print(f"case {case_id}, seed {seed}: {path.name} is {problem}; running it again", file=out)
+    if len(damaged) > MAX_DAMAGED_LINES:
+        print(f"... and {len(damaged) - MAX_DAMAGED_LINES} more damaged case files, running again", file=out)
+
+
+def _open_folder(
+    config: ExperimentConfig, cases: Sequence[Case], results: ResultsDir, *, resume: bool, force: bool, save_series: bool
+) -> None:
+    """Check (resume) or create (new run) the results folder; the caller holds its lock."""
+    if resume:
+        stored = results.load_config()
+        if stored != config:
+            raise ConfigError(f"--resume {str(results.path)!r}: that folder holds a different configuration")
+        for sub in ("cases", "series", "errors"):
+            remove_stale_temporaries(results.path / sub)
+        return
+    ResultsDir.create(results.path, config, cases, save_series=save_series, force=force)
+
+
 def run_experiment(
     config: ExperimentConfig,
     out: str | Path,
     *,
     resume: bool = False,
+    force: bool = False,
     **options: Any,
 ) -> tuple[ResultsDir, RunSummary]:
     """Expand and validate ``config``, create (or reopen) the results folder and run.
 
-    With ``resume`` the folder must hold a run of the same configuration.
+    With ``resume`` the folder must hold a run of the same configuration; its damaged case
+    files (truncated, not the schema, wrong checksum) are named on ``stream`` and run again.
+    A new run refuses a non-empty folder unless ``force`` (:meth:`ResultsDir.create`). The
+    folder is locked (:class:`~mhe_drive.experiments.folder.RunLock`) while the run goes on;
+    a new run that fails before any case has finished removes what it created.
     """
     cases = config.expand()
+    _check_options(options.get("jobs", 1), options.get("executor", "local"), options.get("scheduler"))
     results = ResultsDir(out)
-    if resume:
-        stored = results.load_config()
-        if stored != config:
-            raise ConfigError(f"--resume {str(results.path)!r}: that folder holds a different configuration")
-    else:
-        results = ResultsDir.create(out, config, cases, save_series=bool(options.get("save_series", False)))
-    return results, run_tasks(config, cases, results, **options)
+    if resume and not results.config_file.is_file():
+        results.load_config()  # the "not a results folder" error, before anything is written
+    creation = None if resume else FolderCreation.begin(results.path)
+    with locked(results.path):
+        try:
+            _open_folder(
+                config, cases, results, resume=resume, force=force, save_series=bool(options.get("save_series"))
+            )
+            if resume:
+                _report_damaged(results, options.get("stream"))
+            summary = run_tasks(config, cases, results, **options)
+        except BaseException:
+            if creation is not None and not _any_finished(results):
+                creation.undo()
+            raise
+    return results, summary
+
+
+def _any_finished(results: ResultsDir) -> bool:
+    """Whether a case file or a traceback of a case is in the folder (then nothing is undone)."""
+    return any(
+        (results.path / sub).is_dir() and any((results.path / sub).glob("*-seed*"))
+        for sub in ("cases", "errors")
+    )

@@ -88,7 +88,7 @@ def test_interrupted_sweep_resumes_to_the_same_table(
     else:
         assert code == -signal.SIGKILL
     for path in kept:  # every kept case file is whole
-        assert set(json.loads(path.read_text())) == {"case", "key", "seed", "metrics"}
+        assert set(json.loads(path.read_text())) == {"case", "key", "seed", "metrics", "sha256"}
     before = {p.name: p.read_bytes() for p in kept}
     proc = _run("run", "--resume", str(out), "--no-report", cwd=exp.parent)
     assert proc.returncode == 0, proc.stderr
