@@ -139,6 +139,11 @@ def _unfinished_lines(results: ResultsDir, missing: int) -> list[str]:
         lines += ["## Failed cases", ""]
         lines += [f"- {p.read_text().splitlines()[0]}: see `errors/{p.name}`" for p in errors]
         lines.append("")
+    damaged = results.damaged_cases()
+    if damaged:
+        lines += ["## Damaged case files", ""]
+        lines += [f"- case {c}, seed {s}: `cases/{p.name}` is {problem}" for c, s, p, problem in damaged]
+        lines += ["", "They count as not finished; `mhe-drive run --resume <this folder>` runs them again.", ""]
     if missing:
         lines += [
             "## Not finished",

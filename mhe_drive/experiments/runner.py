@@ -269,14 +269,22 @@ def run_tasks(
     return summary
 
 
-def _report_damaged(results: ResultsDir, stream: TextIO | None) -> None:
-    """One line per case file that is damaged and will run again (at most 20, then a count)."""
+def _report_damaged(config: ExperimentConfig, cases: Sequence[Case], results: ResultsDir, stream: TextIO | None) -> None:
+    """Before a resume: one line per damaged case file (at most 20, then a count) and a line
+    with what will run: the damaged and the missing (case, seed) pairs."""
     damaged = results.damaged_cases()
     out = sys.stderr if stream is None else stream
     for case_id, seed, path, problem in damaged[:MAX_DAMAGED_LINES]:
         print(f"case {case_id}, seed {seed}: {path.name} is {problem}; running it again", file=out)
     if len(damaged) > MAX_DAMAGED_LINES:
         print(f"... and {len(damaged) - MAX_DAMAGED_LINES} more damaged case files, running again", file=out)
+    total = len(cases) * len(config.seeds)
+    todo = sum(1 for case in cases for seed in config.seeds if not results.is_done(case.key, seed))
+    print(
+        f"resume {str(results.path)!r}: {total - todo} of {total} runs finished; running {todo} "
+        f"({len(damaged)} damaged, {todo - len(damaged)} missing)",
+        file=out,
+    )
 
 
 def _open_folder(
@@ -321,7 +329,7 @@ def run_experiment(
                 config, cases, results, resume=resume, force=force, save_series=bool(options.get("save_series"))
             )
             if resume:
-                _report_damaged(results, options.get("stream"))
+                _report_damaged(config, cases, results, options.get("stream"))
             summary = run_tasks(config, cases, results, **options)
         except BaseException:
             if creation is not None and not _any_finished(results):
