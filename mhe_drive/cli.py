@@ -20,6 +20,7 @@ from solvers.errors import InvalidSettingsError, SolverUnavailableError, Unknown
 
 if TYPE_CHECKING:
     from mhe_drive.experiments.config import ExperimentConfig
+    from mhe_drive.limits import Limits
 
 #: errors that are the user's mistake: one line, exit code 2
 USER_ERRORS: tuple[type[Exception], ...] = (
@@ -102,6 +103,22 @@ def _add_list(sub: argparse._SubParsersAction) -> None:
     )
 
 
+def _add_limits(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--max-memory",
+        type=float,
+        metavar="GB",
+        help="memory limit of the estimate checked before running (default: half the machine's)",
+    )
+    p.add_argument("--no-limits", action="store_true", help="do not check horizons and sweep sizes")
+
+
+def _limits(args: argparse.Namespace) -> Limits:
+    from mhe_drive.limits import Limits
+
+    return Limits.from_options(args.max_memory, args.no_limits)
+
+
 def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run",
@@ -127,6 +144,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save-series", action="store_true", help="keep every seed's time series (NPZ)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-report", action="store_true", help="write the table but no figures or report")
+    _add_limits(p)
 
 
 def _add_report(sub: argparse._SubParsersAction) -> None:
@@ -172,6 +190,7 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
         "--skip", type=float, default=0.0, help="start-up interval left out of the metrics [s] (default: 0)"
     )
     p.add_argument("--out", required=True, help="output CSV")
+    _add_limits(p)
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
@@ -286,8 +305,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from mhe_drive.experiments.runner import run_experiment
 
     config = _run_config(args)
+    limits = _limits(args)
     if args.check:
-        cases = config.expand()
+        cases = config.expand(limits)
         print(
             f"{config.name}: ok, {len(cases)} case(s) x {len(config.seeds)} seed(s) = "
             f"{len(cases) * len(config.seeds)} run(s) of {config.kind}"
@@ -300,6 +320,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         out,
         resume=resume,
         force=args.force,
+        limits=limits,
         jobs=args.jobs,
         executor=args.executor,
         scheduler=args.scheduler,
@@ -366,6 +387,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from mhe_drive.experiments.config import load_motor
     from mhe_drive.experiments.folder import check_output_path
     from mhe_drive.experiments.offline import estimate_log, write_estimates
+    from mhe_drive.limits import check_estimator
 
     check_output_path(args.out, {"log": args.log, "--motor": args.motor, "--truth": args.truth})
     motor = load_motor(args.motor)
@@ -378,6 +400,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                 f"--solver {args.solver!r} and --set solver={options['solver']!r} disagree; give one"
             )
         options["solver"] = args.solver
+    check_estimator(args.estimator, options, _limits(args))
     run = estimate_log(
         args.log,
         motor,
@@ -445,6 +468,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"mhe-drive {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except MemoryError as exc:  # only past the limits of mhe_drive.limits (--max-memory, --no-limits)
+        print(f"mhe-drive {args.command}: error: out of memory ({_one_line(exc)})", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ import copy
 import hashlib
 import itertools
 import json
+import math
 import re
 import tomllib
 from collections.abc import Mapping
@@ -48,6 +49,7 @@ from typing import Any
 from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
 from mhe_drive.experiments.cases import CaseKind, find_case_kind
+from mhe_drive.limits import Limits, check_estimator, check_sweep
 from solvers.errors import SolversError
 
 #: columns of the long table that no parameter or sweep axis may be called
@@ -129,9 +131,10 @@ class ExperimentConfig:
     def case_kind(self) -> CaseKind:
         return find_case_kind(self.kind)
 
-    def expand(self) -> list[Case]:
-        """Every case of the sweep, validated (raises :class:`ConfigError`)."""
-        return expand_cases(self)
+    def expand(self, limits: Limits | None = None) -> list[Case]:
+        """Every case of the sweep, validated (raises :class:`ConfigError`; :class:`LimitError`
+        above the memory ``limits``, default :meth:`Limits.default <mhe_drive.limits.Limits.default>`)."""
+        return expand_cases(self, limits)
 
 
 def _type_name(value: Any) -> str:
@@ -360,8 +363,22 @@ def _check_bundle_keys(config: ExperimentConfig, bundles: set[str]) -> None:
                 raise ConfigError(f"sweep.{axis} sets {key!r}, which the sweep axis {clash[0]!r} also sets")
 
 
-def expand_cases(config: ExperimentConfig) -> list[Case]:
+def _check_case_limits(params: Mapping[str, Any], limits: Limits, case_id: str) -> None:
+    """The memory estimate of a case's estimator (kinds with ``estimator``/``estimator_options``)."""
+    name, options = params.get("estimator"), params.get("estimator_options", {})
+    if isinstance(name, str) and isinstance(options, Mapping):
+        try:
+            check_estimator(name, options, limits)
+        except ConfigError as exc:
+            raise type(exc)(f"{exc} (case {case_id})" if case_id != "base" else str(exc)) from exc
+
+
+def expand_cases(config: ExperimentConfig, limits: Limits | None = None) -> list[Case]:
     """The cartesian product of the sweep axes, each point validated by the case kind.
+
+    The number of cases (the product of the axis lengths) times the seeds, and each case's
+    estimator, are checked against the memory ``limits`` (default
+    :meth:`Limits.default <mhe_drive.limits.Limits.default>`) before the case is built.
 
     Raises
     ------
@@ -369,7 +386,11 @@ def expand_cases(config: ExperimentConfig) -> list[Case]:
         Unknown kind, unknown or invalid parameter (the message names the case), an
         experiment ``metrics`` entry the kind does not produce, or two sweep points that
         validate to the same parameters.
+    LimitError
+        The sweep or a case's estimator needs more memory than ``limits`` allows.
     """
+    limits = Limits.default() if limits is None else limits
+    check_sweep(math.prod(len(values) for values in config.sweep.values()), len(config.seeds), limits)
     kind = config.case_kind()
     if kind.metrics:
         for metric in config.metrics:
@@ -395,6 +416,7 @@ def expand_cases(config: ExperimentConfig) -> list[Case]:
                 _set_dotted(params, axis, value)
                 shown[axis] = value
         case_id = ",".join(f"{a}={_format_value(v)}" for a, v in shown.items()) or "base"
+        _check_case_limits(params, limits, case_id)  # before validating: that builds the estimator
         try:
             validated = kind.validate(params)
         except ConfigError as exc:

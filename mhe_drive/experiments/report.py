@@ -143,7 +143,8 @@ def _unfinished_lines(results: ResultsDir, missing: int) -> list[str]:
     if damaged:
         lines += ["## Damaged case files", ""]
         lines += [f"- case {c}, seed {s}: `cases/{p.name}` is {problem}" for c, s, p, problem in damaged]
-        lines += ["", "They count as not finished; `mhe-drive run --resume <this folder>` runs them again.", ""]
+        lines += ["", "They count as not finished; `mhe-drive run --resume <this folder>` runs them again."]
+        lines.append("")
     if missing:
         lines += [
             "## Not finished",

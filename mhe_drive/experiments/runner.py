@@ -1,9 +1,10 @@
 """Run an experiment's cases: in this process, in local worker processes, or on a Dask cluster.
 
 A task is one (case, seed). Tasks whose result file already exists in the results folder (and
-is sound: whole, the schema, its checksum) are skipped, which is all that resuming needs: every finished task is written atomically the
-moment its result reaches this process (see :mod:`mhe_drive.experiments.results`), so an
-interrupt (Ctrl-C, SIGTERM) or a kill loses only the tasks still running.
+is sound: whole, the schema, its checksum) are skipped, which is all that resuming needs: every
+finished task is written atomically the moment its result reaches this process (see
+:mod:`mhe_drive.experiments.results`), so an interrupt (Ctrl-C, SIGTERM) or a kill loses only
+the tasks still running.
 
 Parallel runs give the same table as serial ones: a task's result depends only on its
 parameters and seed, and the table is assembled in case and seed order, not completion order.
@@ -28,6 +29,7 @@ from mhe_drive.experiments.cases import CaseResult, find_case_kind, kind_module
 from mhe_drive.experiments.config import Case, ExperimentConfig
 from mhe_drive.experiments.folder import FolderCreation, locked, remove_stale_temporaries
 from mhe_drive.experiments.results import ResultsDir
+from mhe_drive.limits import Limits
 
 EXECUTORS = ("local", "dask")
 MAX_DAMAGED_LINES = 20
@@ -269,7 +271,9 @@ def run_tasks(
     return summary
 
 
-def _report_damaged(config: ExperimentConfig, cases: Sequence[Case], results: ResultsDir, stream: TextIO | None) -> None:
+def _report_damaged(
+    config: ExperimentConfig, cases: Sequence[Case], results: ResultsDir, stream: TextIO | None
+) -> None:
     """Before a resume: one line per damaged case file (at most 20, then a count) and a line
     with what will run: the damaged and the missing (case, seed) pairs."""
     damaged = results.damaged_cases()
@@ -288,7 +292,13 @@ def _report_damaged(config: ExperimentConfig, cases: Sequence[Case], results: Re
 
 
 def _open_folder(
-    config: ExperimentConfig, cases: Sequence[Case], results: ResultsDir, *, resume: bool, force: bool, save_series: bool
+    config: ExperimentConfig,
+    cases: Sequence[Case],
+    results: ResultsDir,
+    *,
+    resume: bool,
+    force: bool,
+    save_series: bool,
 ) -> None:
     """Check (resume) or create (new run) the results folder; the caller holds its lock."""
     if resume:
@@ -307,6 +317,7 @@ def run_experiment(
     *,
     resume: bool = False,
     force: bool = False,
+    limits: Limits | None = None,
     **options: Any,
 ) -> tuple[ResultsDir, RunSummary]:
     """Expand and validate ``config``, create (or reopen) the results folder and run.
@@ -315,9 +326,11 @@ def run_experiment(
     files (truncated, not the schema, wrong checksum) are named on ``stream`` and run again.
     A new run refuses a non-empty folder unless ``force`` (:meth:`ResultsDir.create`). The
     folder is locked (:class:`~mhe_drive.experiments.folder.RunLock`) while the run goes on;
-    a new run that fails before any case has finished removes what it created.
+    a new run that fails before any case has finished removes what it created. The sweep and
+    every case's estimator are checked against the memory ``limits`` first
+    (:mod:`mhe_drive.limits`).
     """
-    cases = config.expand()
+    cases = config.expand(limits)
     _check_options(options.get("jobs", 1), options.get("executor", "local"), options.get("scheduler"))
     results = ResultsDir(out)
     if resume and not results.config_file.is_file():
@@ -326,7 +339,12 @@ def run_experiment(
     with locked(results.path):
         try:
             _open_folder(
-                config, cases, results, resume=resume, force=force, save_series=bool(options.get("save_series"))
+                config,
+                cases,
+                results,
+                resume=resume,
+                force=force,
+                save_series=bool(options.get("save_series")),
             )
             if resume:
                 _report_damaged(config, cases, results, options.get("stream"))

@@ -71,14 +71,20 @@ def _driver(tmp_path: Path, *args: str, pause_at: int = 0) -> subprocess.Popen[s
     script.write_text(DRIVER)
     env = {**os.environ, "PAUSE_AT": str(pause_at), "READY": str(tmp_path / "ready")}
     return subprocess.Popen(
-        [sys.executable, str(script), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        [sys.executable, str(script), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
     )
 
 
 def test_kill_9_during_a_case_file_write_then_resume_equals_a_clean_run(tmp_path: Path) -> None:
     exp = tmp_path / "exp.toml"
     exp.write_text(EXPERIMENT)
-    clean = _driver(tmp_path, "run", str(exp), "--out", str(tmp_path / "clean"), "--no-progress", "--no-report")
+    clean = _driver(
+        tmp_path, "run", str(exp), "--out", str(tmp_path / "clean"), "--no-progress", "--no-report"
+    )
     assert clean.wait(timeout=300) == 0, clean.communicate()[1]
 
     out = tmp_path / "killed"
