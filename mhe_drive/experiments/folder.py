@@ -131,7 +131,7 @@ def record_problem(path: Path, key: str, seed: int) -> str | None:
     """What is wrong with the case file ``path`` of (``key``, ``seed``); ``None`` if it is sound.
 
     Returns one of "missing", "unreadable (...)", "truncated or not JSON", "not the case
-    schema: ...", "checksum mismatch". A file written before checksums existed is checked
+    schema: ...", "failing its checksum". A file written before checksums existed is checked
     against the schema alone.
     """
     try:
@@ -153,7 +153,7 @@ def record_problem(path: Path, key: str, seed: int) -> str | None:
         return f"not the case schema: {problem}"
     stored = data.get(CHECKSUM_KEY)
     if stored is not None and stored != _digest(data):
-        return "checksum mismatch"
+        return "failing its checksum"
     return None
 
 

@@ -185,7 +185,7 @@ def _damage(results: ResultsDir) -> dict[str, str]:
     record["metrics"]["y"] += 1.0  # checksum no longer matches
     files["b=3"].write_text(json.dumps(record))
     files["b=4"].unlink()
-    return {"b=1": "truncated", "b=2": "no metrics", "b=3": "checksum mismatch"}
+    return {"b=1": "truncated", "b=2": "no metrics", "b=3": "failing its checksum"}
 
 
 def test_record_problem_names_each_kind_of_damage(tmp_path: Path) -> None:
@@ -216,7 +216,7 @@ def test_resume_reruns_damaged_case_files_and_names_them(
     for case_id, problem in problems.items():
         assert any(f"case {case_id}, seed 1" in ln and problem in ln for ln in err.splitlines()), err
     report = (out / "report.md").read_text()
-    assert "## Damaged case files" in report and "checksum mismatch" in report
+    assert "## Damaged case files" in report and "failing its checksum" in report
     assert "4 (case, seed) pairs have no result" in report
     CALLS.clear()
     assert main(["run", "--resume", str(out), "--no-progress"]) == 0
