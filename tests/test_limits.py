@@ -200,3 +200,29 @@ estimator = "mhe"
     with pytest.raises(ConfigError, match="GB of memory"):
         parse_experiment(text).expand()
     assert np.isfinite(mhe_memory(HUGE, "kkt-riccati"))
+
+
+EST = CaseKind(
+    run=lambda *, seed, estimator, estimator_options: CaseResult(metrics={"y": 1.0}),
+    parameters={
+        "estimator": Param((str,), "mhe", "name"),
+        "estimator_options": Param((dict,), {}, "options"),
+    },
+    doc="test kind with an estimator",
+)
+
+
+def test_local_jobs_multiply_the_estimator_memory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhe_drive.experiments.runner import run_experiment
+
+    monkeypatch.setitem(sys.modules[MODULE].CASE_KINDS, "est", EST)
+    text = '[experiment]\nname = "j"\nkind = "limittest_kinds.est"\nseeds = 4\n'
+    text += '[parameters]\nestimator = "mhe"\nestimator_options = { N = 99999 }\n'  # 1.6 GB each
+    limits = Limits(2.5 * GB)
+    with pytest.raises(
+        LimitError, match=r"N = 99999 .*, 2 at once needs about 3.2 GB.*\(--jobs 2, case base\)"
+    ):
+        run_experiment(parse_experiment(text), tmp_path / "r", limits=limits, jobs=2, progress=False)
+    assert not (tmp_path / "r").exists()
+    _, summary = run_experiment(parse_experiment(text), tmp_path / "r", limits=limits, progress=False)
+    assert summary.done == 4

@@ -29,7 +29,7 @@ from mhe_drive.experiments.cases import CaseResult, find_case_kind, kind_module
 from mhe_drive.experiments.config import Case, ExperimentConfig
 from mhe_drive.experiments.folder import FolderCreation, locked, remove_stale_temporaries
 from mhe_drive.experiments.results import ResultsDir
-from mhe_drive.limits import Limits
+from mhe_drive.limits import Limits, check_estimator
 
 EXECUTORS = ("local", "dask")
 MAX_DAMAGED_LINES = 20
@@ -331,7 +331,10 @@ def run_experiment(
     (:mod:`mhe_drive.limits`).
     """
     cases = config.expand(limits)
-    _check_options(options.get("jobs", 1), options.get("executor", "local"), options.get("scheduler"))
+    jobs, executor = options.get("jobs", 1), options.get("executor", "local")
+    _check_options(jobs, executor, options.get("scheduler"))
+    if executor == "local" and jobs > 1:
+        _check_parallel_memory(cases, min(jobs, len(cases) * len(config.seeds)), limits)
     results = ResultsDir(out)
     if resume and not results.config_file.is_file():
         results.load_config()  # the "not a results folder" error, before anything is written
@@ -354,6 +357,18 @@ def run_experiment(
                 creation.undo()
             raise
     return results, summary
+
+
+def _check_parallel_memory(cases: Sequence[Case], copies: int, limits: Limits | None) -> None:
+    """Each case's estimator memory times the ``copies`` that run at once on local workers."""
+    limits = Limits.default() if limits is None else limits
+    for case in cases:
+        name, est_options = case.params.get("estimator"), case.params.get("estimator_options")
+        if isinstance(name, str) and isinstance(est_options, Mapping):
+            try:
+                check_estimator(name, est_options, limits, copies=copies)
+            except ConfigError as exc:
+                raise type(exc)(f"{exc} (--jobs {copies}, case {case.case_id})") from exc
 
 
 def _any_finished(results: ResultsDir) -> bool:
