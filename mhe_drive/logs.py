@@ -17,7 +17,9 @@ sees in simulation: row ``k``'s voltage is ``v_ab``, row ``k-1``'s is ``v_ab_pre
 from __future__ import annotations
 
 import csv
+import io
 import math
+import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,7 +163,24 @@ def _validate(cols: dict[str, np.ndarray], where: str) -> None:
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as fh:
+    """The columns of a CSV log: UTF-8 text (a byte-order mark is allowed), a header row."""
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise LogFormatError(
+            f"{path.name}: not UTF-8 text (byte {exc.start}): a binary file, or text in another "
+            "encoding (save it as UTF-8)"
+        ) from None
+    if "\x00" in text:
+        raise LogFormatError(f"{path.name}: contains NUL bytes: a binary file, not a CSV log")
+    try:
+        return _parse_csv(path, text)
+    except csv.Error as exc:
+        raise LogFormatError(f"{path.name}: not a valid CSV file: {exc}") from None
+
+
+def _parse_csv(path: Path, text: str) -> dict[str, np.ndarray]:
+    with io.StringIO(text, newline="") as fh:
         reader = csv.reader(fh)
         try:
             header = [h.strip() for h in next(reader)]
@@ -190,10 +209,47 @@ def _read_columns(path: Path, what: str) -> dict[str, np.ndarray]:
     kind = _format(path)
     if not path.exists():
         raise LogFormatError(f"{what} file {path.name!r} does not exist")
-    if kind == "npz":
-        with np.load(path, allow_pickle=False) as z:
-            return {name: np.asarray(z[name], dtype=float).ravel() for name in z.files}
-    return _read_csv(path)
+    if path.is_dir():
+        raise LogFormatError(f"{what} file {path.name!r} is a directory, not a file")
+    try:
+        return _read_npz(path) if kind == "npz" else _read_csv(path)
+    except OSError as exc:
+        raise LogFormatError(f"cannot read {what} file {path.name!r}: {exc.strerror or exc}") from None
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """The columns of an NPZ log: one real, one-dimensional numeric array per name."""
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (ValueError, EOFError, zipfile.BadZipFile) as exc:
+        reason = "empty file" if path.stat().st_size == 0 else _one_line(exc)
+        raise LogFormatError(f"{path.name}: not a readable NPZ archive ({reason})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise LogFormatError(
+            f"{path.name}: a single .npy array, not an NPZ archive of named columns "
+            "(write one with numpy.savez(path, t=..., v_alpha=..., ...))"
+        )
+    with z:
+        try:
+            return {name: _npz_column(path, name, z[name]) for name in z.files}
+        except LogFormatError:
+            raise
+        except (ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise LogFormatError(f"{path.name}: a damaged NPZ archive ({_one_line(exc)})") from None
+
+
+def _npz_column(path: Path, name: str, arr: np.ndarray) -> np.ndarray:
+    """One NPZ column as float, refusing what a cast would silently change."""
+    if arr.dtype.kind not in "biuf":
+        kind = "complex" if arr.dtype.kind == "c" else f"non-numeric ({arr.dtype})"
+        raise LogFormatError(f"{path.name}: column {name!r} is {kind}; columns must be real numbers")
+    if arr.ndim != 1:
+        raise LogFormatError(f"{path.name}: column {name!r} has shape {arr.shape}; columns must be 1-D")
+    return np.asarray(arr, dtype=float)
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def read_log(path: str | Path) -> RecordedLog:

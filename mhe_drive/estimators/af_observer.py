@@ -187,7 +187,8 @@ class AFObserver:
         w_c = 2.0 * math.pi * config.comp_bandwidth
         if w_c * self.Ts > 0.5:
             raise ConfigError(
-                f"af-observer option comp_bandwidth = {config.comp_bandwidth} Hz is too high for Ts"
+                f"af-observer option comp_bandwidth = {config.comp_bandwidth} Hz is too high for "
+                f"Ts = {self.Ts:g} s (needs 2 pi f Ts <= 0.5, f <= {0.25 / (math.pi * self.Ts):.3g} Hz)"
             )
         self.K_p = math.sqrt(2.0) * w_c
         self.K_i = w_c * w_c

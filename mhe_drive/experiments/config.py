@@ -412,6 +412,15 @@ def expand_cases(config: ExperimentConfig) -> list[Case]:
 
 
 MOTOR_KEYS = ("n_p", "R", "L_d", "L_q", "psi_f")
+#: What a motor file may hold, wide enough for a micro-motor and a multi-megawatt direct-drive
+#: generator; a value outside is a unit slip or a typo, not a machine: key -> (low, high, unit).
+MOTOR_RANGES: dict[str, tuple[float, float, str]] = {
+    "n_p": (1, 1000, ""),
+    "R": (0.0, 1e4, " ohm"),
+    "L_d": (1e-9, 100.0, " H"),
+    "L_q": (1e-9, 100.0, " H"),
+    "psi_f": (1e-6, 1e3, " Wb"),
+}
 
 
 def load_motor(path: str | Path) -> MotorParameters:
@@ -434,7 +443,11 @@ def load_motor(path: str | Path) -> MotorParameters:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"motor file {path.name!r} is not valid TOML: {exc}") from exc
-    _check_keys("motor key ", data, MOTOR_KEYS)
+    unknown = [key for key in data if key not in MOTOR_KEYS]
+    if unknown:
+        raise ConfigError(
+            f"motor file {path.name!r}: unknown key {unknown[0]!r}; allowed: {list(MOTOR_KEYS)}"
+        )
     missing = [key for key in MOTOR_KEYS if key not in data]
     if missing:
         raise ConfigError(f"motor file {path.name!r}: missing key {missing[0]!r} (needs {list(MOTOR_KEYS)})")
@@ -443,13 +456,20 @@ def load_motor(path: str | Path) -> MotorParameters:
         value = data[key]
         if key == "n_p":
             if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(f"motor n_p = {value!r}: expected an int >= 1")
+                raise ConfigError(f"motor file {path.name!r}: n_p = {value!r}: expected an int >= 1")
         elif isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"motor {key} = {value!r}: expected a number (SI units)")
+            raise ConfigError(f"motor file {path.name!r}: {key} = {value!r}: expected a number (SI units)")
         else:
             value = float(value)
         values[key] = value
     try:
-        return MotorParameters(**values)
+        motor = MotorParameters(**values)
     except ParameterError as exc:
         raise ConfigError(f"motor file {path.name!r}: {exc}") from exc
+    for key, (low, high, unit) in MOTOR_RANGES.items():
+        if not low <= values[key] <= high:
+            raise ConfigError(
+                f"motor file {path.name!r}: {key} = {values[key]!r}{unit} is outside "
+                f"[{low:g}, {high:g}]{unit}, the range of real PM machines; check the value and its unit (SI)"
+            )
+    return motor

@@ -158,6 +158,11 @@ def _build(name: str, motor: MotorParameters, Ts: float, options: dict[str, Any]
         raise ConfigError(
             f"--estimator {name!r} with options {options!r}: {type(exc).__name__}: {exc}"
         ) from exc
+    except ArithmeticError as exc:  # defaults derived from the nameplate overflowed
+        raise ConfigError(
+            f"--estimator {name!r}: the motor's parameters {motor} give no finite tuning "
+            f"({type(exc).__name__}); check the motor file's values and units (SI)"
+        ) from exc
 
 
 def _step_all(estimator: Estimator, log: RecordedLog) -> tuple[EstimatorTrace, RunFailure | None]:
