@@ -1,9 +1,10 @@
 """Run an experiment's cases: in this process, in local worker processes, or on a Dask cluster.
 
-A task is one (case, seed). Tasks whose result file already exists in the results folder are
-skipped, which is all that resuming needs: every finished task is written atomically the
-moment its result reaches this process (see :mod:`mhe_drive.experiments.results`), so an
-interrupt (Ctrl-C, SIGTERM) or a kill loses only the tasks still running.
+A task is one (case, seed). Tasks whose result file already exists in the results folder (and
+is sound: whole, the schema, its checksum) are skipped, which is all that resuming needs: every
+finished task is written atomically the moment its result reaches this process (see
+:mod:`mhe_drive.experiments.results`), so an interrupt (Ctrl-C, SIGTERM) or a kill loses only
+the tasks still running.
 
 Parallel runs give the same table as serial ones: a task's result depends only on its
 parameters and seed, and the table is assembled in case and seed order, not completion order.
@@ -26,9 +27,12 @@ from tqdm import tqdm
 from mhe_drive.errors import ConfigError
 from mhe_drive.experiments.cases import CaseResult, find_case_kind, kind_module
 from mhe_drive.experiments.config import Case, ExperimentConfig
+from mhe_drive.experiments.folder import FolderCreation, locked, remove_stale_temporaries
 from mhe_drive.experiments.results import ResultsDir
+from mhe_drive.limits import Limits, check_estimator
 
 EXECUTORS = ("local", "dask")
+MAX_DAMAGED_LINES = 20
 #: (task index, case kind, parameters, seed, keep the series)
 Payload = tuple[int, str, Mapping[str, Any], int, bool]
 
@@ -267,23 +271,109 @@ def run_tasks(
     return summary
 
 
+def _report_damaged(
+    config: ExperimentConfig, cases: Sequence[Case], results: ResultsDir, stream: TextIO | None
+) -> None:
+    """Before a resume: one line per damaged case file (at most 20, then a count) and a line
+    with what will run: the damaged and the missing (case, seed) pairs."""
+    damaged = results.damaged_cases()
+    out = sys.stderr if stream is None else stream
+    for case_id, seed, path, problem in damaged[:MAX_DAMAGED_LINES]:
+        print(f"case {case_id}, seed {seed}: {path.name} is {problem}; running it again", file=out)
+    if len(damaged) > MAX_DAMAGED_LINES:
+        print(f"... and {len(damaged) - MAX_DAMAGED_LINES} more damaged case files, running again", file=out)
+    total = len(cases) * len(config.seeds)
+    todo = sum(1 for case in cases for seed in config.seeds if not results.is_done(case.key, seed))
+    print(
+        f"resume {str(results.path)!r}: {total - todo} of {total} runs finished; running {todo} "
+        f"({len(damaged)} damaged, {todo - len(damaged)} missing)",
+        file=out,
+    )
+
+
+def _open_folder(
+    config: ExperimentConfig,
+    cases: Sequence[Case],
+    results: ResultsDir,
+    *,
+    resume: bool,
+    force: bool,
+    save_series: bool,
+) -> None:
+    """Check (resume) or create (new run) the results folder; the caller holds its lock."""
+    if resume:
+        stored = results.load_config()
+        if stored != config:
+            raise ConfigError(f"--resume {str(results.path)!r}: that folder holds a different configuration")
+        for sub in ("cases", "series", "errors"):
+            remove_stale_temporaries(results.path / sub)
+        return
+    ResultsDir.create(results.path, config, cases, save_series=save_series, force=force)
+
+
 def run_experiment(
     config: ExperimentConfig,
     out: str | Path,
     *,
     resume: bool = False,
+    force: bool = False,
+    limits: Limits | None = None,
     **options: Any,
 ) -> tuple[ResultsDir, RunSummary]:
     """Expand and validate ``config``, create (or reopen) the results folder and run.
 
-    With ``resume`` the folder must hold a run of the same configuration.
+    With ``resume`` the folder must hold a run of the same configuration; its damaged case
+    files (truncated, not the schema, wrong checksum) are named on ``stream`` and run again.
+    A new run refuses a non-empty folder unless ``force`` (:meth:`ResultsDir.create`). The
+    folder is locked (:class:`~mhe_drive.experiments.folder.RunLock`) while the run goes on;
+    a new run that fails before any case has finished removes what it created. The sweep and
+    every case's estimator are checked against the memory ``limits`` first
+    (:mod:`mhe_drive.limits`).
     """
-    cases = config.expand()
+    cases = config.expand(limits)
+    jobs, executor = options.get("jobs", 1), options.get("executor", "local")
+    _check_options(jobs, executor, options.get("scheduler"))
+    if executor == "local" and jobs > 1:
+        _check_parallel_memory(cases, min(jobs, len(cases) * len(config.seeds)), limits)
     results = ResultsDir(out)
-    if resume:
-        stored = results.load_config()
-        if stored != config:
-            raise ConfigError(f"--resume {str(results.path)!r}: that folder holds a different configuration")
-    else:
-        results = ResultsDir.create(out, config, cases, save_series=bool(options.get("save_series", False)))
-    return results, run_tasks(config, cases, results, **options)
+    if resume and not results.config_file.is_file():
+        results.load_config()  # the "not a results folder" error, before anything is written
+    creation = None if resume else FolderCreation.begin(results.path)
+    with locked(results.path):
+        try:
+            _open_folder(
+                config,
+                cases,
+                results,
+                resume=resume,
+                force=force,
+                save_series=bool(options.get("save_series")),
+            )
+            if resume:
+                _report_damaged(config, cases, results, options.get("stream"))
+            summary = run_tasks(config, cases, results, **options)
+        except BaseException:
+            if creation is not None and not _any_finished(results):
+                creation.undo()
+            raise
+    return results, summary
+
+
+def _check_parallel_memory(cases: Sequence[Case], copies: int, limits: Limits | None) -> None:
+    """Each case's estimator memory times the ``copies`` that run at once on local workers."""
+    limits = Limits.default() if limits is None else limits
+    for case in cases:
+        name, est_options = case.params.get("estimator"), case.params.get("estimator_options")
+        if isinstance(name, str) and isinstance(est_options, Mapping):
+            try:
+                check_estimator(name, est_options, limits, copies=copies)
+            except ConfigError as exc:
+                raise type(exc)(f"{exc} (--jobs {copies}, case {case.case_id})") from exc
+
+
+def _any_finished(results: ResultsDir) -> bool:
+    """Whether a case file or a traceback of a case is in the folder (then nothing is undone)."""
+    return any(
+        (results.path / sub).is_dir() and any((results.path / sub).glob("*-seed*"))
+        for sub in ("cases", "errors")
+    )
