@@ -34,6 +34,7 @@ import math
 import os
 import platform
 import subprocess
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -151,6 +152,22 @@ class CaseRecord:
     metrics: dict[str, float]
 
 
+def _read_json(path: Path, what: str) -> Any:
+    """A JSON file of a results folder, parsed; ConfigError naming it if missing or damaged."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(
+            f"{what} is missing from {str(path.parent)!r}: the results folder is incomplete "
+            "(restore the file, or run the experiment again into a new folder)"
+        ) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(
+            f"{str(path)!r} is damaged ({type(exc).__name__}: {' '.join(str(exc).split())}); "
+            "this results folder cannot be read (run the experiment again into a new folder)"
+        ) from None
+
+
 class ResultsDir:
     """One run's folder (see the module docstring)."""
 
@@ -229,13 +246,32 @@ class ResultsDir:
         """The stored configuration (raises :class:`ConfigError` if this is no results folder)."""
         if not self.config_file.is_file():
             raise ConfigError(f"{str(self.path)!r} is not a results folder (no config.json)")
-        payload = json.loads(self.config_file.read_text())
+        payload = self._stored()
         source_file = self.path / "experiment.toml"
         source = source_file.read_text() if source_file.is_file() else ""
-        return ExperimentConfig.from_dict(payload["config"], source=source)
+        try:
+            return ExperimentConfig.from_dict(payload["config"], source=source)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise self._damaged(self.config_file, f"not a stored configuration ({exc})") from exc
 
     def stored_cases(self) -> list[dict[str, Any]]:
-        return list(json.loads(self.config_file.read_text())["cases"])
+        cases = self._stored().get("cases")
+        if not isinstance(cases, list) or not all(isinstance(c, dict) and "key" in c for c in cases):
+            raise self._damaged(self.config_file, "its case list is missing or not a list of cases")
+        return list(cases)
+
+    def _stored(self) -> dict[str, Any]:
+        """config.json, read and parsed (one line naming it if it is unreadable)."""
+        payload = _read_json(self.config_file, "config.json")
+        if not isinstance(payload, dict):
+            raise self._damaged(self.config_file, "not a JSON object")
+        return payload
+
+    def _damaged(self, path: Path, problem: str) -> ConfigError:
+        return ConfigError(
+            f"{str(path)!r} is damaged: {problem}; this results folder cannot be read "
+            "(run the experiment again into a new folder)"
+        )
 
     def case_params(self) -> dict[str, dict[str, Any]]:
         """Case id -> that case's validated parameters, as stored (JSON: tuples read back as
@@ -251,7 +287,12 @@ class ResultsDir:
         return {entry["case"]: by_key[entry["key"]] for entry in stored if entry["key"] in by_key}
 
     def load_metadata(self) -> dict[str, Any]:
-        return dict(json.loads((self.path / "metadata.json").read_text()))
+        """metadata.json (versions, commit, seeds, time); raises ConfigError naming it if it is
+        missing or damaged."""
+        meta = _read_json(self.path / "metadata.json", "metadata.json")
+        if not isinstance(meta, dict):
+            raise self._damaged(self.path / "metadata.json", "not a JSON object")
+        return meta
 
     # -- per-case files ---------------------------------------------------------------------
 
@@ -322,8 +363,15 @@ class ResultsDir:
         path = self.series_file(key, seed)
         if not path.is_file():
             return None
-        with np.load(path) as npz:
-            return {name: npz[name] for name in npz.files}
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                return {name: npz[name] for name in npz.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, AttributeError) as exc:
+            # AttributeError: a file np.load reads as one bare array (no .files)
+            raise ConfigError(
+                f"series file {str(path)!r} is damaged ({type(exc).__name__}); delete it to report "
+                "without the figures drawn from it, or run the experiment again with --save-series"
+            ) from exc
 
     def series_by_case(self) -> dict[str, dict[str, np.ndarray]]:
         """Case id -> the series of that case's lowest seed that has them saved."""
