@@ -1,6 +1,7 @@
 """The table of backends, imported lazily.
 
-Names: ``osqp``, ``clarabel``, ``cvxpy``, ``kkt`` (the project's interior-point method,
+Names: ``osqp``, ``clarabel``, ``cvxpy``, the persistent native interfaces ``daqp``,
+``piqp`` and ``proxsuite`` (ProxQP), ``kkt`` (the project's interior-point method,
 dense LU of the KKT matrix), ``kkt-riccati`` (the same for :class:`~solvers.problem.StagedQP`,
 Newton systems by a Riccati recursion), and ``qpsolvers:<name>`` for each solver that
 qpsolvers finds installed (``qpsolvers:daqp``, ``qpsolvers:proxqp``, ...).
@@ -33,6 +34,11 @@ _BACKENDS: dict[str, BackendEntry] = {
         "solvers.backends.clarabel_", "ClarabelSolver", "clarabel", "pip install clarabel"
     ),
     "cvxpy": BackendEntry("solvers.backends.cvxpy_", "CvxpySolver", "cvxpy", "pip install cvxpy"),
+    "daqp": BackendEntry("solvers.backends.daqp_", "DAQPSolver", "daqp", "pip install daqp"),
+    "piqp": BackendEntry("solvers.backends.piqp_", "PIQPSolver", "piqp", "pip install piqp"),
+    "proxsuite": BackendEntry(
+        "solvers.backends.proxsuite_", "ProxQPSolver", "proxsuite", "pip install proxsuite"
+    ),
     "kkt": BackendEntry("solvers.kkt.dense", "KKTSolver", None, ""),
     "kkt-riccati": BackendEntry("solvers.kkt.riccati", "RiccatiKKTSolver", None, ""),
 }

@@ -73,6 +73,10 @@ TABLE: dict[str, Backend] = {
     "kkt": Backend(1e-7, settings=IPM_SETTINGS),
     # at eps 1e-11 kkt-riccati stops with NUMERICAL_ERROR on a semidefinite staged problem
     "kkt-riccati": Backend(1e-7, staged_only=True),
+    "daqp": Backend(1e-9),
+    "piqp": Backend(1e-7, settings=IPM_SETTINGS),
+    # ProxQP (as through qpsolvers) reports some problems with duplicate rows as primal infeasible.
+    "proxsuite": Backend(1e-7, extra={"degenerate": frozenset({PRIMAL_INFEASIBLE})}, settings=IPM_SETTINGS),
     "qpsolvers:clarabel": Backend(1e-7, settings=IPM_SETTINGS),
     "qpsolvers:daqp": Backend(1e-9, extra=_NO_CODE),
     "qpsolvers:highs": Backend(1e-5, extra=_NO_CODE),
