@@ -78,6 +78,11 @@ def upper_positions(P_upper: sp.csc_matrix, order: str) -> tuple[np.ndarray, np.
     return dense_positions(rows, cols, (n, n), order), dense_positions(cols, rows, (n, n), order)
 
 
+def layout_key(l: np.ndarray, u: np.ndarray) -> bytes:
+    """Which rows are equalities and which constrain at all, as bytes (cheap to compare)."""
+    return (l == u).tobytes() + ((l > -np.inf) | (u < np.inf)).tobytes()
+
+
 @dataclass(frozen=True, eq=False)
 class EqIneqSplit:
     """``l <= A x <= u`` as ``A_eq x = b`` (rows with ``l = u``) and ``l_in <= G x <= u_in``.
@@ -89,7 +94,7 @@ class EqIneqSplit:
     convention ``P x + q + A'y = 0``; a dropped row's multiplier is zero.
     """
 
-    sides: RowSides
+    key: bytes
     eq: RowBlock
     ineq: RowBlock
 
@@ -98,15 +103,11 @@ class EqIneqSplit:
         sides = RowSides.of(qp)
         eq_rows = np.flatnonzero(sides.eq)
         in_rows = np.flatnonzero(sides.upper | sides.lower)
-        return cls(sides, RowBlock.of(qp.A, eq_rows), RowBlock.of(qp.A, in_rows))
+        return cls(layout_key(qp.l, qp.u), RowBlock.of(qp.A, eq_rows), RowBlock.of(qp.A, in_rows))
 
     def same_layout(self, qp: QP) -> bool:
         """Whether ``qp``'s rows fall into the same blocks (equalities, dropped rows)."""
-        eq = qp.l == qp.u
-        if not np.array_equal(eq, self.sides.eq):
-            return False
-        free = ~eq & np.isinf(qp.l) & np.isinf(qp.u)
-        return np.array_equal(free, ~(self.sides.eq | self.sides.upper | self.sides.lower))
+        return layout_key(qp.l, qp.u) == self.key
 
     def y(self, y_eq: np.ndarray | None, y_in: np.ndarray | None, m: int) -> np.ndarray:
         """The project's ``y`` (length ``m``) from the native equality and inequality multipliers."""

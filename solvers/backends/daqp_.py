@@ -118,13 +118,16 @@ class DAQPSolver(BaseSolver):
         self._bu[:m] = qp.u
         self._bl[:m] = qp.l
         self._base_sense = np.zeros(m_native, dtype=np.int32)
-        self._base_sense[:m] = np.where(qp.l == qp.u, EQUALITY, 0)
+        eq = qp.l == qp.u
+        self._eq_key = eq.tobytes()
+        self._base_sense[:m] = np.where(eq, EQUALITY, 0)
         self._dirty = set()
         self._last_ok = False
         self._setup_failure = None
         self._model = daqp.Model()
         try:
-            code, _ = self._model.setup(self._H, self._f, self._A, self._bu, self._bl, self._base_sense.copy())
+            sense = self._base_sense.copy()
+            code, _ = self._model.setup(self._H, self._f, self._A, self._bu, self._bl, sense)
             self._model.settings = self._options
         except NATIVE_ERRORS:
             code = -101
@@ -158,10 +161,10 @@ class DAQPSolver(BaseSolver):
             self._bu[:m] = qp.u
             self._bl[:m] = qp.l
             self._dirty.add("b")
-            sense = self._base_sense.copy()
-            sense[:m] = np.where(qp.l == qp.u, EQUALITY, 0)
-            if not np.array_equal(sense, self._base_sense):
-                self._base_sense = sense
+            eq = qp.l == qp.u
+            if eq.tobytes() != self._eq_key:
+                self._eq_key = eq.tobytes()
+                self._base_sense[:m] = np.where(eq, EQUALITY, 0)
                 self._dirty.add("sense")
                 self._last_ok = False
 

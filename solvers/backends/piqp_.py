@@ -12,7 +12,7 @@ the project's multiplier is ``y`` on an equality row and ``z_u - z_l`` on an ine
 What persists: the ``SparseSolver`` (its symbolic KKT factorization and workspace) and the
 CSC matrices of ``P``'s upper triangle, ``A_eq`` and ``G`` with their index maps into the
 canonical QP's ``P_upper.data`` / ``A.data``. :meth:`update` gathers the changed values into
-those arrays (one ``take`` per field) and marks them; the next :meth:`solve` hands the marked
+those arrays (one indexed copy per field) and marks them; the next :meth:`solve` hands the marked
 ones to PIQP's ``update`` (which rescales and refactors, PIQP's own work, so it is counted in
 ``solve_time``) and solves. An update that moves a row between the blocks (a row becoming an
 equality, or both of its sides becoming infinite) rebuilds the solver.
@@ -136,9 +136,7 @@ class PIQPSolver(BaseSolver):
 
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
         split = self._split
-        if self._setup_failure is not None or (
-            (changed["l"] or changed["u"]) and not split.same_layout(qp)
-        ):
+        if self._setup_failure is not None or ((changed["l"] or changed["u"]) and not split.same_layout(qp)):
             self._build(qp)
             return
         if changed["P"]:
@@ -146,21 +144,21 @@ class PIQPSolver(BaseSolver):
             self._dirty.add("P")
         if changed["A"]:
             if split.eq.rows.size:
-                np.take(qp.A.data, split.eq.src, out=self._A_eq.data)
+                self._A_eq.data[:] = qp.A.data[split.eq.src]
                 self._dirty.add("A")
             if split.ineq.rows.size:
-                np.take(qp.A.data, split.ineq.src, out=self._G.data)
+                self._G.data[:] = qp.A.data[split.ineq.src]
                 self._dirty.add("G")
         if changed["q"]:
             self._q[:] = qp.q
             self._dirty.add("c")
         if changed["l"] or changed["u"]:
             if split.eq.rows.size:
-                np.take(qp.u, split.eq.rows, out=self._b)
+                self._b[:] = qp.u[split.eq.rows]
                 self._dirty.add("b")
             if split.ineq.rows.size:
-                np.take(qp.l, split.ineq.rows, out=self._h_l)
-                np.take(qp.u, split.ineq.rows, out=self._h_u)
+                self._h_l[:] = qp.l[split.ineq.rows]
+                self._h_u[:] = qp.u[split.ineq.rows]
                 self._dirty.add("h")
 
     def _push(self) -> None:

@@ -180,9 +180,9 @@ class ProxQPSolver(BaseSolver):
             self._q[:] = qp.q
             self._dirty.add("g")
         if changed["l"] or changed["u"]:
-            np.take(qp.u, split.eq.rows, out=self._b)
-            np.take(qp.l, split.ineq.rows, out=self._l)
-            np.take(qp.u, split.ineq.rows, out=self._u)
+            self._b[:] = qp.u[split.eq.rows]
+            self._l[:] = qp.l[split.ineq.rows]
+            self._u[:] = qp.u[split.ineq.rows]
             self._dirty.add("b")
 
     def _push(self) -> None:
