@@ -117,3 +117,33 @@ class EqIneqSplit:
         if y_in is not None and self.ineq.rows.size:
             y[self.ineq.rows] = y_in
         return y
+
+
+class LastValues:
+    """The values of ``P_upper.data`` and ``A.data`` last handed to a native solver.
+
+    :meth:`new_P` and :meth:`new_A` say whether an update flagged as changing ``P`` or ``A``
+    really changes its values: a per-sample window often keeps ``P`` (constant weights), and
+    handing an unchanged matrix to a native ``update`` makes the solver refactor for nothing.
+    The comparison is of the raw bytes (a fraction of a microsecond at the MHE's sizes).
+    """
+
+    def __init__(self, qp: QP) -> None:
+        self._P = qp.P_upper.data.tobytes()
+        self._A = qp.A.data.tobytes()
+
+    def new_P(self, qp: QP) -> bool:
+        """Whether ``qp``'s ``P`` differs from the last one (which it then becomes)."""
+        data = qp.P_upper.data.tobytes()
+        if data == self._P:
+            return False
+        self._P = data
+        return True
+
+    def new_A(self, qp: QP) -> bool:
+        """Whether ``qp``'s ``A`` differs from the last one (which it then becomes)."""
+        data = qp.A.data.tobytes()
+        if data == self._A:
+            return False
+        self._A = data
+        return True

@@ -16,7 +16,9 @@ of the canonical QP's ``P_upper.data`` (and its mirror) and ``A.data`` in them, 
 and sense arrays. :meth:`update` scatters the changed values into those arrays (one indexed
 assignment per field) and marks them; the next :meth:`solve` hands the marked ones to
 ``Model.update`` (which refactors ``H`` and forms DAQP's least-distance problem, DAQP's own
-work, so it is counted in ``solve_time``) and solves.
+work, so it is counted in ``solve_time``) and solves. ``P`` and ``A`` flagged as changed
+but equal to the values last pushed are not pushed again (no refactorization for a window
+whose weights did not change).
 
 Warm start: with ``warm_start`` on, a solve without a guess starts from the working set
 DAQP kept from its last solve (``Model.update`` without ``sense`` keeps it). A guess
@@ -38,7 +40,7 @@ import daqp
 import numpy as np
 
 from solvers.backends._common import SettingsTable, same, translate_settings
-from solvers.backends._split import dense_positions, upper_positions
+from solvers.backends._split import LastValues, dense_positions, upper_positions
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidSettingsError
 from solvers.problem import QP
@@ -121,6 +123,7 @@ class DAQPSolver(BaseSolver):
         eq = qp.l == qp.u
         self._eq_key = eq.tobytes()
         self._base_sense[:m] = np.where(eq, EQUALITY, 0)
+        self._last_values = LastValues(qp)
         self._dirty = set()
         self._last_ok = False
         self._setup_failure = None
@@ -147,10 +150,10 @@ class DAQPSolver(BaseSolver):
         if self._setup_failure is not None:
             self._setup(qp)
             return
-        if changed["P"]:
+        if changed["P"] and self._last_values.new_P(qp):
             self._scatter(qp, P=True, A=False)
             self._dirty.add("H")
-        if changed["A"]:
+        if changed["A"] and self._last_values.new_A(qp):
             self._scatter(qp, P=False, A=True)
             self._dirty.add("A")
         if changed["q"]:

@@ -11,11 +11,12 @@ the project's multiplier is ``y`` on an equality row and ``z_u - z_l`` on an ine
 
 What persists: the ``SparseSolver`` (its symbolic KKT factorization and workspace) and the
 CSC matrices of ``P``'s upper triangle, ``A_eq`` and ``G`` with their index maps into the
-canonical QP's ``P_upper.data`` / ``A.data``. :meth:`update` gathers the changed values into
-those arrays (one indexed copy per field) and marks them; the next :meth:`solve` hands the marked
-ones to PIQP's ``update`` (which rescales and refactors, PIQP's own work, so it is counted in
-``solve_time``) and solves. An update that moves a row between the blocks (a row becoming an
-equality, or both of its sides becoming infinite) rebuilds the solver.
+canonical QP's ``P_upper.data`` / ``A.data``. :meth:`update` gathers the changed values
+into those arrays (one indexed copy per field) and marks them; the next :meth:`solve` hands
+the marked ones to PIQP's ``update`` (which rescales and refactors, PIQP's own work, so it
+is counted in ``solve_time``) and solves. ``P`` and ``A`` flagged as changed but equal to the
+values last pushed are not pushed again. An update that moves a row between the blocks (a
+row becoming an equality, or both of its sides becoming infinite) rebuilds the solver.
 
 The sparse interface is used because it is the faster one on the MHE window: at ``N = 5``
 (n = 44, m = 64, 224 nonzeros in ``A``) ``SparseSolver.solve`` takes 78 us and
@@ -35,7 +36,7 @@ import numpy as np
 import piqp
 
 from solvers.backends._common import SettingsTable, same, translate_settings
-from solvers.backends._split import EqIneqSplit
+from solvers.backends._split import EqIneqSplit, LastValues
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidSettingsError
 from solvers.problem import QP
@@ -115,6 +116,7 @@ class PIQPSolver(BaseSolver):
         self._b = qp.u[split.eq.rows]
         self._h_l = qp.l[split.ineq.rows]
         self._h_u = qp.u[split.ineq.rows]
+        self._last_values = LastValues(qp)
         self._dirty = set()
         self._solver = piqp.SparseSolver()
         self._apply_options(self._solver)
@@ -139,10 +141,10 @@ class PIQPSolver(BaseSolver):
         if self._setup_failure is not None or ((changed["l"] or changed["u"]) and not split.same_layout(qp)):
             self._build(qp)
             return
-        if changed["P"]:
+        if changed["P"] and self._last_values.new_P(qp):
             self._P.data[:] = qp.P_upper.data
             self._dirty.add("P")
-        if changed["A"]:
+        if changed["A"] and self._last_values.new_A(qp):
             if split.eq.rows.size:
                 self._A_eq.data[:] = qp.A.data[split.eq.src]
                 self._dirty.add("A")

@@ -13,7 +13,8 @@ the dense ``H``, ``A_eq`` and ``C`` arrays (column-major) with the positions of 
 the canonical QP's ``P_upper.data`` (and its mirror) and ``A.data`` in them. :meth:`update`
 scatters the changed values into those arrays (one indexed assignment per field) and marks
 them; the next :meth:`solve` hands the marked ones to ProxQP's ``update`` (which refactors,
-ProxQP's own work, so it is counted in ``solve_time``) and solves. An update that moves a
+ProxQP's own work, so it is counted in ``solve_time``) and solves. ``P`` and ``A`` flagged
+as changed but equal to the values last pushed are not pushed again. An update that moves a
 row between the blocks rebuilds the ``QP`` object (its iterate is lost).
 
 The dense interface is used because it is the faster one on the MHE window: at ``N = 5``
@@ -24,9 +25,11 @@ Warm start: with ``warm_start`` on, a solve without a guess starts from ProxQP's
 result (``InitialGuess.WARM_START_WITH_PREVIOUS_RESULT``), unless that solve failed; a
 guess ``(x, y)`` given to ``solve`` is passed to ProxQP's ``solve(x, y_eq, z_in)``
 (``InitialGuess.WARM_START``); otherwise ProxQP starts from its equality-constrained initial
-guess. The duality-gap check is on by default (option ``check_duality_gap``): without it
-ProxQP may stop on small residuals alone. ProxQP has no time limit. An exception raised by
-proxsuite is a failure of the solver: ``ERROR``.
+guess. A warm-started solve that fails is repeated once from that initial guess (seen once
+in the tests: a solve warm-started after ``update`` ran to its iteration limit on a problem
+ProxQP solves cold in 14 iterations, and did not recur). The duality-gap check is on by
+default (option ``check_duality_gap``): without it ProxQP may stop on small residuals alone.
+ProxQP has no time limit. An exception raised by proxsuite is a failure of the solver: ``ERROR``.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import numpy as np
 import proxsuite
 
 from solvers.backends._common import SettingsTable, same, translate_settings
-from solvers.backends._split import EqIneqSplit, upper_positions
+from solvers.backends._split import EqIneqSplit, LastValues, upper_positions
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidSettingsError
 from solvers.problem import QP
@@ -130,6 +133,7 @@ class ProxQPSolver(BaseSolver):
         self._b = qp.u[split.eq.rows]
         self._l = qp.l[split.ineq.rows]
         self._u = qp.u[split.ineq.rows]
+        self._last_values = LastValues(qp)
         self._dirty = set()
         self._last_ok = False
         self._setup_failure = None
@@ -170,10 +174,10 @@ class ProxQPSolver(BaseSolver):
         if self._setup_failure is not None or ((changed["l"] or changed["u"]) and not split.same_layout(qp)):
             self._build(qp)
             return
-        if changed["P"]:
+        if changed["P"] and self._last_values.new_P(qp):
             self._scatter_P(qp)
             self._dirty.add("H")
-        if changed["A"]:
+        if changed["A"] and self._last_values.new_A(qp):
             self._scatter_A(qp)
             self._dirty.add("A")
         if changed["q"]:
@@ -230,15 +234,22 @@ class ProxQPSolver(BaseSolver):
     def _solve(self) -> RawResult:
         if self._setup_failure is not None:
             return RawResult(None, None, self._setup_failure)
+        warm = self._guess is not None or (self.settings.warm_start and self._last_ok)
         try:
             self._push()
             self._run()
+            res = self._solver.results
+            status = STATUS.get(res.info.status, SolveStatus.ERROR)
+            iterations = int(res.info.iter)
+            if warm and not status.ok:  # retried once from ProxQP's own initial guess
+                self._guess, self._last_ok = None, False
+                self._run()
+                res = self._solver.results
+                status = STATUS.get(res.info.status, SolveStatus.ERROR)
+                iterations += int(res.info.iter)
         except NATIVE_ERRORS:
             self._last_ok = False
             return RawResult(None, None, SolveStatus.ERROR)
-        res = self._solver.results
-        status = STATUS.get(res.info.status, SolveStatus.ERROR)
-        iterations = int(res.info.iter)
         self._last_ok = status.ok
         if not status.ok:
             return RawResult(None, None, status, iterations)
