@@ -22,7 +22,12 @@ The dense interface is used because it is the faster one on the MHE window: at `
 dense and 94 us sparse (medians, same process, eps 1e-7).
 
 Warm start: with ``warm_start`` on, a solve without a guess starts from ProxQP's own last
-result (``InitialGuess.WARM_START_WITH_PREVIOUS_RESULT``), unless that solve failed; a
+result, unless that solve failed: its primal and dual iterate, with the proximal parameters
+reset (``InitialGuess.COLD_START_WITH_PREVIOUS_RESULT``). ``WARM_START_WITH_PREVIOUS_RESULT``,
+which also keeps the proximal parameters of the end of the last solve, is not used: on the
+MHE windows (``python -m benchmarks.solvers --N 5 --eps 1e-7``, 300 windows) it stopped
+within its tolerances with ``x`` up to 1e-1 (relative) from the exact answer on 5 windows,
+where the iterate alone, or a start from ProxQP's own initial guess, stayed within 2e-5. A
 guess ``(x, y)`` given to ``solve`` is passed to ProxQP's ``solve(x, y_eq, z_in)``
 (``InitialGuess.WARM_START``); otherwise ProxQP starts from its equality-constrained initial
 guess. A warm-started solve that fails is repeated once from that initial guess (seen once
@@ -227,7 +232,7 @@ class ProxQPSolver(BaseSolver):
             return
         warm = self.settings.warm_start and self._last_ok
         solver.settings.initial_guess = (
-            _Guess.WARM_START_WITH_PREVIOUS_RESULT if warm else _Guess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            _Guess.COLD_START_WITH_PREVIOUS_RESULT if warm else _Guess.EQUALITY_CONSTRAINED_INITIAL_GUESS
         )
         solver.solve()
 
