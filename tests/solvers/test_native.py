@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from solvers import QP, SolveStatus, make_solver
+from solvers import QP, InvalidSettingsError, SolverSettings, SolveStatus, make_solver
 from tests.solvers.conftest import REFERENCE_SETTINGS, run, spec
 from tests.solvers.problems import random_feasible, staged_feasible
 from tests.solvers.test_conformance import check_against
@@ -223,3 +223,36 @@ def test_unconstrained_qp(name: str) -> None:
     sol = run(name, QP(P=P, q=q))
     assert sol.status.ok
     np.testing.assert_allclose(sol.x, np.linalg.solve(P, -q), atol=1e-7)
+
+
+ITERATION_OPTION = [("daqp", "iter_limit"), ("piqp", "max_iter"), ("proxsuite", "max_iter")]
+
+
+@pytest.mark.parametrize(("name", "option"), ITERATION_OPTION)
+def test_a_rejected_option_value_is_a_settings_error(name: str, option: str) -> None:
+    with pytest.raises(InvalidSettingsError):
+        make_solver(name, SolverSettings(options={option: "many"}))
+
+
+def _native_settings(name: str, solver: object) -> dict[str, object]:
+    if name == "daqp":
+        return dict(solver._model.settings)  # type: ignore[attr-defined]
+    native = solver._solver.settings  # type: ignore[attr-defined]
+    return {k: getattr(native, k) for k in dir(native) if not k.startswith("_")}
+
+
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [
+        ("daqp", {"primal_tol": 3e-9, "iter_limit": 77, "time_limit": 0.5}),
+        ("piqp", {"eps_abs": 3e-9, "eps_duality_gap_abs": 3e-9, "eps_rel": 4e-9, "max_iter": 77}),
+        ("proxsuite", {"eps_abs": 3e-9, "eps_rel": 4e-9, "max_iter": 77, "check_duality_gap": True}),
+    ],
+)
+def test_settings_reach_the_native_solver(name: str, expected: dict[str, object]) -> None:
+    settings = SolverSettings(eps_abs=3e-9, eps_rel=4e-9, max_iter=77, time_limit=0.5)
+    solver = make_solver(name, settings)
+    solver.setup(_closed_form_qp())
+    native = _native_settings(name, solver)
+    for key, value in expected.items():
+        assert native[key] == pytest.approx(value), key
