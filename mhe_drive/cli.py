@@ -47,6 +47,7 @@ def _one_line(exc: BaseException) -> str:
 RUN_EXAMPLES = """\
 examples:
   mhe-drive run experiments/quickstart.toml
+  mhe-drive run quickstart                          # an installed experiment, from any directory
   mhe-drive run experiments/solver_comparison.toml --quick --jobs 2
   mhe-drive run experiments/paper001_horizon_sweep.toml --check
   mhe-drive run experiments/paper001_horizon_sweep.toml --out results/horizon --save-series
@@ -98,7 +99,8 @@ def _add_list(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
-        "--experiments", default="experiments", help="folder of experiment files (default: %(default)s)"
+        "--experiments",
+        help="folder of experiment files (default: ./experiments if there is one, else the installed files)",
     )
 
 
@@ -111,7 +113,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         epilog=RUN_EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("experiment", nargs="?", help="experiment file (TOML); optional with --resume")
+    p.add_argument(
+        "experiment",
+        nargs="?",
+        help="experiment file (TOML) or the name of an installed one (mhe-drive list); optional with --resume",
+    )
     p.add_argument("--quick", action="store_true", help="the file's quick form ([quick] overrides)")
     p.add_argument("--check", action="store_true", help="validate every case and exit, run nothing")
     p.add_argument("--out", help="results folder (default: results/<name>-<UTC timestamp>)")
@@ -191,6 +197,13 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drive", default="andersson2018", help="drive parameter set (default: %(default)s)")
 
 
+def _version_line() -> str:
+    """``mhe-drive X.Y.Z`` from the installed distribution's metadata."""
+    import mhe_drive
+
+    return f"mhe-drive {mhe_drive.__version__}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser of every subcommand (usage errors: one line, exit code 2)."""
     parser = _Parser(
@@ -198,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Optimization-based state estimation for PMSM drives: experiments, offline "
         "estimation on recorded logs, benchmarks.",
     )
+    parser.add_argument("--version", action="version", version=_version_line())
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in (_add_list, _add_run, _add_report, _add_estimate, _add_bench):
         add(sub)
@@ -230,7 +244,7 @@ def cmd_list(args: argparse.Namespace) -> int:
         for kind_name, kind in kinds.items():
             first = kind.doc.strip().splitlines()[0] if kind.doc.strip() else ""
             print(f"  {prefix + '.' + kind_name:32s} {first}")
-    folder = Path(args.experiments)
+    folder = _list_folder(args.experiments)
     print(f"\nexperiments in {folder}/:")
     files = sorted(folder.glob("*.toml")) if folder.is_dir() else []
     if not files:
@@ -246,6 +260,17 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _list_folder(given: str | None) -> Path:
+    """``--experiments``, else ``./experiments``, else the experiment files installed with the package."""
+    from mhe_drive.experiments.catalog import experiments_dir
+
+    if given is not None:
+        return Path(given)
+    here = Path("experiments")
+    installed = experiments_dir()
+    return here if here.is_dir() or installed is None else installed
+
+
 # -- run and report ------------------------------------------------------------------------
 
 
@@ -257,6 +282,7 @@ def _default_out(name: str, quick: bool) -> Path:
 def _run_config(args: argparse.Namespace) -> ExperimentConfig:
     """The configuration to run: the experiment file's, or the one stored in ``--resume DIR``."""
     from mhe_drive.errors import ConfigError
+    from mhe_drive.experiments.catalog import resolve_experiment
     from mhe_drive.experiments.config import load_experiment
     from mhe_drive.experiments.results import ResultsDir
 
@@ -265,7 +291,7 @@ def _run_config(args: argparse.Namespace) -> ExperimentConfig:
     if args.resume is not None and args.out is not None:
         raise ConfigError("--resume DIR writes into DIR; leave out --out")
     if args.experiment is not None:
-        return load_experiment(args.experiment, quick=args.quick)
+        return load_experiment(resolve_experiment(args.experiment), quick=args.quick)
     config = ResultsDir(args.resume).load_config()
     if args.quick and not config.quick:
         raise ConfigError(f"--quick: the run in {args.resume!r} is the full form")
