@@ -10,9 +10,12 @@ benchmark), timed in the same process, interleaved with the others.
 
 from __future__ import annotations
 
+import csv
+import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
@@ -22,6 +25,7 @@ from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Measurement
 from mhe_drive.estimators.registry import available_estimators, estimator_entry, make_estimator
+from mhe_drive.experiments.progress import progress_bar
 from mhe_drive.experiments.simulation import RecordingEstimator, run_estimator
 from mhe_drive.logs import RecordedLog, measurements
 from mhe_drive.simulate import simulate
@@ -44,10 +48,65 @@ class BenchConfig:
 
 @dataclass(frozen=True)
 class BenchResult:
+    """One configuration's figures: per-sample step time [us], median over repeats."""
+
     config: BenchConfig
     median_us: float
     p95_us: float
     ratio: float
+
+
+@dataclass(frozen=True)
+class BenchReport:
+    """What one ``mhe-drive bench`` measured, and on what."""
+
+    results: list[BenchResult]
+    drive: str
+    profile: str
+    samples: int
+    repeats: int
+    baseline: str = BASELINE
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One row per configuration: its label, estimator, options and figures."""
+        return [
+            {
+                "configuration": r.config.label,
+                "estimator": r.config.estimator,
+                "options": " ".join(f"{k}={v}" for k, v in r.config.options),
+                "median_us": r.median_us,
+                "p95_us": r.p95_us,
+                "ratio": r.ratio,
+            }
+            for r in self.results
+        ]
+
+    def write_csv(self, path: str | Path) -> None:
+        """CSV with a header row: ``configuration, estimator, options, median_us, p95_us, ratio``
+        (ratio: the median over the baseline's, timed in the same process)."""
+        rows = self.rows()
+        with open(path, "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(rows[0]), lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(rows)
+
+    def write_json(self, path: str | Path) -> None:
+        """JSON: the run's ``drive``, ``profile``, ``samples``, ``repeats``, ``baseline`` and
+        ``results`` (the rows of :meth:`rows`, options as a table)."""
+        results = [
+            {**row, "options": {k: v for k, v in r.config.options}}
+            for row, r in zip(self.rows(), self.results, strict=True)
+        ]
+        doc = {
+            "drive": self.drive,
+            "profile": self.profile,
+            "samples": self.samples,
+            "repeats": self.repeats,
+            "baseline": self.baseline,
+            "unit": "us per sample",
+            "results": results,
+        }
+        Path(path).write_text(json.dumps(doc, indent=2) + "\n")
 
 
 def recorded_measurements(drive_name: str, samples: int, seed: int = 0) -> tuple[list[Measurement], Any, str]:
@@ -100,6 +159,38 @@ def time_steps(config: BenchConfig, meas: Sequence[Measurement], drive: Any) -> 
     return recorder.turnaround
 
 
+def _time_all(
+    configs: Sequence[BenchConfig], meas: Sequence[Measurement], drive: Any, repeats: int, progress: bool
+) -> tuple[dict[BenchConfig, list[float]], dict[BenchConfig, list[float]]]:
+    """Per-sample median and 95th percentile [us] of every configuration in every repeat,
+    interleaved; a bar of the configurations x repeats on stderr when ``progress``."""
+    medians: dict[BenchConfig, list[float]] = {c: [] for c in configs}
+    p95s: dict[BenchConfig, list[float]] = {c: [] for c in configs}
+    with progress_bar("bench", len(configs) * repeats, "run", progress) as bar:
+        for _ in range(repeats):
+            for config in configs:
+                times = 1e6 * time_steps(config, meas, drive)
+                medians[config].append(float(np.median(times)))
+                p95s[config].append(float(np.percentile(times, 95)))
+                bar.update(1)
+    return medians, p95s
+
+
+def _print_table(report: BenchReport, stream: TextIO) -> None:
+    print(
+        f"bench: drive {report.drive}, profile {report.profile}, {report.samples} samples x "
+        f"{report.repeats} repeats; per-sample step time, median over repeats; ratio to "
+        f"{report.baseline} in this process",
+        file=stream,
+    )
+    width = max(len(r.config.label) for r in report.results)
+    print(f"{'configuration':{width}s}  {'median_us':>10s}  {'p95_us':>10s}  {'ratio':>8s}", file=stream)
+    for r in report.results:
+        print(
+            f"{r.config.label:{width}s}  {r.median_us:10.2f}  {r.p95_us:10.2f}  {r.ratio:8.2f}", file=stream
+        )
+
+
 def run_bench(
     *,
     estimators: Sequence[str] | None = None,
@@ -109,8 +200,13 @@ def run_bench(
     repeats: int = 3,
     drive: str = "andersson2018",
     stream: TextIO | None = None,
-) -> list[BenchResult]:
-    """Time every configuration (see the module docstring) and print the table."""
+    progress: bool = False,
+) -> BenchReport:
+    """Time every configuration (see the module docstring) and print the table.
+
+    ``progress``: a bar of the timed runs on stderr. Returns the figures, which
+    :meth:`BenchReport.write_csv` and :meth:`BenchReport.write_json` write.
+    """
     stream = sys.stdout if stream is None else stream
     if samples < 10:
         raise ConfigError(f"--samples {samples}: give at least 10")
@@ -123,13 +219,7 @@ def run_bench(
     meas, drive_params, profile = recorded_measurements(drive, samples)
     for config in configs:  # build each once first: option errors before any timing, and JIT warm-up
         time_steps(config, meas[:20], drive_params)
-    medians: dict[BenchConfig, list[float]] = {c: [] for c in configs}
-    p95s: dict[BenchConfig, list[float]] = {c: [] for c in configs}
-    for _ in range(repeats):
-        for config in configs:
-            times = 1e6 * time_steps(config, meas, drive_params)
-            medians[config].append(float(np.median(times)))
-            p95s[config].append(float(np.percentile(times, 95)))
+    medians, p95s = _time_all(configs, meas, drive_params, repeats, progress)
     base = float(np.median(medians[baseline]))
     results = [
         BenchResult(
@@ -137,15 +227,6 @@ def run_bench(
         )
         for c in configs
     ]
-    print(
-        f"bench: drive {drive}, profile {profile}, {len(meas)} samples x {repeats} repeats; "
-        f"per-sample step time, median over repeats; ratio to {BASELINE} in this process",
-        file=stream,
-    )
-    width = max(len(r.config.label) for r in results)
-    print(f"{'configuration':{width}s}  {'median_us':>10s}  {'p95_us':>10s}  {'ratio':>8s}", file=stream)
-    for r in results:
-        print(
-            f"{r.config.label:{width}s}  {r.median_us:10.2f}  {r.p95_us:10.2f}  {r.ratio:8.2f}", file=stream
-        )
-    return results
+    report = BenchReport(results, drive, profile, len(meas), repeats)
+    _print_table(report, stream)
+    return report

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -160,9 +161,11 @@ def _build(name: str, motor: MotorParameters, Ts: float, options: dict[str, Any]
         ) from exc
 
 
-def _step_all(estimator: Estimator, log: RecordedLog) -> tuple[EstimatorTrace, RunFailure | None]:
+def _step_all(
+    estimator: Estimator, log: RecordedLog, on_step: Callable[[int, int], None] | None = None
+) -> tuple[EstimatorTrace, RunFailure | None]:
     """Step through the log; a non-finite estimate is flagged; an exception (not a
-    :class:`ConfigError`) ends the run at its sample."""
+    :class:`ConfigError`) ends the run at its sample; ``on_step(k, n)`` after each sample ``k`` of ``n``."""
     trace = EstimatorTrace(len(log))
     for meas in measurements(log):
         try:
@@ -175,6 +178,8 @@ def _step_all(estimator: Estimator, log: RecordedLog) -> tuple[EstimatorTrace, R
         record_lock(trace.info, meas.k, est.info, len(log))
         if not _finite(estimator.provides, est):
             trace.ok[meas.k] = False
+        if on_step is not None:
+            on_step(meas.k, len(log))
     return trace, None
 
 
@@ -228,13 +233,15 @@ def estimate_log(
     init_from_truth: bool = False,
     truth: str | Path | None = None,
     skip: float = 0.0,
+    on_step: Callable[[int, int], None] | None = None,
 ) -> OfflineRun:
     """Run estimator ``name`` on a recorded log (:mod:`mhe_drive.logs`), sample by sample.
 
     With ``init_from_truth`` it starts from the log's first ``theta``/``omega``; otherwise
     from its own default state (no knowledge). ``truth``: a file of ``t, theta, omega``
     (:func:`mhe_drive.logs.read_truth`) the metrics use instead of the log's own columns (the
-    estimator never sees it); ``skip`` [s]: the start-up interval left out of the metrics.
+    estimator never sees it); ``skip`` [s]: the start-up interval left out of the metrics;
+    ``on_step(k, n)``: called after each sample ``k`` of the log's ``n`` (the CLI's progress bar).
     Columns: ``theta_hat``, ``omega_hat`` [rad, rad/s] and/or ``i_alpha_hat``,
     ``i_beta_hat`` [A], as the estimator provides them.
     """
@@ -248,7 +255,7 @@ def estimate_log(
     truth_columns = _truth(log, truth, estimator.provides)
     if init_from_truth and log.theta is not None and log.omega is not None:
         estimator.reset(float(log.theta[0]), float(log.omega[0]))
-    trace, failure = _step_all(estimator, log)
+    trace, failure = _step_all(estimator, log, on_step)
     n = len(log) if failure is None else failure.k
     columns: dict[str, np.ndarray] = {}
     if {"theta", "omega"} <= estimator.provides:
