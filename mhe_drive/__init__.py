@@ -103,7 +103,49 @@ _EXPORTS: dict[str, str] = {
     "ParameterError": "mhe_drive.errors",
 }
 
-__all__ = sorted([*_EXPORTS, "__version__"])
+__all__ = [
+    "ConfigError",
+    "DriveParameters",
+    "ESTIMATORS",
+    "Estimate",
+    "EstimateOffset",
+    "Estimator",
+    "EstimatorEntry",
+    "EstimatorTrace",
+    "ExperimentConfig",
+    "Feedback",
+    "FeedbackSwitch",
+    "LogFormatError",
+    "Measurement",
+    "MheDriveError",
+    "MotorParameters",
+    "OfflineRun",
+    "ParameterError",
+    "Profile",
+    "RecordedLog",
+    "SensorLoss",
+    "SimulationResult",
+    "Table",
+    "__version__",
+    "available_estimators",
+    "available_profiles",
+    "drive_parameters",
+    "estimate_log",
+    "estimator_entry",
+    "experiment_files",
+    "get_profile",
+    "load_experiment",
+    "load_motor",
+    "make_estimator",
+    "measurements",
+    "read_log",
+    "read_truth",
+    "rpm_to_omega",
+    "run_experiment",
+    "simulate",
+    "write_estimates",
+    "write_log",
+]
 
 
 def _version() -> str:
@@ -138,7 +180,8 @@ class _Package(types.ModuleType):
     importable by ``from mhe_drive.simulate import ...``)."""
 
     def __setattr__(self, name: str, value: Any) -> None:
-        if name in _EXPORTS and isinstance(value, types.ModuleType) and value.__name__ == f"{__name__}.{name}":
+        shadowing = isinstance(value, types.ModuleType) and value.__name__ == f"{__name__}.{name}"
+        if shadowing and name in _EXPORTS:
             return  # the import system binding submodule ``name`` over the exported ``name``
         super().__setattr__(name, value)
 
