@@ -30,7 +30,7 @@ def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, s
     return code, out, err
 
 
-@pytest.mark.parametrize("command", ["list", "run", "report", "estimate", "bench"])
+@pytest.mark.parametrize("command", ["list", "run", "report", "estimate", "simulate", "bench"])
 def test_help_of_every_subcommand_has_examples(capsys: pytest.CaptureFixture[str], command: str) -> None:
     code, out, _ = run_cli(capsys, command, "--help")
     assert code == 0
