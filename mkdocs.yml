@@ -28,3 +28,33 @@ nav:
       - notes/paper001.md
       - notes/paper002.md
       - notes/generalization.md
+  - API:
+      - api/index.md
+      - api/mhe_drive.md
+      - api/estimators.md
+      - api/logs.md
+      - api/simulate.md
+      - api/drive.md
+      - api/experiments.md
+      - api/solvers.md
+# The API pages render the numpy-style docstrings of the modules they name (mkdocstrings,
+# read statically by griffe: nothing is imported, nothing compiled). A docstring the parser
+# cannot read is a warning, so a strict build fails on it.
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: numpy
+            docstring_section_style: table
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            filters: ["!^_"]
+            show_signature_annotations: true
+            separate_signature: true
+            heading_level: 2

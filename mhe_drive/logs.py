@@ -90,11 +90,22 @@ def write_log(
 
     Parameters
     ----------
-    t : (n,) sample times [s].
-    v_ab : (n, 2) commanded voltage [V].
-    i_abc : (n, 3) measured currents [A]; a column that is entirely NaN is not written
-        (phase not sensed); NaN elsewhere is an error.
-    theta, omega : (n,) optional position-sensor readings [rad], [rad/s].
+    path : str or Path
+        The file to write, ``.csv`` (a header row) or ``.npz`` (one array per column).
+    t : ndarray, shape (n,)
+        Sample times [s].
+    v_ab : ndarray, shape (n, 2)
+        Commanded voltage [V].
+    i_abc : ndarray, shape (n, 3)
+        Measured currents [A]; a column that is entirely NaN is not written (phase not
+        sensed); NaN elsewhere is an error.
+    theta, omega : ndarray, shape (n,), optional
+        Position-sensor readings [rad], [rad/s].
+
+    Raises
+    ------
+    LogFormatError
+        A wrong suffix or shape, or columns that :func:`read_log` would refuse.
     """
     path = Path(path)
     kind = _format(path)

@@ -88,30 +88,61 @@ class SimulationResult:
 
     Attributes
     ----------
-    t : (n,) sample times [s].
-    theta, omega : (n,) true electrical angle (wrapped to ``[-pi, pi)``) [rad] and speed [rad/s].
-    i_abc : (n, 3) true phase currents at ``t_k`` [A].
-    i_abc_meas : (n, 3) measured phase currents [A], NaN for unsensed or lost phases.
-    i_dq : (n, 2) true rotor-frame currents [A].
-    theta_meas, omega_meas : (n,) encoder angle [rad] and speed [rad/s] (NaN without encoder).
-    v_ab : (n, 2) commanded voltage, average over ``[t_k, t_{k+1})`` [V].
-    v_ab_applied : (n, 2) applied voltage (after hexagon limit, dead time, on-state drop),
-        averaged over ``[t_k, t_{k+1})`` [V].
-    v_dq_ctrl : (n, 2) the controller's dq output computed at ``t_k`` (applied over
-        ``[t_{k+1}, t_{k+2})``, without HF injection) [V].
-    i_dq_ref : (n, 2) current references [A]; omega_ref (n,) [rad/s]; T_ref (n,) [N m].
-    theta_fb, omega_fb : (n,) feedback angle [rad] and speed [rad/s] the controller used.
-    i_dq_fb : (n, 2) feedback currents in the feedback frame [A].
-    fb_position_estimated, fb_current_estimated : (n,) bool, whether the feedback came from the estimator.
-    T_e, T_L : (n,) electromagnetic and load torque at ``t_k`` [N m].
-    E_in, E_cu, E_mech : (n,) cumulative input, copper and electromechanical energy [J].
-    W_mag : (n,) stored magnetic energy ``3/2 W(lambda)`` [J].
-    theta_hat, omega_hat : (n,) estimator angle [rad] and speed [rad/s] (NaN if none).
-    i_ab_hat : (n, 2) estimator currents [A] (NaN if none).
-    ok : (n,) bool, solve_time : (n,) [s], iterations : (n,) int — from the estimator.
-    info : dict of (n,) float arrays — every real scalar entry of ``Estimate.info`` by key
-        (NaN in samples where the key was absent); other entries are not kept.
-    Ts : float; drive, profile : str names; seed : int.
+    t : ndarray, shape (n,)
+        Sample times [s].
+    theta, omega : ndarray, shape (n,)
+        True electrical angle (wrapped to ``[-pi, pi)``) [rad] and speed [rad/s].
+    i_abc : ndarray, shape (n, 3)
+        True phase currents at ``t_k`` [A].
+    i_abc_meas : ndarray, shape (n, 3)
+        Measured phase currents [A], NaN for unsensed or lost phases.
+    i_dq : ndarray, shape (n, 2)
+        True rotor-frame currents [A].
+    theta_meas, omega_meas : ndarray, shape (n,)
+        Encoder angle [rad] and speed [rad/s] (NaN without encoder).
+    v_ab : ndarray, shape (n, 2)
+        Commanded voltage, average over ``[t_k, t_{k+1})`` [V].
+    v_ab_applied : ndarray, shape (n, 2)
+        Applied voltage (after hexagon limit, dead time, on-state drop), averaged over
+        ``[t_k, t_{k+1})`` [V].
+    v_dq_ctrl : ndarray, shape (n, 2)
+        The controller's dq output computed at ``t_k`` (applied over ``[t_{k+1}, t_{k+2})``,
+        without HF injection) [V].
+    i_dq_ref : ndarray, shape (n, 2)
+        Current references [A].
+    omega_ref, T_ref : ndarray, shape (n,)
+        Speed [rad/s] and torque [N m] references.
+    theta_fb, omega_fb : ndarray, shape (n,)
+        Feedback angle [rad] and speed [rad/s] the controller used.
+    i_dq_fb : ndarray, shape (n, 2)
+        Feedback currents in the feedback frame [A].
+    fb_position_estimated, fb_current_estimated : ndarray of bool, shape (n,)
+        Whether the feedback came from the estimator.
+    T_e, T_L : ndarray, shape (n,)
+        Electromagnetic and load torque at ``t_k`` [N m].
+    E_in, E_cu, E_mech : ndarray, shape (n,)
+        Cumulative input, copper and electromechanical energy [J].
+    W_mag : ndarray, shape (n,)
+        Stored magnetic energy ``3/2 W(lambda)`` [J].
+    theta_hat, omega_hat : ndarray, shape (n,)
+        Estimator angle [rad] and speed [rad/s] (NaN if none).
+    i_ab_hat : ndarray, shape (n, 2)
+        Estimator currents [A] (NaN if none).
+    ok : ndarray of bool, shape (n,)
+        False where the estimator flagged the sample.
+    solve_time : ndarray, shape (n,)
+        The estimator's solver time per sample [s].
+    iterations : ndarray of int, shape (n,)
+        The estimator's solver iterations per sample.
+    info : dict of str to ndarray, shape (n,)
+        Every real scalar entry of ``Estimate.info`` by key (NaN in samples where the key was
+        absent); other entries are not kept.
+    Ts : float
+        Sample period [s].
+    drive, profile : str
+        Names of the drive parameter set and the profile.
+    seed : int
+        Sensor-noise seed (-1 for a generator).
     """
 
     t: np.ndarray
