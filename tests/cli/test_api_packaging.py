@@ -216,3 +216,19 @@ def test_bench_refuses_an_output_in_a_missing_folder_before_timing(
 ) -> None:
     code, out, err = run_cli(capsys, "bench", "--csv", str(tmp_path / "no" / "b.csv"))
     assert code == 2 and "--csv" in err and out == ""
+
+
+def test_a_bar_by_default_only_on_a_terminal() -> None:
+    from mhe_drive.experiments.progress import wants_progress
+
+    class Stream:
+        def __init__(self, tty: bool) -> None:
+            self.tty = tty
+
+        def isatty(self) -> bool:
+            return self.tty
+
+    assert wants_progress(False, False, Stream(True))  # type: ignore[arg-type]
+    assert not wants_progress(False, False, Stream(False))  # type: ignore[arg-type]
+    assert wants_progress(True, False, Stream(False))  # type: ignore[arg-type]
+    assert not wants_progress(False, True, Stream(True))  # type: ignore[arg-type]
