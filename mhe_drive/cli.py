@@ -10,17 +10,25 @@ from __future__ import annotations
 import argparse
 import sys
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
+from mhe_drive.commands import (
+    add_progress_flags,
+    add_simulate,
+    check_writable,
+    cmd_simulate,
+    sample_progress,
+    version_line,
+    write_bench_outputs,
+)
 from mhe_drive.errors import MheDriveError
 from solvers.errors import InvalidSettingsError, SolverUnavailableError, UnknownSolverError
 
 if TYPE_CHECKING:
     from mhe_drive.experiments.config import ExperimentConfig
-    from mhe_drive.experiments.progress import SampleProgress
 
 #: errors that are the user's mistake: one line, exit code 2
 USER_ERRORS: tuple[type[Exception], ...] = (
@@ -82,17 +90,6 @@ LIST_EXAMPLES = """\
 examples:
   mhe-drive list
   mhe-drive list --experiments path/to/experiments
-"""
-
-SIMULATE_EXAMPLES = """\
-examples:
-  mhe-drive simulate --out run.csv --truth truth.csv --motor-out motor.toml
-  mhe-drive simulate --drive preindl2020 --profile preindl2020-speed --duration 0.5 --out run.npz
-  mhe-drive simulate --no-encoder --out bench.csv --truth truth.csv --motor-out motor.toml
-  mhe-drive estimate bench.csv --motor motor.toml --estimator mhe --truth truth.csv --out est.csv
-
-The log has the columns of mhe-drive estimate (see mhe-drive estimate --help): t, v_alpha,
-  v_beta, the sensed phase currents, and the encoder's theta, omega (unless --no-encoder).
 """
 
 BENCH_EXAMPLES = """\
@@ -189,36 +186,7 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
         "--skip", type=float, default=0.0, help="start-up interval left out of the metrics [s] (default: 0)"
     )
     p.add_argument("--out", required=True, help="output CSV")
-    _add_progress_flags(p)
-
-
-def _add_progress_flags(p: argparse.ArgumentParser) -> None:
-    """``--progress`` / ``--no-progress``: a bar on stderr, drawn by default only on a terminal."""
-    group = p.add_mutually_exclusive_group()
-    group.add_argument(
-        "--progress", action="store_true", help="progress bar on stderr even if it is not a terminal"
-    )
-    group.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _add_simulate(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "simulate",
-        help="simulate a drive on its sensors and write the run as a recorded log",
-        description="Run a profile on a named drive (sensor-fed control, no estimator) and write "
-        "the run in the log format that mhe-drive estimate reads; optionally the true angle and "
-        "speed and the motor file beside it.",
-        epilog=SIMULATE_EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--drive", default="andersson2018", help="drive parameter set (default: %(default)s)")
-    p.add_argument("--profile", help="test profile (default: the drive's first; see mhe-drive list)")
-    p.add_argument("--duration", type=float, help="run length [s] (default: the profile's)")
-    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default: %(default)s)")
-    p.add_argument("--no-encoder", action="store_true", help="leave theta and omega out of the log")
-    p.add_argument("--out", required=True, help="the log, .csv or .npz")
-    p.add_argument("--truth", metavar="FILE", help="also write t, theta, omega (.csv or .npz) for --truth")
-    p.add_argument("--motor-out", metavar="FILE", help="also write the drive's motor file (TOML) for --motor")
+    add_progress_flags(p)
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
@@ -241,14 +209,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drive", default="andersson2018", help="drive parameter set (default: %(default)s)")
     p.add_argument("--csv", metavar="FILE", help="also write the table as CSV (one row per configuration)")
     p.add_argument("--json", metavar="FILE", help="also write the table and the run's settings as JSON")
-    _add_progress_flags(p)
-
-
-def _version_line() -> str:
-    """``mhe-drive X.Y.Z`` from the installed distribution's metadata."""
-    import mhe_drive
-
-    return f"mhe-drive {mhe_drive.__version__}"
+    add_progress_flags(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -258,9 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Optimization-based state estimation for PMSM drives: experiments, offline "
         "estimation on recorded logs, benchmarks.",
     )
-    parser.add_argument("--version", action="version", version=_version_line())
+    parser.add_argument("--version", action="version", version=version_line())
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_list, _add_run, _add_report, _add_estimate, _add_simulate, _add_bench):
+    for add in (_add_list, _add_run, _add_report, _add_estimate, add_simulate, _add_bench):
         add(sub)
     return parser
 
@@ -425,12 +386,6 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return key, value
 
 
-def _sample_progress(args: argparse.Namespace) -> SampleProgress:
-    from mhe_drive.experiments.progress import SampleProgress, wants_progress
-
-    return SampleProgress(args.estimator, wants_progress(args.progress, args.no_progress))
-
-
 def cmd_estimate(args: argparse.Namespace) -> int:
     from mhe_drive.errors import ConfigError
     from mhe_drive.estimators.registry import ESTIMATORS
@@ -443,7 +398,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         if args.estimator in ESTIMATORS and not ESTIMATORS[args.estimator].takes_solver:
             raise ConfigError(f"--solver: estimator {args.estimator!r} solves no QP")
         options["solver"] = args.solver
-    progress = _sample_progress(args)
+    progress = sample_progress(args)
     run = estimate_log(
         args.log,
         motor,
@@ -477,21 +432,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 # -- bench ---------------------------------------------------------------------------------
 
 
-def _check_writable(option: str, path: str | None) -> None:
-    """A file ``path`` can be made where it is asked for (its folder exists), before any work."""
-    from mhe_drive.errors import ConfigError
-
-    if path is not None and not Path(path).resolve().parent.is_dir():
-        raise ConfigError(f"{option} {path!r}: folder {str(Path(path).parent)!r} does not exist")
-
-
 def cmd_bench(args: argparse.Namespace) -> int:
-    from mhe_drive.errors import ConfigError
     from mhe_drive.experiments.bench import run_bench
     from mhe_drive.experiments.progress import wants_progress
 
-    _check_writable("--csv", args.csv)
-    _check_writable("--json", args.json)
+    check_writable("--csv", args.csv)
+    check_writable("--json", args.json)
     report = run_bench(
         estimators=args.estimator,
         solvers=args.solver,
@@ -502,47 +448,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         stream=sys.stdout,
         progress=wants_progress(args.progress, args.no_progress),
     )
-    outputs = (("--csv", args.csv, report.write_csv), ("--json", args.json, report.write_json))
-    for option, path, write in outputs:
-        if path is None:
-            continue
-        try:
-            write(path)
-        except OSError as exc:
-            raise ConfigError(f"{option} {path!r}: cannot write ({exc.strerror})") from exc
-    return 0
-
-
-# -- simulate ------------------------------------------------------------------------------
-
-
-def cmd_simulate(args: argparse.Namespace) -> int:
-    from mhe_drive.drive.sets import drive_parameters
-    from mhe_drive.errors import ConfigError
-    from mhe_drive.experiments.make_log import check_suffix, simulate_log, write_motor, write_truth
-
-    check_suffix("--out", args.out)
-    if args.truth is not None:
-        check_suffix("--truth", args.truth)
-    for option, path in (("--out", args.out), ("--truth", args.truth), ("--motor-out", args.motor_out)):
-        _check_writable(option, path)
-    motor = drive_parameters(args.drive).motor
-    result = simulate_log(
-        args.drive, args.profile, duration=args.duration, seed=args.seed, encoder=not args.no_encoder
-    )
-    writes: list[tuple[str, str | None, Callable[[str], None]]] = [
-        ("--out", args.out, result.to_log),
-        ("--truth", args.truth, lambda path: write_truth(path, result)),
-        ("--motor-out", args.motor_out, lambda path: write_motor(path, motor)),
-    ]
-    for option, target, write in writes:
-        if target is None:
-            continue
-        try:
-            write(target)
-        except OSError as exc:
-            raise ConfigError(f"{option} {target!r}: cannot write ({exc.strerror})") from exc
-    print(f"{result.drive}, {result.profile}: {result.t.size} samples, Ts = {result.Ts:g} s -> {args.out}")
+    write_bench_outputs(args, report)
     return 0
 
 

@@ -2,8 +2,8 @@
 
 The three top-level layers: ``mhe_drive -> formulations -> solvers``. Inside ``mhe_drive``:
 ``papers -> experiments -> estimators / drive (with simulate, logs) -> signals, errors``;
-``cli`` may import anything. Every import statement counts, at module level or inside a
-function. The only way up is by name: ``experiments.cases.KIND_MODULES`` names the paper
+``cli`` (with its ``commands``) may import anything. Every import statement counts, at module level
+or inside a function. The only way up is by name: ``experiments.cases.KIND_MODULES`` names the paper
 packages as data, imported when a kind is looked up, which is no import statement.
 """
 
@@ -16,7 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PROJECT = ("mhe_drive", "formulations", "solvers")
-ABOVE_DRIVE = ("mhe_drive.experiments", "mhe_drive.papers", "mhe_drive.cli")
+ABOVE_DRIVE = ("mhe_drive.experiments", "mhe_drive.papers", "mhe_drive.cli", "mhe_drive.commands")
 
 #: package or module -> the modules (with everything below them) it must not import
 FORBIDDEN: dict[str, tuple[str, ...]] = {
@@ -29,8 +29,8 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
     "mhe_drive.simulate": ABOVE_DRIVE,
     "mhe_drive.simulation_result": ABOVE_DRIVE,
     "mhe_drive.logs": ABOVE_DRIVE,
-    "mhe_drive.experiments": ("mhe_drive.papers", "mhe_drive.cli"),
-    "mhe_drive.papers": ("mhe_drive.cli",),
+    "mhe_drive.experiments": ("mhe_drive.papers", "mhe_drive.cli", "mhe_drive.commands"),
+    "mhe_drive.papers": ("mhe_drive.cli", "mhe_drive.commands"),
 }
 #: imports allowed although a rule above forbids them: the plant knows estimators only
 #: through their protocol

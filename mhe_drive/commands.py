@@ -1,0 +1,121 @@
+"""Parts of the ``mhe-drive`` console script beside its core commands: the ``simulate``
+subcommand (a recorded log from the CLI), the files ``bench --csv/--json`` writes, and options
+shared by several subcommands (``--progress``/``--no-progress``, outputs checked before any
+work, ``--version``). :mod:`mhe_drive.cli` builds the parser and dispatches.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from mhe_drive.experiments.bench import BenchReport
+    from mhe_drive.experiments.progress import SampleProgress
+
+SIMULATE_EXAMPLES = """\
+examples:
+  mhe-drive simulate --out run.csv --truth truth.csv --motor-out motor.toml
+  mhe-drive simulate --drive preindl2020 --profile preindl2020-speed --duration 0.5 --out run.npz
+  mhe-drive simulate --no-encoder --out bench.csv --truth truth.csv --motor-out motor.toml
+  mhe-drive estimate bench.csv --motor motor.toml --estimator mhe --truth truth.csv --out est.csv
+
+The log has the columns of mhe-drive estimate (see mhe-drive estimate --help): t, v_alpha,
+  v_beta, the sensed phase currents, and the encoder's theta, omega (unless --no-encoder).
+"""
+
+
+def add_progress_flags(p: argparse.ArgumentParser) -> None:
+    """``--progress`` / ``--no-progress``: a bar on stderr, drawn by default only on a terminal."""
+    group = p.add_mutually_exclusive_group()
+    group.add_argument(
+        "--progress", action="store_true", help="progress bar on stderr even if it is not a terminal"
+    )
+    group.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def add_simulate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a drive on its sensors and write the run as a recorded log",
+        description="Run a profile on a named drive (sensor-fed control, no estimator) and write "
+        "the run in the log format that mhe-drive estimate reads; optionally the true angle and "
+        "speed and the motor file beside it.",
+        epilog=SIMULATE_EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--drive", default="andersson2018", help="drive parameter set (default: %(default)s)")
+    p.add_argument("--profile", help="test profile (default: the drive's first; see mhe-drive list)")
+    p.add_argument("--duration", type=float, help="run length [s] (default: the profile's)")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default: %(default)s)")
+    p.add_argument("--no-encoder", action="store_true", help="leave theta and omega out of the log")
+    p.add_argument("--out", required=True, help="the log, .csv or .npz")
+    p.add_argument("--truth", metavar="FILE", help="also write t, theta, omega (.csv or .npz) for --truth")
+    p.add_argument("--motor-out", metavar="FILE", help="also write the drive's motor file (TOML) for --motor")
+
+
+def version_line() -> str:
+    """``mhe-drive X.Y.Z`` from the installed distribution's metadata."""
+    import mhe_drive
+
+    return f"mhe-drive {mhe_drive.__version__}"
+
+
+def sample_progress(args: argparse.Namespace) -> SampleProgress:
+    from mhe_drive.experiments.progress import SampleProgress, wants_progress
+
+    return SampleProgress(args.estimator, wants_progress(args.progress, args.no_progress))
+
+
+def check_writable(option: str, path: str | None) -> None:
+    """A file ``path`` can be made where it is asked for (its folder exists), before any work."""
+    from mhe_drive.errors import ConfigError
+
+    if path is not None and not Path(path).resolve().parent.is_dir():
+        raise ConfigError(f"{option} {path!r}: folder {str(Path(path).parent)!r} does not exist")
+
+
+def write_bench_outputs(args: argparse.Namespace, report: BenchReport) -> None:
+    """``bench --csv FILE`` and ``--json FILE``: the table in machine-readable form."""
+    from mhe_drive.errors import ConfigError
+
+    outputs = (("--csv", args.csv, report.write_csv), ("--json", args.json, report.write_json))
+    for option, path, write in outputs:
+        if path is None:
+            continue
+        try:
+            write(path)
+        except OSError as exc:
+            raise ConfigError(f"{option} {path!r}: cannot write ({exc.strerror})") from exc
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from mhe_drive.drive.sets import drive_parameters
+    from mhe_drive.errors import ConfigError
+    from mhe_drive.experiments.make_log import check_suffix, simulate_log, write_motor, write_truth
+
+    check_suffix("--out", args.out)
+    if args.truth is not None:
+        check_suffix("--truth", args.truth)
+    for option, path in (("--out", args.out), ("--truth", args.truth), ("--motor-out", args.motor_out)):
+        check_writable(option, path)
+    motor = drive_parameters(args.drive).motor
+    result = simulate_log(
+        args.drive, args.profile, duration=args.duration, seed=args.seed, encoder=not args.no_encoder
+    )
+    writes: list[tuple[str, str | None, Callable[[str], None]]] = [
+        ("--out", args.out, result.to_log),
+        ("--truth", args.truth, lambda path: write_truth(path, result)),
+        ("--motor-out", args.motor_out, lambda path: write_motor(path, motor)),
+    ]
+    for option, target, write in writes:
+        if target is None:
+            continue
+        try:
+            write(target)
+        except OSError as exc:
+            raise ConfigError(f"{option} {target!r}: cannot write ({exc.strerror})") from exc
+    print(f"{result.drive}, {result.profile}: {result.t.size} samples, Ts = {result.Ts:g} s -> {args.out}")
+    return 0
