@@ -1,4 +1,4 @@
-"""The ``mhe-drive`` console script: list, run, report, estimate, bench.
+"""The ``mhe-drive`` console script: list, run, report, estimate, simulate, bench.
 
 Every user mistake (a bad experiment file, option, log or motor file) ends with exit code 2
 and one line on stderr; a run whose cases raised ends with 1 (their tracebacks are kept in
@@ -15,12 +15,22 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
+from mhe_drive.commands import (
+    add_limit_flags,
+    add_progress_flags,
+    add_simulate,
+    check_writable,
+    cmd_simulate,
+    limits_of,
+    sample_progress,
+    version_line,
+    write_bench_outputs,
+)
 from mhe_drive.errors import MheDriveError
 from solvers.errors import InvalidSettingsError, SolverUnavailableError, UnknownSolverError
 
 if TYPE_CHECKING:
     from mhe_drive.experiments.config import ExperimentConfig
-    from mhe_drive.limits import Limits
 
 #: errors that are the user's mistake: one line, exit code 2
 USER_ERRORS: tuple[type[Exception], ...] = (
@@ -48,6 +58,7 @@ def _one_line(exc: BaseException) -> str:
 RUN_EXAMPLES = """\
 examples:
   mhe-drive run experiments/quickstart.toml
+  mhe-drive run quickstart                          # an installed experiment, from any directory
   mhe-drive run experiments/solver_comparison.toml --quick --jobs 2
   mhe-drive run experiments/paper001_horizon_sweep.toml --check
   mhe-drive run experiments/paper001_horizon_sweep.toml --out results/horizon --save-series
@@ -88,6 +99,7 @@ examples:
   mhe-drive bench                       # every available estimator, default solvers
   mhe-drive bench --estimator mhe --solver osqp --solver clarabel --N 1 3 5
   mhe-drive bench --samples 4000 --repeats 5
+  mhe-drive bench --estimator mhe --solver osqp --csv bench.csv --json bench.json
 """
 
 
@@ -99,24 +111,9 @@ def _add_list(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
-        "--experiments", default="experiments", help="folder of experiment files (default: %(default)s)"
+        "--experiments",
+        help="folder of experiment files (default: ./experiments if there is one, else the installed files)",
     )
-
-
-def _add_limits(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--max-memory",
-        type=float,
-        metavar="GB",
-        help="memory limit of the estimate checked before running (default: half the machine's)",
-    )
-    p.add_argument("--no-limits", action="store_true", help="do not check horizons and sweep sizes")
-
-
-def _limits(args: argparse.Namespace) -> Limits:
-    from mhe_drive.limits import Limits
-
-    return Limits.from_options(args.max_memory, args.no_limits)
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
@@ -128,7 +125,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         epilog=RUN_EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("experiment", nargs="?", help="experiment file (TOML); optional with --resume")
+    p.add_argument(
+        "experiment",
+        nargs="?",
+        help="experiment file (TOML), or the name of an installed one (see mhe-drive list); "
+        "optional with --resume",
+    )
     p.add_argument("--quick", action="store_true", help="the file's quick form ([quick] overrides)")
     p.add_argument("--check", action="store_true", help="validate every case and exit, run nothing")
     p.add_argument("--out", help="results folder (default: results/<name>-<UTC timestamp>)")
@@ -144,7 +146,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save-series", action="store_true", help="keep every seed's time series (NPZ)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-report", action="store_true", help="write the table but no figures or report")
-    _add_limits(p)
+    add_limit_flags(p)
 
 
 def _add_report(sub: argparse._SubParsersAction) -> None:
@@ -190,7 +192,8 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
         "--skip", type=float, default=0.0, help="start-up interval left out of the metrics [s] (default: 0)"
     )
     p.add_argument("--out", required=True, help="output CSV")
-    _add_limits(p)
+    add_limit_flags(p)
+    add_progress_flags(p)
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
@@ -211,6 +214,9 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=int, default=2000, help="samples per run (default: %(default)s)")
     p.add_argument("--repeats", type=int, default=3, help="runs per configuration (default: %(default)s)")
     p.add_argument("--drive", default="andersson2018", help="drive parameter set (default: %(default)s)")
+    p.add_argument("--csv", metavar="FILE", help="also write the table as CSV (one row per configuration)")
+    p.add_argument("--json", metavar="FILE", help="also write the table and the run's settings as JSON")
+    add_progress_flags(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -220,8 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Optimization-based state estimation for PMSM drives: experiments, offline "
         "estimation on recorded logs, benchmarks.",
     )
+    parser.add_argument("--version", action="version", version=version_line())
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_list, _add_run, _add_report, _add_estimate, _add_bench):
+    for add in (_add_list, _add_run, _add_report, _add_estimate, add_simulate, _add_bench):
         add(sub)
     return parser
 
@@ -252,7 +259,7 @@ def cmd_list(args: argparse.Namespace) -> int:
         for kind_name, kind in kinds.items():
             first = kind.doc.strip().splitlines()[0] if kind.doc.strip() else ""
             print(f"  {prefix + '.' + kind_name:32s} {first}")
-    folder = Path(args.experiments)
+    folder = _list_folder(args.experiments)
     print(f"\nexperiments in {folder}/:")
     files = sorted(folder.glob("*.toml")) if folder.is_dir() else []
     if not files:
@@ -268,6 +275,17 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _list_folder(given: str | None) -> Path:
+    """``--experiments``, else ``./experiments``, else the experiment files installed with the package."""
+    from mhe_drive.experiments.catalog import experiments_dir
+
+    if given is not None:
+        return Path(given)
+    here = Path("experiments")
+    installed = experiments_dir()
+    return here if here.is_dir() or installed is None else installed
+
+
 # -- run and report ------------------------------------------------------------------------
 
 
@@ -279,6 +297,7 @@ def _default_out(name: str, quick: bool) -> Path:
 def _run_config(args: argparse.Namespace) -> ExperimentConfig:
     """The configuration to run: the experiment file's, or the one stored in ``--resume DIR``."""
     from mhe_drive.errors import ConfigError
+    from mhe_drive.experiments.catalog import resolve_experiment
     from mhe_drive.experiments.config import load_experiment
     from mhe_drive.experiments.results import ResultsDir
 
@@ -289,7 +308,7 @@ def _run_config(args: argparse.Namespace) -> ExperimentConfig:
     if args.resume is not None and args.force:
         raise ConfigError("--force overwrites a folder for a new run; --resume keeps DIR's results")
     if args.experiment is not None:
-        return load_experiment(args.experiment, quick=args.quick)
+        return load_experiment(resolve_experiment(args.experiment), quick=args.quick)
     config = ResultsDir(args.resume).load_config()
     if args.quick and not config.quick:
         raise ConfigError(f"--quick: the run in {args.resume!r} is the full form")
@@ -305,7 +324,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from mhe_drive.experiments.runner import run_experiment
 
     config = _run_config(args)
-    limits = _limits(args)
+    limits = limits_of(args)
     if args.check:
         cases = config.expand(limits)
         print(
@@ -400,7 +419,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                 f"--solver {args.solver!r} and --set solver={options['solver']!r} disagree; give one"
             )
         options["solver"] = args.solver
-    check_estimator(args.estimator, options, _limits(args))
+    check_estimator(args.estimator, options, limits_of(args))
+    progress = sample_progress(args)
     run = estimate_log(
         args.log,
         motor,
@@ -409,7 +429,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         init_from_truth=args.init_from_truth,
         truth=args.truth,
         skip=args.skip,
+        on_step=progress,
     )
+    progress.close()
     try:
         write_estimates(args.out, run)
     except OSError as exc:
@@ -434,8 +456,11 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from mhe_drive.experiments.bench import run_bench
+    from mhe_drive.experiments.progress import wants_progress
 
-    run_bench(
+    check_writable("--csv", args.csv)
+    check_writable("--json", args.json)
+    report = run_bench(
         estimators=args.estimator,
         solvers=args.solver,
         horizons=args.N,
@@ -443,7 +468,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         repeats=args.repeats,
         drive=args.drive,
         stream=sys.stdout,
+        progress=wants_progress(args.progress, args.no_progress),
     )
+    write_bench_outputs(args, report)
     return 0
 
 
@@ -452,6 +479,7 @@ COMMANDS = {
     "run": cmd_run,
     "report": cmd_report,
     "estimate": cmd_estimate,
+    "simulate": cmd_simulate,
     "bench": cmd_bench,
 }
 
