@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tomllib
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 from mhe_drive.commands import (
     add_limit_flags,
@@ -22,6 +21,7 @@ from mhe_drive.commands import (
     check_writable,
     cmd_simulate,
     limits_of,
+    parse_assignment,
     sample_progress,
     version_line,
     write_bench_outputs,
@@ -383,21 +383,6 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 # -- estimate ------------------------------------------------------------------------------
-
-
-def parse_assignment(text: str) -> tuple[str, Any]:
-    """``"key=value"`` -> ``(key, value)``; the value is read as TOML, else kept as a string."""
-    from mhe_drive.errors import ConfigError
-
-    key, sep, raw = text.partition("=")
-    key = key.strip()
-    if not sep or not key:
-        raise ConfigError(f"--set {text!r}: expected KEY=VALUE")
-    try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw.strip()
-    return key, value
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:

@@ -7,9 +7,10 @@ work, ``--version``). :mod:`mhe_drive.cli` builds the parser and dispatches.
 from __future__ import annotations
 
 import argparse
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from mhe_drive.experiments.bench import BenchReport
@@ -138,3 +139,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise ConfigError(f"{option} {target!r}: cannot write ({exc.strerror})") from exc
     print(f"{result.drive}, {result.profile}: {result.t.size} samples, Ts = {result.Ts:g} s -> {args.out}")
     return 0
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """``"key=value"`` -> ``(key, value)``; the value is read as TOML, else kept as a string."""
+    from mhe_drive.errors import ConfigError
+
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
