@@ -19,9 +19,10 @@ backend solves a problem when its status is usable and its objective is within 1
 the reference's relative to ``max(1, |f_ref|)``. Printed: per problem the two times and
 their ratio, per class the medians and solved counts, and overall.
 
-``--factor`` instead times one numeric refactorization of the Newton matrix of a few
-problems by QDLDL (pattern analysed once) and by scipy's SuperLU (``splu``, which
-analyses on every call), the measurement behind the choice in ``solvers/kkt/sparse.py``.
+``--factor`` instead times one numeric refactorization of the two Newton matrices
+(unreduced quasi-definite, reduced) of a few problems by QDLDL (pattern analysed once)
+and by scipy's SuperLU (``splu``, which analyses on every call), the measurement behind
+the choices in ``solvers/kkt/sparse.py``.
 
 Usage (from the repository root, as a module)::
 
@@ -46,7 +47,8 @@ import scipy.sparse.linalg as sla  # noqa: E402
 
 from benchmarks.maros_meszaros import load  # noqa: E402
 from solvers import QP, SolverSettings, solve  # noqa: E402
-from solvers.kkt.sparse import ReducedKKT, split_scaled  # noqa: E402
+from solvers.kkt.sparse import ReducedKKT, UnreducedKKT  # noqa: E402
+from solvers.kkt.sparse_data import split_scaled  # noqa: E402
 from tests.solvers.problems import staged_feasible  # noqa: E402
 
 TOL = 1e-6
@@ -135,28 +137,28 @@ def compare(data: str | None, eps: float, repeats: int) -> None:
 
 
 def factor_times(data: str | None) -> None:
-    """One refactorization by QDLDL and by SuperLU of the Newton matrix of a few problems."""
-    probs = [
-        p
-        for p in problems(data)
-        if p[1] in ("mhe N=200", "random n=2000 #0", "QSCTAP1", "QSHIP04S", "QSCSD6")
-    ]
-    print(f"{'problem':18s} {'size':>6s} {'qdldl ms':>9s} {'splu ms':>8s} {'ratio':>6s}")
-    for _, name, qp in probs:
+    """One refactorization by QDLDL and by SuperLU of the two Newton matrices (unreduced
+    quasi-definite, reduced) of a few problems."""
+    names = ("mhe N=200", "random n=1000 #0", "QSCTAP1", "QSHIP04S", "QSCSD6", "QSCTAP2")
+    print(f"{'problem':18s} {'matrix':10s} {'size':>6s} {'qdldl ms':>9s} {'splu ms':>8s} {'ratio':>6s}")
+    for _, name, qp in [p for p in problems(data) if p[1] in names]:
         split, _, _ = split_scaled(qp, 10)
-        kkt = ReducedKKT(split, 1e-8, 1e-8)
-        w_inv = np.random.default_rng(0).uniform(1e-3, 1e3, split.h.size)
-        tq, ts = [], []
-        for _ in range(5):
-            t0 = time.perf_counter()
-            kkt.factor(w_inv)
-            tq.append(time.perf_counter() - t0)
-            K = kkt.K + sp.triu(kkt.K, 1).T
-            t0 = time.perf_counter()
-            sla.splu(K.tocsc())
-            ts.append(time.perf_counter() - t0)
-        q, s = np.median(tq) * 1e3, np.median(ts) * 1e3
-        print(f"{name:18s} {K.shape[0]:6d} {q:9.2f} {s:8.2f} {q / s:6.2f}")
+        W = np.random.default_rng(0).uniform(1e-3, 1e3, split.h.size)
+        for label, kkt in (
+            ("unreduced", UnreducedKKT(split, 1e-9, 1e-9)),
+            ("reduced", ReducedKKT(split, 1e-9, 1e-9)),
+        ):
+            tq, ts = [], []
+            for _ in range(5):
+                t0 = time.perf_counter()
+                kkt.factor(W)
+                tq.append(time.perf_counter() - t0)
+                full = (kkt.K + sp.triu(kkt.K, 1).T).tocsc()
+                t0 = time.perf_counter()
+                sla.splu(full)
+                ts.append(time.perf_counter() - t0)
+            q, s = np.median(tq) * 1e3, np.median(ts) * 1e3
+            print(f"{name:18s} {label:10s} {full.shape[0]:6d} {q:9.2f} {s:8.2f} {q / s:6.2f}")
 
 
 def main() -> None:

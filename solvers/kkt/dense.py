@@ -43,7 +43,8 @@ import numpy as np
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidSettingsError
 from solvers.kkt import _dense_kernels as K
-from solvers.kkt.sparse import SparseIPM, split_scaled
+from solvers.kkt.sparse import SparseIPM
+from solvers.kkt.sparse_data import split_scaled
 from solvers.problem import QP
 from solvers.settings import KKT_MAX_ITER, SolverSettings
 from solvers.solution import SolveStatus

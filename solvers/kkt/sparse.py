@@ -4,40 +4,47 @@ r"""The sparse linear algebra of solver ``kkt``: the interior-point method of
 The method (Mehrotra's predictor-corrector on the split QP ``E x = b``, ``G x + s = h``,
 ``s >= 0``; CVXOPT's initial point; the stopping test on the unscaled residuals; the Farkas
 and unbounded-ray certificates; the stall rule) is the dense kernel's, step for step; only
-the linear algebra differs. Each Newton system is reduced as in the dense path to::
+the linear algebra differs. Each Newton system is solved through the quasi-definite
+matrix (Clarabel's form)::
+
+    [P + rho I   E'        G'            ] [dx ]   [-r_d          ]
+    [E           -delta I  0             ] [dyE] = [-r_e          ],   ds = -r_g - G dx,
+    [G           0         -S/Z - delta I] [dz ]   [r_c / z - r_g ]
+
+or, once that has lost a pivot, through the reduced one of the dense path::
 
     [P + G'WG + rho I   E'      ] [dx ]   [-r_d - G't]
-    [E                  -delta I] [dyE] = [-r_e      ],   W = Z/S,  t = S^-1 (Z r_g - r_c),
+    [E                  -delta I] [dyE] = [-r_e      ],   W = Z/S,  t = S^-1 (Z r_g - r_c).
 
-whose pattern (``P``, ``G'G``, ``E'``, the diagonal) does not change over the iterations.
-It is factored by QDLDL (``qdldl``: LDL' of a quasi-definite matrix with AMD ordering,
-symbolic analysis on the first factorization, numeric refactorization after): per
-iteration the new ``G'WG`` is one weighted sum over the precomputed terms of ``G'G``
-written into the matrix' ``data`` array, then one refactorization serves the predictor
-and the corrector. The regularization is removed by iterative refinement on the
-unreduced Newton equations (``P dx + E'dyE + G'dz = -r_d``, ``E dx = -r_e``,
-``G dx + ds = -r_g``, ``Z ds + S dz = -r_c``) for as long as the largest residual shrinks,
-as in the dense path. QDLDL does not pivot: when the refined predictor still misses its
-equations by more than ``ACCEPT`` (relative), the same matrix is factored by scipy's
-SuperLU (partial pivoting) and the better step kept (on the Maros-Meszaros set that
-happens in the last iterations of the hard problems only).
+Both patterns are fixed over the iterations; they are built once, and QDLDL (``qdldl``:
+LDL' of a quasi-definite matrix, AMD ordering) analyses each on its first factorization
+and refactors numerically after (per iteration the new diagonal, or ``G'WG`` as one
+weighted sum over the precomputed terms of ``G'G``, is written into the matrix' ``data``;
+one factorization serves the predictor and the corrector). The regularization ``rho``,
+``delta`` is removed by iterative refinement on the unreduced Newton equations
+(``P dx + E'dyE + G'dz = -r_d``, ``E dx = -r_e``, ``G dx + ds = -r_g``,
+``Z ds + S dz = -r_c``) for as long as the largest residual shrinks, as in the dense path.
 
-Why QDLDL, the reduced matrix and the switch (``benchmarks/kkt_sparse.py``):
+QDLDL does not pivot. A refined step that still misses its equations by more than
+``ACCEPT`` (relative) means a lost pivot: the solve moves to the reduced matrix (its
+``P + G'WG`` block is positive definite), and a step that misses there is taken again by
+SuperLU (partial pivoting) of the same matrix, the better one kept.
 
-* one refactorization by QDLDL takes 0.01-0.07 of the time of SuperLU (``splu``, which
-  orders and analyses on every call) on the Newton matrices of QSCTAP1, QSHIP04S, QSCSD6
-  and the MHE window at N = 200 (``--factor``); CHOLMOD (scikit-sparse) would need the
+Why (``benchmarks/kkt_sparse.py``; ``--factor`` times one refactorization):
+
+* QDLDL refactors in 0.01-0.2 of SuperLU's (``splu``, which orders and analyses on every
+  call) time on the Newton matrices of QSCTAP1, QSCTAP2, QSHIP04S, QSCSD6, the MHE window
+  at N = 200 and a random QP of 1000 variables; CHOLMOD (scikit-sparse) would need the
   SuiteSparse system library for an LDL' that, on a quasi-definite matrix, is QDLDL's;
-* the unreduced quasi-definite matrix (``[[P, E', G'], [E, -delta, 0], [G, 0, -S/Z]]``,
-  Clarabel's form) lost pivots without the dynamic regularization that the ``qdldl``
-  package does not offer: 8 of the Maros-Meszaros problems of 100-2000 variables that
-  Clarabel solves ended in NUMERICAL_ERROR; the reduced one solves all of them;
+* the quasi-definite matrix is the sparser (QSHIP04S 0.3 ms against 32 ms for the reduced
+  one, QSCTAP2 10 against 49 ms), but without the dynamic regularization the ``qdldl``
+  package does not offer it loses pivots: alone, 8 of the Maros-Meszaros problems of
+  100-2000 variables that Clarabel solves ended in NUMERICAL_ERROR; with the move to the
+  reduced matrix every one of them is solved;
 * below ``n + m = 300`` the compiled dense LU is faster (``solvers.kkt.dense.SPARSE_FROM``).
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import qdldl
@@ -58,54 +65,84 @@ from solvers.kkt._dense_kernels import (
     STALL_STEP,
     STEP_FRACTION,
 )
-from solvers.problem import QP
+from solvers.kkt.sparse_data import SplitQP
 
 #: A refined Newton step must meet its equations to this (relative to the right-hand side)...
 ACCEPT = 1e-9
 #: ... or the matrix is factored again by a pivoting LU.
-#: Scaling factors are clipped to [1/SCALE_LIMIT, SCALE_LIMIT] per pass (as in ``dense.py``).
-SCALE_LIMIT = 1e4
 
 
-def ruiz_scaling_sparse(
-    P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, iterations: int
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """:func:`solvers.kkt.dense.ruiz_scaling` on sparse ``P`` (full, symmetric) and ``A``."""
-    n = q.size
-    P, A = P.tocsc(), A.tocsc()
-    Px = P.data.astype(float)
-    D, E = K.ruiz_passes(P.indptr, P.indices, Px, A.indptr, A.indices, A.data.astype(float),
-                        A.shape[0], iterations, SCALE_LIMIT)  # fmt: skip
-    if iterations == 0:
-        return D, E, 1.0
-    colmax = np.zeros(n)
-    cols = np.repeat(np.arange(n), np.diff(P.indptr))
-    np.maximum.at(colmax, cols, np.abs(Px))
-    p_norm = float(np.mean(colmax)) if n else 0.0
-    q_norm = float(np.abs(D * q).max(initial=0.0))
-    scale = max(p_norm, q_norm)
-    c = 1.0 / scale if scale > 0 else 1.0
-    return D, E, float(np.clip(c, 1.0 / SCALE_LIMIT, SCALE_LIMIT))
+def _upper_csc(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, nk: int) -> tuple:  # type: ignore[type-arg]
+    """The CSC matrix (zero values) of the pattern of the upper-triangle entries ``(rows,
+    cols)`` plus the diagonal, the entries' values summed on it, and its sorted keys
+    ``col * nk + row``."""
+    rows = np.concatenate([rows, np.arange(nk)]).astype(np.int64)
+    cols = np.concatenate([cols, np.arange(nk)]).astype(np.int64)
+    keys = rows + nk * cols
+    pattern = np.unique(keys)
+    indptr = np.zeros(nk + 1, np.int64)
+    np.cumsum(np.bincount(pattern // nk, minlength=nk), out=indptr[1:])
+    K = sp.csc_matrix((np.zeros(pattern.size), pattern % nk, indptr), shape=(nk, nk))
+    vals = np.concatenate([vals, np.zeros(nk)])
+    base = np.bincount(np.searchsorted(pattern, keys), weights=vals, minlength=pattern.size).astype(float)
+    return K, base, pattern
 
 
-@dataclass
-class SplitQP:
-    """The scaled split problem and the maps of its residuals to the unscaled ones (see
-    :func:`solvers.kkt._dense_kernels.ipm_dense` for the meaning of each field)."""
+class _QDLDL:
+    """A matrix ``K`` (upper CSC) factored by QDLDL: symbolic analysis on the first
+    factorization, numeric refactorization after; or, with ``pivoting``, by SuperLU."""
 
-    P: sp.csr_matrix
-    q: np.ndarray
-    E: sp.csr_matrix
-    b: np.ndarray
-    G: sp.csr_matrix
-    h: np.ndarray
-    d_inv: np.ndarray
-    e_inv: np.ndarray
-    g_inv: np.ndarray
-    c_inv: float
+    K: sp.csc_matrix
+    solver: qdldl.Solver | None = None
+    _lu: object = None
+
+    def _refactor(self, pivoting: bool) -> bool:
+        self._lu = None
+        try:
+            if pivoting:
+                self._lu = sla.splu((self.K + sp.triu(self.K, 1, format="csc").T).tocsc())
+            elif self.solver is None:
+                self.solver = qdldl.Solver(self.K, upper=True)
+            else:
+                self.solver.update(self.K, upper=True)
+        except (ValueError, RuntimeError):
+            return False
+        return True
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        if self._lu is not None:
+            return self._lu.solve(rhs)  # type: ignore[attr-defined, no-any-return]
+        assert self.solver is not None
+        return self.solver.solve(rhs)
 
 
-class ReducedKKT:
+class UnreducedKKT(_QDLDL):
+    """The quasi-definite matrix ``[[P + rho I, E', G'], [E, -delta I, 0], [G, 0, -S/Z -
+    delta I]]`` (Clarabel's form; sparser than the reduced one), factored by QDLDL."""
+
+    def __init__(self, d: SplitQP, rho: float, delta: float) -> None:
+        n, me, mi = d.q.size, d.b.size, d.h.size
+        self.n, self.me, self.mi = n, me, mi
+        Pc, Ec, Gc = d.P.tocoo(), d.E.tocoo(), d.G.tocoo()
+        up = Pc.row <= Pc.col
+        rows = np.concatenate([Pc.row[up], Ec.col, Gc.col])
+        cols = np.concatenate([Pc.col[up], n + Ec.row, n + me + Gc.row])
+        self.K, self.base, _ = _upper_csc(
+            rows, cols, np.concatenate([Pc.data[up], Ec.data, Gc.data]), n + me + mi
+        )
+        diag = self.K.indptr[1:] - 1  # upper triangle, sorted rows: the diagonal is last
+        self.base[diag[:n]] += rho
+        self.base[diag[n:]] -= delta
+        self.diag_z = diag[n + me :]
+
+    def factor(self, W: np.ndarray) -> bool:
+        """Refactor with ``-S/Z - delta I`` as the inequality block."""
+        self.K.data[:] = self.base
+        self.K.data[self.diag_z] -= 1.0 / W
+        return self._refactor(False)
+
+
+class ReducedKKT(_QDLDL):
     """The reduced Newton matrix of the module docstring, factored by QDLDL.
 
     The pattern (upper triangle of ``P``, ``G'G``, ``E'`` and every diagonal entry) is
@@ -122,52 +159,22 @@ class ReducedKKT:
         G.sort_indices()
         gi, gj, self.g_row, self.g_val = K.gram_terms(G.indptr, G.indices, G.data)
         Pc, Ec = d.P.tocoo(), d.E.tocoo()
-        upper = Pc.row <= Pc.col
-        # the entries of P (upper), E' and the diagonal; keys col * nk + row sort as CSC does
-        rows = np.concatenate([Pc.row[upper], Ec.col, np.arange(nk)]).astype(np.int64)
-        cols = np.concatenate([Pc.col[upper], n + Ec.row, np.arange(nk)]).astype(np.int64)
-        vals = np.concatenate([Pc.data[upper], Ec.data, np.zeros(nk)])
-        g_keys = gi + nk * gj
-        keys = np.unique(np.concatenate([rows + nk * cols, g_keys]))
-        indptr = np.zeros(nk + 1, np.int64)
-        np.cumsum(np.bincount(keys // nk, minlength=nk), out=indptr[1:])
-        self.K = sp.csc_matrix((np.zeros(keys.size), keys % nk, indptr), shape=(nk, nk))
-        base: np.ndarray = np.bincount(
-            np.searchsorted(keys, rows + nk * cols), weights=vals, minlength=keys.size
-        ).astype(float)
-        diag = indptr[1:] - 1  # upper triangle, sorted rows: the diagonal is last
-        base[diag[:n]] += rho
-        base[diag[n:]] -= delta
-        self.base = base
-        self.diag, self.rho, self.delta = diag, rho, delta
-        self.g_pos = np.searchsorted(keys, g_keys)
-        self.solver: qdldl.Solver | None = None
+        up = Pc.row <= Pc.col
+        rows = np.concatenate([Pc.row[up], Ec.col, gi])
+        cols = np.concatenate([Pc.col[up], n + Ec.row, gj])
+        vals = np.concatenate([Pc.data[up], Ec.data, np.zeros(gi.size)])
+        self.K, self.base, keys = _upper_csc(rows, cols, vals, nk)
+        diag = self.K.indptr[1:] - 1
+        self.base[diag[:n]] += rho
+        self.base[diag[n:]] -= delta
+        self.g_pos = np.searchsorted(keys, gi + nk * gj)
 
     def factor(self, W: np.ndarray, pivoting: bool = False) -> bool:
         """Refactor with ``W = Z/S`` (by QDLDL, or with ``pivoting`` by SuperLU); False when
         the factorization breaks down."""
-        data = self.K.data
-        data[:] = self.base + np.bincount(
-            self.g_pos, weights=self.g_val * W[self.g_row], minlength=self.base.size
-        )
-        self._lu = None
-        try:
-            if pivoting:
-                full = (self.K + sp.triu(self.K, 1, format="csc").T).tocsc()
-                self._lu = sla.splu(full)
-            elif self.solver is None:
-                self.solver = qdldl.Solver(self.K, upper=True)
-            else:
-                self.solver.update(self.K, upper=True)
-        except (ValueError, RuntimeError):
-            return False
-        return True
-
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
-        if self._lu is not None:
-            return self._lu.solve(rhs)
-        assert self.solver is not None
-        return self.solver.solve(rhs)
+        gram = np.bincount(self.g_pos, weights=self.g_val * W[self.g_row], minlength=self.base.size)
+        self.K.data[:] = self.base + gram
+        return self._refactor(pivoting)
 
 
 class _CSR:
@@ -188,14 +195,17 @@ def _inf(v: np.ndarray) -> float:
 
 class SparseIPM:
     """:func:`solvers.kkt._dense_kernels.ipm_dense` on a :class:`SplitQP` with sparse
-    matrices and the Newton systems factored by :class:`ReducedKKT`."""
+    matrices, the Newton systems factored by :class:`UnreducedKKT`, after a lost pivot by
+    :class:`ReducedKKT` (see the module docstring)."""
 
     def __init__(self, d: SplitQP, rho: float, delta: float) -> None:
         self.d = d
         self.P = _CSR(d.P)
         self.E, self.ET = _CSR(d.E), _CSR(d.E.T)
         self.G, self.GT = _CSR(d.G), _CSR(d.G.T)
-        self.kkt = ReducedKKT(d, rho, delta)
+        self.kkt = UnreducedKKT(d, rho, delta)
+        self.reduced: ReducedKKT | None = None  # built on the first lost pivot
+        self._reg = (rho, delta)
         self._miss = 0.0
         self._eps = (0.0, 0.0)
         self._answer: tuple[np.ndarray, ...] = ()
@@ -203,34 +213,64 @@ class SparseIPM:
     # -- linear algebra -------------------------------------------------------------------
 
     def _kkt_solve(self, s: np.ndarray, z: np.ndarray, r_d, r_e, r_g, r_c) -> tuple:  # type: ignore[no-untyped-def]
-        """One solve of the Newton system through the reduced factor: ``(dx, dyE, dz, ds)``."""
-        n = self.kkt.n
+        """One solve of the Newton system through the current factor: ``(dx, dyE, dz, ds)``."""
+        n, me = self.kkt.n, self.kkt.me
+        if self.reduced is None:
+            v = self.kkt.solve(np.concatenate([-r_d, -r_e, r_c / z - r_g]))
+            dx = v[:n]
+            return dx, v[n : n + me], v[n + me :], -r_g - self.G @ dx
         t = (z * r_g - r_c) / s  # S^-1 (Z r_g - r_c)
-        v = self.kkt.solve(np.concatenate([-r_d - self.GT @ t, -r_e]))
+        v = self.reduced.solve(np.concatenate([-r_d - self.GT @ t, -r_e]))
         dx = v[:n]
         Gdx = self.G @ dx
         return dx, v[n:], (z / s) * Gdx + t, -r_g - Gdx
 
     def _factored_newton(self, s: np.ndarray, z: np.ndarray, r_d, r_e, r_g, r_c) -> tuple | None:  # type: ignore[no-untyped-def]
-        """Factor at ``W = Z/S`` and take the (predictor) Newton step. When the refined step
-        still misses its equations by more than ``ACCEPT`` (relative), QDLDL (which does not
-        pivot) has lost a pivot: the step is taken again with a pivoting LU (SuperLU) of the
-        same matrix, and the better of the two kept. None when a factorization fails."""
+        """Factor at ``W = Z/S`` and take the (predictor) Newton step. QDLDL does not pivot:
+        when the refined step still misses its equations by more than ``ACCEPT``
+        (relative), a pivot was lost, and the step is taken again through the reduced
+        matrix (from then on), then by a pivoting LU (SuperLU) of it, keeping the better.
+        None when a factorization fails."""
         W = z / s
-        scale = max(1.0, _inf(r_d), _inf(r_e), _inf(r_g), _inf(r_c))
-        if not self.kkt.factor(W):
+        scale = ACCEPT * max(1.0, _inf(r_d), _inf(r_e), _inf(r_g), _inf(r_c))
+        if self.reduced is None:
+            if self.kkt.factor(W):
+                step = self._newton(s, z, r_d, r_e, r_g, r_c)
+                if self._miss <= scale:
+                    return step
+            self.reduced = ReducedKKT(self.d, *self._reg)
+        if not self.reduced.factor(W):
             return None
         step = self._newton(s, z, r_d, r_e, r_g, r_c)
-        if self._miss <= ACCEPT * scale:
+        if self._miss <= scale:
             return step
         first, miss = step, self._miss
-        if not self.kkt.factor(W, pivoting=True):
+        if not self.reduced.factor(W, pivoting=True):
             return None
         step = self._newton(s, z, r_d, r_e, r_g, r_c)
         if self._miss > miss:  # keep the better (and QDLDL's factor for the corrector)
-            self.kkt.factor(W)
+            self.reduced.factor(W)
             step, self._miss = first, miss
         return step
+
+    def _predictor_corrector(self, s: np.ndarray, z: np.ndarray, r_d, r_e, r_g) -> tuple | None:  # type: ignore[no-untyped-def]
+        """Mehrotra's corrected step on one factorization (None when it fails). A corrector
+        that misses its equations by more than ``ACCEPT`` on the quasi-definite matrix
+        moves the solve to the reduced one, and the step is taken again there."""
+        while True:
+            pred = self._factored_newton(s, z, r_d, r_e, r_g, s * z)
+            if pred is None:
+                return None
+            _, _, dz, ds = pred
+            mu = (s @ z) / s.size
+            a_aff = min(_max_step(s, ds), _max_step(z, dz))
+            sigma = min(max((((s + a_aff * ds) @ (z + a_aff * dz)) / s.size / mu) ** 3, 0.0), 1.0)
+            r_c = s * z + ds * dz - sigma * mu
+            step = self._newton(s, z, r_d, r_e, r_g, r_c)
+            scale = ACCEPT * max(1.0, _inf(r_d), _inf(r_e), _inf(r_g), _inf(r_c))
+            if self.reduced is not None or self._miss <= scale:
+                return step
+            self.reduced = ReducedKKT(self.d, *self._reg)
 
     def _newton(self, s: np.ndarray, z: np.ndarray, r_d, r_e, r_g, r_c) -> tuple:  # type: ignore[no-untyped-def]
         """Newton step for residuals ``(r_d, r_e, r_g, r_c)``, refined on the unreduced
@@ -268,11 +308,12 @@ class SparseIPM:
         """CVXOPT's initial point ``(x, yE, s, z)``, or a status code when it ends the solve
         (the equality-only case, whose one solve is the answer), or NUMERICAL_ERROR."""
         d, mi = self.d, self.kkt.mi
-        if not self.kkt.factor(np.ones(mi)):
-            return NUMERICAL_ERROR
         # min 1/2x'Px + q'x + 1/2||Gx - h||^2 s.t. Ex = b, as a Newton step from 0 with s = z = 1
         one = np.ones(mi)
-        x, yE, z, _ = self._newton(one, one, d.q, -d.b, -d.h, np.zeros(mi))
+        step = self._factored_newton(one, one, d.q, -d.b, -d.h, np.zeros(mi))
+        if step is None:
+            return NUMERICAL_ERROR
+        x, yE, z, _ = step
         if mi == 0:
             return self._equality_only(x, yE)
         s = -(d.G @ x - d.h)
@@ -332,16 +373,10 @@ class SparseIPM:
             if code >= 0:
                 return code, it
             r_d, r_e, r_g, dres_bad = res
-            pred = self._factored_newton(s, z, r_d, r_e, r_g, s * z)
-            if pred is None:
+            step = self._predictor_corrector(s, z, r_d, r_e, r_g)
+            if step is None:
                 return (SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR), it
-            mi = s.size
-            mu = (s @ z) / mi
-            dx, dy, dz, ds = pred
-            a_aff = min(_max_step(s, ds), _max_step(z, dz))
-            sigma = min(max((((s + a_aff * ds) @ (z + a_aff * dz)) / mi / mu) ** 3, 0.0), 1.0)
-            r_c = s * z + ds * dz - sigma * mu
-            dx, dy, dz, ds = self._newton(s, z, r_d, r_e, r_g, r_c)
+            dx, dy, dz, ds = step
             if dres_bad and (self._unbounded(dx) or self._unbounded(x)):
                 return DUAL_INFEASIBLE, it
             alpha = min(1.0, STEP_FRACTION * min(_max_step(s, ds), _max_step(z, dz)))
@@ -416,42 +451,3 @@ def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
     if not neg.any():
         return 1.0
     return float(min(1.0, np.min(-v[neg] / dv[neg])))
-
-
-def split_scaled(
-    qp: QP, iterations: int
-) -> tuple[SplitQP, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray, float]]:
-    """The scaled split problem of ``qp`` (as ``dense.py`` builds it, sparse), its row sets
-    ``(eq, up, lo)`` and the scaling ``(D, E, c)``."""
-    n, m = qp.n, qp.m
-    D, E, c = ruiz_scaling_sparse(qp.P, qp.q, qp.A, iterations)
-    Pc = qp.P.tocoo()
-    Ps = sp.csr_matrix((c * D[Pc.row] * Pc.data * D[Pc.col], (Pc.row, Pc.col)), shape=(n, n))
-    is_eq = qp.l == qp.u
-    is_up = np.isfinite(qp.u) & ~is_eq
-    is_lo = np.isfinite(qp.l) & ~is_eq
-    eq, up, lo = np.flatnonzero(is_eq), np.flatnonzero(is_up), np.flatnonzero(is_lo)
-    # position of a row in E, among G's upper rows, among G's lower rows
-    at_eq, at_up, at_lo = np.zeros(m, np.int64), np.zeros(m, np.int64), np.zeros(m, np.int64)
-    at_eq[eq], at_up[up], at_lo[lo] = np.arange(eq.size), np.arange(up.size), np.arange(lo.size)
-    Ac = qp.A.tocoo()
-    v = E[Ac.row] * Ac.data * D[Ac.col]
-    ke, ku, kl = is_eq[Ac.row], is_up[Ac.row], is_lo[Ac.row]
-    Es = sp.csr_matrix((v[ke], (at_eq[Ac.row[ke]], Ac.col[ke])), shape=(eq.size, n))
-    g_rows = np.concatenate([at_up[Ac.row[ku]], up.size + at_lo[Ac.row[kl]]])
-    g_cols = np.concatenate([Ac.col[ku], Ac.col[kl]])
-    Gs = sp.csr_matrix((np.concatenate([v[ku], -v[kl]]), (g_rows, g_cols)), shape=(up.size + lo.size, n))
-    ls, us = E * qp.l, E * qp.u
-    split = SplitQP(
-        P=Ps,
-        q=c * D * qp.q,
-        E=Es,
-        b=ls[eq],
-        G=Gs,
-        h=np.concatenate([us[up], -ls[lo]]),
-        d_inv=1.0 / (c * D),
-        e_inv=1.0 / E[eq],
-        g_inv=1.0 / np.concatenate([E[up], E[lo]]),
-        c_inv=1.0 / c,
-    )
-    return split, (eq, up, lo), (D, E, c)
