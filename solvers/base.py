@@ -10,6 +10,19 @@ Backends subclass :class:`BaseSolver` and implement ``_setup``, ``_update`` and 
 the base class validates input, measures ``setup_time`` and ``solve_time`` the same way for
 every backend (``time.perf_counter`` around the backend's own call) and builds the
 :class:`~solvers.solution.QPSolution`.
+
+Statuses (the same rules for every backend, :class:`~solvers.solution.SolveStatus`):
+
+* ``P`` is checked for convexity at setup (:func:`solvers.verify.convex`, again in
+  ``solve`` when an update brought new values of ``P``); a non-convex problem is
+  ``NON_CONVEX`` and the backend's solve is not called;
+* a problem without variables (``n = 0``) is decided here: ``SOLVED`` (``x`` empty,
+  ``y = 0``) when ``0`` lies in every ``[l_i, u_i]``, else ``PRIMAL_INFEASIBLE``;
+* an exception raised inside the backend's setup or solve (other than this package's
+  errors for bad input or usage) is a failure of that backend: ``NUMERICAL_ERROR`` for an
+  arithmetic or linear-algebra error, ``ERROR`` otherwise (kept in ``last_error``);
+* a reported optimum is checked against the problem (:func:`solvers.verify.checked_status`)
+  and downgraded to ``SOLVED_INACCURATE`` or ``CHECK_FAILED`` when it fails.
 """
 
 from __future__ import annotations
@@ -21,7 +34,8 @@ from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from solvers.errors import InvalidProblemError, SolverUsageError
+from solvers import verify
+from solvers.errors import InvalidProblemError, SolversError, SolverUsageError
 from solvers.problem import QP, Matrix, StagedQP
 from solvers.settings import SolverSettings
 from solvers.solution import QPSolution, SolveStatus
@@ -83,6 +97,12 @@ class BaseSolver(abc.ABC):
         self._staged: StagedQP | None = None
         self._setup_time = 0.0
         self._last: QPSolution | None = None
+        #: Whether the ``P`` last checked (``_checked_P``) is not positive semidefinite.
+        self._non_convex = False
+        self._checked_P: object = None
+        #: Exception raised inside the backend by the last setup or solve, if any.
+        self.last_error: BaseException | None = None
+        self._setup_error: BaseException | None = None
 
     # -- public API -----------------------------------------------------------------------
 
@@ -110,8 +130,16 @@ class BaseSolver(abc.ABC):
             raise TypeError(f"setup expects a QP or StagedQP, got {type(problem).__name__}")
         self._qp = qp
         self._last = None
+        self._non_convex = not verify.convex(qp)
+        self._checked_P = qp.P
+        self._setup_error = None
         t0 = time.perf_counter()
-        self._setup(qp)
+        try:
+            self._setup(qp)
+        except SolversError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - the backend refused a valid problem: a status
+            self._setup_error = exc
         self._setup_time = time.perf_counter() - t0
 
     def update(
@@ -164,21 +192,20 @@ class BaseSolver(abc.ABC):
         ``settings.warm_start``, the previous solution of this solver is used.
         """
         problem = self.problem  # SolverUsageError before setup()
-        self._warm_start(self._guess_from(warm_start))
+        qp = self.qp
+        if qp.P is not self._checked_P:
+            self._recheck_convexity(qp)
+        guess = self._guess_from(warm_start)
+        if not (self._non_convex or qp.n == 0 or self._setup_error is not None):
+            self._warm_start(guess)
         t0 = time.perf_counter()
-        try:
-            raw = self._solve()
-        except (ArithmeticError, np.linalg.LinAlgError):
-            # A numerical breakdown inside the backend is a solver failure, not bad input:
-            # the input was validated before this point. Backends map their own library's
-            # failure exceptions to a status in ``_solve``.
-            raw = RawResult(None, None, SolveStatus.NUMERICAL_ERROR)
+        raw = self._run_backend(qp)
         solve_time = time.perf_counter() - t0
         sol = QPSolution.build(
             problem,
             raw.x,
             raw.y,
-            raw.status,
+            verify.checked_status(qp, raw.x, raw.y, raw.status, self.settings),
             iterations=raw.iterations,
             setup_time=self._setup_time,
             solve_time=solve_time,
@@ -186,6 +213,43 @@ class BaseSolver(abc.ABC):
         )
         self._last = sol
         return sol
+
+    def _recheck_convexity(self, qp: QP) -> None:
+        """The convexity flag for an updated ``P`` (the check runs only when values changed)."""
+        old = self._checked_P
+        same = (
+            isinstance(old, type(qp.P))
+            and old.nnz == qp.P.nnz  # type: ignore[attr-defined]
+            and np.array_equal(old.data, qp.P.data)  # type: ignore[attr-defined]
+            and np.array_equal(old.indices, qp.P.indices)  # type: ignore[attr-defined]
+        )
+        if not same:
+            self._non_convex = not verify.convex(qp)
+        self._checked_P = qp.P
+
+    def _run_backend(self, qp: QP) -> RawResult:
+        """The backend's ``_solve``, or the status decided without it (module docstring)."""
+        self.last_error = self._setup_error
+        if self._non_convex:
+            return RawResult(None, None, SolveStatus.NON_CONVEX)
+        if qp.n == 0:
+            inside = bool(np.all(qp.l <= 0.0) and np.all(qp.u >= 0.0))
+            status = SolveStatus.SOLVED if inside else SolveStatus.PRIMAL_INFEASIBLE
+            return RawResult(np.zeros(0), np.zeros(qp.m), status)
+        if self._setup_error is not None:
+            return RawResult(None, None, SolveStatus.ERROR)
+        try:
+            return self._solve()
+        except SolversError:
+            raise
+        except (ArithmeticError, np.linalg.LinAlgError) as exc:
+            # A numerical breakdown inside the backend is a solver failure, not bad input:
+            # the input was validated before this point.
+            self.last_error = exc
+            return RawResult(None, None, SolveStatus.NUMERICAL_ERROR)
+        except Exception as exc:  # noqa: BLE001 - any other failure inside the backend
+            self.last_error = exc
+            return RawResult(None, None, SolveStatus.ERROR)
 
     def _guess_from(
         self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None

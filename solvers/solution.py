@@ -27,22 +27,79 @@ from solvers.problem import QP, StagedQP
 ACTIVE_TOL = 1e-6
 
 
+class StatusClass(enum.Enum):
+    """What a :class:`SolveStatus` says about the problem or the run, for comparisons."""
+
+    OPTIMAL = "optimal"  # x is a verified solution
+    INFEASIBLE = "infeasible"  # the constraints have no common point
+    UNBOUNDED = "unbounded"  # the objective is unbounded below on the feasible set
+    NON_CONVEX = "non_convex"  # P is not positive semidefinite
+    LIMIT = "limit"  # stopped by an iteration or time cap
+    FAILURE = "failure"  # the backend failed or gave an answer that fails the check
+
+
 class SolveStatus(enum.Enum):
-    """Outcome of a solve, mapped from each backend's own codes in that backend's module."""
+    """Outcome of a solve: the backend's own code mapped in its module, then checked.
+
+    ====================  ===========  ====================================================
+    status                class        meaning
+    ====================  ===========  ====================================================
+    ``SOLVED``            optimal      reported optimal and passes the layer's KKT check
+                                       (:mod:`solvers.verify`) at the settings' tolerances
+    ``SOLVED_INACCURATE`` optimal      reported (inaccurately) optimal; passes the check
+                                       within its loose factor only
+    ``PRIMAL_INFEASIBLE`` infeasible   the backend found the constraints inconsistent
+    ``DUAL_INFEASIBLE``   unbounded    the backend found a direction of unbounded descent
+    ``NON_CONVEX``        non_convex   ``P`` is not positive semidefinite (found at setup;
+                                       the backend is not called)
+    ``MAX_ITER``          limit        iteration cap reached
+    ``TIME_LIMIT``        limit        time cap reached
+    ``NUMERICAL_ERROR``   failure      the backend broke down (a factorization, a step,
+                                       non-finite values, an arithmetic exception)
+    ``CHECK_FAILED``      failure      the backend reported an optimum that fails the
+                                       layer's check beyond the loose factor
+    ``ERROR``             failure      anything else: a backend that cannot tell (no code),
+                                       an exception raised inside the backend
+    ====================  ===========  ====================================================
+
+    Only ``SOLVED`` and ``SOLVED_INACCURATE`` are :attr:`ok`; ``x`` and ``y`` are NaN for
+    every other status.
+    """
 
     SOLVED = "solved"
     SOLVED_INACCURATE = "solved_inaccurate"
     PRIMAL_INFEASIBLE = "primal_infeasible"
     DUAL_INFEASIBLE = "dual_infeasible"
+    NON_CONVEX = "non_convex"
     MAX_ITER = "max_iter"
     TIME_LIMIT = "time_limit"
     NUMERICAL_ERROR = "numerical_error"
+    CHECK_FAILED = "check_failed"
     ERROR = "error"
 
     @property
     def ok(self) -> bool:
         """True when ``x`` is a usable solution (solved, possibly to reduced accuracy)."""
-        return self in (SolveStatus.SOLVED, SolveStatus.SOLVED_INACCURATE)
+        return self is SolveStatus.SOLVED or self is SolveStatus.SOLVED_INACCURATE
+
+    @property
+    def kind(self) -> StatusClass:
+        """The :class:`StatusClass` of this status (table above)."""
+        return _CLASS[self]
+
+
+_CLASS = {
+    SolveStatus.SOLVED: StatusClass.OPTIMAL,
+    SolveStatus.SOLVED_INACCURATE: StatusClass.OPTIMAL,
+    SolveStatus.PRIMAL_INFEASIBLE: StatusClass.INFEASIBLE,
+    SolveStatus.DUAL_INFEASIBLE: StatusClass.UNBOUNDED,
+    SolveStatus.NON_CONVEX: StatusClass.NON_CONVEX,
+    SolveStatus.MAX_ITER: StatusClass.LIMIT,
+    SolveStatus.TIME_LIMIT: StatusClass.LIMIT,
+    SolveStatus.NUMERICAL_ERROR: StatusClass.FAILURE,
+    SolveStatus.CHECK_FAILED: StatusClass.FAILURE,
+    SolveStatus.ERROR: StatusClass.FAILURE,
+}
 
 
 @dataclass(frozen=True, eq=False)

@@ -50,6 +50,7 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from solvers import verify
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidProblemError, InvalidSettingsError, SolverUsageError
 from solvers.kkt import _riccati_kernels as K
@@ -285,7 +286,7 @@ class RiccatiKKTSolver(BaseSolver):
                 raise InvalidProblemError(f"active has shape {active.shape}, expected {self._act.shape}")
             self._act[:] = active
             warm = True
-        status, iters = self._run(warm)
+        status, iters = verify.run_staged(self._run, warm, self._v, self._y, self._non_convex, self.settings)
         return self._result(status, iters)
 
     def shift_active_set(self, steps: int = 1) -> None:

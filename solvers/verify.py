@@ -1,0 +1,438 @@
+r"""The layer's own check of every answer: a reported optimum must satisfy the KKT conditions.
+
+After each solve, :class:`~solvers.base.BaseSolver` hands the backend's ``(x, y)`` and
+status to :func:`checked_status` (and ``kkt-riccati``'s stage-wise fast path to
+:func:`run_staged`). A status that is not ``ok`` passes unchanged; a reported optimum is
+measured against the problem ``l <= A x <= u`` with the dual convention
+``P x + q + A'y = 0`` of :mod:`solvers.problem`:
+
+    r_p = max_i dist((A x)_i, [l_i, u_i])                  s_p = max(||A x||, ||l, u finite||)
+    r_d = max(||P x + q + A'y||, max wrong-signed y_i)     s_d = max(||P x||, ||q||, ||A'y||)
+    g   = sum_i y_i^+ (u_i - (A x)_i)^+ + y_i^- ((A x)_i - l_i)^+        s_f = max(|x'Px|, |q'x|, 1)
+
+(infinity norms; a "wrong-signed" multiplier is ``y_i > 0`` on a row whose upper side is
+``+inf``, or ``y_i < 0`` where the lower side is ``-inf``). These are the residuals OSQP and
+the project's ``kkt`` stop on, with their scalings. With ``e_rel = max(eps_rel,
+EPS_REL_FLOOR)`` the strict tolerances are
+
+    t_p = SAFETY (eps_abs + e_rel s_p),   t_d = SAFETY (eps_abs + e_rel s_d),
+    t_g = SAFETY (eps_abs + e_rel s_f) + t_p ||y||_1
+
+(the last term is the complementarity an answer primal feasible to ``t_p`` may carry:
+an ADMM iterate holds ``y_i != 0`` with ``(A x)_i`` within ``t_p`` of its bound).
+``SAFETY = 10`` absorbs the differences between the backends' own criteria (Clarabel
+scales by sums of norms and includes ``||x||``; the first-order methods test their scaled
+problem) and ``EPS_REL_FLOOR = 1e-10`` the rounding of the backends' arithmetic on
+ill-conditioned data. The outcome:
+
+* every measure within its strict tolerance: the status stays (``SOLVED`` or
+  ``SOLVED_INACCURATE``);
+* within ``LOOSE = 1e3`` times the strict tolerances: ``SOLVED_INACCURATE``;
+* otherwise, or a non-finite measure: ``CHECK_FAILED`` (not ``ok``: ``x`` and ``y`` are NaN).
+
+The measures are computed by one compiled pass over the CSC arrays of ``P`` (full, as
+stored) and ``A`` and the vectors; no sparse matrix-vector objects are made. The
+compiled entry point is called directly (no type dispatch per call): the arguments are
+the validated float64 arrays of the :class:`~solvers.problem.QP`, one entry per index
+dtype pair.
+
+Convexity (:func:`convex`, at setup): ``P`` is accepted when ``P + delta I`` has a
+Cholesky factorization, ``delta = CONVEXITY_RTOL max(1, max|P_ij|)`` with
+``CONVEXITY_RTOL = 1e-9`` (so a smallest eigenvalue above ``-delta`` passes, a
+semidefinite ``P`` included); dense LAPACK for ``n <= DENSE_LIMIT``, above it a sparse LU
+of ``P + delta I`` with diagonal pivoting in symmetric mode, whose pivots have the signs of
+the eigenvalues (Sylvester's law of inertia). A negative diagonal entry decides at once.
+``P`` must be positive semidefinite itself: a ``P`` convex only on the subspace of the
+equality constraints is reported as non-convex, as OSQP and Clarabel require.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import numba
+from numba import njit, types
+
+from solvers.problem import QP
+from solvers.settings import SolverSettings
+from solvers.solution import SolveStatus
+
+SAFETY = 10.0
+LOOSE = 1e3
+EPS_REL_FLOOR = 1e-10
+CONVEXITY_RTOL = 1e-9
+DENSE_LIMIT = 500
+
+#: Kernel verdicts.
+PASS, INACCURATE, FAIL = 0, 1, 2
+#: Positions in the kernel's output vector (the measures, for diagnostics and tests).
+R_P, S_P, R_D, S_D, GAP, S_F, Y_1 = range(7)
+N_MEASURES = 7
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _verdict(out: np.ndarray, eps_abs: float, eps_rel: float) -> int:
+    """PASS / INACCURATE / FAIL for the measures in ``out`` (module docstring)."""
+    e_rel = max(eps_rel, EPS_REL_FLOOR)
+    t_p = SAFETY * (eps_abs + e_rel * out[S_P])
+    t_d = SAFETY * (eps_abs + e_rel * out[S_D])
+    t_g = SAFETY * (eps_abs + e_rel * out[S_F]) + t_p * out[Y_1]
+    r_p, r_d, g = out[R_P], out[R_D], out[GAP]
+    if not (np.isfinite(r_p) and np.isfinite(r_d) and np.isfinite(g)):
+        return FAIL
+    if r_p <= t_p and r_d <= t_d and g <= t_g:
+        return PASS
+    if r_p <= LOOSE * t_p and r_d <= LOOSE * t_d and g <= LOOSE * t_g:
+        return INACCURATE
+    return FAIL
+
+
+@_jit
+def _rows(Ax: np.ndarray, l: np.ndarray, u: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:
+    """Primal residual, its scale, wrong-signed multipliers (into ``R_D``), gap, ``||y||_1``."""
+    r_p = out[R_P]
+    s_p = out[S_P]
+    wrong = out[R_D]
+    gap = out[GAP]
+    y1 = out[Y_1]
+    for i in range(Ax.size):
+        a = Ax[i]
+        yi = y[i]
+        s_p = max(s_p, abs(a))
+        lo, hi = l[i], u[i]
+        lo_finite = lo > -np.inf
+        hi_finite = hi < np.inf
+        if lo_finite:
+            s_p = max(s_p, abs(lo))
+            r_p = max(r_p, lo - a)
+        if hi_finite:
+            s_p = max(s_p, abs(hi))
+            r_p = max(r_p, a - hi)
+        if yi > 0.0:
+            if hi_finite:
+                gap += yi * max(hi - a, 0.0)
+            else:
+                wrong = max(wrong, yi)
+        elif yi < 0.0:
+            if lo_finite:
+                gap -= yi * max(a - lo, 0.0)
+            else:
+                wrong = max(wrong, -yi)
+        y1 += abs(yi)
+    out[R_P], out[S_P], out[R_D], out[GAP], out[Y_1] = r_p, s_p, wrong, gap, y1
+
+
+@_jit
+def measure_qp(
+    Pp: np.ndarray, Pi: np.ndarray, Pd: np.ndarray,
+    Ap: np.ndarray, Ai: np.ndarray, Ad: np.ndarray,
+    q: np.ndarray, l: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray,
+    eps_abs: float, eps_rel: float, out: np.ndarray,
+) -> int:  # fmt: skip
+    """The measures of ``(x, y)`` on the CSC data of ``P`` (full) and ``A`` into ``out``;
+    returns the verdict (:func:`_verdict`)."""
+    n = q.size
+    Ax = np.zeros(l.size)
+    r_d = 0.0
+    s_d = 0.0
+    xPx = 0.0
+    qx = 0.0
+    for j in range(n):
+        xj = x[j]
+        px = 0.0
+        for k in range(Pp[j], Pp[j + 1]):
+            px += Pd[k] * x[Pi[k]]
+        aty = 0.0
+        for k in range(Ap[j], Ap[j + 1]):
+            i = Ai[k]
+            aty += Ad[k] * y[i]
+            Ax[i] += Ad[k] * xj
+        r_d = max(r_d, abs(px + q[j] + aty))
+        s_d = max(s_d, abs(px), abs(q[j]), abs(aty))
+        xPx += xj * px
+        qx += q[j] * xj
+    out[:] = 0.0
+    _rows(Ax, l, u, y, out)
+    out[R_D] = max(out[R_D], r_d)
+    out[S_D] = s_d
+    out[S_F] = max(abs(xPx), abs(qx), 1.0)
+    return _verdict(out, eps_abs, eps_rel)
+
+
+_ENTRY: dict[tuple[Any, ...], Callable[..., int]] = {}
+
+
+def _entry(P: sp.csc_matrix, A: sp.csc_matrix) -> Callable[..., int]:
+    """The compiled entry point of :func:`measure_qp` for the index dtypes of ``P`` and ``A``.
+
+    Compiled for arrays of any layout (numba's ``"A"``), so that only the dtypes decide
+    the specialization; the float arrays are float64 by construction of the QP.
+    """
+    key = (P.indptr.dtype, P.indices.dtype, A.indptr.dtype, A.indices.dtype)
+    fn = _ENTRY.get(key)
+    if fn is None:
+        vec = types.Array(types.float64, 1, "A")
+        Pp, Pi, Ap, Ai = (types.Array(numba.from_dtype(d), 1, "A") for d in key)
+        sig = (Pp, Pi, vec, Ap, Ai, vec, vec, vec, vec, vec, vec, types.float64, types.float64, vec)
+        measure_qp.compile(sig)
+        fn = measure_qp.overloads[sig].entry_point
+        _ENTRY[key] = fn
+    return fn
+
+
+def measures(qp: QP, x: np.ndarray, y: np.ndarray, settings: SolverSettings) -> tuple[int, np.ndarray]:
+    """``(verdict, measures)`` of ``(x, y)`` on ``qp`` (module docstring; positions ``R_P``...)."""
+    out = np.empty(N_MEASURES)
+    P, A = qp.P, qp.A
+    args = (
+        P.indptr, P.indices, P.data, A.indptr, A.indices, A.data,
+        qp.q, qp.l, qp.u, x, y, float(settings.eps_abs), float(settings.eps_rel), out,
+    )  # fmt: skip
+    return int(_entry(P, A)(*args)), out
+
+
+def checked_status(
+    qp: QP, x: np.ndarray | None, y: np.ndarray | None, status: SolveStatus, settings: SolverSettings
+) -> SolveStatus:
+    """``status``, downgraded when the reported optimum ``(x, y)`` fails the check.
+
+    A status that is not ``ok`` and a missing or non-finite answer are returned unchanged
+    (:meth:`~solvers.solution.QPSolution.build` reports the latter as ``NUMERICAL_ERROR``).
+    """
+    if not status.ok or x is None or y is None:
+        return status
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    if x.shape != (qp.n,) or y.shape != (qp.m,):
+        x, y = x.reshape(-1), y.reshape(-1)
+        if x.size != qp.n or y.size != qp.m:
+            return SolveStatus.ERROR
+    if not (x.flags.c_contiguous and y.flags.c_contiguous):
+        x, y = np.ascontiguousarray(x), np.ascontiguousarray(y)
+    verdict, _ = measures(qp, x, y, settings)
+    return _downgrade(status, verdict)
+
+
+def _downgrade(status: SolveStatus, verdict: int) -> SolveStatus:
+    if verdict == PASS:
+        return status
+    if verdict == INACCURATE:
+        return SolveStatus.SOLVED_INACCURATE
+    return SolveStatus.CHECK_FAILED
+
+
+# -- convexity ----------------------------------------------------------------------------
+
+
+def convex(qp: QP) -> bool:
+    """Whether ``P + delta I`` is positive definite (module docstring: ``delta``, method)."""
+    P = qp.P
+    n = qp.n
+    if n == 0 or P.nnz == 0:
+        return True
+    delta = CONVEXITY_RTOL * max(1.0, float(np.max(np.abs(P.data))))
+    diag = P.diagonal()
+    if np.any(diag < -delta):
+        return False
+    off = P.nnz - int(np.count_nonzero(diag))
+    if off <= 0 and P.nnz == int(np.count_nonzero(diag)):
+        return True  # diagonal P with nonnegative entries (up to delta)
+    shifted = P + delta * sp.eye(n, format="csc")
+    if n <= DENSE_LIMIT:
+        try:
+            scipy.linalg.cholesky(shifted.toarray(), lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            return False
+        return True
+    try:
+        lu = spla.splu(
+            sp.csc_matrix(shifted),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+    except RuntimeError:  # exactly singular: not positive definite
+        return False
+    # symmetric permutation and diagonal pivots: U's diagonal has the eigenvalues' signs
+    same = np.array_equal(lu.perm_r, lu.perm_c)
+    pivots = lu.U.diagonal()
+    return bool(same and np.all(pivots > 0.0) and math.isfinite(float(np.sum(pivots))))
+
+
+# -- the stage-wise fast path of kkt-riccati ------------------------------------------------
+
+
+@_jit
+def measure_staged(
+    A: np.ndarray, B: np.ndarray, c: np.ndarray, Q: np.ndarray, q: np.ndarray,
+    R: np.ndarray, r: np.ndarray, C: np.ndarray, hx: np.ndarray, mx: np.ndarray,
+    hw: np.ndarray, mw: np.ndarray, x: np.ndarray, w: np.ndarray, lam: np.ndarray,
+    y: np.ndarray, eps_abs: float, eps_rel: float, out: np.ndarray,
+) -> int:  # fmt: skip
+    """The measures of :func:`measure_qp` on a stage-wise window and its answer.
+
+    Stage data as held by ``kkt-riccati`` (bounds as ``hx = [x_ub, -x_lb, d_ub, -d_lb]``
+    with mask ``mx``, ``hw = [w_ub, -w_lb]`` with ``mw``), the answer ``x (N+1, nx)``,
+    ``w (N, nw)``, ``lam (N, nx)`` and the bound multipliers ``y`` in the canonical row
+    order (x rows, w rows, C rows). Rows in the canonical order: dynamics, x, w, C.
+    """
+    N1, nx = x.shape
+    N = N1 - 1
+    nw = w.shape[1]
+    nc = C.shape[1]
+    nX, nW = N1 * nx, N * nw
+    out[:] = 0.0
+    r_p = 0.0
+    s_p = 0.0
+    r_d = 0.0
+    s_d = 0.0
+    wrong = 0.0
+    gap = 0.0
+    y1 = 0.0
+    xPx = 0.0
+    qx = 0.0
+    for k in range(N):  # dynamics rows: A_k x_k + B_k w_k - x_{k+1} = -c_k
+        for i in range(nx):
+            a = -x[k + 1, i]
+            for j in range(nx):
+                a += A[k, i, j] * x[k, j]
+            for j in range(nw):
+                a += B[k, i, j] * w[k, j]
+            r_p = max(r_p, abs(a + c[k, i]))
+            s_p = max(s_p, abs(a), abs(c[k, i]))
+            yi = lam[k, i]
+            gap += abs(yi) * max(-c[k, i] - a if yi > 0.0 else a + c[k, i], 0.0)
+            y1 += abs(yi)
+    for k in range(N1):
+        for i in range(nx):  # stationarity in x_k
+            px = 0.0
+            for j in range(nx):
+                px += Q[k, i, j] * x[k, j]
+            aty = y[k * nx + i]
+            if k < N:
+                for j in range(nx):
+                    aty += A[k, j, i] * lam[k, j]
+            if k > 0:
+                aty -= lam[k - 1, i]
+            for j in range(nc):
+                aty += C[k, j, i] * y[nX + nW + k * nc + j]
+            r_d = max(r_d, abs(px + q[k, i] + aty))
+            s_d = max(s_d, abs(px), abs(q[k, i]), abs(aty))
+            xPx += x[k, i] * px
+            qx += q[k, i] * x[k, i]
+    for k in range(N):
+        for i in range(nw):  # stationarity in w_k
+            pw = 0.0
+            for j in range(nw):
+                pw += R[k, i, j] * w[k, j]
+            aty = y[nX + k * nw + i]
+            for j in range(nx):
+                aty += B[k, j, i] * lam[k, j]
+            r_d = max(r_d, abs(pw + r[k, i] + aty))
+            s_d = max(s_d, abs(pw), abs(r[k, i]), abs(aty))
+            xPx += w[k, i] * pw
+            qx += r[k, i] * w[k, i]
+    out[R_P], out[S_P], out[R_D], out[GAP], out[Y_1] = r_p, s_p, wrong, gap, y1
+    for k in range(N1):  # bound rows: x_k, then C_k x_k
+        for i in range(nx):
+            _bound(x[k, i], hx[k, i], mx[k, i], hx[k, nx + i], mx[k, nx + i], y[k * nx + i], out)
+        for i in range(nc):
+            a = 0.0
+            for j in range(nx):
+                a += C[k, i, j] * x[k, j]
+            t = 2 * nx + i
+            _bound(a, hx[k, t], mx[k, t], hx[k, t + nc], mx[k, t + nc], y[nX + nW + k * nc + i], out)
+    for k in range(N):
+        for i in range(nw):
+            _bound(w[k, i], hw[k, i], mw[k, i], hw[k, nw + i], mw[k, nw + i], y[nX + k * nw + i], out)
+    out[R_D] = max(out[R_D], r_d)
+    out[S_D] = s_d
+    out[S_F] = max(abs(xPx), abs(qx), 1.0)
+    return _verdict(out, eps_abs, eps_rel)
+
+
+@_jit
+def _bound(a: float, h_up: float, m_up: float, h_lo: float, m_lo: float, yi: float, out: np.ndarray) -> None:
+    """One bound row ``-h_lo <= a <= h_up`` (sides present where the mask is nonzero)."""
+    s_p = max(out[S_P], abs(a))
+    if m_lo != 0.0:
+        s_p = max(s_p, abs(h_lo))
+        out[R_P] = max(out[R_P], -h_lo - a)
+    if m_up != 0.0:
+        s_p = max(s_p, abs(h_up))
+        out[R_P] = max(out[R_P], a - h_up)
+    out[S_P] = s_p
+    if yi > 0.0:
+        if m_up != 0.0:
+            out[GAP] += yi * max(h_up - a, 0.0)
+        else:
+            out[R_D] = max(out[R_D], yi)
+    elif yi < 0.0:
+        if m_lo != 0.0:
+            out[GAP] -= yi * max(a + h_lo, 0.0)
+        else:
+            out[R_D] = max(out[R_D], -yi)
+    out[Y_1] += abs(yi)
+
+
+_STAGED_FIELDS = ("A", "B", "c", "Q", "q", "R", "r", "C", "hx", "mx", "hw", "mw", "x", "w", "lam")
+
+
+def run_staged(
+    run: Callable[[bool], tuple[SolveStatus, int]],
+    warm: bool,
+    views: dict[str, np.ndarray],
+    y: np.ndarray,
+    non_convex: bool,
+    settings: SolverSettings,
+) -> tuple[SolveStatus, int]:
+    """``run(warm)`` of the stage-wise fast path, checked like :func:`checked_status`.
+
+    ``views`` are the solver's stage arrays by name (:data:`_STAGED_FIELDS`), ``y`` its
+    bound multipliers; a window found non-convex at setup is not run (``NON_CONVEX``), an
+    exception of the run is ``NUMERICAL_ERROR`` (arithmetic) or ``ERROR``.
+    """
+    if non_convex:
+        return SolveStatus.NON_CONVEX, 0
+    try:
+        status, iters = run(warm)
+    except (ArithmeticError, np.linalg.LinAlgError):
+        return SolveStatus.NUMERICAL_ERROR, 0
+    except Exception:  # noqa: BLE001 - a failure of the solver, reported as a status
+        return SolveStatus.ERROR, 0
+    if not status.ok:
+        return status, iters
+    args, fn = _staged_args(views, y, settings)
+    return _downgrade(status, int(fn(*args))), iters
+
+
+#: views dict of a solver -> (that dict, the kernel's arguments, the compiled entry point);
+#: the last few solvers' arguments are kept so that a call does no dict lookups or typing.
+_STAGED: dict[int, tuple[dict[str, np.ndarray], tuple[Any, ...], Callable[..., int]]] = {}
+_STAGED_KEEP = 32
+
+
+def _staged_args(
+    views: dict[str, np.ndarray], y: np.ndarray, settings: SolverSettings
+) -> tuple[tuple[Any, ...], Callable[..., int]]:
+    cached = _STAGED.get(id(views))
+    if cached is not None and cached[0] is views and cached[1][15] is y:
+        return cached[1], cached[2]
+    args = (
+        *[views[name] for name in _STAGED_FIELDS], y,
+        float(settings.eps_abs), float(settings.eps_rel), np.empty(N_MEASURES),
+    )  # fmt: skip
+    measure_staged(*args)  # compiles (or loads) for these array types
+    fn = measure_staged.overloads[tuple(numba.typeof(a) for a in args)].entry_point
+    if len(_STAGED) >= _STAGED_KEEP:
+        _STAGED.pop(next(iter(_STAGED)))
+    _STAGED[id(views)] = (views, args, fn)
+    return args, fn
