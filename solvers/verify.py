@@ -28,7 +28,8 @@ ill-conditioned data. The outcome:
 * every measure within its strict tolerance: the status stays (``SOLVED`` or
   ``SOLVED_INACCURATE``);
 * within ``LOOSE = 1e3`` times the strict tolerances: ``SOLVED_INACCURATE``;
-* otherwise, or a non-finite measure: ``CHECK_FAILED`` (not ``ok``: ``x`` and ``y`` are NaN).
+* otherwise, or a measure that overflows: ``CHECK_FAILED`` (not ``ok``: ``x`` and ``y`` are NaN);
+* an answer with NaN or inf entries: ``NUMERICAL_ERROR``.
 
 The measures are computed by one compiled pass over the CSC arrays of ``P`` (full, as
 stored) and ``A`` and the vectors; no sparse matrix-vector objects are made. The
@@ -52,11 +53,11 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+import numba
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-import numba
 from numba import njit, types
 
 from solvers.problem import QP
@@ -69,8 +70,8 @@ EPS_REL_FLOOR = 1e-10
 CONVEXITY_RTOL = 1e-9
 DENSE_LIMIT = 500
 
-#: Kernel verdicts.
-PASS, INACCURATE, FAIL = 0, 1, 2
+#: Kernel verdicts (NONFINITE: the answer itself holds NaN or inf).
+PASS, INACCURATE, FAIL, NONFINITE = 0, 1, 2, 3
 #: Positions in the kernel's output vector (the measures, for diagnostics and tests).
 R_P, S_P, R_D, S_D, GAP, S_F, Y_1 = range(7)
 N_MEASURES = 7
@@ -93,6 +94,14 @@ def _verdict(out: np.ndarray, eps_abs: float, eps_rel: float) -> int:
     if r_p <= LOOSE * t_p and r_d <= LOOSE * t_d and g <= LOOSE * t_g:
         return INACCURATE
     return FAIL
+
+
+@_jit
+def _finite(v: np.ndarray) -> bool:
+    for t in range(v.size):
+        if not np.isfinite(v.flat[t]):
+            return False
+    return True
 
 
 @_jit
@@ -140,6 +149,8 @@ def measure_qp(
     """The measures of ``(x, y)`` on the CSC data of ``P`` (full) and ``A`` into ``out``;
     returns the verdict (:func:`_verdict`)."""
     n = q.size
+    if not (_finite(x) and _finite(y)):
+        return NONFINITE
     Ax = np.zeros(l.size)
     r_d = 0.0
     s_d = 0.0
@@ -226,6 +237,8 @@ def _downgrade(status: SolveStatus, verdict: int) -> SolveStatus:
         return status
     if verdict == INACCURATE:
         return SolveStatus.SOLVED_INACCURATE
+    if verdict == NONFINITE:
+        return SolveStatus.NUMERICAL_ERROR
     return SolveStatus.CHECK_FAILED
 
 
@@ -289,6 +302,8 @@ def measure_staged(
     nw = w.shape[1]
     nc = C.shape[1]
     nX, nW = N1 * nx, N * nw
+    if not (_finite(x) and _finite(w) and _finite(lam) and _finite(y)):
+        return NONFINITE
     out[:] = 0.0
     r_p = 0.0
     s_p = 0.0

@@ -66,6 +66,17 @@ _NEEDS_PD = {  # quadprog requires P positive definite; qpsolvers raises otherwi
     "dual_infeasible": frozenset({ERROR}),
 }
 
+#: HiGHS's QP solver stops with stationarity residuals of 4e-8 to 2e-7 (relative to
+#: max(|P x|, |q|, |A'y|)) on these families at eps 1e-10, above the layer's strict bound
+#: (10 max(eps, 1e-10) = 1e-9 relative, solvers.verify): its answers are SOLVED_INACCURATE.
+_HIGHS = {
+    **_NO_CODE,
+    **{
+        fam: frozenset({SolveStatus.SOLVED_INACCURATE})
+        for fam in ("feasible", "semidefinite", "equality", "bounds", "degenerate")
+    },
+}
+
 TABLE: dict[str, Backend] = {
     "osqp": Backend(1e-9),
     "clarabel": Backend(1e-7, settings=IPM_SETTINGS),
@@ -75,7 +86,7 @@ TABLE: dict[str, Backend] = {
     "kkt-riccati": Backend(1e-7, staged_only=True),
     "qpsolvers:clarabel": Backend(1e-7, settings=IPM_SETTINGS),
     "qpsolvers:daqp": Backend(1e-9, extra=_NO_CODE),
-    "qpsolvers:highs": Backend(1e-5, extra=_NO_CODE),
+    "qpsolvers:highs": Backend(1e-5, extra=_HIGHS),
     "qpsolvers:osqp": Backend(1e-9),
     "qpsolvers:piqp": Backend(1e-7, settings=IPM_SETTINGS),
     # ProxQP reports some problems with duplicate rows as primal infeasible.
