@@ -30,7 +30,9 @@ from solvers.solution import SolveStatus
 
 _S = osqp.SolverStatus
 
-#: OSQP status -> SolveStatus (anything else: ERROR).
+#: OSQP status -> SolveStatus (anything else: ERROR). OSQP's own non-convexity flag is a
+#: numerical failure here: the layer checks ``P`` at setup (``solvers.verify.convex``), and
+#: OSQP raises the flag on convex problems with huge data too (``q = 1e300``).
 STATUS: dict[int, SolveStatus] = {
     int(_S.OSQP_SOLVED): SolveStatus.SOLVED,
     int(_S.OSQP_SOLVED_INACCURATE): SolveStatus.SOLVED_INACCURATE,
@@ -40,7 +42,7 @@ STATUS: dict[int, SolveStatus] = {
     int(_S.OSQP_DUAL_INFEASIBLE_INACCURATE): SolveStatus.DUAL_INFEASIBLE,
     int(_S.OSQP_MAX_ITER_REACHED): SolveStatus.MAX_ITER,
     int(_S.OSQP_TIME_LIMIT_REACHED): SolveStatus.TIME_LIMIT,
-    int(_S.OSQP_NON_CVX): SolveStatus.NON_CONVEX,
+    int(_S.OSQP_NON_CVX): SolveStatus.NUMERICAL_ERROR,
 }
 
 #: SolverSettings field -> OSQP option names (no time limit: OSQP's default, 1e10 s).
@@ -57,7 +59,7 @@ _E = osqp.OSQP().ext.osqp_error_type
 
 #: OSQP setup errors that are not bad settings -> SolveStatus of the following solves.
 SETUP_ERRORS: dict[int, SolveStatus] = {
-    int(_E.OSQP_NONCVX_ERROR): SolveStatus.NON_CONVEX,
+    int(_E.OSQP_NONCVX_ERROR): SolveStatus.NUMERICAL_ERROR,
     int(_E.OSQP_LINSYS_SOLVER_INIT_ERROR): SolveStatus.NUMERICAL_ERROR,
 }
 
