@@ -194,13 +194,14 @@ def _entry(P: sp.csc_matrix, A: sp.csc_matrix) -> Callable[..., int]:
         Pp, Pi, Ap, Ai = (types.Array(numba.from_dtype(d), 1, "A") for d in key)
         sig = (Pp, Pi, vec, Ap, Ai, vec, vec, vec, vec, vec, vec, types.float64, types.float64, vec)
         measure_qp.compile(sig)
-        fn = measure_qp.overloads[sig].entry_point
+        fn = measure_qp.overloads[sig].entry_point  # type: ignore[attr-defined]
         _ENTRY[key] = fn
     return fn
 
 
 def measures(qp: QP, x: np.ndarray, y: np.ndarray, settings: SolverSettings) -> tuple[int, np.ndarray]:
-    """``(verdict, measures)`` of ``(x, y)`` on ``qp`` (module docstring; positions ``R_P``...)."""
+    """``(verdict, measures)`` of float64 vectors ``x (n,)``, ``y (m,)`` on ``qp`` (module
+    docstring; positions ``R_P``, ``S_P``, ...)."""
     out = np.empty(N_MEASURES)
     P, A = qp.P, qp.A
     args = (
@@ -210,24 +211,27 @@ def measures(qp: QP, x: np.ndarray, y: np.ndarray, settings: SolverSettings) -> 
     return int(_entry(P, A)(*args)), out
 
 
+_OK = frozenset({SolveStatus.SOLVED, SolveStatus.SOLVED_INACCURATE})
+_F64 = np.dtype(np.float64)
+
+
 def checked_status(
     qp: QP, x: np.ndarray | None, y: np.ndarray | None, status: SolveStatus, settings: SolverSettings
 ) -> SolveStatus:
     """``status``, downgraded when the reported optimum ``(x, y)`` fails the check.
 
-    A status that is not ``ok`` and a missing or non-finite answer are returned unchanged
-    (:meth:`~solvers.solution.QPSolution.build` reports the latter as ``NUMERICAL_ERROR``).
+    A status that is not ``ok`` and a missing answer are returned unchanged
+    (:meth:`~solvers.solution.QPSolution.build` reports the latter as ``NUMERICAL_ERROR``);
+    an answer of the wrong size is ``ERROR``, one with NaN or inf entries ``NUMERICAL_ERROR``.
     """
-    if not status.ok or x is None or y is None:
+    if status not in _OK or x is None or y is None:
         return status
-    x = np.asarray(x, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64)
-    if x.shape != (qp.n,) or y.shape != (qp.m,):
-        x, y = x.reshape(-1), y.reshape(-1)
-        if x.size != qp.n or y.size != qp.m:
-            return SolveStatus.ERROR
-    if not (x.flags.c_contiguous and y.flags.c_contiguous):
-        x, y = np.ascontiguousarray(x), np.ascontiguousarray(y)
+    if type(x) is not np.ndarray or x.dtype != _F64 or x.ndim != 1:
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+    if type(y) is not np.ndarray or y.dtype != _F64 or y.ndim != 1:
+        y = np.asarray(y, dtype=np.float64).reshape(-1)
+    if x.size != qp.q.size or y.size != qp.l.size:
+        return SolveStatus.ERROR
     verdict, _ = measures(qp, x, y, settings)
     return _downgrade(status, verdict)
 
@@ -441,12 +445,12 @@ def _staged_args(
     cached = _STAGED.get(id(views))
     if cached is not None and cached[0] is views and cached[1][15] is y:
         return cached[1], cached[2]
-    args = (
+    args: tuple[Any, ...] = (
         *[views[name] for name in _STAGED_FIELDS], y,
         float(settings.eps_abs), float(settings.eps_rel), np.empty(N_MEASURES),
     )  # fmt: skip
     measure_staged(*args)  # compiles (or loads) for these array types
-    fn = measure_staged.overloads[tuple(numba.typeof(a) for a in args)].entry_point
+    fn = measure_staged.overloads[tuple(numba.typeof(a) for a in args)].entry_point  # type: ignore[attr-defined]
     if len(_STAGED) >= _STAGED_KEEP:
         _STAGED.pop(next(iter(_STAGED)))
     _STAGED[id(views)] = (views, args, fn)
