@@ -11,9 +11,14 @@ the times (``time.perf_counter``, median and p95 over ``--samples`` calls, in us
 * baselines in the same process: one ``scipy.sparse`` product ``A @ x``, and the residuals
   as ``QPSolution`` computed them before (``A @ x``, ``P @ x``, ``A.T @ y`` and the norms).
 
+With ``--mhe``, also the MHE estimator on ``kkt-riccati``'s fast path (``N = 5``, the
+``andersson2018`` run of ``benchmarks.mhe_step``), stepped with the check and with
+:func:`solvers.verify.run_staged` replaced by a bare run, interleaved over ``--repeats``:
+medians of the step and of ``Estimate.solve_time`` (which contains the check) [us].
+
 Usage (from the repository root)::
 
-    python -m benchmarks.verify_check [--samples 20000] [--N 4]
+    python -m benchmarks.verify_check [--samples 20000] [--N 4] [--mhe] [--repeats 5]
 """
 
 from __future__ import annotations
@@ -124,15 +129,51 @@ def _solve(qp: QP) -> QPSolution:
     return sol
 
 
+def _bare_run(
+    run: Callable[[bool], tuple[SolveStatus, int]], warm: bool, *_: object
+) -> tuple[SolveStatus, int]:
+    return run(warm)
+
+
+def mhe(repeats: int) -> None:
+    """The estimator's step with and without the fast path's check, interleaved."""
+    from benchmarks._steps import time_steps
+    from mhe_drive.experiments.bench import recorded_measurements
+
+    meas, drive, _ = recorded_measurements("andersson2018", 2000, seed=0)
+    options = {"N": 5, "solver": "kkt-riccati"}
+    checked = verify.run_staged
+    runs: dict[str, list[tuple[float, float]]] = {"with check": [], "without": []}
+    for _ in range(repeats):
+        for label in runs:
+            verify.run_staged = checked if label == "with check" else _bare_run  # type: ignore[assignment]
+            try:
+                t = time_steps("mhe", options, meas, drive)
+            finally:
+                verify.run_staged = checked
+            runs[label].append((float(np.median(t.steps[50:])), float(np.median(t.solves[50:]))))
+    print(f"MHE N = 5 on kkt-riccati (fast path), {len(meas)} samples, {repeats} repeats interleaved")
+    print(f"  {'':12s} {'step':>8s} {'solve':>8s}   [us, median over repeats of per-run medians]")
+    med = {k: np.median(np.array(v), axis=0) * 1e6 for k, v in runs.items()}
+    for label, (step, solve) in med.items():
+        print(f"  {label:12s} {step:8.2f} {solve:8.2f}")
+    d = med["with check"] - med["without"]
+    print(f"  {'difference':12s} {d[0]:8.2f} {d[1]:8.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--samples", type=int, default=20000)
     parser.add_argument("--N", type=int, default=4)
+    parser.add_argument("--mhe", action="store_true")
+    parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     win = window(args.N, rng)
     bench(f"MHE window N = {args.N}", win.canonical, args.samples, win)
     bench("random sparse QP", random_qp(40, 80, rng), args.samples, None)
+    if args.mhe:
+        mhe(args.repeats)
 
 
 if __name__ == "__main__":

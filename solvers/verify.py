@@ -433,24 +433,81 @@ def run_staged(
     return _downgrade(status, int(fn(*args))), iters
 
 
+@_jit
+def measure_packed(
+    buf: np.ndarray,
+    off: np.ndarray,
+    shp: np.ndarray,
+    y: np.ndarray,
+    eps_abs: float,
+    eps_rel: float,
+    out: np.ndarray,
+) -> int:
+    """:func:`measure_staged` on stage arrays that are all views of one buffer ``buf``:
+    field ``i`` (in :data:`_STAGED_FIELDS` order) starts at ``off[i]`` with shape ``shp[i]``
+    (three entries; 2-D fields use the first two). One call with seven arguments instead of
+    nineteen: the unboxing of each array argument is most of a small kernel's call cost."""
+    f3 = []
+    for i in (0, 1, 3, 5, 7):  # A, B, Q, R, C
+        a, b, c = shp[i, 0], shp[i, 1], shp[i, 2]
+        f3.append(buf[off[i] : off[i] + a * b * c].reshape((a, b, c)))
+    f2 = []
+    for i in (2, 4, 6, 8, 9, 10, 11, 12, 13, 14):  # c, q, r, hx, mx, hw, mw, x, w, lam
+        a, b = shp[i, 0], shp[i, 1]
+        f2.append(buf[off[i] : off[i] + a * b].reshape((a, b)))
+    return measure_staged(
+        f3[0], f3[1], f2[0], f3[2], f2[1], f3[3], f2[2], f3[4], f2[3], f2[4], f2[5], f2[6],
+        f2[7], f2[8], f2[9], y, eps_abs, eps_rel, out,
+    )  # fmt: skip
+
+
 #: views dict of a solver -> (that dict, the kernel's arguments, the compiled entry point);
 #: the last few solvers' arguments are kept so that a call does no dict lookups or typing.
 _STAGED: dict[int, tuple[dict[str, np.ndarray], tuple[Any, ...], Callable[..., int]]] = {}
 _STAGED_KEEP = 32
 
 
+def _root(a: np.ndarray) -> np.ndarray:
+    while isinstance(a.base, np.ndarray):
+        a = a.base
+    return a
+
+
+def _packed(views: dict[str, np.ndarray], y: np.ndarray, eps: tuple[float, float]) -> tuple[Any, ...] | None:
+    """The arguments of :func:`measure_packed` when every field is a C-contiguous float64
+    view of one 1-D buffer, else None."""
+    fields = [views[name] for name in _STAGED_FIELDS]
+    buf = _root(fields[0])
+    if buf.ndim != 1 or buf.dtype != np.float64 or not buf.flags.c_contiguous:
+        return None
+    start = buf.__array_interface__["data"][0]
+    off = np.empty(len(fields), dtype=np.int64)
+    shp = np.ones((len(fields), 3), dtype=np.int64)
+    for i, f in enumerate(fields):
+        if _root(f) is not buf or f.dtype != np.float64 or not f.flags.c_contiguous:
+            return None
+        off[i] = (f.__array_interface__["data"][0] - start) // 8
+        shp[i, : f.ndim] = f.shape
+    return (buf, off, shp, y, *eps, np.empty(N_MEASURES))
+
+
 def _staged_args(
     views: dict[str, np.ndarray], y: np.ndarray, settings: SolverSettings
 ) -> tuple[tuple[Any, ...], Callable[..., int]]:
     cached = _STAGED.get(id(views))
-    if cached is not None and cached[0] is views and cached[1][15] is y:
+    if cached is not None and cached[0] is views and cached[1][3 if len(cached[1]) == 7 else 15] is y:
         return cached[1], cached[2]
-    args: tuple[Any, ...] = (
-        *[views[name] for name in _STAGED_FIELDS], y,
-        float(settings.eps_abs), float(settings.eps_rel), np.empty(N_MEASURES),
-    )  # fmt: skip
-    measure_staged(*args)  # compiles (or loads) for these array types
-    fn = measure_staged.overloads[tuple(numba.typeof(a) for a in args)].entry_point  # type: ignore[attr-defined]
+    eps = (float(settings.eps_abs), float(settings.eps_rel))
+    packed = _packed(views, y, eps)
+    kernel = measure_packed if packed is not None else measure_staged
+    args: tuple[Any, ...] = packed or (
+        *[views[name] for name in _STAGED_FIELDS],
+        y,
+        *eps,
+        np.empty(N_MEASURES),
+    )
+    kernel(*args)  # compiles (or loads) for these array types
+    fn = kernel.overloads[tuple(numba.typeof(a) for a in args)].entry_point  # type: ignore[attr-defined]
     if len(_STAGED) >= _STAGED_KEEP:
         _STAGED.pop(next(iter(_STAGED)))
     _STAGED[id(views)] = (views, args, fn)

@@ -131,6 +131,11 @@ def test_staged_measures_equal_canonical_ones() -> None:
     out = np.empty(verify.N_MEASURES)
     fields = [v[k] for k in verify._STAGED_FIELDS]
     verify.measure_staged(*fields, y_b, 1e-8, 1e-8, out)
+    args, fn = verify._staged_args(v, y_b, SETTINGS)
+    assert len(args) == 7  # the one-buffer form of the call
+    args[-1][:] = np.nan
+    assert fn(*args) == verify.measure_staged(*fields, y_b, 1e-8, 1e-8, out)
+    np.testing.assert_array_equal(args[-1], out)
     qp = staged.canonical
     _, ref = verify.measures(qp, staged.join(x, w), np.concatenate([lam.reshape(-1), y_b]), SETTINGS)
     np.testing.assert_allclose(out, ref, rtol=1e-12, atol=1e-12)
