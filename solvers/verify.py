@@ -31,11 +31,11 @@ ill-conditioned data. The outcome:
 * otherwise, or a measure that overflows: ``CHECK_FAILED`` (not ``ok``: ``x`` and ``y`` are NaN);
 * an answer with NaN or inf entries: ``NUMERICAL_ERROR``.
 
-The measures are computed by one compiled pass over the CSC arrays of ``P`` (full, as
-stored) and ``A`` and the vectors; no sparse matrix-vector objects are made. The
-compiled entry point is called directly (no type dispatch per call): the arguments are
-the validated float64 arrays of the :class:`~solvers.problem.QP`, one entry per index
-dtype pair.
+The measures are computed by one compiled pass (:mod:`solvers._verify_kernels`) over the
+CSC arrays of ``P`` (full, as stored) and ``A`` and the vectors; no sparse matrix-vector
+objects are made. The compiled entry point is called directly (no type dispatch per call):
+the arguments are the validated float64 arrays of the :class:`~solvers.problem.QP`, one
+entry point per index dtype pair.
 
 Convexity (:func:`convex`, at setup): ``P`` is accepted when ``P + delta I`` has a
 Cholesky factorization, ``delta = CONVEXITY_RTOL max(1, max|P_ij|)`` with
@@ -58,124 +58,40 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from numba import njit, types
+from numba import types
 
+from solvers._verify_kernels import (
+    EPS_REL_FLOOR,
+    FAIL,
+    GAP,
+    INACCURATE,
+    LOOSE,
+    N_MEASURES,
+    NONFINITE,
+    PASS,
+    R_D,
+    R_P,
+    S_D,
+    S_F,
+    S_P,
+    SAFETY,
+    Y_1,
+    measure_packed,
+    measure_qp,
+    measure_staged,
+)
 from solvers.problem import QP
 from solvers.settings import SolverSettings
 from solvers.solution import SolveStatus
 
-SAFETY = 10.0
-LOOSE = 1e3
-EPS_REL_FLOOR = 1e-10
+__all__ = [
+    "EPS_REL_FLOOR", "FAIL", "GAP", "INACCURATE", "LOOSE", "N_MEASURES", "NONFINITE", "PASS",
+    "R_D", "R_P", "S_D", "S_F", "S_P", "SAFETY", "Y_1", "checked_status", "convex", "measure_packed",
+    "measure_qp", "measure_staged", "measures", "run_staged",
+]  # fmt: skip
+
 CONVEXITY_RTOL = 1e-9
 DENSE_LIMIT = 500
-
-#: Kernel verdicts (NONFINITE: the answer itself holds NaN or inf).
-PASS, INACCURATE, FAIL, NONFINITE = 0, 1, 2, 3
-#: Positions in the kernel's output vector (the measures, for diagnostics and tests).
-R_P, S_P, R_D, S_D, GAP, S_F, Y_1 = range(7)
-N_MEASURES = 7
-
-_jit = njit(cache=True, nogil=True, error_model="numpy")
-
-
-@_jit
-def _verdict(out: np.ndarray, eps_abs: float, eps_rel: float) -> int:
-    """PASS / INACCURATE / FAIL for the measures in ``out`` (module docstring)."""
-    e_rel = max(eps_rel, EPS_REL_FLOOR)
-    t_p = SAFETY * (eps_abs + e_rel * out[S_P])
-    t_d = SAFETY * (eps_abs + e_rel * out[S_D])
-    t_g = SAFETY * (eps_abs + e_rel * out[S_F]) + t_p * out[Y_1]
-    r_p, r_d, g = out[R_P], out[R_D], out[GAP]
-    if not (np.isfinite(r_p) and np.isfinite(r_d) and np.isfinite(g)):
-        return FAIL
-    if r_p <= t_p and r_d <= t_d and g <= t_g:
-        return PASS
-    if r_p <= LOOSE * t_p and r_d <= LOOSE * t_d and g <= LOOSE * t_g:
-        return INACCURATE
-    return FAIL
-
-
-@_jit
-def _finite(v: np.ndarray) -> bool:
-    for t in range(v.size):
-        if not np.isfinite(v.flat[t]):
-            return False
-    return True
-
-
-@_jit
-def _rows(Ax: np.ndarray, l: np.ndarray, u: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:
-    """Primal residual, its scale, wrong-signed multipliers (into ``R_D``), gap, ``||y||_1``."""
-    r_p = out[R_P]
-    s_p = out[S_P]
-    wrong = out[R_D]
-    gap = out[GAP]
-    y1 = out[Y_1]
-    for i in range(Ax.size):
-        a = Ax[i]
-        yi = y[i]
-        s_p = max(s_p, abs(a))
-        lo, hi = l[i], u[i]
-        lo_finite = lo > -np.inf
-        hi_finite = hi < np.inf
-        if lo_finite:
-            s_p = max(s_p, abs(lo))
-            r_p = max(r_p, lo - a)
-        if hi_finite:
-            s_p = max(s_p, abs(hi))
-            r_p = max(r_p, a - hi)
-        if yi > 0.0:
-            if hi_finite:
-                gap += yi * max(hi - a, 0.0)
-            else:
-                wrong = max(wrong, yi)
-        elif yi < 0.0:
-            if lo_finite:
-                gap -= yi * max(a - lo, 0.0)
-            else:
-                wrong = max(wrong, -yi)
-        y1 += abs(yi)
-    out[R_P], out[S_P], out[R_D], out[GAP], out[Y_1] = r_p, s_p, wrong, gap, y1
-
-
-@_jit
-def measure_qp(
-    Pp: np.ndarray, Pi: np.ndarray, Pd: np.ndarray,
-    Ap: np.ndarray, Ai: np.ndarray, Ad: np.ndarray,
-    q: np.ndarray, l: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray,
-    eps_abs: float, eps_rel: float, out: np.ndarray,
-) -> int:  # fmt: skip
-    """The measures of ``(x, y)`` on the CSC data of ``P`` (full) and ``A`` into ``out``;
-    returns the verdict (:func:`_verdict`)."""
-    n = q.size
-    if not (_finite(x) and _finite(y)):
-        return NONFINITE
-    Ax = np.zeros(l.size)
-    r_d = 0.0
-    s_d = 0.0
-    xPx = 0.0
-    qx = 0.0
-    for j in range(n):
-        xj = x[j]
-        px = 0.0
-        for k in range(Pp[j], Pp[j + 1]):
-            px += Pd[k] * x[Pi[k]]
-        aty = 0.0
-        for k in range(Ap[j], Ap[j + 1]):
-            i = Ai[k]
-            aty += Ad[k] * y[i]
-            Ax[i] += Ad[k] * xj
-        r_d = max(r_d, abs(px + q[j] + aty))
-        s_d = max(s_d, abs(px), abs(q[j]), abs(aty))
-        xPx += xj * px
-        qx += q[j] * xj
-    out[:] = 0.0
-    _rows(Ax, l, u, y, out)
-    out[R_D] = max(out[R_D], r_d)
-    out[S_D] = s_d
-    out[S_F] = max(abs(xPx), abs(qx), 1.0)
-    return _verdict(out, eps_abs, eps_rel)
 
 
 _ENTRY: dict[tuple[Any, ...], Callable[..., int]] = {}
@@ -287,121 +203,6 @@ def convex(qp: QP) -> bool:
 # -- the stage-wise fast path of kkt-riccati ------------------------------------------------
 
 
-@_jit
-def measure_staged(
-    A: np.ndarray, B: np.ndarray, c: np.ndarray, Q: np.ndarray, q: np.ndarray,
-    R: np.ndarray, r: np.ndarray, C: np.ndarray, hx: np.ndarray, mx: np.ndarray,
-    hw: np.ndarray, mw: np.ndarray, x: np.ndarray, w: np.ndarray, lam: np.ndarray,
-    y: np.ndarray, eps_abs: float, eps_rel: float, out: np.ndarray,
-) -> int:  # fmt: skip
-    """The measures of :func:`measure_qp` on a stage-wise window and its answer.
-
-    Stage data as held by ``kkt-riccati`` (bounds as ``hx = [x_ub, -x_lb, d_ub, -d_lb]``
-    with mask ``mx``, ``hw = [w_ub, -w_lb]`` with ``mw``), the answer ``x (N+1, nx)``,
-    ``w (N, nw)``, ``lam (N, nx)`` and the bound multipliers ``y`` in the canonical row
-    order (x rows, w rows, C rows). Rows in the canonical order: dynamics, x, w, C.
-    """
-    N1, nx = x.shape
-    N = N1 - 1
-    nw = w.shape[1]
-    nc = C.shape[1]
-    nX, nW = N1 * nx, N * nw
-    if not (_finite(x) and _finite(w) and _finite(lam) and _finite(y)):
-        return NONFINITE
-    out[:] = 0.0
-    r_p = 0.0
-    s_p = 0.0
-    r_d = 0.0
-    s_d = 0.0
-    wrong = 0.0
-    gap = 0.0
-    y1 = 0.0
-    xPx = 0.0
-    qx = 0.0
-    for k in range(N):  # dynamics rows: A_k x_k + B_k w_k - x_{k+1} = -c_k
-        for i in range(nx):
-            a = -x[k + 1, i]
-            for j in range(nx):
-                a += A[k, i, j] * x[k, j]
-            for j in range(nw):
-                a += B[k, i, j] * w[k, j]
-            r_p = max(r_p, abs(a + c[k, i]))
-            s_p = max(s_p, abs(a), abs(c[k, i]))
-            yi = lam[k, i]
-            gap += abs(yi) * max(-c[k, i] - a if yi > 0.0 else a + c[k, i], 0.0)
-            y1 += abs(yi)
-    for k in range(N1):
-        for i in range(nx):  # stationarity in x_k
-            px = 0.0
-            for j in range(nx):
-                px += Q[k, i, j] * x[k, j]
-            aty = y[k * nx + i]
-            if k < N:
-                for j in range(nx):
-                    aty += A[k, j, i] * lam[k, j]
-            if k > 0:
-                aty -= lam[k - 1, i]
-            for j in range(nc):
-                aty += C[k, j, i] * y[nX + nW + k * nc + j]
-            r_d = max(r_d, abs(px + q[k, i] + aty))
-            s_d = max(s_d, abs(px), abs(q[k, i]), abs(aty))
-            xPx += x[k, i] * px
-            qx += q[k, i] * x[k, i]
-    for k in range(N):
-        for i in range(nw):  # stationarity in w_k
-            pw = 0.0
-            for j in range(nw):
-                pw += R[k, i, j] * w[k, j]
-            aty = y[nX + k * nw + i]
-            for j in range(nx):
-                aty += B[k, j, i] * lam[k, j]
-            r_d = max(r_d, abs(pw + r[k, i] + aty))
-            s_d = max(s_d, abs(pw), abs(r[k, i]), abs(aty))
-            xPx += w[k, i] * pw
-            qx += r[k, i] * w[k, i]
-    out[R_P], out[S_P], out[R_D], out[GAP], out[Y_1] = r_p, s_p, wrong, gap, y1
-    for k in range(N1):  # bound rows: x_k, then C_k x_k
-        for i in range(nx):
-            _bound(x[k, i], hx[k, i], mx[k, i], hx[k, nx + i], mx[k, nx + i], y[k * nx + i], out)
-        for i in range(nc):
-            a = 0.0
-            for j in range(nx):
-                a += C[k, i, j] * x[k, j]
-            t = 2 * nx + i
-            _bound(a, hx[k, t], mx[k, t], hx[k, t + nc], mx[k, t + nc], y[nX + nW + k * nc + i], out)
-    for k in range(N):
-        for i in range(nw):
-            _bound(w[k, i], hw[k, i], mw[k, i], hw[k, nw + i], mw[k, nw + i], y[nX + k * nw + i], out)
-    out[R_D] = max(out[R_D], r_d)
-    out[S_D] = s_d
-    out[S_F] = max(abs(xPx), abs(qx), 1.0)
-    return _verdict(out, eps_abs, eps_rel)
-
-
-@_jit
-def _bound(a: float, h_up: float, m_up: float, h_lo: float, m_lo: float, yi: float, out: np.ndarray) -> None:
-    """One bound row ``-h_lo <= a <= h_up`` (sides present where the mask is nonzero)."""
-    s_p = max(out[S_P], abs(a))
-    if m_lo != 0.0:
-        s_p = max(s_p, abs(h_lo))
-        out[R_P] = max(out[R_P], -h_lo - a)
-    if m_up != 0.0:
-        s_p = max(s_p, abs(h_up))
-        out[R_P] = max(out[R_P], a - h_up)
-    out[S_P] = s_p
-    if yi > 0.0:
-        if m_up != 0.0:
-            out[GAP] += yi * max(h_up - a, 0.0)
-        else:
-            out[R_D] = max(out[R_D], yi)
-    elif yi < 0.0:
-        if m_lo != 0.0:
-            out[GAP] -= yi * max(a + h_lo, 0.0)
-        else:
-            out[R_D] = max(out[R_D], -yi)
-    out[Y_1] += abs(yi)
-
-
 _STAGED_FIELDS = ("A", "B", "c", "Q", "q", "R", "r", "C", "hx", "mx", "hw", "mw", "x", "w", "lam")
 
 
@@ -431,34 +232,6 @@ def run_staged(
         return status, iters
     args, fn = _staged_args(views, y, settings)
     return _downgrade(status, int(fn(*args))), iters
-
-
-@_jit
-def measure_packed(
-    buf: np.ndarray,
-    off: np.ndarray,
-    shp: np.ndarray,
-    y: np.ndarray,
-    eps_abs: float,
-    eps_rel: float,
-    out: np.ndarray,
-) -> int:
-    """:func:`measure_staged` on stage arrays that are all views of one buffer ``buf``:
-    field ``i`` (in :data:`_STAGED_FIELDS` order) starts at ``off[i]`` with shape ``shp[i]``
-    (three entries; 2-D fields use the first two). One call with seven arguments instead of
-    nineteen: the unboxing of each array argument is most of a small kernel's call cost."""
-    f3 = []
-    for i in (0, 1, 3, 5, 7):  # A, B, Q, R, C
-        a, b, c = shp[i, 0], shp[i, 1], shp[i, 2]
-        f3.append(buf[off[i] : off[i] + a * b * c].reshape((a, b, c)))
-    f2 = []
-    for i in (2, 4, 6, 8, 9, 10, 11, 12, 13, 14):  # c, q, r, hx, mx, hw, mw, x, w, lam
-        a, b = shp[i, 0], shp[i, 1]
-        f2.append(buf[off[i] : off[i] + a * b].reshape((a, b)))
-    return measure_staged(
-        f3[0], f3[1], f2[0], f3[2], f2[1], f3[3], f2[2], f3[4], f2[3], f2[4], f2[5], f2[6],
-        f2[7], f2[8], f2[9], y, eps_abs, eps_rel, out,
-    )  # fmt: skip
 
 
 #: views dict of a solver -> (that dict, the kernel's arguments, the compiled entry point);
