@@ -37,7 +37,9 @@ from solvers.solution import SolveStatus
 
 _S = osqp.SolverStatus
 
-#: OSQP status -> SolveStatus (anything else: ERROR).
+#: OSQP status -> SolveStatus (anything else: ERROR). OSQP's own non-convexity flag is a
+#: numerical failure here: the layer checks ``P`` at setup (``solvers.verify.convex``), and
+#: OSQP raises the flag on convex problems with huge data too (``q = 1e300``).
 STATUS: dict[int, SolveStatus] = {
     int(_S.OSQP_SOLVED): SolveStatus.SOLVED,
     int(_S.OSQP_SOLVED_INACCURATE): SolveStatus.SOLVED_INACCURATE,
