@@ -47,6 +47,7 @@ from mhe_drive.drive.kernels import (
 from mhe_drive.drive.parameters import DriveParameters
 from mhe_drive.drive.plant import N_STATE, PLANT_DTYPE, initial_state, pack_plant, pack_table
 from mhe_drive.drive.profiles import Profile
+from mhe_drive.drive.pwm import N_PS, initial_switching_state
 from mhe_drive.drive.sensors import SENSOR_DTYPE, encoder_angle, pack_sensors
 from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
@@ -67,6 +68,8 @@ LOOP_DTYPE = np.dtype(
         ("theta_enc", "f8"),
         ("work", "f8", (5, N_STATE)),
         ("ctrl", "f8", (7,)),
+        ("ps", "f8", (N_PS,)),
+        ("trace", "f8", (1, 4)),
     ]
 )
 #: One sample's inputs: references (columns ``REF_*``), standard normal sensor noise per phase,
@@ -224,6 +227,7 @@ def _pack(drive: DriveParameters, profile: Profile, schedule: Schedule, seed: An
     dr["cp"] = pack_control(drive, profile.mode)
     st = np.zeros(1, dtype=LOOP_DTYPE)
     st["x"] = initial_state(drive, (0.0, 0.0), omega0, theta0)
+    st["ps"] = initial_switching_state(drive.inverter, trace=False)
     if profile.mode == "speed":
         w_m0 = omega0 / drive.motor.n_p
         cp0 = dr["cp"][0]

@@ -1,5 +1,8 @@
 r"""Averaged two-level inverter: voltage hexagon, dead time and on-state drop (``docs/models.md``).
 
+(The switching model, ``InverterParameters.model = "switching"``, is :mod:`mhe_drive.drive.pwm`;
+both share the record :data:`INVERTER_DTYPE`.)
+
 The command is an alpha-beta voltage averaged over a sample. The phase references are its
 zero-sequence-free image ``v_abc = T^+ v_ab`` (:func:`mhe_drive.signals.inverse_clarke`);
 the vector is scaled into the hexagon ``max(v_abc) - min(v_abc) <= V_dc`` (space-vector
@@ -21,7 +24,18 @@ from mhe_drive.drive.parameters import InverterParameters
 __all__ = ["INVERTER_DTYPE", "applied_voltage", "limit_hexagon", "pack_inverter"]
 
 #: Packed inverter record for the compiled code.
-INVERTER_DTYPE = np.dtype([("V_dc", "f8"), ("dv", "f8"), ("i_band", "f8")])
+INVERTER_DTYPE = np.dtype(
+    [
+        ("V_dc", "f8"),
+        ("dv", "f8"),
+        ("i_band", "f8"),
+        ("model", "i8"),
+        ("T_sw", "f8"),
+        ("T_i", "f8"),
+        ("V_on", "f8"),
+        ("start_valley", "i8"),
+    ]
+)
 
 
 def pack_inverter(inverter: InverterParameters) -> np.ndarray:
@@ -30,4 +44,9 @@ def pack_inverter(inverter: InverterParameters) -> np.ndarray:
     rec["V_dc"] = inverter.V_dc
     rec["dv"] = inverter.dv
     rec["i_band"] = inverter.i_band
+    rec["model"] = int(inverter.model == "switching")
+    rec["T_sw"] = inverter.T_sw
+    rec["T_i"] = inverter.T_i
+    rec["V_on"] = inverter.V_on
+    rec["start_valley"] = int(inverter.update == "single" and inverter.sample_at == "valley")
     return rec

@@ -17,7 +17,8 @@ Records are elements of the structured arrays built by the ``pack_*`` functions:
 - ``dr`` drive (``simulate``): the nested ``dr.pl``, ``dr.se``, ``dr.cp``;
 - ``st`` loop state (``simulate``): plant state ``st.x``, controller integrators ``st.x_c``,
   the command in force ``st.v_ab`` [V], the last encoder angle ``st.theta_enc`` [rad] and
-  the scratch ``st.work`` (RK4 stages) and ``st.ctrl`` (controller outputs);
+  the scratch ``st.work`` (RK4 stages) and ``st.ctrl`` (controller outputs), and for the
+  switching inverter its state ``st.ps`` and the (unused, full) trace ``st.trace``;
 - ``u`` one sample's inputs (``simulate``): references ``u.ref``, standard normal sensor
   noise ``u.noise`` and the sensed phases ``u.sensed`` (0 or 1).
 
@@ -456,6 +457,14 @@ def control_step(cp, xs, t_k, theta, omega, i_a, i_b, ref, out) -> tuple[float, 
 
 # ---- simulate ------------------------------------------------------------------------
 
+# The switching inverter's kernels use the functions above; numba resolves this name when
+# ``_act`` first compiles. Its cache does not see edits of that file: after one, delete this
+# module's cache files too (``docs/notes/drive.md``).
+from mhe_drive.drive._pwm_kernels import advance_switching  # noqa: E402
+
+#: ``inv.model`` of the switching inverter (0: averaged).
+INVERTER_SWITCHING = 1
+
 
 @numba.njit(cache=True)
 def _measure(k, dr, st, u, tables, row) -> None:
@@ -533,7 +542,10 @@ def _act(k, dr, st, u, tables, fb, row) -> None:
     row[C_WFB] = w
     row[C_IDFB] = out[5]
     row[C_IQFB] = out[6]
-    ua, ub = advance(dr.pl, st.x, vc[0], vc[1], t, tables, st.work)
+    if dr.pl.inv.model == INVERTER_SWITCHING:
+        ua, ub = advance_switching(dr.pl, st.x, vc[0], vc[1], t, k, tables, st.work, st.ps, st.trace)
+    else:
+        ua, ub = advance(dr.pl, st.x, vc[0], vc[1], t, tables, st.work)
     row[C_VAA] = ua
     row[C_VBA] = ub
     vc[0] = v_a

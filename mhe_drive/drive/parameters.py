@@ -131,9 +131,9 @@ class MechanicalParameters:
 
 @dataclass(frozen=True)
 class InverterParameters:
-    r"""Averaged two-level voltage-source inverter.
+    r"""Two-level voltage-source inverter, averaged (default) or switching.
 
-    Per phase the applied voltage is the commanded one plus the error
+    ``model = "averaged"``: per phase the applied voltage is the commanded one plus the error
     ``-((T_i / T_sw) V_dc + V_on) sat(i_s / i_band)`` (dead time and on-state drop; ``sat``
     clips to ``[-1, 1]``, ``sign(i_s)`` for ``i_band = 0``), and the commanded vector is
     limited to the hexagon ``max(v_abc) - min(v_abc) <= V_dc``.
@@ -151,7 +151,17 @@ class InverterParameters:
     i_band : float
         Current band around zero within which the error grows linearly [A], >= 0. A band
         > 0 keeps the plant's right-hand side continuous (RK4 then converges with the
-        sub-step); 0 is the ideal ``sign``.
+        sub-step); 0 is the ideal ``sign``. Averaged model only.
+    model : str
+        ``"averaged"`` (the error above) or ``"switching"``: symmetric triangular carrier at
+        ``1/T_sw``, regular sampling, dead time at every edge, on-state drop, the machine
+        integrated between switching events (:mod:`mhe_drive.drive.pwm`).
+    update : str
+        Switching model: ``"single"`` (duty updated once per carrier period, ``Ts`` a multiple
+        of ``T_sw``) or ``"double"`` (at peak and valley, ``Ts`` a multiple of ``T_sw/2``).
+    sample_at : str
+        Switching model, single update: the sample instants ``k Ts`` fall on the carrier
+        ``"peak"`` or ``"valley"`` (double update: ``k = 0`` on the peak).
     """
 
     V_dc: float
@@ -159,6 +169,9 @@ class InverterParameters:
     T_i: float = 0.0
     V_on: float = 0.0
     i_band: float = 0.05
+    model: str = "averaged"
+    update: str = "single"
+    sample_at: str = "peak"
 
     def __post_init__(self) -> None:
         _positive("InverterParameters", "V_dc", self.V_dc)
@@ -168,6 +181,19 @@ class InverterParameters:
         _positive("InverterParameters", "i_band", self.i_band, allow_zero=True)
         if self.T_i >= self.T_sw:
             raise ParameterError(f"InverterParameters.T_i must be < T_sw = {self.T_sw}, got {self.T_i!r}")
+        for name, allowed in (
+            ("model", ("averaged", "switching")),
+            ("update", ("single", "double")),
+            ("sample_at", ("peak", "valley")),
+        ):
+            if getattr(self, name) not in allowed:
+                raise ParameterError(
+                    f"InverterParameters.{name} must be one of {allowed}, got {getattr(self, name)!r}"
+                )
+        if self.model == "switching" and self.T_i >= 0.25 * self.T_sw:
+            raise ParameterError(
+                f"InverterParameters.T_i must be < T_sw/4 for the switching model, got {self.T_i!r}"
+            )
 
     @property
     def V_max(self) -> float:
@@ -181,8 +207,8 @@ class InverterParameters:
         return inverter_dv(self.V_dc, self.T_i, self.T_sw, self.V_on)
 
     def ideal(self) -> InverterParameters:
-        """The same inverter without dead time and on-state drop."""
-        return InverterParameters(V_dc=self.V_dc, T_sw=self.T_sw, i_band=self.i_band)
+        """The same inverter (same model) without dead time and on-state drop."""
+        return replace(self, T_i=0.0, V_on=0.0)
 
 
 @dataclass(frozen=True)
@@ -381,6 +407,19 @@ class DriveParameters:
             raise ParameterError("DriveParameters.saturation must be a SaturationParameters or None")
         if self.control_motor is not None and not isinstance(self.control_motor, MotorParameters):
             raise ParameterError("DriveParameters.control_motor must be a MotorParameters or None")
+        if self.inverter.model == "switching":
+            self._check_carrier()
+
+    def _check_carrier(self) -> None:
+        """Raise unless ``Ts`` is a whole number of the switching model's update periods."""
+        inv = self.inverter
+        period = inv.T_sw if inv.update == "single" else 0.5 * inv.T_sw
+        m = self.Ts / period
+        if round(m) < 1 or abs(m - round(m)) > 1e-9 * m:
+            raise ParameterError(
+                f"DriveParameters.Ts = {self.Ts!r} must be a whole multiple of the {inv.update}-update "
+                f"period {period!r} s of the switching inverter (T_sw = {inv.T_sw!r})"
+            )
 
     @property
     def controller_motor(self) -> MotorParameters:

@@ -24,6 +24,7 @@ grid are exact.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -178,6 +179,31 @@ def plant_response(
     speed : (t, omega) arrays or None
         Imposed electrical speed [s], [rad/s] (dynamometer); None: free mechanics.
     """
+    v_ab, tables, pl, x = open_loop_inputs(drive, v_ab, i_dq0, omega0, theta0, load, speed)
+    n = v_ab.shape[0]
+    states = np.empty((n + 1, N_STATE))
+    v_applied = np.empty((n, 2))
+    if drive.inverter.model == "switching":
+        from mhe_drive.drive.pwm import switching_response
+
+        return switching_response(
+            drive, v_ab, i_dq0=i_dq0, omega0=omega0, theta0=theta0, load=load, speed=speed
+        ).plant
+    open_loop(pl, x, v_ab, tables, states, v_applied)
+    return response_from_states(drive, pl, states, v_applied)
+
+
+def open_loop_inputs(
+    drive: DriveParameters,
+    v_ab: np.ndarray,
+    i_dq0: tuple[float, float],
+    omega0: float,
+    theta0: float,
+    load: tuple[np.ndarray, np.ndarray] | None,
+    speed: tuple[np.ndarray, np.ndarray] | None,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], Any, np.ndarray]:
+    """Checked commands, packed tables, plant record and initial state of an open-loop run
+    (arguments of :func:`plant_response`)."""
     v_ab = np.ascontiguousarray(v_ab, dtype=float)
     if v_ab.ndim != 2 or v_ab.shape[1] != 2 or not np.all(np.isfinite(v_ab)):
         raise ParameterError(f"plant_response: v_ab must be a finite (n, 2) array, got shape {v_ab.shape}")
@@ -187,10 +213,14 @@ def plant_response(
     )
     pl = pack_plant(drive, speed is not None)[0]
     x = initial_state(drive, i_dq0, omega0, theta0)
-    n = v_ab.shape[0]
-    states = np.empty((n + 1, N_STATE))
-    v_applied = np.empty((n, 2))
-    open_loop(pl, x, v_ab, tables, states, v_applied)
+    return v_ab, tables, pl, x
+
+
+def response_from_states(
+    drive: DriveParameters, pl: Any, states: np.ndarray, v_applied: np.ndarray
+) -> PlantResponse:
+    """The :class:`PlantResponse` of the plant states ``states[k]`` at ``t_k``."""
+    n = v_applied.shape[0]
     fx = pl["fx"]
     cur = np.array([phase_currents(fx, s) for s in states])
     return PlantResponse(

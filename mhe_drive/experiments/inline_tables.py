@@ -2,7 +2,7 @@
 
 ``motor``, ``plant``, ``controller`` and ``estimator_errors`` are TOML tables whose keys are
 fields of the drive's parameter classes; each schema maps a key to its type: ``"float"``,
-``"int"``, ``"bool"``, ``"triple"`` (a number or a list of 3, phases a, b, c), ``"phases"``
+``"int"``, ``"bool"``, ``"str"``, ``"triple"`` (a number or a list of 3, phases a, b, c), ``"phases"``
 (a non-empty list of phase indices 0, 1, 2) or a nested schema (a sub-table).
 """
 
@@ -19,7 +19,15 @@ PLANT_SCHEMA: dict[str, Any] = {
     "Ts": "float",
     "n_sub": "int",
     "ideal": "bool",
-    "inverter": {"V_dc": "float", "T_sw": "float", "T_i": "float", "V_on": "float"},
+    "inverter": {
+        "V_dc": "float",
+        "T_sw": "float",
+        "T_i": "float",
+        "V_on": "float",
+        "model": "str",
+        "update": "str",
+        "sample_at": "str",
+    },
     "sensors": {
         "phases": "phases",
         "gain": "triple",
@@ -69,6 +77,10 @@ def check_table(where: str, table: Mapping[str, Any], schema: Mapping[str, Any])
         elif spec == "int":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigError(f"{name} = {value!r}: expected an int")
+            out[key] = value
+        elif spec == "str":
+            if not isinstance(value, str):
+                raise ConfigError(f"{name} = {value!r}: expected a string")
             out[key] = value
         elif spec == "bool":
             if not isinstance(value, bool):

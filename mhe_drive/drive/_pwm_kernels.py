@@ -1,0 +1,308 @@
+r"""The compiled switching (carrier-PWM) inverter and the plant integrated between its events.
+
+Kept apart from :mod:`mhe_drive.drive.kernels` (numba's cache keys on the source file); the
+model is documented in :mod:`mhe_drive.drive.pwm` and ``docs/models.md``.
+
+The switching state ``ps`` is a float array of :data:`N_PS` entries: the gate state of each
+phase leg (1 upper switch on, 0 lower), the cumulative dc-link energy ``E_dc`` and on-state
+loss ``E_on`` [J], the magnetic energy removed by the zero-current clamp ``E_clamp`` [J]
+(``PS_ECL``), the cumulative integral of each pole voltage [V s], the number of trace
+rows written, and scratch (see the ``PS_*`` indices).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from mhe_drive.drive.kernels import (
+    E_CU,
+    E_IN,
+    E_MECH,
+    LAM_D,
+    LAM_Q,
+    N_STATE,
+    OMEGA,
+    THETA,
+    U_A,
+    U_B,
+    current_from_flux,
+    electromagnetic_torque,
+    flux_from_current,
+    limit_hexagon,
+    magnetic_energy,
+    table_segment,
+    table_value,
+)
+from mhe_drive.signals import clarke_jit, inverse_clarke_jit, inverse_park_jit, park_jit
+
+#: Entries of the switching state ``ps``.
+PS_GATE = 0
+PS_EDC = 3
+PS_EON = 4
+PS_POLE = 5
+PS_NTRACE = 8
+PS_TAU = 9
+PS_EDGE = 12
+PS_S = 15
+PS_G = 18
+PS_DEAD = 21
+PS_D = 24
+PS_ECL = 27
+N_PS = 28
+#: Intervals shorter than ``SHORT`` times the step bound take one midpoint step instead of RK4.
+SHORT = 0.05
+
+
+@numba.njit(cache=True)
+def _stage(pl, x, v_a, v_b, S_ab, g_ab, omega_imp, T_L, out) -> tuple[float, float]:
+    """``out = dx/dt`` for the applied ``v_ab`` [V]; returns the dc-link power ``V_dc sum S_s i_s``
+    and the on-state loss ``V_on sum g_s i_s`` [W], written ``3/2 V (S_ab . i_ab)`` with ``S_ab``,
+    ``g_ab`` the Clarke images of the gate states and current signs (``sum i_s = 0``)."""
+    theta = x[THETA]
+    c = math.cos(theta)
+    s = math.sin(theta)
+    i_d, i_q = current_from_flux(pl.fx, x[LAM_D], x[LAM_Q])
+    i_al = c * i_d - s * i_q
+    i_be = s * i_d + c * i_q
+    v_d = c * v_a + s * v_b
+    v_q = -s * v_a + c * v_b
+    omega = omega_imp if pl.imposed else x[OMEGA]
+    T_e = electromagnetic_torque(pl.n_p, x[LAM_D], x[LAM_Q], i_d, i_q)
+    out[LAM_D] = v_d - pl.R * i_d + omega * x[LAM_Q]
+    out[LAM_Q] = v_q - pl.R * i_q - omega * x[LAM_D]
+    if pl.imposed:
+        out[OMEGA] = 0.0
+    else:
+        out[OMEGA] = pl.n_p / pl.J_m * (T_e - T_L - pl.B * omega / pl.n_p)
+    out[THETA] = omega
+    out[E_IN] = 1.5 * (v_d * i_d + v_q * i_q)
+    out[E_CU] = 1.5 * pl.R * (i_d * i_d + i_q * i_q)
+    out[E_MECH] = T_e * omega / pl.n_p
+    out[U_A] = v_a
+    out[U_B] = v_b
+    p_dc = 1.5 * pl.inv.V_dc * (S_ab[0] * i_al + S_ab[1] * i_be)
+    p_on = 1.5 * pl.inv.V_on * (g_ab[0] * i_al + g_ab[1] * i_be)
+    return p_dc, p_on
+
+
+@numba.njit(cache=True)
+def _midpoint(pl, x, v_a, v_b, S, g, t0, h, tables, work, ps) -> None:
+    """One explicit-midpoint step of length ``h`` (intervals shorter than ``SHORT`` times the
+    step bound, the dead intervals: its error ``O((h/tau)^3)`` is far below RK4's on the long
+    ones)."""
+    load, speed = tables
+    tm = t0 + 0.5 * h
+    jl = table_segment(load, tm)
+    jw = table_segment(speed, tm)
+    k1 = work[0]
+    k2 = work[1]
+    xs = work[4]
+    a1, b1 = _stage(pl, x, v_a, v_b, S, g, table_value(speed, jw, t0), table_value(load, jl, t0), k1)
+    for m in range(N_STATE):
+        xs[m] = x[m] + 0.5 * h * k1[m]
+    a2, b2 = _stage(pl, xs, v_a, v_b, S, g, table_value(speed, jw, tm), table_value(load, jl, tm), k2)
+    for m in range(N_STATE):
+        x[m] += h * k2[m]
+    ps[PS_EDC] += h * a2
+    ps[PS_EON] += h * b2
+    if pl.imposed:
+        x[OMEGA] = table_value(speed, jw, t0 + h)
+
+
+@numba.njit(cache=True)
+def _interval(pl, x, S, g, t0, dt, tables, work, ps) -> None:
+    """Integrate ``x`` over ``[t0, t0 + dt)`` with the pole states ``S`` and current signs ``g``
+    constant: RK4 in steps no longer than ``Ts / n_sub`` for the saturated flux map, one step
+    per interval for the linear one (one midpoint step when shorter than ``SHORT`` times that
+    bound); pole voltage ``S_s V_dc - V_on g_s``."""
+    inv = pl.inv
+    p_a = S[0] * inv.V_dc - inv.V_on * g[0]
+    p_b = S[1] * inv.V_dc - inv.V_on * g[1]
+    p_c = S[2] * inv.V_dc - inv.V_on * g[2]
+    v_a, v_b = clarke_jit(p_a, p_b, p_c)
+    S = clarke_jit(S[0], S[1], S[2])
+    g = clarke_jit(g[0], g[1], g[2])
+    ps[PS_POLE] += p_a * dt
+    ps[PS_POLE + 1] += p_b * dt
+    ps[PS_POLE + 2] += p_c * dt
+    load, speed = tables
+    h_max = pl.Ts / pl.n_sub if pl.fx.saturated else inv.T_sw
+    if dt <= SHORT * h_max:
+        _midpoint(pl, x, v_a, v_b, S, g, t0, dt, tables, work, ps)
+        return
+    n = max(1, int(math.ceil(dt / h_max - 1e-9)))
+    h = dt / n
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    xs = work[4]
+    for j in range(n):
+        ts = t0 + j * h
+        tm = ts + 0.5 * h
+        te = ts + h
+        jl = table_segment(load, tm)
+        jw = table_segment(speed, tm)
+        TLm = table_value(load, jl, tm)
+        wm = table_value(speed, jw, tm)
+        w1 = table_value(speed, jw, te)
+        a1, b1 = _stage(pl, x, v_a, v_b, S, g, table_value(speed, jw, ts), table_value(load, jl, ts), k1)
+        for m in range(N_STATE):
+            xs[m] = x[m] + 0.5 * h * k1[m]
+        a2, b2 = _stage(pl, xs, v_a, v_b, S, g, wm, TLm, k2)
+        for m in range(N_STATE):
+            xs[m] = x[m] + 0.5 * h * k2[m]
+        a3, b3 = _stage(pl, xs, v_a, v_b, S, g, wm, TLm, k3)
+        for m in range(N_STATE):
+            xs[m] = x[m] + h * k3[m]
+        a4, b4 = _stage(pl, xs, v_a, v_b, S, g, w1, table_value(load, jl, te), k4)
+        for m in range(N_STATE):
+            x[m] += h / 6.0 * (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m])
+        ps[PS_EDC] += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        ps[PS_EON] += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        if pl.imposed:
+            x[OMEGA] = w1
+
+
+@numba.njit(cache=True)
+def _phase_abc(pl, x) -> tuple[float, float, float]:
+    """Phase currents [A] of the plant state ``x``."""
+    i_d, i_q = current_from_flux(pl.fx, x[LAM_D], x[LAM_Q])
+    return inverse_clarke_jit(*inverse_park_jit(x[THETA], i_d, i_q))
+
+
+@numba.njit(cache=True)
+def _clamp(pl, x, s: int, ps) -> None:
+    """Set the current of phase ``s`` to zero (the other two share its value; sum kept zero);
+    the magnetic energy this removes is added to ``ps[PS_ECL]``."""
+    w0 = magnetic_energy(pl.fx, x[LAM_D], x[LAM_Q])
+    i_a, i_b, i_c = _phase_abc(pl, x)
+    i3 = np.array([i_a, i_b, i_c])
+    half = 0.5 * i3[s]
+    i3 += half
+    i3[s] = 0.0
+    i_d, i_q = park_jit(x[THETA], *clarke_jit(i3[0], i3[1], i3[2]))
+    x[LAM_D], x[LAM_Q] = flux_from_current(pl.fx, i_d, i_q)
+    ps[PS_ECL] += 1.5 * (w0 - magnetic_energy(pl.fx, x[LAM_D], x[LAM_Q]))
+
+
+@numba.njit(cache=True)
+def _sign(v: float) -> float:
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
+@numba.njit(cache=True)
+def _trace(x, ps, t, trace, pl) -> None:
+    """Append ``(t, i_a, i_b, i_c)`` to ``trace`` while it has room."""
+    if ps[PS_NTRACE] < trace.shape[0]:
+        n = int(ps[PS_NTRACE])
+        i_a, i_b, i_c = _phase_abc(pl, x)
+        trace[n, 0] = t
+        trace[n, 1] = i_a
+        trace[n, 2] = i_b
+        trace[n, 3] = i_c
+        ps[PS_NTRACE] = n + 1
+
+
+@numba.njit(cache=True)
+def _half_period(pl, x, d, falling, t0, tables, work, ps, trace) -> None:
+    """One half carrier period from ``t0``: falling (peak to valley, legs switch on at
+    ``(1 - d) T_sw/2``) or rising (valley to peak, legs switch off at ``d T_sw/2``).
+
+    An edge turns the conducting switch off; the other turns on ``T_i`` later, and in between
+    the current's sign picks the diode (``i > 0``: lower, ``i < 0``: upper, ``i = 0``: the pole
+    at ``V_dc/2``). An edge whose dead interval would cross the half-period end is dropped.
+    """
+    inv = pl.inv
+    T2 = 0.5 * inv.T_sw
+    Ti = inv.T_i
+    target = 1.0 if falling else 0.0
+    tau = ps[PS_TAU : PS_TAU + 3]
+    edge = ps[PS_EDGE : PS_EDGE + 3]
+    for s in range(3):
+        tau[s] = (1.0 - d[s]) * T2 if falling else d[s] * T2
+        edge[s] = 1.0 if (ps[PS_GATE + s] != target and tau[s] + Ti < T2) else 0.0
+    S = ps[PS_S : PS_S + 3]
+    g = ps[PS_G : PS_G + 3]
+    dead = ps[PS_DEAD : PS_DEAD + 3]
+    cur = 0.0
+    i3 = _phase_abc(pl, x)
+    while cur < T2:
+        nxt = T2
+        for s in range(3):
+            if edge[s] != 0.0:
+                if tau[s] > cur and tau[s] < nxt:
+                    nxt = tau[s]
+                if tau[s] + Ti > cur and tau[s] + Ti < nxt:
+                    nxt = tau[s] + Ti
+        for s in range(3):
+            g[s] = _sign(i3[s])
+            dead[s] = 0.0
+            if edge[s] == 0.0 or cur < tau[s]:
+                S[s] = ps[PS_GATE + s]
+            elif cur < tau[s] + Ti:
+                dead[s] = 1.0
+                S[s] = 0.0 if g[s] > 0.0 else (1.0 if g[s] < 0.0 else 0.5)
+            else:
+                S[s] = target
+        _interval(pl, x, S, g, t0 + cur, nxt - cur, tables, work, ps)
+        i3 = _phase_abc(pl, x)
+        if Ti > 0.0:
+            for s in range(3):
+                if dead[s] != 0.0 and g[s] != 0.0 and _sign(i3[s]) != g[s]:
+                    _clamp(pl, x, s, ps)
+                    i3 = _phase_abc(pl, x)
+        cur = nxt
+        _trace(x, ps, t0 + cur, trace, pl)
+    for s in range(3):
+        if edge[s] != 0.0:
+            ps[PS_GATE + s] = target
+
+
+@numba.njit(cache=True)
+def duty_cycles(inv, v_a: float, v_b: float) -> tuple[float, float, float]:
+    """Duty cycles of the legs for the hexagon-limited command ``v_ab`` [V]: phase references
+    ``T^+ v_ab`` plus the min-max zero sequence (space-vector equivalent), ``d = 1/2 + v/V_dc``."""
+    u_a, u_b = limit_hexagon(inv, v_a, v_b)
+    p_a, p_b, p_c = inverse_clarke_jit(u_a, u_b)
+    z = -0.5 * (max(p_a, p_b, p_c) + min(p_a, p_b, p_c))
+    d_a = min(max(0.5 + (p_a + z) / inv.V_dc, 0.0), 1.0)
+    d_b = min(max(0.5 + (p_b + z) / inv.V_dc, 0.0), 1.0)
+    d_c = min(max(0.5 + (p_c + z) / inv.V_dc, 0.0), 1.0)
+    return d_a, d_b, d_c
+
+
+@numba.njit(cache=True)
+def advance_switching(pl, x, v_a, v_b, t0, k, tables, work, ps, trace) -> tuple[float, float]:
+    """Integrate ``x`` over sample ``k``, ``[t0, t0 + Ts)``, through the switching inverter for the
+    command ``v_ab`` [V] (duties held over the sample's half periods). Returns the applied
+    alpha-beta voltage averaged over the sample [V]."""
+    inv = pl.inv
+    T2 = 0.5 * inv.T_sw
+    n_half = int(round(pl.Ts / T2))
+    d = ps[PS_D : PS_D + 3]
+    d[0], d[1], d[2] = duty_cycles(inv, v_a, v_b)
+    U_a0 = x[U_A]
+    U_b0 = x[U_B]
+    for j in range(n_half):
+        falling = (k * n_half + j + inv.start_valley) % 2 == 0
+        _half_period(pl, x, d, falling, t0 + j * T2, tables, work, ps, trace)
+    return (x[U_A] - U_a0) / pl.Ts, (x[U_B] - U_b0) / pl.Ts
+
+
+@numba.njit(cache=True)
+def open_loop_switching(pl, x, ps, v_ab, tables, states, v_applied, pwm, trace) -> None:
+    """:func:`advance_switching` over the commands ``v_ab[k]``: the states at ``t_k``, the applied
+    averages and the switching state ``pwm[k] = ps`` at ``t_k`` recorded."""
+    work = np.empty((5, N_STATE))
+    for k in range(v_ab.shape[0]):
+        states[k] = x
+        pwm[k] = ps
+        va, vb = advance_switching(pl, x, v_ab[k, 0], v_ab[k, 1], k * pl.Ts, k, tables, work, ps, trace)
+        v_applied[k, 0] = va
+        v_applied[k, 1] = vb
+    states[v_ab.shape[0]] = x
+    pwm[v_ab.shape[0]] = ps
