@@ -12,7 +12,8 @@ Modules: :mod:`~mhe_drive.drive.parameters` (frozen parameter dataclasses),
 :mod:`~mhe_drive.drive.sets` (the named sets), :mod:`~mhe_drive.drive.profiles` (profiles and
 their registry), :mod:`~mhe_drive.drive.events` (feedback sources and timed events),
 :mod:`~mhe_drive.drive.magnetics`, :mod:`~mhe_drive.drive.plant`,
-:mod:`~mhe_drive.drive.inverter`, :mod:`~mhe_drive.drive.sensors`,
+:mod:`~mhe_drive.drive.inverter`, :mod:`~mhe_drive.drive.pwm` (the switching inverter),
+:mod:`~mhe_drive.drive.sensors`,
 :mod:`~mhe_drive.drive.control` (the models), :mod:`~mhe_drive.drive.kernels` (their
 compiled code). The names below are imported on first use, so importing
 :mod:`mhe_drive.drive.parameters` alone does not load numba.
@@ -46,6 +47,7 @@ _EXPORTS = {
     "EstimateOffset": "mhe_drive.drive.events",
     "FluxMap": "mhe_drive.drive.magnetics",
     "plant_response": "mhe_drive.drive.plant",
+    "switching_response": "mhe_drive.drive.pwm",
 }
 
 __all__ = sorted(_EXPORTS)
