@@ -214,7 +214,8 @@ def _half_period(pl, x, d, falling, t0, tables, work, ps, trace) -> None:
 
     An edge turns the conducting switch off; the other turns on ``T_i`` later, and in between
     the current's sign picks the diode (``i > 0``: lower, ``i < 0``: upper, ``i = 0``: the pole
-    at ``V_dc/2``). An edge whose dead interval would cross the half-period end is dropped.
+    at ``V_dc/2``). An edge whose dead interval would cross the half-period end is dropped;
+    the leg then takes the comparator's state at the next half period's start without dead time.
     """
     inv = pl.inv
     T2 = 0.5 * inv.T_sw
@@ -223,6 +224,12 @@ def _half_period(pl, x, d, falling, t0, tables, work, ps, trace) -> None:
     tau = ps[PS_TAU : PS_TAU + 3]
     edge = ps[PS_EDGE : PS_EDGE + 3]
     for s in range(3):
+        # the comparator at the half period's start (peak: on only for d = 1; valley: off only
+        # for d = 0); a leg left in the other state by a dropped edge follows at once
+        if falling:
+            ps[PS_GATE + s] = 1.0 if d[s] >= 1.0 else 0.0
+        else:
+            ps[PS_GATE + s] = 1.0 if d[s] > 0.0 else 0.0
         tau[s] = (1.0 - d[s]) * T2 if falling else d[s] * T2
         edge[s] = 1.0 if (ps[PS_GATE + s] != target and tau[s] + Ti < T2) else 0.0
     S = ps[PS_S : PS_S + 3]

@@ -23,7 +23,9 @@ phase current to zero at the end of a dead interval in which it changed sign (th
 phases share its value) instead of holding it at zero from the crossing on, an error of at
 most ``|di/dt| T_i``; a phase with exactly zero current in a dead interval has its pole at
 ``V_dc/2``; an edge whose dead interval would cross the half-period end is dropped (duties
-within ``2 T_i/T_sw`` of 0 or 1 round to it, a minimum pulse width).
+within ``2 T_i/T_sw`` of 0 or 1 round to it, a minimum pulse width), and the leg takes the
+comparator's state at the next half period's start at once, without dead time (an edge at a
+peak or valley, only after such a drop).
 """
 
 from __future__ import annotations

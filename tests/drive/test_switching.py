@@ -13,7 +13,7 @@ from mhe_drive.drive.parameters import DriveParameters, InverterParameters
 from mhe_drive.drive.plant import plant_response
 from mhe_drive.drive.profiles import get_profile
 from mhe_drive.drive.pwm import switching_response
-from mhe_drive.drive.sets import preindl2020
+from mhe_drive.drive.sets import preindl2020, preindl2020_saturated
 from mhe_drive.errors import ParameterError
 from mhe_drive.simulate import simulate
 
@@ -160,3 +160,27 @@ def test_experiment_plant_table_selects_the_switching_model() -> None:
     drive = build_drive("", profile, {}, plant, {})
     assert (drive.inverter.model, drive.inverter.update, drive.inverter.T_i) == ("switching", "double", 1e-6)
     assert build_drive("", profile, {}, {}, {}).inverter.model == "averaged"
+
+
+def test_saturated_plant_converges_with_the_sub_step() -> None:
+    """Saturated flux map: RK4 sub-steps of ``Ts/n_sub`` between events; n_sub = 2 and 8 agree
+    (fourth order: the difference is far below the ripple), and both stay near the averaged model."""
+    d = preindl2020_saturated().ideal()
+    d = replace(d, control=replace(d.control, V_hf=0.0))
+    profile = get_profile("preindl2020-speed")
+    runs = [simulate(_switching(replace(d, n_sub=m), update="double"), profile, duration=0.02) for m in (2, 8)]
+    averaged = simulate(d, profile, duration=0.02)
+    assert np.abs(runs[0].i_dq - runs[1].i_dq).max() < 1e-6
+    assert np.abs(runs[1].i_dq - averaged.i_dq).max() < 1e-2
+
+
+def test_valley_sampling_single_update_averages_like_peak_sampling() -> None:
+    """Single update sampled at the valley: same duties, pulses centred on the peak instead;
+    the sampled currents still match the averaged model (the symmetry argument holds there too)."""
+    d = preindl2020().ideal()
+    d = replace(d, Ts=d.inverter.T_sw, control=replace(d.control, V_hf=0.0))
+    profile = get_profile("preindl2020-speed")
+    averaged = simulate(d, profile, duration=0.02)
+    for at in ("peak", "valley"):
+        run = simulate(_switching(d, update="single", sample_at=at), profile, duration=0.02)
+        assert np.abs(run.i_dq - averaged.i_dq).max() < 2e-3
