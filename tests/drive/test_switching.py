@@ -168,7 +168,9 @@ def test_saturated_plant_converges_with_the_sub_step() -> None:
     d = preindl2020_saturated().ideal()
     d = replace(d, control=replace(d.control, V_hf=0.0))
     profile = get_profile("preindl2020-speed")
-    runs = [simulate(_switching(replace(d, n_sub=m), update="double"), profile, duration=0.02) for m in (2, 8)]
+    runs = [
+        simulate(_switching(replace(d, n_sub=m), update="double"), profile, duration=0.02) for m in (2, 8)
+    ]
     averaged = simulate(d, profile, duration=0.02)
     assert np.abs(runs[0].i_dq - runs[1].i_dq).max() < 1e-6
     assert np.abs(runs[1].i_dq - averaged.i_dq).max() < 1e-2
