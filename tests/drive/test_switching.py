@@ -185,4 +185,28 @@ def test_valley_sampling_single_update_averages_like_peak_sampling() -> None:
     averaged = simulate(d, profile, duration=0.02)
     for at in ("peak", "valley"):
         run = simulate(_switching(d, update="single", sample_at=at), profile, duration=0.02)
-        assert np.abs(run.i_dq - averaged.i_dq).max() < 2e-3
+        assert np.abs(run.i_dq - averaged.i_dq).max() < 1e-4  # measured 1.5e-5 and 1.6e-5 A
+
+
+class _Passive:
+    """Runs alongside the Python sample loop and estimates nothing."""
+
+    provides: frozenset[str] = frozenset()
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        return None
+
+    def step(self, meas):  # type: ignore[no-untyped-def]
+        from mhe_drive.estimators.base import Estimate
+
+        return Estimate()
+
+
+def test_python_sample_loop_equals_compiled_loop() -> None:
+    """With an estimator the loop runs sample by sample from Python: same switching run, bit for bit."""
+    d = _switching(preindl2020(), update="double", T_i=1e-6, V_on=1.0)
+    profile = get_profile("preindl2020-speed")
+    compiled = simulate(d, profile, duration=0.01, seed=1)
+    stepped = simulate(d, profile, duration=0.01, seed=1, estimator=_Passive())
+    assert np.array_equal(compiled.i_dq, stepped.i_dq)
+    assert np.array_equal(compiled.v_ab_applied, stepped.v_ab_applied)
