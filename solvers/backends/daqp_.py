@@ -51,6 +51,9 @@ from solvers.solution import SolveStatus
 #: violated) cannot occur without soft constraints; 4 is optimal found at DAQP's noise floor
 #: with a constraint violated by more than ``primal_tol``. -5 means ``H`` could not be
 #: factored, -6 inconsistent (or dependent) equalities in the initial working set.
+#: Data magnitude above which DAQP's infeasibility verdict is read as an overflow.
+OVERFLOW = 1e150
+
 STATUS: dict[int, SolveStatus] = {
     1: SolveStatus.SOLVED,
     2: SolveStatus.SOLVED_INACCURATE,
@@ -224,8 +227,18 @@ class DAQPSolver(BaseSolver):
             self._last_ok = False
             return RawResult(None, None, SolveStatus.ERROR)
         status = STATUS.get(code, SolveStatus.ERROR)
+        if status is SolveStatus.PRIMAL_INFEASIBLE and self._overflows():
+            # DAQP's products of data near 1e300 overflow and end in its infeasibility code
+            # (seen with q = 1e300 on a feasible box): no certificate to trust
+            status = SolveStatus.NUMERICAL_ERROR
         self._last_ok = status.ok
         if not status.ok:
             return RawResult(None, None, status, iterations)
         y = np.array(info["lam"][: self.qp.m], dtype=float)
         return RawResult(np.array(x, dtype=float), y, status, iterations)
+
+    def _overflows(self) -> bool:
+        """Whether some finite data is so large (above 1e150) that its square overflows."""
+        qp = self.qp
+        finite = [v[np.isfinite(v)] for v in (qp.q, qp.l, qp.u, qp.P_upper.data, qp.A.data)]
+        return any(v.size and float(np.max(np.abs(v))) > OVERFLOW for v in finite)

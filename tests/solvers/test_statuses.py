@@ -27,7 +27,8 @@ inf = np.inf
 SETTINGS = SolverSettings(eps_abs=1e-8, eps_rel=1e-8)
 #: ProxQP takes about 40 ms per iteration on data of size 1e300 and would run its own cap
 #: for minutes; 100 iterations give the same status (MAX_ITER) in seconds.
-CAPPED = {"qpsolvers:proxqp": SolverSettings(eps_abs=1e-8, eps_rel=1e-8, max_iter=100)}
+_CAP = SolverSettings(eps_abs=1e-8, eps_rel=1e-8, max_iter=100)
+CAPPED = {"qpsolvers:proxqp": _CAP, "proxsuite": _CAP}
 DOC = Path(__file__).resolve().parents[2] / "docs" / "notes" / "solvers.md"
 #: The test's own acceptance of a usable answer (scaled residuals; see kkt_residuals).
 KKT_TOL = 1e-5
