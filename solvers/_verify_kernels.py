@@ -261,3 +261,25 @@ def measure_packed(
         f3[0], f3[1], f2[0], f3[2], f2[1], f3[3], f2[2], f3[4], f2[3], f2[4], f2[5], f2[6],
         f2[7], f2[8], f2[9], y, eps_abs, eps_rel, out,
     )  # fmt: skip
+
+
+@_jit
+def blocks_positive_definite(M: np.ndarray, delta: float) -> bool:
+    """Whether every block ``M[k] + delta I`` of a stack ``(K, n, n)`` of symmetric blocks has a
+    Cholesky factor (a block-diagonal ``P`` is convex exactly when each of its blocks is)."""
+    K, n = M.shape[0], M.shape[1]
+    L = np.empty((n, n))
+    for k in range(K):
+        for j in range(n):
+            s = M[k, j, j] + delta
+            for p in range(j):
+                s -= L[j, p] * L[j, p]
+            if not s > 0.0:  # also False for NaN
+                return False
+            L[j, j] = np.sqrt(s)
+            for i in range(j + 1, n):
+                t = M[k, i, j]
+                for p in range(j):
+                    t -= L[i, p] * L[j, p]
+                L[i, j] = t / L[j, j]
+    return True

@@ -111,6 +111,9 @@ class BaseSolver(abc.ABC):
         #: Whether the ``P`` last checked (``_checked_P``) is not positive semidefinite.
         self._non_convex = False
         self._checked_P: object = None
+        #: Per stage field (Q, R) of a window: largest |entry| and whether its blocks are convex.
+        self._stage_scale = [0.0, 0.0]
+        self._stage_convex = [True, True]
         #: Exception raised inside the backend by the last setup or solve, if any.
         self.last_error: BaseException | None = None
         self._setup_error: BaseException | None = None
@@ -154,6 +157,9 @@ class BaseSolver(abc.ABC):
             layout = StagedLayout(self._staged)
             layout.scatter(layout.buffer.copy(), (None,) * len(FIELDS))  # compiles / loads the kernel
             self._stage_layout, self._native = layout, layout.buffer
+            self._stage_scale = [0.0, 0.0]
+            self._stage_convex = [True, True]
+            self._stage_convexity(self._staged.Q, self._staged.R)
         self._non_convex = not verify.convex(qp)
         self._checked_P = qp.P
         self._setup_error = None
@@ -256,12 +262,30 @@ class BaseSolver(abc.ABC):
         new = buf.copy()
         changed = layout.scatter(new, (A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub))
         qp = layout.qp_of(new)
+        if Q is not None or R is not None:
+            self._stage_convexity(Q, R)
+        self._checked_P = qp.P  # decided block by block: solve() need not factor P again
         self._native = new
         self._qp = qp
         self._staged = layout.staged_of(new, qp)
         t0 = time.perf_counter()
         self._update(qp, changed)
         self._update_time = time.perf_counter() - t0
+
+    def _stage_convexity(self, Q: np.ndarray | None, R: np.ndarray | None) -> None:
+        """The convexity flag after new ``Q_k`` and/or ``R_k`` blocks: ``P`` is block diagonal
+        in them, so it is convex when every block is (one compiled Cholesky per 4x4 block
+        instead of a factorization of the whole ``P``, which cost more than a solve)."""
+        scale, ok = self._stage_scale, self._stage_convex
+        if Q is not None:
+            scale[0] = float(np.max(np.abs(Q), initial=0.0))
+        if R is not None:
+            scale[1] = float(np.max(np.abs(R), initial=0.0))
+        if Q is not None:
+            ok[0] = verify.blocks_convex(Q, max(scale))
+        if R is not None:
+            ok[1] = verify.blocks_convex(R, max(scale))
+        self._non_convex = not (ok[0] and ok[1])
 
     def solve(self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None = None) -> QPSolution:
         """Solve the current problem; never raises for a solver failure (see ``status``).

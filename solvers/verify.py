@@ -76,6 +76,7 @@ from solvers._verify_kernels import (
     S_P,
     SAFETY,
     Y_1,
+    blocks_positive_definite,
     measure_packed,
     measure_qp,
     measure_staged,
@@ -198,6 +199,15 @@ def convex(qp: QP) -> bool:
     same = np.array_equal(lu.perm_r, lu.perm_c)
     pivots = lu.U.diagonal()
     return bool(same and np.all(pivots > 0.0) and math.isfinite(float(np.sum(pivots))))
+
+
+def blocks_convex(blocks: np.ndarray, scale: float) -> bool:
+    """:func:`convex` for the blocks ``(K, n, n)`` of a block-diagonal ``P`` (the ``Q_k`` or
+    ``R_k`` of a window), compiled: each block plus ``delta I`` must have a Cholesky factor,
+    with ``delta = CONVEXITY_RTOL max(1, scale)`` and ``scale`` the largest ``|P_ij|``."""
+    if blocks.size == 0:
+        return True
+    return bool(blocks_positive_definite(blocks, CONVEXITY_RTOL * max(1.0, scale)))
 
 
 # -- the stage-wise fast path of kkt-riccati ------------------------------------------------

@@ -195,3 +195,22 @@ def test_same_class_from_every_detecting_backend(case: str) -> None:
         if status.kind is kind:
             detected.add(status)
     assert len(detected) == 1, detected
+
+
+@pytest.mark.parametrize("name", [n for n in BACKENDS if n != "kkt-riccati"])
+def test_update_stages_decides_convexity_block_by_block(name: str) -> None:
+    """A window made non-convex by update_stages (one indefinite Q_k) is NON_CONVEX, and
+    convex again once the block is restored; the same verdict as a fresh setup gives."""
+    good = _staged(x_lb=-1.0, x_ub=1.0)
+    solver = make_solver(name, CAPPED.get(name, SETTINGS))
+    solver.setup(good)
+    assert solver.solve().status.kind is StatusClass.OPTIMAL
+    bad_Q = good.Q.copy()
+    bad_Q[1, 0, 0] = -1.0
+    solver.update_stages(Q=bad_Q)
+    assert solver.solve().status is SolveStatus.NON_CONVEX
+    fresh = make_solver(name, CAPPED.get(name, SETTINGS))
+    fresh.setup(_staged(Q=bad_Q, x_lb=-1.0, x_ub=1.0))
+    assert fresh.solve().status is SolveStatus.NON_CONVEX
+    solver.update_stages(Q=good.Q)
+    assert solver.solve().status.kind is StatusClass.OPTIMAL

@@ -242,3 +242,24 @@ def test_status_classes() -> None:
     assert {s.kind for s in SolveStatus} == set(StatusClass)
     assert [s for s in SolveStatus if s.ok] == [SolveStatus.SOLVED, SolveStatus.SOLVED_INACCURATE]
     assert all(s.kind is StatusClass.OPTIMAL for s in SolveStatus if s.ok)
+
+
+def test_blocks_convex_equals_the_whole_matrix_check() -> None:
+    """The block-by-block Cholesky gives the verdict of verify.convex on the block-diagonal P."""
+    import scipy.sparse as sp
+
+    from solvers import QP
+    from solvers.verify import blocks_convex, convex
+
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        K, n = int(rng.integers(1, 5)), int(rng.integers(1, 5))
+        M = rng.normal(size=(K, n, n))
+        blocks = np.einsum("kij,klj->kil", M, M)  # PSD
+        if trial % 2:
+            k, i = int(rng.integers(K)), int(rng.integers(n))
+            blocks[k, i, i] -= float(rng.uniform(0.0, 2.0)) * (1.0 + blocks[k, i, i])
+            blocks[k] = 0.5 * (blocks[k] + blocks[k].T)
+        P = sp.block_diag(list(blocks), format="csc")
+        qp = QP(P=P, q=np.zeros(K * n))
+        assert blocks_convex(blocks, float(np.max(np.abs(blocks)))) == convex(qp), trial
