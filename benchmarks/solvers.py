@@ -359,8 +359,8 @@ def loop_comparison(backends: list[str], horizons: tuple[int, ...], samples: int
             )  # fmt: skip
             metrics = kind.run(seed=seed, **p).metrics
             params[case] = p
-            rows += [{"case": case, "solver": name, "N": N, "seed": seed, "metric": k, "value": v}
-                     for k, v in metrics.items()]  # fmt: skip
+            axes = {"case": case, "solver": name, "estimator_options.N": N, "seed": seed}
+            rows += [{**axes, "metric": k, "value": v} for k, v in metrics.items()]
             print(
                 f"  {name}, N = {N}: step p50 {metrics.get('step_time_p50_us', float('nan')):.1f} us",
                 flush=True,
