@@ -46,7 +46,8 @@ if TYPE_CHECKING:  # the static view of the lazy names below, for type checkers 
         make_estimator,
     )
     from mhe_drive.experiments.catalog import experiment_files
-    from mhe_drive.experiments.config import ExperimentConfig, load_experiment, load_motor
+    from mhe_drive.experiments.config import ExperimentConfig, load_experiment
+    from mhe_drive.experiments.motor_file import load_motor
     from mhe_drive.experiments.offline import OfflineRun, estimate_log, write_estimates
     from mhe_drive.experiments.runner import run_experiment
     from mhe_drive.logs import RecordedLog, measurements, read_log, read_truth, write_log
@@ -88,7 +89,7 @@ _EXPORTS: dict[str, str] = {
     "read_truth": "mhe_drive.logs",
     "measurements": "mhe_drive.logs",
     # experiments and offline estimation
-    "load_motor": "mhe_drive.experiments.config",
+    "load_motor": "mhe_drive.experiments.motor_file",
     "load_experiment": "mhe_drive.experiments.config",
     "ExperimentConfig": "mhe_drive.experiments.config",
     "run_experiment": "mhe_drive.experiments.runner",

@@ -388,8 +388,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_estimate(args: argparse.Namespace) -> int:
     from mhe_drive.errors import ConfigError
     from mhe_drive.estimators.registry import ESTIMATORS
-    from mhe_drive.experiments.config import load_motor
     from mhe_drive.experiments.folder import check_output_path
+    from mhe_drive.experiments.motor_file import load_motor
     from mhe_drive.experiments.offline import estimate_log, write_estimates
     from mhe_drive.limits import check_estimator
 

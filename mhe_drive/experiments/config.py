@@ -49,8 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mhe_drive.drive.parameters import MotorParameters
-from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
+from mhe_drive.errors import ConfigError, MheDriveError
 from mhe_drive.experiments.cases import CaseKind, find_case_kind
 from mhe_drive.limits import Limits, check_estimator, check_sweep
 from solvers.errors import SolversError
@@ -452,67 +451,3 @@ def expand_cases(config: ExperimentConfig, limits: Limits | None = None) -> list
         key = hashlib.sha256(f"{config.kind}\n{canonical}".encode()).hexdigest()[:16]
         cases.append(Case(index, case_id, key, shown, validated))
     return cases
-
-
-MOTOR_KEYS = ("n_p", "R", "L_d", "L_q", "psi_f")
-#: What a motor file may hold, wide enough for a micro-motor and a multi-megawatt direct-drive
-#: generator; a value outside is a unit slip or a typo, not a machine: key -> (low, high, unit).
-MOTOR_RANGES: dict[str, tuple[float, float, str]] = {
-    "n_p": (1, 1000, ""),
-    "R": (0.0, 1e4, " ohm"),
-    "L_d": (1e-9, 100.0, " H"),
-    "L_q": (1e-9, 100.0, " H"),
-    "psi_f": (1e-6, 1e3, " Wb"),
-}
-
-
-def load_motor(path: str | Path) -> MotorParameters:
-    """A motor file (TOML, SI units): ``n_p`` (int), ``R`` [ohm], ``L_d``, ``L_q`` [H], ``psi_f`` [Wb].
-
-    Raises
-    ------
-    ConfigError
-        Unreadable file, invalid TOML, a missing or unknown key, or a value of the wrong type
-        or range (the message names the key).
-    """
-    path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read motor file {str(path)!r}: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"motor file {str(path)!r} is not UTF-8 text") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"motor file {path.name!r} is not valid TOML: {exc}") from exc
-    unknown = [key for key in data if key not in MOTOR_KEYS]
-    if unknown:
-        raise ConfigError(
-            f"motor file {path.name!r}: unknown key {unknown[0]!r}; allowed: {list(MOTOR_KEYS)}"
-        )
-    missing = [key for key in MOTOR_KEYS if key not in data]
-    if missing:
-        raise ConfigError(f"motor file {path.name!r}: missing key {missing[0]!r} (needs {list(MOTOR_KEYS)})")
-    values: dict[str, Any] = {}
-    for key in MOTOR_KEYS:
-        value = data[key]
-        if key == "n_p":
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(f"motor file {path.name!r}: n_p = {value!r}: expected an int >= 1")
-        elif isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"motor file {path.name!r}: {key} = {value!r}: expected a number (SI units)")
-        else:
-            value = float(value)
-        values[key] = value
-    try:
-        motor = MotorParameters(**values)
-    except ParameterError as exc:
-        raise ConfigError(f"motor file {path.name!r}: {exc}") from exc
-    for key, (low, high, unit) in MOTOR_RANGES.items():
-        if not low <= values[key] <= high:
-            raise ConfigError(
-                f"motor file {path.name!r}: {key} = {values[key]!r}{unit} is outside "
-                f"[{low:g}, {high:g}]{unit}, the range of real PM machines; check the value and its unit (SI)"
-            )
-    return motor
