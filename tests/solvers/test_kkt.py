@@ -16,6 +16,7 @@ import scipy.io
 import scipy.sparse as sp
 
 from solvers import QP, InvalidSettingsError, SolverSettings, SolveStatus, make_solver, solve
+from tests.solvers.conftest import kkt_residuals
 from tests.solvers.problems import (
     random_degenerate,
     random_dual_infeasible,
@@ -335,7 +336,12 @@ def _check_mm(path: Path) -> None:
     ref = solve(qp, "clarabel", SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=500))
     sol = solve(qp, "kkt", SolverSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=300))
     assert sol.status.ok, f"{path.name}: {sol.status}"
-    assert abs(sol.objective - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective)), path.name
+    if ref.status.ok:
+        assert abs(sol.objective - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective)), path.name
+    else:
+        # No reference (Clarabel reports PRIMALC2 dual infeasible after one iteration): a point
+        # that meets the KKT conditions of a convex QP is its optimum, checked independently.
+        assert max(kkt_residuals(sol)) <= 1e-6, (path.name, ref.status, kkt_residuals(sol))
 
 
 @pytest.mark.parametrize("name", ["HS21", "HS35", "GENHS28"])
