@@ -31,6 +31,7 @@ from solvers.errors import InvalidSettingsError, SolverUnavailableError, Unknown
 
 if TYPE_CHECKING:
     from mhe_drive.experiments.config import ExperimentConfig
+    from mhe_drive.experiments.results import ResultsDir
 
 #: errors that are the user's mistake: one line, exit code 2
 USER_ERRORS: tuple[type[Exception], ...] = (
@@ -320,6 +321,14 @@ def _print_figure_failures(failures: Sequence[tuple[str, str]]) -> None:
         print(f"warning: figure {name!r} failed: {message}", file=sys.stderr)
 
 
+def _print_problems(results: ResultsDir) -> None:
+    """One warning line per case with a problem (flagged samples, lost lock, ...)."""
+    from mhe_drive.experiments.problems import find_problems
+
+    for found in find_problems(results.load_table(), results.case_params()):
+        print(found.line(), file=sys.stderr)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from mhe_drive.experiments.runner import run_experiment
 
@@ -357,7 +366,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.no_report:
         from mhe_drive.experiments.report import build_report  # matplotlib only when drawing
 
-        _print_figure_failures(build_report(results).figures.failures)
+        outcome = build_report(results)
+        _print_figure_failures(outcome.figures.failures)
+        for found in outcome.problems:
+            print(found.line(), file=sys.stderr)
+    else:
+        _print_problems(results)
     print(f"{config.name}: {summary.done} of {summary.total} runs finished ({summary.ran} now) -> {out}")
     print(f"  table: {out / 'results.csv'}, {out / 'results.parquet'}")
     if not args.no_report:
@@ -378,6 +392,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     results.write_table(results.assemble_table())
     outcome = build_report(results)
     _print_figure_failures(outcome.figures.failures)
+    for found in outcome.problems:
+        print(found.line(), file=sys.stderr)
     print(f"{outcome.path} ({len(outcome.figures.figures)} figures, {outcome.missing} runs missing)")
     return EXIT_FAILED if outcome.figures.failures else 0
 

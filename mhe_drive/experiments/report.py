@@ -1,6 +1,9 @@
 """The Markdown report of a results folder, rebuilt from the folder alone (``mhe-drive report``).
 
-Sections: what ran (kind, seeds, cases, versions, commit), the fixed parameters and sweep
+Sections: what ran (kind, seeds, cases, versions, commit), the problems found in the cases
+(flagged samples, lost lock, non-finite metrics, a turnaround above the sample period: see
+:mod:`mhe_drive.experiments.problems`; "No problems found" and what was checked when there
+are none), the fixed parameters and sweep
 axes, one table per group of metrics (rows: cases; cells: mean over seeds, with the standard
 deviation and the number of seeds when there are several; "not reported" where a case has no
 value of that metric), the case kind's own sections (:attr:`CaseKind.report
@@ -18,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mhe_drive.experiments.figures import FigureInput, FigureSet, draw_all, ordered_unique, summarize
+from mhe_drive.experiments.problems import CaseProblems, find_problems, problem_lines
 from mhe_drive.experiments.results import ResultsDir
 
 if TYPE_CHECKING:
@@ -35,6 +39,7 @@ class ReportOutcome:
     path: Path
     figures: FigureSet
     missing: int
+    problems: list[CaseProblems]
 
 
 def _fmt(x: float) -> str:
@@ -178,17 +183,21 @@ def _unfinished_lines(results: ResultsDir, missing: int) -> list[str]:
 
 
 def build_report(results: ResultsDir) -> ReportOutcome:
-    """Draw the figures and write ``report.md``; returns what was drawn and how many tasks are missing."""
+    """Draw the figures and write ``report.md``; returns what was drawn, how many tasks are
+    missing and the cases' problems."""
     config = results.load_config()
     figures = draw_all(results)
     stored = results.stored_cases()
     missing = sum(1 for entry in stored for seed in config.seeds if not results.is_done(entry["key"], seed))
+    table = results.load_table()
+    problems = find_problems(table, results.case_params())
     lines = _summary_lines(results, len(stored), missing)
+    lines += problem_lines(problems, len(set(table.column("case").to_pylist())))
     lines += _configuration_lines(config)
-    lines += _results_lines(results.load_table())
+    lines += _results_lines(table)
     lines += _kind_lines(results, config)
     lines += _figure_lines(figures)
     lines += _unfinished_lines(results, missing)
     path = results.path / "report.md"
     path.write_text("\n".join(lines))
-    return ReportOutcome(path, figures, missing)
+    return ReportOutcome(path, figures, missing, problems)
