@@ -23,6 +23,7 @@ import numpy as np
 from mhe_drive.experiments.figures import FigureInput, FigureSet, draw_all, ordered_unique, summarize
 from mhe_drive.experiments.problems import CaseProblems, find_problems, problem_lines
 from mhe_drive.experiments.results import ResultsDir
+from mhe_drive.experiments.units import with_unit
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -117,10 +118,11 @@ def _results_lines(table: pa.Table) -> list[str]:
     for start in range(0, len(metrics), METRICS_PER_TABLE):
         chunk = metrics[start : start + METRICS_PER_TABLE]
         rows = [[case] + [_cell(groups.get((case, m), np.array([]))) for m in chunk] for case in cases]
-        lines += markdown_table(["case", *chunk], rows)
+        lines += markdown_table(["case", *(with_unit(m) for m in chunk)], rows)
         lines.append("")
     return lines + [
-        "Cells: mean ± sample standard deviation over seeds (n seeds). The full long table is "
+        "Cells: mean ± sample standard deviation over seeds (n seeds); units in brackets (el. deg: "
+        "electrical degrees, 0-1: fraction of samples, 0/1: yes or no). The full long table is "
         "`results.csv` / `results.parquet`.",
         "",
     ]

@@ -11,8 +11,8 @@ Layout::
     series/KEY-seedS.npz   per-sample series of a case (the first seed of each case; all with
                            --save-series)
     errors/KEY-seedS.txt   traceback of a case that raised (removed when it later succeeds)
-    results.csv            the long table: case, sweep/parameter columns, seed, metric, value
-    results.parquet        the same table
+    results.csv            the long table: case, sweep/parameter columns, seed, metric, unit, value
+    results.parquet        the same table, without the unit column
     figures/*.png          figures (rebuilt by ``mhe-drive report``)
     report.md              the Markdown report
     run.lock               PID and host of the run or resume in progress (removed when it ends)
@@ -56,6 +56,7 @@ from mhe_drive.experiments.folder import (
     record_problem,
     seal,
 )
+from mhe_drive.experiments.units import unit_of
 
 __all__ = ["CaseRecord", "ResultsDir", "atomic_write_bytes", "atomic_write_text", "table_to_csv"]
 
@@ -456,10 +457,17 @@ def _csv_cell(value: Any) -> str:
 
 
 def table_to_csv(table: pa.Table) -> str:
+    """The long table as CSV, with a ``unit`` column after ``metric`` (each metric's unit,
+    :func:`~mhe_drive.experiments.units.unit_of`; empty when unknown)."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(table.column_names)
-    columns = [table.column(name).to_pylist() for name in table.column_names]
+    names = list(table.column_names)
+    columns = [table.column(name).to_pylist() for name in names]
+    if "metric" in names:
+        at = names.index("metric") + 1
+        names.insert(at, "unit")
+        columns.insert(at, [unit_of(str(m)) for m in table.column("metric").to_pylist()])
+    writer.writerow(names)
     for row in zip(*columns):
         writer.writerow([_csv_cell(v) for v in row])
     return out.getvalue()

@@ -124,3 +124,22 @@ def test_sample_period_from_metrics_or_parameters() -> None:
     # any seed counts
     seeds = {"flagged_fraction": np.array([0.0, 0.2])}
     assert case_problems("c", seeds, {}).problems == ("20.0 % of samples flagged (limit 1 %)",)
+
+
+def test_report_tables_and_results_csv_carry_units(tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    assert main(["run", str(_experiment(tmp_path, [1])), "--out", str(out), "--no-progress"]) == 0
+    report = (out / "report.md").read_text()
+    assert "| flagged_fraction [0-1] |" in report and "turnaround_median_us [us]" in report
+    assert "err_rms_deg [el. deg]" in report and "resets [count]" in report
+    rows = [line.split(",") for line in (out / "results.csv").read_text().splitlines()]
+    assert rows[0] == ["case", "b", "seed", "metric", "unit", "value"]
+    units = {row[3]: row[4] for row in rows[1:]}
+    assert units == {
+        "err_rms_deg": "el. deg",
+        "flagged_fraction": "0-1",
+        "locked_fraction": "0-1",
+        "resets": "count",
+        "turnaround_median_us": "us",
+        "sample_period_us": "us",
+    }
