@@ -152,8 +152,9 @@ def _figure_lines(figures: FigureSet) -> list[str]:
     if figures.figures:
         lines += ["## Figures", ""]
         for title, path in figures.figures:
-            shown = f"![{title}]" if path.suffix.lower() in IMAGE_SUFFIXES else f"[{path.name}]"
-            lines += [f"### {title}", "", f"{shown}({path.as_posix()})", ""]
+            caption = figures.captions.get(title, title)
+            shown = f"![{caption}]" if path.suffix.lower() in IMAGE_SUFFIXES else f"[{path.name}]"
+            lines += [f"### {title}", "", f"{shown}({path.as_posix()})", "", f"*{caption}*", ""]
     if figures.failures:
         lines += ["## Figures that failed", ""]
         lines += [f"- {name}: {message}" for name, message in figures.failures]

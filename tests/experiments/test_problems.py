@@ -143,3 +143,11 @@ def test_report_tables_and_results_csv_carry_units(tmp_path: Path) -> None:
         "turnaround_median_us": "us",
         "sample_period_us": "us",
     }
+
+
+def test_figure_captions_say_what_the_figure_shows(tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    assert main(["run", str(_experiment(tmp_path, [1, 2])), "--out", str(out), "--no-progress"]) == 0
+    report = (out / "report.md").read_text()
+    assert "![Each metric of the results table, one panel per metric" in report
+    assert "\n*Each metric of the results table" in report  # and as a caption line below it

@@ -93,7 +93,7 @@ def test_table_is_long_format_in_case_then_seed_order(tmp_path: Path) -> None:
     results.write_table(table)
     assert pq.read_table(results.path / "results.parquet").equals(table)
     csv_rows = (results.path / "results.csv").read_text().splitlines()
-    assert csv_rows[0] == "case,b,a,seed,metric,value" and len(csv_rows) == 37
+    assert csv_rows[0] == "case,b,a,seed,metric,unit,value" and len(csv_rows) == 37  # unit of y, z: unknown
     assert float(csv_rows[1].split(",")[-1]) == rows[0]["value"]  # CSV floats read back exactly
     # series kept for each case's first seed only (figures); metadata is host-independent
     assert sorted(p.name.split("-")[1] for p in (results.path / "series").iterdir()) == ["seed0.npz"] * 4
@@ -195,7 +195,8 @@ def test_the_kind_draws_its_own_figures_and_a_broken_one_is_recorded(
         progress=False,
     )
     outcome = build_report(results)
-    assert ("_figure_b", Path("figures/b_b_1_x.png")) in outcome.figures.figures
+    assert ("b b 1 x", Path("figures/b_b_1_x.png")) in outcome.figures.figures  # titled by its file
+    assert outcome.figures.captions["b b 1 x"] == "b"  # no docstring: the function's name
     assert outcome.figures.failures == [("_broken_figure", "ValueError: nothing to draw")]
     assert "_broken_figure: ValueError: nothing to draw" in outcome.path.read_text()
     (data,) = SEEN
