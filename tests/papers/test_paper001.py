@@ -182,3 +182,26 @@ def test_options_the_case_derives_are_not_estimator_options() -> None:
     with pytest.raises(ConfigError, match="activity"):
         CASE_KINDS["outliers"].validate({"estimator_options": {"activity": False}})
     CASE_KINDS["horizon_sweep"].validate({"estimator_options": {"activity": True}})
+
+
+def test_outliers_activity_marks_the_injected_instants(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import pandas as pd
+
+    from mhe_drive.experiments.figures import FigureInput
+    from mhe_drive.papers.p001 import figures
+
+    drawn: list[Any] = []
+    monkeypatch.setattr(figures, "save_png", lambda fig, out, name: drawn.append(fig) or out / f"{name}.png")
+    t = np.arange(20) * 1e-4
+    corrupted = np.zeros(20, dtype=bool)
+    corrupted[[3, 11, 17]] = True
+    params = {"c": {"estimator": "mhe", "estimator_options": {"N": 3, "constrained": True}}}
+    series = {"c": {"t": t, "theta_err_deg": np.zeros(20), "corrupted": corrupted, "active_w1": corrupted}}
+    data = FigureInput(pd.DataFrame(), series, params, tmp_path)
+    monkeypatch.setattr(figures, "_cases", lambda d: list(params.items()))
+    assert figures.figure_outliers(data) == [tmp_path / "outliers_activity.png"]
+    for ax in drawn[0].axes:
+        marks = [line.get_xdata()[0] for line in ax.get_lines() if line.get_color() == "0.6"]
+        assert marks == pytest.approx(list(t[corrupted]))

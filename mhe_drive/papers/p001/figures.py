@@ -186,8 +186,23 @@ def _activity_rows(ax: Any, s: Mapping[str, np.ndarray]) -> None:
     ax.set_yticks(range(len(groups)), [g[len("active_") :] for g in groups], fontsize=6)
 
 
+def _mark_injected(ax: Any, runs: list[tuple[Mapping[str, Any], Mapping[str, np.ndarray]]]) -> None:
+    """Grey vertical lines at the samples whose currents were corrupted (spike or dropped
+    frame) in both panels; the injection depends on the seed only, so the first run's
+    ``corrupted`` series marks every case's instants."""
+    s = next((s for _, s in runs if "corrupted" in s), None)
+    if s is None:
+        return
+    hit = np.asarray(s["t"], dtype=float)[np.asarray(s["corrupted"], dtype=bool)]
+    for panel in (ax[0, 0], ax[1, 0]):
+        for k, t in enumerate(hit):
+            panel.axvline(t, color="0.6", lw=0.4, zorder=0, label="injected outlier" if k == 0 else None)
+
+
 def figure_outliers(data: FigureInput) -> list[Path]:
-    """Angle error with spikes/dropped frames, constrained vs unconstrained; activity timeline."""
+    """Angle error with injected current spikes and dropped frames (grey lines at the corrupted
+    samples), constrained vs unconstrained MHE; below, when each bound group of the
+    constrained MHE was active."""
     runs = [(p, data.series[c]) for c, p in _cases(data) if "theta_err_deg" in data.series.get(c, {})]
     if not runs:
         return []
@@ -199,6 +214,7 @@ def figure_outliers(data: FigureInput) -> list[Path]:
         ax[0, 0].plot(s["t"], s["theta_err_deg"], lw=0.6, label=name)
         if constrained:
             _activity_rows(ax[1, 0], s)
+    _mark_injected(ax, runs)
     ax[0, 0].set_ylabel("angle err [el. deg]")
     ax[0, 0].legend(fontsize=6)
     ax[1, 0].set_ylabel("active bound")
