@@ -62,9 +62,9 @@ def sample_period_us(metrics: Mapping[str, np.ndarray], params: Mapping[str, Any
         values = metrics.get(name)
         if values is not None and values.size and np.all(np.isfinite(values)):
             value = float(np.median(values))
-            if scale is None:
-                return 1e3 / value if value > 0 else None
-            return value * scale
+            if value <= 0:
+                return None
+            return 1e3 / value if scale is None else value * scale
     plant = params.get("plant")
     for source in (plant if isinstance(plant, Mapping) else {}, params):
         ts = source.get("Ts")

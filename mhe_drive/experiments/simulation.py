@@ -21,12 +21,12 @@ quantity): ``theta_err_rms_deg``, ``theta_err_max_deg`` [electrical degrees] (er
 to [-180, 180)), ``omega_err_rms``, ``omega_err_max`` [electrical rad/s], ``i_err_rms``,
 ``i_err_max`` [A] (magnitude of the alpha-beta current error), ``solve_time_median_us``,
 ``solve_time_p95_us`` (the estimator's solver time), ``turnaround_median_us``,
-``turnaround_p95_us`` (wall time of the whole ``step`` call), ``iterations_mean``,
-``flagged_fraction`` (flagged samples: a failed solve, a non-finite state or input),
-``locked_fraction`` (samples the estimator reports locked, ``Estimate.info["locked"]``) and
-``resets`` (samples on which it re-initialized itself, ``info["reset"]``) when it reports
-them, ``active_fraction_<group>`` (samples with
-a bound of that group active, when the estimator reports constraint activity), and the
+``turnaround_p95_us`` (wall time of the whole ``step`` call), ``sample_period_us`` (its
+budget, Ts), ``iterations_mean``, ``flagged_fraction`` (flagged samples: a failed solve, a
+non-finite state or input), ``locked_fraction`` (samples the estimator reports locked,
+``Estimate.info["locked"]``) and ``resets`` (samples on which it re-initialized itself,
+``info["reset"]``) when it reports them, ``active_fraction_<group>`` (samples with a bound of
+that group active, when the estimator reports constraint activity), and the
 drive's ``i_dq_track_rms`` [A] and, for speed control, ``omega_track_rms`` [electrical rad/s].
 """
 
@@ -75,11 +75,7 @@ __all__ = [
     "with_solver",
 ]
 
-FEEDBACKS = {
-    "position": Feedback.SENSORLESS,
-    "current": Feedback.CURRENT_OBSERVER,
-    "both": Feedback.ESTIMATOR,
-}
+FEEDBACKS = dict(position=Feedback.SENSORLESS, current=Feedback.CURRENT_OBSERVER, both=Feedback.ESTIMATOR)
 
 #: kinds of bound of the MHE's activity report (its boolean fields, by prefix)
 ACTIVITY_GROUPS = tuple(
@@ -98,6 +94,7 @@ METRICS = (
     "solve_time_p95_us",
     "turnaround_median_us",
     "turnaround_p95_us",
+    "sample_period_us",
     "iterations_mean",
     "flagged_fraction",
     "locked_fraction",
@@ -356,19 +353,19 @@ def evaluate(
     if recorder is not None:
         provides = recorder.provides
         metrics, errors = estimator_metrics(
-            result,
-            keep,
+            result, keep,
             theta=result.theta if "theta" in provides else None,
             omega=result.omega if "omega" in provides else None,
             i_ab=result.i_ab if "i_ab" in provides else None,
             turnaround=recorder.turnaround,
             lock_info=recorder.lock_info,
-        )
+        )  # fmt: skip
         if "theta" in provides:
             series.update(theta=result.theta, theta_hat=result.theta_hat)
         if "omega" in provides:
             series["omega_hat"] = result.omega_hat
         series.update(errors)
+        metrics["sample_period_us"] = 1e6 * float(result.t[1] - result.t[0]) if result.t.size > 1 else 0.0
         for group, active in recorder.active_by_kind().items():
             metrics[f"active_fraction_{group}"] = float(np.mean(active[keep]))
             series[f"active_{group}"] = active
