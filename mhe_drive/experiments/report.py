@@ -1,6 +1,9 @@
 """The Markdown report of a results folder, rebuilt from the folder alone (``mhe-drive report``).
 
-Sections: what ran (kind, seeds, cases, versions, commit), the fixed parameters and sweep
+Sections: what ran (kind, seeds, cases, versions, commit), the problems found in the cases
+(flagged samples, lost lock, non-finite metrics, a turnaround above the sample period: see
+:mod:`mhe_drive.experiments.problems`; "No problems found" and what was checked when there
+are none), the fixed parameters and sweep
 axes, one table per group of metrics (rows: cases; cells: mean over seeds, with the standard
 deviation and the number of seeds when there are several; "not reported" where a case has no
 value of that metric), the case kind's own sections (:attr:`CaseKind.report
@@ -18,7 +21,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mhe_drive.experiments.figures import FigureInput, FigureSet, draw_all, ordered_unique, summarize
+from mhe_drive.experiments.problems import CaseProblems, find_problems, problem_lines
 from mhe_drive.experiments.results import ResultsDir
+from mhe_drive.experiments.units import with_unit
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -35,6 +40,7 @@ class ReportOutcome:
     path: Path
     figures: FigureSet
     missing: int
+    problems: list[CaseProblems]
 
 
 def _fmt(x: float) -> str:
@@ -112,10 +118,11 @@ def _results_lines(table: pa.Table) -> list[str]:
     for start in range(0, len(metrics), METRICS_PER_TABLE):
         chunk = metrics[start : start + METRICS_PER_TABLE]
         rows = [[case] + [_cell(groups.get((case, m), np.array([]))) for m in chunk] for case in cases]
-        lines += markdown_table(["case", *chunk], rows)
+        lines += markdown_table(["case", *(with_unit(m) for m in chunk)], rows)
         lines.append("")
     return lines + [
-        "Cells: mean ± sample standard deviation over seeds (n seeds). The full long table is "
+        "Cells: mean ± sample standard deviation over seeds (n seeds); units in brackets (el. deg: "
+        "electrical degrees, 0-1: fraction of samples, 0/1: yes or no). The full long table is "
         "`results.csv` / `results.parquet`.",
         "",
     ]
@@ -145,8 +152,9 @@ def _figure_lines(figures: FigureSet) -> list[str]:
     if figures.figures:
         lines += ["## Figures", ""]
         for title, path in figures.figures:
-            shown = f"![{title}]" if path.suffix.lower() in IMAGE_SUFFIXES else f"[{path.name}]"
-            lines += [f"### {title}", "", f"{shown}({path.as_posix()})", ""]
+            caption = figures.captions.get(title, title)
+            shown = f"![{caption}]" if path.suffix.lower() in IMAGE_SUFFIXES else f"[{path.name}]"
+            lines += [f"### {title}", "", f"{shown}({path.as_posix()})", "", f"*{caption}*", ""]
     if figures.failures:
         lines += ["## Figures that failed", ""]
         lines += [f"- {name}: {message}" for name, message in figures.failures]
@@ -178,17 +186,21 @@ def _unfinished_lines(results: ResultsDir, missing: int) -> list[str]:
 
 
 def build_report(results: ResultsDir) -> ReportOutcome:
-    """Draw the figures and write ``report.md``; returns what was drawn and how many tasks are missing."""
+    """Draw the figures and write ``report.md``; returns what was drawn, how many tasks are
+    missing and the cases' problems."""
     config = results.load_config()
     figures = draw_all(results)
     stored = results.stored_cases()
     missing = sum(1 for entry in stored for seed in config.seeds if not results.is_done(entry["key"], seed))
+    table = results.load_table()
+    problems = find_problems(table, results.case_params())
     lines = _summary_lines(results, len(stored), missing)
+    lines += problem_lines(problems, len(set(table.column("case").to_pylist())))
     lines += _configuration_lines(config)
-    lines += _results_lines(results.load_table())
+    lines += _results_lines(table)
     lines += _kind_lines(results, config)
     lines += _figure_lines(figures)
     lines += _unfinished_lines(results, missing)
     path = results.path / "report.md"
     path.write_text("\n".join(lines))
-    return ReportOutcome(path, figures, missing)
+    return ReportOutcome(path, figures, missing, problems)
