@@ -445,7 +445,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     print(f"{args.estimator} on {Path(args.log).name}: {run.n} samples -> {args.out}")
     for name, value in run.metrics.items():
-        print(f"  {name} = {value:.6g}")
+        print(f"  {name} = {value:.6g}" if value == value else f"  {name} = not reported")
     warning = run.lock.warning(float(run.t[0])) if run.lock is not None and run.n else None
     if warning is not None:
         print(warning, file=sys.stderr)

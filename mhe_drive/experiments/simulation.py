@@ -33,6 +33,7 @@ drive's ``i_dq_track_rms`` [A] and, for speed control, ``omega_track_rms`` [elec
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -295,14 +296,16 @@ def estimator_metrics(
     if i_ab is not None:
         series["i_err"] = err = np.linalg.norm(trace.i_ab_hat - i_ab, axis=1)
         metrics.update(i_err_rms=rms(err[keep]), i_err_max=max_abs(err[keep]))
-    solve_us = 1e6 * trace.solve_time[keep]
-    metrics["solve_time_median_us"] = float(np.median(solve_us))
-    metrics["solve_time_p95_us"] = float(np.percentile(solve_us, 95))
+    solve_us = 1e6 * trace.solve_time[keep]  # all 0: no solver, or none timed -> NaN, not reported
+    timed = bool(np.any(solve_us != 0.0))
+    metrics["solve_time_median_us"] = float(np.median(solve_us)) if timed else math.nan
+    metrics["solve_time_p95_us"] = float(np.percentile(solve_us, 95)) if timed else math.nan
     if turnaround is not None:
         turn_us = 1e6 * turnaround[keep]
         metrics["turnaround_median_us"] = float(np.median(turn_us))
         metrics["turnaround_p95_us"] = float(np.percentile(turn_us, 95))
-    metrics["iterations_mean"] = float(np.mean(trace.iterations[keep]))
+    iters = trace.iterations[keep]
+    metrics["iterations_mean"] = float(np.mean(iters)) if np.any(iters != 0) else math.nan
     metrics["flagged_fraction"] = float(np.mean(~trace.ok[keep]))
     metrics.update(lock_metrics(trace.info if lock_info is None else lock_info, keep))
     return metrics, series

@@ -307,7 +307,9 @@ def test_simulation_metrics_are_those_of_the_simulated_run() -> None:
     assert result.metrics["omega_err_rms"] == pytest.approx(np.sqrt(np.mean(w_err**2)), rel=1e-12)
     assert "i_err_rms" not in result.metrics  # the observer gives no currents
     assert result.metrics["flagged_fraction"] == 0.0
-    assert result.metrics["solve_time_median_us"] == 0.0 < result.metrics["turnaround_median_us"]
+    # the observer has no solver: its solver time and iterations are not reported (NaN), not 0
+    assert np.isnan(result.metrics["solve_time_median_us"]) and np.isnan(result.metrics["iterations_mean"])
+    assert result.metrics["turnaround_median_us"] > 0.0
     assert result.series["theta_err_deg"].shape == sim.t.shape
 
 
