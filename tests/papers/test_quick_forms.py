@@ -24,13 +24,29 @@ ROOT = Path(__file__).resolve().parents[2]
 REFERENCE = pd.read_csv(Path(__file__).parent / "data" / "quick_forms.csv")
 
 
+#: Backends whose cases may move beyond rounding, with the relative agreement asked of them.
+#: SCS (through qpsolvers, at the MHE's default eps) is only as exact as its stopping test, and
+#: its iterates moved when the solver layer stopped rebuilding each window's QP: measured up
+#: to 1.35e-4 in the angle error (and its iteration counts changed). Every other backend of
+#: paper001_turnaround gave the stored table bit for bit after that change.
+MOVED_RTOL = {"qpsolvers:scs": 2e-4}
+
+
+def _tolerance(params: dict) -> float:
+    """1e-12 (rounding), or the backend's entry of MOVED_RTOL."""
+    solver = dict(params.get("estimator_options") or {}).get("solver") or params.get("solver")
+    return MOVED_RTOL.get(solver, 1e-12) if isinstance(solver, str) else 1e-12
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("stem", sorted(REFERENCE["file"].unique()))
 def test_paper_quick_form_gives_the_stored_table(stem: str) -> None:
     config = load_experiment(ROOT / "experiments" / f"{stem}.toml", quick=True)
     kind = config.case_kind()
     got: dict[tuple[int, int, str], float] = {}
+    rel: dict[int, float] = {}
     for case in config.expand():
+        rel[case.index] = _tolerance(case.params)
         for seed in config.seeds:
             for metric, value in kind.run(seed=seed, **case.params).metrics.items():
                 got[(case.index, seed, metric)] = float(value)
@@ -38,8 +54,10 @@ def test_paper_quick_form_gives_the_stored_table(stem: str) -> None:
     for row in ref.itertuples():
         key = (int(row.case), int(row.seed), str(row.metric))
         assert key in got, f"{stem}: no {key}"
+        if rel[key[0]] != 1e-12 and key[2] == "iterations_mean":
+            continue  # an iterative method's count follows its iterates, not the answer
         want, have = float(row.value), got[key]
         if math.isnan(want):
             assert math.isnan(have), f"{stem} {key}: {have} instead of NaN"
         else:
-            assert have == pytest.approx(want, rel=1e-12, abs=1e-300), f"{stem} {key}"
+            assert have == pytest.approx(want, rel=rel[key[0]], abs=1e-300), f"{stem} {key}"
