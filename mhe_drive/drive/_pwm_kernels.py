@@ -18,9 +18,6 @@ import numba
 import numpy as np
 
 from mhe_drive.drive.kernels import (
-    E_CU,
-    E_IN,
-    E_MECH,
     LAM_D,
     LAM_Q,
     N_STATE,
@@ -29,9 +26,9 @@ from mhe_drive.drive.kernels import (
     U_A,
     U_B,
     current_from_flux,
-    electromagnetic_torque,
     flux_from_current,
     limit_hexagon,
+    machine_rates,
     magnetic_energy,
     table_segment,
     table_value,
@@ -69,20 +66,7 @@ def _stage(pl, x, v_a, v_b, S_ab, g_ab, omega_imp, T_L, out) -> tuple[float, flo
     i_be = s * i_d + c * i_q
     v_d = c * v_a + s * v_b
     v_q = -s * v_a + c * v_b
-    omega = omega_imp if pl.imposed else x[OMEGA]
-    T_e = electromagnetic_torque(pl.n_p, x[LAM_D], x[LAM_Q], i_d, i_q)
-    out[LAM_D] = v_d - pl.R * i_d + omega * x[LAM_Q]
-    out[LAM_Q] = v_q - pl.R * i_q - omega * x[LAM_D]
-    if pl.imposed:
-        out[OMEGA] = 0.0
-    else:
-        out[OMEGA] = pl.n_p / pl.J_m * (T_e - T_L - pl.B * omega / pl.n_p)
-    out[THETA] = omega
-    out[E_IN] = 1.5 * (v_d * i_d + v_q * i_q)
-    out[E_CU] = 1.5 * pl.R * (i_d * i_d + i_q * i_q)
-    out[E_MECH] = T_e * omega / pl.n_p
-    out[U_A] = v_a
-    out[U_B] = v_b
+    machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, omega_imp, T_L, out)
     p_dc = 1.5 * pl.inv.V_dc * (S_ab[0] * i_al + S_ab[1] * i_be)
     p_on = 1.5 * pl.inv.V_on * (g_ab[0] * i_al + g_ab[1] * i_be)
     return p_dc, p_on

@@ -244,14 +244,11 @@ def torque(pl, x: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def _derivative(pl, x, v_cmd_a, v_cmd_b, omega_imp, T_L, out) -> None:
-    """``out = dx/dt`` of the plant (module :mod:`mhe_drive.drive.plant`) for the command ``v_cmd``."""
-    theta = x[THETA]
-    # phase_currents, spelled out so that its cos/sin and park_jit's compile to one evaluation
-    i_d, i_q = current_from_flux(pl.fx, x[LAM_D], x[LAM_Q])
-    i_a, i_b, i_c = inverse_clarke_jit(*inverse_park_jit(theta, i_d, i_q))
-    v_a, v_b = applied_voltage(pl.inv, v_cmd_a, v_cmd_b, i_a, i_b, i_c)
-    v_d, v_q = park_jit(theta, v_a, v_b)
+def machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, omega_imp, T_L, out) -> None:
+    """``out = dx/dt`` of the machine for the voltage applied to it (``v_ab`` and its Park image
+    ``v_dq`` [V]) at the currents ``i_dq`` [A] of its flux state: the flux, speed and angle
+    rates, the energy rates and the applied voltage's integrals (module
+    :mod:`mhe_drive.drive.plant`); one definition for the averaged and the switching inverter."""
     omega = omega_imp if pl.imposed else x[OMEGA]
     T_e = electromagnetic_torque(pl.n_p, x[LAM_D], x[LAM_Q], i_d, i_q)
     out[LAM_D] = v_d - pl.R * i_d + omega * x[LAM_Q]
@@ -266,6 +263,18 @@ def _derivative(pl, x, v_cmd_a, v_cmd_b, omega_imp, T_L, out) -> None:
     out[E_MECH] = T_e * omega / pl.n_p
     out[U_A] = v_a
     out[U_B] = v_b
+
+
+@numba.njit(cache=True)
+def _derivative(pl, x, v_cmd_a, v_cmd_b, omega_imp, T_L, out) -> None:
+    """``out = dx/dt`` of the plant (module :mod:`mhe_drive.drive.plant`) for the command ``v_cmd``."""
+    theta = x[THETA]
+    # phase_currents, spelled out so that its cos/sin and park_jit's compile to one evaluation
+    i_d, i_q = current_from_flux(pl.fx, x[LAM_D], x[LAM_Q])
+    i_a, i_b, i_c = inverse_clarke_jit(*inverse_park_jit(theta, i_d, i_q))
+    v_a, v_b = applied_voltage(pl.inv, v_cmd_a, v_cmd_b, i_a, i_b, i_c)
+    v_d, v_q = park_jit(theta, v_a, v_b)
+    machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, omega_imp, T_L, out)
 
 
 @numba.njit(cache=True)
