@@ -20,14 +20,22 @@ from mhe_drive.drive.kernels import (
     C_EMECH,
     C_IA,
     C_IAM,
+    C_IAMN,
+    C_IASQ,
     C_IC,
     C_ICM,
+    C_ICMN,
+    C_ICSQ,
     C_ID,
     C_IDFB,
+    C_IDMN,
     C_IDREF,
+    C_IDSQ,
     C_IQ,
     C_IQFB,
+    C_IQMN,
     C_IQREF,
+    C_IQSQ,
     C_OMEGA,
     C_T,
     C_TE,
@@ -79,6 +87,10 @@ COLUMNS: dict[str, int | slice] = {
     "E_cu": C_ECU,
     "E_mech": C_EMECH,
     "W_mag": C_WMAG,
+    "i_abc_mean": slice(C_IAMN, C_ICMN + 1),
+    "i_dq_mean": slice(C_IDMN, C_IQMN + 1),
+    "i_abc_ms": slice(C_IASQ, C_ICSQ + 1),
+    "i_dq_ms": slice(C_IDSQ, C_IQSQ + 1),
 }
 
 
@@ -124,6 +136,14 @@ class SimulationResult:
         Cumulative input, copper and electromechanical energy [J].
     W_mag : ndarray, shape (n,)
         Stored magnetic energy ``3/2 W(lambda)`` [J].
+    i_abc_mean, i_dq_mean : ndarray, shape (n, 3), (n, 2)
+        The continuous phase and rotor-frame currents averaged over ``[t_k, t_{k+1})`` [A].
+    i_abc_ms, i_dq_ms : ndarray, shape (n, 3), (n, 2)
+        Their mean squares over ``[t_k, t_{k+1})`` [A^2] (each phase, each axis). Switching
+        inverter: of the current with its PWM ripple (exact integrals on the linear machine's
+        exact path, RK4 with the states otherwise); averaged inverter: of its smooth
+        trajectory (RK4 with the states). :attr:`i_dq_ripple_ms` is the ripple about the
+        per-sample mean.
     theta_hat, omega_hat : ndarray, shape (n,)
         Estimator angle [rad] and speed [rad/s] (NaN if none).
     i_ab_hat : ndarray, shape (n, 2)
@@ -170,6 +190,10 @@ class SimulationResult:
     E_cu: np.ndarray
     E_mech: np.ndarray
     W_mag: np.ndarray
+    i_abc_mean: np.ndarray
+    i_dq_mean: np.ndarray
+    i_abc_ms: np.ndarray
+    i_dq_ms: np.ndarray
     theta_hat: np.ndarray
     omega_hat: np.ndarray
     i_ab_hat: np.ndarray
@@ -186,6 +210,17 @@ class SimulationResult:
     def i_ab(self) -> np.ndarray:
         """True alpha-beta currents at ``t_k`` [A], shape (n, 2) (:func:`~mhe_drive.signals.clarke`)."""
         return np.column_stack(clarke(*self.i_abc.T))
+
+    @property
+    def i_ab_mean(self) -> np.ndarray:
+        """The continuous alpha-beta current averaged over each sample [A], shape (n, 2)."""
+        return np.column_stack(clarke(*self.i_abc_mean.T))
+
+    @property
+    def i_dq_ripple_ms(self) -> np.ndarray:
+        """Mean square of the continuous ``i_dq`` about its own mean over each sample,
+        ``mean |i_dq - mean(i_dq)|^2`` [A^2], shape (n,) (clipped at 0 against round-off)."""
+        return np.maximum(np.sum(self.i_dq_ms - self.i_dq_mean**2, axis=1), 0.0)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The per-sample arrays by field name, then the estimator's ``info`` entries as ``info_<key>``."""

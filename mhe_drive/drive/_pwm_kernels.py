@@ -18,18 +18,34 @@ import numba
 import numpy as np
 
 from mhe_drive.drive.kernels import (
+    E_CU,
+    E_IN,
+    E_MECH,
     LAM_D,
     LAM_Q,
     N_STATE,
+    N_WORK,
     OMEGA,
+    Q_A,
+    Q_B,
+    Q_C,
+    Q_D,
+    Q_Q,
+    S_A,
+    S_B,
+    S_C,
+    S_D,
+    S_Q,
     THETA,
     U_A,
     U_B,
     current_from_flux,
+    electromagnetic_torque,
     flux_from_current,
     limit_hexagon,
     machine_rates,
     magnetic_energy,
+    reset_statistics,
     table_segment,
     table_value,
 )
@@ -51,6 +67,9 @@ PS_ECL = 27
 N_PS = 28
 #: Intervals shorter than ``SHORT`` times the step bound take one midpoint step instead of RK4.
 SHORT = 0.05
+#: Largest ``rho dt`` of one step of the exact path between its quadrature nodes (``rho`` the
+#: machine's fastest rate, ``|omega| + R / min(L_d, L_q)``).
+NODE_SPAN = 0.05
 
 
 @numba.njit(cache=True)
@@ -66,7 +85,7 @@ def _stage(pl, x, v_a, v_b, S_ab, g_ab, omega_imp, T_L, out) -> tuple[float, flo
     i_be = s * i_d + c * i_q
     v_d = c * v_a + s * v_b
     v_q = -s * v_a + c * v_b
-    machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, omega_imp, T_L, out)
+    machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, inverse_clarke_jit(i_al, i_be), omega_imp, T_L, out)
     p_dc = 1.5 * pl.inv.V_dc * (S_ab[0] * i_al + S_ab[1] * i_be)
     p_on = 1.5 * pl.inv.V_on * (g_ab[0] * i_al + g_ab[1] * i_be)
     return p_dc, p_on
@@ -97,11 +116,154 @@ def _midpoint(pl, x, v_a, v_b, S, g, t0, h, tables, work, ps) -> None:
 
 
 @numba.njit(cache=True)
+def _held_speed(pl, x, t0, h, tables) -> tuple[float, float]:
+    """The speed [rad/s] held over an interval of ``h`` [s] on the exact path, and the load
+    torque [N m] there: an imposed speed's value at the midpoint (its mean on a linear piece); a
+    free shaft's speed predicted at the midpoint from the torques at the start,
+    ``omega + (h/2) domega/dt``. The load is its midpoint value (its mean on a linear piece)."""
+    load, speed = tables
+    tm = t0 + 0.5 * h
+    jl = table_segment(load, tm)
+    T_L = table_value(load, jl, tm)
+    if pl.imposed:
+        return table_value(speed, table_segment(speed, tm), tm), T_L
+    i_d, i_q = current_from_flux(pl.fx, x[LAM_D], x[LAM_Q])
+    T_e = electromagnetic_torque(pl.n_p, x[LAM_D], x[LAM_Q], i_d, i_q)
+    w0 = x[OMEGA]
+    rate = pl.n_p / pl.J_m * (T_e - table_value(load, jl, t0)) - pl.B / pl.J_m * w0
+    return w0 + 0.5 * h * rate, T_L
+
+
+@numba.njit(cache=True)
+def _speed_after(pl, w0, w, int_rate, t0, h, tables) -> float:
+    """The speed [rad/s] at the end of an interval of the exact path: an imposed speed's table
+    value; a free shaft's ``J_m domega_m/dt = T_e - T_L - B omega_m`` solved exactly with the
+    interval's mean torques held (``int_rate``: the integral of ``domega/dt`` at the held speed
+    ``w`` over the interval, whose mean gives them), from ``w0``."""
+    if pl.imposed:
+        speed = tables[1]
+        return table_value(speed, table_segment(speed, t0 + h), t0 + h)
+    b = pl.B / pl.J_m
+    a = int_rate / h + b * w  # n_p / J_m (mean T_e - mean T_L)
+    phi = h if b == 0.0 else -math.expm1(-b * h) / b
+    return w0 + (a - b * w0) * phi
+
+
+@numba.njit(cache=True)
+def _taylor_terms(rho_dt: float) -> int:
+    """Terms of the exponential's Taylor series for a step with ``rho dt`` (``rho`` the fastest
+    rate): the first dropped term is below ``1e-18`` of the state."""
+    term = 1.0
+    n = 0
+    while n < 40:
+        n += 1
+        term *= rho_dt / n
+        if term * rho_dt / (n + 1) < 1.0e-18:
+            break
+    return n
+
+
+@numba.njit(cache=True)
+def _flow(y_d, l_q, u_d, u_q, w, r_d, r_q, w_psi, dt, K) -> tuple[float, float]:
+    r"""The flux ``(lambda_d - psi_f, lambda_q)`` after ``dt`` [s]: ``e^{M dt} z`` for
+    ``z = (lambda_d - psi_f, lambda_q, v_d, v_q, 1)`` of the linear machine in the rotor frame
+    with the speed ``w`` held and the stationary voltage constant (``dv_dq/dt = -w J v_dq``),
+    by ``K`` terms of its Taylor series (``r_d = R/L_d``, ``r_q = R/L_q``, ``w_psi = w psi_f``)."""
+    t_y = y_d
+    t_l = l_q
+    t_u = u_d
+    t_v = u_q
+    one = 1.0
+    for n in range(1, K + 1):
+        f = dt / n
+        n_y = f * (-r_d * t_y + w * t_l + t_u)
+        n_l = f * (-w * t_y - r_q * t_l + t_v - w_psi * one)
+        n_u = f * (w * t_v)
+        n_v = f * (-w * t_u)
+        one = 0.0
+        t_y, t_l, t_u, t_v = n_y, n_l, n_u, n_v
+        y_d += t_y
+        l_q += t_l
+    return y_d, l_q
+
+
+@numba.njit(cache=True)
+def _boole_weight(j: int, n: int) -> float:
+    """Weight of node ``j`` of ``n + 1`` (``n`` a multiple of 4) in composite Boole's rule, in
+    units of ``2 dt / 45``."""
+    if j == 0 or j == n:
+        return 7.0
+    if j % 4 == 0:
+        return 14.0
+    return 32.0 if j % 2 == 1 else 12.0
+
+
+@numba.njit(cache=True)
+def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> None:
+    """The linear machine over ``[t0, t0 + h)`` with the stationary voltage ``v_ab`` [V] constant
+    and the speed held (:func:`_held_speed`): the flux by the matrix exponential (:func:`_flow`)
+    at ``n`` equal steps (``n`` a multiple of 4, each with ``rho dt <= NODE_SPAN``), the energy
+    and statistics integrands at the ``n + 1`` nodes by composite Boole's rule (degree 5),
+    the angle by ``w h``, the speed by :func:`_speed_after`. ``S_ab``, ``g_ab``: Clarke images
+    of the pole states and current signs (dc-link power and on-state loss)."""
+    fx = pl.fx
+    w, T_L = _held_speed(pl, x, t0, h, tables)
+    r_d = pl.R * fx.a_d0
+    r_q = pl.R * fx.a_q0
+    rho = abs(w) + max(r_d, r_q)
+    n = 4 * max(1, int(math.ceil(rho * h / (4.0 * NODE_SPAN))))
+    dt = h / n
+    K = _taylor_terms(rho * dt)
+    cr = math.cos(w * dt)
+    sr = math.sin(w * dt)
+    c = math.cos(x[THETA])
+    s = math.sin(x[THETA])
+    y_d = x[LAM_D] - fx.psi_f
+    l_q = x[LAM_Q]
+    rates = work[0]
+    acc = work[1]
+    xs = work[4]
+    acc[:] = 0.0
+    xs[OMEGA] = w
+    p_dc = 0.0
+    p_on = 0.0
+    for j in range(n + 1):
+        wgt = _boole_weight(j, n) * 2.0 * dt / 45.0
+        i_d = fx.a_d0 * y_d
+        i_q = fx.a_q0 * l_q
+        i_al = c * i_d - s * i_q
+        i_be = s * i_d + c * i_q
+        u_d = c * v_a + s * v_b
+        u_q = -s * v_a + c * v_b
+        xs[LAM_D] = y_d + fx.psi_f
+        xs[LAM_Q] = l_q
+        machine_rates(pl, xs, v_a, v_b, u_d, u_q, i_d, i_q, inverse_clarke_jit(i_al, i_be), w, T_L, rates)
+        for m in range(N_STATE):
+            acc[m] += wgt * rates[m]
+        p_dc += wgt * (S_ab[0] * i_al + S_ab[1] * i_be)
+        p_on += wgt * (g_ab[0] * i_al + g_ab[1] * i_be)
+        if j < n:
+            y_d, l_q = _flow(y_d, l_q, u_d, u_q, w, r_d, r_q, w * fx.psi_f, dt, K)
+            c, s = c * cr - s * sr, s * cr + c * sr
+    x[LAM_D] = y_d + fx.psi_f
+    x[LAM_Q] = l_q
+    for m in (E_IN, E_CU, E_MECH, Q_A, Q_B, Q_C, Q_D, Q_Q, S_A, S_B, S_C, S_D, S_Q):
+        x[m] += acc[m]
+    x[U_A] += v_a * h
+    x[U_B] += v_b * h
+    x[THETA] += w * h
+    x[OMEGA] = _speed_after(pl, x[OMEGA], w, acc[OMEGA], t0, h, tables)
+    ps[PS_EDC] += 1.5 * pl.inv.V_dc * p_dc
+    ps[PS_EON] += 1.5 * pl.inv.V_on * p_on
+
+
+@numba.njit(cache=True)
 def _interval(pl, x, S, g, t0, dt, tables, work, ps) -> None:
     """Integrate ``x`` over ``[t0, t0 + dt)`` with the pole states ``S`` and current signs ``g``
-    constant: RK4 in steps no longer than ``Ts / n_sub`` for the saturated flux map, one step
-    per interval for the linear one (one midpoint step when shorter than ``SHORT`` times that
-    bound); pole voltage ``S_s V_dc - V_on g_s``."""
+    constant; pole voltage ``S_s V_dc - V_on g_s``. The linear flux map with
+    ``integrator = "exact"``: :func:`_exact_interval`. Otherwise RK4 in steps no longer than
+    ``Ts / n_sub`` for the saturated flux map, one step per interval for the linear one (one
+    midpoint step when shorter than ``SHORT`` times that bound)."""
     inv = pl.inv
     p_a = S[0] * inv.V_dc - inv.V_on * g[0]
     p_b = S[1] * inv.V_dc - inv.V_on * g[1]
@@ -112,6 +274,9 @@ def _interval(pl, x, S, g, t0, dt, tables, work, ps) -> None:
     ps[PS_POLE] += p_a * dt
     ps[PS_POLE + 1] += p_b * dt
     ps[PS_POLE + 2] += p_c * dt
+    if inv.exact and pl.fx.saturated == 0:
+        _exact_interval(pl, x, v_a, v_b, S, g, t0, dt, tables, work, ps)
+        return
     load, speed = tables
     h_max = pl.Ts / pl.n_sub if pl.fx.saturated else inv.T_sw
     if dt <= SHORT * h_max:
@@ -192,9 +357,10 @@ def _trace(x, ps, t, trace, pl) -> None:
 
 
 @numba.njit(cache=True)
-def _half_period(pl, x, d, falling, t0, tables, work, ps, trace) -> None:
+def _half_period(pl, x, d, falling, t0, end, tables, work, ps, trace) -> None:
     """One half carrier period from ``t0``: falling (peak to valley, legs switch on at
-    ``(1 - d) T_sw/2``) or rising (valley to peak, legs switch off at ``d T_sw/2``).
+    ``(1 - d) T_sw/2``) or rising (valley to peak, legs switch off at ``d T_sw/2``), integrated
+    up to ``t0 + end`` (``end = T_sw/2``: the whole half period).
 
     An edge turns the conducting switch off; the other turns on ``T_i`` later, and in between
     the current's sign picks the diode (``i > 0``: lower, ``i < 0``: upper, ``i = 0``: the pole
@@ -221,8 +387,8 @@ def _half_period(pl, x, d, falling, t0, tables, work, ps, trace) -> None:
     dead = ps[PS_DEAD : PS_DEAD + 3]
     cur = 0.0
     i3 = _phase_abc(pl, x)
-    while cur < T2:
-        nxt = T2
+    while cur < end:
+        nxt = end
         for s in range(3):
             if edge[s] != 0.0:
                 if tau[s] > cur and tau[s] < nxt:
@@ -269,26 +435,40 @@ def duty_cycles(inv, v_a: float, v_b: float) -> tuple[float, float, float]:
 @numba.njit(cache=True)
 def advance_switching(pl, x, v_a, v_b, t0, k, tables, work, ps, trace) -> tuple[float, float]:
     """Integrate ``x`` over sample ``k``, ``[t0, t0 + Ts)``, through the switching inverter for the
-    command ``v_ab`` [V] (duties held over the sample's half periods). Returns the applied
-    alpha-beta voltage averaged over the sample [V]."""
+    command ``v_ab`` [V] (duties held over the sample's half periods); the current statistics
+    ``x[Q_A:]`` restart from zero. Returns the applied alpha-beta voltage averaged over the
+    sample [V]."""
+    reset_statistics(x)
+    U_a0 = x[U_A]
+    U_b0 = x[U_B]
+    switching_span(pl, x, v_a, v_b, t0, k, tables, work, ps, trace, 0.0)
+    return (x[U_A] - U_a0) / pl.Ts, (x[U_B] - U_b0) / pl.Ts
+
+
+@numba.njit(cache=True)
+def switching_span(pl, x, v_a, v_b, t0, k, tables, work, ps, trace, span) -> None:
+    """:func:`advance_switching` over ``[t0, t0 + span)`` of sample ``k`` (``span`` [s] in
+    ``(0, Ts)``; ``span <= 0``: the whole sample), the statistics not reset."""
     inv = pl.inv
     T2 = 0.5 * inv.T_sw
     n_half = int(round(pl.Ts / T2))
     d = ps[PS_D : PS_D + 3]
     d[0], d[1], d[2] = duty_cycles(inv, v_a, v_b)
-    U_a0 = x[U_A]
-    U_b0 = x[U_B]
     for j in range(n_half):
+        end = T2
+        if span > 0.0:
+            if j * T2 >= span:
+                break
+            end = min(T2, span - j * T2)
         falling = (k * n_half + j + inv.start_valley) % 2 == 0
-        _half_period(pl, x, d, falling, t0 + j * T2, tables, work, ps, trace)
-    return (x[U_A] - U_a0) / pl.Ts, (x[U_B] - U_b0) / pl.Ts
+        _half_period(pl, x, d, falling, t0 + j * T2, end, tables, work, ps, trace)
 
 
 @numba.njit(cache=True)
 def open_loop_switching(pl, x, ps, v_ab, tables, states, v_applied, pwm, trace) -> None:
     """:func:`advance_switching` over the commands ``v_ab[k]``: the states at ``t_k``, the applied
     averages and the switching state ``pwm[k] = ps`` at ``t_k`` recorded."""
-    work = np.empty((5, N_STATE))
+    work = np.empty((N_WORK, N_STATE))
     for k in range(v_ab.shape[0]):
         states[k] = x
         pwm[k] = ps

@@ -34,6 +34,8 @@ INVERTER_DTYPE = np.dtype(
         ("T_i", "f8"),
         ("V_on", "f8"),
         ("start_valley", "i8"),
+        ("exact", "i8"),
+        ("adc_delay", "f8"),
     ]
 )
 
@@ -49,4 +51,6 @@ def pack_inverter(inverter: InverterParameters) -> np.ndarray:
     rec["T_i"] = inverter.T_i
     rec["V_on"] = inverter.V_on
     rec["start_valley"] = int(inverter.update == "single" and inverter.sample_at == "valley")
+    rec["exact"] = int(inverter.integrator == "exact")
+    rec["adc_delay"] = inverter.adc_delay
     return rec

@@ -44,9 +44,14 @@ from mhe_drive.signals import (
 )
 
 #: Plant state indices: flux [Wb], electrical speed [rad/s], unwrapped angle [rad], energies [J],
-#: time integral of the applied voltage [V s].
+#: time integral of the applied voltage [V s]; then the time integrals of the phase and dq
+#: currents [A s] and of their squares [A^2 s] over the sample being integrated (set to zero at
+#: its start: the continuous current's statistics, ``Q_*`` and ``S_*``).
 LAM_D, LAM_Q, OMEGA, THETA, E_IN, E_CU, E_MECH, U_A, U_B = range(9)
-N_STATE = 9
+Q_A, Q_B, Q_C, Q_D, Q_Q, S_A, S_B, S_C, S_D, S_Q = range(9, 19)
+N_STATE = 19
+#: Rows of the scratch array ``work`` (RK4 stages and a stage state).
+N_WORK = 5
 
 #: Control modes.
 MODE_CURRENT, MODE_TORQUE, MODE_SPEED = 0, 1, 2
@@ -90,8 +95,18 @@ X_D, X_Q, X_W = range(3)
     C_WFB,
     C_IDFB,
     C_IQFB,
-) = range(33)
-N_COL = 33
+    C_IAMN,
+    C_IBMN,
+    C_ICMN,
+    C_IDMN,
+    C_IQMN,
+    C_IASQ,
+    C_IBSQ,
+    C_ICSQ,
+    C_IDSQ,
+    C_IQSQ,
+) = range(43)
+N_COL = 43
 
 
 # ---- magnetics -----------------------------------------------------------------------
@@ -244,11 +259,12 @@ def torque(pl, x: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, omega_imp, T_L, out) -> None:
+def machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, i_abc, omega_imp, T_L, out) -> None:
     """``out = dx/dt`` of the machine for the voltage applied to it (``v_ab`` and its Park image
-    ``v_dq`` [V]) at the currents ``i_dq`` [A] of its flux state: the flux, speed and angle
-    rates, the energy rates and the applied voltage's integrals (module
-    :mod:`mhe_drive.drive.plant`); one definition for the averaged and the switching inverter."""
+    ``v_dq`` [V]) at the currents ``i_dq`` and ``i_abc`` (a triple) [A] of its flux state: the
+    flux, speed and angle rates, the energy rates, the applied voltage's integrals and the
+    current statistics' integrands (module :mod:`mhe_drive.drive.plant`); one definition for
+    the averaged and the switching inverter."""
     omega = omega_imp if pl.imposed else x[OMEGA]
     T_e = electromagnetic_torque(pl.n_p, x[LAM_D], x[LAM_Q], i_d, i_q)
     out[LAM_D] = v_d - pl.R * i_d + omega * x[LAM_Q]
@@ -263,6 +279,24 @@ def machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, omega_imp, T_L, out) -> N
     out[E_MECH] = T_e * omega / pl.n_p
     out[U_A] = v_a
     out[U_B] = v_b
+    i_a, i_b, i_c = i_abc
+    out[Q_A] = i_a
+    out[Q_B] = i_b
+    out[Q_C] = i_c
+    out[Q_D] = i_d
+    out[Q_Q] = i_q
+    out[S_A] = i_a * i_a
+    out[S_B] = i_b * i_b
+    out[S_C] = i_c * i_c
+    out[S_D] = i_d * i_d
+    out[S_Q] = i_q * i_q
+
+
+@numba.njit(cache=True)
+def reset_statistics(x) -> None:
+    """Zero the current statistics ``x[Q_A:]`` at the start of a sample."""
+    for m in range(Q_A, N_STATE):
+        x[m] = 0.0
 
 
 @numba.njit(cache=True)
@@ -274,7 +308,7 @@ def _derivative(pl, x, v_cmd_a, v_cmd_b, omega_imp, T_L, out) -> None:
     i_a, i_b, i_c = inverse_clarke_jit(*inverse_park_jit(theta, i_d, i_q))
     v_a, v_b = applied_voltage(pl.inv, v_cmd_a, v_cmd_b, i_a, i_b, i_c)
     v_d, v_q = park_jit(theta, v_a, v_b)
-    machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, omega_imp, T_L, out)
+    machine_rates(pl, x, v_a, v_b, v_d, v_q, i_d, i_q, (i_a, i_b, i_c), omega_imp, T_L, out)
 
 
 @numba.njit(cache=True)
@@ -282,11 +316,20 @@ def advance(pl, x, v_a, v_b, t0, tables, work) -> tuple[float, float]:
     """Integrate ``x`` in place over ``[t0, t0 + Ts)`` for the command ``v_ab`` [V].
 
     ``pl.n_sub`` RK4 sub-steps; the inverter's error is evaluated at every RK stage
-    (continuous for ``i_band > 0``). Returns the applied alpha-beta voltage averaged over the
-    interval [V]. ``work`` is a ``(5, N_STATE)`` scratch array.
+    (continuous for ``i_band > 0``). The current statistics ``x[Q_A:]`` restart from zero and
+    are integrated with the other states (RK4 on the stage currents). Returns the applied
+    alpha-beta voltage averaged over the interval [V]. ``work`` is a ``(N_WORK, N_STATE)``
+    scratch array.
     """
+    reset_statistics(x)
+    return advance_span(pl, x, v_a, v_b, t0, pl.Ts, tables, work)
+
+
+@numba.njit(cache=True)
+def advance_span(pl, x, v_a, v_b, t0, Ts, tables, work) -> tuple[float, float]:
+    """:func:`advance` over ``[t0, t0 + Ts)`` for any span ``Ts`` [s] (``pl.n_sub`` RK4 steps),
+    the statistics not reset."""
     load, speed = tables
-    Ts = pl.Ts
     n_sub = pl.n_sub
     u_a, u_b = limit_hexagon(pl.inv, v_a, v_b)
     h = Ts / n_sub
@@ -329,7 +372,7 @@ def advance(pl, x, v_a, v_b, t0, tables, work) -> tuple[float, float]:
 @numba.njit(cache=True)
 def open_loop(pl, x, v_ab, tables, states, v_applied) -> None:
     """Apply the commands ``v_ab[k]`` in turn; record the states at ``t_k`` and the applied voltages."""
-    work = np.empty((5, N_STATE))
+    work = np.empty((N_WORK, N_STATE))
     for k in range(v_ab.shape[0]):
         states[k] = x
         va, vb = advance(pl, x, v_ab[k, 0], v_ab[k, 1], k * pl.Ts, tables, work)
@@ -469,10 +512,27 @@ def control_step(cp, xs, t_k, theta, omega, i_a, i_b, ref, out) -> tuple[float, 
 # The switching inverter's kernels use the functions above; numba resolves this name when
 # ``_act`` first compiles. Its cache does not see edits of that file: after one, delete this
 # module's cache files too (``docs/notes/drive.md``).
-from mhe_drive.drive._pwm_kernels import advance_switching  # noqa: E402
+from mhe_drive.drive._pwm_kernels import PS_NTRACE, advance_switching, switching_span  # noqa: E402
 
 #: ``inv.model`` of the switching inverter (0: averaged).
 INVERTER_SWITCHING = 1
+
+
+@numba.njit(cache=True)
+def _delayed_currents(k, pl, st, tables) -> tuple[float, float, float]:
+    """Phase currents [A] at ``t_k + adc_delay``: a copy of the plant (and switching) state
+    integrated ahead with the command in force ``st.v_ab``; the run's own state is untouched."""
+    xd = st.x.copy()
+    t = k * pl.Ts
+    vc = st.v_ab
+    if pl.inv.model == INVERTER_SWITCHING:
+        psd = st.ps.copy()
+        psd[PS_NTRACE] = 1.0e300  # the look-ahead writes no trace rows
+        switching_span(pl, xd, vc[0], vc[1], t, k, tables, st.work, psd, st.trace, pl.inv.adc_delay)
+    else:
+        advance_span(pl, xd, vc[0], vc[1], t, pl.inv.adc_delay, tables, st.work)
+    _, _, i_a, i_b, i_c = phase_currents(pl.fx, xd)
+    return i_a, i_b, i_c
 
 
 @numba.njit(cache=True)
@@ -492,6 +552,8 @@ def _measure(k, dr, st, u, tables, row) -> None:
     row[C_IC] = i_c
     row[C_ID] = i_d
     row[C_IQ] = i_q
+    if pl.inv.adc_delay > 0.0:
+        i_a, i_b, i_c = _delayed_currents(k, pl, st, tables)
     row[C_IAM] = measure_current(se, 0, i_a, u.sensed[0] != 0, u.noise[0])
     row[C_IBM] = measure_current(se, 1, i_b, u.sensed[1] != 0, u.noise[1])
     row[C_ICM] = measure_current(se, 2, i_c, u.sensed[2] != 0, u.noise[2])
@@ -557,6 +619,9 @@ def _act(k, dr, st, u, tables, fb, row) -> None:
         ua, ub = advance(dr.pl, st.x, vc[0], vc[1], t, tables, st.work)
     row[C_VAA] = ua
     row[C_VBA] = ub
+    x = st.x
+    for m in range(Q_A, N_STATE):
+        row[C_IAMN + m - Q_A] = x[m] / dr.pl.Ts
     vc[0] = v_a
     vc[1] = v_b
 

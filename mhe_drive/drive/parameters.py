@@ -162,6 +162,15 @@ class InverterParameters:
     sample_at : str
         Switching model, single update: the sample instants ``k Ts`` fall on the carrier
         ``"peak"`` or ``"valley"`` (double update: ``k = 0`` on the peak).
+    integrator : str
+        Switching model, linear flux map: ``"exact"`` (the default; the machine's solution
+        between events with the speed held, :mod:`mhe_drive.drive.pwm`) or ``"rk4"`` (one RK4
+        step per inter-event interval, the earlier integrator). The saturated flux map always
+        takes RK4 sub-steps.
+    adc_delay : float
+        Delay of the current sampling after the sample instant [s], >= 0 and < ``Ts``: the
+        sensed currents of sample ``k`` are the machine's at ``t_k + adc_delay`` (either
+        model; the encoder still reads at ``t_k``). 0: sampled at ``t_k`` exactly.
     """
 
     V_dc: float
@@ -172,9 +181,12 @@ class InverterParameters:
     model: str = "averaged"
     update: str = "single"
     sample_at: str = "peak"
+    integrator: str = "exact"
+    adc_delay: float = 0.0
 
     def __post_init__(self) -> None:
         _positive("InverterParameters", "V_dc", self.V_dc)
+        _positive("InverterParameters", "adc_delay", self.adc_delay, allow_zero=True)
         _positive("InverterParameters", "T_sw", self.T_sw)
         _positive("InverterParameters", "T_i", self.T_i, allow_zero=True)
         _positive("InverterParameters", "V_on", self.V_on, allow_zero=True)
@@ -185,6 +197,7 @@ class InverterParameters:
             ("model", ("averaged", "switching")),
             ("update", ("single", "double")),
             ("sample_at", ("peak", "valley")),
+            ("integrator", ("exact", "rk4")),
         ):
             if getattr(self, name) not in allowed:
                 raise ParameterError(
@@ -407,6 +420,10 @@ class DriveParameters:
             raise ParameterError("DriveParameters.saturation must be a SaturationParameters or None")
         if self.control_motor is not None and not isinstance(self.control_motor, MotorParameters):
             raise ParameterError("DriveParameters.control_motor must be a MotorParameters or None")
+        if self.inverter.adc_delay >= self.Ts:
+            raise ParameterError(
+                f"InverterParameters.adc_delay must be < Ts = {self.Ts!r} s, got {self.inverter.adc_delay!r}"
+            )
         if self.inverter.model == "switching":
             self._check_carrier()
 
