@@ -46,7 +46,7 @@ from mhe_drive.drive._pwm_kernels import (
     duty_cycles,
     open_loop_switching,
 )
-from mhe_drive.drive.kernels import N_STATE
+from mhe_drive.drive.kernels import N_STATE, Q_A, Q_C, Q_D, Q_Q, S_A, S_C, S_D, S_Q
 from mhe_drive.drive.parameters import DriveParameters, InverterParameters
 from mhe_drive.drive.plant import PlantResponse, open_loop_inputs, response_from_states
 from mhe_drive.errors import ParameterError
@@ -90,6 +90,9 @@ class SwitchingResponse:
         The legs' duty cycles over each sample.
     trace : ndarray, shape (m, 4)
         ``(t, i_a, i_b, i_c)`` at every switching event and half-period end, in order.
+    i_abc_mean, i_dq_mean, i_abc_ms, i_dq_ms : ndarray, shape (n, 3), (n, 2), (n, 3), (n, 2)
+        The continuous phase and rotor-frame currents' means [A] and mean squares [A^2] over
+        each sample (as :class:`~mhe_drive.simulation_result.SimulationResult`'s).
     """
 
     plant: PlantResponse
@@ -99,6 +102,10 @@ class SwitchingResponse:
     pole_mean: np.ndarray
     duty: np.ndarray
     trace: np.ndarray
+    i_abc_mean: np.ndarray
+    i_dq_mean: np.ndarray
+    i_abc_ms: np.ndarray
+    i_dq_ms: np.ndarray
 
 
 def switching_response(
@@ -136,4 +143,8 @@ def switching_response(
         pole_mean=pole,
         duty=duty,
         trace=trace[:m],
+        i_abc_mean=states[1:, Q_A : Q_C + 1] / drive.Ts,
+        i_dq_mean=states[1:, Q_D : Q_Q + 1] / drive.Ts,
+        i_abc_ms=states[1:, S_A : S_C + 1] / drive.Ts,
+        i_dq_ms=states[1:, S_D : S_Q + 1] / drive.Ts,
     )

@@ -27,6 +27,8 @@ PLANT_SCHEMA: dict[str, Any] = {
         "model": "str",
         "update": "str",
         "sample_at": "str",
+        "integrator": "str",
+        "adc_delay": "float",
     },
     "sensors": {
         "phases": "phases",
