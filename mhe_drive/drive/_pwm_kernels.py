@@ -68,8 +68,10 @@ N_PS = 28
 #: Intervals shorter than ``SHORT`` times the step bound take one midpoint step instead of RK4.
 SHORT = 0.05
 #: Largest ``rho dt`` of one step of the exact path between its quadrature nodes (``rho`` the
-#: machine's fastest rate, ``|omega| + R / min(L_d, L_q)``).
+#: machine's fastest rate, ``|omega| + R / min(L_d, L_q)``); intervals with ``rho h`` up to
+#: ``SIMPSON_SPAN`` (the dead intervals) take two steps and Simpson's rule.
 NODE_SPAN = 0.05
+SIMPSON_SPAN = 2.0e-3
 
 
 @numba.njit(cache=True)
@@ -188,22 +190,27 @@ def _flow(y_d, l_q, u_d, u_q, w, r_d, r_q, w_psi, dt, K) -> tuple[float, float]:
 
 
 @numba.njit(cache=True)
-def _boole_weight(j: int, n: int) -> float:
-    """Weight of node ``j`` of ``n + 1`` (``n`` a multiple of 4) in composite Boole's rule, in
-    units of ``2 dt / 45``."""
+def _node_weight(j: int, n: int, dt: float) -> float:
+    """Weight of node ``j`` of ``n + 1`` equally spaced by ``dt`` [s]: Simpson's rule for
+    ``n = 2``, composite Boole's rule for ``n`` a multiple of 4."""
+    if n == 2:
+        return (4.0 if j == 1 else 1.0) * dt / 3.0
     if j == 0 or j == n:
-        return 7.0
-    if j % 4 == 0:
-        return 14.0
-    return 32.0 if j % 2 == 1 else 12.0
+        u = 7.0
+    elif j % 4 == 0:
+        u = 14.0
+    else:
+        u = 32.0 if j % 2 == 1 else 12.0
+    return u * 2.0 * dt / 45.0
 
 
 @numba.njit(cache=True)
 def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> None:
     """The linear machine over ``[t0, t0 + h)`` with the stationary voltage ``v_ab`` [V] constant
     and the speed held (:func:`_held_speed`): the flux by the matrix exponential (:func:`_flow`)
-    at ``n`` equal steps (``n`` a multiple of 4, each with ``rho dt <= NODE_SPAN``), the energy
-    and statistics integrands at the ``n + 1`` nodes by composite Boole's rule (degree 5),
+    at ``n`` equal steps (``n`` a multiple of 4, each with ``rho dt <= NODE_SPAN``; 2 for
+    ``rho h <= SIMPSON_SPAN``), the energy and statistics integrands at the ``n + 1`` nodes by
+    composite Boole's rule (exact to degree 5; Simpson's, degree 3, on the short intervals),
     the angle by ``w h``, the speed by :func:`_speed_after`. ``S_ab``, ``g_ab``: Clarke images
     of the pole states and current signs (dc-link power and on-state loss)."""
     fx = pl.fx
@@ -211,7 +218,7 @@ def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> Non
     r_d = pl.R * fx.a_d0
     r_q = pl.R * fx.a_q0
     rho = abs(w) + max(r_d, r_q)
-    n = 4 * max(1, int(math.ceil(rho * h / (4.0 * NODE_SPAN))))
+    n = 2 if rho * h <= SIMPSON_SPAN else 4 * max(1, int(math.ceil(rho * h / (4.0 * NODE_SPAN))))
     dt = h / n
     K = _taylor_terms(rho * dt)
     cr = math.cos(w * dt)
@@ -228,7 +235,7 @@ def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> Non
     p_dc = 0.0
     p_on = 0.0
     for j in range(n + 1):
-        wgt = _boole_weight(j, n) * 2.0 * dt / 45.0
+        wgt = _node_weight(j, n, dt)
         i_d = fx.a_d0 * y_d
         i_q = fx.a_q0 * l_q
         i_al = c * i_d - s * i_q
@@ -238,7 +245,7 @@ def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> Non
         xs[LAM_D] = y_d + fx.psi_f
         xs[LAM_Q] = l_q
         machine_rates(pl, xs, v_a, v_b, u_d, u_q, i_d, i_q, inverse_clarke_jit(i_al, i_be), w, T_L, rates)
-        for m in range(N_STATE):
+        for m in range(OMEGA, N_STATE):
             acc[m] += wgt * rates[m]
         p_dc += wgt * (S_ab[0] * i_al + S_ab[1] * i_be)
         p_on += wgt * (g_ab[0] * i_al + g_ab[1] * i_be)
