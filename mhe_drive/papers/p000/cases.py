@@ -10,7 +10,9 @@ the Table I parameter errors (``R -100 %, L_d +20 %, L_q +40 %, psi +10 %``) or 
 cases (``param_case``); the plant and the controller keep the nominal parameters. The case
 derives two of the observer's options: ``phase`` (the sensed phase) and, with
 ``dead_time_comp``, ``inverter_dv`` and ``inverter_band`` (the drive's inverter error,
-``(T_i / T_sw) V_dc + V_on`` and its current band).
+``(T_i / T_sw) V_dc + V_on`` and its current band). Every simulating kind takes ``inverter``,
+the drive's inverter field overrides (:mod:`mhe_drive.papers.inverter`; e.g. the switching
+model).
 
 Case kinds:
 
@@ -46,6 +48,7 @@ from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimator
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
+from mhe_drive.papers.inverter import inverter_param, with_inverter
 from mhe_drive.papers.options import build_estimator, estimator_params
 from mhe_drive.papers.p000 import figures
 from mhe_drive.papers.p000.identifiability import PARAMETERS as IDENTIFIABILITY
@@ -64,8 +67,9 @@ from mhe_drive.signals import rms_norm
 from mhe_drive.simulate import simulate
 
 
-def _drive(phases: tuple[int, ...]) -> DriveParameters:
-    d = drive_parameters(DRIVE)
+def _drive(phases: tuple[int, ...], inverter: Mapping[str, Any]) -> DriveParameters:
+    """The drive set with the sensed ``phases`` and the case's ``inverter`` overrides."""
+    d = with_inverter(drive_parameters(DRIVE), inverter)
     return replace(d, sensors=replace(d.sensors, phases=phases))
 
 
@@ -86,7 +90,7 @@ def _observer(drive: DriveParameters, p: Mapping[str, Any]) -> Estimator:
 def _check(p: Mapping[str, Any]) -> None:
     """Build the case's observer once, so a bad option combination is a ConfigError before
     anything runs (e.g. a ``gamma`` string other than the rule's name)."""
-    _observer(_drive((PHASE_NAMES.index(p["phase"]),)), p)
+    _observer(_drive((PHASE_NAMES.index(p["phase"]),), p["inverter"]), p)
 
 
 def _check_sensor_loss(p: Mapping[str, Any]) -> None:
@@ -122,7 +126,7 @@ def run_torque_step(
 ) -> CaseResult:
     """``i_q`` 0 -> ``i_q_step`` at ``settle`` [s] at ``speed_rpm`` imposed, currents from the
     observer: overshoot, 10-90 % rise time and 5 % settling time [samples] of ``i_q``."""
-    drive = _drive((PHASE_NAMES.index(p["phase"]),))
+    drive = _drive((PHASE_NAMES.index(p["phase"]),), p["inverter"])
     t_step = settle
     profile = _imposed_profile(
         "paper000-torque-step", speed_rpm, Table.steps(0.0, [(t_step, i_q_step)]), t_step + after
@@ -154,7 +158,7 @@ def run_speed_step(
 ) -> CaseResult:
     """Speed control ``rpm_from`` -> ``rpm_to`` at ``settle`` [s], no load, currents from the
     observer: speed overshoot [% of the step], 2 % settling time [samples], final error [rpm]."""
-    drive = _drive((PHASE_NAMES.index(p["phase"]),))
+    drive = _drive((PHASE_NAMES.index(p["phase"]),), p["inverter"])
     n_p = drive.motor.n_p
     w0, w1 = rpm_to_omega(rpm_from, n_p), rpm_to_omega(rpm_to, n_p)
     profile = Profile(
@@ -187,7 +191,7 @@ def run_speed_step(
 
 def run_low_speed(*, seed: int, duration: float, speed_rpm: float, i_q: float, **p: Any) -> CaseResult:
     """``i_q`` constant at ``speed_rpm`` imposed (000 Fig. 6), currents from the observer."""
-    drive = _drive((PHASE_NAMES.index(p["phase"]),))
+    drive = _drive((PHASE_NAMES.index(p["phase"]),), p["inverter"])
     profile = _imposed_profile("paper000-low-speed", speed_rpm, Table.constant(i_q), duration)
     res = _on_observer(drive, profile, p, seed)
     ss = samples_between(res, 0.25 * duration, duration)
@@ -200,7 +204,7 @@ def run_ripple(
     *, seed: int, settle: float, window: float, speed_rpm: float, i_q: float, **p: Any
 ) -> CaseResult:
     """Steady-state RMS current ripple at ``speed_rpm`` and ``i_q`` (000 Table II)."""
-    drive = _drive((PHASE_NAMES.index(p["phase"]),))
+    drive = _drive((PHASE_NAMES.index(p["phase"]),), p["inverter"])
     profile = _imposed_profile("paper000-ripple", speed_rpm, Table.constant(i_q), settle + window)
     res = _on_observer(drive, profile, p, seed)
     ss = samples_between(res, settle, settle + window)
@@ -216,7 +220,7 @@ def run_sensor_loss(
     controller switches to the observer's currents without stopping: control-error ripple
     before and after, recovery time to within twice the steady ripple (1 ms rolling RMS)."""
     lost_idx = tuple(PHASE_NAMES.index(c) for c in lost)
-    drive = _drive((0, 1, 2))
+    drive = _drive((0, 1, 2), p["inverter"])
     profile = _imposed_profile("paper000-sensor-loss", speed_rpm, Table.constant(i_q), t_loss + after)
     events = (SensorLoss(t_loss, lost_idx), FeedbackSwitch(t_loss, Feedback.CURRENT_OBSERVER))
     res = simulate(
@@ -266,6 +270,7 @@ def _observer_params(**extra: Param) -> dict[str, Param]:
         "dead_time_comp": Param(
             (bool,), False, "the observer adds the inverter's dead-time voltage error (inverter_dv)"
         ),
+        **inverter_param(),
     }
     params.update(extra)
     return params

@@ -7,7 +7,8 @@ controller takes angle and speed from the estimator. Every case kind runs the ``
 case's ``estimator_options``. With ``inverter_comp`` (the default) the case gives both
 estimators the drive's inverter voltage error to add to the commanded voltage: ``inverter_dv
 = (T_i / T_sw) V_dc + V_on`` (dead time and on-state drop) and its current band
-``inverter_band``.
+``inverter_band``. ``inverter`` replaces fields of the drive's inverter
+(:mod:`mhe_drive.papers.inverter`; e.g. the switching model).
 
 Case kinds:
 
@@ -49,6 +50,7 @@ from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
 from mhe_drive.experiments.simulation import RecordingEstimator, evaluate
+from mhe_drive.papers.inverter import inverter_param, with_inverter
 from mhe_drive.papers.options import build_estimator, estimator_params
 from mhe_drive.papers.p001 import figures
 from mhe_drive.papers.p001.reference import DRIVE
@@ -74,6 +76,11 @@ def derived_options(drive: DriveParameters, p: Mapping[str, Any], activity: bool
     return options
 
 
+def _drive(p: Mapping[str, Any]) -> DriveParameters:
+    """The drive set with the case's ``inverter`` overrides."""
+    return with_inverter(drive_parameters(DRIVE), p["inverter"])
+
+
 def _estimator_motor(drive: DriveParameters, p: Mapping[str, Any]) -> MotorParameters:
     m = drive.motor
     return replace(m, L_q=m.L_q * p.get("L_q_factor", 1.0), R=m.R * p.get("R_factor", 1.0))
@@ -87,11 +94,11 @@ def _estimator(drive: DriveParameters, p: Mapping[str, Any], activity: bool = Fa
 
 def _check(p: Mapping[str, Any]) -> None:
     """Build the case's estimator once: a bad option is a ConfigError before anything runs."""
-    _estimator(drive_parameters(DRIVE), p)
+    _estimator(_drive(p), p)
 
 
 def _check_outliers(p: Mapping[str, Any]) -> None:
-    _estimator(drive_parameters(DRIVE), p, activity=True)
+    _estimator(_drive(p), p, activity=True)
 
 
 def _closed_loop(
@@ -118,7 +125,7 @@ def _closed_loop(
 
 def run_horizon_sweep(*, seed: int, duration: float, zc_rpm: float, **p: Any) -> CaseResult:
     """001 Table II: the 001 profile sensorless; RMS angle error with and without the zero crossing."""
-    drive = drive_parameters(DRIVE)
+    drive = _drive(p)
     profile = get_profile("andersson2018-reversal")
     case, result, _ = _closed_loop(drive, profile, p, seed, duration)
     metrics = dict(case.metrics)
@@ -146,7 +153,7 @@ def _steady(drive: DriveParameters, rpm: float, duration: float, torque: float =
 
 def run_pll_bandwidth(*, seed: int, duration: float, rpm: float, **p: Any) -> CaseResult:
     """001 Fig. 8: no-load steady state at ``rpm`` imposed, sensorless."""
-    drive = drive_parameters(DRIVE)
+    drive = _drive(p)
     case, _, _ = _closed_loop(drive, _steady(drive, rpm, duration), p, seed, duration)
     return case
 
@@ -158,7 +165,7 @@ def run_sensitivity(
     *, seed: int, duration: float, profile: str, rpm: float, torque: float, **p: Any
 ) -> CaseResult:
     """001 Figs. 9-12: the estimator's ``L_q`` and ``R`` scaled by ``L_q_factor``, ``R_factor``."""
-    drive = drive_parameters(DRIVE)
+    drive = _drive(p)
     prof = (
         get_profile("andersson2018-reversal")
         if profile == "reversal"
@@ -177,7 +184,7 @@ def run_sensitivity(
 def run_torque_step(*, seed: int, duration: float, **p: Any) -> CaseResult:
     """001 Figs. 13-17: torque step no load -> 65 Nm at 0.1 s, 1000 rpm imposed, sensorless:
     RMS angle error before (from ``skip``) and 50 ms after the step, largest error in between."""
-    drive = drive_parameters(DRIVE)
+    drive = _drive(p)
     profile = get_profile("andersson2018-torque-step")
     case, result, _ = _closed_loop(drive, profile, p, seed, duration)
     t = result.t
@@ -245,7 +252,7 @@ def run_outliers(
     """Spikes and dropped frames in the estimator's currents; estimator alongside clean-sensor
     control. Per bound group (over every sample): ``active_fraction_<group>`` (a bound active at
     any stage of the window), ``active_newest_fraction_<group>`` (at the newest stage)."""
-    drive = drive_parameters(DRIVE)
+    drive = _drive(p)
     profile = get_profile("andersson2018-reversal")
     rng = np.random.default_rng([seed, 1])
     holder: list[CorruptedMeasurements] = []
@@ -281,6 +288,7 @@ def _params(**extra: Param) -> dict[str, Param]:
             "the estimator adds the drive's inverter voltage error (dead time, on-state drop)",
         ),
         "skip": Param((float,), 0.05, "start-up interval left out of the metrics [s]", low=0.0),
+        **inverter_param(),
     }
     params.update(extra)
     return params

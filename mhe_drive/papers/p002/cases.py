@@ -15,7 +15,8 @@ Every kind runs the ``direct`` estimator with the case's ``estimator_options``; 
 derives from the drive the speed normalization ``omega_base`` (the rated electrical speed
 ``Omega``) and, by ``compensation``, the estimator's ``compensate_resistance`` and
 ``inverter_drop`` (the drive's ``(T_i / T_sw) V_dc + V_on``). Error measures and the rise
-time: :mod:`mhe_drive.papers.p002.measures`.
+time: :mod:`mhe_drive.papers.p002.measures`. ``inverter`` replaces fields of the drive's
+inverter (:mod:`mhe_drive.papers.inverter`; e.g. the switching model).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.estimators.base import Estimate, Measurement
 from mhe_drive.estimators.direct import DirectEstimator
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
+from mhe_drive.papers.inverter import inverter_param, with_inverter
 from mhe_drive.papers.options import build_estimator, estimator_params
 from mhe_drive.papers.p002 import figures
 from mhe_drive.papers.p002.measures import (
@@ -84,8 +86,10 @@ class _Recorder:
         return e
 
 
-def _drive(noise_std: float) -> DriveParameters:
-    d = drive_parameters(DRIVE)
+def _drive(noise_std: float, inverter: Mapping[str, Any]) -> DriveParameters:
+    """The drive set with ``noise_std`` [A] on every current sensor and the case's ``inverter``
+    overrides."""
+    d = with_inverter(drive_parameters(DRIVE), inverter)
     return replace(d, sensors=replace(d.sensors, noise_std=(noise_std,) * 3))
 
 
@@ -108,7 +112,7 @@ def _estimator(drive: DriveParameters, p: Mapping[str, Any]) -> DirectEstimator:
 
 def _check(p: Mapping[str, Any]) -> None:
     """Build the case's estimator once: a bad option is a ConfigError before anything runs."""
-    _estimator(_drive(p["noise_std"]), p)
+    _estimator(_drive(p["noise_std"], p["inverter"]), p)
 
 
 def _run(
@@ -173,7 +177,7 @@ def _error_series(res: SimulationResult, rec: _Recorder) -> dict[str, np.ndarray
 
 def run_speed_control(*, seed: int, duration: float, **p: Any) -> CaseResult:
     """Closed-loop speed control of the Fig. 5 profile with the estimator in the loop."""
-    drive = _drive(p["noise_std"])
+    drive = _drive(p["noise_std"], p["inverter"])
     Omega = drive.rated.omega(drive.motor.n_p)
     res, rec = _run(drive, get_profile("preindl2020-speed"), p, seed, duration=duration)
     e_theta, e_omega = _errors(res)
@@ -205,7 +209,7 @@ def run_speed_control(*, seed: int, duration: float, **p: Any) -> CaseResult:
 
 def run_convergence(*, seed: int, speed_pu: float, error_pct: float, **p: Any) -> CaseResult:
     """10 % position error at 1 ms, 10 % speed error at 2 ms, both at 3 ms (002 Fig. 6)."""
-    drive = _drive(p["noise_std"])
+    drive = _drive(p["noise_std"], p["inverter"])
     Omega = drive.rated.omega(drive.motor.n_p)
     profile = replace(
         get_profile("preindl2020-convergence"),
@@ -250,7 +254,7 @@ def run_triangle(
 ) -> CaseResult:
     """Imposed zero-mean triangular speed at standstill (002 Fig. 7), estimator in the loop;
     gain and phase of the estimated speed's fundamental over the true one's."""
-    drive = _drive(p["noise_std"])
+    drive = _drive(p["noise_std"], p["inverter"])
     Omega = drive.rated.omega(drive.motor.n_p)
     profile = replace(
         get_profile("preindl2020-triangle"),
@@ -281,7 +285,7 @@ def _standstill(duration: float) -> Profile:
 
 def run_rho_sweep(*, seed: int, duration: float, **p: Any) -> CaseResult:
     """Errors at standstill with the selective filter at ``rho_min`` (002 Fig. 8)."""
-    drive = _drive(p["noise_std"])
+    drive = _drive(p["noise_std"], p["inverter"])
     Omega = drive.rated.omega(drive.motor.n_p)
     res, rec = _run(drive, _standstill(duration), p, seed)
     e_theta, e_omega = _errors(res)
@@ -301,7 +305,7 @@ def run_fir_sweep(
     plant is the same in both and the differential response is the filter's alone): a speed
     error injected at sample 60 and a position error 40 samples later.
     """
-    drive = _drive(p["noise_std"])
+    drive = _drive(p["noise_std"], p["inverter"])
     Omega = drive.rated.omega(drive.motor.n_p)
     res, rec = _run(drive, _standstill(duration), p, seed)
     e_theta, e_omega = _errors(res)
@@ -337,6 +341,7 @@ def _params(**extra: Param) -> dict[str, Param]:
         "feedback": Param(
             (str,), "sensorless", "controller feedback: estimator or sensors", choices=tuple(FEEDBACKS)
         ),
+        **inverter_param(),
     }
     common.update(extra)
     return common
