@@ -88,3 +88,13 @@ def with_inverter(drive: DriveParameters, overrides: Mapping[str, Any]) -> Drive
         return replace(drive, inverter=inverter)
     except ParameterError as exc:
         raise ConfigError(f"inverter.{_blamed(overrides)}: {exc}") from exc
+
+
+def inverter_label(params: Mapping[str, Any]) -> str:
+    """A case's inverter for tables and legends: the model (``"averaged"`` when the case sets
+    none), with ``T_sw`` [us] when the case sets it, e.g. ``"switching, T_sw = 50 us"``."""
+    overrides = params.get("inverter") or {}
+    label = str(overrides.get("model", "averaged"))
+    if "T_sw" in overrides:
+        label += f", T_sw = {1e6 * float(overrides['T_sw']):g} us"
+    return label

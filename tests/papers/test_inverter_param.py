@@ -155,3 +155,66 @@ def test_the_command_line_reports_a_bad_inverter_in_one_line(
 
 def test_the_module_names_every_field_it_accepts() -> None:
     assert "model" in inverter_module.FIELDS and "sample_at" in inverter_module.FIELDS
+
+
+def test_the_horizon_table_keeps_each_inverter_apart() -> None:
+    """Two inverters with the same horizons: one row per (inverter, N), statistics and the
+    relative column within each inverter, constraint activity averaged over seeds."""
+    pd = pytest.importorskip("pandas")
+    from mhe_drive.papers.p001.figures import horizon_table
+
+    rows, params = [], {}
+    for model, scale in (("switching", 2.0), ("averaged", 1.0)):
+        for N in (0, 2):
+            case = f"{model} N={N}"
+            params[case] = {
+                "estimator": "mhe" if N else "af-observer",
+                "estimator_options": {"N": N} if N else {},
+                "inverter": {"model": model},
+            }
+            for seed, v in enumerate((1.0, 3.0)):
+                rows.append(
+                    {"case": case, "seed": seed, "metric": "theta_err_rms_deg", "value": scale * v * (1 + N)}
+                )
+                if N:
+                    rows.append(
+                        {"case": case, "seed": seed, "metric": "active_fraction_x", "value": 0.1 * seed}
+                    )
+    t = horizon_table(pd.DataFrame(rows), params)
+    assert list(zip(t["inverter"], t["N"])) == [
+        ("switching", 0),
+        ("switching", 2),
+        ("averaged", 0),
+        ("averaged", 2),
+    ]
+    assert list(t["rms_mean_deg"]) == [4.0, 12.0, 2.0, 6.0]
+    assert list(t["rms_vs_observer_pct"]) == pytest.approx([0.0, 200.0, 0.0, 200.0])
+    assert t.loc[t["N"] == 2, "active_fraction_x_mean"].tolist() == pytest.approx([0.05, 0.05])
+
+
+def test_the_ripple_table_puts_the_papers_value_beside_ours() -> None:
+    pd = pytest.importorskip("pandas")
+    from mhe_drive.papers.p000.figures import ripple_table
+    from mhe_drive.papers.p000.reference import PAPER_TABLE_II
+
+    sub = pd.DataFrame(
+        {
+            "inverter": ["switching"] * 3,
+            "estimator": ["virtual-flux"] * 3,
+            "rho": [0.01, 0.01, 10.0],
+            "filter_metric": ["flux"] * 3,
+            "param_case": ["0.6Lq", "0.6Lq", "0.6Lq"],
+            "value": [0.1, 0.3, 0.5],
+        }
+    )
+    t = ripple_table(sub)
+    assert t["ripple_mean"].tolist() == pytest.approx([0.2, 0.5])
+    assert t["paper"].tolist() == [PAPER_TABLE_II["0.6Lq"][1], PAPER_TABLE_II["0.6Lq"][0]]
+    assert t["ratio_to_paper"].tolist() == pytest.approx([0.2 / 0.392, 0.5 / 0.289])
+
+
+def test_the_inverter_label_names_the_model_and_the_carrier() -> None:
+    from mhe_drive.papers.inverter import inverter_label
+
+    assert inverter_label({}) == "averaged" and inverter_label({"inverter": {}}) == "averaged"
+    assert inverter_label({"inverter": {"model": "switching", "T_sw": 5e-5}}) == "switching, T_sw = 50 us"

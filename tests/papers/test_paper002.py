@@ -168,7 +168,7 @@ def test_experiment_files_validate_in_full_and_quick_form(path: Path) -> None:
         config = load_experiment(path, quick=quick)
         assert config.kind.startswith("paper002.")
         assert config.expand()
-    assert len(EXPERIMENTS) == 5
+    assert len(EXPERIMENTS) == 6  # five paper figures, Fig. 9 also on the switching inverter
 
 
 def test_quick_rho_sweep_runs_and_draws_fig8(tmp_path: Path) -> None:

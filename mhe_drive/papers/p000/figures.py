@@ -14,6 +14,7 @@ import numpy as np
 from formulations.virtual_flux_analysis import singular_positions
 from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.experiments.figures import FigureInput, new_figure, save_png, slug
+from mhe_drive.papers.inverter import inverter_label
 from mhe_drive.papers.options import option
 from mhe_drive.papers.p000.reference import DRIVE, PARAM_CASES, paper_ripple
 
@@ -162,7 +163,8 @@ def _rho(value: Any) -> float:
 
 def _settings(data: FigureInput, table: Any) -> Any:
     """``table`` with the columns ``estimator``, ``rho``, ``filter_metric`` (NaN for the linear
-    observer) and ``param_case`` of each case, read from its parameters."""
+    observer), ``param_case`` and ``inverter`` (:func:`inverter_label`) of each case, read
+    from its parameters."""
     rows: dict[str, dict[str, Any]] = {}
     for case, p in data.params.items():
         flux = p.get("estimator") == "virtual-flux"
@@ -171,11 +173,27 @@ def _settings(data: FigureInput, table: Any) -> Any:
             "rho": _rho(option(p, "rho")) if flux else math.nan,
             "filter_metric": option(p, "filter_metric") if flux else "",
             "param_case": p.get("param_case"),
+            "inverter": inverter_label(p),
         }
     out = table[[c for c in ("case", "seed", "metric", "value") if c in table.columns]].copy()
-    for column in ("estimator", "rho", "filter_metric", "param_case"):
+    for column in ("estimator", "rho", "filter_metric", "param_case", "inverter"):
         out[column] = out["case"].map({case: row[column] for case, row in rows.items()})
     return out
+
+
+def ripple_table(sub: Any) -> Any:
+    """Ripple rows of :func:`_settings` as Table II: per (inverter, estimator, rho,
+    filter_metric, param_case) our mean and std over seeds [A], the paper's value and the ratio
+    ours / paper."""
+    keys = ["inverter", "estimator", "rho", "filter_metric", "param_case"]
+    grouped = sub.groupby(keys, dropna=False, sort=False)["value"]
+    frame = grouped.agg(ripple_mean="mean", ripple_std="std").reset_index()
+    frame["paper"] = [
+        paper_ripple(str(e), float(r) if math.isfinite(r) else 10.0, str(c))
+        for e, r, c in zip(frame["estimator"], frame["rho"], frame["param_case"])
+    ]
+    frame["ratio_to_paper"] = frame["ripple_mean"] / frame["paper"]
+    return frame
 
 
 def figure_table_ii(data: FigureInput) -> list[Path]:
@@ -184,7 +202,9 @@ def figure_table_ii(data: FigureInput) -> list[Path]:
     if sub.empty:
         return []
     cases = list(PARAM_CASES)
-    others = [c for c in ("estimator", "rho", "filter_metric") if sub[c].nunique(dropna=False) > 1]
+    others = [
+        c for c in ("inverter", "estimator", "rho", "filter_metric") if sub[c].nunique(dropna=False) > 1
+    ]
     fig, ax = new_figure(1, 1, width=8.0, height=3.6)
     groups = list(sub.groupby(others, dropna=False)) if others else [((), sub)]
     width = 0.8 / (len(groups) + 1)
@@ -201,12 +221,12 @@ def figure_table_ii(data: FigureInput) -> list[Path]:
         y = [paper_ripple(str(row["estimator"]), rho, c) for c in cases]
         ax[0, 0].plot(x + j * width, y, "k_", ms=10, mew=2, label="paper" if j == 0 else None)
     ax[0, 0].set_xticks(x + 0.4, cases, fontsize=8)
+    ripple_table(sub).to_csv(data.out_dir / "table2_ripple.csv", index=False)
     ax[0, 0].set_yscale("log")  # unstable cases reach hundreds of amperes
     ax[0, 0].set_ylabel("RMS current ripple [A]")
     ax[0, 0].legend(fontsize=7)
-    fig.suptitle(
-        "000 Table II analogue at 1400 rpm, 10 A (ours: sampled currents, averaged inverter)", fontsize=9
-    )
+    models = ", ".join(sorted(sub["inverter"].unique()))
+    fig.suptitle(f"000 Table II analogue at 1400 rpm, 10 A (ours: sampled currents; {models})", fontsize=9)
     return [save_png(fig, data.out_dir, "table2_ripple")]
 
 

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from mhe_drive.experiments.figures import FigureInput, new_figure, save_png
+from mhe_drive.papers.inverter import inverter_label
 from mhe_drive.papers.options import option
 from mhe_drive.papers.p001.reference import PAPER_TABLE_II
 
@@ -43,66 +44,87 @@ def _cases(data: FigureInput) -> list[tuple[str, Mapping[str, Any]]]:
     return [(case, data.params[case]) for case in dict.fromkeys(data.table["case"]) if case in data.params]
 
 
+def _horizon_row(N: int, group: Any) -> dict[str, Any]:
+    """One row of :func:`horizon_table`: the metrics of the cases of horizon ``N`` of one inverter."""
+    g = group.groupby("metric")["value"]
+    mean, std, med = g.mean(), g.std(ddof=1), g.median()
+    paper = PAPER_TABLE_II.get(int(N), (math.nan,) * 3)
+    row = {
+        "N": int(N),
+        "rms_mean_deg": mean.get("theta_err_rms_deg", math.nan),
+        "rms_std_deg": std.get("theta_err_rms_deg", math.nan),
+        "rms_nozc_mean_deg": mean.get("theta_err_rms_nozc_deg", math.nan),
+        "turnaround_median_us": med.get("turnaround_median_us", math.nan),
+        "paper_rms_deg": paper[0],
+        "paper_std_deg": paper[1],
+        "paper_tat_us": paper[2],
+    }
+    for metric in sorted(m for m in mean.index if str(m).startswith("active_fraction_")):
+        row[f"{metric}_mean"] = mean[metric]
+    return row
+
+
 def horizon_table(table: Any, params: Mapping[str, Mapping[str, Any]]) -> Any:
-    """Our Table II beside the paper's: per horizon ``N`` (:func:`horizon` of each case's
-    ``params``), mean and std over seeds of the RMS error (with and without the zero crossing),
-    median turnaround, and the paper's values; relative columns against the observer (N = 0)."""
+    """Our Table II beside the paper's: per inverter (:func:`inverter_label`) and horizon ``N``
+    (:func:`horizon` of each case's ``params``), mean and std over seeds of the RMS error (with
+    and without the zero crossing), median turnaround, mean constraint activity
+    (``active_fraction_<kind>_mean``, where the MHE records it) and the paper's values;
+    relative columns against the observer (N = 0) of the same inverter."""
     import pandas as pd
 
-    rows = []
-    sub = table[table["metric"].isin(["theta_err_rms_deg", "theta_err_rms_nozc_deg", "turnaround_median_us"])]
-    sub = sub.assign(N=sub["case"].map({case: horizon(p) for case, p in params.items()}))
-    ref = None
-    for N, group in sorted(sub.groupby("N"), key=lambda kv: (kv[0] != 0, kv[0])):
-        g = group.groupby("metric")["value"]
-        mean, std, med = g.mean(), g.std(ddof=1), g.median()
-        paper = PAPER_TABLE_II.get(int(N), (math.nan,) * 3)
-        row = {
-            "N": int(N),
-            "rms_mean_deg": mean.get("theta_err_rms_deg", math.nan),
-            "rms_std_deg": std.get("theta_err_rms_deg", math.nan),
-            "rms_nozc_mean_deg": mean.get("theta_err_rms_nozc_deg", math.nan),
-            "turnaround_median_us": med.get("turnaround_median_us", math.nan),
-            "paper_rms_deg": paper[0],
-            "paper_std_deg": paper[1],
-            "paper_tat_us": paper[2],
-        }
-        if int(N) == 0:
-            ref = row
-        rows.append(row)
-    frame = pd.DataFrame(rows)
-    if ref is not None:
-        frame["rms_vs_observer_pct"] = 100 * (frame["rms_mean_deg"] / ref["rms_mean_deg"] - 1)
-        frame["paper_vs_observer_pct"] = 100 * (frame["paper_rms_deg"] / PAPER_TABLE_II[0][0] - 1)
-    return frame
+    metrics = ["theta_err_rms_deg", "theta_err_rms_nozc_deg", "turnaround_median_us"]
+    sub = table[table["metric"].isin(metrics) | table["metric"].str.startswith("active_fraction_")]
+    sub = sub.assign(
+        N=sub["case"].map({case: horizon(p) for case, p in params.items()}),
+        inverter=sub["case"].map({case: inverter_label(p) for case, p in params.items()}),
+    )
+    frames = []
+    for model, by_model in sub.groupby("inverter", sort=False):
+        rows = [
+            _horizon_row(int(N), group)
+            for N, group in sorted(by_model.groupby("N"), key=lambda kv: (kv[0] != 0, kv[0]))
+        ]
+        frame = pd.DataFrame(rows)
+        frame.insert(0, "inverter", model)
+        ref = frame[frame["N"] == 0]
+        if not ref.empty:
+            frame["rms_vs_observer_pct"] = 100 * (frame["rms_mean_deg"] / ref["rms_mean_deg"].iloc[0] - 1)
+            frame["paper_vs_observer_pct"] = 100 * (frame["paper_rms_deg"] / PAPER_TABLE_II[0][0] - 1)
+        frames.append(frame)
+    return pd.concat(frames, ignore_index=True)
 
 
 def figure_horizon_sweep(data: FigureInput) -> list[Path]:
-    """Table II / Figs. 6-7 analogue: mean RMS error +- one std vs N, ours and the paper's;
-    turnaround; the table itself as ``table_ii.csv``."""
+    """Table II / Figs. 6-7 analogue: mean RMS error +- one std vs N, ours (one set of curves
+    per inverter model) and the paper's; turnaround; the table itself as ``table_ii.csv``."""
     if not (data.table["metric"] == "theta_err_rms_deg").any():
         return []
     frame = horizon_table(data.table, data.params)
     data.out_dir.mkdir(parents=True, exist_ok=True)
     frame.to_csv(data.out_dir / "table_ii.csv", index=False)
-    mhe = frame[frame["N"] > 0]
-    obs = frame[frame["N"] == 0]
+    models = list(dict.fromkeys(frame["inverter"]))
     fig, ax = _figure(1, 2, width=4.2, height=3.0)
-    a = ax[0, 0]
-    a.errorbar(
-        mhe["N"], mhe["rms_mean_deg"], yerr=mhe["rms_std_deg"], marker="o", capsize=3, label="MHE (ours)"
-    )
-    a.plot(mhe["N"], mhe["rms_nozc_mean_deg"], "s--", label="MHE, no zero crossing")
-    a.plot(mhe["N"], mhe["paper_rms_deg"], "k^:", label="MHE (paper)")
-    if not obs.empty:
-        a.axhline(float(obs["rms_mean_deg"].iloc[0]), color="C3", label="observer (ours)")
-        a.axhline(PAPER_TABLE_II[0][0], color="C3", ls=":", label="observer (paper)")
+    a, b = ax[0, 0], ax[0, 1]
+    for j, model in enumerate(models):
+        rows = frame[frame["inverter"] == model]
+        mhe, obs = rows[rows["N"] > 0], rows[rows["N"] == 0]
+        tag = f" ({model})" if len(models) > 1 else " (ours)"
+        color = f"C{2 * j}"
+        a.errorbar(
+            mhe["N"], mhe["rms_mean_deg"], yerr=mhe["rms_std_deg"], marker="o", capsize=3,
+            color=color, label="MHE" + tag,
+        )  # fmt: skip
+        a.plot(mhe["N"], mhe["rms_nozc_mean_deg"], "s--", color=color, label="MHE, no zero crossing" + tag)
+        if not obs.empty:
+            a.axhline(float(obs["rms_mean_deg"].iloc[0]), color=f"C{2 * j + 1}", label="observer" + tag)
+        b.plot(mhe["N"], mhe["turnaround_median_us"], "o-", color=color, label="median" + tag)
+    paper = frame[(frame["N"] > 0) & (frame["inverter"] == models[0])]
+    a.plot(paper["N"], paper["paper_rms_deg"], "k^:", label="MHE (paper)")
+    a.axhline(PAPER_TABLE_II[0][0], color="k", ls=":", lw=0.8, label="observer (paper)")
     a.set_xlabel("horizon N")
     a.set_ylabel("mean RMS angle error [el. deg]")
-    a.legend(fontsize=7)
-    b = ax[0, 1]
-    b.plot(mhe["N"], mhe["turnaround_median_us"], "o-", label="ours (median)")
-    b.plot(mhe["N"], mhe["paper_tat_us"], "k^:", label="paper")
+    a.legend(fontsize=6)
+    b.plot(paper["N"], paper["paper_tat_us"], "k^:", label="paper")
     b.set_xlabel("horizon N")
     b.set_ylabel("turnaround [us]")
     b.legend(fontsize=7)
