@@ -27,7 +27,7 @@ from mhe_drive.experiments.cases import Param
 FIELDS: tuple[str, ...] = tuple(f.name for f in fields(InverterParameters))
 
 #: Fields that are strings (the others are numbers).
-_TEXT_FIELDS = ("model", "update", "sample_at")
+_TEXT_FIELDS = ("model", "update", "sample_at", "integrator")
 
 #: The keys that decide whether the sample period fits the switching model's carrier.
 _CARRIER_KEYS = ("T_sw", "update", "model")

@@ -111,7 +111,9 @@ def reference(
         for t0, t1, v in pieces:
             stops = [t0, t_k + delay, t1] if delay > 0 and t0 < t_k + delay < t1 else [t0, t1]
             for a, b in zip(stops[:-1], stops[1:]):
-                sol = solve_ivp(_rates(drive, theta0, omega, v), (a, b), y, method="DOP853", rtol=1e-12, atol=1e-15)
+                sol = solve_ivp(
+                    _rates(drive, theta0, omega, v), (a, b), y, method="DOP853", rtol=1e-12, atol=1e-15
+                )
                 y = sol.y[:, -1]
                 if delay > 0 and math.isclose(b, t_k + delay, rel_tol=0, abs_tol=1e-15):
                     at.append(_currents(drive, theta0 + omega * b, y[:2])[1])
@@ -236,3 +238,15 @@ def test_zero_adc_delay_changes_nothing() -> None:
     a = simulate(d, profile, duration=0.002, seed=2)
     b = simulate(replace(d, inverter=replace(d.inverter, adc_delay=0.0)), profile, duration=0.002, seed=2)
     assert np.array_equal(a.i_abc_meas, b.i_abc_meas)
+
+
+def test_paper_inverter_tables_take_the_integrator_and_the_adc_delay() -> None:
+    from mhe_drive.errors import ConfigError
+    from mhe_drive.papers.inverter import with_inverter
+
+    d = with_inverter(preindl2020(), {"integrator": "rk4", "adc_delay": 2e-6})
+    assert (d.inverter.integrator, d.inverter.adc_delay) == ("rk4", 2e-6)
+    with pytest.raises(ConfigError, match=r"^inverter\.adc_delay: .*must be < Ts"):
+        with_inverter(preindl2020(), {"adc_delay": 1e-3})
+    with pytest.raises(ConfigError, match=r"^inverter\.integrator"):
+        with_inverter(preindl2020(), {"integrator": 4})

@@ -17,7 +17,7 @@ from mhe_drive.experiments.config import load_experiment
 from mhe_drive.experiments.figures import FigureInput
 from mhe_drive.papers.p000 import figures
 from mhe_drive.papers.p000.cases import CASE_KINDS
-from mhe_drive.papers.p000.measures import recovery_time, ripple
+from mhe_drive.papers.p000.measures import continuous_ripple, recovery_time, ripple
 from mhe_drive.papers.p000.reference import PAPER_TABLE_II, PARAM_CASES, observer_motor, paper_ripple
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -99,6 +99,42 @@ def test_ripple_and_recovery_measures() -> None:
     assert recovery_time(err, 50e-6, 0.05, window=20) == pytest.approx((59 + 20) * 50e-6)
     assert recovery_time(err[60:], 50e-6, 0.05, window=20) == 0.0
     assert math.isinf(recovery_time(np.ones((100, 2)), 50e-6, 0.05, window=20))
+
+
+def test_continuous_ripple_from_per_sample_statistics() -> None:
+    """``i_d = A cos(w t)``, ``i_q = B`` with 2.5 periods of ``w`` per sample (sampled at
+    ``t_k`` the ripple would alias) over a whole number of periods: the RMS about the mean is
+    ``A / sqrt(2)``, from the closed-form per-sample means and mean squares."""
+    Ts, A, B, w = 50e-6, 0.7, 10.0, 2 * np.pi * 2.5 / 50e-6
+    t = np.arange(401) * Ts
+    s1, s2 = np.sin(w * t), np.sin(2 * w * t)
+    mean_d = A * np.diff(s1) / (w * Ts)
+    ms_d = 0.5 * A**2 * (1.0 + np.diff(s2) / (2 * w * Ts))
+    mean = np.column_stack([mean_d, np.full(400, B)])
+    ms = np.column_stack([ms_d, np.full(400, B * B)])
+
+    class Stats:
+        i_dq_mean = mean
+        i_dq_ripple_ms = np.sum(ms - mean**2, axis=1)
+
+    assert continuous_ripple(Stats(), slice(0, 400)) == pytest.approx(A / math.sqrt(2), rel=1e-12)
+    assert continuous_ripple(Stats(), slice(0, 2)) == pytest.approx(A / math.sqrt(2), rel=1e-12)
+
+
+def test_ripple_case_reports_the_continuous_ripple() -> None:
+    """Averaged inverter: the continuous current is the smooth trajectory, its ripple the
+    sampled one to 1 % (measured 0.1869 and 0.1877 A). Switching inverter (T_sw = Ts = 50 us,
+    single update): the sampled ripple stays near the averaged model's (measured 0.181 A:
+    regular sampling cancels the PWM ripple) while the continuous one holds the PWM ripple, a
+    part ``sqrt(continuous^2 - sampled^2)`` of about 0.08 A (measured 0.083 A; a triangle of
+    ``V_dc T_sw / (8 L) ~ 0.4 A`` peak to peak would give 0.12 A per phase at most)."""
+    averaged = run("ripple", settle=0.02, window=0.005, inverter={"model": "averaged", "T_sw": 5e-5}).metrics
+    inverter = {"model": "switching", "T_sw": 5e-5, "update": "single"}
+    switching = run("ripple", settle=0.02, window=0.005, inverter=inverter).metrics
+    assert averaged["ripple_continuous"] == pytest.approx(averaged["ripple"], rel=0.01)
+    assert switching["ripple"] == pytest.approx(averaged["ripple"], rel=0.1)
+    pwm = math.sqrt(switching["ripple_continuous"] ** 2 - switching["ripple"] ** 2)
+    assert 0.05 < pwm < 0.12
 
 
 def test_steps_with_table_i_errors_are_stable_for_both_rho() -> None:

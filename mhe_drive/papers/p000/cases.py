@@ -23,7 +23,9 @@ Case kinds:
 - ``speed_step`` -- Fig. 7: speed control 600 -> 800 rpm, free mechanics, no load.
 - ``low_speed`` -- Fig. 6: ``i_q = 10 A`` at 20 rpm (imposed).
 - ``ripple`` -- Table II: steady-state RMS current ripple at 1400 rpm and 10 A for the
-  parameter cases (:func:`mhe_drive.papers.p000.measures.ripple`).
+  parameter cases (:func:`mhe_drive.papers.p000.measures.ripple`, of the sampled currents);
+  ``ripple_continuous`` the same RMS of the continuous current, PWM ripple included on the
+  switching inverter (:func:`mhe_drive.papers.p000.measures.continuous_ripple`).
 - ``sensor_loss`` -- the drive keeps three sensors and runs the observer alongside; at
   ``t_loss`` two sensors fail and the controller switches to the observer's currents.
 
@@ -55,6 +57,7 @@ from mhe_drive.papers.p000.identifiability import PARAMETERS as IDENTIFIABILITY
 from mhe_drive.papers.p000.identifiability import PHASE_NAMES, run_identifiability
 from mhe_drive.papers.p000.measures import (
     common_metrics,
+    continuous_ripple,
     estimated_dq,
     recovery_time,
     samples_between,
@@ -210,6 +213,7 @@ def run_ripple(
     ss = samples_between(res, settle, settle + window)
     metrics = common_metrics(res, ss)
     metrics["stable"] = stable(res, ss, drive.control.i_max)
+    metrics["ripple_continuous"] = continuous_ripple(res, ss)
     return CaseResult(metrics, trace_series(res))
 
 

@@ -1,10 +1,12 @@
 r"""Paper 000's measures of a closed-loop run: ripple, estimation error, stability, recovery.
 
 Ripple (Table II): ``sqrt(mean |i_dq - mean(i_dq)|^2)`` of the true sampled currents over
-the steady-state window [A]. Current errors are estimate minus truth in the rotor frame [A];
-RMS values of two-axis errors are :func:`mhe_drive.signals.rms_norm` (the RMS of the vector
-norm). Times are counted in samples (Ts = 50 us) so that equal values over seeds average
-exactly.
+the steady-state window [A]; :func:`continuous_ripple` is the same RMS of the continuous
+current (with its PWM ripple, which regular sampling cancels to first order in the sampled
+currents), from the simulation's per-sample statistics. Current errors are estimate minus
+truth in the rotor frame [A]; RMS values of two-axis errors are
+:func:`mhe_drive.signals.rms_norm` (the RMS of the vector norm). Times are counted in samples
+(Ts = 50 us) so that equal values over seeds average exactly.
 """
 
 from __future__ import annotations
@@ -22,6 +24,20 @@ from mhe_drive.simulate import SimulationResult
 def ripple(i_dq: np.ndarray) -> float:
     """``sqrt(mean |i_dq - mean(i_dq)|^2)`` [A] of currents ``i_dq`` (shape ``(n, 2)``)."""
     return rms_norm(i_dq - i_dq.mean(axis=0))
+
+
+def continuous_ripple(res: SimulationResult, samples: slice) -> float:
+    r"""RMS of the continuous ``i_dq(t)`` about its own mean over the window of ``samples`` [A]:
+    ``sqrt((1/T) int |i_dq - mean(i_dq)|^2 dt)``, ``T`` the window's length.
+
+    From the per-sample statistics of the result (``i_dq_mean``, ``i_dq_ripple_ms``; samples of
+    equal length): the mean square about the window's mean is the samples' mean of each
+    sample's mean square about its own mean plus ``|i_dq_mean_k - mean|^2``. On the switching
+    inverter this holds the PWM ripple; on the averaged one, the smooth trajectory's variation.
+    """
+    mean_k = res.i_dq_mean[samples]
+    spread = np.sum((mean_k - mean_k.mean(axis=0)) ** 2, axis=1)
+    return float(math.sqrt(np.mean(res.i_dq_ripple_ms[samples] + spread)))
 
 
 def recovery_time(err: np.ndarray, Ts: float, level: float, window: int) -> float:
