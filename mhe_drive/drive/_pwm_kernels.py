@@ -118,22 +118,23 @@ def _midpoint(pl, x, v_a, v_b, S, g, t0, h, tables, work, ps) -> None:
 
 
 @numba.njit(cache=True)
-def _held_speed(pl, x, t0, h, tables) -> tuple[float, float]:
-    """The speed [rad/s] held over an interval of ``h`` [s] on the exact path, and the load
-    torque [N m] there: an imposed speed's value at the midpoint (its mean on a linear piece); a
-    free shaft's speed predicted at the midpoint from the torques at the start,
-    ``omega + (h/2) domega/dt``. The load is its midpoint value (its mean on a linear piece)."""
+def _held_speed(pl, x, t0, h, tables) -> tuple[float, float, float]:
+    """The speed [rad/s] held over an interval of ``h`` [s] on the exact path, the load torque
+    [N m] there and the acceleration at the start [rad/s^2]: an imposed speed's value at the
+    midpoint (its mean on a linear piece; acceleration 0: the held frame is the rotor's); a free
+    shaft's speed predicted at the midpoint, ``omega + (h/2) domega/dt``, from the torques at
+    the start. The load is its midpoint value (its mean on a linear piece)."""
     load, speed = tables
     tm = t0 + 0.5 * h
     jl = table_segment(load, tm)
     T_L = table_value(load, jl, tm)
     if pl.imposed:
-        return table_value(speed, table_segment(speed, tm), tm), T_L
+        return table_value(speed, table_segment(speed, tm), tm), T_L, 0.0
     i_d, i_q = current_from_flux(pl.fx, x[LAM_D], x[LAM_Q])
     T_e = electromagnetic_torque(pl.n_p, x[LAM_D], x[LAM_Q], i_d, i_q)
     w0 = x[OMEGA]
     rate = pl.n_p / pl.J_m * (T_e - table_value(load, jl, t0)) - pl.B / pl.J_m * w0
-    return w0 + 0.5 * h * rate, T_L
+    return w0 + 0.5 * h * rate, T_L, rate
 
 
 @numba.njit(cache=True)
@@ -205,16 +206,59 @@ def _node_weight(j: int, n: int, dt: float) -> float:
 
 
 @numba.njit(cache=True)
+def _interval_end(pl, x, lam_d, lam_q, w, h, th2, acc, t0, tables) -> None:
+    """The end of an interval ``h`` [s] of the exact path from the flux ``lambda_dq`` [Wb] found
+    in the frame turning at the held speed ``w``, the quadratures ``acc`` (energies, statistics)
+    and ``th2 = int_0^h (h - t) domega/dt dt``: the speed by :func:`_speed_after`; an imposed
+    speed's angle advances by ``w h`` (exact on a linear piece); a free shaft's by its speed's
+    own integral ``omega_0 h + th2``, the stationary flux kept (``lambda_dq`` turned into the
+    frame of that angle, ``delta`` from the held one's) and the work ``T_e delta / n_p`` of
+    that turn added to ``E_mech``."""
+    for m in (E_IN, E_CU, E_MECH, Q_A, Q_B, Q_C, Q_D, Q_Q, S_A, S_B, S_C, S_D, S_Q):
+        x[m] += acc[m]
+    delta = 0.0 if pl.imposed else (x[OMEGA] - w) * h + th2
+    if delta != 0.0:
+        i_d, i_q = current_from_flux(pl.fx, lam_d, lam_q)
+        x[E_MECH] += electromagnetic_torque(pl.n_p, lam_d, lam_q, i_d, i_q) * delta / pl.n_p
+        lam_d, lam_q = park_jit(delta, lam_d, lam_q)
+    x[LAM_D] = lam_d
+    x[LAM_Q] = lam_q
+    x[THETA] += w * h + delta
+    x[OMEGA] = _speed_after(pl, x[OMEGA], w, acc[OMEGA], t0, h, tables)
+
+
+@numba.njit(cache=True)
+def _node_rates(pl, xs, lam_d, lam_q, c, s, eps, v_a, v_b, w, T_L, rates) -> tuple[float, float]:
+    """``rates = dx/dt`` at a point of the exact path whose flux ``lambda_dq`` [Wb] is in the held
+    frame (angle cosine and sine ``c``, ``s``) and whose rotor lags that frame by ``eps`` [rad]
+    (small): the flux turned into the rotor's frame, then :func:`machine_rates` (``xs``
+    carries the speed); returns the alpha-beta current [A]."""
+    ce = 1.0 - 0.5 * eps * eps
+    xs[LAM_D] = ce * lam_d - eps * lam_q
+    xs[LAM_Q] = ce * lam_q + eps * lam_d
+    c_r = ce * c + eps * s
+    s_r = ce * s - eps * c
+    i_d, i_q = current_from_flux(pl.fx, xs[LAM_D], xs[LAM_Q])
+    i_al = c_r * i_d - s_r * i_q
+    i_be = s_r * i_d + c_r * i_q
+    v_d = c_r * v_a + s_r * v_b
+    v_q = -s_r * v_a + c_r * v_b
+    machine_rates(pl, xs, v_a, v_b, v_d, v_q, i_d, i_q, inverse_clarke_jit(i_al, i_be), w, T_L, rates)
+    return i_al, i_be
+
+
+@numba.njit(cache=True)
 def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> None:
     """The linear machine over ``[t0, t0 + h)`` with the stationary voltage ``v_ab`` [V] constant
-    and the speed held (:func:`_held_speed`): the flux by the matrix exponential (:func:`_flow`)
+    and the speed held (:func:`_held_speed`; a free shaft's rotor read at its predicted angle,
+    ``eps`` behind the held frame): the flux by the matrix exponential (:func:`_flow`)
     at ``n`` equal steps (``n`` a multiple of 4, each with ``rho dt <= NODE_SPAN``; 2 for
     ``rho h <= SIMPSON_SPAN``), the energy and statistics integrands at the ``n + 1`` nodes by
     composite Boole's rule (exact to degree 5; Simpson's, degree 3, on the short intervals),
-    the angle by ``w h``, the speed by :func:`_speed_after`. ``S_ab``, ``g_ab``: Clarke images
-    of the pole states and current signs (dc-link power and on-state loss)."""
+    the angle and the speed by :func:`_interval_end`. ``S_ab``, ``g_ab``: Clarke images of the
+    pole states and current signs (dc-link power and on-state loss)."""
     fx = pl.fx
-    w, T_L = _held_speed(pl, x, t0, h, tables)
+    w, T_L, wdot0 = _held_speed(pl, x, t0, h, tables)
     r_d = pl.R * fx.a_d0
     r_q = pl.R * fx.a_q0
     rho = abs(w) + max(r_d, r_q)
@@ -231,35 +275,29 @@ def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> Non
     acc = work[1]
     xs = work[4]
     acc[:] = 0.0
-    xs[OMEGA] = w
+    w0 = x[OMEGA]
     p_dc = 0.0
     p_on = 0.0
+    th2 = 0.0
     for j in range(n + 1):
         wgt = _node_weight(j, n, dt)
-        i_d = fx.a_d0 * y_d
-        i_q = fx.a_q0 * l_q
-        i_al = c * i_d - s * i_q
-        i_be = s * i_d + c * i_q
         u_d = c * v_a + s * v_b
         u_q = -s * v_a + c * v_b
-        xs[LAM_D] = y_d + fx.psi_f
-        xs[LAM_Q] = l_q
-        machine_rates(pl, xs, v_a, v_b, u_d, u_q, i_d, i_q, inverse_clarke_jit(i_al, i_be), w, T_L, rates)
+        # a free shaft's rotor lags the held frame by eps = wdot0 t (h - t) / 2
+        eps = 0.5 * wdot0 * j * dt * (h - j * dt)
+        xs[OMEGA] = w0 + wdot0 * j * dt  # a free shaft's speed there (E_mech, friction)
+        i_al, i_be = _node_rates(pl, xs, y_d + fx.psi_f, l_q, c, s, eps, v_a, v_b, w, T_L, rates)
         for m in range(OMEGA, N_STATE):
             acc[m] += wgt * rates[m]
         p_dc += wgt * (S_ab[0] * i_al + S_ab[1] * i_be)
         p_on += wgt * (g_ab[0] * i_al + g_ab[1] * i_be)
+        th2 += wgt * (h - j * dt) * rates[OMEGA]
         if j < n:
             y_d, l_q = _flow(y_d, l_q, u_d, u_q, w, r_d, r_q, w * fx.psi_f, dt, K)
             c, s = c * cr - s * sr, s * cr + c * sr
-    x[LAM_D] = y_d + fx.psi_f
-    x[LAM_Q] = l_q
-    for m in (E_IN, E_CU, E_MECH, Q_A, Q_B, Q_C, Q_D, Q_Q, S_A, S_B, S_C, S_D, S_Q):
-        x[m] += acc[m]
+    _interval_end(pl, x, y_d + fx.psi_f, l_q, w, h, th2, acc, t0, tables)
     x[U_A] += v_a * h
     x[U_B] += v_b * h
-    x[THETA] += w * h
-    x[OMEGA] = _speed_after(pl, x[OMEGA], w, acc[OMEGA], t0, h, tables)
     ps[PS_EDC] += 1.5 * pl.inv.V_dc * p_dc
     ps[PS_EON] += 1.5 * pl.inv.V_on * p_on
 

@@ -24,13 +24,16 @@ round-off (the first dropped term below 1e-18 of the state) over ``n`` equal ste
 ``rho h/n <= 0.05`` (``rho = |w| + R/min(L_d, L_q)``); the energies and the current statistics
 are integrated at those ``n + 1`` points of the exact trajectory by composite Boole's rule
 (``n`` a multiple of 4; Simpson's with ``n = 2`` on the intervals with ``rho h <= 2e-3``, the
-dead times). The angle advances by ``w h``. The held speed: an imposed speed's value at the
-interval's midpoint (exact on a linear piece of the table, so the angle is exact there); a
-free shaft's speed predicted at the midpoint from the torques at the start,
-``omega + (h/2) domega/dt`` (second order in the angle). The free shaft's speed at the end is
-the exact solution of ``J_m domega_m/dt = T_e - T_L - B omega_m`` with the interval's mean
-``T_e`` (from the quadrature) and ``T_L`` held. With an imposed constant speed the path is
-exact to round-off. The saturated flux map (and ``integrator = "rk4"``) takes RK4 steps no
+dead times). The held speed: an imposed speed's value at the interval's midpoint (exact on a
+linear piece of the table; the angle advances by ``w h``), so with an imposed constant speed
+the path is exact to round-off. A free shaft's speed predicted at the midpoint from the
+torques at the start, ``omega_0 + (h/2) domega/dt``, the rotor inside the interval taken at
+``theta_0 + omega_0 t + domega/dt t^2/2`` (the flux turned into that frame before the
+currents and torque are read); at the end the speed solves ``J_m domega_m/dt = T_e - T_L -
+B omega_m`` exactly with the interval's mean torques held, the angle is the speed's own
+integral (by the same quadrature), and the flux is turned into that frame (stationary flux
+kept, the turn's work ``T_e delta / n_p`` booked to ``E_mech``): as accurate as RK4, not
+exact. The saturated flux map (and ``integrator = "rk4"``) takes RK4 steps no
 longer than ``Ts/n_sub`` (one per interval for the linear map under ``"rk4"``, the earlier
 integrator; one midpoint step on intervals shorter than 5 % of that bound), the statistics
 and energies integrated as states by the same steps.

@@ -250,3 +250,25 @@ def test_paper_inverter_tables_take_the_integrator_and_the_adc_delay() -> None:
         with_inverter(preindl2020(), {"adc_delay": 1e-3})
     with pytest.raises(ConfigError, match=r"^inverter\.integrator"):
         with_inverter(preindl2020(), {"integrator": 4})
+
+
+def test_free_shaft_holds_the_speed_to_the_accuracy_of_the_earlier_integrator() -> None:
+    """A free shaft (speed control, a 15 A transient): the exact path holds the speed over each
+    interval, an approximation. Against RK4 in steps of Ts/128 (the saturated map's path, forced
+    by a negligible saturation), the sampled currents agree to 1e-6 A (measured 3.7e-7 A; the
+    rk4 integrator's 5.6e-7 A) and the speed to 1e-5 rad/s (measured 4.1e-6; rk4's 1.7e-6)."""
+    from mhe_drive.drive.parameters import SaturationParameters
+
+    d = preindl2020().ideal()
+    d = replace(d, Ts=d.inverter.T_sw, control=replace(d.control, V_hf=0.0))
+    profile = get_profile("preindl2020-speed")
+
+    def run(drive: DriveParameters, **inverter):
+        inv = replace(drive.inverter, model="switching", update="single", sample_at="valley", **inverter)
+        return simulate(replace(drive, inverter=inv), profile, duration=0.02)
+
+    fine = run(replace(d, saturation=SaturationParameters(a_dd=1e-30), n_sub=128))
+    exact = run(d)
+    assert np.abs(fine.i_dq).max() > 10.0
+    assert np.abs(exact.i_dq - fine.i_dq).max() < 1e-6
+    assert np.abs(exact.omega - fine.omega).max() < 1e-5
