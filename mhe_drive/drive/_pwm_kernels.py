@@ -18,7 +18,6 @@ import numba
 import numpy as np
 
 from mhe_drive.drive.kernels import (
-    E_CU,
     E_IN,
     E_MECH,
     LAM_D,
@@ -27,15 +26,6 @@ from mhe_drive.drive.kernels import (
     N_WORK,
     OMEGA,
     Q_A,
-    Q_B,
-    Q_C,
-    Q_D,
-    Q_Q,
-    S_A,
-    S_B,
-    S_C,
-    S_D,
-    S_Q,
     THETA,
     U_A,
     U_B,
@@ -167,27 +157,43 @@ def _taylor_terms(rho_dt: float) -> int:
 
 
 @numba.njit(cache=True)
-def _flow(y_d, l_q, u_d, u_q, w, r_d, r_q, w_psi, dt, K) -> tuple[float, float]:
-    r"""The flux ``(lambda_d - psi_f, lambda_q)`` after ``dt`` [s]: ``e^{M dt} z`` for
-    ``z = (lambda_d - psi_f, lambda_q, v_d, v_q, 1)`` of the linear machine in the rotor frame
-    with the speed ``w`` held and the stationary voltage constant (``dv_dq/dt = -w J v_dq``),
-    by ``K`` terms of its Taylor series (``r_d = R/L_d``, ``r_q = R/L_q``, ``w_psi = w psi_f``)."""
-    t_y = y_d
-    t_l = l_q
-    t_u = u_d
-    t_v = u_q
-    one = 1.0
+def _propagator(w, r_d, r_q, w_psi, dt, K) -> tuple[float, ...]:
+    r"""The flux rows of ``e^{M dt}`` for ``z = (lambda_d - psi_f, lambda_q, v_d, v_q, 1)`` of the
+    linear machine in the rotor frame with the speed ``w`` [rad/s] held and the stationary
+    voltage constant (``dv_dq/dt = -w J v_dq``): ``K`` terms of its Taylor series, ``T <- T M dt/n``
+    on the two rows (``r_d = R/L_d``, ``r_q = R/L_q`` [1/s], ``w_psi = w psi_f`` [V]). Returns
+    ``(a0..a4, b0..b4)``, the rows of ``lambda_d - psi_f`` and ``lambda_q``."""
+    a0, a1, a2, a3, a4 = 1.0, 0.0, 0.0, 0.0, 0.0
+    b0, b1, b2, b3, b4 = 0.0, 1.0, 0.0, 0.0, 0.0
+    A0, A1, A2, A3, A4 = a0, a1, a2, a3, a4
+    B0, B1, B2, B3, B4 = b0, b1, b2, b3, b4
     for n in range(1, K + 1):
         f = dt / n
-        n_y = f * (-r_d * t_y + w * t_l + t_u)
-        n_l = f * (-w * t_y - r_q * t_l + t_v - w_psi * one)
-        n_u = f * (w * t_v)
-        n_v = f * (-w * t_u)
-        one = 0.0
-        t_y, t_l, t_u, t_v = n_y, n_l, n_u, n_v
-        y_d += t_y
-        l_q += t_l
-    return y_d, l_q
+        a0, a1, a2, a3, a4 = (
+            f * (-r_d * a0 - w * a1),
+            f * (w * a0 - r_q * a1),
+            f * (a0 - w * a3),
+            f * (a1 + w * a2),
+            f * (-w_psi * a1),
+        )
+        b0, b1, b2, b3, b4 = (
+            f * (-r_d * b0 - w * b1),
+            f * (w * b0 - r_q * b1),
+            f * (b0 - w * b3),
+            f * (b1 + w * b2),
+            f * (-w_psi * b1),
+        )
+        A0 += a0
+        A1 += a1
+        A2 += a2
+        A3 += a3
+        A4 += a4
+        B0 += b0
+        B1 += b1
+        B2 += b2
+        B3 += b3
+        B4 += b4
+    return A0, A1, A2, A3, A4, B0, B1, B2, B3, B4
 
 
 @numba.njit(cache=True)
@@ -214,7 +220,9 @@ def _interval_end(pl, x, lam_d, lam_q, w, h, th2, acc, t0, tables) -> None:
     own integral ``omega_0 h + th2``, the stationary flux kept (``lambda_dq`` turned into the
     frame of that angle, ``delta`` from the held one's) and the work ``T_e delta / n_p`` of
     that turn added to ``E_mech``."""
-    for m in (E_IN, E_CU, E_MECH, Q_A, Q_B, Q_C, Q_D, Q_Q, S_A, S_B, S_C, S_D, S_Q):
+    for m in range(E_IN, E_MECH + 1):
+        x[m] += acc[m]
+    for m in range(Q_A, N_STATE):
         x[m] += acc[m]
     delta = 0.0 if pl.imposed else (x[OMEGA] - w) * h + th2
     if delta != 0.0:
@@ -251,7 +259,7 @@ def _node_rates(pl, xs, lam_d, lam_q, c, s, eps, v_a, v_b, w, T_L, rates) -> tup
 def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> None:
     """The linear machine over ``[t0, t0 + h)`` with the stationary voltage ``v_ab`` [V] constant
     and the speed held (:func:`_held_speed`; a free shaft's rotor read at its predicted angle,
-    ``eps`` behind the held frame): the flux by the matrix exponential (:func:`_flow`)
+    ``eps`` behind the held frame): the flux by the matrix exponential (:func:`_propagator`)
     at ``n`` equal steps (``n`` a multiple of 4, each with ``rho dt <= NODE_SPAN``; 2 for
     ``rho h <= SIMPSON_SPAN``), the energy and statistics integrands at the ``n + 1`` nodes by
     composite Boole's rule (exact to degree 5; Simpson's, degree 3, on the short intervals),
@@ -264,7 +272,7 @@ def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> Non
     rho = abs(w) + max(r_d, r_q)
     n = 2 if rho * h <= SIMPSON_SPAN else 4 * max(1, int(math.ceil(rho * h / (4.0 * NODE_SPAN))))
     dt = h / n
-    K = _taylor_terms(rho * dt)
+    E = _propagator(w, r_d, r_q, w * fx.psi_f, dt, _taylor_terms(rho * dt))
     cr = math.cos(w * dt)
     sr = math.sin(w * dt)
     c = math.cos(x[THETA])
@@ -274,7 +282,8 @@ def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> Non
     rates = work[0]
     acc = work[1]
     xs = work[4]
-    acc[:] = 0.0
+    for m in range(OMEGA, N_STATE):
+        acc[m] = 0.0
     w0 = x[OMEGA]
     p_dc = 0.0
     p_on = 0.0
@@ -293,7 +302,10 @@ def _exact_interval(pl, x, v_a, v_b, S_ab, g_ab, t0, h, tables, work, ps) -> Non
         p_on += wgt * (g_ab[0] * i_al + g_ab[1] * i_be)
         th2 += wgt * (h - j * dt) * rates[OMEGA]
         if j < n:
-            y_d, l_q = _flow(y_d, l_q, u_d, u_q, w, r_d, r_q, w * fx.psi_f, dt, K)
+            y_d, l_q = (
+                E[0] * y_d + E[1] * l_q + E[2] * u_d + E[3] * u_q + E[4],
+                E[5] * y_d + E[6] * l_q + E[7] * u_d + E[8] * u_q + E[9],
+            )
             c, s = c * cr - s * sr, s * cr + c * sr
     _interval_end(pl, x, y_d + fx.psi_f, l_q, w, h, th2, acc, t0, tables)
     x[U_A] += v_a * h
