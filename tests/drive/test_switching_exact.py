@@ -147,7 +147,7 @@ def _open_loop(drive: DriveParameters, n: int = 40, theta0: float = 0.3):
 
 def test_exact_path_equals_an_independent_integration_and_beats_rk4() -> None:
     """Sampled ``i_dq`` of the exact path against DOP853 at rtol 1e-12 of the same switched
-    voltage: 1e-9 relative to the current (measured 4e-15); the earlier integrator (one RK4
+    voltage: 1e-9 relative to the current (measured 7e-15); the earlier integrator (one RK4
     step per interval) misses by more (measured 1.1e-7) on the same run."""
     drive = _drive()
     v_ab, exact = _open_loop(drive)

@@ -342,7 +342,7 @@ def test_simulation_reports_constraint_activity_of_the_mhe() -> None:
         ({"plant": {"sensors": {"phases": [0]}}}, "sensor current feedback needs two phases"),
         ({"plant": {"inverter": {"V_dc": -1.0}}}, "V_dc must be a finite number > 0"),
         ({"plant": {"inverter": {"adc_delay": -1e-6}}}, "adc_delay must be a finite number >= 0"),
-        ({"plant": {"inverter": {"adc_delay": 1e-3}}}, r"adc_delay must be < Ts = 5e-05 s"),
+        ({"plant": {"inverter": {"adc_delay": 1e-3}}}, r"adc_delay must be < Ts = 0.000125 s, got 0.001"),
         ({"plant": {"inverter": {"integrator": "euler"}}}, "integrator must be one of"),
         ({"plant": {"invertor": {}}}, r"unknown key 'plant.invertor'; allowed: \['Ts', 'ideal'"),
         ({"plant": {"sensors": {"noise_std": "big"}}}, "plant.sensors.noise_std = 'big': expected a number"),
