@@ -77,3 +77,15 @@ def test_the_readme_python_api_example_runs(tmp_path: Path, monkeypatch: pytest.
     assert len(namespace["estimates"]) == 4000
     assert np.isfinite(namespace["estimates"][-1].theta)
     assert len(read_log(tmp_path / "run.csv")) == 400  # 0.05 s at 8 kHz
+
+
+def test_paper000_ripple_replay_is_the_closed_loop_run() -> None:
+    """The open-loop replay through the switching inverter gives the closed loop's samples, and
+    the current between them carries the carrier's ripple: its RMS about the held samples is of
+    the order of the triangle's, ``V_dc T_sw / (8 L)`` peak-to-peak over ``2 sqrt(3)`` per phase
+    (0.107 A at 700 V, 50 us, 11.7 mH), not the zero of a current that only moves at the samples."""
+    measure = runpy.run_path(str(EXAMPLES / "paper000_ripple_between_samples.py"), run_name="ex")["measure"]
+    carrier = {"model": "switching", "T_sw": 50e-6, "update": "single"}
+    m = measure(carrier, "nominal", 10.0, settle=0.01, window=0.005)
+    assert m["replay_mismatch"] < 1e-9
+    assert 0.3 * 0.107 < m["between"] < 3.0 * 0.107

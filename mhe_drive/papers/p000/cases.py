@@ -64,7 +64,7 @@ from mhe_drive.papers.p000.measures import (
 )
 from mhe_drive.papers.p000.reference import DRIVE, OBSERVERS, PARAM_CASES, observer_motor
 from mhe_drive.signals import rms_norm
-from mhe_drive.simulate import simulate
+from mhe_drive.simulate import SimulationResult, simulate
 
 
 def _drive(phases: tuple[int, ...], inverter: Mapping[str, Any]) -> DriveParameters:
@@ -114,7 +114,9 @@ def _imposed_profile(name: str, rpm: float, i_q: Table, duration: float) -> Prof
     )
 
 
-def _on_observer(drive: DriveParameters, profile: Profile, p: Mapping[str, Any], seed: int) -> Any:
+def _on_observer(
+    drive: DriveParameters, profile: Profile, p: Mapping[str, Any], seed: int
+) -> SimulationResult:
     """A run with the controller on the observer's currents."""
     return simulate(
         drive, profile, estimator=_observer(drive, p), feedback=Feedback.CURRENT_OBSERVER, seed=seed
@@ -200,13 +202,21 @@ def run_low_speed(*, seed: int, duration: float, speed_rpm: float, i_q: float, *
     return CaseResult(metrics, trace_series(res))
 
 
+def ripple_run(
+    *, seed: int, settle: float, window: float, speed_rpm: float, i_q: float, **p: Any
+) -> tuple[DriveParameters, SimulationResult]:
+    """The drive and the closed-loop run of a ``ripple`` case (its validated parameters):
+    ``i_q`` at ``speed_rpm`` imposed for ``settle + window`` [s], currents from the observer."""
+    drive = _drive((PHASE_NAMES.index(p["phase"]),), p["inverter"])
+    profile = _imposed_profile("paper000-ripple", speed_rpm, Table.constant(i_q), settle + window)
+    return drive, _on_observer(drive, profile, p, seed)
+
+
 def run_ripple(
     *, seed: int, settle: float, window: float, speed_rpm: float, i_q: float, **p: Any
 ) -> CaseResult:
     """Steady-state RMS current ripple at ``speed_rpm`` and ``i_q`` (000 Table II)."""
-    drive = _drive((PHASE_NAMES.index(p["phase"]),), p["inverter"])
-    profile = _imposed_profile("paper000-ripple", speed_rpm, Table.constant(i_q), settle + window)
-    res = _on_observer(drive, profile, p, seed)
+    drive, res = ripple_run(seed=seed, settle=settle, window=window, speed_rpm=speed_rpm, i_q=i_q, **p)
     ss = samples_between(res, settle, settle + window)
     metrics = common_metrics(res, ss)
     metrics["stable"] = stable(res, ss, drive.control.i_max)
