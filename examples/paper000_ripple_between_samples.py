@@ -13,14 +13,17 @@ at every switching event, and computes over the ripple window
 - ``between``: the RMS of the continuous current about its sampled value (the sample held);
 - ``offset``: the ripple of the currents sampled a quarter carrier period after the peak.
 
-Run: ``python examples/paper000_ripple_between_samples.py [--param-case nominal] [--rho 10]``.
+Run: ``python examples/paper000_ripple_between_samples.py OUT [--param-case nominal] [--rho 10]``;
+writes ``OUT/ripple_between_samples.csv``.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -98,6 +101,7 @@ def measure(
 
 def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("out", type=Path, help="output folder")
     parser.add_argument("--param-case", action="append", help="000 Table II case(s); default all")
     parser.add_argument("--rho", type=float, action="append", help="rho value(s); default 10 and 0.01")
     parser.add_argument("--seed", type=int, default=0)
@@ -113,6 +117,11 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                 rows.append({"carrier": label, "rho": rho, "param_case": case, **m})
                 ripples = "".join(f"{m[c]:12.3f}" for c in columns)
                 print(f"{label:24s} {rho:5g}  {case:7s}{ripples}  {m['replay_mismatch']:.1e}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "ripple_between_samples.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
     return rows
 
 

@@ -225,8 +225,9 @@ def figure_table_ii(data: FigureInput) -> list[Path]:
     ax[0, 0].set_yscale("log")  # unstable cases reach hundreds of amperes
     ax[0, 0].set_ylabel("RMS current ripple [A]")
     ax[0, 0].legend(fontsize=7)
-    models = ", ".join(sorted(sub["inverter"].unique()))
-    fig.suptitle(f"000 Table II analogue at 1400 rpm, 10 A (ours: sampled currents; {models})", fontsize=9)
+    models = sub["inverter"].unique()
+    inverter = f"{models[0]} inverter" if len(models) == 1 else "inverters in the legend"
+    fig.suptitle(f"000 Table II analogue at 1400 rpm, 10 A (ours: sampled currents, {inverter})", fontsize=9)
     return [save_png(fig, data.out_dir, "table2_ripple")]
 
 
