@@ -10,12 +10,18 @@ and second destination (``second = -1``: none) and whether the value is written 
 
 Error codes returned by :func:`scatter`: ``0`` for none, else ``kind * 16 + field`` (field
 in :data:`solvers.staged_layout.FIELDS` order; ``field = 15`` for the bound scan).
+
+:func:`scatter_stages` is the per-sample call of :meth:`solvers.base.BaseSolver.update_stages`:
+the same scatter, then, when it succeeded, the convexity of the new ``Q_k`` / ``R_k`` blocks
+(:func:`solvers.verify.blocks_convex`) into a state vector, in one compiled call.
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+
+from solvers._verify_kernels import blocks_positive_definite
 
 NAN = 1
 NONFINITE = 2
@@ -156,4 +162,44 @@ def scatter(
     e = _bounds(buf, l0, u0, m)
     if e:
         return e * 16 + BOUNDS_FIELD
+    return 0
+
+
+#: Positions in the convexity state of :func:`scatter_stages`.
+SCALE_Q, SCALE_R, CONVEX_Q, CONVEX_R = 0, 1, 2, 3
+
+
+@numba.njit(cache=True)
+def _max_abs(M):
+    big = 0.0
+    for v in M.flat:
+        big = max(big, abs(v))
+    return big
+
+
+@numba.njit(cache=True)
+def scatter_stages(
+    buf, pos, table, l0, u0, m, rtol, convexity_rtol, state,
+    A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub,
+):  # fmt: skip
+    """:func:`scatter`, then (on success) the convexity state of the window after new
+    ``Q`` and/or ``R`` blocks (size 0: not given), in ``state`` (float64, 4 entries):
+    ``SCALE_Q, SCALE_R`` the largest ``|entry|`` of each field, ``CONVEX_Q, CONVEX_R``
+    1.0 when every block plus ``delta I`` has a Cholesky factor, ``delta = convexity_rtol
+    max(1, SCALE_Q, SCALE_R)`` at the time of the field's update. Returns the error code
+    of :func:`scatter` (``state`` untouched on an error)."""
+    code = scatter(
+        buf, pos, table, l0, u0, m, rtol, A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub
+    )  # fmt: skip
+    if code:
+        return code
+    if Q.size:
+        state[SCALE_Q] = _max_abs(Q)
+    if R.size:
+        state[SCALE_R] = _max_abs(R)
+    delta = convexity_rtol * max(1.0, max(state[SCALE_Q], state[SCALE_R]))
+    if Q.size:
+        state[CONVEX_Q] = 1.0 if blocks_positive_definite(Q, delta) else 0.0
+    if R.size:
+        state[CONVEX_R] = 1.0 if blocks_positive_definite(R, delta) else 0.0
     return 0

@@ -121,6 +121,23 @@ def measure_qp(
 
 
 @_jit
+def measure_buffer(
+    buf: np.ndarray, o_P: int, o_A: int, o_q: int, o_l: int, o_u: int,
+    Pp: np.ndarray, Pi: np.ndarray, Ap: np.ndarray, Ai: np.ndarray,
+    x: np.ndarray, y: np.ndarray, eps_abs: float, eps_rel: float, out: np.ndarray,
+) -> int:  # fmt: skip
+    """:func:`measure_qp` on a problem whose values lie in one buffer (a stage layout's,
+    :mod:`solvers.staged_layout`): ``P.data`` (full) at ``o_P``, ``A.data`` at ``o_A``, and
+    ``q``, ``l``, ``u`` at ``o_q``, ``o_l``, ``o_u``; the patterns ``Pp, Pi``, ``Ap, Ai``."""
+    n = Pp.size - 1
+    m = y.size
+    return measure_qp(
+        Pp, Pi, buf[o_P : o_P + Pp[n]], Ap, Ai, buf[o_A : o_A + Ap[n]], buf[o_q : o_q + n],
+        buf[o_l : o_l + m], buf[o_u : o_u + m], x, y, eps_abs, eps_rel, out,
+    )  # fmt: skip
+
+
+@_jit
 def measure_staged(
     A: np.ndarray, B: np.ndarray, c: np.ndarray, Q: np.ndarray, q: np.ndarray,
     R: np.ndarray, r: np.ndarray, C: np.ndarray, hx: np.ndarray, mx: np.ndarray,

@@ -40,6 +40,7 @@ from typing import ClassVar, Protocol, runtime_checkable
 import numpy as np
 
 from solvers import verify
+from solvers._staged_kernels import CONVEX_Q, CONVEX_R
 from solvers.errors import InvalidProblemError, SolversError, SolverUsageError
 from solvers.problem import QP, Matrix, StagedQP
 from solvers.settings import SolverSettings
@@ -108,12 +109,13 @@ class BaseSolver(abc.ABC):
         #: (None when not set up with a StagedQP, or after a non-stage-wise update).
         self._stage_layout: StagedLayout | None = None
         self._native: np.ndarray | None = None
-        #: Whether the ``P`` last checked (``_checked_P``) is not positive semidefinite.
+        #: Whether the ``P`` last checked (``_checked_P``, or that of the problem ``_checked_qp``)
+        #: is not positive semidefinite.
         self._non_convex = False
         self._checked_P: object = None
-        #: Per stage field (Q, R) of a window: largest |entry| and whether its blocks are convex.
-        self._stage_scale = [0.0, 0.0]
-        self._stage_convex = [True, True]
+        self._checked_qp: object = None
+        #: Convexity state of a window's stage blocks (:func:`solvers._staged_kernels.scatter_stages`).
+        self._stage_state = np.array([0.0, 0.0, 1.0, 1.0])
         #: Exception raised inside the backend by the last setup or solve, if any.
         self.last_error: BaseException | None = None
         self._setup_error: BaseException | None = None
@@ -155,13 +157,17 @@ class BaseSolver(abc.ABC):
         self._stage_layout = self._native = None
         if self._staged is not None and type(self).update_stages is BaseSolver.update_stages:
             layout = StagedLayout(self._staged)
-            layout.scatter(layout.buffer.copy(), (None,) * len(FIELDS))  # compiles / loads the kernel
+            self._stage_state = np.array([0.0, 0.0, 1.0, 1.0])
+            blocks = {"Q": self._staged.Q, "R": self._staged.R}
+            # compiles / loads the kernel and decides the convexity of the blocks
+            layout.scatter_stages(
+                layout.buffer.copy(), tuple(blocks.get(name) for name in FIELDS), self._stage_state,
+                verify.CONVEXITY_RTOL,
+            )  # fmt: skip
             self._stage_layout, self._native = layout, layout.buffer
-            self._stage_scale = [0.0, 0.0]
-            self._stage_convex = [True, True]
-            self._stage_convexity(self._staged.Q, self._staged.R)
         self._non_convex = not verify.convex(qp)
         self._checked_P = qp.P
+        self._checked_qp = None
         self._setup_error = None
         t0 = time.perf_counter()
         try:
@@ -260,32 +266,22 @@ class BaseSolver(abc.ABC):
                 " stage-wise or through update_problem(StagedQP) since)"
             )
         new = buf.copy()
-        changed = layout.scatter(new, (A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub))
-        qp = layout.qp_of(new)
-        if Q is not None or R is not None:
-            self._stage_convexity(Q, R)
-        self._checked_P = qp.P  # decided block by block: solve() need not factor P again
+        state = self._stage_state
+        # One compiled call: the scatter, the checks of the values and the convexity of new
+        # Q_k / R_k blocks (P is block diagonal in them, so it is convex when every block
+        # is: one Cholesky per block instead of a factorization of the whole P).
+        changed = layout.scatter_stages(
+            new, (A, B, c, Q, q, R, r, x_lb, x_ub, w_lb, w_ub, C, d_lb, d_ub), state, verify.CONVEXITY_RTOL
+        )
+        self._non_convex = not (state[CONVEX_Q] and state[CONVEX_R])
+        qp = layout.qp_of(new)  # lazy: matrices and vectors are made when read
+        self._checked_qp = qp  # convexity decided for this problem: solve() need not factor P
         self._native = new
         self._qp = qp
         self._staged = layout.staged_of(new, qp)
         t0 = time.perf_counter()
         self._update(qp, changed)
         self._update_time = time.perf_counter() - t0
-
-    def _stage_convexity(self, Q: np.ndarray | None, R: np.ndarray | None) -> None:
-        """The convexity flag after new ``Q_k`` and/or ``R_k`` blocks: ``P`` is block diagonal
-        in them, so it is convex when every block is (one compiled Cholesky per 4x4 block
-        instead of a factorization of the whole ``P``, which cost more than a solve)."""
-        scale, ok = self._stage_scale, self._stage_convex
-        if Q is not None:
-            scale[0] = float(np.max(np.abs(Q), initial=0.0))
-        if R is not None:
-            scale[1] = float(np.max(np.abs(R), initial=0.0))
-        if Q is not None:
-            ok[0] = verify.blocks_convex(Q, max(scale))
-        if R is not None:
-            ok[1] = verify.blocks_convex(R, max(scale))
-        self._non_convex = not (ok[0] and ok[1])
 
     def solve(self, warm_start: QPSolution | tuple[np.ndarray, np.ndarray] | None = None) -> QPSolution:
         """Solve the current problem; never raises for a solver failure (see ``status``).
@@ -295,7 +291,7 @@ class BaseSolver(abc.ABC):
         """
         problem = self.problem  # SolverUsageError before setup()
         qp = self.qp
-        if qp.P is not self._checked_P:
+        if qp is not self._checked_qp and qp.P is not self._checked_P:
             self._recheck_convexity(qp)
         guess = self._guess_from(warm_start)
         if not (self._non_convex or qp.n == 0 or self._setup_error is not None):
@@ -303,16 +299,17 @@ class BaseSolver(abc.ABC):
         t0 = time.perf_counter()
         raw = self._run_backend(qp)
         solve_time = time.perf_counter() - t0
-        sol = QPSolution.build(
-            problem,
-            raw.x,
-            raw.y,
-            verify.checked_status(qp, raw.x, raw.y, raw.status, self.settings),
-            iterations=raw.iterations,
-            setup_time=self._setup_time,
-            solve_time=solve_time,
-            solver=self.name,
-        )
+        status, x, y = verify.checked(qp, raw.x, raw.y, raw.status, self.settings)
+        if status.ok and x is not None and y is not None:  # checked: finite, of the right sizes
+            sol = QPSolution.trusted(
+                problem, x, y, status, iterations=raw.iterations, setup_time=self._setup_time,
+                solve_time=solve_time, solver=self.name,
+            )  # fmt: skip
+        else:
+            sol = QPSolution.build(
+                problem, x, y, status, iterations=raw.iterations, setup_time=self._setup_time,
+                solve_time=solve_time, solver=self.name,
+            )  # fmt: skip
         self._last = sol
         return sol
 

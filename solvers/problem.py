@@ -157,6 +157,17 @@ class QP:
         """
         return sp.triu(self.P, format="csc")
 
+    @property
+    def P_upper_data(self) -> np.ndarray:
+        """``P_upper.data``: the values of ``P``'s upper triangle in CSC order (a backend's
+        per-sample update reads them; a problem on a stage buffer, without making the matrix)."""
+        return self.P_upper.data
+
+    @property
+    def A_data(self) -> np.ndarray:
+        """``A.data``: the values of ``A`` in CSC order (see :attr:`P_upper_data`)."""
+        return self.A.data
+
     @cached_property
     def equality_rows(self) -> np.ndarray:
         return np.asarray(self.l == self.u)

@@ -176,6 +176,29 @@ class QPSolution:
         y = np.asarray(y, dtype=float).reshape(m)
         return cls(problem, x, y, status, iterations, setup_time, solve_time, solver)
 
+    @classmethod
+    def trusted(
+        cls,
+        problem: QP | StagedQP,
+        x: np.ndarray,
+        y: np.ndarray,
+        status: SolveStatus,
+        *,
+        iterations: int,
+        setup_time: float,
+        solve_time: float,
+        solver: str,
+    ) -> QPSolution:
+        """Package an answer already checked (:func:`solvers.verify.checked`: ``x``, ``y``
+        finite float64 vectors of the problem's sizes, ``status`` ok) without the checks of
+        :meth:`build`."""
+        sol = object.__new__(cls)
+        sol.__dict__.update(
+            problem=problem, x=x, y=y, status=status, iterations=iterations, setup_time=setup_time,
+            solve_time=solve_time, solver=solver,
+        )  # fmt: skip
+        return sol
+
     @cached_property
     def qp(self) -> QP:
         """The canonical problem."""

@@ -18,6 +18,13 @@ the setup's sparsity pattern (``indices``/``indptr``: do not change them in plac
 building or validating sparse matrices again. :meth:`StagedLayout.staged_of` wraps the same buffer as
 a ``StagedQP`` whose stage arrays are read back from it on first access. A buffer is never
 written after it has been wrapped, so the problems handed out stay what they were.
+
+Both wrappers are lazy (:class:`BufferQP`, :class:`BufferedStagedQP`): wrapping costs one
+object, and a matrix or vector of the problem is made (a view of the buffer, a CSC matrix
+on the shared pattern) only when it is read. The per-sample call
+:meth:`StagedLayout.scatter_stages` also decides the convexity of new ``Q_k`` / ``R_k``
+blocks in the same compiled call, which it enters directly (no type dispatch: the
+arguments are checked float64 arrays of the fields' shapes).
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from numba import types
 
 from solvers import _staged_kernels as K
 from solvers.errors import InvalidProblemError
@@ -178,6 +186,26 @@ class StagedLayout:
         :class:`~solvers.errors.InvalidProblemError` for bad values (``buf`` is then partly
         written: scatter into a copy).
         """
+        args, mask = self._args(values)
+        code = K.scatter(buf, self.pos, self.table, self.l0, self.u0, self.m, SYMMETRY_RTOL, *args)
+        return dict(self._outcome(code, mask))
+
+    def scatter_stages(
+        self, buf: np.ndarray, values: tuple[Any, ...], state: np.ndarray, convexity_rtol: float
+    ) -> dict[str, bool]:
+        """:meth:`scatter` into the C-contiguous float64 ``buf`` and, when it succeeds, the
+        convexity ``state`` (float64, 4 entries) of the window after the new ``Q`` / ``R``
+        blocks (:func:`solvers._staged_kernels.scatter_stages`). The ``changed`` flags
+        returned are shared between calls: do not modify them."""
+        args, mask = self._args(values)
+        code = (_SCATTER_STAGES or _scatter_entry())(
+            buf, self.pos, self.table, self.l0, self.u0, self.m, SYMMETRY_RTOL, convexity_rtol, state, *args
+        )
+        return self._outcome(code, mask)
+
+    def _args(self, values: tuple[Any, ...]) -> tuple[list[np.ndarray], int]:
+        """The kernel's field arguments (float64 arrays of the fields' shapes, size 0 for a
+        field not given) and the bit mask of the given fields."""
         args = list(self._empty_args)
         shapes = self._shape_list
         mask = 0
@@ -188,7 +216,10 @@ class StagedLayout:
                 v = self._coerce(FIELDS[i], v)
             args[i] = v
             mask |= 1 << i
-        code = K.scatter(buf, self.pos, self.table, self.l0, self.u0, self.m, SYMMETRY_RTOL, *args)
+        return args, mask
+
+    def _outcome(self, code: int, mask: int) -> dict[str, bool]:
+        """The ``changed`` flags of the fields in ``mask``, or the error of a kernel ``code``."""
         if code:
             kind, f = divmod(int(code), 16)
             where = "the bounds" if f == K.BOUNDS_FIELD else FIELDS[f]
@@ -198,7 +229,7 @@ class StagedLayout:
             given = [name for i, name in enumerate(FIELDS) if mask >> i & 1]
             changed = {key: any(key in CHANGES[name] for name in given) for key in ("P", "q", "A", "l", "u")}
             self._changed[mask] = changed
-        return dict(changed)
+        return changed
 
     def _coerce(self, name: str, v: Any) -> np.ndarray:
         try:
@@ -217,18 +248,101 @@ class StagedLayout:
         vals = buf[where]
         return -vals if sign < 0 else vals
 
+    @cached_property
+    def measure_pattern(self) -> tuple[Any, ...]:
+        """Where the check of an answer (:func:`solvers._verify_kernels.measure_buffer`) reads
+        a buffer: the offsets of ``P.data`` (full), ``A.data``, ``q``, ``l``, ``u`` and the
+        patterns ``P.indptr, P.indices, A.indptr, A.indices``."""
+        s, (_, P, A) = self.segments, self.templates
+        offsets = tuple(s[i].start for i in (1, 2, 3, 4, 5))
+        return (*offsets, P.indptr, P.indices, A.indptr, A.indices)
+
     # -- problems on a buffer --------------------------------------------------------------
 
     def qp_of(self, buf: np.ndarray) -> QP:
-        """The canonical :class:`QP` whose data is ``buf`` (shared: never write ``buf`` again)."""
-        s, t = self.segments, self.templates
-        Pu, P, A = csc_like(t[0], buf[s[0]]), csc_like(t[1], buf[s[1]]), csc_like(t[2], buf[s[2]])
-        return QP.trusted(P, buf[s[3]], A, buf[s[4]], buf[s[5]], P_upper=Pu)
+        """The canonical :class:`QP` whose data is ``buf`` (shared: never write ``buf`` again);
+        its matrices and vectors are made on first access (:class:`BufferQP`)."""
+        return BufferQP.of(self, buf)
 
-    def staged_of(self, buf: np.ndarray, qp: QP) -> StagedQP:
-        """The ``StagedQP`` whose canonical form is ``qp = qp_of(buf)``; its stage arrays are
-        read back from ``buf`` on first access."""
+    def staged_of(self, buf: np.ndarray, qp: QP | None = None) -> StagedQP:
+        """The ``StagedQP`` whose canonical form is ``qp = qp_of(buf)`` (made on first access
+        when not given); its stage arrays are read back from ``buf`` on first access."""
         return BufferedStagedQP.of(self, buf, qp)
+
+
+def _scatter_entry() -> Any:
+    """The compiled entry point of :func:`~solvers._staged_kernels.scatter_stages` for float64
+    field arrays of any memory layout (the fields' dimensions fixed by :data:`FIELDS`)."""
+    f64, i64 = types.float64, types.int64
+    vec, c1 = types.Array(f64, 1, "C"), types.Array(i64, 1, "C")
+    dims = (3, 3, 2, 3, 2, 3, 2, 2, 2, 2, 2, 3, 2, 2)  # A, B, c, Q, q, R, r, x_lb, ..., d_ub
+    sig = (vec, c1, types.Array(i64, 2, "C"), i64, i64, i64, f64, f64, vec,
+           *(types.Array(f64, d, "A") for d in dims))  # fmt: skip
+    K.scatter_stages.compile(sig)
+    global _SCATTER_STAGES
+    _SCATTER_STAGES = K.scatter_stages.overloads[sig].entry_point  # type: ignore[attr-defined]
+    return _SCATTER_STAGES
+
+
+#: the entry point, compiled (or loaded from the cache) on first use
+_SCATTER_STAGES: Any = None
+
+
+def _segment(index: int) -> Any:
+    def read(self: BufferQP) -> np.ndarray:
+        return self._buf[self._layout.segments[index]]
+
+    return cached_property(read)
+
+
+def _matrix(index: int, name: str) -> Any:
+    def read(self: BufferQP) -> sp.csc_matrix:
+        return csc_like(self._layout.templates[index], self._buf[self._layout.segments[index]])
+
+    read.__name__ = name
+    return cached_property(read)
+
+
+class BufferQP(QP):
+    """The canonical :class:`QP` on a :class:`StagedLayout` buffer (values already checked when
+    they were scattered), its fields made on first access. Build it with
+    :meth:`StagedLayout.qp_of`; ``native`` is ``(layout, buffer)``."""
+
+    _layout: StagedLayout
+    _buf: np.ndarray
+
+    P_upper = _matrix(0, "P_upper")
+    P = _matrix(1, "P")
+    A = _matrix(2, "A")
+    q = _segment(3)
+    l = _segment(4)
+    u = _segment(5)
+
+    @classmethod
+    def of(cls, layout: StagedLayout, buf: np.ndarray) -> BufferQP:
+        obj = object.__new__(cls)
+        obj.__dict__.update(_layout=layout, _buf=buf)
+        return obj
+
+    @property
+    def native(self) -> tuple[StagedLayout, np.ndarray]:
+        return self._layout, self._buf
+
+    @property
+    def P_upper_data(self) -> np.ndarray:
+        return self._buf[self._layout.segments[0]]
+
+    @property
+    def A_data(self) -> np.ndarray:
+        return self._buf[self._layout.segments[2]]
+
+    @property
+    def n(self) -> int:
+        return self._layout.n
+
+    @property
+    def m(self) -> int:
+        return self._layout.m
 
 
 def _field(name: str) -> Any:
@@ -263,10 +377,16 @@ class BufferedStagedQP(StagedQP):
     d_ub = _field("d_ub")
 
     @classmethod
-    def of(cls, layout: StagedLayout, buf: np.ndarray, qp: QP) -> BufferedStagedQP:
+    def of(cls, layout: StagedLayout, buf: np.ndarray, qp: QP | None = None) -> BufferedStagedQP:
         obj = object.__new__(cls)
-        obj.__dict__.update(_layout=layout, _buf=buf, canonical=qp)
+        obj.__dict__.update(_layout=layout, _buf=buf)
+        if qp is not None:
+            obj.__dict__["canonical"] = qp
         return obj
+
+    @cached_property
+    def canonical(self) -> QP:
+        return BufferQP.of(self._layout, self._buf)
 
     @property
     def N(self) -> int:

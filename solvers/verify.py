@@ -35,7 +35,10 @@ The measures are computed by one compiled pass (:mod:`solvers._verify_kernels`) 
 CSC arrays of ``P`` (full, as stored) and ``A`` and the vectors; no sparse matrix-vector
 objects are made. The compiled entry point is called directly (no type dispatch per call):
 the arguments are the validated float64 arrays of the :class:`~solvers.problem.QP`, one
-entry point per index dtype pair.
+entry point per index dtype pair. A problem on a stage layout's buffer
+(:class:`~solvers.staged_layout.BufferQP`, the per-sample path) is measured on that buffer
+and the layout's patterns (:func:`~solvers._verify_kernels.measure_buffer`), without making
+its matrices.
 
 Convexity (:func:`convex`, at setup): ``P`` is accepted when ``P + delta I`` has a
 Cholesky factorization, ``delta = CONVEXITY_RTOL max(1, max|P_ij|)`` with
@@ -77,6 +80,7 @@ from solvers._verify_kernels import (
     SAFETY,
     Y_1,
     blocks_positive_definite,
+    measure_buffer,
     measure_packed,
     measure_qp,
     measure_staged,
@@ -84,11 +88,12 @@ from solvers._verify_kernels import (
 from solvers.problem import QP
 from solvers.settings import SolverSettings
 from solvers.solution import SolveStatus
+from solvers.staged_layout import BufferQP
 
 __all__ = [
     "EPS_REL_FLOOR", "FAIL", "GAP", "INACCURATE", "LOOSE", "N_MEASURES", "NONFINITE", "PASS",
-    "R_D", "R_P", "S_D", "S_F", "S_P", "SAFETY", "Y_1", "checked_status", "convex", "measure_packed",
-    "measure_qp", "measure_staged", "measures", "run_staged",
+    "R_D", "R_P", "S_D", "S_F", "S_P", "SAFETY", "Y_1", "checked", "checked_status", "convex",
+    "measure_buffer", "measure_packed", "measure_qp", "measure_staged", "measures", "run_staged",
 ]  # fmt: skip
 
 CONVEXITY_RTOL = 1e-9
@@ -116,10 +121,32 @@ def _entry(P: sp.csc_matrix, A: sp.csc_matrix) -> Callable[..., int]:
     return fn
 
 
+_BUFFER_ENTRY: dict[tuple[Any, ...], Callable[..., int]] = {}
+
+
+def _buffer_entry(Pp: np.ndarray, Pi: np.ndarray, Ap: np.ndarray, Ai: np.ndarray) -> Callable[..., int]:
+    """The compiled entry point of :func:`measure_buffer` for these pattern dtypes."""
+    key = (Pp.dtype, Pi.dtype, Ap.dtype, Ai.dtype)
+    fn = _BUFFER_ENTRY.get(key)
+    if fn is None:
+        vec, i64 = types.Array(types.float64, 1, "A"), types.int64
+        pattern = tuple(types.Array(numba.from_dtype(d), 1, "A") for d in key)
+        sig = (vec, i64, i64, i64, i64, i64, *pattern, vec, vec, types.float64, types.float64, vec)
+        measure_buffer.compile(sig)
+        fn = measure_buffer.overloads[sig].entry_point  # type: ignore[attr-defined]
+        _BUFFER_ENTRY[key] = fn
+    return fn
+
+
 def measures(qp: QP, x: np.ndarray, y: np.ndarray, settings: SolverSettings) -> tuple[int, np.ndarray]:
     """``(verdict, measures)`` of float64 vectors ``x (n,)``, ``y (m,)`` on ``qp`` (module
     docstring; positions ``R_P``, ``S_P``, ...)."""
     out = np.empty(N_MEASURES)
+    if type(qp) is BufferQP:
+        layout, buf = qp.native
+        pattern = layout.measure_pattern
+        fn = _buffer_entry(*pattern[5:])
+        return int(fn(buf, *pattern, x, y, float(settings.eps_abs), float(settings.eps_rel), out)), out
     P, A = qp.P, qp.A
     args = (
         P.indptr, P.indices, P.data, A.indptr, A.indices, A.data,
@@ -141,16 +168,24 @@ def checked_status(
     (:meth:`~solvers.solution.QPSolution.build` reports the latter as ``NUMERICAL_ERROR``);
     an answer of the wrong size is ``ERROR``, one with NaN or inf entries ``NUMERICAL_ERROR``.
     """
+    return checked(qp, x, y, status, settings)[0]
+
+
+def checked(
+    qp: QP, x: np.ndarray | None, y: np.ndarray | None, status: SolveStatus, settings: SolverSettings
+) -> tuple[SolveStatus, np.ndarray | None, np.ndarray | None]:
+    """:func:`checked_status` and the answer as checked: when the status returned is ``ok``,
+    ``x`` and ``y`` are finite float64 vectors of sizes ``n`` and ``m``."""
     if status not in _OK or x is None or y is None:
-        return status
+        return status, x, y
     if type(x) is not np.ndarray or x.dtype != _F64 or x.ndim != 1:
         x = np.asarray(x, dtype=np.float64).reshape(-1)
     if type(y) is not np.ndarray or y.dtype != _F64 or y.ndim != 1:
         y = np.asarray(y, dtype=np.float64).reshape(-1)
-    if x.size != qp.q.size or y.size != qp.l.size:
-        return SolveStatus.ERROR
+    if x.size != qp.n or y.size != qp.m:
+        return SolveStatus.ERROR, x, y
     verdict, _ = measures(qp, x, y, settings)
-    return _downgrade(status, verdict)
+    return _downgrade(status, verdict), x, y
 
 
 def _downgrade(status: SolveStatus, verdict: int) -> SolveStatus:

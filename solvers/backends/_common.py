@@ -97,4 +97,10 @@ def quiet(verbose: bool) -> contextlib.AbstractContextManager[Any]:
     descriptor 1 directly is not affected. Not thread-safe (``sys.stdout`` is global), like
     :func:`contextlib.redirect_stdout`.
     """
-    return contextlib.nullcontext() if verbose else contextlib.redirect_stdout(_Discard())
+    return _VERBOSE if verbose else _QUIET
+
+
+# One instance of each, reused (``redirect_stdout`` keeps a stack of the streams it replaced,
+# so nested or repeated use is safe; making a new one per solve cost about a microsecond).
+_VERBOSE = contextlib.nullcontext()
+_QUIET = contextlib.redirect_stdout(_Discard())

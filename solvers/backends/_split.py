@@ -129,12 +129,12 @@ class LastValues:
     """
 
     def __init__(self, qp: QP) -> None:
-        self._P = qp.P_upper.data.tobytes()
-        self._A = qp.A.data.tobytes()
+        self._P = qp.P_upper_data.tobytes()
+        self._A = qp.A_data.tobytes()
 
     def new_P(self, qp: QP) -> bool:
         """Whether ``qp``'s ``P`` differs from the last one (which it then becomes)."""
-        data = qp.P_upper.data.tobytes()
+        data = qp.P_upper_data.tobytes()
         if data == self._P:
             return False
         self._P = data
@@ -142,7 +142,7 @@ class LastValues:
 
     def new_A(self, qp: QP) -> bool:
         """Whether ``qp``'s ``A`` differs from the last one (which it then becomes)."""
-        data = qp.A.data.tobytes()
+        data = qp.A_data.tobytes()
         if data == self._A:
             return False
         self._A = data

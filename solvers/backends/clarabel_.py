@@ -127,7 +127,7 @@ class _ConicMap:
         c = np.concatenate(cols).astype(np.int64)
         order = np.lexsort((r, c))
         # qp.A is CSC with sorted indices, so COO entries are in CSC order and ``entry``
-        # indexes qp.A.data directly.
+        # indexes qp.A_data directly.
         self.src = np.concatenate(src)[order]
         self.sign = np.concatenate(sign)[order]
         self.rows_c = r[order]
@@ -141,7 +141,7 @@ class _ConicMap:
         return sp.csc_matrix((self.A_c_data(qp), self.rows_c, np.cumsum(indptr)), shape=(self.m_c, self.n))
 
     def A_c_data(self, qp: QP) -> np.ndarray:
-        return _signed_gather(qp.A.data, self.src, self.sign)
+        return _signed_gather(qp.A_data, self.src, self.sign)
 
     def b_c(self, qp: QP) -> np.ndarray:
         return _conic_rhs(qp.l, qp.u, self.eq_rows, self.up_rows, self.lo_rows)
@@ -196,7 +196,7 @@ class ClarabelSolver(BaseSolver):
         if bounds:
             kwargs["b"] = cmap.b_c(qp)
         if changed["P"]:
-            kwargs["P"] = qp.P_upper.data
+            kwargs["P"] = qp.P_upper_data
         if changed["A"]:
             kwargs["A"] = cmap.A_c_data(qp)
         if kwargs:

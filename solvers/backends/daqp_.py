@@ -143,11 +143,11 @@ class DAQPSolver(BaseSolver):
     def _scatter(self, qp: QP, *, P: bool, A: bool) -> None:
         if P:
             H = self._H.reshape(-1)
-            data = qp.P_upper.data
+            data = qp.P_upper_data
             H[self._h_pos] = data
             H[self._h_mirror] = data
         if A:
-            self._A.reshape(-1)[self._a_pos] = qp.A.data
+            self._A.reshape(-1)[self._a_pos] = qp.A_data
 
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
         if self._setup_failure is not None:
@@ -240,5 +240,5 @@ class DAQPSolver(BaseSolver):
     def _overflows(self) -> bool:
         """Whether some finite data is so large (above 1e150) that its square overflows."""
         qp = self.qp
-        finite = [v[np.isfinite(v)] for v in (qp.q, qp.l, qp.u, qp.P_upper.data, qp.A.data)]
+        finite = [v[np.isfinite(v)] for v in (qp.q, qp.l, qp.u, qp.P_upper_data, qp.A_data)]
         return any(v.size and float(np.max(np.abs(v))) > OVERFLOW for v in finite)

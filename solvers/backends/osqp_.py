@@ -133,8 +133,8 @@ class OSQPSolver(BaseSolver):
             # clipped copies (OSQP copies them in turn)
             l = np.maximum(qp.l, -OSQP_INFTY)
             u = np.minimum(qp.u, OSQP_INFTY)
-        Px = qp.P_upper.data if changed["P"] else None
-        Ax = qp.A.data if changed["A"] else None
+        Px = qp.P_upper_data if changed["P"] else None
+        Ax = qp.A_data if changed["A"] else None
         ext = self._ext
         if ext is None:
             kwargs = {

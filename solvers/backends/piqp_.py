@@ -110,8 +110,8 @@ class PIQPSolver(BaseSolver):
         split = EqIneqSplit.of(qp)
         self._split = split
         self._P = qp.P_upper.copy()
-        self._A_eq = split.eq.matrix(qp.A.data)
-        self._G = split.ineq.matrix(qp.A.data)
+        self._A_eq = split.eq.matrix(qp.A_data)
+        self._G = split.ineq.matrix(qp.A_data)
         self._q = qp.q.copy()
         self._b = qp.u[split.eq.rows]
         self._h_l = qp.l[split.ineq.rows]
@@ -142,14 +142,14 @@ class PIQPSolver(BaseSolver):
             self._build(qp)
             return
         if changed["P"] and self._last_values.new_P(qp):
-            self._P.data[:] = qp.P_upper.data
+            self._P.data[:] = qp.P_upper_data
             self._dirty.add("P")
         if changed["A"] and self._last_values.new_A(qp):
             if split.eq.rows.size:
-                self._A_eq.data[:] = qp.A.data[split.eq.src]
+                self._A_eq.data[:] = qp.A_data[split.eq.src]
                 self._dirty.add("A")
             if split.ineq.rows.size:
-                self._G.data[:] = qp.A.data[split.ineq.src]
+                self._G.data[:] = qp.A_data[split.ineq.src]
                 self._dirty.add("G")
         if changed["q"]:
             self._q[:] = qp.q

@@ -163,16 +163,16 @@ class ProxQPSolver(BaseSolver):
         return flat.reshape((rows, self.qp.n), order="F")
 
     def _scatter_P(self, qp: QP) -> None:
-        data = qp.P_upper.data
+        data = qp.P_upper_data
         self._h[self._h_pos] = data
         self._h[self._h_mirror] = data
 
     def _scatter_A(self, qp: QP) -> None:
         split = self._split
         if split.eq.rows.size:
-            self._a[self._a_pos] = qp.A.data[split.eq.src]
+            self._a[self._a_pos] = qp.A_data[split.eq.src]
         if split.ineq.rows.size:
-            self._c[self._c_pos] = qp.A.data[split.ineq.src]
+            self._c[self._c_pos] = qp.A_data[split.ineq.src]
 
     def _update(self, qp: QP, changed: dict[str, bool]) -> None:
         split = self._split
