@@ -18,7 +18,8 @@ Virtual flux: the Newton configuration (no QP) is the estimator's own cost; a QP
 
 Baseline: with ``--baseline-tree DIR`` (a checkout of another commit, e.g. a worktree of
 main) the MHE and virtual-flux tables are measured again in a subprocess on that tree, the
-same way, interleaved run by run with this tree's.
+same way, interleaved run by run with this tree's, and so is the OSQP comparison (its MHE
+step and bare OSQP, both in that tree's process).
 
 Usage (from the repository root, as a module)::
 
@@ -92,11 +93,14 @@ def _configs(backends: list[str], vf_backends: list[str], samples: int) -> list[
     return configs
 
 
-def _on_tree(tree: str, spec: dict[str, Any]) -> dict[str, Any]:
-    """:func:`measure` run by its source in a subprocess with ``tree`` first on the path."""
+def _on_tree(tree: str, spec: Any, fn: Any = None) -> Any:
+    """``fn`` (default :func:`measure`) run by its source in a subprocess with ``tree`` first
+    on the path, on the JSON argument ``spec``."""
+    fn = measure if fn is None else fn
     code = (
-        inspect.getsource(measure)
-        + "\nimport json, sys\nprint(json.dumps(measure(json.loads(sys.argv[1]))))\n"
+        "import time\nimport numpy as np\n"
+        + inspect.getsource(fn)
+        + f"\nimport json, sys\nprint(json.dumps({fn.__name__}(json.loads(sys.argv[1]))))\n"
     )
     env = {**os.environ, "PYTHONPATH": tree}
     done = subprocess.run(
@@ -213,16 +217,20 @@ def main() -> None:
             b, m = np.median(np.array(base[label]), axis=0), np.median(np.array(mine[label]), axis=0)
             print(f"  {label:18s} step {b[0] / m[0]:8.1f}x   overhead {b[4] / max(m[4], 1e-9):8.1f}x")
     if "osqp" in backends:
-        r = osqp_on_windows(args.samples)
+        trees = [("this tree", None)]
+        if args.baseline_tree:
+            trees.append(("baseline tree", args.baseline_tree))
         print("\nOSQP on the MHE's windows (compiled solver object, warm started by OSQP):")
-        print(
-            f"  update + solve {r['update_solve']:.1f} us, solve {r['solve']:.1f} us;"
-            f" MHE step {r['step']:.1f} us"
-        )
-        print(
-            f"  MHE step / (update + solve) = {r['step'] / r['update_solve']:.2f},"
-            f" step / solve = {r['step'] / r['solve']:.2f}"
-        )
+        for name, tree in trees:
+            if tree is None:
+                r = osqp_on_windows(args.samples)
+            else:
+                r = _on_tree(tree, args.samples, osqp_on_windows)
+            print(
+                f"  {name}: update + solve {r['update_solve']:.1f} us, solve {r['solve']:.1f} us;"
+                f" MHE step {r['step']:.1f} us; MHE step / (update + solve) ="
+                f" {r['step'] / r['update_solve']:.2f}, step / solve = {r['step'] / r['solve']:.2f}"
+            )
 
 
 if __name__ == "__main__":
