@@ -204,15 +204,20 @@ class StagedLayout:
         return self._outcome(code, mask)
 
     def _args(self, values: tuple[Any, ...]) -> tuple[list[np.ndarray], int]:
-        """The kernel's field arguments (float64 arrays of the fields' shapes, size 0 for a
-        field not given) and the bit mask of the given fields."""
+        """The kernel's field arguments (C-contiguous float64 arrays of the fields' shapes,
+        size 0 for a field not given) and the bit mask of the given fields."""
         args = list(self._empty_args)
         shapes = self._shape_list
         mask = 0
         for i, v in enumerate(values):
             if v is None:
                 continue
-            if type(v) is not np.ndarray or v.dtype.type is not np.float64 or v.shape != shapes[i]:
+            if (
+                type(v) is not np.ndarray
+                or v.dtype.type is not np.float64
+                or v.shape != shapes[i]
+                or not v.flags.c_contiguous
+            ):
                 v = self._coerce(FIELDS[i], v)
             args[i] = v
             mask |= 1 << i
@@ -271,13 +276,15 @@ class StagedLayout:
 
 
 def _scatter_entry() -> Any:
-    """The compiled entry point of :func:`~solvers._staged_kernels.scatter_stages` for float64
-    field arrays of any memory layout (the fields' dimensions fixed by :data:`FIELDS`)."""
+    """The compiled entry point of :func:`~solvers._staged_kernels.scatter_stages` for
+    C-contiguous float64 field arrays (the fields' dimensions fixed by :data:`FIELDS`; an
+    array of another layout is made contiguous first: numba's any-layout arrays index about
+    twice as slowly)."""
     f64, i64 = types.float64, types.int64
     vec, c1 = types.Array(f64, 1, "C"), types.Array(i64, 1, "C")
     dims = (3, 3, 2, 3, 2, 3, 2, 2, 2, 2, 2, 3, 2, 2)  # A, B, c, Q, q, R, r, x_lb, ..., d_ub
     sig = (vec, c1, types.Array(i64, 2, "C"), i64, i64, i64, f64, f64, vec,
-           *(types.Array(f64, d, "A") for d in dims))  # fmt: skip
+           *(types.Array(f64, d, "C") for d in dims))  # fmt: skip
     K.scatter_stages.compile(sig)
     global _SCATTER_STAGES
     _SCATTER_STAGES = K.scatter_stages.overloads[sig].entry_point  # type: ignore[attr-defined]

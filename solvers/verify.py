@@ -125,12 +125,13 @@ _BUFFER_ENTRY: dict[tuple[Any, ...], Callable[..., int]] = {}
 
 
 def _buffer_entry(Pp: np.ndarray, Pi: np.ndarray, Ap: np.ndarray, Ai: np.ndarray) -> Callable[..., int]:
-    """The compiled entry point of :func:`measure_buffer` for these pattern dtypes."""
+    """The compiled entry point of :func:`measure_buffer` for these pattern dtypes, on
+    C-contiguous arrays (numba's any-layout arrays index about twice as slowly)."""
     key = (Pp.dtype, Pi.dtype, Ap.dtype, Ai.dtype)
     fn = _BUFFER_ENTRY.get(key)
     if fn is None:
-        vec, i64 = types.Array(types.float64, 1, "A"), types.int64
-        pattern = tuple(types.Array(numba.from_dtype(d), 1, "A") for d in key)
+        vec, i64 = types.Array(types.float64, 1, "C"), types.int64
+        pattern = tuple(types.Array(numba.from_dtype(d), 1, "C") for d in key)
         sig = (vec, i64, i64, i64, i64, i64, *pattern, vec, vec, types.float64, types.float64, vec)
         measure_buffer.compile(sig)
         fn = measure_buffer.overloads[sig].entry_point  # type: ignore[attr-defined]
@@ -144,6 +145,7 @@ def measures(qp: QP, x: np.ndarray, y: np.ndarray, settings: SolverSettings) -> 
     out = np.empty(N_MEASURES)
     if type(qp) is BufferQP:
         layout, buf = qp.native
+        x, y = np.ascontiguousarray(x), np.ascontiguousarray(y)
         pattern = layout.measure_pattern
         fn = _buffer_entry(*pattern[5:])
         return int(fn(buf, *pattern, x, y, float(settings.eps_abs), float(settings.eps_rel), out)), out
