@@ -18,8 +18,9 @@ Virtual flux: the Newton configuration (no QP) is the estimator's own cost; a QP
 
 Baseline: with ``--baseline-tree DIR`` (a checkout of another commit, e.g. a worktree of
 main) the MHE and virtual-flux tables are measured again in a subprocess on that tree, the
-same way, interleaved run by run with this tree's, and so is the OSQP comparison (its MHE
-step and bare OSQP, both in that tree's process).
+same way, interleaved run by run with this tree's (then also measured in a subprocess, so
+that both run in a fresh process), and so is the OSQP comparison (its MHE step and bare
+OSQP, both in that tree's process).
 
 Usage (from the repository root, as a module)::
 
@@ -204,7 +205,10 @@ def main() -> None:
     base: dict[str, list] = {label: [] for label in labels}
     for _ in range(args.repeats):  # one repeat at a time on each tree, so a load drift hits both
         spec = {"samples": args.samples, "repeats": 1, "configs": configs}
-        for label, rows in measure(spec).items():
+        # against a baseline, this tree is measured in a fresh process too (a long-lived
+        # process, the benchmark's own, measured even unchanged paths 20-30% slower)
+        here = _on_tree(os.getcwd(), spec) if args.baseline_tree else measure(spec)
+        for label, rows in here.items():
             mine[label] += rows
         if args.baseline_tree:
             for label, rows in _on_tree(args.baseline_tree, spec).items():
