@@ -13,7 +13,6 @@ parameters and seed, and the table is assembled in case and seed order, not comp
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import signal
 import sys
 import traceback
@@ -29,6 +28,7 @@ from mhe_drive.experiments.cases import CaseResult, find_case_kind, kind_module
 from mhe_drive.experiments.config import Case, ExperimentConfig
 from mhe_drive.experiments.folder import FolderCreation, locked, remove_stale_temporaries
 from mhe_drive.experiments.results import ResultsDir
+from mhe_drive.experiments.workers import estimator_specs, init_worker, start_fork_server
 from mhe_drive.limits import Limits, check_estimator
 
 EXECUTORS = ("local", "dask")
@@ -71,10 +71,6 @@ def execute_task(
 
 def _execute_packed(args: Payload) -> TaskOutcome:
     return execute_task(*args)
-
-
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @dataclass
@@ -126,28 +122,32 @@ def pending_tasks(
 def _local_outcomes(payloads: Sequence[Payload], jobs: int, kind: str) -> Generator[TaskOutcome, None, None]:
     """Serial in this process, or on ``jobs`` worker processes.
 
-    Workers are forked from a fork server that has imported the kind's module once (with
-    its compiled kernels), so each starts in milliseconds; a fork server, unlike a plain
-    fork of this process, holds no threads when it forks.
+    Workers are forked from a fork server that has imported the kind's module and loaded the
+    compiled kernels once (:mod:`mhe_drive.experiments.workers`), so each starts warm in
+    milliseconds; a fork server, unlike a plain fork of this process, holds no threads when
+    it forks.
     """
     if jobs == 1 or len(payloads) <= 1:
         for payload in payloads:
             yield _execute_packed(payload)
         return
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload([__name__, kind_module(kind)])
-    with ctx.Pool(processes=min(jobs, len(payloads)), initializer=_ignore_sigint) as pool:
+    ctx = start_fork_server(kind_module(kind))
+    specs = estimator_specs(p[2] for p in payloads)
+    with ctx.Pool(processes=min(jobs, len(payloads)), initializer=init_worker, initargs=(specs,)) as pool:
         yield from pool.imap_unordered(_execute_packed, payloads, chunksize=1)
 
 
 def _dask_outcomes(payloads: Sequence[Payload], scheduler: str) -> Generator[TaskOutcome, None, None]:
     from distributed import Client, as_completed
 
+    from mhe_drive.experiments._dask_plugin import WarmKernels
+
     try:
         client = Client(scheduler, timeout="20s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError(f"--scheduler {scheduler!r}: cannot connect to a Dask scheduler ({exc})") from exc
     try:
+        client.register_plugin(WarmKernels(estimator_specs(p[2] for p in payloads)))
         futures = [client.submit(_execute_packed, payload, pure=False) for payload in payloads]
         for future in as_completed(futures):
             yield future.result()

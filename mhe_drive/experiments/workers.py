@@ -1,0 +1,97 @@
+"""Worker processes that start once per run and keep their compiled kernels.
+
+A case's first call of each compiled (numba) function loads it from numba's on-disk cache,
+about 0.5 s for the active-flux observer's kernels and 1 s for the MHE's on ``kkt-riccati``,
+on top of the project's import (about 1 s). A worker that paid them for every case, or a
+pool of fresh workers that each paid them, would spend on short sweeps more time starting
+than running. Here:
+
+- the local workers fork from a fork server that has imported the runner and the case kind's
+  module and loaded the kernels of the common estimators (:func:`warm_kernels`, run by the
+  server's preload :mod:`mhe_drive.experiments._warm_preload`); the server lives as long as
+  the process that started it, so every pool of that process (one per run) forks warm
+  workers in milliseconds. :func:`start_fork_server` starts it early, so that its import
+  overlaps the main process's own work;
+- each worker's initializer warms the estimators of the run's own cases
+  (:func:`estimator_specs`), instantly when the server already did;
+- a Dask worker warms the same kernels once when it joins
+  (:class:`~mhe_drive.experiments._dask_plugin.WarmKernels`, a worker plugin), not per task.
+
+Tasks go to the workers one at a time (``imap_unordered`` with ``chunksize = 1``, the pool's
+queue keeping every worker fed): a case takes 40 ms or more, against a fraction of a
+millisecond of dispatch, and a finished case reaches the results folder at once, so an
+interrupt loses only the cases still running.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import multiprocessing.context
+import signal
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+#: (estimator name, options) whose kernels every worker loads at start-up.
+WARM_ESTIMATORS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("af-observer", {}),
+    ("mhe", {"N": 2, "solver": "kkt-riccati"}),
+)
+#: The samples of a warm-up run (enough for every kernel of the loop to be called once).
+WARM_SAMPLES = 4
+PRELOAD_MODULE = "mhe_drive.experiments._warm_preload"
+
+
+def warm_kernels(estimators: Iterable[tuple[str, Mapping[str, Any]]] = WARM_ESTIMATORS) -> float:
+    """Load the compiled kernels of the drive loop and of ``estimators`` (name, options): a
+    closed loop of :data:`WARM_SAMPLES` samples of drive ``andersson2018`` with each, sensor
+    fed. An estimator that cannot be built or run here is skipped (warming is only an
+    optimization). Returns the time it took [s]."""
+    from mhe_drive.drive.profiles import get_profile
+    from mhe_drive.drive.sets import drive_parameters
+    from mhe_drive.estimators.registry import make_estimator
+    from mhe_drive.simulate import simulate
+
+    t0 = time.perf_counter()
+    drive = drive_parameters("andersson2018")
+    profile = get_profile("andersson2018-reversal")
+    simulate(drive, profile, duration=WARM_SAMPLES * drive.Ts)
+    for name, options in estimators:
+        try:
+            estimator = make_estimator(name, drive.motor, drive.Ts, **dict(options))
+            simulate(drive, profile, duration=WARM_SAMPLES * drive.Ts, estimator=estimator)
+        except Exception:  # noqa: BLE001, S112 - a case that needs it reports its own error
+            continue
+    return time.perf_counter() - t0
+
+
+def estimator_specs(params: Iterable[Mapping[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    """The distinct (``estimator``, ``estimator_options``) of cases' parameters, where both are
+    given as a name and a table (the parameters of the ``simulation`` and paper kinds)."""
+    specs: list[tuple[str, dict[str, Any]]] = []
+    for p in params:
+        name, options = p.get("estimator"), p.get("estimator_options", {})
+        if isinstance(name, str) and isinstance(options, Mapping):
+            spec = (name, dict(options))
+            if spec not in specs:
+                specs.append(spec)
+    return specs
+
+
+def init_worker(specs: Sequence[tuple[str, Mapping[str, Any]]]) -> None:
+    """A local worker's start: leave Ctrl-C to the main process, load the run's kernels."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    warm_kernels(specs)
+
+
+def start_fork_server(kind_module: str) -> multiprocessing.context.ForkServerContext:
+    """The fork server's context, the server started now if it is not running: it imports the
+    runner, ``kind_module`` and :data:`PRELOAD_MODULE` (which warms the kernels) before it
+    forks the first worker. A server already running (an earlier run of this process) is
+    kept as it is."""
+    from multiprocessing import forkserver
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["mhe_drive.experiments.runner", kind_module, PRELOAD_MODULE])
+    forkserver.ensure_running()
+    return ctx
