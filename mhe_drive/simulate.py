@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from mhe_drive.compiled_loop import run_compiled
 from mhe_drive.drive.control import CONTROL_DTYPE, REF_ID, REF_IQ, REF_OMEGA, REF_T, X_W, pack_control
 from mhe_drive.drive.events import EstimateOffset, Event, Feedback, FeedbackSwitch, SensorLoss
 from mhe_drive.drive.kernels import (
@@ -366,5 +367,6 @@ def simulate(
         trace = EstimatorTrace(schedule.n)
     else:
         start = (profile.theta0, profile.initial_speed)
-        trace = _run_estimator(estimator, packed, schedule, drive.Ts, start)
+        compiled = run_compiled(estimator, packed, schedule, drive.Ts, start)
+        trace = _run_estimator(estimator, packed, schedule, drive.Ts, start) if compiled is None else compiled
     return _assemble(packed.rec, schedule, trace, drive, profile, seed)

@@ -42,6 +42,7 @@ from mhe_drive.estimators._common import (
     short_circuit_current,
 )
 from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.compiled import AF_OBSERVER, CompiledStep
 from mhe_drive.estimators.pll import (
     CURRENTS_ABSURD,
     CURRENTS_OK,
@@ -225,9 +226,7 @@ class AFObserver:
 
     def step(self, meas: Measurement) -> Estimate:
         """Process sample ``k`` and return the angle and speed at ``t_k``."""
-        if not self._checked:
-            check_phase_count("af-observer", meas)
-            self._checked = True
+        self._check_first(meas)
         if self.acquiring:
             return self._acquire(meas)
         theta, omega, bits = _track_step(
@@ -244,6 +243,20 @@ class AFObserver:
             self.fit.reset(self.lambda_s)
             info["reacquire"] = True
         return Estimate(theta=theta, omega=omega, ok=not bits & REJECTED, info=info)
+
+    def compiled_step(self) -> CompiledStep | None:
+        """The tracking step over this observer's arrays for a compiled sample loop
+        (:mod:`mhe_drive.estimators.compiled`); ``None`` with ``acquisition`` (the flying start
+        and re-acquisition run in Python)."""
+        if self.config.acquisition or self.acquiring:
+            return None
+        arrays = (self._st, self._par, self.pll.state, self.monitor.state, self.monitor.par)
+        return CompiledStep(AF_OBSERVER, arrays, (self._single,), check_first=self._check_first)
+
+    def _check_first(self, meas: Measurement) -> None:
+        if not self._checked:
+            check_phase_count("af-observer", meas)
+            self._checked = True
 
     def _diverged(self) -> Estimate:
         """Re-initialize after a non-finite or exploding flux or output: a flagged sample."""

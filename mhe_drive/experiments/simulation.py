@@ -47,6 +47,7 @@ from mhe_drive.drive.profiles import Profile, available_profiles, get_profile
 from mhe_drive.drive.sets import DRIVES, drive_parameters
 from mhe_drive.errors import ConfigError, MheDriveError, ParameterError
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
+from mhe_drive.estimators.compiled import CompiledOutputs, CompiledStep, compiled_step
 from mhe_drive.estimators.registry import ESTIMATORS, estimator_entry, make_estimator
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
 from mhe_drive.experiments.inline_tables import (
@@ -232,6 +233,21 @@ class RecordingEstimator:
                 record_lock(self.lock_info, k, est.info, self.turnaround.size)
         self.k += 1
         return est
+
+    def compiled_step(self) -> CompiledStep | None:
+        """The inner estimator's compiled step (:mod:`mhe_drive.estimators.compiled`), with
+        the per-sample step times and lock entries recorded here as :meth:`step` records
+        them; ``None`` when the inner estimator has none."""
+        inner = compiled_step(self.inner)
+        return None if inner is None else inner.with_hook(self._record_compiled)
+
+    def _record_compiled(self, outputs: CompiledOutputs) -> None:
+        n = min(self.turnaround.size, outputs.step_time.size)
+        self.turnaround[:n] = outputs.step_time[:n]
+        for key in LOCK_KEYS:
+            if key in outputs.info:
+                self.lock_info[key] = outputs.info[key][: self.turnaround.size].copy()
+        self.k += outputs.step_time.size
 
     def _record_activity(self, k: int, activity: ConstraintActivity) -> None:
         n = self.turnaround.size

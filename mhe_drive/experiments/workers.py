@@ -35,6 +35,7 @@ from typing import Any
 #: (estimator name, options) whose kernels every worker loads at start-up.
 WARM_ESTIMATORS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("af-observer", {}),
+    ("af-observer", {"acquisition": False}),  # the compiled loop
     ("mhe", {"N": 2, "solver": "kkt-riccati"}),
 )
 #: The samples of a warm-up run (enough for every kernel of the loop to be called once).
