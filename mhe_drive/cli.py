@@ -330,6 +330,11 @@ def _print_problems(results: ResultsDir) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    if args.jobs > 1 and args.executor == "local" and args.experiment is not None and not args.check:
+        from mhe_drive.experiments.catalog import resolve_experiment
+        from mhe_drive.experiments.workers import start_fork_server_early
+
+        start_fork_server_early(resolve_experiment(args.experiment))
     from mhe_drive.experiments.runner import run_experiment
 
     config = _run_config(args)

@@ -10,8 +10,8 @@ than running. Here:
   module and loaded the kernels of the common estimators (:func:`warm_kernels`, run by the
   server's preload :mod:`mhe_drive.experiments._warm_preload`); the server lives as long as
   the process that started it, so every pool of that process (one per run) forks warm
-  workers in milliseconds. :func:`start_fork_server` starts it early, so that its import
-  overlaps the main process's own work;
+  workers in milliseconds. :func:`start_fork_server_early` starts it (``mhe-drive run
+  --jobs N``) before the main process reads the experiment, so that the two imports overlap;
 - each worker's initializer warms the estimators of the run's own cases
   (:func:`estimator_specs`), instantly when the server already did;
 - a Dask worker warms the same kernels once when it joins
@@ -29,8 +29,12 @@ import multiprocessing
 import multiprocessing.context
 import signal
 import time
+import tomllib
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
+
+from mhe_drive.experiments.cases import kind_module
 
 #: (estimator name, options) whose kernels every worker loads at start-up.
 WARM_ESTIMATORS: tuple[tuple[str, dict[str, Any]], ...] = (
@@ -85,14 +89,25 @@ def init_worker(specs: Sequence[tuple[str, Mapping[str, Any]]]) -> None:
     warm_kernels(specs)
 
 
-def start_fork_server(kind_module: str) -> multiprocessing.context.ForkServerContext:
+def start_fork_server(module: str) -> multiprocessing.context.ForkServerContext:
     """The fork server's context, the server started now if it is not running: it imports the
-    runner, ``kind_module`` and :data:`PRELOAD_MODULE` (which warms the kernels) before it
+    runner, the case kind's ``module`` and :data:`PRELOAD_MODULE` (which warms the kernels) before it
     forks the first worker. A server already running (an earlier run of this process) is
     kept as it is."""
     from multiprocessing import forkserver
 
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["mhe_drive.experiments.runner", kind_module, PRELOAD_MODULE])
+    ctx.set_forkserver_preload(["mhe_drive.experiments.runner", module, PRELOAD_MODULE])
     forkserver.ensure_running()
     return ctx
+
+
+def start_fork_server_early(experiment_file: Path) -> None:
+    """:func:`start_fork_server` for the case kind of ``experiment_file`` (read for its
+    ``kind`` alone), before this process imports it: the server's import and warm-up then
+    overlap this process's. Does nothing when the file cannot be read (its loader reports it)."""
+    try:
+        kind = tomllib.loads(experiment_file.read_text())["experiment"]["kind"]
+        start_fork_server(kind_module(str(kind)))
+    except Exception:  # noqa: BLE001 - the run reports a bad file, this is only a head start
+        return
