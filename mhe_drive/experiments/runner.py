@@ -131,8 +131,8 @@ def _local_outcomes(payloads: Sequence[Payload], jobs: int, kind: str) -> Genera
         for payload in payloads:
             yield _execute_packed(payload)
         return
-    ctx = start_fork_server(kind_module(kind))
     specs = estimator_specs(p[2] for p in payloads)
+    ctx = start_fork_server(kind_module(kind), specs)
     with ctx.Pool(processes=min(jobs, len(payloads)), initializer=init_worker, initargs=(specs,)) as pool:
         yield from pool.imap_unordered(_execute_packed, payloads, chunksize=1)
 

@@ -7,8 +7,9 @@ pool of fresh workers that each paid them, would spend on short sweeps more time
 than running. Here:
 
 - the local workers fork from a fork server that has imported the runner and the case kind's
-  module and loaded the kernels of the common estimators (:func:`warm_kernels`, run by the
-  server's preload :mod:`mhe_drive.experiments._warm_preload`); the server lives as long as
+  module and loaded the kernels of the run's estimators (:func:`warm_kernels`, run by the
+  server's preload :mod:`mhe_drive.experiments._warm_preload`; those of
+  :data:`WARM_ESTIMATORS` when it starts before the run is read); the server lives as long as
   the process that started it, so every pool of that process (one per run) forks warm
   workers in milliseconds. :func:`start_fork_server_early` starts it (``mhe-drive run
   --jobs N``) before the main process reads the experiment, so that the two imports overlap;
@@ -25,8 +26,10 @@ interrupt loses only the cases still running.
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import multiprocessing.context
+import os
 import signal
 import time
 import tomllib
@@ -45,6 +48,8 @@ WARM_ESTIMATORS: tuple[tuple[str, dict[str, Any]], ...] = (
 #: The samples of a warm-up run (enough for every kernel of the loop to be called once).
 WARM_SAMPLES = 4
 PRELOAD_MODULE = "mhe_drive.experiments._warm_preload"
+#: how :func:`start_fork_server` hands the run's estimators to the server it starts
+SPECS_VARIABLE = "MHE_DRIVE_WARM_ESTIMATORS"
 
 
 def warm_kernels(estimators: Iterable[tuple[str, Mapping[str, Any]]] = WARM_ESTIMATORS) -> float:
@@ -89,17 +94,40 @@ def init_worker(specs: Sequence[tuple[str, Mapping[str, Any]]]) -> None:
     warm_kernels(specs)
 
 
-def start_fork_server(module: str) -> multiprocessing.context.ForkServerContext:
+def start_fork_server(
+    module: str, specs: Sequence[tuple[str, Mapping[str, Any]]] | None = None
+) -> multiprocessing.context.ForkServerContext:
     """The fork server's context, the server started now if it is not running: it imports the
-    runner, the case kind's ``module`` and :data:`PRELOAD_MODULE` (which warms the kernels) before it
-    forks the first worker. A server already running (an earlier run of this process) is
-    kept as it is."""
+    runner, the case kind's ``module`` and :data:`PRELOAD_MODULE` (which warms the kernels of
+    ``specs``, the run's estimators, or of :data:`WARM_ESTIMATORS` when they are not known
+    yet) before it forks the first worker. A server already running (an earlier run of this
+    process) is kept as it is."""
     from multiprocessing import forkserver
 
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(["mhe_drive.experiments.runner", module, PRELOAD_MODULE])
-    forkserver.ensure_running()
+    previous = os.environ.get(SPECS_VARIABLE)
+    os.environ[SPECS_VARIABLE] = json.dumps(None if specs is None else [list(spec) for spec in specs])
+    try:
+        forkserver.ensure_running()  # the server takes this process's environment
+    finally:
+        if previous is None:
+            os.environ.pop(SPECS_VARIABLE, None)
+        else:
+            os.environ[SPECS_VARIABLE] = previous
     return ctx
+
+
+def preload_specs() -> list[tuple[str, dict[str, Any]]]:
+    """In the fork server: the estimators :func:`start_fork_server` was given (else
+    :data:`WARM_ESTIMATORS`)."""
+    try:
+        given = json.loads(os.environ.get(SPECS_VARIABLE, "null"))
+    except ValueError:
+        given = None
+    if not isinstance(given, list):
+        return [(name, dict(options)) for name, options in WARM_ESTIMATORS]
+    return [(str(name), dict(options)) for name, options in given]
 
 
 def start_fork_server_early(experiment_file: Path) -> None:
