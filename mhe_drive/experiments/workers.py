@@ -50,6 +50,9 @@ WARM_SAMPLES = 4
 PRELOAD_MODULE = "mhe_drive.experiments._warm_preload"
 #: how :func:`start_fork_server` hands the run's estimators to the server it starts
 SPECS_VARIABLE = "MHE_DRIVE_WARM_ESTIMATORS"
+#: one BLAS thread per worker (as Dask's workers have), unless the user set these: a worker's
+#: matrices are small, and jobs x threads on the cores only oversubscribes them
+BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def warm_kernels(estimators: Iterable[tuple[str, Mapping[str, Any]]] = WARM_ESTIMATORS) -> float:
@@ -106,15 +109,18 @@ def start_fork_server(
 
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(["mhe_drive.experiments.runner", module, PRELOAD_MODULE])
-    previous = os.environ.get(SPECS_VARIABLE)
-    os.environ[SPECS_VARIABLE] = json.dumps(None if specs is None else [list(spec) for spec in specs])
+    server_env = {SPECS_VARIABLE: json.dumps(None if specs is None else [list(spec) for spec in specs])}
+    server_env.update({name: "1" for name in BLAS_THREADS if name not in os.environ})
+    previous = {name: os.environ.get(name) for name in server_env}
+    os.environ.update(server_env)
     try:
         forkserver.ensure_running()  # the server takes this process's environment
     finally:
-        if previous is None:
-            os.environ.pop(SPECS_VARIABLE, None)
-        else:
-            os.environ[SPECS_VARIABLE] = previous
+        for name, value in previous.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
     return ctx
 
 
