@@ -11,6 +11,12 @@ medians and the ratios ``jobs 1 / jobs 2`` and ``dask / jobs 2`` are printed, wi
 average before and after, and whether every mode gave the serial run's table (timing
 metrics left out).
 
+With other sessions running, the figures say little about the workers: Linux's autogroup
+scheduler (``/proc/sys/kernel/sched_autogroup_enabled``) shares the cores between sessions,
+so the main process and its workers, one session, get the same share with one worker or
+two, while a Dask LocalCluster's worker processes get shares of their own. The ratios mean
+what they say on an otherwise idle machine; the load average is printed for that reason.
+
 ``--cli`` also times fresh ``mhe-drive run`` processes (import and start-up included) with
 ``--jobs 1`` and ``--jobs 2``; ``--full`` times the full study (40 seeds x 5 s, 240 runs) once
 per worker count through the CLI.
