@@ -43,11 +43,12 @@ if TYPE_CHECKING:  # the static view of the lazy names below, for type checkers 
         EstimatorEntry,
         available_estimators,
         estimator_entry,
+        inverter_options,
         make_estimator,
     )
     from mhe_drive.experiments.catalog import experiment_files
     from mhe_drive.experiments.config import ExperimentConfig, load_experiment
-    from mhe_drive.experiments.motor_file import load_motor
+    from mhe_drive.experiments.motor_file import load_inverter, load_motor
     from mhe_drive.experiments.offline import OfflineRun, estimate_log, write_estimates
     from mhe_drive.experiments.runner import run_experiment
     from mhe_drive.logs import RecordedLog, measurements, read_log, read_truth, write_log
@@ -78,6 +79,7 @@ _EXPORTS: dict[str, str] = {
     "available_estimators": "mhe_drive.estimators.registry",
     "estimator_entry": "mhe_drive.estimators.registry",
     "make_estimator": "mhe_drive.estimators.registry",
+    "inverter_options": "mhe_drive.estimators.registry",
     # simulation
     "simulate": "mhe_drive.simulate",
     "SimulationResult": "mhe_drive.simulation_result",
@@ -90,6 +92,7 @@ _EXPORTS: dict[str, str] = {
     "measurements": "mhe_drive.logs",
     # experiments and offline estimation
     "load_motor": "mhe_drive.experiments.motor_file",
+    "load_inverter": "mhe_drive.experiments.motor_file",
     "load_experiment": "mhe_drive.experiments.config",
     "ExperimentConfig": "mhe_drive.experiments.config",
     "run_experiment": "mhe_drive.experiments.runner",
@@ -135,7 +138,9 @@ __all__ = [
     "estimator_entry",
     "experiment_files",
     "get_profile",
+    "inverter_options",
     "load_experiment",
+    "load_inverter",
     "load_motor",
     "make_estimator",
     "measurements",

@@ -20,8 +20,8 @@ from mhe_drive.commands import (
     add_simulate,
     check_writable,
     cmd_simulate,
+    estimate_options,
     limits_of,
-    parse_assignment,
     sample_progress,
     version_line,
     write_bench_outputs,
@@ -411,7 +411,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
     check_output_path(args.out, {"log": args.log, "--motor": args.motor, "--truth": args.truth})
     motor = load_motor(args.motor)
-    options = dict(parse_assignment(item) for item in args.set)
+    options = estimate_options(args)
     if args.solver is not None:
         if args.estimator in ESTIMATORS and not ESTIMATORS[args.estimator].takes_solver:
             raise ConfigError(f"--solver: estimator {args.estimator!r} solves no QP")

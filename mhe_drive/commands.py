@@ -121,14 +121,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         check_suffix("--truth", args.truth)
     for option, path in (("--out", args.out), ("--truth", args.truth), ("--motor-out", args.motor_out)):
         check_writable(option, path)
-    motor = drive_parameters(args.drive).motor
+    drive = drive_parameters(args.drive)
     result = simulate_log(
         args.drive, args.profile, duration=args.duration, seed=args.seed, encoder=not args.no_encoder
     )
     writes: list[tuple[str, str | None, Callable[[str], None]]] = [
         ("--out", args.out, result.to_log),
         ("--truth", args.truth, lambda path: write_truth(path, result)),
-        ("--motor-out", args.motor_out, lambda path: write_motor(path, motor)),
+        ("--motor-out", args.motor_out, lambda path: write_motor(path, drive.motor, drive.inverter)),
     ]
     for option, target, write in writes:
         if target is None:
@@ -154,3 +154,17 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     except tomllib.TOMLDecodeError:
         value = raw.strip()
     return key, value
+
+
+def estimate_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The options of ``estimate``'s estimator: the compensation of the inverter's voltage error
+    the motor file's ``[inverter]`` gives (:func:`~mhe_drive.estimators.registry.inverter_options`),
+    under the ``--set KEY=VALUE`` options."""
+    from mhe_drive.errors import ConfigError
+    from mhe_drive.estimators.registry import ESTIMATORS, inverter_options
+    from mhe_drive.experiments.motor_file import load_inverter, load_motor
+
+    if args.estimator not in ESTIMATORS:
+        raise ConfigError(f"--estimator {args.estimator!r}: allowed values are {sorted(ESTIMATORS)}")
+    options = dict(parse_assignment(item) for item in args.set)
+    return {**inverter_options(args.estimator, load_motor(args.motor), load_inverter(args.motor)), **options}

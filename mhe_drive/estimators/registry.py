@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
-from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.drive.parameters import InverterParameters, MotorParameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimator
 
@@ -40,6 +40,14 @@ class EstimatorEntry:
         :func:`solvers.available_solvers`) and ``solver_settings``.
     needs_position : bool
         The estimator needs the position sensor (``theta``, ``omega`` of every measurement).
+    compensation : str or None
+        The option that takes the inverter's average voltage error per phase
+        ``dv = (T_i / T_sw) V_dc + V_on`` [V] (:func:`inverter_options`); None: the estimator
+        models no inverter.
+    compensation_band : float or None
+        The band of that compensation, ``compensation_band psi_f / L_d`` [A] as the option
+        ``inverter_band`` (:func:`inverter_options`); None: the estimator has no band option
+        or its own default serves.
     """
 
     module: str
@@ -48,6 +56,8 @@ class EstimatorEntry:
     config: str
     takes_solver: bool = False
     needs_position: bool = False
+    compensation: str | None = "inverter_dv"
+    compensation_band: float | None = None
 
     def load(self) -> ModuleType:
         """The estimator's module, imported."""
@@ -82,12 +92,14 @@ ESTIMATORS: dict[str, EstimatorEntry] = {
         "constrained active-flux MHE with Luenberger feedback and Q-PLL (paper 001)",
         config="MHEConfig",
         takes_solver=True,
+        compensation_band=0.003,
     ),
     "af-observer": EstimatorEntry(
         "mhe_drive.estimators.af_observer",
         "make_estimator",
         "active-flux observer with Q-PLL, the MHE's benchmark (paper 001 eq. 24)",
         config="AFObserverConfig",
+        compensation_band=0.03,
     ),
     "virtual-flux": EstimatorEntry(
         "mhe_drive.estimators.virtual_flux",
@@ -110,6 +122,7 @@ ESTIMATORS: dict[str, EstimatorEntry] = {
         "direct position/speed estimation by Newton with selective, FIR and dual-PLL filters (paper 002)",
         config="DirectEstimatorConfig",
         takes_solver=True,
+        compensation="inverter_drop",
     ),
 }
 
@@ -132,6 +145,22 @@ def available_estimators() -> list[str]:
             continue
         names.append(name)
     return names
+
+
+def inverter_options(
+    name: str, motor: MotorParameters, inverter: InverterParameters | None
+) -> dict[str, Any]:
+    """The options of estimator ``name`` that compensate ``inverter``'s average voltage error
+    ``dv = (T_i / T_sw) V_dc + V_on`` [V] on ``motor`` (docs/defaults.md): ``{option: dv}``, and
+    ``inverter_band = compensation_band psi_f / L_d`` [A] where the entry gives a band; empty
+    for no inverter data, an ideal inverter or an estimator that models none."""
+    entry = estimator_entry(name)
+    if inverter is None or entry.compensation is None or inverter.dv == 0.0:
+        return {}
+    options: dict[str, Any] = {entry.compensation: float(inverter.dv)}
+    if entry.compensation_band is not None:
+        options["inverter_band"] = entry.compensation_band * motor.psi_f / motor.L_d
+    return options
 
 
 def make_estimator(name: str, motor: MotorParameters, Ts: float, **options: Any) -> Estimator:

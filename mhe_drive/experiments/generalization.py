@@ -3,7 +3,9 @@ r"""Estimators on a family of drives nobody tuned them for (:mod:`mhe_drive.driv
 Every case builds member ``motor`` of ``motor_family(family_size, family_seed)``, its scaled
 drive (:func:`~mhe_drive.drive.family.scaled_drive`) and runs it open loop on its sensors
 (``Feedback.SENSORS``), the estimator alongside with its defaults only: the factory gets the
-nameplate motor and ``Ts``, no option. The estimator sees its own sensors
+nameplate motor and ``Ts``, no option, except, with ``inverter_data = "nameplate"``, the
+compensation of the inverter's voltage error that its data give by the default rule (as
+``mhe-drive estimate`` does for a motor file with an ``[inverter]`` table). The estimator sees its own sensors
 (:class:`SensorView`): ``virtual-flux`` and ``linear-observer`` one phase current (phase a;
 the other two readings hidden, while the drive still controls on its three sensors) and the
 encoder; the position estimators the three currents and no encoder.
@@ -56,7 +58,7 @@ from mhe_drive.drive.family import (
 from mhe_drive.drive.parameters import DriveParameters
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.base import Estimate, Estimator, Measurement
-from mhe_drive.estimators.registry import estimator_entry, make_estimator
+from mhe_drive.estimators.registry import estimator_entry, inverter_options, make_estimator
 from mhe_drive.experiments import generalization_figures as figures
 from mhe_drive.experiments.cases import CaseKind, CaseResult, Param
 from mhe_drive.experiments.simulation import RecordingEstimator
@@ -160,12 +162,15 @@ def _member(p: Mapping[str, Any]) -> FamilyMember:
     return _family(p["family_size"], p["family_seed"])[p["motor"]]
 
 
-def _estimator(name: str, drive: DriveParameters, cold: bool) -> Estimator:
-    """The registry's ``name`` on the nameplate motor and ``Ts`` with its defaults, seeing its
-    own sensors (:class:`SensorView`: phase a alone for :data:`ONE_PHASE_ESTIMATORS`, the
-    encoder only for an estimator that needs it), reset to ``(0, 0)`` when ``cold``."""
+def _estimator(name: str, drive: DriveParameters, cold: bool, inverter_data: str = "none") -> Estimator:
+    """The registry's ``name`` on the nameplate motor and ``Ts`` with its defaults (and, for
+    ``inverter_data = "nameplate"``, the compensation the inverter's data give by the default
+    rule, :func:`~mhe_drive.estimators.registry.inverter_options`), seeing its own sensors
+    (:class:`SensorView`: phase a alone for :data:`ONE_PHASE_ESTIMATORS`, the encoder only
+    for an estimator that needs it), reset to ``(0, 0)`` when ``cold``."""
+    inverter = drive.inverter if inverter_data == "nameplate" else None
     est: Estimator = SensorView(
-        make_estimator(name, drive.motor, drive.Ts),
+        make_estimator(name, drive.motor, drive.Ts, **inverter_options(name, drive.motor, inverter)),
         phase=0 if name in ONE_PHASE_ESTIMATORS else None,
         encoder=estimator_entry(name).needs_position,
     )
@@ -245,7 +250,8 @@ def run_family(*, seed: int, **p: Any) -> CaseResult:
     drive = scaled_drive(member)
     profile = family_profile(member, p["profile"])
     n = int(round(profile.duration / drive.Ts))
-    recorder = RecordingEstimator(_estimator(p["estimator"], drive, p["start"] == "cold"), n)
+    estimator = _estimator(p["estimator"], drive, p["start"] == "cold", p["inverter_data"])
+    recorder = RecordingEstimator(estimator, n)
     try:
         result = simulate(drive, profile, estimator=recorder, feedback=Feedback.SENSORS, seed=seed)
     except NUMERICAL_ERRORS:
@@ -264,7 +270,7 @@ def run_cold_start(*, seed: int, **p: Any) -> CaseResult:
     drive = scaled_drive(member)
     theta0 = 2.0 * math.pi * p["theta0_index"] / COLD_START_ANGLES
     profile = cold_start_profile(member, p["speed_pu"], theta0)
-    estimator = _estimator(p["estimator"], drive, cold=True)
+    estimator = _estimator(p["estimator"], drive, cold=True, inverter_data=p["inverter_data"])
     try:
         result = simulate(drive, profile, estimator=estimator, feedback=Feedback.SENSORS, seed=seed)
     except NUMERICAL_ERRORS:
@@ -289,6 +295,13 @@ def _common() -> dict[str, Param]:
         "motor": Param((int,), 0, "index of the member in the family", low=0),
         "family_seed": Param((int,), 0, "seed of the family", low=0),
         "family_size": Param((int,), 40, "members of the family", low=1, high=1000),
+        "inverter_data": Param(
+            (str,),
+            "none",
+            "nameplate: the estimator knows the inverter's V_dc, f_sw, dead time and V_on "
+            "(a motor file's [inverter]) and compensates dv by the default rule; none: it does not",
+            choices=("none", "nameplate"),
+        ),
     }
 
 

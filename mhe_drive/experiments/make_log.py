@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.drive.parameters import InverterParameters, MotorParameters
 from mhe_drive.drive.profiles import Profile, available_profiles, get_profile
 from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.errors import ConfigError
@@ -90,8 +90,19 @@ def write_truth(path: str | Path, result: SimulationResult) -> None:
         writer.writerows([[repr(float(v)) for v in row] for row in np.column_stack(list(cols.values()))])
 
 
-def write_motor(path: str | Path, motor: MotorParameters) -> None:
-    """The motor file ``mhe-drive estimate --motor`` reads (TOML, SI units)."""
+def write_motor(path: str | Path, motor: MotorParameters, inverter: InverterParameters | None = None) -> None:
+    """The motor file ``mhe-drive estimate --motor`` reads (TOML, SI units), with the
+    inverter's data as its ``[inverter]`` table when given."""
     values = {"n_p": int(motor.n_p), "R": motor.R, "L_d": motor.L_d, "L_q": motor.L_q, "psi_f": motor.psi_f}
     lines = [f"{name} = {value if name == 'n_p' else float(value)!r}" for name, value in values.items()]
+    if inverter is not None:
+        lines += [
+            "",
+            "# the inverter (SI): dc link V, carrier frequency Hz, interlock time s, on-state drop V",
+            "[inverter]",
+            f"V_dc = {float(inverter.V_dc)!r}",
+            f"f_sw = {1.0 / inverter.T_sw!r}",
+            f"dead_time = {float(inverter.T_i)!r}",
+            f"V_on = {float(inverter.V_on)!r}",
+        ]
     Path(path).write_text("# motor parameters (SI): pole pairs, ohm, H, H, Wb\n" + "\n".join(lines) + "\n")

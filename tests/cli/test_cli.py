@@ -11,7 +11,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from mhe_drive.cli import main, parse_assignment
+from mhe_drive.cli import main
+from mhe_drive.commands import parse_assignment
 from mhe_drive.drive.profiles import get_profile
 from mhe_drive.drive.sets import drive_parameters
 from mhe_drive.estimators.registry import make_estimator
