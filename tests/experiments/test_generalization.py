@@ -185,3 +185,17 @@ def test_goal_figure_writes_its_table(tmp_path):
     assert [p.name for p in paths] == ["generalization_goals.csv", "generalization_goals.png"]
     table = pd.read_csv(paths[0])
     assert table.loc[0, "fraction_within"] == pytest.approx(2 / 3) and table.loc[0, "worst"] == 4.0
+
+
+@pytest.mark.parametrize(("name", "option"), [("af-observer", "inverter_dv"), ("direct", "inverter_drop")])
+def test_nameplate_inverter_data_give_the_drives_compensation(name, option):
+    from mhe_drive.drive.family import scaled_drive
+    from mhe_drive.experiments.generalization import _estimator
+
+    drive = scaled_drive(motor_family(2, 0)[1])
+    assert drive.inverter.dv > 0.0
+    given = _estimator(name, drive, cold=False, inverter_data="nameplate")
+    none = _estimator(name, drive, cold=False, inverter_data="none")
+    assert isinstance(given, SensorView) and isinstance(none, SensorView)
+    assert getattr(given.inner.config, option) == pytest.approx(drive.inverter.dv, rel=1e-15)
+    assert getattr(none.inner.config, option) == 0.0
