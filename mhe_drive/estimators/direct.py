@@ -59,7 +59,7 @@ from mhe_drive.estimators.dual_pll import (
     OutputFilter,
     make_output_filter,
 )
-from mhe_drive.signals import clarke, inverse_clarke, wrap_to_pi
+from mhe_drive.signals import clarke, inverse_clarke, inverter_error_ab, wrap_to_pi
 from solvers import SolverSettings, available_solvers
 
 OUTPUT_FILTERS = ("none", "fir", "dual-pll")
@@ -130,8 +130,11 @@ class DirectEstimatorConfig:
         Subtract ``R i`` from the voltage (default True).
     inverter_drop : float
         Per-phase inverter voltage error ``dv = (T_i / T_sw) V_dc + V_on`` [V] to compensate:
-        ``v_bar -= dv T sign(i_abc)`` with the interval's mean current (default 0: none, as
-        in the paper's results).
+        ``v_bar -= dv T sat(i_abc / inverter_band)`` with the interval's mean current (default
+        0: none, as in the paper's results).
+    inverter_band : float
+        Current band [A] within which that error falls linearly to zero (default 0: the
+        ``sign`` of the phase current).
     speed_chord : bool
         Read the model's speed as the chord of the flux circle (default True): at constant
         speed the interval's mean back-EMF is ``omega psi_f sin(omega Ts/2) / (omega Ts/2)``,
@@ -166,6 +169,7 @@ class DirectEstimatorConfig:
     pll_k3_ratio: float = 1.0
     compensate_resistance: bool = True
     inverter_drop: float = 0.0
+    inverter_band: float = 0.0
     speed_chord: bool = True
     acquisition: bool = True
     sigma_v: float | None = None
@@ -188,6 +192,7 @@ class DirectEstimatorConfig:
             raise ConfigError(f"step = {self.step!r}: must be in (0, 1]")
         number("rho_min", low=0.0, strict=False)
         number("inverter_drop", low=0.0, strict=False)
+        number("inverter_band", low=0.0, strict=False)
         number("theta_domain", low=0.0, strict=True, allow_inf=True)
         number("omega_domain", low=0.0, strict=True, allow_inf=True)
         number("alpha_max", low=0.0, strict=True, allow_inf=True)
@@ -362,8 +367,11 @@ class DirectEstimator:
         if self.config.compensate_resistance:
             R = self.motor.R
             v0, v1 = v0 - R * i_mid[0], v1 - R * i_mid[1]
-        if self.config.inverter_drop > 0.0:
-            dv = self.config.inverter_drop
+        dv, band = self.config.inverter_drop, self.config.inverter_band
+        if dv > 0.0 and band > 0.0:
+            e_a, e_b = inverter_error_ab(i_mid[0], i_mid[1], dv, band)
+            v0, v1 = v0 + float(e_a), v1 + float(e_b)
+        elif dv > 0.0:
             s_a, s_b = clarke(*np.sign(inverse_clarke(i_mid[0], i_mid[1])))
             v0, v1 = v0 - dv * float(s_a), v1 - dv * float(s_b)
         return v0, v1

@@ -92,14 +92,14 @@ ESTIMATORS: dict[str, EstimatorEntry] = {
         "constrained active-flux MHE with Luenberger feedback and Q-PLL (paper 001)",
         config="MHEConfig",
         takes_solver=True,
-        compensation_band=0.003,
+        compensation_band=0.03,
     ),
     "af-observer": EstimatorEntry(
         "mhe_drive.estimators.af_observer",
         "make_estimator",
         "active-flux observer with Q-PLL, the MHE's benchmark (paper 001 eq. 24)",
         config="AFObserverConfig",
-        compensation_band=0.03,
+        compensation_band=0.1,
     ),
     "virtual-flux": EstimatorEntry(
         "mhe_drive.estimators.virtual_flux",
@@ -123,6 +123,7 @@ ESTIMATORS: dict[str, EstimatorEntry] = {
         config="DirectEstimatorConfig",
         takes_solver=True,
         compensation="inverter_drop",
+        compensation_band=0.03,
     ),
 }
 

@@ -69,11 +69,11 @@ def test_the_rule_names_each_estimators_own_option() -> None:
     motor, inverter = drive.motor, drive.inverter
     scale = motor.psi_f / motor.L_d
     expected = {
-        "mhe": {"inverter_dv": inverter.dv, "inverter_band": 0.003 * scale},
-        "af-observer": {"inverter_dv": inverter.dv, "inverter_band": 0.03 * scale},
+        "mhe": {"inverter_dv": inverter.dv, "inverter_band": 0.03 * scale},
+        "af-observer": {"inverter_dv": inverter.dv, "inverter_band": 0.1 * scale},
         "virtual-flux": {"inverter_dv": inverter.dv},
         "linear-observer": {"inverter_dv": inverter.dv},
-        "direct": {"inverter_drop": inverter.dv},
+        "direct": {"inverter_drop": inverter.dv, "inverter_band": 0.03 * scale},
     }
     for name in ESTIMATORS:
         options = inverter_options(name, motor, inverter)
@@ -110,6 +110,6 @@ def test_estimate_compensates_from_the_table_and_set_overrides_it(
     base = ["estimate", str(log), "--motor", str(motor), "--out", out, "--no-progress"]
     assert main([*base, "--estimator", "af-observer"]) == 2
     assert main([*base, "--estimator", "direct", "--set", "inverter_drop=0"]) == 2
-    # af-observer: dv = 2e-6 * 8000 * 540, band 0.03 psi_f / L_d of the nameplate above
-    assert seen[0] == pytest.approx({"inverter_dv": 8.64, "inverter_band": 0.03 * 0.23 / 0.012}, rel=1e-12)
-    assert seen[1] == {"inverter_drop": 0}
+    # af-observer: dv = 2e-6 * 8000 * 540, band 0.1 psi_f / L_d of the nameplate above
+    assert seen[0] == pytest.approx({"inverter_dv": 8.64, "inverter_band": 0.1 * 0.23 / 0.012}, rel=1e-12)
+    assert seen[1] == pytest.approx({"inverter_drop": 0, "inverter_band": 0.03 * 0.23 / 0.012}, rel=1e-12)
