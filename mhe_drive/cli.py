@@ -15,14 +15,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
 from mhe_drive.commands import (
+    EXIT_FAILED,
     add_limit_flags,
     add_progress_flags,
     add_simulate,
     check_writable,
+    cmd_estimate,
     cmd_simulate,
-    estimate_options,
     limits_of,
-    sample_progress,
     version_line,
     write_bench_outputs,
 )
@@ -41,7 +41,6 @@ USER_ERRORS: tuple[type[Exception], ...] = (
     InvalidSettingsError,
 )
 EXIT_USAGE = 2
-EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
 
 
@@ -401,60 +400,6 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(found.line(), file=sys.stderr)
     print(f"{outcome.path} ({len(outcome.figures.figures)} figures, {outcome.missing} runs missing)")
     return EXIT_FAILED if outcome.figures.failures else 0
-
-
-# -- estimate ------------------------------------------------------------------------------
-
-
-def cmd_estimate(args: argparse.Namespace) -> int:
-    from mhe_drive.errors import ConfigError
-    from mhe_drive.estimators.registry import ESTIMATORS
-    from mhe_drive.experiments.folder import check_output_path
-    from mhe_drive.experiments.motor_file import load_motor
-    from mhe_drive.experiments.offline import estimate_log, write_estimates
-    from mhe_drive.limits import check_estimator
-
-    check_output_path(args.out, {"log": args.log, "--motor": args.motor, "--truth": args.truth})
-    motor = load_motor(args.motor)
-    options = estimate_options(args)
-    if args.solver is not None:
-        if args.estimator in ESTIMATORS and not ESTIMATORS[args.estimator].takes_solver:
-            raise ConfigError(f"--solver: estimator {args.estimator!r} solves no QP")
-        if "solver" in options and options["solver"] != args.solver:
-            raise ConfigError(
-                f"--solver {args.solver!r} and --set solver={options['solver']!r} disagree; give one"
-            )
-        options["solver"] = args.solver
-    check_estimator(args.estimator, options, limits_of(args))
-    progress = sample_progress(args)
-    run = estimate_log(
-        args.log,
-        motor,
-        args.estimator,
-        options,
-        init_from_truth=args.init_from_truth,
-        truth=args.truth,
-        skip=args.skip,
-        on_step=progress,
-    )
-    progress.close()
-    try:
-        write_estimates(args.out, run)
-    except OSError as exc:
-        raise ConfigError(f"--out {args.out!r}: cannot write ({exc.strerror})") from exc
-    if run.failure is not None:
-        print(
-            f"mhe-drive estimate: error: {run.failure.message()}; {run.n} rows written to {args.out}",
-            file=sys.stderr,
-        )
-        return EXIT_FAILED
-    print(f"{args.estimator} on {Path(args.log).name}: {run.n} samples -> {args.out}")
-    for name, value in run.metrics.items():
-        print(f"  {name} = {value:.6g}" if value == value else f"  {name} = not reported")
-    warning = run.lock.warning(float(run.t[0])) if run.lock is not None and run.n else None
-    if warning is not None:
-        print(warning, file=sys.stderr)
-    return 0
 
 
 # -- bench ---------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ work, ``--version``). :mod:`mhe_drive.cli` builds the parser and dispatches.
 from __future__ import annotations
 
 import argparse
+import sys
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -16,6 +17,9 @@ if TYPE_CHECKING:
     from mhe_drive.experiments.bench import BenchReport
     from mhe_drive.experiments.progress import SampleProgress
     from mhe_drive.limits import Limits
+
+#: exit status of a command whose work failed (a user error is 2, argparse's)
+EXIT_FAILED = 1
 
 SIMULATE_EXAMPLES = """\
 examples:
@@ -168,3 +172,55 @@ def estimate_options(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f"--estimator {args.estimator!r}: allowed values are {sorted(ESTIMATORS)}")
     options = dict(parse_assignment(item) for item in args.set)
     return {**inverter_options(args.estimator, load_motor(args.motor), load_inverter(args.motor)), **options}
+
+
+def cmd_estimate(args: argparse.Namespace) -> int:
+    """``mhe-drive estimate``: an estimator run on a recorded log (:mod:`mhe_drive.experiments.offline`)."""
+    from mhe_drive.errors import ConfigError
+    from mhe_drive.estimators.registry import ESTIMATORS
+    from mhe_drive.experiments.folder import check_output_path
+    from mhe_drive.experiments.motor_file import load_motor
+    from mhe_drive.experiments.offline import estimate_log, write_estimates
+    from mhe_drive.limits import check_estimator
+
+    check_output_path(args.out, {"log": args.log, "--motor": args.motor, "--truth": args.truth})
+    motor = load_motor(args.motor)
+    options = estimate_options(args)
+    if args.solver is not None:
+        if args.estimator in ESTIMATORS and not ESTIMATORS[args.estimator].takes_solver:
+            raise ConfigError(f"--solver: estimator {args.estimator!r} solves no QP")
+        if "solver" in options and options["solver"] != args.solver:
+            raise ConfigError(
+                f"--solver {args.solver!r} and --set solver={options['solver']!r} disagree; give one"
+            )
+        options["solver"] = args.solver
+    check_estimator(args.estimator, options, limits_of(args))
+    progress = sample_progress(args)
+    run = estimate_log(
+        args.log,
+        motor,
+        args.estimator,
+        options,
+        init_from_truth=args.init_from_truth,
+        truth=args.truth,
+        skip=args.skip,
+        on_step=progress,
+    )
+    progress.close()
+    try:
+        write_estimates(args.out, run)
+    except OSError as exc:
+        raise ConfigError(f"--out {args.out!r}: cannot write ({exc.strerror})") from exc
+    if run.failure is not None:
+        print(
+            f"mhe-drive estimate: error: {run.failure.message()}; {run.n} rows written to {args.out}",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
+    print(f"{args.estimator} on {Path(args.log).name}: {run.n} samples -> {args.out}")
+    for name, value in run.metrics.items():
+        print(f"  {name} = {value:.6g}" if value == value else f"  {name} = not reported")
+    warning = run.lock.warning(float(run.t[0])) if run.lock is not None and run.n else None
+    if warning is not None:
+        print(warning, file=sys.stderr)
+    return 0

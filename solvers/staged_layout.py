@@ -37,8 +37,9 @@ import scipy.sparse as sp
 from numba import types
 
 from solvers import _staged_kernels as K
+from solvers._problem_checks import _pattern_keys
 from solvers.errors import InvalidProblemError
-from solvers.problem import QP, SYMMETRY_RTOL, StagedQP, _pattern_keys
+from solvers.problem import QP, SYMMETRY_RTOL, StagedQP
 
 #: The stage fields, in the argument order of :meth:`StagedLayout.scatter` and of the kernel.
 FIELDS = ("A", "B", "c", "Q", "q", "R", "r", "x_lb", "x_ub", "w_lb", "w_ub", "C", "d_lb", "d_ub")
