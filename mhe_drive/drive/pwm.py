@@ -62,6 +62,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# the averaged kernels first: they import the switching ones at their end, which import them
+import mhe_drive.drive.kernels  # noqa: F401
 from mhe_drive.drive._pwm_kernels import (
     N_PS,
     PS_ECL,

@@ -272,3 +272,14 @@ def test_free_shaft_holds_the_speed_to_the_accuracy_of_the_earlier_integrator() 
     assert np.abs(fine.i_dq).max() > 10.0
     assert np.abs(exact.i_dq - fine.i_dq).max() < 1e-6
     assert np.abs(exact.omega - fine.omega).max() < 1e-5
+
+
+def test_the_switching_module_imports_first_in_a_fresh_interpreter():
+    # the averaged and the switching kernels import each other; the public module must load
+    # on its own, before anything else of the drive package
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-c", "import mhe_drive.drive.pwm"]
+    done = subprocess.run(command, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
