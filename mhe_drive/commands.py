@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from mhe_drive.drive.parameters import MotorParameters
     from mhe_drive.experiments.bench import BenchReport
     from mhe_drive.experiments.progress import SampleProgress
     from mhe_drive.limits import Limits
@@ -160,18 +161,18 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return key, value
 
 
-def estimate_options(args: argparse.Namespace) -> dict[str, Any]:
+def estimate_options(args: argparse.Namespace, motor: MotorParameters) -> dict[str, Any]:
     """The options of ``estimate``'s estimator: the compensation of the inverter's voltage error
     the motor file's ``[inverter]`` gives (:func:`~mhe_drive.estimators.registry.inverter_options`),
     under the ``--set KEY=VALUE`` options."""
     from mhe_drive.errors import ConfigError
     from mhe_drive.estimators.registry import ESTIMATORS, inverter_options
-    from mhe_drive.experiments.motor_file import load_inverter, load_motor
+    from mhe_drive.experiments.motor_file import load_inverter
 
     if args.estimator not in ESTIMATORS:
         raise ConfigError(f"--estimator {args.estimator!r}: allowed values are {sorted(ESTIMATORS)}")
     options = dict(parse_assignment(item) for item in args.set)
-    return {**inverter_options(args.estimator, load_motor(args.motor), load_inverter(args.motor)), **options}
+    return {**inverter_options(args.estimator, motor, load_inverter(args.motor)), **options}
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
@@ -185,7 +186,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
     check_output_path(args.out, {"log": args.log, "--motor": args.motor, "--truth": args.truth})
     motor = load_motor(args.motor)
-    options = estimate_options(args)
+    options = estimate_options(args, motor)
     if args.solver is not None:
         if args.estimator in ESTIMATORS and not ESTIMATORS[args.estimator].takes_solver:
             raise ConfigError(f"--solver: estimator {args.estimator!r} solves no QP")
