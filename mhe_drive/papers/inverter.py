@@ -26,8 +26,8 @@ from mhe_drive.experiments.cases import Param
 #: The fields an ``inverter`` table may set, in declaration order.
 FIELDS: tuple[str, ...] = tuple(f.name for f in fields(InverterParameters))
 
-#: Fields that are strings (the others are numbers).
-_TEXT_FIELDS = ("model", "update", "sample_at", "integrator")
+#: Fields that are strings (the others are numbers), read from the dataclass's annotations.
+_TEXT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(InverterParameters) if f.type in ("str", str))
 
 #: The keys that decide whether the sample period fits the switching model's carrier.
 _CARRIER_KEYS = ("T_sw", "update", "model")
