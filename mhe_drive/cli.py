@@ -1,4 +1,4 @@
-"""The ``mhe-drive`` console script: list, run, report, estimate, simulate, bench.
+"""The ``mhe-drive`` console script: list, run, report, estimate, simulate, bench, export.
 
 Every user mistake (a bad experiment file, option, log or motor file) ends with exit code 2
 and one line on stderr; a run whose cases raised ends with 1 (their tracebacks are kept in
@@ -27,6 +27,7 @@ from mhe_drive.commands import (
     write_bench_outputs,
 )
 from mhe_drive.errors import MheDriveError
+from mhe_drive.export.command import add_export, cmd_export
 from solvers.errors import InvalidSettingsError, SolverUnavailableError, UnknownSolverError
 
 if TYPE_CHECKING:
@@ -228,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=version_line())
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_list, _add_run, _add_report, _add_estimate, add_simulate, _add_bench):
+    for add in (_add_list, _add_run, _add_report, _add_estimate, add_simulate, _add_bench, add_export):
         add(sub)
     return parser
 
@@ -432,6 +433,7 @@ COMMANDS = {
     "estimate": cmd_estimate,
     "simulate": cmd_simulate,
     "bench": cmd_bench,
+    "export": cmd_export,
 }
 
 

@@ -34,18 +34,18 @@ _MATH = ("SQRT", "FABS", "SIN", "COS", "ATAN2", "HYPOT", "FMOD", "EXP", "LOG", "
 
 
 def real_literal(value: float, precision: str) -> str:
-    """``value`` as a C literal that reads back exactly in ``precision`` (``INFINITY``/``NAN``
-    of ``<math.h>`` for the non-finite ones)."""
+    """``value`` as a C literal that reads back exactly in ``precision``, in the shortest such
+    text (``INFINITY``/``NAN`` of ``<math.h>`` for the non-finite ones)."""
     v = float(value)
     if math.isnan(v):
         return "NAN"
     if math.isinf(v):
         return "INFINITY" if v > 0 else "(-INFINITY)"
-    if precision == "float":
-        text = f"{float(np.float32(v)):.9g}"
+    if precision == "float":  # the shortest text that reads back as this float32 (and double)
+        text = np.format_float_scientific(np.float32(v), unique=True, trim="-")
         suffix = "f"
     else:
-        text = f"{v:.17g}"
+        text = repr(v)
         suffix = ""
     if not any(ch in text for ch in ".en"):
         text += ".0"

@@ -49,6 +49,9 @@ class ExportContext:
         The options given (``--set``, the motor file's inverter data); the others are defaults.
     precision : str
         ``"double"`` or ``"float"``.
+    rules : mapping
+        Option -> the rule it was derived by, for options the caller derived rather than the
+        user gave (the compensation of the motor file's ``[inverter]`` table).
     """
 
     estimator: str
@@ -56,6 +59,7 @@ class ExportContext:
     Ts: float
     options: Mapping[str, Any] = field(default_factory=dict)
     precision: str = "double"
+    rules: Mapping[str, str] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -63,7 +67,9 @@ class ExportContext:
         return "mhed_" + self.estimator.replace("-", "_")
 
     def origin(self, option: str, rule: str) -> str:
-        """The comment of a tuned number: ``option`` as given, or its default ``rule``."""
+        """The comment of a tuned number: ``option`` as derived, as given, or its default ``rule``."""
+        if option in self.rules:
+            return f"{option} = {self.options[option]!r}: {self.rules[option]}"
         if option in self.options:
             return f"{option} = {self.options[option]!r} (given)"
         return f"{option}: default, {rule}"
@@ -104,10 +110,12 @@ def export_estimator(
     Ts: float,
     options: Mapping[str, Any] | None = None,
     precision: str = "double",
+    rules: Mapping[str, str] | None = None,
 ) -> CLibrary:
     """The C library of ``estimator`` for ``motor`` at the sample period ``Ts`` [s] with
-    ``options`` (validated by the estimator's own factory); :class:`ConfigError` for an
-    estimator without an exporter, a bad precision or an option the exporter does not write."""
+    ``options`` (validated by the estimator's own factory; ``rules`` says how those the caller
+    derived were, :class:`ExportContext`); :class:`ConfigError` for an estimator without an
+    exporter, a bad precision or an option the exporter does not write."""
     from mhe_drive.estimators.registry import ESTIMATORS, make_estimator
 
     if estimator not in ESTIMATORS:
@@ -118,7 +126,7 @@ def export_estimator(
         raise ConfigError(f"--precision {precision!r}: allowed values are {list(PRECISIONS)}")
     opts = dict(options or {})
     est = make_estimator(estimator, motor, Ts, **opts)
-    ctx = ExportContext(estimator, motor, float(Ts), opts, precision)
+    ctx = ExportContext(estimator, motor, float(Ts), opts, precision, dict(rules or {}))
     module = importlib.import_module(EXPORTERS[estimator])
     library: CLibrary = module.generate(est, ctx)
     return library
