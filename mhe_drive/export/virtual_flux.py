@@ -45,6 +45,8 @@ _STATE = """
 {name}_real integral[2];    /* PI compensator: sum of Ts e_dq [A s] */
 {name}_real u_comp[2];      /* PI compensator output [V] */
 {name}_real prev_theta, prev_omega, prev_i[3]; /* the stored sample k-1 (encoder, phases) */
+{name}_real prev_angle[4];  /* cos, sin of theta_(k-1) and of theta_(k-1) - s 2 pi / 3 */
+int prev_phase;             /* the phase s of sample k-1 */
 {name}_real i_ab[2];        /* the last estimate's alpha-beta current [A] */
 {name}_real lock_ms;        /* residual lock: mean square of e [A^2] */
 int lock_count;             /* residual lock: residuals taken, saturated at LOCK_N */

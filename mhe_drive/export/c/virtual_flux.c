@@ -16,21 +16,40 @@ static void current_of(const real lam[2], real i_dq[2]) {
     i_dq[1] = VF_L_Q_INV * lam[1];
 }
 
-/* (x_alpha, x_beta) = P(theta)' (x_d, x_q) (mhe_drive.signals.inverse_park). */
-static void inverse_park(real theta, real x_d, real x_q, real x_ab[2]) {
-    real c = R_COS(theta), s = R_SIN(theta);
+/* (x_alpha, x_beta) = P(theta)' (x_d, x_q) with c = cos(theta), s = sin(theta)
+ * (mhe_drive.signals.inverse_park). */
+static void rotate_back(real c, real s, real x_d, real x_q, real x_ab[2]) {
     x_ab[0] = c * x_d - s * x_q;
     x_ab[1] = s * x_d + c * x_q;
+}
+
+/* cos and sin of an angle theta and of theta - s 2 pi / 3, phase s's output row
+ * c_s(theta) = [cos, -sin] of the latter (000 eq. 12): each computed once per sample. */
+typedef struct {
+    real c, s, c_s, s_s;
+} vf_angle;
+
+static void angle_of(real theta, int ph, vf_angle *a) {
+    a->c = R_COS(theta);
+    a->s = R_SIN(theta);
+    if (ph == 0) { /* theta - 0 = theta */
+        a->c_s = a->c;
+        a->s_s = a->s;
+    } else {
+        a->c_s = R_COS(theta - VF_SHIFT[ph]);
+        a->s_s = R_SIN(theta - VF_SHIFT[ph]);
+    }
 }
 
 /* The flux transition A of lambda_dq+ = A lambda_dq + Ts u_dq (transition_matrix). */
 static void transition(real omega, real A[2][2]) {
     real delta = VF_TS * omega;
     if (VF_EXACT) {
-        A[0][0] = R_COS(delta);
-        A[0][1] = R_SIN(delta);
-        A[1][0] = -R_SIN(delta);
-        A[1][1] = R_COS(delta);
+        real c = R_COS(delta), s = R_SIN(delta);
+        A[0][0] = c;
+        A[0][1] = s;
+        A[1][0] = -s;
+        A[1][1] = c;
     } else {
         A[0][0] = R(1.0);
         A[0][1] = delta;
@@ -39,25 +58,27 @@ static void transition(real omega, real A[2][2]) {
     }
 }
 
-/* Steps 1-2 of the module docstring (_prediction): the model input u_dq [V] over
- * [t_(k-1), t_k) and the prediction lambda_g [Wb], with the transition A. */
-static void prediction(const @NAME@_state *s, const @NAME@_inputs *in, real w, real A[2][2],
-                       real u_dq[2], real lambda_g[2]) {
-    real i_dq_prev[2], v[2], frame, c, sn;
+/* Steps 1-2 of the module docstring (_prediction) at the angle now of theta_k: the model
+ * input u_dq [V] over [t_(k-1), t_k) and the prediction lambda_g [Wb], with the transition A. */
+static void prediction(const @NAME@_state *s, const @NAME@_inputs *in, real w, const vf_angle *now,
+                       real A[2][2], real u_dq[2], real lambda_g[2]) {
+    real i_dq_prev[2], v[2], c = now->c, sn = now->s;
     current_of(s->lambda_dq, i_dq_prev);
     transition(w, A);
-    frame = VF_EXACT ? in->theta : in->theta - R(0.5) * VF_TS * w;
+    if (!VF_EXACT) { /* the mid-interval frame of the Euler transition */
+        real frame = in->theta - R(0.5) * VF_TS * w;
+        c = R_COS(frame);
+        sn = R_SIN(frame);
+    }
     v[0] = in->v_ab_prev[0];
     v[1] = in->v_ab_prev[1];
     if (VF_DV != R(0.0)) {
         real i_ab[2], e[2];
-        inverse_park(s->prev_theta, i_dq_prev[0], i_dq_prev[1], i_ab);
+        rotate_back(s->prev_angle[0], s->prev_angle[1], i_dq_prev[0], i_dq_prev[1], i_ab);
         inverter_error_ab(i_ab[0], i_ab[1], VF_DV, VF_BAND, e);
         v[0] = v[0] + e[0];
         v[1] = v[1] + e[1];
     }
-    c = R_COS(frame);
-    sn = R_SIN(frame);
     u_dq[0] = (c * v[0] + sn * v[1]) + s->u_comp[0];
     u_dq[1] = (-sn * v[0] + c * v[1]) + s->u_comp[1];
     if (VF_RESISTIVE) {
@@ -69,21 +90,25 @@ static void prediction(const @NAME@_state *s, const @NAME@_inputs *in, real w, r
 }
 
 /* G, b, d of the sample's problem (step_arrays; A given): phase ph's output rows
- * c_s(theta)' L^-1 at k-1 and k (000 eq. 12), the latter through A. */
-static void problem(vf_problem *pr, real theta_prev, real theta, real i_prev, real i, const real u[2],
-                    int ph) {
-    real p0, p1, c0, c1, shift = VF_SHIFT[ph];
-    p0 = R_COS(theta_prev - shift) / VF_L_D;
-    p1 = -R_SIN(theta_prev - shift) / VF_L_Q;
-    c0 = R_COS(theta - shift) / VF_L_D;
-    c1 = -R_SIN(theta - shift) / VF_L_Q;
+ * c_s(theta)' L^-1 at k-1 (stored with sample k-1 for its phase) and k, the latter through A. */
+static void problem(vf_problem *pr, const @NAME@_state *s, real i, const real u[2], int ph,
+                    const vf_angle *now) {
+    real p0, p1, c0, c1, cp = s->prev_angle[2], sp = s->prev_angle[3];
+    if (ph != s->prev_phase) {
+        cp = R_COS(s->prev_theta - VF_SHIFT[ph]);
+        sp = R_SIN(s->prev_theta - VF_SHIFT[ph]);
+    }
+    p0 = cp / VF_L_D;
+    p1 = -sp / VF_L_Q;
+    c0 = now->c_s / VF_L_D;
+    c1 = -now->s_s / VF_L_Q;
     pr->d[0] = VF_TS * u[0];
     pr->d[1] = VF_TS * u[1];
     pr->G[0][0] = p0;
     pr->G[0][1] = p1;
     pr->G[1][0] = c0 * pr->A[0][0] + c1 * pr->A[1][0];
     pr->G[1][1] = c0 * pr->A[0][1] + c1 * pr->A[1][1];
-    pr->b[0] = i_prev + p0 * VF_PSI_F;
+    pr->b[0] = s->prev_i[ph] + p0 * VF_PSI_F;
     pr->b[1] = (i + c0 * (VF_PSI_F - pr->d[0])) - c1 * pr->d[1];
 }
 
@@ -202,7 +227,7 @@ static void hold(@NAME@_state *s, real theta, int first_ok, @NAME@_outputs *out)
     if (isfinite(theta)) {
         real i_dq[2];
         current_of(s->lambda_dq, i_dq);
-        inverse_park(theta, i_dq[0], i_dq[1], s->i_ab);
+        rotate_back(R_COS(theta), R_SIN(theta), i_dq[0], i_dq[1], s->i_ab);
     }
     out->i_ab[0] = s->i_ab[0];
     out->i_ab[1] = s->i_ab[1];
@@ -210,8 +235,13 @@ static void hold(@NAME@_state *s, real theta, int first_ok, @NAME@_outputs *out)
     out->locked = first_ok ? 0 : lock_locked(s);
 }
 
-/* Store sample k as the next one's k-1. */
-static void store(@NAME@_state *s, const @NAME@_inputs *in) {
+/* Store sample k (read with phase ph, at the angle now) as the next one's k-1. */
+static void store(@NAME@_state *s, const @NAME@_inputs *in, int ph, const vf_angle *now) {
+    s->prev_angle[0] = now->c;
+    s->prev_angle[1] = now->s;
+    s->prev_angle[2] = now->c_s;
+    s->prev_angle[3] = now->s_s;
+    s->prev_phase = ph;
     s->prev_theta = in->theta;
     s->prev_omega = in->omega;
     s->prev_i[0] = in->i_abc[0];
@@ -222,14 +252,12 @@ static void store(@NAME@_state *s, const @NAME@_inputs *in) {
 
 /* Steps 4-5 with an accepted estimate lam: the compensation's error e, its PI update, the
  * lock, the alpha-beta current. */
-static void accept(@NAME@_state *s, const real lam[2], const real lambda_g[2], real theta, real i_s,
-                   int ph, @NAME@_outputs *out) {
-    real i_dq[2], i_ref[2], c_s0, c_s1, e, e_d, e_q, n;
+static void accept(@NAME@_state *s, const real lam[2], const real lambda_g[2], real i_s,
+                   const vf_angle *now, @NAME@_outputs *out) {
+    real i_dq[2], i_ref[2], c_s0 = now->c_s, c_s1 = -now->s_s, e, e_d, e_q, n;
     current_of(lam, i_dq);
     s->lambda_dq[0] = lam[0];
     s->lambda_dq[1] = lam[1];
-    c_s0 = R_COS(theta - VF_SHIFT[ph]);
-    c_s1 = -R_SIN(theta - VF_SHIFT[ph]);
     if (VF_COMP_PREDICTION) {
         current_of(lambda_g, i_ref);
     } else {
@@ -243,7 +271,7 @@ static void accept(@NAME@_state *s, const real lam[2], const real lambda_g[2], r
     s->integral[1] = s->integral[1] + VF_TS * e_q;
     s->u_comp[0] = COMP_K_P * e_d + COMP_K_I * s->integral[0];
     s->u_comp[1] = COMP_K_P * e_q + COMP_K_I * s->integral[1];
-    inverse_park(theta, i_dq[0], i_dq[1], s->i_ab);
+    rotate_back(now->c, now->s, i_dq[0], i_dq[1], s->i_ab);
     if (s->lock_count < VF_LOCK_N) s->lock_count += 1;
     n = (real)s->lock_count;
     s->lock_ms += (e * e - s->lock_ms) / n;
@@ -258,9 +286,10 @@ static void accept(@NAME@_state *s, const real lam[2], const real lambda_g[2], r
  * reading NaN, a phase sensed at k but not at k-1), this step flags the sample or starts a
  * new pair instead. */
 void @NAME@_step(@NAME@_state *s, const @NAME@_inputs *in, @NAME@_outputs *out) {
-    real theta = in->theta, w, u_dq[2], lambda_g[2], lam[2], i_dq[2], i_s;
+    real theta = in->theta, u_dq[2], lambda_g[2], lam[2], i_dq[2], i_s;
     int ph = phase_of(in->i_abc), converged = 0;
     vf_problem pr;
+    vf_angle now;
     out->theta = out->omega = NAN;
     if (ph < 0 || !isfinite(theta + in->omega + in->v_ab_prev[0] + in->v_ab_prev[1])
         || !(R_FABS(in->i_abc[ph]) <= VF_I_ABSURD)) {
@@ -269,15 +298,15 @@ void @NAME@_step(@NAME@_state *s, const @NAME@_inputs *in, @NAME@_outputs *out) 
         return;
     }
     i_s = in->i_abc[ph];
+    angle_of(theta, ph, &now);
     if (!s->has_prev || isnan(s->prev_i[ph])) {
-        store(s, in);
+        store(s, in, ph, &now);
         hold(s, theta, 1, out);
         return;
     }
-    w = R(0.5) * (s->prev_omega + in->omega);
-    prediction(s, in, w, pr.A, u_dq, lambda_g);
+    prediction(s, in, R(0.5) * (s->prev_omega + in->omega), &now, pr.A, u_dq, lambda_g);
     if (isfinite(lambda_g[0] + lambda_g[1] + u_dq[0] + u_dq[1])) {
-        problem(&pr, s->prev_theta, theta, s->prev_i[ph], i_s, u_dq, ph);
+        problem(&pr, s, i_s, u_dq, ph, &now);
         converged = newton(&pr, lambda_g, lam);
     }
     if (!converged) {
@@ -285,7 +314,7 @@ void @NAME@_step(@NAME@_state *s, const @NAME@_inputs *in, @NAME@_outputs *out) 
         lam[1] = lambda_g[1];
     }
     current_of(lam, i_dq);
-    store(s, in);
+    store(s, in, ph, &now);
     if (!(i_dq[0] * i_dq[0] + i_dq[1] * i_dq[1] <= VF_I_MAX2)) {
         restart(s);
         s->lock_ms = R(0.0);
@@ -293,6 +322,6 @@ void @NAME@_step(@NAME@_state *s, const @NAME@_inputs *in, @NAME@_outputs *out) 
         hold(s, theta, 0, out);
         return;
     }
-    accept(s, lam, lambda_g, theta, i_s, ph, out);
+    accept(s, lam, lambda_g, i_s, &now, out);
     out->ok = converged;
 }
