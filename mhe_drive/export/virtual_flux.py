@@ -8,8 +8,11 @@ iteration with its conditioning test, the divergence reset, the PI offset compen
 (000 section III-D) and the residual lock. Its constants are those of the observer object
 (its model, compensator gains, inverter model and Newton settings), each with its origin.
 
-A QP backend (``solver`` other than ``"newton"``, which flux or current bounds need) is not
-exported.
+A float library keeps the Newton iteration in single precision when the bound on the
+Hessian's condition number (:func:`condition_bound`) says that its rounding stays below both
+the stopping test and :data:`FLOAT_TOLERANCE` (the default ``rho`` on every motor), and in
+double otherwise (``rho`` far below the nameplate rule). A QP backend (``solver`` other than
+``"newton"``, which flux or current bounds need) is not exported.
 """
 
 from __future__ import annotations
@@ -58,10 +61,7 @@ def _check(obs: VirtualFluxObserver, ctx: ExportContext) -> None:
     """:class:`ConfigError` for what the C step does not compute."""
     if obs.solver_name != NEWTON:
         raise unsupported(ctx, "solver", obs.solver_name, "the Newton iteration 'newton' is exported")
-    model = obs.models[0]
-    if model.bounded:
-        raise unsupported(ctx, "flux_bounds/current_bounds", "set", "the unbounded problem is exported")
-    if not np.array_equal(model.N, np.eye(2)):
+    if not np.array_equal(obs.models[0].N, np.eye(2)):
         raise ConfigError(f"export of {ctx.estimator}: a residual weight N other than I is not exported")
 
 
