@@ -107,12 +107,14 @@ def _current_errors(c: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, float]:
     return err, float(np.hypot(py[:, 2], py[:, 3]).max())
 
 
-def _compare_double(runs: list[OnePhaseRun], options: dict[str, Any], folder: Path) -> None:
+def _compare_double(
+    runs: list[OnePhaseRun], options: dict[str, Any], folder: Path, tol: float = 1e-9
+) -> None:
     for run in runs:
         py = _python(run, options)
         c = _c(run, options, "double", folder / run.label)
         err, scale = _current_errors(c, py)
-        assert err.max() <= 1e-9 * scale, (run.label, err.max() / scale)
+        assert err.max() <= tol * scale, (run.label, err.max() / scale)
         assert np.array_equal(c[:, 4:], py[:, 4:]), run.label  # ok and locked, every sample
         assert np.all(np.isnan(c[:, :2]))  # no angle or speed: the encoder gives them
 
@@ -162,10 +164,13 @@ def test_every_run_and_option_set(c_compiler, one_phase_runs, options, tmp_path)
 
 @pytest.mark.slow
 def test_every_run_with_an_ill_conditioned_newton(c_compiler, one_phase_runs, tmp_path):  # type: ignore[no-untyped-def]
-    """rho = 0.01 on every run: the flags and locks of Python; the currents within 10 sin(0.05
-    deg) of their peak (the float rounding of the problem's data is amplified by cond H, which
-    reaches about 1e6 on the surface motor of the family)."""
-    _compare_float(one_phase_runs, {"rho": 0.01}, tmp_path, 10.0 * FLOAT_TOLERANCE)
+    """rho = 0.01 on every run: cond H reaches about 1e6 on the family's surface motor and
+    amplifies the last bits in which the C and numpy's matrix products and solve differ:
+    double within 1e-7 of the current's peak (9.8e-9 measured), float within 10 sin(0.05 deg)
+    (the float rounding of the problem's data, amplified alike); the flags and locks of
+    Python in both."""
+    _compare_double(one_phase_runs, {"rho": 0.01}, tmp_path / "double", tol=1e-7)
+    _compare_float(one_phase_runs, {"rho": 0.01}, tmp_path / "float", 10.0 * FLOAT_TOLERANCE)
 
 
 def _faults(inputs: Inputs, Ts: float, psi_f: float, L_d: float) -> Inputs:
