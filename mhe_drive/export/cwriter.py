@@ -17,8 +17,9 @@ provide; ``locked`` is -1 where the estimator reports no lock status).
 
 The source starts with the prelude (:func:`prelude`): ``real`` for the library's real type,
 ``R(x)`` a literal of that type and the math functions ``R_SQRT, R_FABS, R_SIN, R_COS,
-R_ATAN2, R_HYPOT, R_FMOD, R_EXP, R_LOG`` of that precision (``sqrtf`` ... for float, so that
-nothing is computed in double on a single-precision FPU). The C fragments of
+R_ATAN2, R_HYPOT, R_FMOD, R_EXP, R_LOG, R_FLOOR, R_ASIN, R_REMAINDER, R_RINT`` of that
+precision (``sqrtf`` ... for float, so that nothing is computed in double on a
+single-precision FPU). The C fragments of
 ``mhe_drive/export/c/`` are written against these names (:func:`fragment`).
 """
 
@@ -30,7 +31,8 @@ from importlib import resources
 
 import numpy as np
 
-_MATH = ("SQRT", "FABS", "SIN", "COS", "ATAN2", "HYPOT", "FMOD", "EXP", "LOG", "FLOOR")
+_MATH = ("SQRT", "FABS", "SIN", "COS", "ATAN2", "HYPOT", "FMOD", "EXP", "LOG", "FLOOR",
+         "ASIN", "REMAINDER", "RINT")  # fmt: skip
 
 
 def real_literal(value: float, precision: str) -> str:
