@@ -85,9 +85,10 @@ OTHER_OPTIONS = [
     {"output_filter": "dual-pll", "guess": "raw", "inverter_drop": 2.0},
     {"output_filter": "none", "hessian": "exact", "rho_min": 5.0, "inverter_drop": 2.0,
      "inverter_band": 0.5, "speed_chord": False, "compensate_resistance": False},
-    {"fir_N": 4, "hessian": "gauss-newton", "omega_domain": 500.0, "max_iter": 2, "acquisition": False},
+    {"fir_N": 4, "hessian": "gauss-newton", "omega_domain": 500.0, "max_iter": 2},
+    {"acquisition": False},
 ]  # fmt: skip
-OTHER_IDS = ["dual-pll-raw-sign", "none-exact-selective-band", "short-fir-gauss-newton-tracking"]
+OTHER_IDS = ["dual-pll-raw-sign", "none-exact-selective-band", "short-fir-gauss-newton", "no-acquisition"]
 
 
 @pytest.mark.parametrize("options", OTHER_OPTIONS, ids=OTHER_IDS)
