@@ -4,7 +4,7 @@ The C step (``c/direct.c``) is the Python one line for line: the residual at the
 midpoint with the resistive and inverter compensation, Newton's method
 (:func:`formulations.direct.solve_newton`, every Hessian option), the flying start and
 re-acquisition by the coarse search over the angle (:func:`formulations.direct.coarse_search`,
-numpy's summation order kept so that it picks the same grid angle), the selective filter on
+its sums evaluated as quadratic forms of the grid's cosines, ``c/direct.c``), the selective filter on
 the robustness factor, the output filter (the closed-form FIR least squares of 002 eq. 10
 with ``H^+`` written at export, the dual PLL, or none), the lock monitor and the polarity
 check (:class:`~mhe_drive.estimators.dual_pll.LockMonitor`), the flagged samples and the reset
@@ -137,6 +137,7 @@ def _supervision(est: DirectEstimator, ctx: ExportContext) -> str:
     p, cfg, lock = ctx.precision, est.config, est.lock
     tiny = 1e-300 if p == "double" else float(np.finfo(np.float32).tiny)
     sigma = ctx.origin("sigma_v", "2 L_S (0.005 psi_f / L_q) / Ts")
+    grid = np.arange(N_GRID) * (math.pi / N_GRID)  # as coarse_search
     return "".join([
         "/* lock status (LockMonitor) and acquisition (docs/defaults.md, direct) */\n",
         int_constant("ACQUISITION", int(cfg.acquisition), ctx.origin("acquisition", "true")),
@@ -152,6 +153,10 @@ def _supervision(est: DirectEstimator, ctx: ExportContext) -> str:
         f"#define SEARCH_SAMPLES {ctx.name.upper()}_SEARCH_SAMPLES /* samples the coarse search fits */\n",
         int_constant("N_GRID", N_GRID, "angles of the coarse search's grid over [0, pi): 5 degrees"),
         constant("GRID_STEP", math.pi / N_GRID, p, "pi / N_GRID [rad]"),
+        array("GRID_COS", np.cos(grid), p, "cos g of the grid g = j pi / N_GRID"),
+        array("GRID_SIN", np.sin(grid), p, "sin g"),
+        array("GRID_COS2", np.cos(2.0 * grid), p, "cos 2g"),
+        array("GRID_SIN2", np.sin(2.0 * grid), p, "sin 2g"),
         constant("SEARCH_BB_MIN", tiny, p, "least sum b'b of the concentrated cost (coarse_search: 1e-300)"),
     ])  # fmt: skip
 

@@ -118,52 +118,76 @@ static newton_t newton(real theta_g, real omega_g, const real x[6]) {
     return res;
 }
 
-/* numpy's sum of n <= 128 numbers (pairwise_sum): eight partial sums from 8 numbers on, so that
- * the coarse search picks the grid angle numpy's np.sum(axis=1) picks. */
-static real np_sum(const real *a, int n) {
-    real r[8], res = R(0.0);
+/* Add one sample to the Gram sums of the coarse search (coarse_search below), or start them
+ * with it (first): x = [i_ab, di_ab, v_bar] taken at the angle g - s, (c, s1) = (cos s, sin s).
+ * (Started by assignment: a zero initializer becomes a call of memset, beyond <math.h>.) */
+#define GRAM_ADD(sum, term) ((sum) = first ? (term) : (sum) + (term))
+static void coarse_add(const real x[6], real c, real s1, int first, real pp[3][3], real pq[3][4],
+                       real qq[4][4]) {
+    real c2 = c * c - s1 * s1, s2 = R(2.0) * c * s1, P[3][2], Q[4][2];
     int i, j;
-    if (n < 8) {
-        for (i = 0; i < n; ++i) res += a[i];
-        return res;
+    P[0][0] = DIR_L_S * x[2] - x[4]; /* a = P [1, cos 2g, sin 2g]' */
+    P[0][1] = DIR_L_S * x[3] - x[5];
+    P[1][0] = DIR_L_D * (c2 * x[2] - s2 * x[3]);
+    P[1][1] = -DIR_L_D * (s2 * x[2] + c2 * x[3]);
+    P[2][0] = -P[1][1];
+    P[2][1] = P[1][0];
+    Q[0][0] = R(2.0) * DIR_L_D * (s2 * x[0] + c2 * x[1]); /* b = Q [cos 2g, sin 2g, cos g, sin g]' */
+    Q[0][1] = R(2.0) * DIR_L_D * (c2 * x[0] - s2 * x[1]);
+    Q[1][0] = -Q[0][1];
+    Q[1][1] = Q[0][0];
+    Q[2][0] = DIR_PSI_F * s1;
+    Q[2][1] = DIR_PSI_F * c;
+    Q[3][0] = -Q[2][1];
+    Q[3][1] = Q[2][0];
+    for (i = 0; i < 3; ++i) {
+        for (j = i; j < 3; ++j) GRAM_ADD(pp[i][j], P[i][0] * P[j][0] + P[i][1] * P[j][1]);
+        for (j = 0; j < 4; ++j) GRAM_ADD(pq[i][j], P[i][0] * Q[j][0] + P[i][1] * Q[j][1]);
     }
-    for (j = 0; j < 8; ++j) r[j] = a[j];
-    for (i = 8; i < n - (n % 8); i += 8)
-        for (j = 0; j < 8; ++j) r[j] += a[i + j];
-    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
-    for (; i < n; ++i) res += a[i];
-    return res;
+    for (i = 0; i < 4; ++i)
+        for (j = i; j < 4; ++j) GRAM_ADD(qq[i][j], Q[i][0] * Q[j][0] + Q[i][1] * Q[j][1]);
 }
 
-/* The coarse search (formulations.direct.coarse_search) over the angles j pi / N_GRID of the
- * k newest samples of the ring w (the newest at head, sample m taken at the angle
- * theta - m dshift) at one speed: the grid angle of the least concentrated cost, and its
- * best speed. */
+/* The coarse search (formulations.direct.coarse_search) over the grid angles g = j pi / N_GRID
+ * for the k newest samples of the ring w (the newest at head, sample m taken at the angle
+ * g - m dshift) at one speed: the grid angle of the least concentrated cost
+ * sum a'a - (sum a'b)^2 / sum b'b, and its best speed -sum a'b / sum b'b. By the angle-sum
+ * rules a_m(g) = P_m [1, cos 2g, sin 2g]' and b_m(g) = Q_m [cos 2g, sin 2g, cos g, sin g]',
+ * so the three sums are quadratic forms of the grid's cosines and sines in the Gram sums of
+ * P_m and Q_m: k + N_GRID terms instead of the k N_GRID residuals numpy evaluates, and two
+ * trigonometric calls instead of 4 k N_GRID. The shifts m dshift are reached by rotation. */
 static void coarse_search(const real (*w)[6], int head, int k, real dshift, real *theta, real *omega) {
-    real aa[SEARCH_SAMPLES], ab[SEARCH_SAMPLES], bb[SEARCH_SAMPLES], best = R(0.0), s_ab, s_bb, cost;
-    int j, m, found = 0;
-    for (j = 0; j < N_GRID; ++j) {
-        real grid = (real)j * GRID_STEP;
-        for (m = 0; m < k; ++m) {
-            const real *x = w[(head + m) % SEARCH_SAMPLES];
-            real th = grid - dshift * (real)m;
-            real c1 = R_COS(th), s1 = R_SIN(th), c2 = R_COS(R(2.0) * th), s2 = R_SIN(R(2.0) * th);
-            real a_a = DIR_L_S * x[2] + DIR_L_D * (c2 * x[2] + s2 * x[3]) - x[4];
-            real a_b = DIR_L_S * x[3] + DIR_L_D * (s2 * x[2] - c2 * x[3]) - x[5];
-            real b_a = R(2.0) * DIR_L_D * (-s2 * x[0] + c2 * x[1]) - DIR_PSI_F * s1;
-            real b_b = R(2.0) * DIR_L_D * (c2 * x[0] + s2 * x[1]) + DIR_PSI_F * c1;
-            ab[m] = a_a * b_a + a_b * b_b;
-            bb[m] = b_a * b_a + b_b * b_b;
-            aa[m] = a_a * a_a + a_b * a_b;
+    real pp[3][3], pq[3][4], qq[4][4], best = R(0.0), x[3], y[4]; /* upper triangles of pp, qq */
+    real c = R(1.0), s1 = R(0.0), cd = R_COS(dshift), sd = R_SIN(dshift), t, aa, ab, bb, cost;
+    int m, i, j, g, found = 0;
+    for (m = 0; m < k; ++m) {
+        coarse_add(w[(head + m) % SEARCH_SAMPLES], c, s1, m == 0, pp, pq, qq);
+        t = c * cd - s1 * sd; /* the next sample's shift */
+        s1 = s1 * cd + c * sd;
+        c = t;
+    }
+    for (g = 0; g < N_GRID; ++g) {
+        x[0] = R(1.0);
+        x[1] = y[0] = GRID_COS2[g];
+        x[2] = y[1] = GRID_SIN2[g];
+        y[2] = GRID_COS[g];
+        y[3] = GRID_SIN[g];
+        aa = ab = bb = R(0.0);
+        for (i = 0; i < 3; ++i) {
+            aa += x[i] * x[i] * pp[i][i];
+            for (j = i + 1; j < 3; ++j) aa += R(2.0) * x[i] * x[j] * pp[i][j];
+            for (j = 0; j < 4; ++j) ab += x[i] * y[j] * pq[i][j];
         }
-        s_ab = np_sum(ab, k);
-        s_bb = np_sum(bb, k);
-        if (s_bb < SEARCH_BB_MIN) s_bb = SEARCH_BB_MIN; /* np.maximum: NaN stays NaN */
-        cost = np_sum(aa, k) - s_ab * s_ab / s_bb;
-        if (!found || cost < best || (cost != cost && best == best)) {
+        for (i = 0; i < 4; ++i) {
+            bb += y[i] * y[i] * qq[i][i];
+            for (j = i + 1; j < 4; ++j) bb += R(2.0) * y[i] * y[j] * qq[i][j];
+        }
+        if (bb < SEARCH_BB_MIN) bb = SEARCH_BB_MIN; /* np.maximum: NaN stays NaN */
+        cost = aa - ab * ab / bb;
+        if (!found || cost < best || (cost != cost && best == best)) { /* np.argmin: the first */
             best = cost;
-            *theta = grid;
-            *omega = -s_ab / s_bb;
+            *theta = (real)g * GRID_STEP;
+            *omega = -ab / bb;
             found = 1;
         }
     }
