@@ -177,6 +177,11 @@ def _filter(est: DirectEstimator, ctx: ExportContext) -> str:
                 "rows b (speed) and c (angle) of H^+ = pinv(H), H of 002 eq. 10-11 (formulations.fir); "
                 "columns: the N + 1 speeds, N angle increments, N + 1 angles",
             ),
+            constant(
+                "FIR_REBASE", (64.0 if p == "double" else 4.0) * math.pi, p,
+                "|newest stored angle| [rad] beyond which the window moves by whole turns: "
+                + ("64 pi, as FIROutput" if p == "double" else "4 pi in float: 64 pi would cost 4 bits"),
+            ),
         ]  # fmt: skip
     elif isinstance(filt, PLLOutput):
         pll = filt.pll

@@ -237,7 +237,7 @@ static void filter_update(@NAME@_state *s, real theta, real omega) {
         b += FIR_PINV[0][2 * FIR_LEN - 1 + j] * th[j];
         c += FIR_PINV[1][2 * FIR_LEN - 1 + j] * th[j];
     }
-    if (R_FABS(ref) > R(64.0) * PI_) { /* rebase the stored angles by whole turns */
+    if (R_FABS(ref) > FIR_REBASE) { /* rebase the stored angles by whole turns */
         real shift = TWO_PI * R_RINT(ref / TWO_PI);
         for (j = 0; j < FIR_LEN; ++j) s->fir_theta[j] -= shift;
     }
