@@ -1,14 +1,20 @@
 r"""The ``direct`` exporter: :class:`~mhe_drive.estimators.direct.DirectEstimator` as C.
 
-The C step (``c/direct.c``) is the Python one line for line: the residual at the interval's
-midpoint with the resistive and inverter compensation, Newton's method
-(:func:`formulations.direct.solve_newton`, every Hessian option), the flying start and
-re-acquisition by the coarse search over the angle (:func:`formulations.direct.coarse_search`,
-its sums evaluated as quadratic forms of the grid's cosines, ``c/direct.c``), the selective filter on
-the robustness factor, the output filter (the closed-form FIR least squares of 002 eq. 10
-with ``H^+`` written at export, the dual PLL, or none), the lock monitor and the polarity
-check (:class:`~mhe_drive.estimators.dual_pll.LockMonitor`), the flagged samples and the reset
+The C step (``c/direct.c``) takes the Python step's decisions in the Python step's order:
+the residual at the interval's midpoint with the resistive and inverter compensation,
+Newton's method (:func:`formulations.direct.solve_newton`, every Hessian option), the flying
+start and re-acquisition by the coarse search over the angle
+(:func:`formulations.direct.coarse_search`), the selective filter on the robustness factor,
+the output filter (the closed-form FIR least squares of 002 eq. 10 with ``H^+`` written at
+export, the dual PLL, or none), the lock monitor and the polarity check
+(:class:`~mhe_drive.estimators.dual_pll.LockMonitor`), the flagged samples and the reset
 after a diverged output. The bounded FIR (a QP per sample) is not exported.
+
+Three evaluations are arranged for a controller, which changes rounding only: the coarse
+search's sums are quadratic forms of the grid's cosines in Gram sums over the samples
+(``k + 36`` terms, two trigonometric calls; numpy evaluates ``36 k`` residuals), the double
+angle comes from the angle's cosine and sine, and in float the FIR window is rebased by
+whole turns beyond 4 pi (64 pi in Python and in double).
 
 One difference in kind: the Python estimator raises :class:`ConfigError` when its first
 sample has fewer than two phase currents; the C step, which cannot raise, flags that sample

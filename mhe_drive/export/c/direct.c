@@ -33,7 +33,8 @@ typedef struct {
 static void derivatives(real z1, real z2, const real x[6], int exact, deriv_t *d) {
     real theta = z1 * THETA_BASE, omega = z2 * DIR_OMEGA_BASE;
     real ia = x[0], ib = x[1], da = x[2], db = x[3];
-    real c1 = R_COS(theta), s1 = R_SIN(theta), c2 = R_COS(R(2.0) * theta), s2 = R_SIN(R(2.0) * theta);
+    real c1 = R_COS(theta), s1 = R_SIN(theta);
+    real c2 = c1 * c1 - s1 * s1, s2 = R(2.0) * s1 * c1; /* the double angle: two calls fewer */
     real Qd_a = c2 * da + s2 * db, Qd_b = s2 * da - c2 * db;
     real Qi_a = c2 * ia + s2 * ib, Qi_b = s2 * ia - c2 * ib;
     real Pd_a = -s2 * da + c2 * db, Pd_b = c2 * da + s2 * db;
