@@ -10,10 +10,10 @@
 #define HESSIAN_GAUSS_NEWTON 1
 #define HESSIAN_HYBRID 2
 /* NewtonStatus */
-#define NEWTON_CONVERGED 0
-#define NEWTON_MAX_ITER_ 1
-#define NEWTON_NOT_CONVEX 2
-#define NEWTON_OUT_OF_DOMAIN 3
+#define STATUS_CONVERGED 0
+#define STATUS_MAX_ITER 1
+#define STATUS_NOT_CONVEX 2
+#define STATUS_OUT_OF_DOMAIN 3
 /* output_filter */
 #define FILTER_NONE 0
 #define FILTER_FIR 1
@@ -74,7 +74,7 @@ static real lambda_min(real h11, real h12, real h22) {
  * is not positive definite or the solution leaves the search domain. */
 static newton_t newton(real theta_g, real omega_g, const real x[6]) {
     real z1_g = theta_g / THETA_BASE, z2_g = omega_g / DIR_OMEGA_BASE, z1 = z1_g, z2 = z2_g;
-    real cost_g = R(0.0), lam, det;
+    real cost_g = R(0.0), lam, det, grad;
     int n = 0, final;
     newton_t res;
     deriv_t d;
@@ -82,7 +82,8 @@ static newton_t newton(real theta_g, real omega_g, const real x[6]) {
         derivatives(z1, z2, x, NEWTON_HESSIAN != HESSIAN_GAUSS_NEWTON, &d);
         if (n == 0) cost_g = d.cost; /* the cost at the guess does not depend on the Hessian */
         lam = lambda_min(d.h11, d.h12, d.h22);
-        final = R_HYPOT(d.g1, d.g2) <= NEWTON_EPS || n == NEWTON_MAX_ITER;
+        grad = R_HYPOT(d.g1, d.g2);
+        final = grad <= NEWTON_EPS || n == NEWTON_MAX_ITER;
         if (!(lam > R(0.0)) && !final && NEWTON_HESSIAN == HESSIAN_HYBRID) {
             deriv_t gn; /* not convex here: the Gauss-Newton step instead */
             derivatives(z1, z2, x, 0, &gn);
@@ -92,17 +93,17 @@ static newton_t newton(real theta_g, real omega_g, const real x[6]) {
             lam = lambda_min(d.h11, d.h12, d.h22);
         }
         if (!(lam > R(0.0) && d.h11 * d.h22 > d.h12 * d.h12)) { /* also NaN, a zero determinant */
-            res.status = NEWTON_NOT_CONVEX;
+            res.status = STATUS_NOT_CONVEX;
             break;
         }
         if (final) {
             res.theta = z1 * THETA_BASE;
             res.omega = z2 * DIR_OMEGA_BASE;
             if (R_FABS(res.theta - theta_g) > THETA_DOMAIN || R_FABS(res.omega - omega_g) > OMEGA_DOMAIN) {
-                res.status = NEWTON_OUT_OF_DOMAIN;
+                res.status = STATUS_OUT_OF_DOMAIN;
                 break;
             }
-            res.status = R_HYPOT(d.g1, d.g2) <= NEWTON_EPS ? NEWTON_CONVERGED : NEWTON_MAX_ITER_;
+            res.status = grad <= NEWTON_EPS ? STATUS_CONVERGED : STATUS_MAX_ITER;
             res.rho = R(0.5) * R_SQRT(lam);
             res.cost = d.cost;
             return res;
@@ -496,7 +497,7 @@ void @NAME@_step(@NAME@_state *s, const @NAME@_inputs *in, @NAME@_outputs *out) 
     omega_m = SPEED_CHORD ? R_SIN(DIR_HALF_TS * omega_b) * DIR_TWO_OVER_TS : omega_b;
     res = solve(s, theta_g, omega_m, x);
     /* while searching, a failed Newton step leaves the coarse search's point, not the guess */
-    failed = res.status == NEWTON_NOT_CONVEX || res.status == NEWTON_OUT_OF_DOMAIN;
+    failed = res.status == STATUS_NOT_CONVEX || res.status == STATUS_OUT_OF_DOMAIN;
     guessed = failed && !searching;
     rejected = !guessed && res.rho < RHO_MIN;
     if (rejected || guessed) {
