@@ -120,70 +120,67 @@ static newton_t newton(real theta_g, real omega_g, const real x[6]) {
     return res;
 }
 
-/* Add one sample to the Gram sums of the coarse search (coarse_search below), or start them
- * with it (first): x = [i_ab, di_ab, v_bar] taken at the angle g - s, (c, s1) = (cos s, sin s).
- * (Started by assignment: a zero initializer becomes a call of memset, beyond <math.h>.) */
-#define GRAM_ADD(sum, term) ((sum) = first ? (term) : (sum) + (term))
-static void coarse_add(const real x[6], real c, real s1, int first, real pp[3][3], real pq[3][4],
-                       real qq[4][4]) {
-    real c2 = c * c - s1 * s1, s2 = R(2.0) * c * s1, P[3][2], Q[4][2];
-    int i, j;
-    P[0][0] = DIR_L_S * x[2] - x[4]; /* a = P [1, cos 2g, sin 2g]' */
-    P[0][1] = DIR_L_S * x[3] - x[5];
-    P[1][0] = DIR_L_D * (c2 * x[2] - s2 * x[3]);
-    P[1][1] = -DIR_L_D * (s2 * x[2] + c2 * x[3]);
-    P[2][0] = -P[1][1];
-    P[2][1] = P[1][0];
-    Q[0][0] = R(2.0) * DIR_L_D * (s2 * x[0] + c2 * x[1]); /* b = Q [cos 2g, sin 2g, cos g, sin g]' */
-    Q[0][1] = R(2.0) * DIR_L_D * (c2 * x[0] - s2 * x[1]);
-    Q[1][0] = -Q[0][1];
-    Q[1][1] = Q[0][0];
-    Q[2][0] = DIR_PSI_F * s1;
-    Q[2][1] = DIR_PSI_F * c;
-    Q[3][0] = -Q[2][1];
-    Q[3][1] = Q[2][0];
-    for (i = 0; i < 3; ++i) {
-        for (j = i; j < 3; ++j) GRAM_ADD(pp[i][j], P[i][0] * P[j][0] + P[i][1] * P[j][1]);
-        for (j = 0; j < 4; ++j) GRAM_ADD(pq[i][j], P[i][0] * Q[j][0] + P[i][1] * Q[j][1]);
-    }
-    for (i = 0; i < 4; ++i)
-        for (j = i; j < 4; ++j) GRAM_ADD(qq[i][j], Q[i][0] * Q[j][0] + Q[i][1] * Q[j][1]);
+/* The coarse search's sums over the samples (coarse_search below), indices of G[N_SUMS]:
+ *   sum a'a = AA0 + 2 (cos 2g AA_C + sin 2g AA_S)
+ *   sum a'b = AB0 + cos 2g AB_C2 + sin 2g AB_S2 + cos g AB_C1 + sin g AB_S1
+ *   sum b'b = BB0 + 2 (cos g BB_C - sin g BB_S) */
+enum { AA0, AA_C, AA_S, AB0, AB_C2, AB_S2, AB_C1, AB_S1, BB0, BB_C, BB_S, N_SUMS };
+
+static real dot2(real x0, real x1, real y0, real y1) { return x0 * y0 + x1 * y1; }
+/* x . J y with J the rotation by +90 degrees */
+static real dotj(real x0, real x1, real y0, real y1) { return x1 * y0 - x0 * y1; }
+
+/* Add one sample to the sums, or start them with it (first): x = [i_ab, di_ab, v_bar] taken
+ * at the angle g - s, (c, s1) = (cos s, sin s). By the angle-sum rules the residual's parts
+ * of coarse_search are a(g) = p0 + Rot(2g) p1 and b(g) = Rot(2g) q1 + Rot(g) q3, with
+ * Rot(phi) = cos phi I + sin phi J, so that |Rot(2g) p1|^2 = |p1|^2,
+ * p0 . Rot(2g) p1 = cos 2g p0 . p1 + sin 2g p0 . J p1, Rot(2g) q1 . Rot(g) q3 = q1 . Rot(-g) q3.
+ * (Started by assignment: a zero initializer becomes a call of memset.) */
+static void coarse_add(const real x[6], real c, real s1, int first, real G[N_SUMS]) {
+    real c2 = c * c - s1 * s1, s2 = R(2.0) * c * s1;
+    real p0a = DIR_L_S * x[2] - x[4], p0b = DIR_L_S * x[3] - x[5];
+    real p1a = DIR_L_D * (c2 * x[2] - s2 * x[3]), p1b = -DIR_L_D * (s2 * x[2] + c2 * x[3]);
+    real q1a = R(2.0) * DIR_L_D * (s2 * x[0] + c2 * x[1]), q1b = R(2.0) * DIR_L_D * (c2 * x[0] - s2 * x[1]);
+    real q3a = DIR_PSI_F * s1, q3b = DIR_PSI_F * c;
+    real v[N_SUMS];
+    int j;
+    v[AA0] = dot2(p0a, p0b, p0a, p0b) + dot2(p1a, p1b, p1a, p1b);
+    v[AA_C] = dot2(p0a, p0b, p1a, p1b);
+    v[AA_S] = dotj(p0a, p0b, p1a, p1b);
+    v[AB0] = dot2(p1a, p1b, q1a, q1b);
+    v[AB_C2] = dot2(p0a, p0b, q1a, q1b);
+    v[AB_S2] = dotj(p0a, p0b, q1a, q1b);
+    v[AB_C1] = dot2(p0a, p0b, q3a, q3b) + dot2(p1a, p1b, q3a, q3b);
+    v[AB_S1] = dotj(p0a, p0b, q3a, q3b) - dotj(p1a, p1b, q3a, q3b);
+    v[BB0] = dot2(q1a, q1b, q1a, q1b) + dot2(q3a, q3b, q3a, q3b);
+    v[BB_C] = dot2(q1a, q1b, q3a, q3b);
+    v[BB_S] = dotj(q1a, q1b, q3a, q3b);
+    for (j = 0; j < N_SUMS; ++j) G[j] = first ? v[j] : G[j] + v[j];
 }
 
 /* The coarse search (formulations.direct.coarse_search) over the grid angles g = j pi / N_GRID
  * for the k newest samples of the ring w (the newest at head, sample m taken at the angle
  * g - m dshift) at one speed: the grid angle of the least concentrated cost
- * sum a'a - (sum a'b)^2 / sum b'b, and its best speed -sum a'b / sum b'b. By the angle-sum
- * rules a_m(g) = P_m [1, cos 2g, sin 2g]' and b_m(g) = Q_m [cos 2g, sin 2g, cos g, sin g]',
- * so the three sums are quadratic forms of the grid's cosines and sines in the Gram sums of
- * P_m and Q_m: k + N_GRID terms instead of the k N_GRID residuals numpy evaluates, and two
- * trigonometric calls instead of 4 k N_GRID. The shifts m dshift are reached by rotation. */
+ * sum a'a - (sum a'b)^2 / sum b'b, and its best speed -sum a'b / sum b'b. With
+ * a_m(g) = p0 + Rot(2g) p1 and b_m(g) = Rot(2g) q1 + Rot(g) q3, the three sums are
+ * trigonometric polynomials of g whose coefficients are sums over the samples (N_SUMS):
+ * k + N_GRID terms and two trigonometric calls, where numpy evaluates the k N_GRID
+ * residuals. The shifts m dshift are reached by rotation. */
 static void coarse_search(const real (*w)[6], int head, int k, real dshift, real *theta, real *omega) {
-    real pp[3][3], pq[3][4], qq[4][4], best = R(0.0), x[3], y[4]; /* upper triangles of pp, qq */
-    real c = R(1.0), s1 = R(0.0), cd = R_COS(dshift), sd = R_SIN(dshift), t, aa, ab, bb, cost;
-    int m, i, j, g, found = 0;
+    real c = R(1.0), s1 = R(0.0), cd = R_COS(dshift), sd = R_SIN(dshift), t, aa, ab, bb, cost, best = R(0.0);
+    int m, g, found = 0;
+    real G[N_SUMS];
     for (m = 0; m < k; ++m) {
-        coarse_add(w[(head + m) % SEARCH_SAMPLES], c, s1, m == 0, pp, pq, qq);
+        coarse_add(w[(head + m) % SEARCH_SAMPLES], c, s1, m == 0, G);
         t = c * cd - s1 * sd; /* the next sample's shift */
         s1 = s1 * cd + c * sd;
         c = t;
     }
     for (g = 0; g < N_GRID; ++g) {
-        x[0] = R(1.0);
-        x[1] = y[0] = GRID_COS2[g];
-        x[2] = y[1] = GRID_SIN2[g];
-        y[2] = GRID_COS[g];
-        y[3] = GRID_SIN[g];
-        aa = ab = bb = R(0.0);
-        for (i = 0; i < 3; ++i) {
-            aa += x[i] * x[i] * pp[i][i];
-            for (j = i + 1; j < 3; ++j) aa += R(2.0) * x[i] * x[j] * pp[i][j];
-            for (j = 0; j < 4; ++j) ab += x[i] * y[j] * pq[i][j];
-        }
-        for (i = 0; i < 4; ++i) {
-            bb += y[i] * y[i] * qq[i][i];
-            for (j = i + 1; j < 4; ++j) bb += R(2.0) * y[i] * y[j] * qq[i][j];
-        }
+        real C1 = GRID_COS[g], S1 = GRID_SIN[g], C2 = GRID_COS2[g], S2 = GRID_SIN2[g];
+        aa = G[AA0] + R(2.0) * (C2 * G[AA_C] + S2 * G[AA_S]);
+        ab = G[AB0] + C2 * G[AB_C2] + S2 * G[AB_S2] + C1 * G[AB_C1] + S1 * G[AB_S1];
+        bb = G[BB0] + R(2.0) * (C1 * G[BB_C] - S1 * G[BB_S]);
         if (bb < SEARCH_BB_MIN) bb = SEARCH_BB_MIN; /* np.maximum: NaN stays NaN */
         cost = aa - ab * ab / bb;
         if (!found || cost < best || (cost != cost && best == best)) { /* np.argmin: the first */
