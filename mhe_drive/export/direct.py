@@ -11,10 +11,11 @@ export, the dual PLL, or none), the lock monitor and the polarity check
 after a diverged output. The bounded FIR (a QP per sample) is not exported.
 
 Three evaluations are arranged for a controller, which changes rounding only: the coarse
-search's sums are quadratic forms of the grid's cosines in Gram sums over the samples
-(``k + 36`` terms, two trigonometric calls; numpy evaluates ``36 k`` residuals), the double
-angle comes from the angle's cosine and sine, and in float the FIR window is rebased by
-whole turns beyond 4 pi (64 pi in Python and in double).
+search's three sums are trigonometric polynomials of the grid angle whose eleven
+coefficients are summed over the samples once (``k + 36`` terms, two trigonometric calls;
+numpy evaluates ``36 k`` residuals), the double angle comes from the angle's cosine and
+sine, and in float the FIR window is rebased by whole turns beyond 4 pi (64 pi in Python
+and in double).
 
 One difference in kind: the Python estimator raises :class:`ConfigError` when its first
 sample has fewer than two phase currents; the C step, which cannot raise, flags that sample
