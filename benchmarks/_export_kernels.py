@@ -1,0 +1,32 @@
+"""The compiled (numba) steps of ``benchmarks/export.py``, each timed inside the kernel.
+
+A step called from Python costs the dispatch (a few hundred ns), more than the active-flux
+observer's step itself; so the loop over the log runs compiled and reads the processor's
+cycle counter (:func:`mhe_drive._loop_kernels.cycles`) around each step, as the compiled
+sample loop of the simulator does. The cycles are converted to ns by the caller at the rate
+the counter ran during the call.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from mhe_drive._loop_kernels import af_step, cycles
+
+
+@numba.njit(cache=False)
+def time_af_steps(i_abc, v_prev, st, par, pll_state, mon, mon_par, single, theta, counts) -> None:
+    """:func:`~mhe_drive._loop_kernels.af_step` over the rows of ``i_abc (n, 3)`` and
+    ``v_prev (n, 2)`` on the observer's arrays; writes each angle into ``theta`` and each
+    step's cycle count into ``counts``."""
+    i_k = np.empty(3)
+    v_k = np.empty(2)
+    for k in range(i_abc.shape[0]):
+        i_k[:] = i_abc[k]
+        v_k[:] = v_prev[k]
+        c0 = cycles()
+        th, _, _ = af_step(i_k, v_k, st, par, pll_state, mon, mon_par, single)
+        c1 = cycles()
+        theta[k] = th
+        counts[k] = c1 - c0

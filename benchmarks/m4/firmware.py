@@ -1,0 +1,203 @@
+r"""An exported library on an emulated Cortex-M4F: built, sized, run, its instructions counted.
+
+The board is the emulator's MPS2 AN386 (``qemu-system-arm -M mps2-an386``: a Cortex-M4 with
+the single-precision FPU). The firmware is this folder's start-up code (``startup.c``: vector
+table, ``.data``/``.bss`` set-up, FPU on), its two semihosting calls (``semihosting.c``), its
+linker script (``mps2_an386.ld``) and a main written from ``main.c.in`` for the library, with
+the log as a ``const`` array (:func:`log_header`).
+
+Counting instructions: the emulator does not model the DWT cycle counter (``DWT->CYCCNT``
+reads 0), but with ``-icount shift=S`` its virtual clock advances exactly ``2**S`` ns per
+executed instruction, and SysTick, clocked from the board's 25 MHz core clock, counts that
+virtual time. The ticks between the two SysTick readings around a step are therefore
+``2**S * 25e6 / 1e9`` (6.4 at ``S = 8``) per instruction; the reading's own cost (two
+readings with nothing between them) is subtracted, and a block of 1000 NOPs measured the same
+way checks the constant on every run (:attr:`M4Run.calibration_error`). The count is of
+instructions, not cycles: a Cortex-M4 spends more than one cycle on loads, branches,
+divisions and square roots.
+
+The sizes (:func:`object_sizes`) are those of the library's object file alone
+(``arm-none-eabi-size``: ``text`` the code and constants, ``data + bss`` its static RAM); the
+state struct lives in the caller's RAM and is reported apart (``sizeof``, printed by the
+firmware), as is the stack the steps used (painted and scanned). The C library's single
+precision ``sinf``, ``cosf``, ``atan2f``, ... that the step calls are linked from newlib and
+counted in the instructions, not in the library's size.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mhe_drive.export.cwriter import real_literal
+from mhe_drive.export.harness import COLUMNS, Inputs
+from mhe_drive.export.library import CLibrary
+
+#: the Cortex-M4F target: the FPU's single-precision registers, hard-float calling convention
+M4_FLAGS = ("-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-mthumb", "-O2", "-std=c99")
+#: the tools, and the Debian line that installs them
+TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm")
+INSTALL = "sudo apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
+#: ``-icount shift``: 2**ICOUNT_SHIFT ns of virtual time per instruction
+ICOUNT_SHIFT = 8
+#: the SysTick clock of the emulated AN386 board [Hz]
+SYSCLK_HZ = 25_000_000
+#: SysTick ticks per executed instruction under ``-icount shift=ICOUNT_SHIFT``
+TICKS_PER_INSTRUCTION = 2**ICOUNT_SHIFT * SYSCLK_HZ / 1e9
+FOLDER = Path(__file__).resolve().parent
+_FIRMWARE = ("startup.c", "semihosting.c")
+
+
+def missing_tools() -> list[str]:
+    """The tools of :data:`TOOLS` not on this machine's ``PATH``."""
+    return [tool for tool in TOOLS if shutil.which(tool) is None]
+
+
+def _run(cmd: Sequence[str], timeout: float = 120.0) -> str:
+    proc = subprocess.run(list(cmd), capture_output=True, text=True, check=False, timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr}{proc.stdout}")
+    return proc.stdout
+
+
+def log_header(name: str, precision: str, inputs: Inputs, n: int, theta0: float, omega0: float) -> str:
+    """``log_data.h``: the first ``n`` samples of ``inputs`` as ``log_rows[LOG_N][9]`` of the
+    library's real type (rows ``i_abc, v_ab_prev, v_ab, theta, omega``; literals that read
+    back exactly in ``precision``, as the host driver's conversions give them) and the reset
+    point ``LOG_THETA0``, ``LOG_OMEGA0``."""
+    if not 0 < n <= len(inputs):
+        raise ValueError(f"n = {n}: the log has {len(inputs)} samples")
+    rows = np.column_stack([inputs.i_abc, inputs.v_ab_prev, inputs.v_ab, inputs.theta, inputs.omega])[:n]
+    body = ",\n".join("    {" + ", ".join(real_literal(x, precision) for x in row) + "}" for row in rows)
+    return (
+        "/* The log the benchmark firmware steps through (generated). */\n"
+        "#include <math.h>\n\n"
+        f"#define LOG_N {n}L\n"
+        f"#define LOG_THETA0 {real_literal(theta0, precision)}\n"
+        f"#define LOG_OMEGA0 {real_literal(omega0, precision)}\n\n"
+        f"static const {name}_real log_rows[LOG_N][9] = {{\n{body}\n}};\n"
+    )
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """Section sizes of an object file [bytes]: ``text`` (code and constants), ``data``, ``bss``."""
+
+    text: int
+    data: int
+    bss: int
+
+    @property
+    def ram(self) -> int:
+        """Static RAM: ``data + bss``."""
+        return self.data + self.bss
+
+
+def object_sizes(obj: str | Path, tool: str = "arm-none-eabi-size") -> Sizes:
+    """The Berkeley ``size`` of ``obj`` (``size`` for a host object)."""
+    lines = _run([tool, str(obj)]).splitlines()
+    text, data, bss = (int(v) for v in lines[1].split()[:3])
+    return Sizes(text, data, bss)
+
+
+def compile_library(lib: CLibrary, folder: str | Path, extra_flags: Sequence[str] = ()) -> Path:
+    """Write ``lib`` into ``folder`` and compile it alone for the Cortex-M4F (:data:`M4_FLAGS`
+    and ``extra_flags``); returns the object file."""
+    out = Path(folder)
+    _, source = lib.write(out)
+    obj = out / f"{lib.name}.o"
+    _run(["arm-none-eabi-gcc", *M4_FLAGS, *extra_flags, "-c", "-o", str(obj), str(source)])
+    return obj
+
+
+def build_firmware(
+    lib: CLibrary, inputs: Inputs, folder: str | Path, n: int, start: tuple[float, float] = (0.0, 0.0),
+    extra_flags: Sequence[str] = (),
+) -> tuple[Path, Path]:  # fmt: skip
+    """The firmware that steps ``lib`` over the first ``n`` samples of ``inputs`` from
+    ``reset(*start)``, built in ``folder``: returns the ELF file and the library's object."""
+    out = Path(folder)
+    obj = compile_library(lib, out, extra_flags)
+    (out / "log_data.h").write_text(log_header(lib.name, lib.precision, inputs, n, *start))
+    main = out / "main.c"
+    main.write_text((FOLDER / "main.c.in").read_text().replace("@NAME@", lib.name))
+    elf = out / "firmware.elf"
+    sources = [str(main), *(str(FOLDER / f) for f in _FIRMWARE)]
+    _run([
+        "arm-none-eabi-gcc", *M4_FLAGS, "-I", str(out), "-I", str(FOLDER), "-nostartfiles",
+        "-T", str(FOLDER / "mps2_an386.ld"), "-Wl,--gc-sections", "-o", str(elf), *sources, str(obj),
+        "-lm", "-lc", "-lgcc", "-lnosys",
+    ])  # fmt: skip
+    return elf, obj
+
+
+@dataclass(frozen=True)
+class M4Run:
+    """What the firmware printed.
+
+    Attributes
+    ----------
+    instructions : (n,) int array
+        Instructions executed per step call (the call sequence included).
+    outputs : (n, 6) float array
+        The step's outputs, :data:`~mhe_drive.export.harness.COLUMNS`.
+    state_bytes, stack_bytes : int
+        ``sizeof`` of the state struct; the stack the steps used [bytes].
+    calibration_error : float
+        The count of the 1000-NOP block minus 1000, unrounded (within 0.5 the rounded counts
+        are exact).
+    """
+
+    instructions: np.ndarray
+    outputs: np.ndarray
+    state_bytes: int
+    stack_bytes: int
+    calibration_error: float
+
+
+def _real(word: str) -> float:
+    return float(np.frombuffer(bytes.fromhex(word)[::-1], dtype="<f8")[0])
+
+
+def parse_output(text: str) -> M4Run:
+    """The :class:`M4Run` of the firmware's console text (``main.c.in``'s format)."""
+    fields = {}
+    rows = []
+    for line in text.splitlines():
+        parts = line.split()
+        if parts and parts[0] == "sample":
+            rows.append(parts[2:])
+        elif parts:
+            fields[parts[0]] = parts[1:]
+    if "end" not in fields or "calibration" not in fields:
+        raise RuntimeError(f"the firmware did not finish:\n{text[-2000:]}")
+    empty, nops = (int(v) for v in fields["calibration"])
+    ticks = np.array([int(r[0]) for r in rows], dtype=float)
+    outputs = np.array([[_real(w) for w in r[1:5]] + [float(r[5]), float(r[6])] for r in rows])
+    outputs = outputs.reshape(len(rows), len(COLUMNS))
+    return M4Run(
+        instructions=np.rint((ticks - empty) / TICKS_PER_INSTRUCTION).astype(np.int64),
+        outputs=outputs,
+        state_bytes=int(fields["state"][0]),
+        stack_bytes=int(fields["stack"][0]),
+        calibration_error=(nops - empty) / TICKS_PER_INSTRUCTION - 1000.0,
+    )
+
+
+def run_firmware(elf: str | Path, timeout: float = 300.0) -> M4Run:
+    """Run ``elf`` on the emulated AN386 (``-icount shift=ICOUNT_SHIFT``; the semihosting
+    console written to ``console.txt`` beside it) and parse what it printed."""
+    console = Path(elf).with_name("console.txt")
+    console.unlink(missing_ok=True)
+    _run([
+        "qemu-system-arm", "-M", "mps2-an386", "-nographic", "-monitor", "none", "-serial", "none",
+        "-chardev", f"file,id=console,path={console}",
+        "-semihosting-config", "enable=on,target=native,chardev=console",
+        "-icount", f"shift={ICOUNT_SHIFT}", "-kernel", str(elf),
+    ], timeout=timeout)  # fmt: skip
+    return parse_output(console.read_text())
