@@ -26,6 +26,7 @@ counted in the instructions, not in the library's size.
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from collections.abc import Sequence
@@ -201,3 +202,32 @@ def run_firmware(elf: str | Path, timeout: float = 300.0) -> M4Run:
         "-icount", f"shift={ICOUNT_SHIFT}", "-kernel", str(elf),
     ], timeout=timeout)  # fmt: skip
     return parse_output(console.read_text())
+
+
+def trace_step_counts(elf: str | Path, symbol: str, timeout: float = 120.0) -> np.ndarray:
+    """Instructions of each call of ``symbol`` counted independently of :func:`run_firmware`:
+    the emulator runs ``elf`` one instruction per translation block and logs every executed
+    one (``-d exec,nochain``, no ``-icount``); a call runs from the entry of ``symbol`` to the
+    instruction after its ``bl``. For a check of the SysTick counts: these differ from
+    :attr:`M4Run.instructions` by the call sequence alone, the same on every sample."""
+    elf = Path(elf)
+    symbols = dict(
+        (parts[2], int(parts[0], 16))
+        for parts in (line.split() for line in _run(["arm-none-eabi-nm", str(elf)]).splitlines())
+        if len(parts) == 3
+    )
+    entry = symbols[symbol] & ~1
+    log = elf.with_name("exec.log")
+    base = ["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-monitor", "none", "-serial", "none"]
+    base += ["-semihosting-config", "enable=on,target=native", "-d", "exec,nochain", "-D", str(log)]
+    try:
+        _run([*base, "-singlestep", "-kernel", str(elf)], timeout=timeout)
+    except RuntimeError:  # QEMU 8.1 on: the option became an accelerator property
+        _run([*base, "-accel", "tcg,one-insn-per-tb=on", "-kernel", str(elf)], timeout=timeout)
+    pcs = np.array([int(pc, 16) for pc in re.findall(r"\[[0-9a-f]+/([0-9a-f]+)/", log.read_text())])
+    log.unlink()
+    counts = []
+    for i in np.flatnonzero(pcs == entry):
+        back = np.flatnonzero(pcs[i:] == pcs[i - 1] + 4)  # the return lands after the 4-byte bl
+        counts.append(int(back[0]))
+    return np.array(counts, dtype=np.int64)

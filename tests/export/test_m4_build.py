@@ -48,3 +48,18 @@ def test_af_observer_on_the_m4_equals_the_host_float_build(  # type: ignore[no-u
     assert np.all(np.isnan(m4.outputs[:, 2:4]))
     assert np.any(host[:, 5] == 1)  # the log reaches the tracking observer, not only the flying start
     assert np.all(m4.instructions > 0) and m4.state_bytes > 0 and m4.stack_bytes > 0
+
+
+def test_systick_counts_match_an_instruction_trace(c_compiler, m4_tools, recorded_runs, tmp_path):  # type: ignore[no-untyped-def]
+    """Every step's SysTick count under -icount against the emulator's own log of executed
+    instructions: they differ by the call sequence (loading the arguments, the bl), the same
+    few instructions on every sample, flying start and tracking alike."""
+    run = recorded_runs[0]
+    lib = export_estimator("af-observer", run.motor, run.Ts, {}, "float")
+    elf, _ = firmware.build_firmware(lib, run.inputs, tmp_path, 30)
+    counted = firmware.run_firmware(elf, timeout=60.0).instructions
+    traced = firmware.trace_step_counts(elf, f"{lib.name}_step", timeout=60.0)
+    assert traced.shape == counted.shape == (30,)
+    assert traced.max() > 10 * traced.min()  # both kinds of step are in the 30 samples
+    offset = counted - traced
+    assert np.all(offset == offset[0]) and 1 <= offset[0] <= 8
