@@ -17,6 +17,7 @@ nav:
   - QP layer: qp.md
   - Papers: papers.md
   - Defaults: defaults.md
+  - C export: export.md
   - Notes:
       - notes/index.md
       - notes/drive.md

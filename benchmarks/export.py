@@ -231,14 +231,22 @@ def m4_cases(name: str, case: Case) -> list[tuple[str, Case]]:
     return rows
 
 
-def on_m4(
-    name: str, run: Recorded, case: Case, samples: int, folder: Path
-) -> tuple[firmware.Sizes, firmware.M4Run]:
-    """The float library on the emulated Cortex-M4F: its object's sizes and the firmware's run."""
+@dataclass(frozen=True)
+class M4Figures:
+    """One configuration on the M4: the library object's sizes, what the firmware links from
+    the C runtime for it, and the firmware's run."""
+
+    library: firmware.Sizes
+    runtime: firmware.Sizes
+    run: firmware.M4Run
+
+
+def on_m4(name: str, run: Recorded, case: Case, samples: int, folder: Path) -> M4Figures:
+    """The float library on the emulated Cortex-M4F."""
     lib = export_estimator(name, run.motor, run.Ts, case.options, "float")
     n = min(samples, len(run.inputs))
     elf, obj = firmware.build_firmware(lib, run.inputs, folder, n, start_of(case, run.inputs))
-    return firmware.object_sizes(obj), firmware.run_firmware(elf)
+    return M4Figures(firmware.object_sizes(obj), firmware.runtime_sizes(elf), firmware.run_firmware(elf))
 
 
 # ---- report -----------------------------------------------------------------------------------
@@ -250,7 +258,7 @@ def _target(name: str, figure: str, value: float) -> str:
         return ""
     limit, unit = entry
     verdict = "met" if value <= limit else "NOT met"
-    return f"target <= {limit:,.0f} {unit}: {verdict}"
+    return f"  [target <= {limit:,.0f} {unit}: {verdict}]"
 
 
 def print_here(name: str, result: dict[str, Any]) -> None:
@@ -265,7 +273,7 @@ def print_here(name: str, result: dict[str, Any]) -> None:
         agree = result["agreement"].get(key)
         agree_text = f"{agree:.1e} rad" if agree is not None else ""
         target = _target(name, key, med[key])
-        print(f"  {key:14s} {med[key]:15.0f} {med[key] / base:11.2f} {agree_text:>19s}  {target}")
+        print(f"  {key:14s} {med[key]:15.0f} {med[key] / base:11.2f} {agree_text:>19s}{target}")
     for precision, (sizes, state) in result["objects"].items():
         print(
             f"  host object ({precision}, cc -O2): text {sizes.text} B, data {sizes.data} B, "
@@ -273,24 +281,33 @@ def print_here(name: str, result: dict[str, Any]) -> None:
         )
 
 
-def print_m4(name: str, label: str, sizes: firmware.Sizes, m4: firmware.M4Run) -> None:
+def print_m4(name: str, label: str, fig: M4Figures) -> None:
     """The Cortex-M4F figures of one configuration."""
+    lib, rt, m4 = fig.library, fig.runtime, fig.run
     ins = m4.instructions
-    ram = sizes.ram + m4.state_bytes
+    ram = lib.ram + m4.state_bytes
+    print(f"  M4F float, {label}:")
     print(
-        f"  M4F float, {label}: library object text {sizes.text} B, data {sizes.data} B, bss {sizes.bss} B"
-        f"  {_target(name, 'm4 code', sizes.text)}"
+        f"    library object: text {lib.text} B, data {lib.data} B, bss {lib.bss} B"
+        f"{_target(name, 'm4 code', lib.text)}"
     )
     print(
-        f"    RAM: static {sizes.ram} B + state struct {m4.state_bytes} B = {ram} B"
-        f"  {_target(name, 'm4 ram', ram)}; stack used by the steps {m4.stack_bytes} B"
+        f"    RAM: static {lib.ram} B + state struct {m4.state_bytes} B = {ram} B; "
+        f"stack used by the steps {m4.stack_bytes} B{_target(name, 'm4 ram', ram)}"
+    )
+    print(
+        f"    linked from newlib/libgcc for it: text {rt.text} B, data {rt.data} B, bss {rt.bss} B"
+        f" (library + runtime code {lib.text + rt.text} B)"
     )
     worst = int(np.argmax(ins))
+    median = float(np.median(ins))
     print(
-        f"    instructions/step over {len(ins)} samples: median {np.median(ins):.0f}, "
+        f"    instructions/step over {len(ins)} samples: median {median:.0f}, "
         f"p95 {np.percentile(ins, 95):.0f}, max {ins.max()} (sample {worst})"
-        f"  {_target(name, 'm4 instructions', float(np.median(ins)))}"
     )
+    verdicts = [_target(name, "m4 instructions", v) for v in (median, float(ins.max()))]
+    if verdicts[0]:
+        print(f"     median{verdicts[0]}, max{verdicts[1]}")
     if abs(m4.calibration_error) >= 0.5:
         print(f"    WARNING: the 1000-NOP calibration counted {1000 + m4.calibration_error:.2f}")
 
@@ -318,10 +335,9 @@ def bench(cc: str, name: str, args: argparse.Namespace, logs: dict[str, Recorded
         print(f"  M4F part skipped: {', '.join(missing)} not found; install with\n    {firmware.INSTALL}")
         return
     for label, m4_case in m4_cases(name, case):
-        sizes, m4 = on_m4(name, run, m4_case, args.m4_samples, folder / name / f"m4-{label.split()[0]}")
+        fig = on_m4(name, run, m4_case, args.m4_samples, folder / name / f"m4-{label.split()[0]}")
         theta0, omega0 = start_of(m4_case, run.inputs)
-        described = f"{label} (options {m4_case.options or '{}'}, reset({theta0:.4g}, {omega0:.4g}))"
-        print_m4(name, described, sizes, m4)
+        print_m4(name, f"{label} (options {m4_case.options or '{}'}, reset({theta0:.4g}, {omega0:.4g}))", fig)
 
 
 def main() -> None:

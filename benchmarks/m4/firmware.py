@@ -127,14 +127,56 @@ def build_firmware(
     (out / "log_data.h").write_text(log_header(lib.name, lib.precision, inputs, n, *start))
     main = out / "main.c"
     main.write_text((FOLDER / "main.c.in").read_text().replace("@NAME@", lib.name))
+    objects = [obj]
+    for source in (main, *(FOLDER / f for f in _FIRMWARE)):
+        objects.append(out / f"{source.stem}.o")
+        _run(["arm-none-eabi-gcc", *M4_FLAGS, "-I", str(out), "-I", str(FOLDER), "-c", "-o", str(objects[-1]),
+              str(source)])  # fmt: skip
     elf = out / "firmware.elf"
-    sources = [str(main), *(str(FOLDER / f) for f in _FIRMWARE)]
     _run([
-        "arm-none-eabi-gcc", *M4_FLAGS, "-I", str(out), "-I", str(FOLDER), "-nostartfiles",
-        "-T", str(FOLDER / "mps2_an386.ld"), "-Wl,--gc-sections", "-o", str(elf), *sources, str(obj),
-        "-lm", "-lc", "-lgcc", "-lnosys",
+        "arm-none-eabi-gcc", *M4_FLAGS, "-nostartfiles", "-T", str(FOLDER / "mps2_an386.ld"),
+        "-Wl,--gc-sections", "-o", str(elf), *(str(o) for o in objects), "-lm", "-lc", "-lgcc", "-lnosys",
     ])  # fmt: skip
     return elf, obj
+
+
+def _symbols(path: Path) -> list[tuple[str, str, int, int]]:
+    """``(name, type, address, size)`` of the symbols ``path`` defines (``arm-none-eabi-nm``)."""
+    out = []
+    text = _run(["arm-none-eabi-nm", "--defined-only", "--print-size", "-t", "d", str(path)])
+    for parts in (line.split() for line in text.splitlines()):
+        if len(parts) == 4:
+            out.append((parts[3], parts[2], int(parts[0]), int(parts[1])))
+    return out
+
+
+def _covered(ranges: list[tuple[int, int]]) -> int:
+    """Bytes covered by the ``(address, size)`` ranges (aliases and overlaps counted once)."""
+    total, end = 0, -1
+    for start, size in sorted(ranges):
+        stop = start + size
+        if stop > end:
+            total += stop - max(start, end)
+            end = stop
+    return total
+
+
+def runtime_sizes(elf: str | Path) -> Sizes:
+    """What the firmware ``elf`` (built by :func:`build_firmware`) links from the toolchain's
+    libraries (newlib's ``libm`` and ``libc``, ``libgcc``): the symbols that none of the
+    objects beside it defines, as code and constants (``text``), ``data`` and ``bss``. The
+    library's step calls most of them (``sinf``, ``cosf``, ``atan2f``, ``fmodf``, the soft
+    double arithmetic of a part computed in double, and the C library's ``errno`` state that
+    a double ``sqrt`` may set), the firmware the rest (a ``memcpy`` a struct copy may emit)."""
+    elf = Path(elf)
+    own = {sym[0] for obj in elf.parent.glob("*.o") for sym in _symbols(obj)}
+    ranges: dict[str, list[tuple[int, int]]] = {"text": [], "data": [], "bss": []}
+    kinds = {"text": "TtWwRr", "data": "Dd", "bss": "Bb"}
+    for name, kind, address, size in _symbols(elf):
+        for section, letters in kinds.items():
+            if name not in own and kind in letters:
+                ranges[section].append((address, size))
+    return Sizes(*(_covered(ranges[s]) for s in ("text", "data", "bss")))
 
 
 @dataclass(frozen=True)
