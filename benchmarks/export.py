@@ -129,8 +129,17 @@ def start_of(case: Case, inputs: Inputs) -> tuple[float, float]:
     return 0.0, 0.0
 
 
-def _angle_error(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.nanmax(np.abs(np.remainder(a - b + math.pi, 2.0 * math.pi) - math.pi)))
+def difference(out: np.ndarray, py: np.ndarray) -> str:
+    """The largest difference of outputs ``out`` from Python's ``py`` (``(n, 6)`` arrays,
+    :data:`~mhe_drive.export.harness.COLUMNS`, or ``(n,)`` angles): in the angle where Python
+    estimates one, else in the alpha-beta currents."""
+    theta = out if out.ndim == 1 else out[:, 0]
+    if np.isfinite(py[:, 0]).any():
+        err = np.abs(np.remainder(theta - py[:, 0] + math.pi, 2.0 * math.pi) - math.pi)
+        return f"{float(np.nanmax(err)):.1e} rad"
+    if out.ndim == 2 and np.isfinite(py[:, 2:4]).any():
+        return f"{float(np.nanmax(np.abs(out[:, 2:4] - py[:, 2:4]))):.1e} A"
+    return "-"
 
 
 # ---- this machine ---------------------------------------------------------------------------
@@ -187,9 +196,22 @@ def host_object(cc: str, lib: CLibrary, folder: Path) -> tuple[firmware.Sizes, i
     return firmware.object_sizes(obj, "size"), state
 
 
-def time_here(cc: str, name: str, run: Recorded, case: Case, repeats: int, folder: Path) -> dict[str, Any]:
-    """Median ns per step of C double, C float, numba (where there is one) and Python,
-    interleaved over ``repeats``; the angle differences from Python; the host objects."""
+@dataclass(frozen=True)
+class HostFigures:
+    """This machine's figures of one estimator: median ns per step by path (``"C double"``,
+    ``"C float"``, ``"numba"``, ``"Python"``), why there is no numba figure, each path's
+    largest difference from Python (:func:`difference`), and per precision the host object's
+    sizes with the state struct's size [bytes]."""
+
+    median: dict[str, float]
+    numba_note: str
+    agreement: dict[str, str]
+    objects: dict[str, tuple[firmware.Sizes, int]]
+
+
+def time_here(cc: str, name: str, run: Recorded, case: Case, repeats: int, folder: Path) -> HostFigures:
+    """C double, C float, numba (where there is one) and Python timed interleaved over
+    ``repeats``, with their differences from Python and the host objects."""
     start = start_of(case, run.inputs)
     libs = {p: export_estimator(name, run.motor, run.Ts, case.options, p) for p in ("double", "float")}
     runners = {f"C {p}": CRunner(build(lib, folder / p), lib.name) for p, lib in libs.items()}
@@ -206,17 +228,15 @@ def time_here(cc: str, name: str, run: Recorded, case: Case, repeats: int, folde
         est = make_estimator(name, run.motor, run.Ts, **case.options)
         py_out, py_ns = run_python(est, run.inputs, run.Ts, *start)
         times["Python"].append(py_ns)
-    agreement = {
-        key: _angle_error(r.run(run.inputs, *start)[:, 0], py_out[:, 0]) for key, r in runners.items()
-    }
+    agreement = {key: difference(r.run(run.inputs, *start), py_out) for key, r in runners.items()}
     if numba_once is not None:
-        agreement["numba"] = _angle_error(numba_theta, py_out[:, 0])
-    return {
-        "median": {key: float(np.median(v)) for key, v in times.items() if v},
-        "numba_note": numba_note,
-        "agreement": agreement,
-        "objects": {p: host_object(cc, lib, folder / f"obj-{p}") for p, lib in libs.items()},
-    }
+        agreement["numba"] = difference(numba_theta, py_out)
+    return HostFigures(
+        median={key: float(np.median(v)) for key, v in times.items() if v},
+        numba_note=numba_note,
+        agreement=agreement,
+        objects={p: host_object(cc, lib, folder / f"obj-{p}") for p, lib in libs.items()},
+    )
 
 
 # ---- Cortex-M4F -------------------------------------------------------------------------------
@@ -261,20 +281,19 @@ def _target(name: str, figure: str, value: float) -> str:
     return f"  [target <= {limit:,.0f} {unit}: {verdict}]"
 
 
-def print_here(name: str, result: dict[str, Any]) -> None:
+def print_here(name: str, result: HostFigures) -> None:
     """The table of this machine's figures."""
-    med = result["median"]
+    med = result.median
     base = med["C double"]
-    print(f"  {'this machine':14s} {'median ns/step':>15s} {'x C double':>11s} {'max |dtheta| vs Py':>19s}")
+    print(f"  {'this machine':14s} {'median ns/step':>15s} {'x C double':>11s} {'max diff vs Python':>19s}")
     for key in ("C double", "C float", "numba", "Python"):
         if key not in med:
-            print(f"  {key:14s} {'-':>15s} {'':>11s} {'':>19s}  ({result['numba_note']})")
+            print(f"  {key:14s} {'-':>15s} {'':>11s} {'':>19s}  ({result.numba_note})")
             continue
-        agree = result["agreement"].get(key)
-        agree_text = f"{agree:.1e} rad" if agree is not None else ""
         target = _target(name, key, med[key])
-        print(f"  {key:14s} {med[key]:15.0f} {med[key] / base:11.2f} {agree_text:>19s}{target}")
-    for precision, (sizes, state) in result["objects"].items():
+        agree = result.agreement.get(key, "")
+        print(f"  {key:14s} {med[key]:15.0f} {med[key] / base:11.2f} {agree:>19s}{target}")
+    for precision, (sizes, state) in result.objects.items():
         print(
             f"  host object ({precision}, cc -O2): text {sizes.text} B, data {sizes.data} B, "
             f"bss {sizes.bss} B; state struct {state} B"
