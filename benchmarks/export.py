@@ -324,9 +324,9 @@ def print_m4(name: str, label: str, fig: M4Figures) -> None:
         f"    instructions/step over {len(ins)} samples: median {median:.0f}, "
         f"p95 {np.percentile(ins, 95):.0f}, max {ins.max()} (sample {worst})"
     )
-    verdicts = [_target(name, "m4 instructions", v) for v in (median, float(ins.max()))]
+    verdicts = [_target(name, "m4 instructions", v).strip() for v in (median, float(ins.max()))]
     if verdicts[0]:
-        print(f"     median{verdicts[0]}, max{verdicts[1]}")
+        print(f"      median {verdicts[0]}, max {verdicts[1]}")
     if abs(m4.calibration_error) >= 0.5:
         print(f"    WARNING: the 1000-NOP calibration counted {1000 + m4.calibration_error:.2f}")
 
