@@ -16,7 +16,8 @@ written in the log format and read back, as the export tests record theirs):
    sizes of its object alone, and the instructions per step counted on the emulated MPS2 AN386
    board over the first ``--m4-samples`` samples (:mod:`benchmarks.m4.firmware` says how they
    are counted): median, 95th percentile, maximum. Where the timed options are not the
-   estimator's defaults, the defaults are run on the M4 too.
+   estimator's defaults, the defaults are run on the M4 too. ``--m4-profile N`` adds where the
+   step spends its instructions, per function, from the emulator's execution log.
 
 The export's targets are printed beside the figures: MHE N = 5 in double <= 4 us per step and
 af-observer <= 0.5 us here; on the Cortex-M4F, MHE N = 5 in float <= 16,000 instructions per
@@ -25,7 +26,7 @@ step, code <= 32 KB, RAM <= 8 KB.
 Usage (from the repository root, as a module, like the other benchmarks)::
 
     python -m benchmarks.export [--estimators af-observer mhe] [--repeats 5] [--m4-samples 1000]
-                                [--no-m4] [--duration 0.4]
+                                [--no-m4] [--duration 0.4] [--m4-profile 40]
 """
 
 from __future__ import annotations
@@ -269,6 +270,20 @@ def on_m4(name: str, run: Recorded, case: Case, samples: int, folder: Path) -> M
     return M4Figures(firmware.object_sizes(obj), firmware.runtime_sizes(elf), firmware.run_firmware(elf))
 
 
+def print_profile(name: str, run: Recorded, case: Case, samples: int, folder: Path) -> None:
+    """Where the float step spends its instructions on the M4, per function, over the second
+    half of the first ``samples`` samples (the emulator's execution log: slow, hence short)."""
+    lib = export_estimator(name, run.motor, run.Ts, case.options, "float")
+    n = min(samples, len(run.inputs))
+    elf, _ = firmware.build_firmware(lib, run.inputs, folder, n, start_of(case, run.inputs))
+    profile = firmware.step_profile(elf, f"{lib.name}_step", n // 2)
+    total = sum(v for _, v in profile)
+    print(f"  M4F float, as timed: instructions per step by function, samples {n // 2} to {n - 1}")
+    print(f"    (total {total:.0f}; from the execution log):")
+    for function, count in profile[:8]:
+        print(f"      {function:40s} {count:9.0f}  {100.0 * count / total:5.1f} %")
+
+
 # ---- report -----------------------------------------------------------------------------------
 
 
@@ -357,6 +372,8 @@ def bench(cc: str, name: str, args: argparse.Namespace, logs: dict[str, Recorded
         fig = on_m4(name, run, m4_case, args.m4_samples, folder / name / f"m4-{label.split()[0]}")
         theta0, omega0 = start_of(m4_case, run.inputs)
         print_m4(name, f"{label} (options {m4_case.options or '{}'}, reset({theta0:.4g}, {omega0:.4g}))", fig)
+    if args.m4_profile > 0:
+        print_profile(name, run, case, args.m4_profile, folder / name / "m4-profile")
 
 
 def main() -> None:
@@ -367,6 +384,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--m4-samples", type=int, default=1000)
     parser.add_argument("--no-m4", action="store_true", help="skip the Cortex-M4F part")
+    parser.add_argument(
+        "--m4-profile", type=int, default=0, metavar="N",
+        help="also the M4 instructions per function over the second half of N samples (slow: 0 = off)",
+    )  # fmt: skip
     args = parser.parse_args()
     cc = compiler()
     if cc is None:

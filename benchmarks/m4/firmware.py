@@ -246,19 +246,16 @@ def run_firmware(elf: str | Path, timeout: float = 300.0) -> M4Run:
     return parse_output(console.read_text())
 
 
-def trace_step_counts(elf: str | Path, symbol: str, timeout: float = 120.0) -> np.ndarray:
-    """Instructions of each call of ``symbol`` counted independently of :func:`run_firmware`:
-    the emulator runs ``elf`` one instruction per translation block and logs every executed
-    one (``-d exec,nochain``, no ``-icount``); a call runs from the entry of ``symbol`` to the
-    instruction after its ``bl``. For a check of the SysTick counts: these differ from
-    :attr:`M4Run.instructions` by the call sequence alone, the same on every sample."""
+def _functions(elf: Path) -> tuple[np.ndarray, list[str]]:
+    """Start addresses (ascending) and names of the functions of ``elf``."""
+    rows = sorted((address & ~1, name) for name, kind, address, _ in _symbols(elf) if kind in "TtWw")
+    return np.array([a for a, _ in rows], dtype=np.int64), [name for _, name in rows]
+
+
+def executed(elf: str | Path, timeout: float = 120.0) -> np.ndarray:
+    """The address of every instruction ``elf`` executes, in order: the emulator runs it one
+    instruction per translation block and logs each (``-d exec,nochain``, no ``-icount``)."""
     elf = Path(elf)
-    symbols = dict(
-        (parts[2], int(parts[0], 16))
-        for parts in (line.split() for line in _run(["arm-none-eabi-nm", str(elf)]).splitlines())
-        if len(parts) == 3
-    )
-    entry = symbols[symbol] & ~1
     log = elf.with_name("exec.log")
     base = ["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-monitor", "none", "-serial", "none"]
     base += ["-semihosting-config", "enable=on,target=native", "-d", "exec,nochain", "-D", str(log)]
@@ -268,8 +265,41 @@ def trace_step_counts(elf: str | Path, symbol: str, timeout: float = 120.0) -> n
         _run([*base, "-accel", "tcg,one-insn-per-tb=on", "-kernel", str(elf)], timeout=timeout)
     pcs = np.array([int(pc, 16) for pc in re.findall(r"\[[0-9a-f]+/([0-9a-f]+)/", log.read_text())])
     log.unlink()
-    counts = []
+    return pcs
+
+
+def _calls(pcs: np.ndarray, entry: int) -> list[tuple[int, int]]:
+    """``(first, end)`` indices into ``pcs`` of each call of the function at ``entry``: from
+    its first instruction to the one after its ``bl`` (4 bytes past the call's address)."""
+    spans = []
     for i in np.flatnonzero(pcs == entry):
-        back = np.flatnonzero(pcs[i:] == pcs[i - 1] + 4)  # the return lands after the 4-byte bl
-        counts.append(int(back[0]))
-    return np.array(counts, dtype=np.int64)
+        back = np.flatnonzero(pcs[i:] == pcs[i - 1] + 4)
+        spans.append((int(i), int(i + back[0])))
+    return spans
+
+
+def trace_step_counts(elf: str | Path, symbol: str, timeout: float = 120.0) -> np.ndarray:
+    """Instructions of each call of ``symbol`` counted from the execution log
+    (:func:`executed`), independently of :func:`run_firmware`. For a check of the SysTick
+    counts: these differ from :attr:`M4Run.instructions` by the call sequence alone, the same
+    on every sample."""
+    starts, names = _functions(Path(elf))
+    pcs = executed(elf, timeout)
+    return np.array(
+        [end - first for first, end in _calls(pcs, int(starts[names.index(symbol)]))], dtype=np.int64
+    )
+
+
+def step_profile(elf: str | Path, symbol: str, skip: int, timeout: float = 300.0) -> list[tuple[str, float]]:
+    """Where the calls of ``symbol`` after the first ``skip`` spend their instructions: per
+    function of ``elf`` (the library's own and the C runtime's), the mean instructions per
+    call, largest first (from :func:`executed`)."""
+    starts, names = _functions(Path(elf))
+    pcs = executed(elf, timeout)
+    spans = _calls(pcs, int(starts[names.index(symbol)]))[skip:]
+    totals = np.zeros(len(names))
+    for first, end in spans:
+        owner = np.searchsorted(starts, pcs[first:end], side="right") - 1
+        totals += np.bincount(owner, minlength=len(names))
+    order = np.argsort(-totals)
+    return [(names[j], totals[j] / max(len(spans), 1)) for j in order if totals[j] > 0]
