@@ -21,7 +21,13 @@ The sizes (:func:`object_sizes`) are those of the library's object file alone
 state struct lives in the caller's RAM and is reported apart (``sizeof``, printed by the
 firmware), as is the stack the steps used (painted and scanned). The C library's single
 precision ``sinf``, ``cosf``, ``atan2f``, ... that the step calls are linked from newlib and
-counted in the instructions, not in the library's size.
+counted in the instructions, not in the library's size; :func:`runtime_sizes` says how much
+the firmware links from the toolchain's libraries.
+
+A second, independent count comes from the emulator's log of every executed instruction
+(:func:`executed`: one instruction per translation block, ``-d exec,nochain``):
+:func:`trace_step_counts` counts each step call in it (the test compares it with the SysTick
+count), :func:`step_profile` charges each instruction to the function it lies in.
 """
 
 from __future__ import annotations
