@@ -1,0 +1,751 @@
+/*
+ * The primal-dual active-set method of the kkt-riccati solver on one stage-wise QP
+ * (solvers/kkt/_riccati_kernels.py: riccati_factor, riccati_solve, _riccati_column,
+ * active_set_staged), for sizes fixed at compile time.
+ *
+ * Problem, stages k = 0..N:
+ *
+ *   min  sum_k 1/2 x_k' Q_k x_k + q_k' x_k  +  sum_{k<N} 1/2 w_k' R_k w_k + r_k' w_k
+ *   s.t. x_{k+1} = A_k x_k + B_k w_k + c_k            (multipliers lam_k)
+ *        lb_j <= (row j) <= ub_j                      (multipliers y_j, y >= 0 at an upper bound)
+ *
+ * with the bound rows in the canonical order: x rows ((N+1) nx), w rows (N nw), C rows
+ * ((N+1) nc, row i of stage k is C_k[i] x_k); +-INFINITY where a row has no bound and
+ * lb == ub for an equality row. The LQ problem without bounds is factored once by the
+ * Riccati recursion (the comment of _riccati_kernels.py states it) and solved for z_0;
+ * each held row j adds the column c_j = -M F_j' (one partial Riccati solve, cached for the
+ * call) and the working-set solution is z = z_0 + sum nu_j c_j with the Schur complement
+ * S nu = F z_0 - f, S = F M F' (Cholesky). The working set is updated as the Python kernel
+ * does: all rows at once for the first KR_FULL_PASSES passes, then one row per pass.
+ *
+ * Needs before it: the type `real`, the macros R(), R_SQRT, R_FABS, INFINITY (<math.h>)
+ * and the sizes KR_N, KR_NX, KR_NW, KR_NC (0 allowed), KR_CAP (most held rows and
+ * columns per solve). KR_DUALS 0 leaves out the multipliers lam and y (and their columns,
+ * CAP N nx reals); the primal solution and the active set are the same. No dynamic
+ * memory, no recursion, no variable-length arrays.
+ */
+
+#ifndef KR_DUALS
+#define KR_DUALS 1
+#endif
+
+#define KR_N1 (KR_N + 1)
+#define KR_MR (KR_N1 * KR_NX + KR_N * KR_NW + KR_N1 * KR_NC)
+#if KR_NC > 0
+#define KR_NCA KR_NC
+#else
+#define KR_NCA 1
+#endif
+/* passes that update every row at once; later passes change one row */
+#define KR_FULL_PASSES 4
+/* smallest squared pivot of the Schur factor, relative to its largest diagonal entry */
+#define KR_SCHUR_PIVOT R(1e-12)
+/* kinds of bound rows */
+#define KR_ROW_X 0
+#define KR_ROW_W 1
+#define KR_ROW_C 2
+/* return codes of kr_active_set */
+#define KR_SOLVED 1
+#define KR_FALLBACK (-1)
+
+typedef struct {
+    /* the window: set by the caller before each solve */
+    real A[KR_N][KR_NX][KR_NX];
+    real B[KR_N][KR_NX][KR_NW];
+    real c[KR_N][KR_NX];
+    real Q[KR_N1][KR_NX][KR_NX];
+    real q[KR_N1][KR_NX];
+    real Rw[KR_N][KR_NW][KR_NW];
+    real r[KR_N][KR_NW];
+    real C[KR_N1][KR_NCA][KR_NX];
+    real lb[KR_MR];
+    real ub[KR_MR];
+    /* the solution: primal, dynamics and bound multipliers, active set (+1 upper,
+       -1 lower, 0 free; the working set on entry: the warm start) */
+    real x[KR_N1][KR_NX];
+    real w[KR_N][KR_NW];
+#if KR_DUALS
+    real lam[KR_N][KR_NX];
+    real y[KR_MR];
+#endif
+    signed char act[KR_MR];
+    /* the Riccati factorization and the unconstrained solution z_0 */
+    real Pm[KR_N1][KR_NX][KR_NX];
+    real Kg[KR_N][KR_NW][KR_NX];
+    real Lww[KR_N][KR_NW][KR_NW];
+    real L0[KR_NX][KR_NX];
+    real pv[KR_N1][KR_NX];
+    real kff[KR_N][KR_NW];
+    real x0[KR_N1][KR_NX];
+    real w0[KR_N][KR_NW];
+    real l0[KR_N][KR_NX];
+    /* the columns of the held rows and the Schur complement */
+    real cx[KR_CAP][KR_N1][KR_NX];
+    real cw[KR_CAP][KR_N][KR_NW];
+#if KR_DUALS
+    real cl[KR_CAP][KR_N][KR_NX];
+#endif
+    real S[KR_CAP][KR_CAP]; /* its Cholesky factor in place */
+    real nu[KR_CAP];
+    real work[KR_CAP];
+    short col_of[KR_MR];
+    short rows[KR_CAP];
+    /* columns computed by the last solve (a diagnostic of KR_CAP) */
+    int ncol;
+} kr_qp;
+
+/* M = L L' (lower L, row strides ldm, ldl; L may be M itself: only M's lower triangle is
+   read, each entry before L overwrites it); 0 when M is not numerically positive definite */
+static int kr_cholesky(int n, const real *M, int ldm, real *L, int ldl)
+{
+    int i, j, k;
+    for (j = 0; j < n; ++j) {
+        real d = M[j * ldm + j];
+        real ljj;
+        for (k = 0; k < j; ++k) {
+            d -= L[j * ldl + k] * L[j * ldl + k];
+        }
+        if (!(d > R(0.0))) {
+            return 0;
+        }
+        ljj = R_SQRT(d);
+        L[j * ldl + j] = ljj;
+        for (i = j + 1; i < n; ++i) {
+            real acc = M[i * ldm + j];
+            for (k = 0; k < j; ++k) {
+                acc -= L[i * ldl + k] * L[j * ldl + k];
+            }
+            L[i * ldl + j] = acc / ljj;
+        }
+        for (i = 0; i < j; ++i) {
+            L[i * ldl + j] = R(0.0);
+        }
+    }
+    return 1;
+}
+
+/* out = (L L')^{-1} b (b and out distinct) */
+static void kr_chol_solve(int n, const real *L, int ldl, const real *b, real *out)
+{
+    int i, k;
+    for (i = 0; i < n; ++i) {
+        real acc = b[i];
+        for (k = 0; k < i; ++k) {
+            acc -= L[i * ldl + k] * out[k];
+        }
+        out[i] = acc / L[i * ldl + i];
+    }
+    for (i = n - 1; i >= 0; --i) {
+        real acc = out[i];
+        for (k = i + 1; k < n; ++k) {
+            acc -= L[k * ldl + i] * out[k];
+        }
+        out[i] = acc / L[i * ldl + i];
+    }
+}
+
+/* v = -(L L')^{-1} v in place, L the n x n factor of a stage (as riccati_solve writes it) */
+static void kr_neg_chol_solve_inplace(int n, const real *L, real *v)
+{
+    int i, l;
+    for (i = 0; i < n; ++i) {
+        real acc = v[i];
+        for (l = 0; l < i; ++l) {
+            acc -= L[i * n + l] * v[l];
+        }
+        v[i] = acc / L[i * n + i];
+    }
+    for (i = n - 1; i >= 0; --i) {
+        real acc = v[i];
+        for (l = i + 1; l < n; ++l) {
+            acc -= L[l * n + i] * v[l];
+        }
+        v[i] = acc / L[i * n + i];
+    }
+    for (i = 0; i < n; ++i) {
+        v[i] = -v[i];
+    }
+}
+
+/* Backward pass without barrier terms: P_k, K_k, the factors of H_ww and of P_0.
+   0 when a pivot is not positive (the LQ problem is not convex). */
+static int kr_riccati_factor(kr_qp *s)
+{
+    real F[KR_NX][KR_NX];
+    real Gm[KR_NX][KR_NW];
+    real H[KR_NW][KR_NW];
+    int k, i, j, l;
+    for (i = 0; i < KR_NX; ++i) {
+        for (j = 0; j < KR_NX; ++j) {
+            s->Pm[KR_N][i][j] = s->Q[KR_N][i][j];
+        }
+    }
+    for (k = KR_N - 1; k >= 0; --k) {
+        real (*Pk)[KR_NX] = s->Pm[k];
+        real (*Pn)[KR_NX] = s->Pm[k + 1];
+        real (*Kk)[KR_NX] = s->Kg[k];
+        real (*Lk)[KR_NW] = s->Lww[k];
+        for (i = 0; i < KR_NX; ++i) {
+            for (j = 0; j < KR_NX; ++j) {
+                Pk[i][j] = s->Q[k][i][j];
+            }
+        }
+        /* F = P_{k+1} A_k, Gm = P_{k+1} B_k */
+        for (i = 0; i < KR_NX; ++i) {
+            for (j = 0; j < KR_NX; ++j) {
+                real acc = R(0.0);
+                for (l = 0; l < KR_NX; ++l) {
+                    acc += Pn[i][l] * s->A[k][l][j];
+                }
+                F[i][j] = acc;
+            }
+            for (j = 0; j < KR_NW; ++j) {
+                real acc = R(0.0);
+                for (l = 0; l < KR_NX; ++l) {
+                    acc += Pn[i][l] * s->B[k][l][j];
+                }
+                Gm[i][j] = acc;
+            }
+        }
+        /* H_ww = R_k + B'Gm, symmetrized */
+        for (i = 0; i < KR_NW; ++i) {
+            for (j = 0; j < KR_NW; ++j) {
+                real acc = s->Rw[k][i][j];
+                for (l = 0; l < KR_NX; ++l) {
+                    acc += s->B[k][l][i] * Gm[l][j];
+                }
+                H[i][j] = acc;
+            }
+        }
+        for (i = 0; i < KR_NW; ++i) {
+            for (j = 0; j < i; ++j) {
+                real v = R(0.5) * (H[i][j] + H[j][i]);
+                H[i][j] = v;
+                H[j][i] = v;
+            }
+        }
+        if (!kr_cholesky(KR_NW, &H[0][0], KR_NW, &Lk[0][0], KR_NW)) {
+            return 0;
+        }
+        /* H_xx = Q + A'F into P_k; H_wx = B'F into K_k, then K = -H_ww^-1 H_wx */
+        for (i = 0; i < KR_NX; ++i) {
+            for (j = 0; j < KR_NX; ++j) {
+                real acc = R(0.0);
+                for (l = 0; l < KR_NX; ++l) {
+                    acc += s->A[k][l][i] * F[l][j];
+                }
+                Pk[i][j] += acc;
+            }
+        }
+        for (i = 0; i < KR_NW; ++i) {
+            for (j = 0; j < KR_NX; ++j) {
+                real acc = R(0.0);
+                for (l = 0; l < KR_NX; ++l) {
+                    acc += s->B[k][l][i] * F[l][j];
+                }
+                Kk[i][j] = acc;
+            }
+        }
+        for (j = 0; j < KR_NX; ++j) {
+            for (i = 0; i < KR_NW; ++i) {
+                real acc = -Kk[i][j];
+                for (l = 0; l < i; ++l) {
+                    acc -= Lk[i][l] * Kk[l][j];
+                }
+                Kk[i][j] = acc / Lk[i][i];
+            }
+            for (i = KR_NW - 1; i >= 0; --i) {
+                real acc = Kk[i][j];
+                for (l = i + 1; l < KR_NW; ++l) {
+                    acc -= Lk[l][i] * Kk[l][j];
+                }
+                Kk[i][j] = acc / Lk[i][i];
+            }
+        }
+        /* P_k = H_xx - (L'K)'(L'K), symmetric; (L'K)' into Gm */
+        for (i = 0; i < KR_NW; ++i) {
+            for (j = 0; j < KR_NX; ++j) {
+                real acc = R(0.0);
+                for (l = i; l < KR_NW; ++l) {
+                    acc += Lk[l][i] * Kk[l][j];
+                }
+                Gm[j][i] = acc;
+            }
+        }
+        for (i = 0; i < KR_NX; ++i) {
+            for (j = 0; j <= i; ++j) {
+                real acc = R(0.0);
+                real v;
+                for (l = 0; l < KR_NW; ++l) {
+                    acc += Gm[i][l] * Gm[j][l];
+                }
+                v = R(0.5) * (Pk[i][j] + Pk[j][i]) - acc;
+                Pk[i][j] = v;
+                Pk[j][i] = v;
+            }
+        }
+    }
+    return kr_cholesky(KR_NX, &s->Pm[0][0][0], KR_NX, &s->L0[0][0], KR_NX);
+}
+
+/* z_0: the LQ problem with the linear terms q, r and the offsets c, into x0, w0, l0 */
+static void kr_riccati_solve(kr_qp *s)
+{
+    real u[KR_NX];
+    real hw[KR_NW];
+    int k, i, j, l;
+    for (i = 0; i < KR_NX; ++i) {
+        s->pv[KR_N][i] = s->q[KR_N][i];
+    }
+    for (k = KR_N - 1; k >= 0; --k) {
+        for (i = 0; i < KR_NX; ++i) {
+            real acc = s->pv[k + 1][i];
+            for (j = 0; j < KR_NX; ++j) {
+                acc += s->Pm[k + 1][i][j] * s->c[k][j];
+            }
+            u[i] = acc;
+        }
+        for (i = 0; i < KR_NW; ++i) {
+            real acc = s->r[k][i];
+            for (l = 0; l < KR_NX; ++l) {
+                acc += s->B[k][l][i] * u[l];
+            }
+            hw[i] = acc;
+            s->kff[k][i] = acc;
+        }
+        kr_neg_chol_solve_inplace(KR_NW, &s->Lww[k][0][0], s->kff[k]);
+        for (i = 0; i < KR_NX; ++i) {
+            real acc = s->q[k][i];
+            for (l = 0; l < KR_NX; ++l) {
+                acc += s->A[k][l][i] * u[l];
+            }
+            for (l = 0; l < KR_NW; ++l) {
+                acc += s->Kg[k][l][i] * hw[l];
+            }
+            s->pv[k][i] = acc;
+        }
+    }
+    for (i = 0; i < KR_NX; ++i) {
+        s->x0[0][i] = s->pv[0][i];
+    }
+    kr_neg_chol_solve_inplace(KR_NX, &s->L0[0][0], s->x0[0]);
+    for (k = 0; k < KR_N; ++k) {
+        for (i = 0; i < KR_NW; ++i) {
+            real acc = s->kff[k][i];
+            for (j = 0; j < KR_NX; ++j) {
+                acc += s->Kg[k][i][j] * s->x0[k][j];
+            }
+            s->w0[k][i] = acc;
+        }
+        for (i = 0; i < KR_NX; ++i) {
+            real acc = s->c[k][i];
+            for (j = 0; j < KR_NX; ++j) {
+                acc += s->A[k][i][j] * s->x0[k][j];
+            }
+            for (j = 0; j < KR_NW; ++j) {
+                acc += s->B[k][i][j] * s->w0[k][j];
+            }
+            s->x0[k + 1][i] = acc;
+        }
+        for (i = 0; i < KR_NX; ++i) {
+            real acc = s->pv[k + 1][i];
+            for (j = 0; j < KR_NX; ++j) {
+                acc += s->Pm[k + 1][i][j] * s->x0[k + 1][j];
+            }
+            s->l0[k][i] = acc;
+        }
+    }
+}
+
+/* kind, stage and index within the stage of bound row j */
+static void kr_row_of(int j, int *kind, int *k, int *i)
+{
+    if (j < KR_N1 * KR_NX) {
+        *kind = KR_ROW_X;
+        *k = j / KR_NX;
+        *i = j % KR_NX;
+    } else if (j < KR_N1 * KR_NX + KR_N * KR_NW) {
+        j -= KR_N1 * KR_NX;
+        *kind = KR_ROW_W;
+        *k = j / KR_NW;
+        *i = j % KR_NW;
+    } else {
+        j -= KR_N1 * KR_NX + KR_N * KR_NW;
+        *kind = KR_ROW_C;
+        *k = j / KR_NCA;
+        *i = j % KR_NCA;
+    }
+}
+
+/* value of row (kind, k, i) at the point (X, W) */
+static real kr_row_value(const kr_qp *s, int kind, int k, int i, const real (*X)[KR_NX], const real (*W)[KR_NW])
+{
+    real acc = R(0.0);
+    int l;
+    if (kind == KR_ROW_X) {
+        return X[k][i];
+    }
+    if (kind == KR_ROW_W) {
+        return W[k][i];
+    }
+    for (l = 0; l < KR_NX; ++l) {
+        acc += s->C[k][i][l] * X[k][l];
+    }
+    return acc;
+}
+
+/* Column col: c_j = -M F_j' for bound row (kind, kj, ij); the backward pass starts at kj */
+static void kr_riccati_column(kr_qp *s, int kind, int kj, int ij, int col)
+{
+    real (*cx)[KR_NX] = s->cx[col];
+    real (*cw)[KR_NW] = s->cw[col];
+#if KR_DUALS
+    real (*cl)[KR_NX] = s->cl[col];
+#endif
+    real hw[KR_NW];
+    real u[KR_NX];
+    int k, i, j, l;
+    if (kind == KR_ROW_W) {
+        for (i = 0; i < KR_NW; ++i) {
+            s->kff[kj][i] = (i == ij) ? R(1.0) : R(0.0);
+        }
+        kr_neg_chol_solve_inplace(KR_NW, &s->Lww[kj][0][0], s->kff[kj]);
+        for (i = 0; i < KR_NX; ++i) {
+            s->pv[kj][i] = s->Kg[kj][ij][i];
+        }
+    } else {
+        for (i = 0; i < KR_NX; ++i) {
+            s->pv[kj][i] = (kind == KR_ROW_X) ? ((i == ij) ? R(1.0) : R(0.0)) : s->C[kj][ij][i];
+        }
+        if (kj < KR_N) {
+            for (i = 0; i < KR_NW; ++i) {
+                s->kff[kj][i] = R(0.0);
+            }
+        }
+    }
+    for (k = kj - 1; k >= 0; --k) {
+        for (i = 0; i < KR_NW; ++i) {
+            real acc = R(0.0);
+            for (l = 0; l < KR_NX; ++l) {
+                acc += s->B[k][l][i] * s->pv[k + 1][l];
+            }
+            hw[i] = acc;
+            s->kff[k][i] = acc;
+        }
+        kr_neg_chol_solve_inplace(KR_NW, &s->Lww[k][0][0], s->kff[k]);
+        for (i = 0; i < KR_NX; ++i) {
+            real acc = R(0.0);
+            for (l = 0; l < KR_NX; ++l) {
+                acc += s->A[k][l][i] * s->pv[k + 1][l];
+            }
+            for (l = 0; l < KR_NW; ++l) {
+                acc += s->Kg[k][l][i] * hw[l];
+            }
+            u[i] = acc;
+        }
+        for (i = 0; i < KR_NX; ++i) {
+            s->pv[k][i] = u[i];
+        }
+    }
+    for (i = 0; i < KR_NX; ++i) {
+        cx[0][i] = s->pv[0][i];
+    }
+    kr_neg_chol_solve_inplace(KR_NX, &s->L0[0][0], cx[0]);
+    for (k = 0; k < KR_N; ++k) {
+        for (i = 0; i < KR_NW; ++i) {
+            real acc = (k <= kj) ? s->kff[k][i] : R(0.0);
+            for (j = 0; j < KR_NX; ++j) {
+                acc += s->Kg[k][i][j] * cx[k][j];
+            }
+            cw[k][i] = acc;
+        }
+        for (i = 0; i < KR_NX; ++i) {
+            real acc = R(0.0);
+            for (j = 0; j < KR_NX; ++j) {
+                acc += s->A[k][i][j] * cx[k][j];
+            }
+            for (j = 0; j < KR_NW; ++j) {
+                acc += s->B[k][i][j] * cw[k][j];
+            }
+            cx[k + 1][i] = acc;
+        }
+#if KR_DUALS
+        for (i = 0; i < KR_NX; ++i) {
+            real acc = (k + 1 <= kj) ? s->pv[k + 1][i] : R(0.0);
+            for (j = 0; j < KR_NX; ++j) {
+                acc += s->Pm[k + 1][i][j] * cx[k + 1][j];
+            }
+            cl[k][i] = acc;
+        }
+#endif
+    }
+}
+
+/* Schur system of the na held rows: S nu = F z_0 - f; 0 when it is singular */
+static int kr_schur(kr_qp *s, int na)
+{
+    int a, b;
+    real s_max = R(0.0);
+    real l_min = INFINITY;
+    for (a = 0; a < na; ++a) {
+        int ja = s->rows[a];
+        int kind, k, i;
+        kr_row_of(ja, &kind, &k, &i);
+        s->nu[a] = kr_row_value(s, kind, k, i, (const real (*)[KR_NX])s->x0, (const real (*)[KR_NW])s->w0)
+                   - (s->act[ja] > 0 ? s->ub[ja] : s->lb[ja]);
+        for (b = 0; b < na; ++b) {
+            int cb = s->col_of[s->rows[b]];
+            s->S[a][b] = -kr_row_value(s, kind, k, i, (const real (*)[KR_NX])s->cx[cb],
+                                       (const real (*)[KR_NW])s->cw[cb]);
+        }
+    }
+    for (a = 0; a < na; ++a) {
+        for (b = 0; b < a; ++b) {
+            real v = R(0.5) * (s->S[a][b] + s->S[b][a]);
+            s->S[a][b] = v;
+            s->S[b][a] = v;
+        }
+    }
+    if (na == 0) {
+        return 1;
+    }
+    for (a = 0; a < na; ++a) {
+        if (s->S[a][a] > s_max) {
+            s_max = s->S[a][a];
+        }
+    }
+    if (!kr_cholesky(na, &s->S[0][0], KR_CAP, &s->S[0][0], KR_CAP)) {
+        return 0;
+    }
+    /* dependent held rows (a singular S) are not always caught by a zero pivot */
+    for (a = 0; a < na; ++a) {
+        real d = s->S[a][a] * s->S[a][a];
+        if (d < l_min) {
+            l_min = d;
+        }
+    }
+    if (l_min <= KR_SCHUR_PIVOT * s_max) {
+        return 0;
+    }
+    for (a = 0; a < na; ++a) {
+        s->work[a] = s->nu[a];
+    }
+    kr_chol_solve(na, &s->S[0][0], KR_CAP, s->work, s->nu);
+    return 1;
+}
+
+/* z = z_0 + sum_b nu_b c_b */
+static void kr_combine(kr_qp *s, int na)
+{
+    int b, k, i;
+    for (k = 0; k < KR_N1; ++k) {
+        for (i = 0; i < KR_NX; ++i) {
+            s->x[k][i] = s->x0[k][i];
+        }
+    }
+    for (k = 0; k < KR_N; ++k) {
+        for (i = 0; i < KR_NW; ++i) {
+            s->w[k][i] = s->w0[k][i];
+        }
+#if KR_DUALS
+        for (i = 0; i < KR_NX; ++i) {
+            s->lam[k][i] = s->l0[k][i];
+        }
+#endif
+    }
+    for (b = 0; b < na; ++b) {
+        int cb = s->col_of[s->rows[b]];
+        real nb = s->nu[b];
+        for (k = 0; k < KR_N1; ++k) {
+            for (i = 0; i < KR_NX; ++i) {
+                s->x[k][i] += nb * s->cx[cb][k][i];
+            }
+        }
+        for (k = 0; k < KR_N; ++k) {
+            for (i = 0; i < KR_NW; ++i) {
+                s->w[k][i] += nb * s->cw[cb][k][i];
+            }
+#if KR_DUALS
+            for (i = 0; i < KR_NX; ++i) {
+                s->lam[k][i] += nb * s->cl[cb][k][i];
+            }
+#endif
+        }
+    }
+}
+
+/* Release held rows whose multiplier has the wrong sign (all of them, or with `single`
+   the worst one); the multipliers into y. Returns whether the working set changed. */
+static int kr_release(kr_qp *s, int na, real eps_abs, real eps_rel, int single)
+{
+    int a, j;
+    int changed = 0;
+    int worst_row = -1;
+    real worst = R(0.0);
+    real ymax = R(0.0);
+    real y_tol;
+    for (a = 0; a < na; ++a) {
+        real m = R_FABS(s->nu[a]);
+        if (m > ymax) {
+            ymax = m;
+        }
+    }
+    y_tol = eps_abs + eps_rel * ymax;
+#if KR_DUALS
+    for (j = 0; j < KR_MR; ++j) {
+        s->y[j] = R(0.0);
+    }
+#endif
+    for (a = 0; a < na; ++a) {
+        real wrong;
+        j = s->rows[a];
+#if KR_DUALS
+        s->y[j] = s->nu[a];
+#endif
+        if (s->lb[j] == s->ub[j]) {
+            continue;
+        }
+        wrong = s->act[j] > 0 ? -s->nu[a] : s->nu[a];
+        if (wrong > y_tol) {
+            if (single) {
+                if (wrong > worst) {
+                    worst = wrong;
+                    worst_row = j;
+                }
+            } else {
+                s->act[j] = 0;
+                changed = 1;
+            }
+        }
+    }
+    if (single && worst_row >= 0) {
+        s->act[worst_row] = 0;
+        changed = 1;
+    }
+    return changed;
+}
+
+/* Hold the free rows the point violates (all of them, or with `single` the most violated
+   one). Returns whether the working set changed. */
+static int kr_add_violated(kr_qp *s, real eps_abs, real eps_rel, int single)
+{
+    int j, kind, k, i;
+    int changed = 0;
+    int worst_row = -1;
+    int worst_side = 0;
+    real worst = R(0.0);
+    for (j = 0; j < KR_MR; ++j) {
+        real ub = s->ub[j];
+        real lb = s->lb[j];
+        real v, over, under;
+        if (s->act[j] != 0 || (ub == INFINITY && lb == -INFINITY)) {
+            continue;
+        }
+        kr_row_of(j, &kind, &k, &i);
+        v = kr_row_value(s, kind, k, i, (const real (*)[KR_NX])s->x, (const real (*)[KR_NW])s->w);
+        over = v - ub - eps_abs - eps_rel * R_FABS(ub);
+        under = lb - eps_abs - eps_rel * R_FABS(lb) - v;
+        if (over > R(0.0) || under > R(0.0)) {
+            int side = over > R(0.0) ? 1 : -1;
+            real viol = over > R(0.0) ? over : under;
+            if (single) {
+                if (viol > worst) {
+                    worst = viol;
+                    worst_row = j;
+                    worst_side = side;
+                }
+            } else {
+                s->act[j] = (signed char)side;
+                changed = 1;
+            }
+        }
+    }
+    if (single && worst_row >= 0) {
+        s->act[worst_row] = (signed char)worst_side;
+        changed = 1;
+    }
+    return changed;
+}
+
+/* The held rows sit on their bounds (else the working set was inconsistent) */
+static int kr_held_on_bounds(const kr_qp *s, int na, real eps_abs, real eps_rel)
+{
+    int a;
+    for (a = 0; a < na; ++a) {
+        int j = s->rows[a];
+        int kind, k, i;
+        real f = s->act[j] > 0 ? s->ub[j] : s->lb[j];
+        real v;
+        kr_row_of(j, &kind, &k, &i);
+        v = kr_row_value(s, kind, k, i, (const real (*)[KR_NX])s->x, (const real (*)[KR_NW])s->w);
+        if (R_FABS(v - f) > R(10.0) * (eps_abs + eps_rel * R_FABS(f))) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* Solve the window in s warm started from s->act (see the comment at the top).
+   Returns KR_SOLVED or KR_FALLBACK (a non-convex stage, a singular working set, more than
+   KR_CAP held rows or columns, max_iter passes that do not settle); *iterations: passes. */
+static int kr_active_set(kr_qp *s, real eps_abs, real eps_rel, int max_iter, int *iterations)
+{
+    int it, j, a;
+    s->ncol = 0;
+    *iterations = 0;
+    if (!kr_riccati_factor(s)) {
+        return KR_FALLBACK;
+    }
+    kr_riccati_solve(s);
+    for (j = 0; j < KR_MR; ++j) {
+        s->col_of[j] = -1;
+        if (s->lb[j] == s->ub[j]) {
+            s->act[j] = 1; /* an equality row is always held */
+        } else if ((s->act[j] > 0 && s->ub[j] == INFINITY) || (s->act[j] < 0 && s->lb[j] == -INFINITY)) {
+            s->act[j] = 0;
+        }
+    }
+    for (it = 0; it < max_iter; ++it) {
+        int na = 0;
+        int single = it >= KR_FULL_PASSES;
+        int changed;
+        *iterations = it;
+        for (j = 0; j < KR_MR; ++j) {
+            if (s->act[j] != 0) {
+                if (na >= KR_CAP) {
+                    return KR_FALLBACK;
+                }
+                s->rows[na] = (short)j;
+                ++na;
+            }
+        }
+        for (a = 0; a < na; ++a) {
+            int kind, k, i;
+            j = s->rows[a];
+            if (s->col_of[j] >= 0) {
+                continue;
+            }
+            if (s->ncol >= KR_CAP) {
+                return KR_FALLBACK;
+            }
+            kr_row_of(j, &kind, &k, &i);
+            kr_riccati_column(s, kind, k, i, s->ncol);
+            s->col_of[j] = (short)s->ncol;
+            ++s->ncol;
+        }
+        if (!kr_schur(s, na)) {
+            return KR_FALLBACK;
+        }
+        kr_combine(s, na);
+        changed = kr_release(s, na, eps_abs, eps_rel, single);
+        if (!(single && changed)) {
+            changed = kr_add_violated(s, eps_abs, eps_rel, single) || changed;
+        }
+        if (!changed) {
+            *iterations = it + 1;
+            return kr_held_on_bounds(s, na, eps_abs, eps_rel) ? KR_SOLVED : KR_FALLBACK;
+        }
+    }
+    *iterations = max_iter;
+    return KR_FALLBACK;
+}
