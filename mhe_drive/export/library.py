@@ -30,6 +30,7 @@ PRECISIONS = ("double", "float")
 #: estimator name -> module of its exporter
 EXPORTERS: dict[str, str] = {
     "af-observer": "mhe_drive.export.af_observer",
+    "mhe": "mhe_drive.export.mhe",
 }
 
 

@@ -40,6 +40,7 @@ typedef REAL real;
 #define R(x) ((real)(x))
 #define R_SQRT(x) ((real)sqrt(x))
 #define R_FABS(x) ((real)fabs(x))
+#include "riccati_active_set.h"
 #include "riccati_active_set.c"
 
 static kr_qp qp;

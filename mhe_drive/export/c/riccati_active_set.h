@@ -1,0 +1,66 @@
+/*
+ * The data of the active-set method of riccati_active_set.c: the window QP, its solution
+ * and the work arrays, for sizes fixed at compile time.
+ *
+ * Needs before it: the type `real` and the sizes KR_N, KR_NX, KR_NW, KR_NC (0 allowed),
+ * KR_CAP (most held rows, and columns computed, per solve). KR_DUALS 0 leaves out the
+ * multipliers lam and y (and their columns, CAP N nx reals); the primal solution and the
+ * active set are the same.
+ */
+
+#ifndef KR_DUALS
+#define KR_DUALS 1
+#endif
+
+#define KR_N1 (KR_N + 1)
+#define KR_MR (KR_N1 * KR_NX + KR_N * KR_NW + KR_N1 * KR_NC)
+#if KR_NC > 0
+#define KR_NCA KR_NC
+#else
+#define KR_NCA 1
+#endif
+typedef struct {
+    /* the window: set by the caller before each solve */
+    real A[KR_N][KR_NX][KR_NX];
+    real B[KR_N][KR_NX][KR_NW];
+    real c[KR_N][KR_NX];
+    real Q[KR_N1][KR_NX][KR_NX];
+    real q[KR_N1][KR_NX];
+    real Rw[KR_N][KR_NW][KR_NW];
+    real r[KR_N][KR_NW];
+    real C[KR_N1][KR_NCA][KR_NX];
+    real lb[KR_MR];
+    real ub[KR_MR];
+    /* the solution: primal, dynamics and bound multipliers, active set (+1 upper,
+       -1 lower, 0 free; the working set on entry: the warm start) */
+    real x[KR_N1][KR_NX];
+    real w[KR_N][KR_NW];
+#if KR_DUALS
+    real lam[KR_N][KR_NX];
+    real y[KR_MR];
+#endif
+    signed char act[KR_MR];
+    /* the Riccati factorization and the unconstrained solution z_0 */
+    real Pm[KR_N1][KR_NX][KR_NX];
+    real Kg[KR_N][KR_NW][KR_NX];
+    real Lww[KR_N][KR_NW][KR_NW];
+    real L0[KR_NX][KR_NX];
+    real pv[KR_N1][KR_NX];
+    real kff[KR_N][KR_NW];
+    real x0[KR_N1][KR_NX];
+    real w0[KR_N][KR_NW];
+    real l0[KR_N][KR_NX];
+    /* the columns of the held rows and the Schur complement */
+    real cx[KR_CAP][KR_N1][KR_NX];
+    real cw[KR_CAP][KR_N][KR_NW];
+#if KR_DUALS
+    real cl[KR_CAP][KR_N][KR_NX];
+#endif
+    real S[KR_CAP][KR_CAP]; /* its Cholesky factor in place */
+    real nu[KR_CAP];
+    real work[KR_CAP];
+    short col_of[KR_MR];
+    short rows[KR_CAP];
+    /* columns computed by the last solve (a diagnostic of KR_CAP) */
+    int ncol;
+} kr_qp;
