@@ -36,13 +36,15 @@ from mhe_drive.export import pll_parts
 from mhe_drive.export.cwriter import array, constant, fragment, header, int_constant, prelude
 from mhe_drive.export.library import CLibrary, ExportContext, unsupported
 from solvers.kkt.riccati import ACTIVE_SET_PASSES, DEFAULT_MAX_ACTIVE
+from solvers.settings import KKT_MAX_ITER
 
 #: most rows held (and columns computed) per solve in a single-precision library
 FLOAT_CAP = 8
 #: smallest active-set tolerances (eps_abs, eps_rel) of a single-precision library
 FLOAT_EPS = 1e-5
 #: the size macros of ``c/riccati_active_set.h`` the header defines with the library's prefix
-_SIZE_MACROS = ("KR_N", "KR_NX", "KR_NW", "KR_NC", "KR_CAP", "KR_DUALS", "KR_N1", "KR_MR", "KR_NCA")
+_SIZE_MACROS = ("KR_N", "KR_NX", "KR_NW", "KR_NC", "KR_CAP", "KR_DUALS", "KR_IPM", "KR_N1", "KR_MR", "KR_NCA")
+_SIZE_MACROS += ("KR_MXW", "KR_MWW")
 
 _STATE = """
 {name}_qp qp;            /* the window QP and the active-set method's data */
@@ -87,9 +89,10 @@ def sizes(est: MHEEstimator, precision: str) -> dict[str, int]:
     N, nc = est.window.N, est.window.nc
     rows = (N + 1) * 4 + N * 4 + (N + 1) * nc
     cap = min(int(est.solver.settings.options.get("max_active", DEFAULT_MAX_ACTIVE)), rows)
+    ipm = int(precision == "double")
     if precision == "float":
         cap = min(cap, FLOAT_CAP)
-    return {"KR_N": N, "KR_NX": 4, "KR_NW": 4, "KR_NC": nc, "KR_CAP": cap, "KR_DUALS": 0}
+    return {"KR_N": N, "KR_NX": 4, "KR_NW": 4, "KR_NC": nc, "KR_CAP": cap, "KR_DUALS": ipm, "KR_IPM": ipm}
 
 
 def header_types(name: str, size: dict[str, int]) -> str:
@@ -222,7 +225,9 @@ def _solver_constants(est: MHEEstimator, ctx: ExportContext, size: dict[str, int
         f"/* active-set method of kkt-riccati; {cap} */\n",
         constant("MHE_EPS_ABS", eps_abs, p, rule),
         constant("MHE_EPS_REL", eps_rel, p, rule),
-        int_constant("MHE_PASSES", ACTIVE_SET_PASSES, "ACTIVE_SET_PASSES: then the window is not solved"),
+        int_constant("MHE_PASSES", ACTIVE_SET_PASSES, "ACTIVE_SET_PASSES: then the interior point"),
+        int_constant("MHE_IPM_MAX_ITER", st.max_iter_or(KKT_MAX_ITER), f"interior point: max_iter; {settings}"),
+        constant("MHE_MARGIN", est.solver._margin, p, "warm_start_margin of kkt-riccati (default 1e-3)"),
         "/* limits */\n",
         constant("MHE_I_LIMIT", est.i_limit, p, f"{ABSURD:g} psi_f / min(L_d, L_q): an absurd reading [A]"),
         constant("MHE_V_LIMIT", est.v_limit, p, f"{ABSURD:g} psi_f / Ts: an absurd voltage [V]"),
@@ -254,6 +259,7 @@ def generate(est: MHEEstimator, ctx: ExportContext) -> CLibrary:
         + _source_sizes(name)
         + fragment("riccati_active_set.c")
         + "\n"
+        + (fragment("riccati_ipm.c") + "\n" if size["KR_IPM"] else "")
         + fragment("mhe_window.c")
         + "\n"
         + fragment("mhe.c").replace("@NAME@", name)

@@ -37,7 +37,27 @@ static void start(@NAME@_state *s, const real x0[4], real theta0, real omega0) {
         }
     }
     pll_reset(s->pll, theta0, omega0);
+    /* the solver starts afresh at the window's first solve: no iterate, no active set */
     s->warm = 0;
+    for (k = 0; k < KR_N1; ++k) {
+        for (i = 0; i < 4; ++i) s->qp.x[k][i] = R(0.0);
+    }
+    for (k = 0; k < KR_N; ++k) {
+        for (i = 0; i < 4; ++i) {
+            s->qp.w[k][i] = R(0.0);
+#if KR_DUALS
+            s->qp.lam[k][i] = R(0.0);
+#endif
+        }
+    }
+#if KR_IPM
+    for (k = 0; k < KR_N1; ++k) {
+        for (i = 0; i < KR_MXW; ++i) s->qp.zx[k][i] = R(0.0);
+    }
+    for (k = 0; k < KR_N; ++k) {
+        for (i = 0; i < KR_MWW; ++i) s->qp.zw[k][i] = R(0.0);
+    }
+#endif
 }
 
 /* The constant data of the window QP: B = I, R_k = Q_w^-1, the boxes, the constraint rows. */
@@ -167,6 +187,12 @@ static int solve_window(@NAME@_state *s, real x_T[4]) {
         for (i = 0; i < KR_MR; ++i) s->qp.act[i] = 0;
     }
     code = kr_active_set(&s->qp, MHE_EPS_ABS, MHE_EPS_REL, MHE_PASSES, &it);
+#if KR_IPM
+    if (code != KR_SOLVED
+        && kr_ipm_solve(&s->qp, MHE_EPS_ABS, MHE_EPS_REL, MHE_IPM_MAX_ITER, s->warm, MHE_MARGIN, &it)) {
+        code = KR_SOLVED;
+    }
+#endif
     if (code == KR_SOLVED) {
         for (k = 0; k < KR_N1; ++k) {
             for (i = 0; i < 4; ++i) s->win.prev[k][i] = s->qp.x[k][i];

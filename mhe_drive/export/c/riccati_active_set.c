@@ -109,29 +109,50 @@ static void kr_neg_chol_solve_inplace(int n, const real *L, real *v)
     }
 }
 
-/* Backward pass without barrier terms: P_k, K_k, the factors of H_ww and of P_0.
+/* Qt_k = Q_k + Gx' W Gx into P_k (Wx null: W = 0) */
+static void kr_stage_hessian(kr_qp *s, const real (*Wx)[KR_MXW], int k)
+{
+    int i, j, c;
+    for (i = 0; i < KR_NX; ++i) {
+        for (j = 0; j < KR_NX; ++j) {
+            s->Pm[k][i][j] = s->Q[k][i][j];
+        }
+        if (Wx) {
+            s->Pm[k][i][i] += Wx[k][i] + Wx[k][KR_NX + i];
+        }
+    }
+    if (!Wx) {
+        return;
+    }
+    for (c = 0; c < KR_NC; ++c) {
+        real wc = Wx[k][2 * KR_NX + c] + Wx[k][2 * KR_NX + KR_NC + c];
+        if (wc != R(0.0)) {
+            for (i = 0; i < KR_NX; ++i) {
+                real f = wc * s->C[k][c][i];
+                for (j = 0; j < KR_NX; ++j) {
+                    s->Pm[k][i][j] += f * s->C[k][c][j];
+                }
+            }
+        }
+    }
+}
+
+/* Backward pass: P_k, K_k, the factors of H_ww and of P_0, with the barrier weights Wx, Ww
+   of the interior point (null: none, the active-set method's factorization).
    0 when a pivot is not positive (the LQ problem is not convex). */
-static int kr_riccati_factor(kr_qp *s)
+static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww)[KR_MWW])
 {
     real F[KR_NX][KR_NX];
     real Gm[KR_NX][KR_NW];
     real H[KR_NW][KR_NW];
     int k, i, j, l;
-    for (i = 0; i < KR_NX; ++i) {
-        for (j = 0; j < KR_NX; ++j) {
-            s->Pm[KR_N][i][j] = s->Q[KR_N][i][j];
-        }
-    }
+    kr_stage_hessian(s, Wx, KR_N);
     for (k = KR_N - 1; k >= 0; --k) {
         real (*Pk)[KR_NX] = s->Pm[k];
         real (*Pn)[KR_NX] = s->Pm[k + 1];
         real (*Kk)[KR_NX] = s->Kg[k];
         real (*Lk)[KR_NW] = s->Lww[k];
-        for (i = 0; i < KR_NX; ++i) {
-            for (j = 0; j < KR_NX; ++j) {
-                Pk[i][j] = s->Q[k][i][j];
-            }
-        }
+        kr_stage_hessian(s, Wx, k);
         /* F = P_{k+1} A_k, Gm = P_{k+1} B_k */
         for (i = 0; i < KR_NX; ++i) {
             for (j = 0; j < KR_NX; ++j) {
@@ -157,6 +178,9 @@ static int kr_riccati_factor(kr_qp *s)
                     acc += s->B[k][l][i] * Gm[l][j];
                 }
                 H[i][j] = acc;
+            }
+            if (Ww) {
+                H[i][i] += Ww[k][i] + Ww[k][KR_NW + i];
             }
         }
         for (i = 0; i < KR_NW; ++i) {
@@ -230,25 +254,27 @@ static int kr_riccati_factor(kr_qp *s)
     return kr_cholesky(KR_NX, &s->Pm[0][0][0], KR_NX, &s->L0[0][0], KR_NX);
 }
 
-/* z_0: the LQ problem with the linear terms q, r and the offsets c, into x0, w0, l0 */
-static void kr_riccati_solve(kr_qp *s)
+/* The LQ problem with the linear terms g (N+1, nx), h (N, nw) and the offsets e (N, nx) on the
+   factorization of kr_riccati_factor, into dx (N+1, nx), dw (N, nw), dlam (N, nx) */
+static void kr_riccati_solve(kr_qp *s, const real (*g)[KR_NX], const real (*h)[KR_NW], const real (*e)[KR_NX],
+                             real (*dx)[KR_NX], real (*dw)[KR_NW], real (*dlam)[KR_NX])
 {
     real u[KR_NX];
     real hw[KR_NW];
     int k, i, j, l;
     for (i = 0; i < KR_NX; ++i) {
-        s->pv[KR_N][i] = s->q[KR_N][i];
+        s->pv[KR_N][i] = g[KR_N][i];
     }
     for (k = KR_N - 1; k >= 0; --k) {
         for (i = 0; i < KR_NX; ++i) {
             real acc = s->pv[k + 1][i];
             for (j = 0; j < KR_NX; ++j) {
-                acc += s->Pm[k + 1][i][j] * s->c[k][j];
+                acc += s->Pm[k + 1][i][j] * e[k][j];
             }
             u[i] = acc;
         }
         for (i = 0; i < KR_NW; ++i) {
-            real acc = s->r[k][i];
+            real acc = h[k][i];
             for (l = 0; l < KR_NX; ++l) {
                 acc += s->B[k][l][i] * u[l];
             }
@@ -257,7 +283,7 @@ static void kr_riccati_solve(kr_qp *s)
         }
         kr_neg_chol_solve_inplace(KR_NW, &s->Lww[k][0][0], s->kff[k]);
         for (i = 0; i < KR_NX; ++i) {
-            real acc = s->q[k][i];
+            real acc = g[k][i];
             for (l = 0; l < KR_NX; ++l) {
                 acc += s->A[k][l][i] * u[l];
             }
@@ -268,34 +294,38 @@ static void kr_riccati_solve(kr_qp *s)
         }
     }
     for (i = 0; i < KR_NX; ++i) {
-        s->x0[0][i] = s->pv[0][i];
+        dx[0][i] = s->pv[0][i];
     }
-    kr_neg_chol_solve_inplace(KR_NX, &s->L0[0][0], s->x0[0]);
+    kr_neg_chol_solve_inplace(KR_NX, &s->L0[0][0], dx[0]);
     for (k = 0; k < KR_N; ++k) {
         for (i = 0; i < KR_NW; ++i) {
             real acc = s->kff[k][i];
             for (j = 0; j < KR_NX; ++j) {
-                acc += s->Kg[k][i][j] * s->x0[k][j];
+                acc += s->Kg[k][i][j] * dx[k][j];
             }
-            s->w0[k][i] = acc;
+            dw[k][i] = acc;
         }
         for (i = 0; i < KR_NX; ++i) {
-            real acc = s->c[k][i];
+            real acc = e[k][i];
             for (j = 0; j < KR_NX; ++j) {
-                acc += s->A[k][i][j] * s->x0[k][j];
+                acc += s->A[k][i][j] * dx[k][j];
             }
             for (j = 0; j < KR_NW; ++j) {
-                acc += s->B[k][i][j] * s->w0[k][j];
+                acc += s->B[k][i][j] * dw[k][j];
             }
-            s->x0[k + 1][i] = acc;
+            dx[k + 1][i] = acc;
         }
+#if KR_DUALS
         for (i = 0; i < KR_NX; ++i) {
             real acc = s->pv[k + 1][i];
             for (j = 0; j < KR_NX; ++j) {
-                acc += s->Pm[k + 1][i][j] * s->x0[k + 1][j];
+                acc += s->Pm[k + 1][i][j] * dx[k + 1][j];
             }
-            s->l0[k][i] = acc;
+            dlam[k][i] = acc;
         }
+#else
+        (void)dlam;
+#endif
     }
 }
 
@@ -635,10 +665,11 @@ static int kr_active_set(kr_qp *s, real eps_abs, real eps_rel, int max_iter, int
     int it, j, a;
     s->ncol = 0;
     *iterations = 0;
-    if (!kr_riccati_factor(s)) {
+    if (!kr_riccati_factor(s, 0, 0)) {
         return KR_FALLBACK;
     }
-    kr_riccati_solve(s);
+    kr_riccati_solve(s, (const real (*)[KR_NX])s->q, (const real (*)[KR_NW])s->r, (const real (*)[KR_NX])s->c,
+                     s->x0, s->w0, s->l0);
     for (j = 0; j < KR_MR; ++j) {
         s->col_of[j] = -1;
         if (s->lb[j] == s->ub[j]) {

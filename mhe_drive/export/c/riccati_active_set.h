@@ -19,6 +19,15 @@
 #else
 #define KR_NCA 1
 #endif
+/* inequality rows of a stage as the interior point writes them: [x; -x; C x; -C x], [w; -w] */
+#define KR_MXW (2 * KR_NX + 2 * KR_NC)
+#define KR_MWW (2 * KR_NW)
+#ifndef KR_IPM
+#define KR_IPM 0
+#endif
+#if KR_IPM && !KR_DUALS
+#error "the interior point (KR_IPM) needs the multipliers (KR_DUALS)"
+#endif
 typedef struct {
     /* the window: set by the caller before each solve */
     real A[KR_N][KR_NX][KR_NX];
@@ -63,4 +72,17 @@ typedef struct {
     short rows[KR_CAP];
     /* columns computed by the last solve (a diagnostic of KR_CAP) */
     int ncol;
+#if KR_IPM
+    /* the interior point (riccati_ipm.c): the rows G z <= h with their mask (1: a finite
+       bound), slacks s, multipliers z (kept between solves: the warm start), the barrier
+       weights W = Z / S, residuals and steps; its steps dx, dw, dlam are x0, w0, l0 */
+    real hx[KR_N1][KR_MXW], mx[KR_N1][KR_MXW], sx[KR_N1][KR_MXW], zx[KR_N1][KR_MXW];
+    real Wx[KR_N1][KR_MXW], rgx[KR_N1][KR_MXW], rcx[KR_N1][KR_MXW], tx[KR_N1][KR_MXW];
+    real dsx[KR_N1][KR_MXW], dzx[KR_N1][KR_MXW], dsx_a[KR_N1][KR_MXW], dzx_a[KR_N1][KR_MXW];
+    real hw[KR_N][KR_MWW], mw[KR_N][KR_MWW], sw[KR_N][KR_MWW], zw[KR_N][KR_MWW];
+    real Ww[KR_N][KR_MWW], rgw[KR_N][KR_MWW], rcw[KR_N][KR_MWW], tw[KR_N][KR_MWW];
+    real dsw[KR_N][KR_MWW], dzw[KR_N][KR_MWW], dsw_a[KR_N][KR_MWW], dzw_a[KR_N][KR_MWW];
+    real rx[KR_N1][KR_NX], g[KR_N1][KR_NX], re[KR_N][KR_NX];
+    real rw[KR_N][KR_NW], hh[KR_N][KR_NW];
+#endif
 } kr_qp;
