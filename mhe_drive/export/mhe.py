@@ -44,7 +44,7 @@ FLOAT_CAP = 8
 FLOAT_EPS = 1e-5
 #: the size macros of ``c/riccati_active_set.h`` the header defines with the library's prefix
 _SIZE_MACROS = ("KR_N", "KR_NX", "KR_NW", "KR_NC", "KR_CAP", "KR_DUALS", "KR_IPM", "KR_N1", "KR_MR", "KR_NCA")
-_SIZE_MACROS += ("KR_MXW", "KR_MWW")
+_SIZE_MACROS += ("KR_MXW", "KR_MWW", "KR_B_IDENTITY")
 
 _STATE = """
 {name}_qp qp;            /* the window QP and the active-set method's data */
@@ -92,7 +92,8 @@ def sizes(est: MHEEstimator, precision: str) -> dict[str, int]:
     ipm = int(precision == "double")
     if precision == "float":
         cap = min(cap, FLOAT_CAP)
-    return {"KR_N": N, "KR_NX": 4, "KR_NW": 4, "KR_NC": nc, "KR_CAP": cap, "KR_DUALS": ipm, "KR_IPM": ipm}
+    sizes = {"KR_N": N, "KR_NX": 4, "KR_NW": 4, "KR_NC": nc, "KR_CAP": cap, "KR_DUALS": ipm, "KR_IPM": ipm}
+    return sizes | {"KR_B_IDENTITY": 1}  # the window's B_k = I (formulations.mhe)
 
 
 def header_types(name: str, size: dict[str, int]) -> str:

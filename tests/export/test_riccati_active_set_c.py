@@ -55,7 +55,11 @@ int kr_test_solve(const double *A, const double *B, const double *c, const doubl
 {
     int code, j;
     copy_in(&qp.A[0][0][0], A, KR_N * KR_NX * KR_NX);
+#if !KR_B_IDENTITY
     copy_in(&qp.B[0][0][0], B, KR_N * KR_NX * KR_NW);
+#else
+    (void)B;
+#endif
     copy_in(&qp.c[0][0], c, KR_N * KR_NX);
     copy_in(&qp.Q[0][0][0], Q, KR_N1 * KR_NX * KR_NX);
     copy_in(&qp.q[0][0], q, KR_N1 * KR_NX);
@@ -83,15 +87,15 @@ int kr_test_solve(const double *A, const double *B, const double *c, const doubl
 
 
 def build(
-    tmp: Path, N: int, nx: int, nw: int, nc: int, cap: int, duals: int = 1, real: str = "double"
+    tmp: Path, N: int, nx: int, nw: int, nc: int, cap: int, duals: int = 1, identity: int = 0
 ) -> ctypes.CDLL:
-    """Compile the harness with the fragment for these sizes (and with or without the
-    multipliers, in ``real`` = double or float) and load it."""
+    """Compile the harness with the fragment for these sizes, with or without the
+    multipliers, for general ``B_k`` or (``identity``) ``B_k = I``, and load it."""
     src = tmp / "harness.c"
     src.write_text(HARNESS)
-    lib = tmp / f"kr_{N}_{nx}_{nw}_{nc}_{cap}_{duals}_{real}.so"
+    lib = tmp / f"kr_{N}_{nx}_{nw}_{nc}_{cap}_{duals}_{identity}.so"
     sizes = [f"-DKR_N={N}", f"-DKR_NX={nx}", f"-DKR_NW={nw}", f"-DKR_NC={nc}", f"-DKR_CAP={cap}"]
-    sizes += [f"-DKR_DUALS={duals}", f"-DREAL={real}"]
+    sizes += [f"-DKR_DUALS={duals}", f"-DKR_B_IDENTITY={identity}", "-DREAL=double"]
     cmd = [str(CC), *CFLAGS, *sizes, f"-I{FRAGMENT.parent}", str(src), "-o", str(lib), "-lm"]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
     return ctypes.CDLL(str(lib))
@@ -197,14 +201,14 @@ def solve_numba(dims: tuple[int, ...], buf: np.ndarray, act0: np.ndarray, cap: i
 def test_c_active_set_equals_the_numba_kernel(captured, tmp_path: Path) -> None:
     """Every captured window: same outcome (solved or handed to the interior point), same
     active set, and in double the same primal, dynamics and bound multipliers to 1e-12
-    (relative to the window's scale); without the multipliers (``KR_DUALS 0``) the same
-    primal solution and active set."""
+    (relative to the window's scale); without the multipliers (``KR_DUALS 0``) and with
+    ``B_k = I`` written in (``KR_B_IDENTITY 1``) the same primal solution and active set."""
     name, dims, windows = captured
     N, nx, nw, nc = dims
     mr = (N + 1) * nx + N * nw + (N + 1) * nc
     cap = min(128, mr)  # the solver's default max_active, as the estimator runs it
     lib = build(tmp_path, N, nx, nw, nc, cap)
-    lib_primal = build(tmp_path, N, nx, nw, nc, cap, duals=0)
+    lib_primal = build(tmp_path, N, nx, nw, nc, cap, duals=0, identity=1)  # the window's B_k = I
     held = fallbacks = 0
     for buf, act0 in windows:
         code, ref_act, ref_x, ref_w, ref_lam, ref_y = solve_numba(dims, buf, act0, cap)

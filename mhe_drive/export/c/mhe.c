@@ -60,17 +60,15 @@ static void start(@NAME@_state *s, const real x0[4], real theta0, real omega0) {
 #endif
 }
 
-/* The constant data of the window QP: B = I, R_k = Q_w^-1, the boxes, the constraint rows. */
+/* The constant data of the window QP: R_k = Q_w^-1, the boxes, the constraint rows (B_k = I:
+ * KR_B_IDENTITY). */
 static void load_constants(@NAME@_state *s) {
     kr_qp *q = &s->qp;
     int k, i, j, row = 0;
     for (k = 0; k < KR_N; ++k) {
         for (i = 0; i < 4; ++i) {
             q->r[k][i] = R(0.0);
-            for (j = 0; j < 4; ++j) {
-                q->B[k][i][j] = i == j ? R(1.0) : R(0.0);
-                q->Rw[k][i][j] = MHE_RW[i][j];
-            }
+            for (j = 0; j < 4; ++j) q->Rw[k][i][j] = MHE_RW[i][j];
         }
     }
     for (k = 0; k < KR_N1; ++k) {

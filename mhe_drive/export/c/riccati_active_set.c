@@ -19,7 +19,9 @@
  * does: all rows at once for the first KR_FULL_PASSES passes, then one row per pass.
  *
  * Needs before it: the type `real`, the macros R(), R_SQRT, R_FABS, INFINITY (<math.h>)
- * and the solver's data kr_qp of riccati_active_set.h. No dynamic memory, no recursion,
+ * and the solver's data kr_qp of riccati_active_set.h. With KR_B_IDENTITY (B_k = I,
+ * nw = nx) the products with B are skipped: the terms with a zero of B add nothing, so the
+ * numbers are those of the general code. No dynamic memory, no recursion,
  * no variable-length arrays.
  */
 
@@ -163,20 +165,28 @@ static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww
                 F[i][j] = acc;
             }
             for (j = 0; j < KR_NW; ++j) {
+#if KR_B_IDENTITY
+                Gm[i][j] = R(0.0) + Pn[i][j];
+#else
                 real acc = R(0.0);
                 for (l = 0; l < KR_NX; ++l) {
                     acc += Pn[i][l] * s->B[k][l][j];
                 }
                 Gm[i][j] = acc;
+#endif
             }
         }
         /* H_ww = R_k + B'Gm, symmetrized */
         for (i = 0; i < KR_NW; ++i) {
             for (j = 0; j < KR_NW; ++j) {
                 real acc = s->Rw[k][i][j];
+#if KR_B_IDENTITY
+                acc += Gm[i][j];
+#else
                 for (l = 0; l < KR_NX; ++l) {
                     acc += s->B[k][l][i] * Gm[l][j];
                 }
+#endif
                 H[i][j] = acc;
             }
             if (Ww) {
@@ -205,11 +215,15 @@ static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww
         }
         for (i = 0; i < KR_NW; ++i) {
             for (j = 0; j < KR_NX; ++j) {
+#if KR_B_IDENTITY
+                Kk[i][j] = R(0.0) + F[i][j];
+#else
                 real acc = R(0.0);
                 for (l = 0; l < KR_NX; ++l) {
                     acc += s->B[k][l][i] * F[l][j];
                 }
                 Kk[i][j] = acc;
+#endif
             }
         }
         for (j = 0; j < KR_NX; ++j) {
@@ -275,9 +289,13 @@ static void kr_riccati_solve(kr_qp *s, const real (*g)[KR_NX], const real (*h)[K
         }
         for (i = 0; i < KR_NW; ++i) {
             real acc = h[k][i];
+#if KR_B_IDENTITY
+            acc += u[i];
+#else
             for (l = 0; l < KR_NX; ++l) {
                 acc += s->B[k][l][i] * u[l];
             }
+#endif
             hw[i] = acc;
             s->kff[k][i] = acc;
         }
@@ -310,9 +328,13 @@ static void kr_riccati_solve(kr_qp *s, const real (*g)[KR_NX], const real (*h)[K
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->A[k][i][j] * dx[k][j];
             }
+#if KR_B_IDENTITY
+            acc += dw[k][i];
+#else
             for (j = 0; j < KR_NW; ++j) {
                 acc += s->B[k][i][j] * dw[k][j];
             }
+#endif
             dx[k + 1][i] = acc;
         }
 #if KR_DUALS
@@ -397,10 +419,14 @@ static void kr_riccati_column(kr_qp *s, int kind, int kj, int ij, int col)
     }
     for (k = kj - 1; k >= 0; --k) {
         for (i = 0; i < KR_NW; ++i) {
+#if KR_B_IDENTITY
+            real acc = R(0.0) + s->pv[k + 1][i];
+#else
             real acc = R(0.0);
             for (l = 0; l < KR_NX; ++l) {
                 acc += s->B[k][l][i] * s->pv[k + 1][l];
             }
+#endif
             hw[i] = acc;
             s->kff[k][i] = acc;
         }
@@ -436,9 +462,13 @@ static void kr_riccati_column(kr_qp *s, int kind, int kj, int ij, int col)
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->A[k][i][j] * cx[k][j];
             }
+#if KR_B_IDENTITY
+            acc += cw[k][i];
+#else
             for (j = 0; j < KR_NW; ++j) {
                 acc += s->B[k][i][j] * cw[k][j];
             }
+#endif
             cx[k + 1][i] = acc;
         }
 #if KR_DUALS
@@ -598,37 +628,51 @@ static int kr_release(kr_qp *s, int na, real eps_abs, real eps_rel, int single)
 }
 
 /* Hold the free rows the point violates (all of them, or with `single` the most violated
-   one). Returns whether the working set changed. */
+   one). Returns whether the working set changed. Stage by stage, the row values inline. */
 static int kr_add_violated(kr_qp *s, real eps_abs, real eps_rel, int single)
 {
-    int j, kind, k, i;
+    int j = 0, kind, k, i, l;
     int changed = 0;
     int worst_row = -1;
     int worst_side = 0;
     real worst = R(0.0);
-    for (j = 0; j < KR_MR; ++j) {
-        real ub = s->ub[j];
-        real lb = s->lb[j];
-        real v, over, under;
-        if (s->act[j] != 0 || (ub == INFINITY && lb == -INFINITY)) {
-            continue;
-        }
-        kr_row_of(j, &kind, &k, &i);
-        v = kr_row_value(s, kind, k, i, (const real (*)[KR_NX])s->x, (const real (*)[KR_NW])s->w);
-        over = v - ub - eps_abs - eps_rel * R_FABS(ub);
-        under = lb - eps_abs - eps_rel * R_FABS(lb) - v;
-        if (over > R(0.0) || under > R(0.0)) {
-            int side = over > R(0.0) ? 1 : -1;
-            real viol = over > R(0.0) ? over : under;
-            if (single) {
-                if (viol > worst) {
-                    worst = viol;
-                    worst_row = j;
-                    worst_side = side;
+    for (kind = 0; kind < 3; ++kind) {
+        int n_st = kind == KR_ROW_W ? KR_N : KR_N1;
+        int width = kind == KR_ROW_X ? KR_NX : (kind == KR_ROW_W ? KR_NW : KR_NC);
+        for (k = 0; k < n_st; ++k) {
+            for (i = 0; i < width; ++i, ++j) {
+                real ub = s->ub[j];
+                real lb = s->lb[j];
+                real v, over, under;
+                if (s->act[j] != 0 || (ub == INFINITY && lb == -INFINITY)) {
+                    continue;
                 }
-            } else {
-                s->act[j] = (signed char)side;
-                changed = 1;
+                if (kind == KR_ROW_X) {
+                    v = s->x[k][i];
+                } else if (kind == KR_ROW_W) {
+                    v = s->w[k][i];
+                } else {
+                    v = R(0.0);
+                    for (l = 0; l < KR_NX; ++l) {
+                        v += s->C[k][i][l] * s->x[k][l];
+                    }
+                }
+                over = v - ub - eps_abs - eps_rel * R_FABS(ub);
+                under = lb - eps_abs - eps_rel * R_FABS(lb) - v;
+                if (over > R(0.0) || under > R(0.0)) {
+                    int side = over > R(0.0) ? 1 : -1;
+                    real viol = over > R(0.0) ? over : under;
+                    if (single) {
+                        if (viol > worst) {
+                            worst = viol;
+                            worst_row = j;
+                            worst_side = side;
+                        }
+                    } else {
+                        s->act[j] = (signed char)side;
+                        changed = 1;
+                    }
+                }
             }
         }
     }

@@ -5,7 +5,7 @@
  * Needs before it: the type `real` and the sizes KR_N, KR_NX, KR_NW, KR_NC (0 allowed),
  * KR_CAP (most held rows, and columns computed, per solve). KR_DUALS 0 leaves out the
  * multipliers lam and y (and their columns, CAP N nx reals); the primal solution and the
- * active set are the same.
+ * active set are the same. KR_B_IDENTITY 1: every B_k is the identity (not stored).
  */
 
 #ifndef KR_DUALS
@@ -25,13 +25,21 @@
 #ifndef KR_IPM
 #define KR_IPM 0
 #endif
+#ifndef KR_B_IDENTITY
+#define KR_B_IDENTITY 0
+#endif
+#if KR_B_IDENTITY && KR_NX != KR_NW
+#error "KR_B_IDENTITY needs nw = nx"
+#endif
 #if KR_IPM && !KR_DUALS
 #error "the interior point (KR_IPM) needs the multipliers (KR_DUALS)"
 #endif
 typedef struct {
     /* the window: set by the caller before each solve */
     real A[KR_N][KR_NX][KR_NX];
+#if !KR_B_IDENTITY
     real B[KR_N][KR_NX][KR_NW];
+#endif
     real c[KR_N][KR_NX];
     real Q[KR_N1][KR_NX][KR_NX];
     real q[KR_N1][KR_NX];

@@ -215,9 +215,13 @@ static void kr_residuals(kr_qp *s)
             for (j = 0; j < KR_NW; ++j) {
                 acc += s->Rw[k][i][j] * s->w[k][j];
             }
+#if KR_B_IDENTITY
+            acc += s->lam[k][i];
+#else
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->B[k][j][i] * s->lam[k][j];
             }
+#endif
             s->rw[k][i] = acc;
         }
         kr_gwT_add((const real (*)[KR_MWW])s->zw, (const real (*)[KR_MWW])s->mw, k, s->rw);
@@ -230,9 +234,13 @@ static void kr_residuals(kr_qp *s)
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->A[k][i][j] * s->x[k][j];
             }
+#if KR_B_IDENTITY
+            acc += s->w[k][i];
+#else
             for (j = 0; j < KR_NW; ++j) {
                 acc += s->B[k][i][j] * s->w[k][j];
             }
+#endif
             s->re[k][i] = acc;
         }
     }
@@ -335,9 +343,13 @@ static int kr_dual_certificate(const kr_qp *s, const real (*dx)[KR_NX], const re
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->A[k][i][j] * dx[k][j];
             }
+#if KR_B_IDENTITY
+            acc += dw[k][i];
+#else
             for (j = 0; j < KR_NW; ++j) {
                 acc += s->B[k][i][j] * dw[k][j];
             }
+#endif
             if (R_FABS(acc) > tol) {
                 return 0;
             }
