@@ -84,9 +84,34 @@ def check_supported(est: MHEEstimator, ctx: ExportContext) -> None:
         )
 
 
+def constraint_rows(est: MHEEstimator, precision: str) -> list[int]:
+    """The rows of the window's ``C_k`` the library keeps: all in double (the Python
+    solver's problem); in single precision the polygon rows that repeat a box row of the
+    flux states (``phi = 0, pi/2`` when ``psi_max`` is also their box bound) are left out.
+    The feasible set and so the solution are the same, and the active set no longer meets
+    the singular working set of a row held twice (where the Python solver turns to its
+    interior point, which the single-precision library does not have). A row repeats a
+    box row when it is the unit vector to 1e-12 (``cos(pi/2)`` is 6e-17) with the same
+    bounds."""
+    win = est.window
+    rows = list(range(win.nc))
+    if precision != "float":
+        return rows
+    x_ub, x_lb = win.x_ub[0], win.x_lb[0]
+    keep = []
+    for j in rows:
+        c, lo, hi = win.C[0, j], win.d_lb[0, j], win.d_ub[0, j]
+        poly = win.n_v <= j < win.n_v + win.n_poly
+        axis = [i for i in (2, 3) if np.allclose(c, np.eye(4)[i], rtol=0.0, atol=1e-12)]
+        if poly and axis and lo == x_lb[axis[0]] and hi == x_ub[axis[0]]:
+            continue
+        keep.append(j)
+    return keep
+
+
 def sizes(est: MHEEstimator, precision: str) -> dict[str, int]:
     """The fixed sizes of the library: horizon, constraint rows, held-row capacity."""
-    N, nc = est.window.N, est.window.nc
+    N, nc = est.window.N, len(constraint_rows(est, precision))
     rows = (N + 1) * 4 + N * 4 + (N + 1) * nc
     cap = min(int(est.solver.settings.options.get("max_active", DEFAULT_MAX_ACTIVE)), rows)
     ipm = int(precision == "double")
@@ -182,8 +207,12 @@ def _bound_constants(est: MHEEstimator, ctx: ExportContext) -> str:
     i_max = ctx.origin("i_max", "1.5 psi_f / L_d: 1.5 times the short-circuit current")
     psi_max = ctx.origin("psi_max", "1.5 (psi_f + |L_d - L_q| 1.5 psi_f / L_d) / L_q")
     w_sig = ctx.origin("w_sigmas", "5")
-    nc = max(win.nc, 1)
-    C0 = win.C[0] if win.nc else np.zeros((1, 4))
+    kept = constraint_rows(est, p)
+    nc = max(len(kept), 1)
+    C0 = win.C[0, kept] if kept else np.zeros((1, 4))
+    d_lb0 = win.d_lb[0, kept] if kept else [-math.inf]
+    d_ub0 = win.d_ub[0, kept] if kept else [math.inf]
+    left_out = win.nc - len(kept)
     lines = [
         f"/* bounds (001 eq. 15); constrained: {box} */\n",
         array("MHE_X_LB", win.x_lb[0], p, f"x_lb = -(i_max, i_max, psi_max, psi_max); i_max: {i_max}"),
@@ -192,11 +221,13 @@ def _bound_constants(est: MHEEstimator, ctx: ExportContext) -> str:
         array("MHE_W_UB", win.w_ub[0], p, "w_ub = -w_lb"),
         array("MHE_V_LB", b.v_lb, p, f"v_lb = -v_max [A]; v_max: {ctx.origin('v_max', 'inf (none)')}"),
         array("MHE_V_UB", b.v_ub, p, "v_ub = v_max [A]"),
-        f"/* constraint rows C_k: residual ({win.n_v}), polygon ({win.n_poly}; n_polygon: "
-        f"{ctx.origin('n_polygon', '4')}), flux half-plane ({win.n_psi}) */\n",
+        f"/* constraint rows C_k: residual ({win.n_v}), polygon ({win.n_poly}; "
+        f"{ctx.origin('n_polygon', '4')}), flux half-plane ({win.n_psi})"
+        + (f"; {left_out} polygon rows that repeat box rows left out (single precision)" if left_out else "")
+        + " */\n",
         array("MHE_C0", C0.reshape(nc, 4), p, "rows at the start (the half-plane's direction moves)"),
-        array("MHE_D_LB0", win.d_lb[0] if win.nc else [-math.inf], p, "their lower bounds at the start"),
-        array("MHE_D_UB0", win.d_ub[0] if win.nc else [math.inf], p, "their upper bounds at the start"),
+        array("MHE_D_LB0", d_lb0, p, "their lower bounds at the start"),
+        array("MHE_D_UB0", d_ub0, p, "their upper bounds at the start"),
         int_constant("MW_NV", win.n_v, "2 with a finite v_max, else 0"),
         int_constant("MW_NPSI", win.n_psi, "1 with psi_min > 0, else 0"),
     ]
@@ -205,7 +236,7 @@ def _bound_constants(est: MHEEstimator, ctx: ExportContext) -> str:
         lines.append(constant("MHE_PSI_MIN", b.psi_min, p, f"psi_min [A]: {psi_min}"))
     else:
         lines.append(f"/* no flux lower bound; psi_min: {psi_min} */\n")
-    if not win.nc:
+    if not kept:
         lines.insert(8, "/* (no constraint rows: one zero row keeps the arrays' sizes nonzero) */\n")
     return "".join(lines)
 
@@ -222,13 +253,20 @@ def _solver_constants(est: MHEEstimator, ctx: ExportContext, size: dict[str, int
     cap = f"held rows: min(max_active, rows) = {size['KR_CAP']}"
     if p == "float":
         cap += f" (at most {FLOAT_CAP} in single precision: the RAM of a small controller)"
+    if size["KR_IPM"]:
+        ipm = [
+            "/* its interior point, for the windows the active set cannot settle */\n",
+            int_constant("MHE_IPM_MAX_ITER", st.max_iter_or(KKT_MAX_ITER), f"max_iter; {settings}"),
+            constant("MHE_MARGIN", est.solver._margin, p, "warm_start_margin of kkt-riccati (default 1e-3)"),
+        ]
+    else:
+        ipm = ["/* no interior point in single precision (RAM): those windows are flagged, ok = 0 */\n"]
     lines = [
         f"/* active-set method of kkt-riccati; {cap} */\n",
         constant("MHE_EPS_ABS", eps_abs, p, rule),
         constant("MHE_EPS_REL", eps_rel, p, rule),
         int_constant("MHE_PASSES", ACTIVE_SET_PASSES, "ACTIVE_SET_PASSES: then the interior point"),
-        int_constant("MHE_IPM_MAX_ITER", st.max_iter_or(KKT_MAX_ITER), f"interior point: max_iter; {settings}"),
-        constant("MHE_MARGIN", est.solver._margin, p, "warm_start_margin of kkt-riccati (default 1e-3)"),
+        *ipm,
         "/* limits */\n",
         constant("MHE_I_LIMIT", est.i_limit, p, f"{ABSURD:g} psi_f / min(L_d, L_q): an absurd reading [A]"),
         constant("MHE_V_LIMIT", est.v_limit, p, f"{ABSURD:g} psi_f / Ts: an absurd voltage [V]"),

@@ -156,7 +156,14 @@ CASES = {
 }
 
 
-@pytest.fixture(scope="module", params=list(CASES))
+#: the cases of the default run (the others: -m slow)
+FAST = ("default", "w rows", "x rows, fallbacks")
+
+
+@pytest.fixture(
+    scope="module",
+    params=[c if c in FAST else pytest.param(c, marks=pytest.mark.slow) for c in CASES],
+)
 def captured(request):  # type: ignore[no-untyped-def]
     return request.param, *capture(CASES[request.param])
 

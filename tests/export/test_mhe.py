@@ -1,0 +1,129 @@
+"""The exported mhe against the Python estimator, sample by sample on recorded logs (each drive
+set's profile and members of the generalization family, tests/export/conftest.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mhe_drive.errors import ConfigError
+from mhe_drive.estimators.registry import make_estimator
+from mhe_drive.export import export_estimator
+from mhe_drive.export.harness import CRunner, build, check_source, run_python
+
+
+def _angle_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.abs(np.remainder(a - b + math.pi, 2.0 * math.pi) - math.pi)
+
+
+def _compare(run, options, precision, tmp_path):  # type: ignore[no-untyped-def]
+    lib = export_estimator("mhe", run.motor, run.Ts, options, precision)
+    assert check_source(lib) == []
+    c = CRunner(build(lib, tmp_path), lib.name).run(run.inputs)
+    py, _ = run_python(make_estimator("mhe", run.motor, run.Ts, **options), run.inputs, run.Ts)
+    return c, py
+
+
+def _differences(c: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """Largest differences of two runs' outputs: angle [rad], speed and currents relative to
+    their scale (at least 1)."""
+    out = [float(_angle_error(c[:, 0], py[:, 0]).max())]
+    for cols in (slice(1, 2), slice(2, 4)):
+        scale = max(1.0, float(np.abs(py[:, cols]).max()))
+        out.append(float(np.abs(c[:, cols] - py[:, cols]).max()) / scale)
+    return np.array(out)
+
+
+def _self_sensitivity(run, options) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """:func:`_differences` of the Python estimator from itself when every current reading is
+    scaled by ``1 + 1e-14``: how far rounding alone moves it on this log."""
+    py, _ = run_python(make_estimator("mhe", run.motor, run.Ts, **options), run.inputs, run.Ts)
+    nudged = dataclasses.replace(run.inputs, i_abc=run.inputs.i_abc * (1.0 + 1e-14))
+    py2, _ = run_python(make_estimator("mhe", run.motor, run.Ts, **options), nudged, run.Ts)
+    return _differences(py2, py)
+
+
+def _assert_double_equal(run, options, c: np.ndarray, py: np.ndarray) -> bool:  # type: ignore[no-untyped-def]
+    """Angle to 1e-9 rad, speed and currents to 1e-9 of their scale, ok and locked equal, on
+    every sample. On a log where rounding alone moves the Python estimator by more
+    (:func:`_self_sensitivity`: near zero speed the window can turn an active-set decision
+    on a 1e-14 change) each bound is 10 times that movement. Returns whether 1e-9 held."""
+    diff = _differences(c, py)
+    strict = bool(np.all(diff <= 1e-9))
+    if not strict:
+        tol = np.maximum(1e-9, 10.0 * _self_sensitivity(run, options))
+        assert np.all(diff <= tol), (run.label, diff, tol)
+    # ok and locked on every sample: a window the Python solver gives to its interior point
+    # would show here if the C did not solve it the same way
+    assert np.array_equal(c[:, 4:], py[:, 4:]), run.label
+    return strict
+
+
+def test_double_equals_python_with_the_defaults(c_compiler, recorded_runs, tmp_path):  # type: ignore[no-untyped-def]
+    strict = 0
+    for run in recorded_runs:
+        c, py = _compare(run, {}, "double", tmp_path / run.label)
+        strict += _assert_double_equal(run, {}, c, py)
+        assert py[:, 5].mean() > 0.1, run.label  # each run locks (the comparison covers tracking)
+    assert strict >= len(recorded_runs) - 1  # 1e-9 itself on all logs but (at most) one
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"acquisition": False, "pll_error": "single", "inverter_dv": 2.0, "model_speed": "pll", "N": 3},
+        {"prior": "kalman", "w_sigmas": 1.0, "psi_min": 0.9, "n_polygon": 3},
+        {"w_sigmas": 0.8, "v_max": 0.04, "arrival_scale": 2.0, "constrained": True},
+        {"constrained": False, "sigma_i": 0.05},
+    ],
+    ids=["tracking-single-inverter-pll-N3", "kalman-prior-halfplanes", "residual-bounds", "unconstrained"],
+)
+def test_double_equals_python_with_other_options(c_compiler, recorded_runs, options, tmp_path):  # type: ignore[no-untyped-def]
+    for run in recorded_runs[:3]:
+        opts = dict(options)
+        I_c = run.motor.psi_f / run.motor.L_q
+        for key in ("psi_min", "v_max"):  # given per unit of I_c above
+            if key in opts:
+                opts[key] = opts[key] * I_c
+        c, py = _compare(run, opts, "double", tmp_path / run.label)
+        _assert_double_equal(run, opts, c, py)
+
+
+def test_float_within_its_tolerance(c_compiler, recorded_runs, tmp_path):  # type: ignore[no-untyped-def]
+    for run in recorded_runs:
+        c, py = _compare(run, {}, "float", tmp_path / run.label)
+        rms_deg = math.degrees(float(np.sqrt(np.mean(_angle_error(c[:, 0], py[:, 0]) ** 2))))
+        assert rms_deg <= 0.05, run.label
+        lost = np.count_nonzero((py[:, 5] == 1) & (c[:, 5] != 1))
+        assert lost <= 0.002 * len(run.inputs), run.label  # never loses a lock Python keeps
+
+
+@pytest.mark.parametrize(
+    ("options", "named"),
+    [
+        ({"solver": "quadprog"}, "solver"),
+        ({"arrival_model": "plant"}, "arrival_model"),
+        ({"window_speed": "latest"}, "window_speed"),
+        ({"solver_settings": {"options": {"method": "ipm"}}}, "solver_settings"),
+        ({"psi_min": 50.0, "v_max": 1.0}, "psi_min"),
+    ],
+)
+def test_options_the_c_does_not_write_are_config_errors(recorded_runs, options, named):  # type: ignore[no-untyped-def]
+    run = recorded_runs[0]
+    with pytest.raises(ConfigError, match=named):
+        export_estimator("mhe", run.motor, run.Ts, options, "double")
+
+
+def test_exported_text_states_its_numbers(recorded_runs):  # type: ignore[no-untyped-def]
+    run = recorded_runs[0]
+    lib = export_estimator("mhe", run.motor, run.Ts, {"sigma_i": 0.25, "N": 4}, "float")
+    assert "sigma_i = 0.25 (given)" in lib.source
+    assert "sigma_v: default, R I_c" in lib.source
+    assert "i_max: default, 1.5 psi_f / L_d" in lib.source
+    assert "#define MHED_MHE_KR_N 4" in lib.header
+    assert "typedef float mhed_mhe_real;" in lib.header
+    assert "#define R_EXP expf" in lib.source
