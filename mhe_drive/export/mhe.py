@@ -35,7 +35,7 @@ from mhe_drive.estimators.mhe import ABSURD, MHEEstimator
 from mhe_drive.export import pll_parts
 from mhe_drive.export.cwriter import array, constant, fragment, header, int_constant, prelude
 from mhe_drive.export.library import CLibrary, ExportContext, unsupported
-from solvers.kkt.riccati import ACTIVE_SET_PASSES, DEFAULT_MAX_ACTIVE
+from solvers.kkt.riccati import ACTIVE_SET_PASSES, DEFAULT_MAX_ACTIVE, DEFAULT_WARM_START_MARGIN
 from solvers.settings import KKT_MAX_ITER
 
 #: most rows held (and columns computed) per solve in a single-precision library
@@ -43,8 +43,10 @@ FLOAT_CAP = 8
 #: smallest active-set tolerances (eps_abs, eps_rel) of a single-precision library
 FLOAT_EPS = 1e-5
 #: the size macros of ``c/riccati_active_set.h`` the header defines with the library's prefix
-_SIZE_MACROS = ("KR_N", "KR_NX", "KR_NW", "KR_NC", "KR_CAP", "KR_DUALS", "KR_IPM", "KR_N1", "KR_MR", "KR_NCA")
-_SIZE_MACROS += ("KR_MXW", "KR_MWW", "KR_B_IDENTITY")
+_SIZE_MACROS = (
+    *("KR_N", "KR_NX", "KR_NW", "KR_NC", "KR_CAP", "KR_DUALS", "KR_IPM", "KR_B_IDENTITY"),
+    *("KR_N1", "KR_MR", "KR_NCA", "KR_MXW", "KR_MWW"),
+)
 
 _STATE = """
 {name}_qp qp;            /* the window QP and the active-set method's data */
@@ -241,6 +243,11 @@ def _bound_constants(est: MHEEstimator, ctx: ExportContext) -> str:
     return "".join(lines)
 
 
+def _margin(est: MHEEstimator) -> float:
+    """The interior point's warm-start margin of the estimator's solver (option ``warm_start_margin``)."""
+    return float(est.solver.settings.options.get("warm_start_margin", DEFAULT_WARM_START_MARGIN))
+
+
 def _solver_constants(est: MHEEstimator, ctx: ExportContext, size: dict[str, int]) -> str:
     """The active-set method's tolerances and limits, the limits of the readings."""
     p, st = ctx.precision, est.solver.settings
@@ -257,7 +264,7 @@ def _solver_constants(est: MHEEstimator, ctx: ExportContext, size: dict[str, int
         ipm = [
             "/* its interior point, for the windows the active set cannot settle */\n",
             int_constant("MHE_IPM_MAX_ITER", st.max_iter_or(KKT_MAX_ITER), f"max_iter; {settings}"),
-            constant("MHE_MARGIN", est.solver._margin, p, "warm_start_margin of kkt-riccati (default 1e-3)"),
+            constant("MHE_MARGIN", _margin(est), p, "warm_start_margin of kkt-riccati (default 1e-3)"),
         ]
     else:
         ipm = ["/* no interior point in single precision (RAM): those windows are flagged, ok = 0 */\n"]
