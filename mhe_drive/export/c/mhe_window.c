@@ -100,7 +100,9 @@ static void mw_transition(real omega, const real u[2], const real y[2], int feed
             l2 = mw_div(mw_mul(mw_sub(z1, a22), mw_sub(z2, a22)), a12);
         }
     }
+    KR_UNROLL
     for (r = 0; r < 4; ++r) {
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
             F[r][i] = R(0.0);
         }
@@ -116,6 +118,7 @@ static void mw_transition(real omega, const real u[2], const real y[2], int feed
         F[2 * br + 1][2 * bc] = blk[n].im;
         F[2 * br + 1][2 * bc + 1] = blk[n].re;
     }
+    KR_UNROLL
     for (r = 0; r < 4; ++r) {
         Bd[r][0] = R(0.0);
         Bd[r][1] = R(0.0);
@@ -132,6 +135,7 @@ static void mw_transition(real omega, const real u[2], const real y[2], int feed
     L[2][1] = -l2.im;
     L[3][0] = l2.im;
     L[3][1] = l2.re;
+    KR_UNROLL
     for (i = 0; i < 4; ++i) {
         F[i][0] -= L[i][0];
         F[i][1] -= L[i][1];
@@ -146,25 +150,33 @@ static void mw_kalman_predict(const real F[4][4], const real c[4], const real x[
 {
     real FP[4][4];
     int i, j, k;
+    KR_UNROLL
     for (i = 0; i < 4; ++i) {
         xn[i] = c[i];
+        KR_UNROLL
         for (j = 0; j < 4; ++j) {
             real acc = R(0.0);
             xn[i] += F[i][j] * x[j];
+            KR_UNROLL
             for (k = 0; k < 4; ++k) {
                 acc += F[i][k] * P[k][j];
             }
             FP[i][j] = acc;
         }
     }
+    KR_UNROLL
     for (i = 0; i < 4; ++i) {
+        KR_UNROLL
         for (j = 0; j < 4; ++j) {
             Pn[i][j] = Qw[i][j];
         }
     }
+    KR_UNROLL
     for (i = 0; i < 4; ++i) {
+        KR_UNROLL
         for (j = i; j < 4; ++j) {
             real acc = R(0.0);
+            KR_UNROLL
             for (k = 0; k < 4; ++k) {
                 acc += FP[i][k] * F[j][k];
             }
@@ -188,13 +200,16 @@ static void mw_kalman_update(const real xbar[4], const real Pi[4][4], const real
     real K[4][2];
     real e0 = y[0] - xbar[0], e1 = y[1] - xbar[1];
     int r, j;
+    KR_UNROLL
     for (r = 0; r < 4; ++r) {
         K[r][0] = Pi[r][0] * i11 + Pi[r][1] * i12;
         K[r][1] = Pi[r][0] * i12 + Pi[r][1] * i22;
     }
+    KR_UNROLL
     for (r = 0; r < 4; ++r) {
         x[r] = xbar[r] + (K[r][0] * e0 + K[r][1] * e1);
     }
+    KR_UNROLL
     for (r = 0; r < 4; ++r) {
         for (j = r; j < 4; ++j) {
             real a = Pi[r][j] - K[r][0] * Pi[0][j] - K[r][1] * Pi[1][j];
@@ -211,12 +226,14 @@ static int mw_inverse4(const real P[4][4], real out[4][4])
 {
     real L[4][4], Li[4][4];
     int i, j, k;
-    if (!kr_cholesky(4, &P[0][0], 4, &L[0][0], 4)) {
+    if (!kr_cholesky_stage(1, &P[0][0], &L[0][0])) {
         return 0;
     }
     for (j = 0; j < 4; ++j) { /* Li = L^{-1}, column by column */
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
             real acc = i == j ? R(1.0) : R(0.0);
+            KR_UNROLL
             for (k = 0; k < i; ++k) {
                 acc -= L[i][k] * Li[k][j];
             }
@@ -224,8 +241,10 @@ static int mw_inverse4(const real P[4][4], real out[4][4])
         }
     }
     for (i = 0; i < 4; ++i) { /* P^{-1} = Li' Li */
+        KR_UNROLL
         for (j = 0; j < 4; ++j) {
             real acc = R(0.0);
+            KR_UNROLL
             for (k = 0; k < 4; ++k) {
                 acc += Li[k][i] * Li[k][j];
             }
@@ -247,8 +266,10 @@ static int mw_advance(mw_window *win, kr_qp *s, const real F_prev[4][4], const r
     real xbar[4], Pi[4][4];
     int k, i, j;
     if (win->first) {
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
             xbar[i] = win->x_filt[i];
+            KR_UNROLL
             for (j = 0; j < 4; ++j) {
                 Pi[i][j] = win->P_filt[i][j];
             }
@@ -259,15 +280,19 @@ static int mw_advance(mw_window *win, kr_qp *s, const real F_prev[4][4], const r
     win->first = 0;
     ++win->count;
     for (k = 0; k < KR_N; ++k) {
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
             win->prior_x[k][i] = win->prior_x[k + 1][i];
+            KR_UNROLL
             for (j = 0; j < 4; ++j) {
                 win->prior_P[k][i][j] = win->prior_P[k + 1][i][j];
             }
         }
     }
+    KR_UNROLL
     for (i = 0; i < 4; ++i) {
         win->prior_x[KR_N][i] = xbar[i];
+        KR_UNROLL
         for (j = 0; j < 4; ++j) {
             win->prior_P[KR_N][i][j] = Pi[i][j];
         }
@@ -275,23 +300,29 @@ static int mw_advance(mw_window *win, kr_qp *s, const real F_prev[4][4], const r
     if (valid) {
         mw_kalman_update(xbar, (const real (*)[4])Pi, y, Rv, win->x_filt, win->P_filt);
     } else {
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
             win->x_filt[i] = xbar[i];
+            KR_UNROLL
             for (j = 0; j < 4; ++j) {
                 win->P_filt[i][j] = Pi[i][j];
             }
         }
     }
     for (k = 0; k < KR_N - 1; ++k) {
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
             s->c[k][i] = s->c[k + 1][i];
+            KR_UNROLL
             for (j = 0; j < 4; ++j) {
                 s->A[k][i][j] = s->A[k + 1][i][j];
             }
         }
     }
+    KR_UNROLL
     for (i = 0; i < 4; ++i) {
         s->c[KR_N - 1][i] = c_prev[i];
+        KR_UNROLL
         for (j = 0; j < 4; ++j) {
             s->A[KR_N - 1][i][j] = F_prev[i][j];
         }
@@ -305,8 +336,10 @@ static int mw_advance(mw_window *win, kr_qp *s, const real F_prev[4][4], const r
     win->y_win[KR_N][1] = valid ? y[1] : R(0.0);
     win->valid_win[KR_N] = (signed char)(valid != 0);
     for (k = 0; k < KR_N1; ++k) {
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
             s->q[k][i] = R(0.0);
+            KR_UNROLL
             for (j = 0; j < 4; ++j) {
                 s->Q[k][i][j] = R(0.0);
             }
@@ -335,18 +368,24 @@ static int mw_advance(mw_window *win, kr_qp *s, const real F_prev[4][4], const r
         if (!mw_inverse4((const real (*)[4])win->prior_P[0], Pinv)) {
             return 0;
         }
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
+            KR_UNROLL
             for (j = 0; j < 4; ++j) {
                 Pinv[i][j] = Pinv[i][j] / MW_ARRIVAL_SCALE;
             }
         }
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
+            KR_UNROLL
             for (j = 0; j < 4; ++j) {
                 s->Q[0][i][j] += R(0.5) * (Pinv[i][j] + Pinv[j][i]);
             }
         }
+        KR_UNROLL
         for (i = 0; i < 4; ++i) {
             real acc = R(0.0);
+            KR_UNROLL
             for (j = 0; j < 4; ++j) {
                 acc += R(0.5) * (Pinv[i][j] + Pinv[j][i]) * mean[j];
             }
@@ -373,6 +412,7 @@ static void mw_flux_halfplanes(const mw_window *win, kr_qp *s, const real F_prev
         } else if (win->have_prev) {
             a = c_prev[2];
             b = c_prev[3];
+            KR_UNROLL
             for (j = 0; j < 4; ++j) {
                 a += F_prev[2][j] * x_prev[j];
                 b += F_prev[3][j] * x_prev[j];

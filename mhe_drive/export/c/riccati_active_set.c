@@ -25,6 +25,16 @@
  * no variable-length arrays.
  */
 
+/* the loops over a stage's 4 (nx, nw) entries are unrolled (GCC's pragma through C99's
+   _Pragma; empty for other compilers): the same operations in the same order */
+#ifndef KR_UNROLL
+#if defined(__GNUC__) && !defined(__clang__)
+#define KR_UNROLL _Pragma("GCC unroll 4")
+#else
+#define KR_UNROLL
+#endif
+#endif
+
 /* passes that update every row at once; later passes change one row */
 #define KR_FULL_PASSES 4
 /* smallest squared pivot of the Schur factor, relative to its largest diagonal entry */
@@ -46,6 +56,7 @@ static int kr_cholesky(int n, const real *M, int ldm, real *L, int ldl)
     for (j = 0; j < n; ++j) {
         real d = M[j * ldm + j];
         real ljj;
+        KR_UNROLL
         for (k = 0; k < j; ++k) {
             d -= L[j * ldl + k] * L[j * ldl + k];
         }
@@ -56,13 +67,50 @@ static int kr_cholesky(int n, const real *M, int ldm, real *L, int ldl)
         L[j * ldl + j] = ljj;
         for (i = j + 1; i < n; ++i) {
             real acc = M[i * ldm + j];
+            KR_UNROLL
             for (k = 0; k < j; ++k) {
                 acc -= L[i * ldl + k] * L[j * ldl + k];
             }
             L[i * ldl + j] = acc / ljj;
         }
+        KR_UNROLL
         for (i = 0; i < j; ++i) {
             L[i * ldl + j] = R(0.0);
+        }
+    }
+    return 1;
+}
+
+/* kr_cholesky of a stage block, n = KR_NW (KR_NX when nx_size): its loops unrolled */
+static int kr_cholesky_stage(int nx_size, const real *M, real *L)
+{
+    const int n = nx_size ? KR_NX : KR_NW;
+    int i, j, k;
+    KR_UNROLL
+    for (j = 0; j < n; ++j) {
+        real d = M[j * n + j];
+        real ljj;
+        KR_UNROLL
+        for (k = 0; k < j; ++k) {
+            d -= L[j * n + k] * L[j * n + k];
+        }
+        if (!(d > R(0.0))) {
+            return 0;
+        }
+        ljj = R_SQRT(d);
+        L[j * n + j] = ljj;
+        KR_UNROLL
+        for (i = j + 1; i < n; ++i) {
+            real acc = M[i * n + j];
+            KR_UNROLL
+            for (k = 0; k < j; ++k) {
+                acc -= L[i * n + k] * L[j * n + k];
+            }
+            L[i * n + j] = acc / ljj;
+        }
+        KR_UNROLL
+        for (i = 0; i < j; ++i) {
+            L[i * n + j] = R(0.0);
         }
     }
     return 1;
@@ -74,6 +122,7 @@ static void kr_chol_solve(int n, const real *L, int ldl, const real *b, real *ou
     int i, k;
     for (i = 0; i < n; ++i) {
         real acc = b[i];
+        KR_UNROLL
         for (k = 0; k < i; ++k) {
             acc -= L[i * ldl + k] * out[k];
         }
@@ -92,20 +141,25 @@ static void kr_chol_solve(int n, const real *L, int ldl, const real *b, real *ou
 static void kr_neg_chol_solve_inplace(int n, const real *L, real *v)
 {
     int i, l;
+    KR_UNROLL
     for (i = 0; i < n; ++i) {
         real acc = v[i];
+        KR_UNROLL
         for (l = 0; l < i; ++l) {
             acc -= L[i * n + l] * v[l];
         }
         v[i] = acc / L[i * n + i];
     }
+    KR_UNROLL
     for (i = n - 1; i >= 0; --i) {
         real acc = v[i];
+        KR_UNROLL
         for (l = i + 1; l < n; ++l) {
             acc -= L[l * n + i] * v[l];
         }
         v[i] = acc / L[i * n + i];
     }
+    KR_UNROLL
     for (i = 0; i < n; ++i) {
         v[i] = -v[i];
     }
@@ -115,7 +169,9 @@ static void kr_neg_chol_solve_inplace(int n, const real *L, real *v)
 static void kr_stage_hessian(kr_qp *s, const real (*Wx)[KR_MXW], int k)
 {
     int i, j, c;
+    KR_UNROLL
     for (i = 0; i < KR_NX; ++i) {
+        KR_UNROLL
         for (j = 0; j < KR_NX; ++j) {
             s->Pm[k][i][j] = s->Q[k][i][j];
         }
@@ -129,8 +185,10 @@ static void kr_stage_hessian(kr_qp *s, const real (*Wx)[KR_MXW], int k)
     for (c = 0; c < KR_NC; ++c) {
         real wc = Wx[k][2 * KR_NX + c] + Wx[k][2 * KR_NX + KR_NC + c];
         if (wc != R(0.0)) {
+            KR_UNROLL
             for (i = 0; i < KR_NX; ++i) {
                 real f = wc * s->C[k][c][i];
+                KR_UNROLL
                 for (j = 0; j < KR_NX; ++j) {
                     s->Pm[k][i][j] += f * s->C[k][c][j];
                 }
@@ -156,19 +214,24 @@ static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww
         real (*Lk)[KR_NW] = s->Lww[k];
         kr_stage_hessian(s, Wx, k);
         /* F = P_{k+1} A_k, Gm = P_{k+1} B_k */
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 real acc = R(0.0);
+                KR_UNROLL
                 for (l = 0; l < KR_NX; ++l) {
                     acc += Pn[i][l] * s->A[k][l][j];
                 }
                 F[i][j] = acc;
             }
+            KR_UNROLL
             for (j = 0; j < KR_NW; ++j) {
 #if KR_B_IDENTITY
                 Gm[i][j] = R(0.0) + Pn[i][j];
 #else
                 real acc = R(0.0);
+                KR_UNROLL
                 for (l = 0; l < KR_NX; ++l) {
                     acc += Pn[i][l] * s->B[k][l][j];
                 }
@@ -177,12 +240,15 @@ static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww
             }
         }
         /* H_ww = R_k + B'Gm, symmetrized */
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
+            KR_UNROLL
             for (j = 0; j < KR_NW; ++j) {
                 real acc = s->Rw[k][i][j];
 #if KR_B_IDENTITY
                 acc += Gm[i][j];
 #else
+                KR_UNROLL
                 for (l = 0; l < KR_NX; ++l) {
                     acc += s->B[k][l][i] * Gm[l][j];
                 }
@@ -193,32 +259,40 @@ static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww
                 H[i][i] += Ww[k][i] + Ww[k][KR_NW + i];
             }
         }
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
+            KR_UNROLL
             for (j = 0; j < i; ++j) {
                 real v = R(0.5) * (H[i][j] + H[j][i]);
                 H[i][j] = v;
                 H[j][i] = v;
             }
         }
-        if (!kr_cholesky(KR_NW, &H[0][0], KR_NW, &Lk[0][0], KR_NW)) {
+        if (!kr_cholesky_stage(0, &H[0][0], &Lk[0][0])) {
             return 0;
         }
         /* H_xx = Q + A'F into P_k; H_wx = B'F into K_k, then K = -H_ww^-1 H_wx */
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 real acc = R(0.0);
+                KR_UNROLL
                 for (l = 0; l < KR_NX; ++l) {
                     acc += s->A[k][l][i] * F[l][j];
                 }
                 Pk[i][j] += acc;
             }
         }
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
 #if KR_B_IDENTITY
                 Kk[i][j] = R(0.0) + F[i][j];
 #else
                 real acc = R(0.0);
+                KR_UNROLL
                 for (l = 0; l < KR_NX; ++l) {
                     acc += s->B[k][l][i] * F[l][j];
                 }
@@ -226,16 +300,21 @@ static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww
 #endif
             }
         }
+        KR_UNROLL
         for (j = 0; j < KR_NX; ++j) {
+            KR_UNROLL
             for (i = 0; i < KR_NW; ++i) {
                 real acc = -Kk[i][j];
+                KR_UNROLL
                 for (l = 0; l < i; ++l) {
                     acc -= Lk[i][l] * Kk[l][j];
                 }
                 Kk[i][j] = acc / Lk[i][i];
             }
+            KR_UNROLL
             for (i = KR_NW - 1; i >= 0; --i) {
                 real acc = Kk[i][j];
+                KR_UNROLL
                 for (l = i + 1; l < KR_NW; ++l) {
                     acc -= Lk[l][i] * Kk[l][j];
                 }
@@ -243,19 +322,24 @@ static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww
             }
         }
         /* P_k = H_xx - (L'K)'(L'K), symmetric; (L'K)' into Gm */
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 real acc = R(0.0);
+                KR_UNROLL
                 for (l = i; l < KR_NW; ++l) {
                     acc += Lk[l][i] * Kk[l][j];
                 }
                 Gm[j][i] = acc;
             }
         }
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             for (j = 0; j <= i; ++j) {
                 real acc = R(0.0);
                 real v;
+                KR_UNROLL
                 for (l = 0; l < KR_NW; ++l) {
                     acc += Gm[i][l] * Gm[j][l];
                 }
@@ -265,7 +349,7 @@ static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww
             }
         }
     }
-    return kr_cholesky(KR_NX, &s->Pm[0][0][0], KR_NX, &s->L0[0][0], KR_NX);
+    return kr_cholesky_stage(1, &s->Pm[0][0][0], &s->L0[0][0]);
 }
 
 /* The LQ problem with the linear terms g (N+1, nx), h (N, nw) and the offsets e (N, nx) on the
@@ -276,22 +360,27 @@ static void kr_riccati_solve(kr_qp *s, const real (*g)[KR_NX], const real (*h)[K
     real u[KR_NX];
     real hw[KR_NW];
     int k, i, j, l;
+    KR_UNROLL
     for (i = 0; i < KR_NX; ++i) {
         s->pv[KR_N][i] = g[KR_N][i];
     }
     for (k = KR_N - 1; k >= 0; --k) {
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             real acc = s->pv[k + 1][i];
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->Pm[k + 1][i][j] * e[k][j];
             }
             u[i] = acc;
         }
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
             real acc = h[k][i];
 #if KR_B_IDENTITY
             acc += u[i];
 #else
+            KR_UNROLL
             for (l = 0; l < KR_NX; ++l) {
                 acc += s->B[k][l][i] * u[l];
             }
@@ -300,37 +389,46 @@ static void kr_riccati_solve(kr_qp *s, const real (*g)[KR_NX], const real (*h)[K
             s->kff[k][i] = acc;
         }
         kr_neg_chol_solve_inplace(KR_NW, &s->Lww[k][0][0], s->kff[k]);
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             real acc = g[k][i];
+            KR_UNROLL
             for (l = 0; l < KR_NX; ++l) {
                 acc += s->A[k][l][i] * u[l];
             }
+            KR_UNROLL
             for (l = 0; l < KR_NW; ++l) {
                 acc += s->Kg[k][l][i] * hw[l];
             }
             s->pv[k][i] = acc;
         }
     }
+    KR_UNROLL
     for (i = 0; i < KR_NX; ++i) {
         dx[0][i] = s->pv[0][i];
     }
     kr_neg_chol_solve_inplace(KR_NX, &s->L0[0][0], dx[0]);
     for (k = 0; k < KR_N; ++k) {
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
             real acc = s->kff[k][i];
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->Kg[k][i][j] * dx[k][j];
             }
             dw[k][i] = acc;
         }
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             real acc = e[k][i];
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->A[k][i][j] * dx[k][j];
             }
 #if KR_B_IDENTITY
             acc += dw[k][i];
 #else
+            KR_UNROLL
             for (j = 0; j < KR_NW; ++j) {
                 acc += s->B[k][i][j] * dw[k][j];
             }
@@ -338,8 +436,10 @@ static void kr_riccati_solve(kr_qp *s, const real (*g)[KR_NX], const real (*h)[K
             dx[k + 1][i] = acc;
         }
 #if KR_DUALS
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             real acc = s->pv[k + 1][i];
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->Pm[k + 1][i][j] * dx[k + 1][j];
             }
@@ -382,6 +482,7 @@ static real kr_row_value(const kr_qp *s, int kind, int k, int i, const real (*X)
     if (kind == KR_ROW_W) {
         return W[k][i];
     }
+    KR_UNROLL
     for (l = 0; l < KR_NX; ++l) {
         acc += s->C[k][i][l] * X[k][l];
     }
@@ -400,29 +501,35 @@ static void kr_riccati_column(kr_qp *s, int kind, int kj, int ij, int col)
     real u[KR_NX];
     int k, i, j, l;
     if (kind == KR_ROW_W) {
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
             s->kff[kj][i] = (i == ij) ? R(1.0) : R(0.0);
         }
         kr_neg_chol_solve_inplace(KR_NW, &s->Lww[kj][0][0], s->kff[kj]);
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             s->pv[kj][i] = s->Kg[kj][ij][i];
         }
     } else {
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             s->pv[kj][i] = (kind == KR_ROW_X) ? ((i == ij) ? R(1.0) : R(0.0)) : s->C[kj][ij][i];
         }
         if (kj < KR_N) {
+            KR_UNROLL
             for (i = 0; i < KR_NW; ++i) {
                 s->kff[kj][i] = R(0.0);
             }
         }
     }
     for (k = kj - 1; k >= 0; --k) {
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
 #if KR_B_IDENTITY
             real acc = R(0.0) + s->pv[k + 1][i];
 #else
             real acc = R(0.0);
+            KR_UNROLL
             for (l = 0; l < KR_NX; ++l) {
                 acc += s->B[k][l][i] * s->pv[k + 1][l];
             }
@@ -431,40 +538,50 @@ static void kr_riccati_column(kr_qp *s, int kind, int kj, int ij, int col)
             s->kff[k][i] = acc;
         }
         kr_neg_chol_solve_inplace(KR_NW, &s->Lww[k][0][0], s->kff[k]);
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             real acc = R(0.0);
+            KR_UNROLL
             for (l = 0; l < KR_NX; ++l) {
                 acc += s->A[k][l][i] * s->pv[k + 1][l];
             }
+            KR_UNROLL
             for (l = 0; l < KR_NW; ++l) {
                 acc += s->Kg[k][l][i] * hw[l];
             }
             u[i] = acc;
         }
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             s->pv[k][i] = u[i];
         }
     }
+    KR_UNROLL
     for (i = 0; i < KR_NX; ++i) {
         cx[0][i] = s->pv[0][i];
     }
     kr_neg_chol_solve_inplace(KR_NX, &s->L0[0][0], cx[0]);
     for (k = 0; k < KR_N; ++k) {
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
             real acc = (k <= kj) ? s->kff[k][i] : R(0.0);
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->Kg[k][i][j] * cx[k][j];
             }
             cw[k][i] = acc;
         }
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             real acc = R(0.0);
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->A[k][i][j] * cx[k][j];
             }
 #if KR_B_IDENTITY
             acc += cw[k][i];
 #else
+            KR_UNROLL
             for (j = 0; j < KR_NW; ++j) {
                 acc += s->B[k][i][j] * cw[k][j];
             }
@@ -472,8 +589,10 @@ static void kr_riccati_column(kr_qp *s, int kind, int kj, int ij, int col)
             cx[k + 1][i] = acc;
         }
 #if KR_DUALS
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             real acc = (k + 1 <= kj) ? s->pv[k + 1][i] : R(0.0);
+            KR_UNROLL
             for (j = 0; j < KR_NX; ++j) {
                 acc += s->Pm[k + 1][i][j] * cx[k + 1][j];
             }
@@ -541,15 +660,18 @@ static void kr_combine(kr_qp *s, int na)
 {
     int b, k, i;
     for (k = 0; k < KR_N1; ++k) {
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             s->x[k][i] = s->x0[k][i];
         }
     }
     for (k = 0; k < KR_N; ++k) {
+        KR_UNROLL
         for (i = 0; i < KR_NW; ++i) {
             s->w[k][i] = s->w0[k][i];
         }
 #if KR_DUALS
+        KR_UNROLL
         for (i = 0; i < KR_NX; ++i) {
             s->lam[k][i] = s->l0[k][i];
         }
@@ -559,15 +681,18 @@ static void kr_combine(kr_qp *s, int na)
         int cb = s->col_of[s->rows[b]];
         real nb = s->nu[b];
         for (k = 0; k < KR_N1; ++k) {
+            KR_UNROLL
             for (i = 0; i < KR_NX; ++i) {
                 s->x[k][i] += nb * s->cx[cb][k][i];
             }
         }
         for (k = 0; k < KR_N; ++k) {
+            KR_UNROLL
             for (i = 0; i < KR_NW; ++i) {
                 s->w[k][i] += nb * s->cw[cb][k][i];
             }
 #if KR_DUALS
+            KR_UNROLL
             for (i = 0; i < KR_NX; ++i) {
                 s->lam[k][i] += nb * s->cl[cb][k][i];
             }
@@ -653,6 +778,7 @@ static int kr_add_violated(kr_qp *s, real eps_abs, real eps_rel, int single)
                     v = s->w[k][i];
                 } else {
                     v = R(0.0);
+                    KR_UNROLL
                     for (l = 0; l < KR_NX; ++l) {
                         v += s->C[k][i][l] * s->x[k][l];
                     }
