@@ -42,6 +42,9 @@ typedef REAL real;
 #define R_FABS(x) ((real)fabs(x))
 #include "riccati_active_set.h"
 #include "riccati_active_set.c"
+#if KR_IPM
+#include "riccati_ipm.c"
+#endif
 
 static kr_qp qp;
 
@@ -83,19 +86,50 @@ int kr_test_solve(const double *A, const double *B, const double *c, const doubl
 #endif
     return code;
 }
+
+#if KR_IPM
+/* the interior point alone on a window, from the iterate (x, w, lam, zx, zw) given: its status,
+   the iterate on return */
+int kr_test_ipm(const double *A, const double *B, const double *c, const double *Q, const double *q,
+                const double *Rw, const double *r, const double *C, const double *lb, const double *ub,
+                double eps, int max_iter, int warm, double margin, double *x, double *w, double *lam,
+                double *zx, double *zw, int *iterations)
+{
+    int code;
+    signed char act[KR_MR] = {0};
+    double sx[KR_N1 * KR_NX], sw[KR_N * KR_NW], sl[KR_N * KR_NX], y[KR_MR];
+    int counts[2];
+    /* the window loaded (by a zero-pass active-set call that solves nothing), then the iterate */
+    kr_test_solve(A, B, c, Q, q, Rw, r, C, lb, ub, eps, eps, 0, act, sx, sw, sl, y, counts);
+    copy_in(&qp.x[0][0], x, KR_N1 * KR_NX);
+    copy_in(&qp.w[0][0], w, KR_N * KR_NW);
+    copy_in(&qp.lam[0][0], lam, KR_N * KR_NX);
+    copy_in(&qp.zx[0][0], zx, KR_N1 * KR_MXW);
+    copy_in(&qp.zw[0][0], zw, KR_N * KR_MWW);
+    code = kr_ipm(&qp, eps, eps, max_iter, warm, margin, iterations);
+    copy_out(x, &qp.x[0][0], KR_N1 * KR_NX);
+    copy_out(w, &qp.w[0][0], KR_N * KR_NW);
+    copy_out(lam, &qp.lam[0][0], KR_N * KR_NX);
+    copy_out(zx, &qp.zx[0][0], KR_N1 * KR_MXW);
+    copy_out(zw, &qp.zw[0][0], KR_N * KR_MWW);
+    return code;
+}
+
+int kr_test_unused(void) { int it; return kr_ipm_solve(&qp, 1e-7, 1e-7, 1, 0, 1e-3, &it); }
+#endif
 """
 
 
 def build(
-    tmp: Path, N: int, nx: int, nw: int, nc: int, cap: int, duals: int = 1, identity: int = 0
+    tmp: Path, N: int, nx: int, nw: int, nc: int, cap: int, duals: int = 1, identity: int = 0, ipm: int = 0
 ) -> ctypes.CDLL:
     """Compile the harness with the fragment for these sizes, with or without the
     multipliers, for general ``B_k`` or (``identity``) ``B_k = I``, and load it."""
     src = tmp / "harness.c"
     src.write_text(HARNESS)
-    lib = tmp / f"kr_{N}_{nx}_{nw}_{nc}_{cap}_{duals}_{identity}.so"
+    lib = tmp / f"kr_{N}_{nx}_{nw}_{nc}_{cap}_{duals}_{identity}_{ipm}.so"
     sizes = [f"-DKR_N={N}", f"-DKR_NX={nx}", f"-DKR_NW={nw}", f"-DKR_NC={nc}", f"-DKR_CAP={cap}"]
-    sizes += [f"-DKR_DUALS={duals}", f"-DKR_B_IDENTITY={identity}", "-DREAL=double"]
+    sizes += [f"-DKR_DUALS={duals}", f"-DKR_B_IDENTITY={identity}", f"-DKR_IPM={ipm}", "-DREAL=double"]
     cmd = [str(CC), *CFLAGS, *sizes, f"-I{FRAGMENT.parent}", str(src), "-o", str(lib), "-lm"]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
     return ctypes.CDLL(str(lib))
@@ -255,3 +289,47 @@ def test_c_fragment_has_no_dynamic_memory_or_recursion() -> None:
         body = text.split(f" {fn}(", 1)[1].split("\n}\n", 1)[0]
         for later in names[i:]:
             assert f"{later}(" not in body, (fn, later)
+
+
+def test_c_interior_point_equals_the_numba_kernel(tmp_path: Path) -> None:
+    """Every window the estimator hands to the interior point (the active set cannot settle:
+    the tightened case with fallbacks), from the same iterate: same status and iterations,
+    and the same answer to 1e-12 (``riccati_ipm.c`` against ``ipm_staged``)."""
+    log, theta0, omega0 = torque_step_log()
+    est = make_estimator(DRIVE.motor, DRIVE.Ts, N=5, **CASES["x rows, fallbacks"])
+    est.reset(theta0, omega0)
+    calls: list[tuple[np.ndarray, bool, np.ndarray, tuple[int, int]]] = []
+    kernel = K.ipm_staged
+
+    def recording(buf, off, N, nx, nw, nc, eps_abs, eps_rel, max_iter, warm, margin):  # type: ignore[no-untyped-def]
+        before = buf.copy()
+        result = kernel(buf, off, N, nx, nw, nc, eps_abs, eps_rel, max_iter, warm, margin)
+        calls.append((before, bool(warm), buf.copy(), result))
+        return result
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(K, "active_set_staged", K.active_set_staged)
+        mp.setattr(K, "ipm_staged", recording)
+        for m in measurements(log):
+            est.step(m)
+    dims = est.solver._dims
+    N, nx, nw, nc = dims
+    lib = build(tmp_path, N, nx, nw, nc, min(128, (N + 1) * nx + N * nw + (N + 1) * nc), ipm=1)
+    eps, max_iter, margin = 1e-7, 100, 1e-3  # the estimator's default settings
+    calls = calls[1:]  # the first is the setup's compile run on a copy
+    assert len(calls) > 50
+    for before, warm, after, (code, iters) in calls:
+        v, ref = K.views(before, *dims), K.views(after, *dims)
+        lb, ub = row_bounds(v, nx, nw, nc)
+        arrays = [np.ascontiguousarray(v[f]) for f in ("A", "B", "c", "Q", "q", "R", "r", "C")]
+        it = [np.ascontiguousarray(v[f]).copy() for f in ("x", "w", "lam", "zx", "zw")]
+        count = np.zeros(1, dtype=np.intc)
+        c_code = lib.kr_test_ipm(
+            *[a.ctypes.data_as(ctypes.c_void_p) for a in (*arrays, lb, ub)],
+            ctypes.c_double(eps), ctypes.c_int(max_iter), ctypes.c_int(int(warm)), ctypes.c_double(margin),
+            *[a.ctypes.data_as(ctypes.c_void_p) for a in (*it, count)],
+        )  # fmt: skip
+        assert (c_code, int(count[0])) == (code, iters)
+        scale = 1.0 + np.abs(ref["x"]).max()
+        assert np.abs(it[0] - ref["x"]).max() <= 1e-12 * scale
+        assert np.abs(it[1] - ref["w"]).max() <= 1e-12 * scale
