@@ -129,6 +129,8 @@ def header_types(name: str, size: dict[str, int]) -> str:
     library's prefix on their types and sizes)."""
     prefix = name.upper() + "_"
     text = "".join(f"#define {prefix}{k} {v}\n" for k, v in size.items())
+    if not size["KR_IPM"]:  # R_k = Q_w^-1 and r_k = 0 are constants of the source (MHE_RW)
+        text += f"#define {prefix}KR_CONST_RW 1\n"
     body = fragment("riccati_active_set.h") + "\n" + fragment("mhe_window.h")
     body = re.sub(r"\breal\b", f"{name}_real", body)
     body = re.sub(r"\b(KR_\w+)\b", lambda m: prefix + m.group(1), body)
@@ -303,6 +305,7 @@ def generate(est: MHEEstimator, ctx: ExportContext) -> CLibrary:
         + pll_parts.shared_code()
         + "\n"
         + _source_sizes(name)
+        + ("" if size["KR_IPM"] else "#define KR_CONST_RW MHE_RW /* R_k = Q_w^-1, r_k = 0: not stored */\n")
         + fragment("riccati_active_set.c")
         + "\n"
         + (fragment("riccati_ipm.c") + "\n" if size["KR_IPM"] else "")

@@ -65,12 +65,14 @@ static void start(@NAME@_state *s, const real x0[4], real theta0, real omega0) {
 static void load_constants(@NAME@_state *s) {
     kr_qp *q = &s->qp;
     int k, i, j, row = 0;
+#ifndef KR_CONST_RW
     for (k = 0; k < KR_N; ++k) {
         for (i = 0; i < 4; ++i) {
             q->r[k][i] = R(0.0);
             for (j = 0; j < 4; ++j) q->Rw[k][i][j] = MHE_RW[i][j];
         }
     }
+#endif
     for (k = 0; k < KR_N1; ++k) {
         for (i = 0; i < 4; ++i, ++row) {
             q->lb[row] = MHE_X_LB[i];

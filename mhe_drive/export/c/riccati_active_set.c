@@ -35,6 +35,16 @@
 #endif
 #endif
 
+/* R_k and r_k: the data's, or a constant R and r = 0 (KR_CONST_RW) */
+#ifdef KR_CONST_RW
+#define KR_RW(s, k, i, j) KR_CONST_RW[i][j]
+static const real kr_zero_r[KR_N][KR_NW];
+#define KR_R_TERMS(s) kr_zero_r
+#else
+#define KR_RW(s, k, i, j) ((s)->Rw[k][i][j])
+#define KR_R_TERMS(s) ((const real (*)[KR_NW])(s)->r)
+#endif
+
 /* passes that update every row at once; later passes change one row */
 #define KR_FULL_PASSES 4
 /* smallest squared pivot of the Schur factor, relative to its largest diagonal entry */
@@ -244,7 +254,7 @@ static int kr_riccati_factor(kr_qp *s, const real (*Wx)[KR_MXW], const real (*Ww
         for (i = 0; i < KR_NW; ++i) {
             KR_UNROLL
             for (j = 0; j < KR_NW; ++j) {
-                real acc = s->Rw[k][i][j];
+                real acc = KR_RW(s, k, i, j);
 #if KR_B_IDENTITY
                 acc += Gm[i][j];
 #else
@@ -838,8 +848,8 @@ static int kr_active_set(kr_qp *s, real eps_abs, real eps_rel, int max_iter, int
     if (!kr_riccati_factor(s, 0, 0)) {
         return KR_FALLBACK;
     }
-    kr_riccati_solve(s, (const real (*)[KR_NX])s->q, (const real (*)[KR_NW])s->r, (const real (*)[KR_NX])s->c,
-                     s->x0, s->w0, s->l0);
+    kr_riccati_solve(s, (const real (*)[KR_NX])s->q, KR_R_TERMS(s), (const real (*)[KR_NX])s->c, s->x0, s->w0,
+                     s->l0);
     for (j = 0; j < KR_MR; ++j) {
         s->col_of[j] = -1;
         if (s->lb[j] == s->ub[j]) {

@@ -31,6 +31,11 @@
 #if KR_B_IDENTITY && KR_NX != KR_NW
 #error "KR_B_IDENTITY needs nw = nx"
 #endif
+/* KR_CONST_RW: the name of a constant (nw, nw) array that is every R_k, with r_k = 0 (then
+   neither is stored: the RAM of a small target); not with the interior point */
+#if KR_IPM && defined(KR_CONST_RW)
+#error "the interior point (KR_IPM) reads R_k and r_k from the data: no KR_CONST_RW"
+#endif
 #if KR_IPM && !KR_DUALS
 #error "the interior point (KR_IPM) needs the multipliers (KR_DUALS)"
 #endif
@@ -43,8 +48,10 @@ typedef struct {
     real c[KR_N][KR_NX];
     real Q[KR_N1][KR_NX][KR_NX];
     real q[KR_N1][KR_NX];
+#ifndef KR_CONST_RW
     real Rw[KR_N][KR_NW][KR_NW];
     real r[KR_N][KR_NW];
+#endif
     real C[KR_N1][KR_NCA][KR_NX];
     real lb[KR_MR];
     real ub[KR_MR];
