@@ -30,7 +30,9 @@ PRECISIONS = ("double", "float")
 #: estimator name -> module of its exporter
 EXPORTERS: dict[str, str] = {
     "af-observer": "mhe_drive.export.af_observer",
+    "direct": "mhe_drive.export.direct",
     "mhe": "mhe_drive.export.mhe",
+    "virtual-flux": "mhe_drive.export.virtual_flux",
 }
 
 
