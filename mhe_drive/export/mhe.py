@@ -162,7 +162,7 @@ def _model_constants(est: MHEEstimator, ctx: ExportContext) -> str:
         constant("MW_TS", h, p, "Ts [s]"),
         int_constant("MW_TERMS", cfg.terms, ctx.origin("terms", "3 (001 eq. 14)")),
         constant("MW_ZETA", cfg.zeta, p, ctx.origin("zeta", "0.5")),
-        constant("MW_OMEGA_C", est._omega_c, p, f"kappa R / L_q [rad/s]; kappa: {ctx.origin('kappa', '10')}"),
+        constant("MW_OMEGA_C", est._omega_c, p, f"kappa R / L_q [rad/s]; {ctx.origin('kappa', '10')}"),
         constant("MW_Z1", math.exp((-cfg.kappa * m.R / m.L_q) * h), p, "exp(-kappa R / L_q Ts)"),
         int_constant(
             "MHE_INTEGRATOR_SPEED",
@@ -186,9 +186,8 @@ def _weight_constants(est: MHEEstimator, ctx: ExportContext) -> str:
     lines = [
         "/* weights (001 eq. 16-20), docs/defaults.md:\n",
         f" * sigma_i = {s_i!r} A; {ctx.origin('sigma_i', '0.005 I_c')}\n",
-        f" * sigma_w_i = Ts sigma_v / L_q = {s_wi!r} A; sigma_v: {ctx.origin('sigma_v', 'R I_c')}\n",
-        f" * sigma_w_psi = Ts sigma_omega I_c = {s_wp!r} A; sigma_omega: "
-        f"{ctx.origin('sigma_omega', '10 R / L_q')}\n",
+        f" * sigma_w_i = Ts sigma_v / L_q = {s_wi!r} A; {ctx.origin('sigma_v', 'R I_c')}\n",
+        f" * sigma_w_psi = Ts sigma_omega I_c = {s_wp!r} A; {ctx.origin('sigma_omega', '10 R / L_q')}\n",
         f" * sigma0_i = {s0_i!r} A; {ctx.origin('sigma0_i', '0.1 I_c')}\n",
         f" * sigma0_psi = {s0_p!r} A; {ctx.origin('sigma0_psi', '0.5 I_c')} */\n",
         array("MHE_QW", w.Q_w, p, "Q_w = diag(sigma_w_i^2, sigma_w_i^2, sigma_w_psi^2, sigma_w_psi^2) [A^2]"),
@@ -218,12 +217,12 @@ def _bound_constants(est: MHEEstimator, ctx: ExportContext) -> str:
     d_ub0 = win.d_ub[0, kept] if kept else [math.inf]
     left_out = win.nc - len(kept)
     lines = [
-        f"/* bounds (001 eq. 15); constrained: {box} */\n",
-        array("MHE_X_LB", win.x_lb[0], p, f"x_lb = -(i_max, i_max, psi_max, psi_max); i_max: {i_max}"),
-        array("MHE_X_UB", win.x_ub[0], p, f"x_ub = -x_lb; psi_max = {b.psi_max!r}: {psi_max}"),
-        array("MHE_W_LB", win.w_lb[0], p, f"w_lb = -w_sigmas sigma_w; w_sigmas: {w_sig}"),
+        f"/* bounds (001 eq. 15); {box} */\n",
+        array("MHE_X_LB", win.x_lb[0], p, f"x_lb = -(i_max, i_max, psi_max, psi_max); {i_max}"),
+        array("MHE_X_UB", win.x_ub[0], p, f"x_ub = -x_lb; psi_max = {b.psi_max!r} A; {psi_max}"),
+        array("MHE_W_LB", win.w_lb[0], p, f"w_lb = -w_sigmas sigma_w; {w_sig}"),
         array("MHE_W_UB", win.w_ub[0], p, "w_ub = -w_lb"),
-        array("MHE_V_LB", b.v_lb, p, f"v_lb = -v_max [A]; v_max: {ctx.origin('v_max', 'inf (none)')}"),
+        array("MHE_V_LB", b.v_lb, p, f"v_lb = -v_max [A]; {ctx.origin('v_max', 'inf (none)')}"),
         array("MHE_V_UB", b.v_ub, p, "v_ub = v_max [A]"),
         f"/* constraint rows C_k: residual ({win.n_v}), polygon ({win.n_poly}; "
         f"{ctx.origin('n_polygon', '4')}), flux half-plane ({win.n_psi})"
@@ -237,9 +236,9 @@ def _bound_constants(est: MHEEstimator, ctx: ExportContext) -> str:
     ]
     psi_min = ctx.origin("psi_min", "0 (none)")
     if win.n_psi:
-        lines.append(constant("MHE_PSI_MIN", b.psi_min, p, f"psi_min [A]: {psi_min}"))
+        lines.append(constant("MHE_PSI_MIN", b.psi_min, p, f"[A]; {psi_min}"))
     else:
-        lines.append(f"/* no flux lower bound; psi_min: {psi_min} */\n")
+        lines.append(f"/* no flux lower bound; {psi_min} */\n")
     if not kept:
         lines.insert(8, "/* (no constraint rows: one zero row keeps the arrays' sizes nonzero) */\n")
     return "".join(lines)
@@ -253,9 +252,10 @@ def _margin(est: MHEEstimator) -> float:
 def _solver_constants(est: MHEEstimator, ctx: ExportContext, size: dict[str, int]) -> str:
     """The active-set method's tolerances and limits, the limits of the readings."""
     p, st = ctx.precision, est.solver.settings
-    settings = ctx.origin("solver_settings", "eps_abs = eps_rel = 1e-7, options.method = active-set")
+    defaults = "eps_abs = eps_rel = 1e-7, max_iter = 100, options.method = active-set"
+    settings = ctx.origin("solver_settings", defaults)
     eps_abs, eps_rel = float(st.eps_abs), float(st.eps_rel)
-    rule = f"solver_settings eps_abs, eps_rel: {settings}"
+    rule = f"eps_abs, eps_rel of {settings}"
     if p == "float":
         eps_abs, eps_rel = max(eps_abs, FLOAT_EPS), max(eps_rel, FLOAT_EPS)
         rule += f"; at least {FLOAT_EPS:g} in single precision"
