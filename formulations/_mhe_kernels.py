@@ -72,6 +72,49 @@ def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarr
 
 
 @numba.njit(cache=True)
+def spd_inverse(P: np.ndarray) -> np.ndarray:
+    """``P^-1`` of a symmetric positive definite ``P`` by its Cholesky factor ``L``:
+    ``L^-1`` column by column, then ``L^-T L^-1``; LAPACK's ``inv`` when ``P`` is not
+    numerically positive definite.
+
+    Written out so that the exported C (``mhe_drive/export/c/mhe_window.c``) does the same
+    operations in the same order: the arrival cost is then the same to the last bit in both,
+    which a window near zero speed, where the MHE amplifies its own rounding, needs for the
+    two to stay equal.
+    """
+    n = P.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = P[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return np.linalg.inv(P)
+        ljj = np.sqrt(d)
+        L[j, j] = ljj
+        for i in range(j + 1, n):
+            acc = P[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / ljj
+    Li = np.zeros((n, n))
+    for j in range(n):
+        for i in range(n):
+            acc = 1.0 if i == j else 0.0
+            for k in range(i):
+                acc -= L[i, k] * Li[k, j]
+            Li[i, j] = acc / L[i, i]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += Li[k, i] * Li[k, j]
+            out[i, j] = acc
+    return out
+
+
+@numba.njit(cache=True)
 def advance_window(
     F_prev, c_prev, M_prev, m_prev, y, valid, first, Q_w, R_v, R_inv, x_filt, P_filt, prior_x, prior_P,
     A, c, Q, q, d_lb, d_ub, y_win, valid_win, v_lb, v_ub, has_v, full, prev1, use_prev1, arrival_scale,
@@ -125,7 +168,7 @@ def advance_window(
                     d_lb[k, j] = -np.inf
                     d_ub[k, j] = np.inf
     if full:
-        Pi_inv = np.linalg.inv(prior_P[0]) / arrival_scale
+        Pi_inv = spd_inverse(prior_P[0]) / arrival_scale
         mean = prev1 if use_prev1 else prior_x[0]
         n = Pi_inv.shape[0]
         for i in range(n):

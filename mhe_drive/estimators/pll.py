@@ -163,6 +163,42 @@ class QuadraturePLL:
 # -- acquisition (flying start) and lock status ------------------------------------------------
 
 
+def solve3(S: np.ndarray, b: np.ndarray) -> tuple[float, list[float]]:
+    """``(det S, u)`` with ``S u = b`` for a 3x3 ``S``, by Gaussian elimination with partial
+    pivoting (``u`` undefined when ``det S = 0``).
+
+    Written out so that the exported C (``mhe_drive/export/c/pll.c``, ``solve3``) does the same
+    operations in the same order, and the flying start's fit is the same to the last bit in both.
+    """
+    a = [[float(S[i, j]) for j in range(3)] for i in range(3)]
+    y = [float(b[i]) for i in range(3)]
+    u = [0.0, 0.0, 0.0]
+    det = 1.0
+    for k in range(3):
+        p = k
+        for i in range(k + 1, 3):
+            if abs(a[i][k]) > abs(a[p][k]):
+                p = i
+        if p != k:
+            a[k], a[p] = a[p], a[k]
+            y[k], y[p] = y[p], y[k]
+            det = -det
+        det *= a[k][k]
+        if a[k][k] == 0.0:
+            return 0.0, u
+        for i in range(k + 1, 3):
+            lik = a[i][k] / a[k][k]
+            for j in range(k, 3):
+                a[i][j] -= lik * a[k][j]
+            y[i] -= lik * y[k]
+    for i in range(2, -1, -1):
+        t = y[i]
+        for j in range(i + 1, 3):
+            t -= a[i][j] * u[j]
+        u[i] = t / a[i][i]
+    return det, u
+
+
 class FluxCircleFit:
     r"""Flying start: the active flux of a turning machine from the voltage model alone.
 
@@ -215,11 +251,13 @@ class FluxCircleFit:
         self.b = self.forget * self.b + z * (p[0] * p[0] + p[1] * p[1])
         self.n += 1
         if self.n >= 3:
-            det = np.linalg.det(self.S)
-            if det > 1e-12 * self.S[2, 2] ** 3 * max(self.S[0, 0], self.S[1, 1], 1e-30) ** 2:
-                u = np.linalg.solve(self.S, self.b)
-                self.center = 0.5 * u[:2]
-                self.radius = math.sqrt(max(u[2] + self.center @ self.center, 0.0))
+            s22 = float(self.S[2, 2])
+            m = max(float(self.S[0, 0]), float(self.S[1, 1]), 1e-30)
+            det, u = solve3(self.S, self.b)
+            if det > 1e-12 * (s22 * s22 * s22) * (m * m):
+                self.center = np.array([0.5 * u[0], 0.5 * u[1]])
+                c0, c1 = float(self.center[0]), float(self.center[1])
+                self.radius = math.sqrt(max(u[2] + (c0 * c0 + c1 * c1), 0.0))
         q = p - self.center
         if self.p_prev is not None:
             qp = self.p_prev - self.center
@@ -232,11 +270,17 @@ class FluxCircleFit:
     def arc_speed(self) -> float:
         """The mean rotation rate [rad/s] about the newest centre over the last ``n_min``
         samples: the speed handed over to the PLL, free of the filter's lag."""
-        m = min(self.n, self.history.shape[0])
-        order = (np.arange(self.n - m + 1, self.n + 1)) % self.history.shape[0]
-        q = self.history[order] - self.center
-        turn = np.arctan2(q[:-1, 0] * q[1:, 1] - q[:-1, 1] * q[1:, 0], np.sum(q[:-1] * q[1:], axis=1))
-        return float(turn.sum()) / ((m - 1) * self.Ts) if m > 1 else self.omega
+        n_min = self.history.shape[0]
+        m = min(self.n, n_min)
+        if m <= 1:
+            return self.omega
+        c0, c1 = float(self.center[0]), float(self.center[1])
+        turn = 0.0
+        for j in range(self.n - m + 1, self.n):
+            a, b = self.history[j % n_min], self.history[(j + 1) % n_min]
+            a0, a1, b0, b1 = float(a[0]) - c0, float(a[1]) - c1, float(b[0]) - c0, float(b[1]) - c1
+            turn += math.atan2(a0 * b1 - a1 * b0, a0 * b0 + a1 * b1)
+        return turn / ((m - 1) * self.Ts)
 
     def done(self, radius_nominal: float) -> bool:
         """Whether the fit can be trusted: the arc spans enough and the radius is the nominal

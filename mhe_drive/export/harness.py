@@ -59,13 +59,7 @@ def check_source(lib: CLibrary) -> list[str]:
     return problems
 
 
-def driver_source(name: str) -> str:
-    """A C file that steps library ``name`` over arrays (row-major, double):
-    ``int NAME_run(long n, const double *i_abc, const double *v_ab_prev, const double *v_ab,
-    const double *theta, const double *omega, double theta0, double omega0, double *out)``
-    (``out`` ``(n, 6)``, :data:`COLUMNS`), and ``NAME_time`` the same returning the
-    nanoseconds spent in ``NAME_step`` alone."""
-    return f"""#define _POSIX_C_SOURCE 199309L
+_DRIVER = """#define _POSIX_C_SOURCE 199309L
 #include <time.h>
 #include "{name}.h"
 
@@ -123,6 +117,15 @@ double {name}_time(long n, const double *i_abc, const double *v_prev, const doub
     return ns;
 }}
 """
+
+
+def driver_source(name: str) -> str:
+    """A C file that steps library ``name`` over arrays (row-major, double):
+    ``int NAME_run(long n, const double *i_abc, const double *v_ab_prev, const double *v_ab,
+    const double *theta, const double *omega, double theta0, double omega0, double *out)``
+    (``out`` ``(n, 6)``, :data:`COLUMNS`), and ``NAME_time`` the same returning the
+    nanoseconds spent in ``NAME_step`` alone."""
+    return _DRIVER.format(name=name)
 
 
 def build(lib: CLibrary, folder: str | Path, extra_flags: Sequence[str] = ()) -> Path:

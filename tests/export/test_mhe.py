@@ -3,7 +3,6 @@ set's profile and members of the generalization family, tests/export/conftest.py
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -37,38 +36,25 @@ def _differences(c: np.ndarray, py: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
-def _self_sensitivity(run, options) -> np.ndarray:  # type: ignore[no-untyped-def]
-    """:func:`_differences` of the Python estimator from itself when every current reading is
-    scaled by ``1 + 1e-14``: how far rounding alone moves it on this log."""
-    py, _ = run_python(make_estimator("mhe", run.motor, run.Ts, **options), run.inputs, run.Ts)
-    nudged = dataclasses.replace(run.inputs, i_abc=run.inputs.i_abc * (1.0 + 1e-14))
-    py2, _ = run_python(make_estimator("mhe", run.motor, run.Ts, **options), nudged, run.Ts)
-    return _differences(py2, py)
-
-
-def _assert_double_equal(run, options, c: np.ndarray, py: np.ndarray) -> bool:  # type: ignore[no-untyped-def]
+def _assert_double_equal(run, c: np.ndarray, py: np.ndarray) -> None:  # type: ignore[no-untyped-def]
     """Angle to 1e-9 rad, speed and currents to 1e-9 of their scale, ok and locked equal, on
-    every sample. On a log where rounding alone moves the Python estimator by more
-    (:func:`_self_sensitivity`: near zero speed the window can turn an active-set decision
-    on a 1e-14 change) each bound is 10 times that movement. Returns whether 1e-9 held."""
+    every sample. Near zero speed the window turns an active-set decision on a 1e-14 change of
+    its data (scaling the currents by ``1 + 1e-14`` moves the Python estimator by 3e-4 rad on
+    the family's member 5 reversal), so this holds because the C computes the arrival cost's
+    inverse and the flying start's fit with the Python code's operations in its order
+    (``formulations._mhe_kernels.spd_inverse``, ``mhe_drive.estimators.pll.solve3``)."""
     diff = _differences(c, py)
-    strict = bool(np.all(diff <= 1e-9))
-    if not strict:
-        tol = np.maximum(1e-9, 10.0 * _self_sensitivity(run, options))
-        assert np.all(diff <= tol), (run.label, diff, tol)
+    assert np.all(diff <= 1e-9), (run.label, diff)
     # ok and locked on every sample: a window the Python solver gives to its interior point
     # would show here if the C did not solve it the same way
     assert np.array_equal(c[:, 4:], py[:, 4:]), run.label
-    return strict
 
 
 def test_double_equals_python_with_the_defaults(c_compiler, recorded_runs, tmp_path):  # type: ignore[no-untyped-def]
-    strict = 0
     for run in recorded_runs:
         c, py = _compare(run, {}, "double", tmp_path / run.label)
-        strict += _assert_double_equal(run, {}, c, py)
+        _assert_double_equal(run, c, py)
         assert py[:, 5].mean() > 0.1, run.label  # each run locks (the comparison covers tracking)
-    assert strict >= len(recorded_runs) - 1  # 1e-9 itself on all logs but (at most) one
 
 
 @pytest.mark.slow
@@ -90,7 +76,7 @@ def test_double_equals_python_with_other_options(c_compiler, recorded_runs, opti
             if key in opts:
                 opts[key] = opts[key] * I_c
         c, py = _compare(run, opts, "double", tmp_path / run.label)
-        _assert_double_equal(run, opts, c, py)
+        _assert_double_equal(run, c, py)
 
 
 def test_float_within_its_tolerance(c_compiler, recorded_runs, tmp_path):  # type: ignore[no-untyped-def]

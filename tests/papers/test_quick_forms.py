@@ -30,6 +30,11 @@ REFERENCE = pd.read_csv(Path(__file__).parent / "data" / "quick_forms.csv")
 #: to 1.35e-4 in the angle error (and its iteration counts changed). Every other backend of
 #: paper001_turnaround gave the stored table bit for bit after that change.
 MOVED_RTOL = {"qpsolvers:scs": 2e-4}
+#: Files whose metrics moved by rounding when the MHE's arrival cost was inverted by its
+#: Cholesky factor (``formulations._mhe_kernels.spd_inverse``, the exported C's operations)
+#: instead of LAPACK: paper001_sensitivity's case 1 ``i_err_max`` by 8e-12 relative, every
+#: other metric of every file within 1e-12.
+ROUNDING_RTOL = {"paper001_sensitivity": 1e-10}
 
 
 def _tolerance(params: dict) -> float:
@@ -60,4 +65,5 @@ def test_paper_quick_form_gives_the_stored_table(stem: str) -> None:
         if math.isnan(want):
             assert math.isnan(have), f"{stem} {key}: {have} instead of NaN"
         else:
-            assert have == pytest.approx(want, rel=rel[key[0]], abs=1e-300), f"{stem} {key}"
+            tol = max(rel[key[0]], ROUNDING_RTOL.get(stem, 0.0))
+            assert have == pytest.approx(want, rel=tol, abs=1e-300), f"{stem} {key}"
