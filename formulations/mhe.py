@@ -162,23 +162,40 @@ class MHEWindow:
         self._zero_y = np.zeros(NY)
         self._zero_win = np.zeros((N + 1, NX))
         self._template = self.staged()
+        #: the state a compiled step shares (updated in place): ``[count, first, has_prev]``
+        self.flags = np.zeros(3)
+        self.x_filt = np.zeros(NX)
+        self.P_filt = np.zeros((NX, NX))
+        # Kalman priors (xbar_k, Pi_k) of the samples in the window, oldest first.
+        self.prior_x = np.zeros((N + 1, NX))
+        self.prior_P = np.zeros((N + 1, NX, NX))
+        #: the last window solution (:attr:`prev_solution` while ``flags[2]``)
+        self.prev_buffer = np.zeros((N + 1, NX))
         self.reset(np.zeros(NX))
 
     # -- state ---------------------------------------------------------------------------
 
     def reset(self, x0: np.ndarray, Pi_0: np.ndarray | None = None) -> None:
         """Start over from the prior ``x0`` [A] with covariance ``Pi_0`` (default ``weights.Pi_0``)."""
-        self.count = 0
-        self.x_filt = np.asarray(x0, dtype=float).copy()
-        self.P_filt = np.array(self.weights.Pi_0 if Pi_0 is None else Pi_0, dtype=float)
-        self._first = True
-        # Kalman priors (xbar_k, Pi_k) of the samples in the window, oldest first.
-        self.prior_x = np.zeros((self.N + 1, NX))
-        self.prior_P = np.zeros((self.N + 1, NX, NX))
-        self.prev_solution: np.ndarray | None = None
+        self.flags[:] = (0.0, 1.0, 0.0)
+        self.x_filt[:] = np.asarray(x0, dtype=float)
+        self.P_filt[:] = np.asarray(self.weights.Pi_0 if Pi_0 is None else Pi_0, dtype=float)
+        self.prior_x[:] = 0.0
+        self.prior_P[:] = 0.0
         self.valid_win[:] = False
         self.A[:] = 0.0
         self.c[:] = 0.0
+
+    @property
+    def count(self) -> int:
+        """Samples seen since the last reset."""
+        return int(self.flags[0])
+
+    @property
+    def prev_solution(self) -> np.ndarray | None:
+        """The last window solution ``(N+1, 4)`` (:meth:`record_solution`; a view, rewritten
+        by the next one), ``None`` when the last solve failed or none was made yet."""
+        return self.prev_buffer if self.flags[2] else None
 
     @property
     def full(self) -> bool:
@@ -210,8 +227,8 @@ class MHEWindow:
             ``x_T = A_d x_{T-1} + B_d u_{T-1} + w`` of the same step, ``A_d`` and ``B_d u``.
         """
         M_prev, m_prev = self._arrival_transition(F_prev, c_prev, A_prev, b_prev)
-        self.count += 1
-        use_prev1 = self.prior == "window" and self.prev_solution is not None
+        self.flags[0] += 1.0
+        use_prev1 = self.prior == "window" and bool(self.flags[2])
         advance_window(
             F_prev,
             c_prev,
@@ -219,7 +236,7 @@ class MHEWindow:
             m_prev,
             y if valid else self._zero_y,
             bool(valid),
-            self._first,
+            bool(self.flags[1]),
             self.weights.Q_w,
             self.weights.R_v,
             self.R_inv,
@@ -239,11 +256,11 @@ class MHEWindow:
             self.bounds.v_ub,
             self.n_v > 0,
             self.count >= self.N + 1,
-            self.prev_solution[1] if use_prev1 else self._zero_x,  # type: ignore[index]
+            self.prev_buffer[1] if use_prev1 else self._zero_x,
             use_prev1,
             self.arrival_scale,
         )
-        self._first = False
+        self.flags[1] = 0.0
 
     def _arrival_transition(
         self, F_prev: np.ndarray, c_prev: np.ndarray, A_prev: np.ndarray | None, b_prev: np.ndarray | None
@@ -284,7 +301,11 @@ class MHEWindow:
 
     def record_solution(self, x: np.ndarray | None) -> None:
         """Remember this sample's window states ``(N+1, 4)`` (``None`` when the solve failed)."""
-        self.prev_solution = None if x is None else np.ascontiguousarray(x, dtype=float)
+        if x is None:
+            self.flags[2] = 0.0
+        else:
+            self.prev_buffer[:] = x
+            self.flags[2] = 1.0
 
     # -- views of the QP -----------------------------------------------------------------
 

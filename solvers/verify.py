@@ -93,7 +93,8 @@ from solvers.staged_layout import BufferQP
 __all__ = [
     "EPS_REL_FLOOR", "FAIL", "GAP", "INACCURATE", "LOOSE", "N_MEASURES", "NONFINITE", "PASS",
     "R_D", "R_P", "S_D", "S_F", "S_P", "SAFETY", "Y_1", "checked", "checked_status", "convex",
-    "measure_buffer", "measure_packed", "measure_qp", "measure_staged", "measures", "run_staged",
+    "measure_buffer", "measure_packed", "measure_qp", "measure_staged", "measures", "packed_measure_args",
+    "run_staged",
 ]  # fmt: skip
 
 CONVEXITY_RTOL = 1e-9
@@ -309,6 +310,14 @@ def _packed(views: dict[str, np.ndarray], y: np.ndarray, eps: tuple[float, float
         off[i] = (f.__array_interface__["data"][0] - start) // 8
         shp[i, : f.ndim] = f.shape
     return (buf, off, shp, y, *eps, np.empty(N_MEASURES))
+
+
+def packed_measure_args(views: dict[str, np.ndarray], y: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(off, shp)`` of :func:`measure_packed` for a solver's stage arrays ``views`` (all
+    views of one buffer) and multipliers ``y``, for a compiled caller of the check that
+    :func:`run_staged` makes; ``None`` when the arrays are not one buffer's views."""
+    packed = _packed(views, y, (0.0, 0.0))
+    return None if packed is None else (packed[1], packed[2])
 
 
 def _staged_args(

@@ -25,6 +25,7 @@ from mhe_drive.estimators.base import Measurement
 
 #: the estimators with a compiled step, by the loop kernel that runs them
 AF_OBSERVER = "af-observer"
+MHE = "mhe"
 
 
 @dataclass(frozen=True)
@@ -51,9 +52,10 @@ class CompiledStep:
     Attributes
     ----------
     kind : str
-        Which compiled step (:data:`AF_OBSERVER`).
-    arrays : tuple of numpy arrays
-        The estimator's state and parameters in the order its kernel takes them.
+        Which compiled step (:data:`AF_OBSERVER`, :data:`MHE`).
+    arrays : tuple
+        The estimator's state and parameters in the order its kernel takes them: numpy
+        arrays, or named tuples of arrays and scalars.
     flags : tuple
         Its scalar switches (bools, ints, floats).
     check_first : callable or None
@@ -65,7 +67,7 @@ class CompiledStep:
     """
 
     kind: str
-    arrays: tuple[np.ndarray, ...]
+    arrays: tuple[Any, ...]
     flags: tuple[Any, ...] = ()
     check_first: Callable[[Measurement], None] | None = None
     hooks: tuple[Callable[[CompiledOutputs], None], ...] = field(default_factory=tuple)

@@ -70,6 +70,7 @@ from formulations.mhe import MHEWindow, restage_at_speed
 from formulations.mhe_activity import ConstraintActivity
 from formulations.mhe_parameters import NX
 from mhe_drive.drive.parameters import MotorParameters
+from mhe_drive.estimators import mhe_compiled
 from mhe_drive.estimators._common import (
     check_motor_and_Ts,
     check_phase_count,
@@ -79,6 +80,7 @@ from mhe_drive.estimators._common import (
     short_circuit_current,
 )
 from mhe_drive.estimators.base import Estimate, Measurement
+from mhe_drive.estimators.compiled import CompiledStep
 from mhe_drive.estimators.mhe_config import (
     ABSURD,
     MAX_ITER,
@@ -122,6 +124,12 @@ __all__ = [
 #: ``FLIP``, ``LOST``: a non-finite output or a current state beyond its limit
 DIVERGED = 8
 
+#: positions in the estimator's scalar state (``MHEEstimator._s``): samples since the reset,
+#: the flying start running, the solver set up for this start, the model speed of the newest
+#: transition [rad/s], the flying start's last angle [rad]
+S_K, S_ACQUIRING, S_SET_UP, S_OMEGA_MODEL, S_THETA_ACQ = range(5)
+N_SCALARS = 5
+
 
 @numba.njit(cache=True)
 def _finish_step(
@@ -156,6 +164,16 @@ def _finish_step(
     if not (finite and abs(x_T[0]) <= x_limit and abs(x_T[1]) <= x_limit):
         bits |= DIVERGED
     return theta, omega, omega_model, bits
+
+
+@numba.njit(cache=True)
+def predict(F: np.ndarray, c: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The model prediction ``F x + c`` (a new vector), as loops: a failed solve's estimate."""
+    out = c.copy()
+    for i in range(F.shape[0]):
+        for j in range(F.shape[1]):
+            out[i] += F[i, j] * x[j]
+    return out
 
 
 #: code of :func:`_readings` beyond those of :func:`~mhe_drive.estimators.pll.sensed_currents`
@@ -228,7 +246,16 @@ class MHEEstimator:
         self.v_limit = ABSURD * motor.psi_f / self.Ts
         self.x_limit = ABSURD * max(float(np.max(np.abs(self.bounds.x_ub))) if cfg.constrained else 0.0,
                                     short_circuit_current(motor))  # fmt: skip
-        self._theta_acq = 0.0
+        #: the scalar state a compiled step shares (:data:`S_K` ...), updated in place
+        self._s = np.zeros(N_SCALARS)
+        # the transitions T-1 -> T (window's, plant's), the input u_T, the inputs of the
+        # window's transitions and the estimate x_T: arrays kept for the estimator's life
+        self._F = np.eye(NX)
+        self._c = np.zeros(NX)
+        self._A_plant = np.eye(NX)
+        self._b_plant = np.zeros(NX)
+        self._u_win = np.zeros((cfg.N, 2))
+        self._x = np.zeros(NX)
         self._single = cfg.pll_error == "single"
         self._integrator_speed = cfg.model_speed == "integrator"
         self._plant = cfg.arrival_model == "plant"
@@ -236,6 +263,24 @@ class MHEEstimator:
         #: below this speed [rad/s] neither the pi correction nor re-acquisition acts
         self.omega_low = 10.0 * motor.R / motor.L_q
         self.reset()
+
+    @property
+    def k(self) -> int:
+        """Samples processed since the last reset."""
+        return int(self._s[S_K])
+
+    @k.setter
+    def k(self, value: int) -> None:
+        self._s[S_K] = value
+
+    @property
+    def acquiring(self) -> bool:
+        """Whether the flying start (or a re-acquisition) is running."""
+        return bool(self._s[S_ACQUIRING])
+
+    @acquiring.setter
+    def acquiring(self, value: bool) -> None:
+        self._s[S_ACQUIRING] = bool(value)
 
     # -- protocol ------------------------------------------------------------------------
 
@@ -254,15 +299,15 @@ class MHEEstimator:
         """The window, the Q-PLL and the transitions started from ``x0`` at the next sample."""
         self.window.reset(x0)
         self.pll.reset(theta0, omega0)
-        self._F = np.eye(NX)
-        self._c = np.zeros(NX)
-        self._A_plant = np.eye(NX)
-        self._b_plant = np.zeros(NX)
+        self._F[:] = np.eye(NX)
+        self._c[:] = 0.0
+        self._A_plant[:] = np.eye(NX)
+        self._b_plant[:] = 0.0
         # inputs u_{T-N..T-1} of the window's transitions and the speed of the newest one
-        self._u_win = np.zeros((self.config.N, 2))
-        self._omega_model = omega0
-        self._x = x0.copy()
-        self._set_up = False
+        self._u_win[:] = 0.0
+        self._s[S_OMEGA_MODEL] = omega0
+        self._x[:] = x0
+        self._s[S_SET_UP] = 0.0
 
     def step(self, meas: Measurement) -> Estimate:
         """Process sample ``k`` (see the module docstring) and return the estimate at ``t_k``."""
@@ -290,6 +335,11 @@ class MHEEstimator:
             return replace(est, ok=False)
         return est
 
+    def compiled_step(self) -> CompiledStep | None:
+        """The step over this estimator's arrays for a compiled sample loop
+        (:mod:`mhe_drive.estimators.mhe_compiled`); ``None`` for the options it does not cover."""
+        return mhe_compiled.compiled_step(self)
+
     def _diverged(self) -> Estimate:
         """Re-initialize after a non-finite or exploding state or input: to the flying start with
         ``acquisition``, else at the last angle and speed; a flagged sample with ``reset``."""
@@ -309,14 +359,14 @@ class MHEEstimator:
         fit, m = self.fit, self.motor
         self.k += 1
         if not valid:
-            return Estimate(theta=self._theta_acq, omega=fit.omega, i_ab=self._x[:2].copy(),
+            return Estimate(theta=float(self._s[S_THETA_ACQ]), omega=fit.omega, i_ab=self._x[:2].copy(),
                             info={"full": False, "locked": False, "acquiring": True})  # fmt: skip
         lam = fit.update(y, np.asarray(meas.v_ab_prev, dtype=float))
         theta = math.atan2(float(lam[1]), float(lam[0]))
         omega = fit.omega
-        self._theta_acq = theta
+        self._s[S_THETA_ACQ] = theta
         i_d = float(y[0]) * math.cos(theta) + float(y[1]) * math.sin(theta)
-        self._x = np.concatenate((y, lam / m.L_q))
+        self._x[:] = np.concatenate((y, lam / m.L_q))
         if fit.done(m.psi_f + (m.L_d - m.L_q) * i_d):
             omega = fit.arc_speed()
             step = self.Ts * omega
@@ -341,8 +391,8 @@ class MHEEstimator:
         if cfg.window_speed == "latest" and win.full:
             m = self.motor
             restage_at_speed(
-                self._omega_model, m.R, m.L_q, self.Ts, cfg.terms, cfg.kappa, cfg.zeta, self._omega_c,
-                self._u_win, win.y_win, win.valid_win, win.A, win.c,
+                float(self._s[S_OMEGA_MODEL]), m.R, m.L_q, self.Ts, cfg.terms, cfg.kappa, cfg.zeta,
+                self._omega_c, self._u_win, win.y_win, win.valid_win, win.A, win.c,
             )  # fmt: skip
         ok = True
         solve_time = 0.0
@@ -358,13 +408,13 @@ class MHEEstimator:
                 if activity is not None:
                     info["activity"] = activity
             else:
-                x_T = self._F @ self._x + self._c  # F, c still hold the step T-1 -> T
+                x_T = predict(self._F, self._c, self._x)  # F, c still hold the step T-1 -> T
                 win.record_solution(None)
         else:
             x_T = win.x_filt.copy()
-        self._x = x_T
+        self._x[:] = x_T
         m, pll, mon = self.motor, self.pll, self.monitor
-        theta, omega, self._omega_model, bits = _finish_step(
+        theta, omega, self._s[S_OMEGA_MODEL], bits = _finish_step(
             x_T, pll.state, pll.K_p, pll.K_i, self.Ts, self._single,
             np.asarray(meas.v_ab, dtype=float), float(cfg.inverter_dv), float(cfg.inverter_band),
             m.R, m.L_q, cfg.terms, cfg.kappa, cfg.zeta, self._omega_c, y, valid, self._F, self._c, self._u,
@@ -397,9 +447,9 @@ class MHEEstimator:
     def _solve(self) -> tuple[np.ndarray, SolveStatus, int, float, ConstraintActivity | None]:
         win, solver = self.window, self.solver
         win.set_flux_halfplanes(self._F, self._c, self._x)  # F, c: the step T-1 -> T
-        if not self._set_up:
+        if not self._s[S_SET_UP]:
             solver.setup(win.staged())
-            self._set_up = True
+            self._s[S_SET_UP] = 1.0
         else:
             solver.update_stages(**self._changed)
         activity = None

@@ -130,12 +130,14 @@ class QuadraturePLL:
         self.error = error
         self.K_p = math.sqrt(2.0) * w_b
         self.K_i = w_b * w_b
+        #: ``[th, omega_I, omega]``: the next angle, the speed integrator, the last speed (kept
+        #: for the PLL's life: a compiled step shares it)
+        self.state = np.zeros(3)
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Start at angle ``theta0`` [rad] and speed ``omega0`` [rad/s]."""
-        #: ``[th, omega_I, omega]``: the next angle, the speed integrator, the last speed
-        self.state = np.array([float(theta0), float(omega0), float(omega0)])
+        self.state[:] = (float(theta0), float(omega0), float(omega0))
 
     @property
     def theta(self) -> float:

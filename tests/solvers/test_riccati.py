@@ -221,6 +221,21 @@ def test_fast_path_equals_solve(method: str) -> None:
         assert full.problem.n == p.n and np.array_equal(full.problem.x_ub, p.x_ub)
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_setup_after_update_stages_solves_the_new_window(method: str) -> None:
+    """``setup`` of a solver whose buffers were updated stage-wise takes the window it is
+    given (not the buffers read back)."""
+    windows = sequence(np.random.default_rng(8), 5, 3)
+    s = RiccatiKKTSolver(settings(method))
+    s.setup(windows[0])
+    s.update_stages(q=windows[1].q, c=windows[1].c)
+    s.solve_fast()
+    s.setup(windows[2])
+    res = s.solve_fast()
+    x, _ = windows[2].split(solve(windows[2], "clarabel", TIGHT).x)
+    assert res.status is SolveStatus.SOLVED and rel_x(res.x, x) <= 1e-6
+
+
 def test_fast_path_initial_guess_and_active_set() -> None:
     p = window(np.random.default_rng(6), 5)
     s = RiccatiKKTSolver(settings("active-set"))
