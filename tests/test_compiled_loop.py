@@ -15,6 +15,7 @@ from mhe_drive.compiled_loop import python_loop
 from mhe_drive.drive.events import EstimateOffset, Feedback, FeedbackSwitch, SensorLoss
 from mhe_drive.drive.profiles import get_profile
 from mhe_drive.drive.sets import drive_parameters
+from mhe_drive.estimators.base import Measurement
 from mhe_drive.estimators.compiled import compiled_step
 from mhe_drive.estimators.registry import make_estimator
 from mhe_drive.experiments.cases import is_timing_metric
@@ -128,3 +129,101 @@ def test_the_table_ii_study_quick_form_gives_the_python_loop_table() -> None:
     assert sorted(compiled) == sorted(python) and len(python) > 60
     for key, value in python.items():
         assert compiled[key] == value or (math.isnan(value) and math.isnan(compiled[key])), key
+
+
+# -- the mhe estimator ----------------------------------------------------------------------
+
+#: paper 001's sweep variant (experiments/paper001_horizon_sweep.toml)
+PAPER001 = {"solver": "kkt-riccati", "prior": "window", "arrival_model": "window", "window_speed": "sample"}
+MHE_CONFIGS = {
+    "paper001 N=5": {**PAPER001, "N": 5},
+    "paper001 N=1": {**PAPER001, "N": 1},
+    "defaults": {},
+    "plant arrival, latest speeds, kalman prior": {
+        "N": 3,
+        "arrival_model": "plant",
+        "window_speed": "latest",
+        "prior": "kalman",
+    },  # fmt: skip
+    "flux lower bound, residual bound, pll speed": {
+        "N": 4,
+        "psi_min": 20.0,
+        "v_max": 0.5,
+        "model_speed": "pll",
+    },  # fmt: skip
+    "interior point, single error": {
+        "N": 2,
+        "pll_error": "single",
+        "solver_settings": {"options": {"method": "ipm"}},
+    },  # fmt: skip
+}
+
+
+def mhe(drive, **options):
+    opts = dict(pll_bandwidth=20.0, acquisition=False, inverter_dv=drive.inverter.dv,
+                inverter_band=drive.inverter.i_band)  # fmt: skip
+    return make_estimator("mhe", drive.motor, drive.Ts, **{**opts, **options})
+
+
+def assert_same_mhe_run(a: SimulationResult, b: SimulationResult) -> None:
+    """:func:`assert_same_run` but for the solve times (each loop's own clock)."""
+    assert a.solve_time.shape == b.solve_time.shape and np.all(b.solve_time >= 0.0)
+    fields = {f.name: getattr(b, f.name) for f in dataclasses.fields(b)}
+    assert_same_run(a, dataclasses.replace(b, **{**fields, "solve_time": a.solve_time}))
+
+
+@pytest.mark.parametrize("label", list(MHE_CONFIGS))
+def test_the_compiled_mhe_loop_gives_the_python_loop_with_events(drive, monkeypatch, label) -> None:
+    options = MHE_CONFIGS[label]
+    reference = _run(drive, mhe(drive, **options), python=True, events=EVENTS)
+
+    def no_python_loop(*args, **kwargs):
+        raise AssertionError("the Python loop ran")
+
+    monkeypatch.setattr(simulate_module, "_run_estimator", no_python_loop)
+    compiled = _run(drive, mhe(drive, **options), python=False, events=EVENTS)
+    assert_same_mhe_run(reference, compiled)
+    # the window was solved (iterations), the resets restarted it (the window not full)
+    assert compiled.iterations.max() >= 1 and np.isnan(compiled.i_ab_hat).sum() == 0
+    k_reset = int(round(0.03 / drive.Ts))
+    assert compiled.info["full"][k_reset] == 0.0 and compiled.info["full"][k_reset - 1] == 1.0
+
+
+def test_the_compiled_mhe_loop_feeds_back_its_currents_and_resets_after_a_divergence(drive) -> None:
+    """Estimated currents in the feedback; a voltage beyond the absurd limit re-initializes
+    the estimator on both paths alike (a ``reset`` sample)."""
+    fb = Feedback(position="estimator", current="estimator")
+    events = (FeedbackSwitch(0.01, fb), FeedbackSwitch(0.04, Feedback.SENSORS))
+    est_py, est_c = mhe(drive, N=2), mhe(drive, N=2)
+    est_py.v_limit = est_c.v_limit = 25.0  # [V]: the peaks of the command (about 25.3 V) exceed it
+    reference = _run(drive, est_py, python=True, duration=0.05, events=events)
+    compiled = _run(drive, est_c, python=False, duration=0.05, events=events)
+    assert_same_mhe_run(reference, compiled)
+    assert compiled.fb_current_estimated.any() and np.nansum(compiled.info["reset"]) >= 1
+
+
+def test_the_mhe_ends_where_the_python_loop_leaves_it(drive) -> None:
+    est_py, est_c = mhe(drive, N=3), mhe(drive, N=3)
+    _run(drive, est_py, python=True, duration=0.02)
+    _run(drive, est_c, python=False, duration=0.02)
+    w_py, e_py, _, s_py = compiled_step(est_py).arrays
+    w_c, e_c, _, s_c = compiled_step(est_c).arrays
+    scratch = ("y", "x_T")  # work arrays of the step, not state
+    for name in (*w_py._fields, *(f for f in e_py._fields if f not in scratch)):
+        a = getattr(w_py, name) if name in w_py._fields else getattr(e_py, name)
+        b = getattr(w_c, name) if name in w_c._fields else getattr(e_c, name)
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    np.testing.assert_array_equal(s_py.x, s_c.x)
+    np.testing.assert_array_equal(s_py.state, s_c.state)
+    # and the Python step continues from there alike
+    m = Measurement(k=0, t=0.0, Ts=drive.Ts, i_abc=np.array([1.0, -0.5, -0.5]), v_ab_prev=np.zeros(2),
+                    v_ab=np.array([3.0, 1.0]))  # fmt: skip
+    a, b = est_py.step(m), est_c.step(m)
+    assert (a.theta, a.omega, a.iterations) == (b.theta, b.omega, b.iterations) and a.iterations >= 1
+
+
+def test_mhe_options_the_kernel_lacks_take_the_python_loop(drive) -> None:
+    assert compiled_step(mhe(drive)) is not None
+    assert compiled_step(mhe(drive, acquisition=True)) is None
+    assert compiled_step(mhe(drive, activity=True)) is None
+    assert compiled_step(mhe(drive, solver="kkt")) is None
