@@ -109,7 +109,7 @@ def mhe_reset(w, e, p, theta0, omega0) -> None:
     s[S_K] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _diverged(w, e, p) -> tuple[float, float]:
     """``MHEEstimator._diverged`` without acquisition: restart at the PLL's last angle and
     integrator speed (0 where not finite), the sample count kept; returns them."""
@@ -124,7 +124,7 @@ def _diverged(w, e, p) -> tuple[float, float]:
     return theta, omega
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _advance(w, e, p, y, valid) -> None:
     """:meth:`formulations.mhe.MHEWindow.advance` (and the restaging of ``window_speed =
     "latest"``) on the window's arrays."""
@@ -146,7 +146,7 @@ def _advance(w, e, p, y, valid) -> None:
         )  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _load(w, e, p, sol) -> None:
     """``MHEEstimator._solve`` before the solve: the flux half-planes, then the solver set up
     (the first full window of a start) or the stage arrays that change loaded."""
@@ -174,7 +174,7 @@ def _load(w, e, p, sol) -> None:
     )  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _solve(w, e, p, sol, x_T) -> tuple[bool, int, int]:
     """The window solved, ``x_T`` its newest state or, after a failed solve, the model
     prediction ``F x + c``; returns ``(ok, iterations, cycles of the solve)``."""
@@ -198,7 +198,7 @@ def _solve(w, e, p, sol, x_T) -> tuple[bool, int, int]:
     return ok, iters, c1 - c0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, out) -> None:
     """:meth:`~mhe_drive.estimators.mhe.MHEEstimator.step` while tracking: the estimate of
     this sample into ``out`` (a row of ``est``, columns of the module docstring but the

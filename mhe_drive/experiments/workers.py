@@ -44,6 +44,7 @@ WARM_ESTIMATORS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("af-observer", {}),
     ("af-observer", {"acquisition": False}),  # the compiled loop
     ("mhe", {"N": 2, "solver": "kkt-riccati"}),
+    ("mhe", {"N": 2, "solver": "kkt-riccati", "acquisition": False}),  # the compiled loop
 )
 #: The samples of a warm-up run (enough for every kernel of the loop to be called once).
 WARM_SAMPLES = 4

@@ -30,9 +30,11 @@ CHECK_FAILED = 7
 HAVE_ITERATE, NON_CONVEX_P = 0, 1
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+#: the small steps, inlined into their caller (no call with a dozen array arguments)
+_inline = njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
-@_jit
+@_inline
 def status_ok(code: int) -> bool:
     """Whether a status code is ``SOLVED`` or ``SOLVED_INACCURATE``."""
     return code == SOLVED or code == SOLVED_INACCURATE
@@ -64,7 +66,7 @@ def setup_window(
     state[NON_CONVEX_P] = 0.0 if convex else 1.0
 
 
-@_jit
+@_inline
 def _run(
     buf, off, N, nx, nw, nc, tol, max_iter, margin, active_set, passes, cap, act, y, iw, fw, slacks, warm,
     state,
@@ -92,7 +94,7 @@ def _run(
     return code, iters + more
 
 
-@_jit
+@_inline
 def solve_window(
     buf, off, N, nx, nw, nc, tol, max_iter, margin, active_set, passes, cap, act, y, iw, fw, slacks,
     warm_start, measure, state,
