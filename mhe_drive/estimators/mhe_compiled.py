@@ -5,7 +5,7 @@ arrays :func:`mhe_drive._mhe_loop_kernels.run_mhe_loop` takes.
 (views, updated in place by the kernel: the window's stage arrays and Kalman filter, the
 transitions, the Q-PLL, the lock monitor, the scalar state) into :class:`WindowArrays`,
 :class:`StepArrays`, the constants :class:`StepParameters` and ``kkt-riccati``'s
-:class:`~solvers.kkt.riccati.FastArrays`; after the run a hook hands the solver its scalar
+:class:`~solvers.kkt._riccati_fast_kernels.FastArrays`; after the run a hook hands the solver its scalar
 state back. The compiled step covers the configurations on ``kkt-riccati`` without
 ``activity`` and without ``acquisition``; for the others it is ``None`` and the Python
 :meth:`~mhe_drive.estimators.mhe.MHEEstimator.step` runs.
@@ -21,6 +21,7 @@ from mhe_drive.estimators._common import check_phase_count
 from mhe_drive.estimators.base import Measurement
 from mhe_drive.estimators.compiled import MHE, CompiledOutputs, CompiledStep
 from solvers import verify
+from solvers.errors import SolverUsageError
 from solvers.kkt.riccati import RiccatiKKTSolver
 
 if TYPE_CHECKING:
@@ -151,9 +152,11 @@ def compiled_step(est: MHEEstimator) -> CompiledStep | None:
     solver = est.solver
     if not isinstance(solver, RiccatiKKTSolver) or cfg.activity or cfg.acquisition or est.acquiring:
         return None
-    if not solver.is_set_up:
-        solver.setup(est.window.staged())  # allocates the buffers; set up again at the first full window
-    sol = solver.fast_arrays()
+    try:
+        sol = solver.fast_arrays()
+    except SolverUsageError:  # not set up: allocate the buffers (set up again at the first full window)
+        solver.setup(est.window.staged())
+        sol = solver.fast_arrays()
     e = StepArrays(
         est._s, est._F, est._c, est._A_plant, est._b_plant, est._u, est._u_win, est._x, est.pll.state,
         est.monitor.state, est.monitor.par, est._lam_nom, np.empty(2), np.empty(4),

@@ -8,7 +8,8 @@ convexity of ``P`` decided); :func:`solve_window` is
 rule, the active-set method with its interior-point fallback, the interior point's cold
 retry, the multipliers of an interior-point answer, and the layer's check of the answer
 (:func:`solvers.verify.run_staged`, :func:`~solvers._verify_kernels.measure_packed`), so
-that the status codes (:data:`solvers.kkt.riccati.FAST_STATUS`) are those of the Python path.
+that the status codes (those of :mod:`solvers.kkt._dense_kernels`, :data:`NON_CONVEX`,
+:data:`CHECK_FAILED`) are the Python path's statuses.
 
 The solver's scalar state is an array ``state = [have_iterate, non_convex]`` (1.0 / 0.0)
 that :meth:`~solvers.kkt.riccati.RiccatiKKTSolver.fast_arrays` hands out and
@@ -17,6 +18,9 @@ that :meth:`~solvers.kkt.riccati.RiccatiKKTSolver.fast_arrays` hands out and
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import numpy as np
 from numba import njit
 
 from solvers._verify_kernels import INACCURATE, NONFINITE, PASS, blocks_positive_definite, measure_packed
@@ -28,6 +32,36 @@ NON_CONVEX = 6
 CHECK_FAILED = 7
 #: positions in the solver's scalar state
 HAVE_ITERATE, NON_CONVEX_P = 0, 1
+
+
+class FastArrays(NamedTuple):
+    """What :meth:`RiccatiKKTSolver.fast_arrays` returns: the solver's buffer and layout
+    ``off``, dimensions ``(N, nx, nw, nc)``, active set, bound multipliers, work arrays and
+    the int work array as allocated, the slack views ``(zx, zw, sx, sw)``, the check's
+    ``(off, shp, out)``, the primal view ``x (N+1, nx)``, the scalar state, and the settings:
+    ``(eps_abs, eps_rel)``, the interior point's iteration cap, the warm-start margin,
+    whether the active-set method runs, its passes, its cap on held rows, warm start."""
+
+    buf: np.ndarray
+    off: np.ndarray
+    dims: tuple[int, int, int, int]
+    act: np.ndarray
+    y: np.ndarray
+    iw: np.ndarray
+    fw: np.ndarray
+    iw0: np.ndarray
+    slacks: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    measure: tuple[np.ndarray, np.ndarray, np.ndarray]
+    x: np.ndarray
+    state: np.ndarray
+    tol: tuple[float, float]
+    max_iter: int
+    margin: float
+    active_set: bool
+    passes: int
+    cap: int
+    warm_start: bool
+
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 #: the small steps, inlined into their caller (no call with a dozen array arguments)

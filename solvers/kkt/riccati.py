@@ -53,8 +53,8 @@ import numpy as np
 from solvers import verify
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidProblemError, InvalidSettingsError, SolverUsageError
-from solvers.kkt import _riccati_fast_kernels as FK
 from solvers.kkt import _riccati_kernels as K
+from solvers.kkt._riccati_fast_kernels import FastArrays
 from solvers.kkt.dense import STATUS
 from solvers.problem import QP, StagedQP
 from solvers.settings import KKT_MAX_ITER, SolverSettings
@@ -94,39 +94,6 @@ class StagedResult(NamedTuple):
     y_x: np.ndarray
     y_w: np.ndarray
     y_d: np.ndarray
-
-
-class FastArrays(NamedTuple):
-    """What :meth:`RiccatiKKTSolver.fast_arrays` returns: the solver's buffer and layout
-    ``off``, dimensions ``(N, nx, nw, nc)``, active set, bound multipliers, work arrays and
-    the int work array as allocated, the slack views ``(zx, zw, sx, sw)``, the check's
-    ``(off, shp, out)``, the primal view ``x (N+1, nx)``, the scalar state, and the settings:
-    ``(eps_abs, eps_rel)``, the interior point's iteration cap, the warm-start margin,
-    whether the active-set method runs, its passes, its cap on held rows, warm start."""
-
-    buf: np.ndarray
-    off: np.ndarray
-    dims: tuple[int, int, int, int]
-    act: np.ndarray
-    y: np.ndarray
-    iw: np.ndarray
-    fw: np.ndarray
-    iw0: np.ndarray
-    slacks: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-    measure: tuple[np.ndarray, np.ndarray, np.ndarray]
-    x: np.ndarray
-    state: np.ndarray
-    tol: tuple[float, float]
-    max_iter: int
-    margin: float
-    active_set: bool
-    passes: int
-    cap: int
-    warm_start: bool
-
-
-#: the status of each code of :mod:`solvers.kkt._riccati_fast_kernels`
-FAST_STATUS = {**STATUS, FK.NON_CONVEX: SolveStatus.NON_CONVEX, FK.CHECK_FAILED: SolveStatus.CHECK_FAILED}
 
 
 class RiccatiKKTSolver(BaseSolver):
@@ -338,29 +305,20 @@ class RiccatiKKTSolver(BaseSolver):
             raise InvalidProblemError(f"steps must be an int >= 0, got {steps!r}")
         K.shift_active(self._act, *self._dims, steps)
 
-    @property
-    def is_set_up(self) -> bool:
-        """Whether :meth:`setup` has allocated the buffers."""
-        return self._dims is not None
-
     def fast_arrays(self) -> FastArrays:
-        """The solver's own arrays for a compiled caller of :func:`~solvers.kkt._riccati_fast_kernels.
-        solve_window` (module :mod:`solvers.kkt._riccati_fast_kernels`); the solver must be set
-        up. After the compiled calls, :meth:`adopt_fast_state` takes back its scalar state."""
-        if self._dims is None:
+        """The solver's own arrays for compiled callers of :mod:`solvers.kkt._riccati_fast_kernels`
+        (set up first); :meth:`adopt_fast_state` takes back the scalar state after them."""
+        measure = None if self._dims is None else verify.packed_measure_args(self._v, self._y)
+        if self._dims is None or measure is None:
             raise SolverUsageError(f"{self.name}: call setup(problem) before fast_arrays")
-        measure = verify.packed_measure_args(self._v, self._y)
-        if measure is None:  # pragma: no cover - the views are the buffer's by construction
-            raise SolverUsageError(f"{self.name}: the stage arrays are not views of one buffer")
-        v = self._v
-        st = self.settings
-        iw0 = K.active_set_work(*self._dims, self._cap if self._active_set else 0)[0]
-        state = np.array([float(self._have_iterate), float(self._non_convex)])
+        v, st = self._v, self.settings
         return FastArrays(
-            self._buf, self._off, self._dims, self._act, self._y, self._iw, self._fw, iw0,
+            self._buf, self._off, self._dims, self._act, self._y, self._iw, self._fw,
+            K.active_set_work(*self._dims, self._cap if self._active_set else 0)[0],
             (v["zx"], v["zw"], v["sx"], v["sw"]), (measure[0], measure[1], np.empty(verify.N_MEASURES)),
-            v["x"], state, (float(st.eps_abs), float(st.eps_rel)), self._args[2], self._margin,
-            self._active_set, ACTIVE_SET_PASSES, self._cap, bool(st.warm_start),
+            v["x"], np.array([float(self._have_iterate), float(self._non_convex)]),
+            (float(st.eps_abs), float(st.eps_rel)), self._args[2], self._margin, self._active_set,
+            ACTIVE_SET_PASSES, self._cap, bool(st.warm_start),
         )  # fmt: skip
 
     def adopt_fast_state(self, state: np.ndarray) -> None:
