@@ -54,6 +54,7 @@ from solvers import verify
 from solvers.base import BaseSolver, RawResult
 from solvers.errors import InvalidProblemError, InvalidSettingsError, SolverUsageError
 from solvers.kkt import _riccati_kernels as K
+from solvers.kkt._riccati_fast_kernels import FastArrays
 from solvers.kkt.dense import STATUS
 from solvers.problem import QP, StagedQP
 from solvers.settings import KKT_MAX_ITER, SolverSettings
@@ -149,8 +150,10 @@ class RiccatiKKTSolver(BaseSolver):
 
     def setup(self, problem: QP | StagedQP) -> None:
         """Set up for a ``StagedQP`` (a plain ``QP`` raises ``TypeError``); compiles the kernels."""
-        super().setup(_require_staged(problem, "setup"))
+        # before the base class's setup: its _setup reads ``problem``, which must be the new
+        # window, not the buffers of the last update_stages read back
         self._stale = False
+        super().setup(_require_staged(problem, "setup"))
 
     def update_problem(self, problem: QP | StagedQP) -> None:
         """Replace the window by one of the same dimensions (``N, nx, nw, nc``)."""
@@ -301,6 +304,31 @@ class RiccatiKKTSolver(BaseSolver):
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise InvalidProblemError(f"steps must be an int >= 0, got {steps!r}")
         K.shift_active(self._act, *self._dims, steps)
+
+    def fast_arrays(self) -> FastArrays:
+        """The solver's own arrays for compiled callers of :mod:`solvers.kkt._riccati_fast_kernels`
+        (set up first); :meth:`adopt_fast_state` takes back the scalar state after them."""
+        measure = None if self._dims is None else verify.packed_measure_args(self._v, self._y)
+        if self._dims is None or measure is None:
+            raise SolverUsageError(f"{self.name}: call setup(problem) before fast_arrays")
+        v, st = self._v, self.settings
+        return FastArrays(
+            self._buf, self._off, self._dims, self._act, self._y, self._iw, self._fw,
+            K.active_set_work(*self._dims, self._cap if self._active_set else 0)[0],
+            (v["zx"], v["zw"], v["sx"], v["sw"]), (measure[0], measure[1], np.empty(verify.N_MEASURES)),
+            v["x"], np.array([float(self._have_iterate), float(self._non_convex)]),
+            (float(st.eps_abs), float(st.eps_rel)), self._args[2], self._margin, self._active_set,
+            ACTIVE_SET_PASSES, self._cap, bool(st.warm_start),
+        )  # fmt: skip
+
+    def adopt_fast_state(self, state: np.ndarray) -> None:
+        """Take back the scalar state ``[have_iterate, non_convex]`` of compiled calls on
+        :meth:`fast_arrays`; the buffers hold their window (read back on the next access
+        of :attr:`problem`)."""
+        self._have_iterate = bool(state[0])
+        self._non_convex = bool(state[1])
+        self._guess = False
+        self._stale = True
 
     @property
     def active_set(self) -> np.ndarray:
