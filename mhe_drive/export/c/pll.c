@@ -200,18 +200,21 @@ static void fit_update(fit_t *f, const real i_ab_r[2], const real v_prev_r[2], r
     q_r[1] = (real)q[1];
 }
 
-/* The mean rotation rate [rad/s] about the newest centre over the last FIT_N_MIN samples. */
+/* The mean rotation rate [rad/s] about the newest centre over the last FIT_N_MIN samples.
+ * The turns are taken in the library's precision: in double they are the Python code's, and
+ * in single precision the hand-over sample does not pay FIT_N_MIN arctangents in software
+ * double (on a Cortex-M4F some 2,000 instructions each). */
 static real fit_arc_speed(const fit_t *f) {
     long m = f->n < FIT_N_MIN ? f->n : FIT_N_MIN, j;
-    freal turn = F(0.0);
+    real turn = R(0.0);
     if (m <= 1) return (real)f->omega;
     for (j = f->n - m + 1; j < f->n; ++j) {
         const freal *a = f->history[j % FIT_N_MIN], *b = f->history[(j + 1) % FIT_N_MIN];
-        freal a0 = a[0] - f->center[0], a1 = a[1] - f->center[1];
-        freal b0 = b[0] - f->center[0], b1 = b[1] - f->center[1];
-        turn += F_ATAN2(a0 * b1 - a1 * b0, a0 * b0 + a1 * b1);
+        real a0 = (real)(a[0] - f->center[0]), a1 = (real)(a[1] - f->center[1]);
+        real b0 = (real)(b[0] - f->center[0]), b1 = (real)(b[1] - f->center[1]);
+        turn += R_ATAN2(a0 * b1 - a1 * b0, a0 * b0 + a1 * b1);
     }
-    return (real)(turn / ((freal)(m - 1) * FIT_TS));
+    return turn / ((real)(m - 1) * (real)FIT_TS);
 }
 
 /* Whether the fit can be trusted: the arc spans enough and the radius is the nominal one. */
