@@ -12,7 +12,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from mhe_drive._loop_kernels import af_step, cycles
+from mhe_drive._loop_kernels import E_THETA, af_step, cycles
+from mhe_drive._mhe_loop_kernels import mhe_step
 
 
 @numba.njit(cache=False)
@@ -29,4 +30,25 @@ def time_af_steps(i_abc, v_prev, st, par, pll_state, mon, mon_par, single, theta
         th, _, _ = af_step(i_k, v_k, st, par, pll_state, mon, mon_par, single)
         c1 = cycles()
         theta[k] = th
+        counts[k] = c1 - c0
+
+
+@numba.njit(cache=False)
+def time_mhe_steps(i_abc, v_prev, v_ab, w, e, p, sol, theta, counts) -> None:
+    """:func:`~mhe_drive._mhe_loop_kernels.mhe_step` over the rows of ``i_abc (n, 3)``,
+    ``v_prev (n, 2)`` and ``v_ab (n, 2)`` on the estimator's arrays (its compiled step's
+    ``w, e, p, sol``); writes each angle into ``theta`` and each step's cycle count into
+    ``counts``."""
+    i_k = np.empty(3)
+    vp_k = np.empty(2)
+    v_k = np.empty(2)
+    out = np.zeros(16)
+    for k in range(i_abc.shape[0]):
+        i_k[:] = i_abc[k]
+        vp_k[:] = v_prev[k]
+        v_k[:] = v_ab[k]
+        c0 = cycles()
+        mhe_step(i_k, vp_k, v_k, w, e, p, sol, out)
+        c1 = cycles()
+        theta[k] = out[E_THETA]
         counts[k] = c1 - c0

@@ -49,14 +49,14 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from benchmarks._export_kernels import time_af_steps  # noqa: E402
+from benchmarks._export_kernels import time_af_steps, time_mhe_steps  # noqa: E402
 from benchmarks.m4 import firmware  # noqa: E402
 from mhe_drive._loop_kernels import read_cycles  # noqa: E402
 from mhe_drive.drive.parameters import MotorParameters  # noqa: E402
 from mhe_drive.drive.profiles import get_profile  # noqa: E402
 from mhe_drive.drive.sets import drive_parameters  # noqa: E402
 from mhe_drive.errors import MheDriveError  # noqa: E402
-from mhe_drive.estimators.compiled import AF_OBSERVER, compiled_step  # noqa: E402
+from mhe_drive.estimators.compiled import AF_OBSERVER, MHE, CompiledOutputs, compiled_step  # noqa: E402
 from mhe_drive.estimators.registry import estimator_entry, make_estimator  # noqa: E402
 from mhe_drive.export import EXPORTERS, CLibrary, export_estimator  # noqa: E402
 from mhe_drive.export.harness import CFLAGS, CRunner, Inputs, build, compiler, run_python  # noqa: E402
@@ -88,7 +88,12 @@ class Case:
 
 
 CASES = {
-    "mhe": Case("andersson2018-reversal", {"N": 5}, note="N = 5, the other options their defaults"),
+    "mhe": Case(
+        "andersson2018-reversal",
+        {"N": 5, "acquisition": False},
+        from_sensor=True,
+        note="N = 5, tracking from the first sensor reading, the step its numba kernel compiles",
+    ),  # fmt: skip
     "af-observer": Case(
         "andersson2018-reversal",
         {"acquisition": False},
@@ -156,7 +161,7 @@ def numba_timer(name: str, run: Recorded, case: Case) -> tuple[NumbaTimer | None
     step = compiled_step(probe)
     if step is None:
         return None, "no compiled numba step in this configuration"
-    if step.kind != AF_OBSERVER:
+    if step.kind not in (AF_OBSERVER, MHE):
         return None, f"no timing kernel for the compiled step {step.kind!r} yet"
     start = start_of(case, run.inputs)
     n = len(run.inputs)
@@ -168,9 +173,14 @@ def numba_timer(name: str, run: Recorded, case: Case) -> tuple[NumbaTimer | None
         if s is None:
             raise RuntimeError(f"{name}: the compiled step went away after reset")
         theta, counts = np.empty(n), np.zeros(n, dtype=np.uint64)
+        ins = run.inputs
         c0, t0 = read_cycles(), time.perf_counter()
-        time_af_steps(run.inputs.i_abc, run.inputs.v_ab_prev, *s.arrays, *s.flags, theta, counts)  # type: ignore[call-arg]
+        if s.kind == MHE:
+            time_mhe_steps(ins.i_abc, ins.v_ab_prev, ins.v_ab, *s.arrays, theta, counts)
+        else:
+            time_af_steps(ins.i_abc, ins.v_ab_prev, *s.arrays, *s.flags, theta, counts)  # type: ignore[call-arg]
         wall, counted = time.perf_counter() - t0, read_cycles() - c0
+        s.finish(CompiledOutputs(step_time=np.zeros(n), info={}))
         if counted <= 0:
             return math.nan, theta
         return float(np.median(counts)) * wall / counted * 1e9, theta
