@@ -12,6 +12,7 @@ import numba
 import numpy as np
 
 from formulations.active_flux import luenberger_transition
+from solvers.kkt._riccati_kernels import cholesky
 
 
 @numba.njit(cache=True)
@@ -73,7 +74,8 @@ def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarr
 
 @numba.njit(cache=True)
 def spd_inverse(P: np.ndarray) -> np.ndarray:
-    """``P^-1`` of a symmetric positive definite ``P`` by its Cholesky factor ``L``:
+    """``P^-1`` of a symmetric positive definite ``P`` by its Cholesky factor ``L``
+    (:func:`solvers.kkt._riccati_kernels.cholesky`, the stage factorization of the solver):
     ``L^-1`` column by column, then ``L^-T L^-1``; LAPACK's ``inv`` when ``P`` is not
     numerically positive definite.
 
@@ -84,19 +86,8 @@ def spd_inverse(P: np.ndarray) -> np.ndarray:
     """
     n = P.shape[0]
     L = np.zeros((n, n))
-    for j in range(n):
-        d = P[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:
-            return np.linalg.inv(P)
-        ljj = np.sqrt(d)
-        L[j, j] = ljj
-        for i in range(j + 1, n):
-            acc = P[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            L[i, j] = acc / ljj
+    if not cholesky(P, L):
+        return np.linalg.inv(P)
     Li = np.zeros((n, n))
     for j in range(n):
         for i in range(n):

@@ -23,9 +23,11 @@ import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from mhe_drive.drive.parameters import MotorParameters
 from mhe_drive.estimators.base import Estimator, Measurement
 from mhe_drive.export.library import CLibrary
 
@@ -216,6 +218,27 @@ class CRunner:
         *ins, o = self._args(inputs, out)
         self._time(len(inputs), *ins, float(theta0), float(omega0), o)
         return out
+
+
+def angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``|a - b|`` of two angle series [rad], wrapped to ``[0, pi]``."""
+    return np.abs(np.remainder(a - b + math.pi, 2.0 * math.pi) - math.pi)
+
+
+def run_both(
+    name: str, motor: MotorParameters, Ts: float, inputs: Inputs, options: dict[str, Any], precision: str,
+    folder: str | Path,
+) -> tuple[CLibrary, np.ndarray, np.ndarray]:  # fmt: skip
+    """Estimator ``name`` exported (``precision``), built in ``folder`` and run over ``inputs``
+    beside the Python estimator, both from ``reset(0, 0)``: ``(library, C outputs, Python
+    outputs)``, the outputs as :meth:`CRunner.run` gives them."""
+    from mhe_drive.estimators.registry import make_estimator
+    from mhe_drive.export.library import export_estimator
+
+    lib = export_estimator(name, motor, Ts, options, precision)
+    c = CRunner(build(lib, folder), lib.name).run(inputs)
+    py, _ = run_python(make_estimator(name, motor, Ts, **options), inputs, Ts)
+    return lib, c, py
 
 
 def run_python(

@@ -76,6 +76,10 @@ def _cholesky(M: np.ndarray, L: np.ndarray) -> bool:
     return True
 
 
+#: the factorization under its public name (the MHE window's arrival-cost inverse uses it too)
+cholesky = _cholesky
+
+
 @_jit
 def _chol_solve(L: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """``out = (L L')^{-1} b``."""

@@ -7,20 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from mhe_drive.estimators.registry import make_estimator
 from mhe_drive.export import export_estimator
-from mhe_drive.export.harness import CRunner, build, check_source, run_python
-
-
-def _angle_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.abs(np.remainder(a - b + math.pi, 2.0 * math.pi) - math.pi)
+from mhe_drive.export.harness import angle_difference, check_source, run_both
 
 
 def _compare(run, options, precision, tmp_path):  # type: ignore[no-untyped-def]
-    lib = export_estimator("af-observer", run.motor, run.Ts, options, precision)
+    lib, c, py = run_both("af-observer", run.motor, run.Ts, run.inputs, options, precision, tmp_path)
     assert check_source(lib) == []
-    c = CRunner(build(lib, tmp_path), lib.name).run(run.inputs)
-    py, _ = run_python(make_estimator("af-observer", run.motor, run.Ts, **options), run.inputs, run.Ts)
     return c, py
 
 
@@ -32,7 +25,7 @@ def _compare(run, options, precision, tmp_path):  # type: ignore[no-untyped-def]
 def test_double_equals_python(c_compiler, recorded_runs, options, tmp_path):  # type: ignore[no-untyped-def]
     for run in recorded_runs:
         c, py = _compare(run, options, "double", tmp_path / run.label)
-        assert _angle_error(c[:, 0], py[:, 0]).max() <= 1e-9, run.label
+        assert angle_difference(c[:, 0], py[:, 0]).max() <= 1e-9, run.label
         scale = max(1.0, float(np.abs(py[:, 1]).max()))
         assert np.abs(c[:, 1] - py[:, 1]).max() <= 1e-9 * scale, run.label
         assert np.array_equal(c[:, 4:], py[:, 4:]), run.label  # ok and locked, every sample
@@ -42,7 +35,7 @@ def test_double_equals_python(c_compiler, recorded_runs, options, tmp_path):  # 
 def test_float_within_its_tolerance(c_compiler, recorded_runs, tmp_path):  # type: ignore[no-untyped-def]
     for run in recorded_runs:
         c, py = _compare(run, {}, "float", tmp_path / run.label)
-        rms_deg = math.degrees(float(np.sqrt(np.mean(_angle_error(c[:, 0], py[:, 0]) ** 2))))
+        rms_deg = math.degrees(float(np.sqrt(np.mean(angle_difference(c[:, 0], py[:, 0]) ** 2))))
         assert rms_deg <= 0.05, run.label
         lost = np.count_nonzero((py[:, 5] == 1) & (c[:, 5] != 1))
         assert lost <= 0.002 * len(run.inputs), run.label  # never loses a lock Python keeps

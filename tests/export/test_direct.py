@@ -14,7 +14,7 @@ import pytest
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.registry import make_estimator
 from mhe_drive.export import export_estimator
-from mhe_drive.export.harness import CRunner, Inputs, build, check_source, run_python
+from mhe_drive.export.harness import CRunner, Inputs, angle_difference, build, check_source, run_python
 
 #: the Cortex-M4F build (single-precision FPU) of the acceptance
 M4_FLAGS = ("-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-O2", "-std=c99", "-Wall",
@@ -22,10 +22,6 @@ M4_FLAGS = ("-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-O2", "
 #: what the float object may call: <math.h>'s single-precision functions
 M4_CALLS = {"sinf", "cosf", "sqrtf", "fabsf", "atan2f", "hypotf", "fmodf", "expf", "logf", "floorf",
             "asinf", "remainderf", "rintf"}  # fmt: skip
-
-
-def _angle_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.abs(np.remainder(a - b + math.pi, 2.0 * math.pi) - math.pi)
 
 
 def _python(run, options, theta0=0.0, omega0=0.0):  # type: ignore[no-untyped-def]
@@ -41,7 +37,7 @@ def _c(run, options, precision, folder, theta0=0.0, omega0=0.0):  # type: ignore
 
 def _assert_equal(c: np.ndarray, py: np.ndarray, label: str) -> None:
     """Double precision: 1e-9 rad in angle, 1e-9 relative in speed, the same flags."""
-    assert _angle_error(c[:, 0], py[:, 0]).max() <= 1e-9, label
+    assert angle_difference(c[:, 0], py[:, 0]).max() <= 1e-9, label
     scale = max(1.0, float(np.abs(py[:, 1]).max()))
     assert np.abs(c[:, 1] - py[:, 1]).max() <= 1e-9 * scale, label
     assert np.array_equal(c[:, 4:], py[:, 4:]), label  # ok and locked, every sample
@@ -74,7 +70,7 @@ def test_double_equals_python(recorded_runs, python_defaults, c_defaults):  # ty
 
 def test_float_within_its_tolerance(recorded_runs, python_defaults, c_defaults):  # type: ignore[no-untyped-def]
     for run, py, c in zip(recorded_runs, python_defaults, c_defaults["float"], strict=True):
-        rms_deg = math.degrees(float(np.sqrt(np.mean(_angle_error(c[:, 0], py[:, 0]) ** 2))))
+        rms_deg = math.degrees(float(np.sqrt(np.mean(angle_difference(c[:, 0], py[:, 0]) ** 2))))
         assert rms_deg <= 0.05, run.label
         lost = np.count_nonzero((py[:, 5] == 1) & (c[:, 5] != 1))
         assert lost == 0, run.label  # never loses a lock Python keeps

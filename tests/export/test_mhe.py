@@ -9,27 +9,20 @@ import numpy as np
 import pytest
 
 from mhe_drive.errors import ConfigError
-from mhe_drive.estimators.registry import make_estimator
 from mhe_drive.export import export_estimator
-from mhe_drive.export.harness import CRunner, build, check_source, run_python
-
-
-def _angle_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.abs(np.remainder(a - b + math.pi, 2.0 * math.pi) - math.pi)
+from mhe_drive.export.harness import angle_difference, check_source, run_both
 
 
 def _compare(run, options, precision, tmp_path):  # type: ignore[no-untyped-def]
-    lib = export_estimator("mhe", run.motor, run.Ts, options, precision)
+    lib, c, py = run_both("mhe", run.motor, run.Ts, run.inputs, options, precision, tmp_path)
     assert check_source(lib) == []
-    c = CRunner(build(lib, tmp_path), lib.name).run(run.inputs)
-    py, _ = run_python(make_estimator("mhe", run.motor, run.Ts, **options), run.inputs, run.Ts)
     return c, py
 
 
 def _differences(c: np.ndarray, py: np.ndarray) -> np.ndarray:
     """Largest differences of two runs' outputs: angle [rad], speed and currents relative to
     their scale (at least 1)."""
-    out = [float(_angle_error(c[:, 0], py[:, 0]).max())]
+    out = [float(angle_difference(c[:, 0], py[:, 0]).max())]
     for cols in (slice(1, 2), slice(2, 4)):
         scale = max(1.0, float(np.abs(py[:, cols]).max()))
         out.append(float(np.abs(c[:, cols] - py[:, cols]).max()) / scale)
@@ -82,7 +75,7 @@ def test_double_equals_python_with_other_options(c_compiler, recorded_runs, opti
 def test_float_within_its_tolerance(c_compiler, recorded_runs, tmp_path):  # type: ignore[no-untyped-def]
     for run in recorded_runs:
         c, py = _compare(run, {}, "float", tmp_path / run.label)
-        rms_deg = math.degrees(float(np.sqrt(np.mean(_angle_error(c[:, 0], py[:, 0]) ** 2))))
+        rms_deg = math.degrees(float(np.sqrt(np.mean(angle_difference(c[:, 0], py[:, 0]) ** 2))))
         assert rms_deg <= 0.05, run.label
         lost = np.count_nonzero((py[:, 5] == 1) & (c[:, 5] != 1))
         assert lost <= 0.002 * len(run.inputs), run.label  # never loses a lock Python keeps
