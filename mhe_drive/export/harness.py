@@ -225,6 +225,14 @@ def angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.abs(np.remainder(a - b + math.pi, 2.0 * math.pi) - math.pi)
 
 
+def float_agreement(c: np.ndarray, py: np.ndarray) -> tuple[float, int]:
+    """How far a float library's outputs ``c`` are from Python's ``py`` (both as
+    :meth:`CRunner.run` gives them): the RMS angle difference [deg], and the samples where
+    Python is locked and the C is not."""
+    rms_deg = math.degrees(float(np.sqrt(np.mean(angle_difference(c[:, 0], py[:, 0]) ** 2))))
+    return rms_deg, int(np.count_nonzero((py[:, 5] == 1) & (c[:, 5] != 1)))
+
+
 def run_both(
     name: str, motor: MotorParameters, Ts: float, inputs: Inputs, options: dict[str, Any], precision: str,
     folder: str | Path,

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from mhe_drive.export import export_estimator
-from mhe_drive.export.harness import angle_difference, check_source, run_both
+from mhe_drive.export.harness import angle_difference, check_source, float_agreement, run_both
 
 
 def _compare(run, options, precision, tmp_path):  # type: ignore[no-untyped-def]
@@ -35,9 +33,8 @@ def test_double_equals_python(c_compiler, recorded_runs, options, tmp_path):  # 
 def test_float_within_its_tolerance(c_compiler, recorded_runs, tmp_path):  # type: ignore[no-untyped-def]
     for run in recorded_runs:
         c, py = _compare(run, {}, "float", tmp_path / run.label)
-        rms_deg = math.degrees(float(np.sqrt(np.mean(angle_difference(c[:, 0], py[:, 0]) ** 2))))
+        rms_deg, lost = float_agreement(c, py)
         assert rms_deg <= 0.05, run.label
-        lost = np.count_nonzero((py[:, 5] == 1) & (c[:, 5] != 1))
         assert lost <= 0.002 * len(run.inputs), run.label  # never loses a lock Python keeps
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import shutil
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
@@ -14,7 +13,15 @@ import pytest
 from mhe_drive.errors import ConfigError
 from mhe_drive.estimators.registry import make_estimator
 from mhe_drive.export import export_estimator
-from mhe_drive.export.harness import CRunner, Inputs, angle_difference, build, check_source, run_python
+from mhe_drive.export.harness import (
+    CRunner,
+    Inputs,
+    angle_difference,
+    build,
+    check_source,
+    float_agreement,
+    run_python,
+)
 
 #: the Cortex-M4F build (single-precision FPU) of the acceptance
 M4_FLAGS = ("-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-O2", "-std=c99", "-Wall",
@@ -70,9 +77,8 @@ def test_double_equals_python(recorded_runs, python_defaults, c_defaults):  # ty
 
 def test_float_within_its_tolerance(recorded_runs, python_defaults, c_defaults):  # type: ignore[no-untyped-def]
     for run, py, c in zip(recorded_runs, python_defaults, c_defaults["float"], strict=True):
-        rms_deg = math.degrees(float(np.sqrt(np.mean(angle_difference(c[:, 0], py[:, 0]) ** 2))))
+        rms_deg, lost = float_agreement(c, py)
         assert rms_deg <= 0.05, run.label
-        lost = np.count_nonzero((py[:, 5] == 1) & (c[:, 5] != 1))
         assert lost == 0, run.label  # never loses a lock Python keeps
 
 
