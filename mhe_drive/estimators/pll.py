@@ -165,40 +165,27 @@ class QuadraturePLL:
 # -- acquisition (flying start) and lock status ------------------------------------------------
 
 
-def solve3(S: np.ndarray, b: np.ndarray) -> tuple[float, list[float]]:
-    """``(det S, u)`` with ``S u = b`` for a 3x3 ``S``, by Gaussian elimination with partial
-    pivoting (``u`` undefined when ``det S = 0``).
+def givens_row(R: list[list[float]], d: list[float], row: list[float], t: float) -> None:
+    """Take the row ``[row | t]`` into the upper-triangular square-root information ``[R | d]``
+    (3 columns): three Givens rotations, each zeroing ``row[k]`` against ``R[k][k]``, which
+    stays ``>= 0``; afterwards ``[R | d]^T [R | d]`` has gained ``[row | t]^T [row | t]``.
 
-    Written out so that the exported C (``mhe_drive/export/c/pll.c``, ``solve3``) does the same
-    operations in the same order, and the flying start's fit is the same to the last bit in both.
+    Written out so that the exported C (``mhe_drive/export/c/pll.c``, ``givens_row``) does the
+    same operations in the same order, and the flying start's fit is the same to the last bit
+    in both.
     """
-    a = [[float(S[i, j]) for j in range(3)] for i in range(3)]
-    y = [float(b[i]) for i in range(3)]
-    u = [0.0, 0.0, 0.0]
-    det = 1.0
     for k in range(3):
-        p = k
-        for i in range(k + 1, 3):
-            if abs(a[i][k]) > abs(a[p][k]):
-                p = i
-        if p != k:
-            a[k], a[p] = a[p], a[k]
-            y[k], y[p] = y[p], y[k]
-            det = -det
-        det *= a[k][k]
-        if a[k][k] == 0.0:
-            return 0.0, u
-        for i in range(k + 1, 3):
-            lik = a[i][k] / a[k][k]
+        a, b = R[k][k], row[k]
+        h = math.sqrt(a * a + b * b)
+        if h > 0.0:
+            c, s = a / h, b / h
             for j in range(k, 3):
-                a[i][j] -= lik * a[k][j]
-            y[i] -= lik * y[k]
-    for i in range(2, -1, -1):
-        t = y[i]
-        for j in range(i + 1, 3):
-            t -= a[i][j] * u[j]
-        u[i] = t / a[i][i]
-    return det, u
+                rk, rj = R[k][j], row[j]
+                R[k][j] = c * rk + s * rj
+                row[j] = c * rj - s * rk
+            dk = d[k]
+            d[k] = c * dk + s * t
+            t = c * t - s * dk
 
 
 class FluxCircleFit:
@@ -209,20 +196,28 @@ class FluxCircleFit:
     constant: ``p = lambda_a + c``. A PM machine's active flux lies on the d axis with the
     magnitude ``|lambda_a| = psi_f + (L_d - L_q) i_d``, so at speed ``p`` runs on a circle of
     that radius around ``c``. The circle is fitted by linear least squares (Kasa),
-    ``|p|^2 = 2 p . c + (r^2 - |c|^2)``, on sums with exponential forgetting (time constant
-    ``tau``). Then ``lambda_a = p - c`` gives the angle ``atan2`` without the ``pi``
-    ambiguity of the double-angle error (``psi_f > 0`` fixes the sign), and its rotation
-    per sample the speed ``omega = atan2(q_{k-1} x q_k, q_{k-1} . q_k) / Ts`` (both about the
-    newest centre, ``q_j = p_j - c_k``; first-order
-    filtered at ``1 / tau_w``). The fit is ``done`` when the arc spans enough (the smaller
-    principal spread of ``p`` is at least ``spread`` times the nominal radius: about 120
-    degrees of arc), the fitted radius is within ``radius_tol`` of the nominal one and at
-    least ``n_min`` samples (2 ms, 20 at least) are in.
+    ``|p|^2 = (r^2 - |c|^2) + 2 p . c``, with exponential forgetting (time constant ``tau``).
+    Then ``lambda_a = p - c`` gives the angle ``atan2`` without the ``pi`` ambiguity of the
+    double-angle error (``psi_f > 0`` fixes the sign), and its rotation per sample the speed
+    ``omega = atan2(q_{k-1} x q_k, q_{k-1} . q_k) / Ts`` (both about the newest centre,
+    ``q_j = p_j - c_k``; first-order filtered at ``1 / tau_w``). The fit is ``done`` when the
+    arc spans enough (the smaller principal spread of ``p`` is at least ``spread`` times the
+    nominal radius: about 120 degrees of arc), the fitted radius is within ``radius_tol`` of
+    the nominal one and at least ``n_min`` samples (2 ms, 20 at least) are in.
+
+    The least squares are kept in square-root information form: the rows ``[1, p_x, p_y |
+    |p|^2]``, weighted by the forgetting, are reduced by Givens rotations to a triangular
+    ``[R | d]`` (:func:`givens_row`), never forming the normal equations. That squares no
+    condition number, so the fit of a short arc is as good in single precision (the exported
+    C's float build) as the normal equations were in double. With the constant column first,
+    ``R[0][0]^2`` is the forgetting weight ``w`` and the trailing 2x2 block of ``R`` is the
+    square root of ``w`` times the points' covariance, the spread :meth:`done` tests, without
+    cancellation.
     """
 
     def __init__(self, Ts: float, R: float, L_q: float, tau: float = 0.1, tau_w: float = 1e-3) -> None:
         self.Ts, self.R, self.L_q = float(Ts), float(R), float(L_q)
-        self.forget = math.exp(-Ts / tau)
+        self.sqrt_forget = math.exp(-0.5 * Ts / tau)
         self.alpha_w = 1.0 - math.exp(-Ts / tau_w)
         self.spread, self.radius_tol = 0.1, 0.1
         self.n_min = max(20, round(2e-3 / Ts))
@@ -231,8 +226,8 @@ class FluxCircleFit:
     def reset(self, lambda_s0: np.ndarray) -> None:
         """Start the voltage-model integral at ``lambda_s0`` [Wb] and forget the fit."""
         self.lambda_s = np.asarray(lambda_s0, dtype=float).copy()
-        self.S = np.zeros((3, 3))
-        self.b = np.zeros(3)
+        self.Rf = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+        self.d = [0.0, 0.0, 0.0]
         self.center: np.ndarray = np.zeros(2)
         self.radius = 0.0
         self.p_prev: np.ndarray | None = None
@@ -241,6 +236,24 @@ class FluxCircleFit:
         self.omega = 0.0
         self.n = 0
 
+    def _refit(self) -> None:
+        """The centre and radius from ``[R | d]`` where the fit is determined (the
+        determinant of the normal matrix above ``1e-12 w^3 m^2``, ``m`` its largest diagonal
+        entry of the point coordinates)."""
+        R, d = self.Rf, self.d
+        w = R[0][0] * R[0][0]
+        m_x = R[0][1] * R[0][1] + R[1][1] * R[1][1]
+        m_y = R[0][2] * R[0][2] + R[1][2] * R[1][2] + R[2][2] * R[2][2]
+        m = max(m_x, m_y, 1e-30)
+        g = R[0][0] * R[1][1] * R[2][2]
+        if g * g > 1e-12 * (w * w * w) * (m * m):
+            u2 = d[2] / R[2][2]
+            u1 = (d[1] - R[1][2] * u2) / R[1][1]
+            u0 = (d[0] - R[0][1] * u1 - R[0][2] * u2) / R[0][0]
+            c0, c1 = 0.5 * u1, 0.5 * u2
+            self.center = np.array([c0, c1])
+            self.radius = math.sqrt(max(u0 + (c0 * c0 + c1 * c1), 0.0))
+
     def update(self, i_ab: np.ndarray, v_prev: np.ndarray) -> np.ndarray:
         """Take sample ``k`` (currents [A], the voltage of the interval that ended [V]); return
         the active-flux estimate ``lambda_a = p - c`` [Wb]."""
@@ -248,18 +261,16 @@ class FluxCircleFit:
             self.lambda_s += self.Ts * (v_prev - self.R * 0.5 * (self.i_prev + i_ab))
         self.i_prev = i_ab.copy()
         p = self.lambda_s - self.L_q * i_ab
-        z = np.array([p[0], p[1], 1.0])
-        self.S = self.forget * self.S + np.outer(z, z)
-        self.b = self.forget * self.b + z * (p[0] * p[0] + p[1] * p[1])
+        p0, p1 = float(p[0]), float(p[1])
+        f = self.sqrt_forget
+        for k in range(3):
+            self.d[k] *= f
+            for j in range(k, 3):
+                self.Rf[k][j] *= f
+        givens_row(self.Rf, self.d, [1.0, p0, p1], p0 * p0 + p1 * p1)
         self.n += 1
         if self.n >= 3:
-            s22 = float(self.S[2, 2])
-            m = max(float(self.S[0, 0]), float(self.S[1, 1]), 1e-30)
-            det, u = solve3(self.S, self.b)
-            if det > 1e-12 * (s22 * s22 * s22) * (m * m):
-                self.center = np.array([0.5 * u[0], 0.5 * u[1]])
-                c0, c1 = float(self.center[0]), float(self.center[1])
-                self.radius = math.sqrt(max(u[2] + (c0 * c0 + c1 * c1), 0.0))
+            self._refit()
         q = p - self.center
         if self.p_prev is not None:
             qp = self.p_prev - self.center
@@ -289,10 +300,11 @@ class FluxCircleFit:
         ``|lambda_a|`` [Wb] within ``radius_tol``."""
         if self.n < self.n_min or not radius_nominal > 0.0:
             return False
-        w = self.S[2, 2]
-        mx, my = self.S[0, 2] / w, self.S[1, 2] / w
-        cxx, cyy, cxy = self.S[0, 0] / w - mx * mx, self.S[1, 1] / w - my * my, self.S[0, 1] / w - mx * my
-        lam_min = 0.5 * (cxx + cyy) - math.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+        R = self.Rf
+        w = R[0][0] * R[0][0]
+        cxx, cxy = R[1][1] * R[1][1] / w, R[1][1] * R[1][2] / w
+        cyy = (R[1][2] * R[1][2] + R[2][2] * R[2][2]) / w
+        lam_min = 0.5 * (cxx + cyy) - math.sqrt(0.25 * ((cxx - cyy) * (cxx - cyy)) + cxy * cxy)
         spread_ok = lam_min >= (self.spread * radius_nominal) ** 2
         return spread_ok and abs(self.radius / radius_nominal - 1.0) <= self.radius_tol
 

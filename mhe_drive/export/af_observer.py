@@ -55,7 +55,7 @@ def _constants(obs: AFObserver, ctx: ExportContext) -> str:
 def generate(obs: AFObserver, ctx: ExportContext) -> CLibrary:
     """The C library of ``obs`` (built by the registry from ``ctx``)."""
     name = ctx.name
-    types = pll_parts.fit_type(name, obs.fit)
+    types = pll_parts.fit_type(name, obs.fit, ctx.precision)
     head = header(
         name, ctx.precision, _STATE.format(name=name), "active-flux observer with Q-PLL (001 eq. 24)", types
     )

@@ -291,7 +291,7 @@ def generate(est: MHEEstimator, ctx: ExportContext) -> CLibrary:
     check_supported(est, ctx)
     name = ctx.name
     size = sizes(est, ctx.precision)
-    types = pll_parts.fit_type(name, est.fit) + "\n" + header_types(name, size)
+    types = pll_parts.fit_type(name, est.fit, ctx.precision) + "\n" + header_types(name, size)
     description = f"constrained active-flux MHE (N = {size['KR_N']}) with Q-PLL (paper 001)"
     head = header(name, ctx.precision, _STATE.format(name=name), description, types)
     source = (

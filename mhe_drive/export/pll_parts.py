@@ -13,15 +13,15 @@ from mhe_drive.export.cwriter import constant, fragment, int_constant
 from mhe_drive.export.library import ExportContext
 
 
-def fit_type(name: str, fit: FluxCircleFit) -> str:
+def fit_type(name: str, fit: FluxCircleFit, precision: str) -> str:
     """The header's declarations of the circle fit's state ``NAME_fit`` (and its history size),
-    in double whatever the library's precision (``c/pll.c`` says why)."""
-    r = "double"  # in double whatever the precision (c/pll.c)
+    in the library's precision."""
+    r = precision
     return f"""#define {name.upper()}_FIT_N_MIN {fit.n_min}
 
 /* The flying start's circle fit (FluxCircleFit). */
 typedef struct {{
-    {r} lambda_s[2], S[3][3], b[3], center[2], radius, p_prev[2], i_prev[2];
+    {r} lambda_s[2], Rf[3][3], d[3], center[2], radius, p_prev[2], i_prev[2];
     {r} history[{name.upper()}_FIT_N_MIN][2], omega;
     long n;
     int has_p_prev, has_i_prev;
@@ -49,20 +49,19 @@ def constants(ctx: ExportContext, pll: QuadraturePLL, monitor: LockMonitor, fit:
         constant("MON_SIN_TOL", monitor.sin_tol, p, "sin(10 deg): the alignment tolerance"),
         "/* flying start (FluxCircleFit: tau = 0.1 s, tau_w = 1 ms) */\n",
         f"#define FIT_N_MIN {ctx.name.upper()}_FIT_N_MIN /* max(20, round(2 ms / Ts)) samples */\n",
-        f"typedef {ctx.name}_fit fit_t;\ntypedef double freal;\n#define F(x) (x)\n"
-        "#define F_SQRT sqrt\n#define F_FABS fabs\n#define F_ATAN2 atan2\n",
-        constant("FIT_TS", fit.Ts, "double", "Ts [s]"),
-        constant("FIT_R", fit.R, "double", "R [ohm], motor file"),
-        constant("FIT_L_Q", fit.L_q, "double", "L_q [H], motor file"),
-        constant("FIT_FORGET", fit.forget, "double", "exp(-Ts / tau)"),
-        constant("FIT_ALPHA_W", fit.alpha_w, "double", "1 - exp(-Ts / tau_w)"),
+        f"typedef {ctx.name}_fit fit_t;\n",
+        constant("FIT_TS", fit.Ts, p, "Ts [s]"),
+        constant("FIT_R", fit.R, p, "R [ohm], motor file"),
+        constant("FIT_L_Q", fit.L_q, p, "L_q [H], motor file"),
+        constant("FIT_SQRT_FORGET", fit.sqrt_forget, p, "exp(-Ts / (2 tau)), the forgetting's square root"),
+        constant("FIT_ALPHA_W", fit.alpha_w, p, "1 - exp(-Ts / tau_w)"),
         constant(
             "FIT_SPREAD",
             fit.spread,
-            "double",
+            p,
             "smaller principal spread / nominal radius: about 120 deg of arc",
         ),
-        constant("FIT_RADIUS_TOL", fit.radius_tol, "double", "fitted radius within 10 % of the nominal one"),
+        constant("FIT_RADIUS_TOL", fit.radius_tol, p, "fitted radius within 10 % of the nominal one"),
     ]
     return "".join(lines)
 

@@ -60,6 +60,8 @@ def test_systick_counts_match_an_instruction_trace(c_compiler, m4_tools, recorde
     counted = firmware.run_firmware(elf, timeout=60.0).instructions
     traced = firmware.trace_step_counts(elf, f"{lib.name}_step", timeout=60.0)
     assert traced.shape == counted.shape == (30,)
-    assert traced.max() > 10 * traced.min()  # both kinds of step are in the 30 samples
+    # both kinds of step are in the 30 samples: the flying start's, its hand-over (some seven
+    # times a fit sample) and tracking
+    assert traced.max() > 5 * traced.min()
     offset = counted - traced
     assert np.all(offset == offset[0]) and 1 <= offset[0] <= 8

@@ -33,7 +33,7 @@ def _assert_double_equal(run, c: np.ndarray, py: np.ndarray) -> None:  # type: i
     its data (scaling the currents by ``1 + 1e-14`` moves the Python estimator by 3e-4 rad on
     the family's member 5 reversal), so this holds because the C computes the arrival cost's
     inverse and the flying start's fit with the Python code's operations in its order
-    (``formulations._mhe_kernels.spd_inverse``, ``mhe_drive.estimators.pll.solve3``)."""
+    (``formulations._mhe_kernels.spd_inverse``, ``mhe_drive.estimators.pll.givens_row``)."""
     diff = _differences(c, py)
     assert np.all(diff <= 1e-9), (run.label, diff)
     # ok and locked on every sample: a window the Python solver gives to its interior point

@@ -98,7 +98,7 @@ static void acquire(@NAME@_state *s, const @NAME@_inputs *in, @NAME@_outputs *ou
     }
     fit_update(&s->fit, i_ab, v, q);
     theta = R_ATAN2(q[1], q[0]);
-    omega = (real)s->fit.omega;
+    omega = s->fit.omega;
     st[0] = q[0] + AF_L_Q * i_ab[0];
     st[1] = q[1] + AF_L_Q * i_ab[1];
     st[2] = i_ab[0];

@@ -142,14 +142,14 @@ static void acquire(@NAME@_state *s, const real y[2], int valid, const real v_pr
     out->ok = 1;
     if (!valid) {
         out->theta = s->theta_acq;
-        out->omega = (real)s->fit.omega;
+        out->omega = s->fit.omega;
         out->i_ab[0] = s->x[0];
         out->i_ab[1] = s->x[1];
         return;
     }
     fit_update(&s->fit, y, v_prev, q);
     theta = R_ATAN2(q[1], q[0]);
-    omega = (real)s->fit.omega;
+    omega = s->fit.omega;
     s->theta_acq = theta;
     i_d = y[0] * R_COS(theta) + y[1] * R_SIN(theta);
     s->x[0] = y[0];

@@ -90,104 +90,98 @@ static int lock_step(real mon[4], real pll[3], real x3, real x4, real theta, rea
 }
 
 /* ---- flying start: the circle fit of the voltage model's active flux (FluxCircleFit) ----
- * In double whatever the library's precision: the forgetting sums are ill-conditioned for
- * single precision (their memory is thousands of samples). fit_t holds lambda_s, the forgetting sums S (3x3) and b, the centre, radius, the previous
- * point, the history of the last FIT_N_MIN points, the previous current, the speed and n. */
+ * In the library's precision: the least squares are kept in square-root information form
+ * [Rf | d] (Givens rotations, no normal equations), which single precision carries as well
+ * as double. fit_t holds lambda_s, [Rf | d], the centre, radius, the previous point, the
+ * history of the last FIT_N_MIN points, the previous current, the speed and n. */
 
 static void fit_reset(fit_t *f, real l0, real l1) {
     int i, j;
     f->lambda_s[0] = l0;
     f->lambda_s[1] = l1;
     for (i = 0; i < 3; ++i) {
-        f->b[i] = F(0.0);
-        for (j = 0; j < 3; ++j) f->S[i][j] = F(0.0);
+        f->d[i] = R(0.0);
+        for (j = 0; j < 3; ++j) f->Rf[i][j] = R(0.0);
     }
-    f->center[0] = f->center[1] = F(0.0);
-    f->radius = F(0.0);
+    f->center[0] = f->center[1] = R(0.0);
+    f->radius = R(0.0);
     f->has_p_prev = 0;
     f->has_i_prev = 0;
-    for (i = 0; i < FIT_N_MIN; ++i) f->history[i][0] = f->history[i][1] = F(0.0);
-    f->omega = F(0.0);
+    for (i = 0; i < FIT_N_MIN; ++i) f->history[i][0] = f->history[i][1] = R(0.0);
+    f->omega = R(0.0);
     f->n = 0;
 }
 
-/* Solve S u = b (3x3) by LU with partial pivoting; returns det S. */
-static freal solve3(freal S[3][3], const freal b[3], freal u[3]) {
-    freal a[3][3], y[3], det = F(1.0), t;
-    int i, j, k, p;
-    for (i = 0; i < 3; ++i) {
-        y[i] = b[i];
-        for (j = 0; j < 3; ++j) a[i][j] = S[i][j];
-    }
+/* Take the row [row | t] into the triangular [Rf | d]: three Givens rotations, each zeroing
+ * row[k] against Rf[k][k] (givens_row). */
+static void givens_row(real Rf[3][3], real d[3], real row[3], real t) {
+    int k, j;
     for (k = 0; k < 3; ++k) {
-        p = k;
-        for (i = k + 1; i < 3; ++i) if (F_FABS(a[i][k]) > F_FABS(a[p][k])) p = i;
-        if (p != k) {
-            for (j = 0; j < 3; ++j) { t = a[k][j]; a[k][j] = a[p][j]; a[p][j] = t; }
-            t = y[k]; y[k] = y[p]; y[p] = t;
-            det = -det;
-        }
-        det *= a[k][k];
-        if (a[k][k] == F(0.0)) return F(0.0);
-        for (i = k + 1; i < 3; ++i) {
-            freal l = a[i][k] / a[k][k];
-            for (j = k; j < 3; ++j) a[i][j] -= l * a[k][j];
-            y[i] -= l * y[k];
+        real a = Rf[k][k], b = row[k], h = R_SQRT(a * a + b * b);
+        if (h > R(0.0)) {
+            real c = a / h, s = b / h, dk;
+            for (j = k; j < 3; ++j) {
+                real rk = Rf[k][j], rj = row[j];
+                Rf[k][j] = c * rk + s * rj;
+                row[j] = c * rj - s * rk;
+            }
+            dk = d[k];
+            d[k] = c * dk + s * t;
+            t = c * t - s * dk;
         }
     }
-    for (i = 2; i >= 0; --i) {
-        t = y[i];
-        for (j = i + 1; j < 3; ++j) t -= a[i][j] * u[j];
-        u[i] = t / a[i][i];
+}
+
+/* The centre and radius from [Rf | d] where the fit is determined (FluxCircleFit._refit). */
+static void fit_refit(fit_t *f) {
+    real (*Rf)[3] = f->Rf, *d = f->d;
+    real w = Rf[0][0] * Rf[0][0], m, m2, g;
+    m = Rf[0][1] * Rf[0][1] + Rf[1][1] * Rf[1][1];
+    m2 = Rf[0][2] * Rf[0][2] + Rf[1][2] * Rf[1][2] + Rf[2][2] * Rf[2][2];
+    if (m2 > m) m = m2;
+    if (!(m > R(1e-30))) m = R(1e-30);
+    g = Rf[0][0] * Rf[1][1] * Rf[2][2];
+    if (g * g > R(1e-12) * (w * w * w) * (m * m)) {
+        real u2 = d[2] / Rf[2][2];
+        real u1 = (d[1] - Rf[1][2] * u2) / Rf[1][1];
+        real u0 = (d[0] - Rf[0][1] * u1 - Rf[0][2] * u2) / Rf[0][0];
+        real c0 = R(0.5) * u1, c1 = R(0.5) * u2, c2;
+        f->center[0] = c0;
+        f->center[1] = c1;
+        c2 = u0 + (c0 * c0 + c1 * c1);
+        f->radius = R_SQRT(c2 > R(0.0) ? c2 : R(0.0));
     }
-    return det;
 }
 
 /* Take sample k (currents [A], the voltage of the interval that ended [V]); writes the
  * active-flux estimate q = p - c [Wb]. */
-static void fit_update(fit_t *f, const real i_ab_r[2], const real v_prev_r[2], real q_r[2]) {
-    freal p[2], z[3], r2, m, i_ab[2], v_prev[2], q[2];
+static void fit_update(fit_t *f, const real i_ab[2], const real v_prev[2], real q[2]) {
+    real p[2], row[3];
     int i, j;
-    for (i = 0; i < 2; ++i) {
-        i_ab[i] = i_ab_r[i];
-        v_prev[i] = v_prev_r[i];
-    }
     if (f->has_i_prev) {
         for (i = 0; i < 2; ++i)
-            f->lambda_s[i] += FIT_TS * (v_prev[i] - (FIT_R * F(0.5)) * (f->i_prev[i] + i_ab[i]));
+            f->lambda_s[i] += FIT_TS * (v_prev[i] - (FIT_R * R(0.5)) * (f->i_prev[i] + i_ab[i]));
     }
     f->i_prev[0] = i_ab[0];
     f->i_prev[1] = i_ab[1];
     f->has_i_prev = 1;
     p[0] = f->lambda_s[0] - FIT_L_Q * i_ab[0];
     p[1] = f->lambda_s[1] - FIT_L_Q * i_ab[1];
-    z[0] = p[0];
-    z[1] = p[1];
-    z[2] = F(1.0);
-    r2 = p[0] * p[0] + p[1] * p[1];
+    row[0] = R(1.0);
+    row[1] = p[0];
+    row[2] = p[1];
     for (i = 0; i < 3; ++i) {
-        for (j = 0; j < 3; ++j) f->S[i][j] = FIT_FORGET * f->S[i][j] + z[i] * z[j];
-        f->b[i] = FIT_FORGET * f->b[i] + z[i] * r2;
+        f->d[i] *= FIT_SQRT_FORGET;
+        for (j = i; j < 3; ++j) f->Rf[i][j] *= FIT_SQRT_FORGET;
     }
+    givens_row(f->Rf, f->d, row, p[0] * p[0] + p[1] * p[1]);
     f->n += 1;
-    if (f->n >= 3) {
-        freal u[3], det, s22 = f->S[2][2];
-        m = f->S[0][0] > f->S[1][1] ? f->S[0][0] : f->S[1][1];
-        if (!(m > F(1e-30))) m = F(1e-30);
-        det = solve3(f->S, f->b, u);
-        if (det > F(1e-12) * (s22 * s22 * s22) * (m * m)) {
-            freal c2;
-            f->center[0] = F(0.5) * u[0];
-            f->center[1] = F(0.5) * u[1];
-            c2 = u[2] + (f->center[0] * f->center[0] + f->center[1] * f->center[1]);
-            f->radius = F_SQRT(c2 > F(0.0) ? c2 : F(0.0));
-        }
-    }
+    if (f->n >= 3) fit_refit(f);
     q[0] = p[0] - f->center[0];
     q[1] = p[1] - f->center[1];
     if (f->has_p_prev) {
-        freal qp0 = f->p_prev[0] - f->center[0], qp1 = f->p_prev[1] - f->center[1];
-        freal rate = F_ATAN2(qp0 * q[1] - qp1 * q[0], qp0 * q[0] + qp1 * q[1]) / FIT_TS;
+        real qp0 = f->p_prev[0] - f->center[0], qp1 = f->p_prev[1] - f->center[1];
+        real rate = R_ATAN2(qp0 * q[1] - qp1 * q[0], qp0 * q[0] + qp1 * q[1]) / FIT_TS;
         if (f->n > 2) f->omega += FIT_ALPHA_W * (rate - f->omega);
         else f->omega += rate - f->omega;
     }
@@ -196,38 +190,32 @@ static void fit_update(fit_t *f, const real i_ab_r[2], const real v_prev_r[2], r
     f->has_p_prev = 1;
     f->history[f->n % FIT_N_MIN][0] = p[0];
     f->history[f->n % FIT_N_MIN][1] = p[1];
-    q_r[0] = (real)q[0];
-    q_r[1] = (real)q[1];
 }
 
-/* The mean rotation rate [rad/s] about the newest centre over the last FIT_N_MIN samples.
- * The turns are taken in the library's precision: in double they are the Python code's, and
- * in single precision the hand-over sample does not pay FIT_N_MIN arctangents in software
- * double (on a Cortex-M4F some 2,000 instructions each). */
+/* The mean rotation rate [rad/s] about the newest centre over the last FIT_N_MIN samples. */
 static real fit_arc_speed(const fit_t *f) {
     long m = f->n < FIT_N_MIN ? f->n : FIT_N_MIN, j;
     real turn = R(0.0);
-    if (m <= 1) return (real)f->omega;
+    if (m <= 1) return f->omega;
     for (j = f->n - m + 1; j < f->n; ++j) {
-        const freal *a = f->history[j % FIT_N_MIN], *b = f->history[(j + 1) % FIT_N_MIN];
-        real a0 = (real)(a[0] - f->center[0]), a1 = (real)(a[1] - f->center[1]);
-        real b0 = (real)(b[0] - f->center[0]), b1 = (real)(b[1] - f->center[1]);
+        const real *a = f->history[j % FIT_N_MIN], *b = f->history[(j + 1) % FIT_N_MIN];
+        real a0 = a[0] - f->center[0], a1 = a[1] - f->center[1];
+        real b0 = b[0] - f->center[0], b1 = b[1] - f->center[1];
         turn += R_ATAN2(a0 * b1 - a1 * b0, a0 * b0 + a1 * b1);
     }
-    return turn / ((real)(m - 1) * (real)FIT_TS);
+    return turn / ((real)(m - 1) * FIT_TS);
 }
 
 /* Whether the fit can be trusted: the arc spans enough and the radius is the nominal one. */
 static int fit_done(const fit_t *f, real radius_nominal) {
-    freal w, mx, my, cxx, cyy, cxy, lam_min, s;
-    if (f->n < FIT_N_MIN || !(radius_nominal > F(0.0))) return 0;
-    w = f->S[2][2];
-    mx = f->S[0][2] / w;
-    my = f->S[1][2] / w;
-    cxx = f->S[0][0] / w - mx * mx;
-    cyy = f->S[1][1] / w - my * my;
-    cxy = f->S[0][1] / w - mx * my;
-    lam_min = F(0.5) * (cxx + cyy) - F_SQRT(F(0.25) * ((cxx - cyy) * (cxx - cyy)) + cxy * cxy);
+    const real (*Rf)[3] = (const real (*)[3])f->Rf;
+    real w, cxx, cyy, cxy, lam_min, s;
+    if (f->n < FIT_N_MIN || !(radius_nominal > R(0.0))) return 0;
+    w = Rf[0][0] * Rf[0][0];
+    cxx = Rf[1][1] * Rf[1][1] / w;
+    cxy = Rf[1][1] * Rf[1][2] / w;
+    cyy = (Rf[1][2] * Rf[1][2] + Rf[2][2] * Rf[2][2]) / w;
+    lam_min = R(0.5) * (cxx + cyy) - R_SQRT(R(0.25) * ((cxx - cyy) * (cxx - cyy)) + cxy * cxy);
     s = FIT_SPREAD * radius_nominal;
-    return lam_min >= s * s && F_FABS(f->radius / radius_nominal - F(1.0)) <= FIT_RADIUS_TOL;
+    return lam_min >= s * s && R_FABS(f->radius / radius_nominal - R(1.0)) <= FIT_RADIUS_TOL;
 }
