@@ -11,7 +11,10 @@ at every switching event, and computes over the ripple window
 - ``sampled``: the case's ripple of the true sampled currents (checked against the replay's);
 - ``continuous``: the RMS of the continuous current about its mean;
 - ``between``: the RMS of the continuous current about its sampled value (the sample held);
-- ``offset``: the ripple of the currents sampled a quarter carrier period after the peak.
+- ``offset``: the ripple of the currents sampled a quarter carrier period after the peak;
+- ``estimated`` and ``est_error``: the ripple of the observer's estimated currents and of
+  its estimation error (estimate minus the true sampled currents), to see whether the
+  observer's parameter case reaches either.
 
 Run: ``python examples/paper000_ripple_between_samples.py OUT [--param-case nominal] [--rho 10]``;
 writes ``OUT/ripple_between_samples.csv``.
@@ -29,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from mhe_drive.papers.p000.cases import CASE_KINDS, ripple_run
-from mhe_drive.papers.p000.measures import ripple, samples_between
+from mhe_drive.papers.p000.measures import estimated_dq, ripple, samples_between
 from mhe_drive.papers.p000.reference import paper_ripple
 from mhe_drive.signals import park, rms_norm
 
@@ -89,12 +92,15 @@ def measure(
     offset_t = res.t[ss] + 0.25 * T_sw
     i_off = np.column_stack([np.interp(offset_t, t_ev, i_ev[:, j]) for j in range(3)])
     i_dq_off = _dq(i_off, res.theta[0] + res.omega[0] * offset_t)
+    i_hat = estimated_dq(res)[ss]
     return {
         "sampled": ripple(res.i_dq[ss]),
         "replay_mismatch": float(np.max(np.abs(rep.plant.i_abc[:n][ss] - res.i_abc[ss]))),
         "continuous": ripple(i_dq_grid),
         "between": rms_norm(i_dq_grid - res.i_dq[k_of]),
         "offset": ripple(i_dq_off),
+        "estimated": ripple(i_hat),
+        "est_error": ripple(i_hat - res.i_dq[ss]),
         "paper": paper_ripple("virtual-flux", rho, param_case),
     }
 
@@ -108,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     args = parser.parse_args(argv)
     cases = args.param_case or ["nominal", "0.8Ld", "1.2Ld", "0.6Lq", "1.4Lq", "0.9psi", "1.1psi", "tableI"]
     rows = []
-    columns = ("sampled", "continuous", "between", "offset", "paper")
+    columns = ("sampled", "continuous", "between", "offset", "estimated", "est_error", "paper")
     print(f"{'carrier':24s} {'rho':>5s}  {'case':7s}" + "".join(f"{c:>12s}" for c in columns) + "  mismatch")
     for label, carrier in CARRIERS.items():
         for rho in args.rho or [10.0, 0.01]:
