@@ -276,6 +276,25 @@ def test_dask_local_cluster_gives_the_serial_table(serial_table, tmp_path: Path)
     assert table_to_csv(results.assemble_table()) == table_to_csv(serial_table)
 
 
+def test_dask_warm_plugin_runs_once_per_worker_over_runs() -> None:
+    """Registering the runner's plugin again (the next run on the same cluster) does not run
+    its setup again on the workers: it is idempotent."""
+    distributed = pytest.importorskip("distributed")
+    from mhe_drive.experiments._dask_plugin import WarmKernels
+
+    class Counting(WarmKernels):
+        def setup(self, worker) -> None:  # type: ignore[no-untyped-def]
+            worker.warm_setups = getattr(worker, "warm_setups", 0) + 1
+
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True
+    ) as cluster, distributed.Client(cluster) as client:
+        for _ in range(3):
+            client.register_plugin(Counting([("af-observer", {})]))
+        counts = client.run(lambda dask_worker: dask_worker.warm_setups)
+    assert sorted(counts.values()) == [1, 1]
+
+
 def test_dask_without_a_reachable_scheduler_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="needs --scheduler"):
         run_experiment(parse_experiment(TEXT), tmp_path / "a", progress=False, executor="dask")
