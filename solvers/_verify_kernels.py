@@ -6,7 +6,10 @@ The maths, the tolerances and the verdicts are stated in :mod:`solvers.verify`.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
+
+from solvers._views import as_shape, shaped
 
 SAFETY = 10.0
 LOOSE = 1e3
@@ -19,6 +22,7 @@ R_P, S_P, R_D, S_D, GAP, S_F, Y_1 = range(7)
 N_MEASURES = 7
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+_inline = njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
 @_jit
@@ -38,12 +42,33 @@ def _verdict(out: np.ndarray, eps_abs: float, eps_rel: float) -> int:
     return FAIL
 
 
-@_jit
 def _finite(v: np.ndarray) -> bool:
-    for t in range(v.size):
-        if not np.isfinite(v.flat[t]):
-            return False
-    return True
+    """Whether every entry of ``v`` is finite (compiled only, :func:`_finite_typed`)."""
+    return bool(np.isfinite(v).all())
+
+
+@overload(_finite)
+def _finite_typed(v):  # type: ignore[no-untyped-def]
+    """:func:`_finite` by the layout of ``v``: a flat loop over a C-contiguous array
+    (``v.flat[t]`` would work the index out of ``t`` by divisions), else ``v.flat``."""
+    if isinstance(v, types.Array) and v.layout == "C":
+
+        def finite_c(v):  # type: ignore[no-untyped-def]
+            f = shaped(v, (v.size,))
+            for t in range(f.size):
+                if not np.isfinite(f[t]):
+                    return False
+            return True
+
+        return finite_c
+
+    def finite_any(v):  # type: ignore[no-untyped-def]
+        for t in range(v.size):
+            if not np.isfinite(v.flat[t]):
+                return False
+        return True
+
+    return finite_any
 
 
 @_jit
@@ -158,7 +183,8 @@ def measure_staged(
     nX, nW = N1 * nx, N * nw
     if not (_finite(x) and _finite(w) and _finite(lam) and _finite(y)):
         return NONFINITE
-    out[:] = 0.0
+    for t in range(out.size):
+        out[t] = 0.0
     r_p = 0.0
     s_p = 0.0
     r_d = 0.0
@@ -228,7 +254,7 @@ def measure_staged(
     return _verdict(out, eps_abs, eps_rel)
 
 
-@_jit
+@_inline
 def _bound(a: float, h_up: float, m_up: float, h_lo: float, m_lo: float, yi: float, out: np.ndarray) -> None:
     """One bound row ``-h_lo <= a <= h_up`` (sides present where the mask is nonzero)."""
     s_p = max(out[S_P], abs(a))
@@ -265,19 +291,29 @@ def measure_packed(
     """:func:`measure_staged` on stage arrays that are all views of one buffer ``buf``:
     field ``i`` (in :data:`_STAGED_FIELDS` order) starts at ``off[i]`` with shape ``shp[i]``
     (three entries; 2-D fields use the first two). One call with seven arguments instead of
-    nineteen: the unboxing of each array argument is most of a small kernel's call cost."""
-    f3 = []
-    for i in (0, 1, 3, 5, 7):  # A, B, Q, R, C
-        a, b, c = shp[i, 0], shp[i, 1], shp[i, 2]
-        f3.append(buf[off[i] : off[i] + a * b * c].reshape((a, b, c)))
-    f2 = []
-    for i in (2, 4, 6, 8, 9, 10, 11, 12, 13, 14):  # c, q, r, hx, mx, hw, mw, x, w, lam
-        a, b = shp[i, 0], shp[i, 1]
-        f2.append(buf[off[i] : off[i] + a * b].reshape((a, b)))
+    nineteen: the unboxing of each array argument is most of a small kernel's call cost. The
+    views are made one by one (:func:`_f3`, :func:`_f2`; a list of them costs an allocation
+    and reference counting per entry, more than the measures)."""
     return measure_staged(
-        f3[0], f3[1], f2[0], f3[2], f2[1], f3[3], f2[2], f3[4], f2[3], f2[4], f2[5], f2[6],
-        f2[7], f2[8], f2[9], y, eps_abs, eps_rel, out,
+        _f3(buf, off, shp, 0), _f3(buf, off, shp, 1), _f2(buf, off, shp, 2), _f3(buf, off, shp, 3),
+        _f2(buf, off, shp, 4), _f3(buf, off, shp, 5), _f2(buf, off, shp, 6), _f3(buf, off, shp, 7),
+        _f2(buf, off, shp, 8), _f2(buf, off, shp, 9), _f2(buf, off, shp, 10), _f2(buf, off, shp, 11),
+        _f2(buf, off, shp, 12), _f2(buf, off, shp, 13), _f2(buf, off, shp, 14), y, eps_abs, eps_rel, out,
     )  # fmt: skip
+
+
+@_inline
+def _f3(buf: np.ndarray, off: np.ndarray, shp: np.ndarray, i: int) -> np.ndarray:
+    """Field ``i`` of :func:`measure_packed` (3-D)."""
+    a, b, c = shp[i, 0], shp[i, 1], shp[i, 2]
+    return as_shape(buf[off[i] : off[i] + a * b * c], (a, b, c))
+
+
+@_inline
+def _f2(buf: np.ndarray, off: np.ndarray, shp: np.ndarray, i: int) -> np.ndarray:
+    """Field ``i`` of :func:`measure_packed` (2-D)."""
+    a, b = shp[i, 0], shp[i, 1]
+    return as_shape(buf[off[i] : off[i] + a * b], (a, b))
 
 
 @_jit

@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from solvers._views import as_shape
 from solvers.kkt._dense_kernels import (
     DUAL_INFEASIBLE,
     EPS_INFEASIBLE,
@@ -99,7 +100,7 @@ def _chol_solve(L: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 @_jit
 def _fill(a: np.ndarray, value: float) -> None:
     """``a[...] = value`` as a flat loop (numba's slice assignment costs far more here)."""
-    f = a.reshape(-1)
+    f = as_shape(a, (a.size,))
     for i in range(f.size):
         f[i] = value
 
@@ -107,8 +108,8 @@ def _fill(a: np.ndarray, value: float) -> None:
 @_jit
 def _axpy(y: np.ndarray, a: float, x: np.ndarray) -> None:
     """``y += a x`` (same-shaped C-contiguous arrays), without a temporary."""
-    yf = y.reshape(-1)
-    xf = x.reshape(-1)
+    yf = as_shape(y, (y.size,))
+    xf = as_shape(x, (x.size,))
     for i in range(yf.size):
         yf[i] += a * xf[i]
 
@@ -116,8 +117,8 @@ def _axpy(y: np.ndarray, a: float, x: np.ndarray) -> None:
 @_jit
 def _copy(dst: np.ndarray, src: np.ndarray) -> None:
     """``dst[...] = src`` (same-shaped C-contiguous arrays)."""
-    d = dst.reshape(-1)
-    t = src.reshape(-1)
+    d = as_shape(dst, (dst.size,))
+    t = as_shape(src, (src.size,))
     for i in range(d.size):
         d[i] = t[i]
 
@@ -473,8 +474,8 @@ def _residuals(
 @_jit
 def _max_step(v: np.ndarray, dv: np.ndarray, a: float) -> float:
     """Largest ``alpha <= a`` with ``v + alpha dv >= 0`` (same-shaped C-contiguous arrays)."""
-    vf = v.reshape(-1)
-    df = dv.reshape(-1)
+    vf = as_shape(v, (v.size,))
+    df = as_shape(dv, (dv.size,))
     for i in range(vf.size):
         if df[i] < 0.0:
             t = -vf[i] / df[i]
@@ -486,7 +487,7 @@ def _max_step(v: np.ndarray, dv: np.ndarray, a: float) -> float:
 @_jit
 def _inf(v: np.ndarray) -> float:
     out = 0.0
-    f = v.reshape(-1)
+    f = as_shape(v, (v.size,))
     for i in range(f.size):
         a = abs(f[i])
         if a > out:
@@ -754,7 +755,7 @@ def load_stages(buf, off, N, nx, nw, nc, A, B, c, Q, q, R, r, C, x_ub, x_lb, d_u
 
 @_jit
 def _v4(buf, off, i, a, b, c, d):
-    return buf[off[i] : off[i + 1]].reshape((a, b, c, d))
+    return as_shape(buf[off[i] : off[i + 1]], (a, b, c, d))
 
 
 @_jit
@@ -806,17 +807,17 @@ def _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw, eps) -> bool:
 
 @_jit
 def _v1(buf, off, i, a):
-    return buf[off[i] : off[i + 1]].reshape((a,))
+    return as_shape(buf[off[i] : off[i + 1]], (a,))
 
 
 @_jit
 def _v2(buf, off, i, a, b):
-    return buf[off[i] : off[i + 1]].reshape((a, b))
+    return as_shape(buf[off[i] : off[i + 1]], (a, b))
 
 
 @_jit
 def _v3(buf, off, i, a, b, c):
-    return buf[off[i] : off[i + 1]].reshape((a, b, c))
+    return as_shape(buf[off[i] : off[i + 1]], (a, b, c))
 
 
 @_jit
@@ -1406,15 +1407,15 @@ def active_set_staged(
     lbs = fw[:mr]
     ubs = fw[mr : 2 * mr]
     o = 2 * mr
-    cx = fw[o : o + cap * nX].reshape((cap, N1, nx))
+    cx = as_shape(fw[o : o + cap * nX], (cap, N1, nx))
     o += cap * nX
-    cw = fw[o : o + cap * nW].reshape((cap, N, nw))
+    cw = as_shape(fw[o : o + cap * nW], (cap, N, nw))
     o += cap * nW
-    cl = fw[o : o + cap * N * nx].reshape((cap, N, nx))
+    cl = as_shape(fw[o : o + cap * N * nx], (cap, N, nx))
     o += cap * N * nx
-    S = fw[o : o + cap * cap].reshape((cap, cap))
+    S = as_shape(fw[o : o + cap * cap], (cap, cap))
     o += cap * cap
-    Ls = fw[o : o + cap * cap].reshape((cap, cap))
+    Ls = as_shape(fw[o : o + cap * cap], (cap, cap))
     o += cap * cap
     nu = fw[o : o + cap]
     work = fw[o + cap : o + 2 * cap]
