@@ -17,20 +17,36 @@ from solvers.kkt._riccati_kernels import cholesky
 
 @numba.njit(cache=True)
 def kalman_predict(F: np.ndarray, c: np.ndarray, x: np.ndarray, P: np.ndarray, Q_w: np.ndarray) -> tuple:
-    """``(F x + c, F P F' + Q_w)``: with ``(x, P)`` the filtered pair this is 001 eq. 20.
+    """``(F x + c, F P F' + Q_w)``: with ``(x, P)`` the filtered pair this is 001 eq. 20
+    (:func:`kalman_predict_into` on new arrays)."""
+    n = F.shape[0]
+    xn = np.empty(n)
+    Pn = np.empty((n, n))
+    kalman_predict_into(F, c, x, P, Q_w, xn, Pn, np.empty((n, n)))
+    return xn, Pn
+
+
+@numba.njit(cache=True)
+def kalman_predict_into(F, c, x, P, Q_w, xn, Pn, FP) -> None:  # fmt: skip
+    """:func:`kalman_predict` into ``xn (n,)``, ``Pn (n, n)`` with the work array ``FP (n, n)``
+    (none of them an input): no allocation in the per-sample path.
 
     Written as loops over the 4x4 entries: at this size a BLAS call costs more than the
     arithmetic it does.
     """
     n = F.shape[0]
-    xn = c.copy()
-    FP = np.zeros((n, n))
+    for i in range(n):
+        xn[i] = c[i]
+        for j in range(n):
+            FP[i, j] = 0.0
     for i in range(n):
         for j in range(n):
             xn[i] += F[i, j] * x[j]
             for k in range(n):
                 FP[i, j] += F[i, k] * P[k, j]
-    Pn = Q_w.copy()
+    for i in range(n):
+        for j in range(n):
+            Pn[i, j] = Q_w[i, j]
     for i in range(n):
         for j in range(i, n):
             acc = 0.0
@@ -39,12 +55,23 @@ def kalman_predict(F: np.ndarray, c: np.ndarray, x: np.ndarray, P: np.ndarray, Q
             Pn[i, j] += acc
             if j > i:
                 Pn[j, i] = Pn[i, j]
-    return xn, Pn
 
 
 @numba.njit(cache=True)
 def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarray) -> tuple:
-    """Measurement update with ``C = [I_2, 0]``: ``K = Pi C' S^-1``, ``S = C Pi C' + R_v``.
+    """Measurement update with ``C = [I_2, 0]`` (:func:`kalman_update_into` on new arrays)."""
+    n = Pi.shape[0]
+    x = np.empty(n)
+    P = np.empty((n, n))
+    kalman_update_into(xbar, Pi, y, R_v, x, P, np.empty((n, 2)))
+    return x, P
+
+
+@numba.njit(cache=True)
+def kalman_update_into(xbar, Pi, y, R_v, x, P, K) -> None:  # fmt: skip
+    """Measurement update with ``C = [I_2, 0]``: ``K = Pi C' S^-1``, ``S = C Pi C' + R_v``,
+    into ``x (n,)``, ``P (n, n)`` with the gain in the work array ``K (n, >= 2)`` (none of
+    them an input).
 
     ``S`` is 2x2 and symmetric: its inverse is ``[[s22, -s12], [-s12, s11]] / det S``.
     """
@@ -54,30 +81,37 @@ def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarr
     s22 = Pi[1, 1] + R_v[1, 1]
     det = s11 * s22 - s12 * s12
     i11, i12, i22 = s22 / det, -s12 / det, s11 / det
-    K = np.empty((n, 2))
     for r in range(n):  # K = Pi C' S^-1, Pi C' the first two columns of Pi
         K[r, 0] = Pi[r, 0] * i11 + Pi[r, 1] * i12
         K[r, 1] = Pi[r, 0] * i12 + Pi[r, 1] * i22
     e0, e1 = y[0] - xbar[0], y[1] - xbar[1]
-    x = xbar.copy()
-    P = Pi.copy()
     for r in range(n):
-        x[r] += K[r, 0] * e0 + K[r, 1] * e1
+        x[r] = xbar[r] + (K[r, 0] * e0 + K[r, 1] * e1)
     for r in range(n):  # P = Pi - K C Pi, symmetrized
         for j in range(r, n):
             a = Pi[r, j] - K[r, 0] * Pi[0, j] - K[r, 1] * Pi[1, j]
             b = Pi[j, r] - K[j, 0] * Pi[0, r] - K[j, 1] * Pi[1, r]
             P[r, j] = 0.5 * (a + b)
             P[j, r] = P[r, j]
-    return x, P
 
 
 @numba.njit(cache=True)
 def spd_inverse(P: np.ndarray) -> np.ndarray:
-    """``P^-1`` of a symmetric positive definite ``P`` by its Cholesky factor ``L``
-    (:func:`solvers.kkt._riccati_kernels.cholesky`, the stage factorization of the solver):
-    ``L^-1`` column by column, then ``L^-T L^-1``; LAPACK's ``inv`` when ``P`` is not
-    numerically positive definite.
+    """``P^-1`` of a symmetric positive definite ``P`` (:func:`spd_inverse_into` on new
+    arrays)."""
+    n = P.shape[0]
+    out = np.empty((n, n))
+    spd_inverse_into(P, out, np.empty((n, n)), np.empty((n, n)))
+    return out
+
+
+@numba.njit(cache=True)
+def spd_inverse_into(P, out, L, Li) -> None:  # fmt: skip
+    """``P^-1`` of a symmetric positive definite ``P`` into ``out`` by its Cholesky factor
+    ``L`` (:func:`solvers.kkt._riccati_kernels.cholesky`, the stage factorization of the
+    solver): ``L^-1`` column by column (into ``Li``), then ``L^-T L^-1``; LAPACK's ``inv``
+    when ``P`` is not numerically positive definite. ``out``, ``L``, ``Li`` are ``(n, n)``,
+    none of them ``P``.
 
     Written out so that the exported C (``mhe_drive/export/c/mhe_window.c``) does the same
     operations in the same order: the arrival cost is then the same to the last bit in both,
@@ -85,66 +119,94 @@ def spd_inverse(P: np.ndarray) -> np.ndarray:
     two to stay equal.
     """
     n = P.shape[0]
-    L = np.zeros((n, n))
     if not cholesky(P, L):
-        return np.linalg.inv(P)
-    Li = np.zeros((n, n))
+        out[:] = np.linalg.inv(P)
+        return
     for j in range(n):
         for i in range(n):
             acc = 1.0 if i == j else 0.0
             for k in range(i):
                 acc -= L[i, k] * Li[k, j]
             Li[i, j] = acc / L[i, i]
-    out = np.empty((n, n))
     for i in range(n):
         for j in range(n):
             acc = 0.0
             for k in range(n):
                 acc += Li[k, i] * Li[k, j]
             out[i, j] = acc
-    return out
 
 
 @numba.njit(cache=True)
 def advance_window(
     F_prev, c_prev, M_prev, m_prev, y, valid, first, Q_w, R_v, R_inv, x_filt, P_filt, prior_x, prior_P,
     A, c, Q, q, d_lb, d_ub, y_win, valid_win, v_lb, v_ub, has_v, full, prev1, use_prev1, arrival_scale,
+    work,
 ):  # fmt: skip
     """One sample of :meth:`formulations.mhe.MHEWindow.advance`, in place: Kalman
     prediction on the arrival model ``x_T = M x_{T-1} + m`` and update (the arrival cost,
     001 eq. 20), shift of the window (stage transition ``F_prev, c_prev``) and rewrite of
-    its sample-dependent data."""
-    if first:
-        xbar = x_filt.copy()
-        Pi = P_filt.copy()
-    else:
-        xbar, Pi = kalman_predict(M_prev, m_prev, x_filt, P_filt, Q_w)
+    its sample-dependent data. ``work (4, n, n)`` is scratch (no allocation per sample)."""
     N = A.shape[0]
-    for k in range(N):
-        prior_x[k] = prior_x[k + 1]
-        prior_P[k] = prior_P[k + 1]
-    prior_x[N] = xbar
-    prior_P[N] = Pi
-    if valid:
-        xf, Pf = kalman_update(xbar, Pi, y, R_v)
-        x_filt[:] = xf
-        P_filt[:] = Pf
+    n = x_filt.shape[0]
+    _shift(prior_x, prior_P, N)
+    xbar = prior_x[N]
+    Pi = prior_P[N]
+    if first:
+        _put(xbar, Pi, x_filt, P_filt)
     else:
-        x_filt[:] = xbar
-        P_filt[:] = Pi
-    for k in range(N - 1):
-        A[k] = A[k + 1]
-        c[k] = c[k + 1]
-    A[N - 1] = F_prev
-    c[N - 1] = c_prev
+        kalman_predict_into(M_prev, m_prev, x_filt, P_filt, Q_w, xbar, Pi, work[0])
+    if valid:
+        kalman_update_into(xbar, Pi, y, R_v, x_filt, P_filt, work[0])
+    else:
+        _put(x_filt, P_filt, xbar, Pi)
+    _shift(c, A, N - 1)
+    for i in range(n):
+        for j in range(n):
+            A[N - 1, i, j] = F_prev[i, j]
+        c[N - 1, i] = c_prev[i]
     for k in range(N):
-        y_win[k] = y_win[k + 1]
+        for i in range(y_win.shape[1]):
+            y_win[k, i] = y_win[k + 1, i]
         valid_win[k] = valid_win[k + 1]
-    y_win[N] = y
+    for i in range(y_win.shape[1]):
+        y_win[N, i] = y[i]
     valid_win[N] = valid
-    for k in range(N + 1):
-        Q[k] = 0.0
-        q[k] = 0.0
+    _window_costs(Q, q, d_lb, d_ub, y_win, valid_win, R_inv, v_lb, v_ub, has_v)
+    if full:
+        _arrival_cost(Q, q, prior_P[0], prev1 if use_prev1 else prior_x[0], arrival_scale, work)
+
+
+@numba.njit(cache=True, inline="always")
+def _shift(v, M, steps) -> None:  # fmt: skip
+    """``v[k] = v[k + 1]``, ``M[k] = M[k + 1]`` for ``k < steps`` (``v (K, n)``, ``M (K, n, n)``),
+    entry by entry: a view per stage costs more than the copy."""
+    n = v.shape[1]
+    for k in range(steps):
+        for i in range(n):
+            v[k, i] = v[k + 1, i]
+            for j in range(n):
+                M[k, i, j] = M[k + 1, i, j]
+
+
+@numba.njit(cache=True, inline="always")
+def _put(x, P, x_src, P_src) -> None:  # fmt: skip
+    """``x[:] = x_src``, ``P[:] = P_src`` (``(n,)`` and ``(n, n)``)."""
+    n = x.shape[0]
+    for i in range(n):
+        x[i] = x_src[i]
+        for j in range(n):
+            P[i, j] = P_src[i, j]
+
+
+@numba.njit(cache=True)
+def _window_costs(Q, q, d_lb, d_ub, y_win, valid_win, R_inv, v_lb, v_ub, has_v) -> None:  # fmt: skip
+    """The measurement costs ``Q_k, q_k`` of every stage and, with ``has_v``, the voltage rows'
+    bounds ``d_lb, d_ub``."""
+    for k in range(Q.shape[0]):
+        for i in range(Q.shape[1]):
+            for j in range(Q.shape[2]):
+                Q[k, i, j] = 0.0
+            q[k, i] = 0.0
         if valid_win[k]:
             for i in range(2):
                 for j in range(2):
@@ -158,18 +220,26 @@ def advance_window(
                 else:
                     d_lb[k, j] = -np.inf
                     d_ub[k, j] = np.inf
-    if full:
-        Pi_inv = spd_inverse(prior_P[0]) / arrival_scale
-        mean = prev1 if use_prev1 else prior_x[0]
-        n = Pi_inv.shape[0]
-        for i in range(n):
-            for j in range(n):
-                Q[0, i, j] += 0.5 * (Pi_inv[i, j] + Pi_inv[j, i])
-        for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += 0.5 * (Pi_inv[i, j] + Pi_inv[j, i]) * mean[j]
-            q[0, i] -= acc
+
+
+@numba.njit(cache=True)
+def _arrival_cost(Q, q, P0, mean, arrival_scale, work) -> None:  # fmt: skip
+    """The arrival cost ``1/2 (x_0 - mean)' Pi^-1 (x_0 - mean)``, ``Pi^-1 = P0^-1 / arrival_scale``
+    (symmetrized), added to ``Q_0, q_0``; ``work[1:4]`` scratch."""
+    Pi_inv = work[1]
+    spd_inverse_into(P0, Pi_inv, work[2], work[3])
+    n = Pi_inv.shape[0]
+    for i in range(n):
+        for j in range(n):
+            Pi_inv[i, j] = Pi_inv[i, j] / arrival_scale
+    for i in range(n):
+        for j in range(n):
+            Q[0, i, j] += 0.5 * (Pi_inv[i, j] + Pi_inv[j, i])
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += 0.5 * (Pi_inv[i, j] + Pi_inv[j, i]) * mean[j]
+        q[0, i] -= acc
 
 
 @numba.njit(cache=True)

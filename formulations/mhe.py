@@ -171,6 +171,8 @@ class MHEWindow:
         self.prior_P = np.zeros((N + 1, NX, NX))
         #: the last window solution (:attr:`prev_solution` while ``flags[2]``)
         self.prev_buffer = np.zeros((N + 1, NX))
+        #: scratch of the compiled advance (:func:`~formulations._mhe_kernels.advance_window`)
+        self.work = np.zeros((4, NX, NX))
         self.reset(np.zeros(NX))
 
     # -- state ---------------------------------------------------------------------------
@@ -259,6 +261,7 @@ class MHEWindow:
             self.prev_buffer[1] if use_prev1 else self._zero_x,
             use_prev1,
             self.arrival_scale,
+            self.work,
         )
         self.flags[1] = 0.0
 

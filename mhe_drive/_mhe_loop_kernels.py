@@ -136,7 +136,7 @@ def _advance(w, e, p, y, valid) -> None:
         e.F, e.cF, M, m, y if valid else w.zero_y, valid, flags[1] != 0.0, w.Q_w, w.R_v, w.R_inv,
         w.x_filt, w.P_filt, w.prior_x, w.prior_P, w.A, w.c, w.Q, w.q, w.d_lb, w.d_ub, w.y_win,
         w.valid_win, w.v_lb, w.v_ub, p.has_v, flags[0] >= p.N + 1, w.prev[1] if use_prev1 else w.zero_x,
-        use_prev1, p.arrival_scale,
+        use_prev1, p.arrival_scale, w.work,
     )  # fmt: skip
     flags[1] = 0.0
     if p.latest and flags[0] >= p.N + 1:

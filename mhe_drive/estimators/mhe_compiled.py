@@ -29,8 +29,8 @@ if TYPE_CHECKING:
 
 
 class WindowArrays(NamedTuple):
-    """The window's arrays (:class:`formulations.mhe.MHEWindow`) and constants, and empty
-    stand-ins for the stage fields a load leaves unchanged."""
+    """The window's arrays (:class:`formulations.mhe.MHEWindow`) and constants, empty
+    stand-ins for the stage fields a load leaves unchanged, and the advance's scratch."""
 
     flags: np.ndarray
     x_filt: np.ndarray
@@ -65,6 +65,7 @@ class WindowArrays(NamedTuple):
     zero_win: np.ndarray
     empty2: np.ndarray
     empty3: np.ndarray
+    work: np.ndarray
 
 
 class StepArrays(NamedTuple):
@@ -130,7 +131,7 @@ def _window_arrays(est: MHEEstimator) -> WindowArrays:
         win.valid_win, win.prev_buffer, np.asarray(wts.Q_w, dtype=float), np.asarray(wts.R_v, dtype=float),
         win.R_inv, np.asarray(bnd.v_lb, dtype=float), np.asarray(bnd.v_ub, dtype=float),
         np.asarray(wts.Pi_0, dtype=float), np.zeros(4), np.zeros(2), np.zeros((N + 1, 4)),
-        np.empty((0, 0)), np.empty((0, 0, 0)),
+        np.empty((0, 0)), np.empty((0, 0, 0)), win.work,
     )  # fmt: skip
 
 
