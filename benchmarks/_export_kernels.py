@@ -34,11 +34,16 @@ def time_af_steps(i_abc, v_prev, st, par, pll_state, mon, mon_par, single, theta
 
 
 @numba.njit(cache=False)
-def time_mhe_steps(i_abc, v_prev, v_ab, w, e, p, sol, theta, counts) -> None:
+def time_mhe_steps(i_abc, v_prev, v_ab, w, e, p, sol, theta, counts, N, nx, nw, nc) -> None:
     """:func:`~mhe_drive._mhe_loop_kernels.mhe_step` over the rows of ``i_abc (n, 3)``,
     ``v_prev (n, 2)`` and ``v_ab (n, 2)`` on the estimator's arrays (its compiled step's
     ``w, e, p, sol``); writes each angle into ``theta`` and each step's cycle count into
-    ``counts``."""
+    ``counts``; ``N, nx, nw, nc`` are ``sol.dims``, constants as in the simulator's loop
+    (:func:`~mhe_drive._mhe_loop_kernels.run_mhe_loop`)."""
+    numba.literally(N)
+    numba.literally(nx)
+    numba.literally(nw)
+    numba.literally(nc)
     i_k = np.empty(3)
     vp_k = np.empty(2)
     v_k = np.empty(2)
@@ -48,7 +53,7 @@ def time_mhe_steps(i_abc, v_prev, v_ab, w, e, p, sol, theta, counts) -> None:
         vp_k[:] = v_prev[k]
         v_k[:] = v_ab[k]
         c0 = cycles()
-        mhe_step(i_k, vp_k, v_k, w, e, p, sol, out)
+        mhe_step(i_k, vp_k, v_k, w, e, p, sol, out, N, nx, nw, nc)
         c1 = cycles()
         theta[k] = out[E_THETA]
         counts[k] = c1 - c0

@@ -176,7 +176,7 @@ def numba_timer(name: str, run: Recorded, case: Case) -> tuple[NumbaTimer | None
         ins = run.inputs
         c0, t0 = read_cycles(), time.perf_counter()
         if s.kind == MHE:
-            time_mhe_steps(ins.i_abc, ins.v_ab_prev, ins.v_ab, *s.arrays, theta, counts)
+            time_mhe_steps(ins.i_abc, ins.v_ab_prev, ins.v_ab, *s.arrays, theta, counts, *s.arrays[3].dims)
         else:
             time_af_steps(ins.i_abc, ins.v_ab_prev, *s.arrays, *s.flags, theta, counts)  # type: ignore[call-arg]
         wall, counted = time.perf_counter() - t0, read_cycles() - c0

@@ -147,14 +147,13 @@ def _advance(w, e, p, y, valid) -> None:
 
 
 @numba.njit(cache=True, inline="always")
-def _load(w, e, p, sol) -> None:
+def _load(w, e, p, sol, N, nx, nw, nc) -> None:
     """``MHEEstimator._solve`` before the solve: the flux half-planes, then the solver set up
     (the first full window of a start) or the stage arrays that change loaded."""
     has_prev = w.flags[2] != 0.0
     if p.n_psi:
         prev = w.prev if has_prev else w.zero_win
         flux_halfplanes(prev, has_prev, e.F, e.cF, e.x, w.x_filt, w.C, w.d_lb, p.psi_min)
-    N, nx, nw, nc = sol.dims
     if e.s[S_SET_UP] == 0.0:
         setup_window(
             sol.buf, sol.off, N, nx, nw, nc, w.A, w.B, w.c, w.Q, w.q, w.R, w.r, w.C, w.x_ub, w.x_lb,
@@ -175,14 +174,13 @@ def _load(w, e, p, sol) -> None:
 
 
 @numba.njit(cache=True, inline="always")
-def _solve(w, e, p, sol, x_T) -> tuple[bool, int, int]:
+def _solve(w, e, p, sol, x_T, N, nx, nw, nc) -> tuple[bool, int, int]:
     """The window solved, ``x_T`` its newest state or, after a failed solve, the model
     prediction ``F x + c``; returns ``(ok, iterations, cycles of the solve)``."""
-    _load(w, e, p, sol)
-    N = sol.dims[0]
+    _load(w, e, p, sol, N, nx, nw, nc)
     c0 = cycles()
     code, iters = solve_window(
-        sol.buf, sol.off, N, sol.dims[1], sol.dims[2], sol.dims[3], sol.tol, sol.max_iter, sol.margin,
+        sol.buf, sol.off, N, nx, nw, nc, sol.tol, sol.max_iter, sol.margin,
         sol.active_set, sol.passes, sol.cap, sol.act, sol.y, sol.iw, sol.fw, sol.slacks, sol.warm_start,
         sol.measure, sol.state,
     )  # fmt: skip
@@ -199,10 +197,11 @@ def _solve(w, e, p, sol, x_T) -> tuple[bool, int, int]:
 
 
 @numba.njit(cache=True, inline="always")
-def mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, out) -> None:
+def mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, out, N, nx, nw, nc) -> None:
     """:meth:`~mhe_drive.estimators.mhe.MHEEstimator.step` while tracking: the estimate of
     this sample into ``out`` (a row of ``est``, columns of the module docstring but the
-    step's cycles)."""
+    step's cycles). ``N, nx, nw, nc`` are the solver's dimensions (``sol.dims``), compile-time
+    constants where the caller has them as literals (:func:`run_mhe_loop`)."""
     y = e.y
     code = _readings(i_abc, v_ab, v_prev, p.i_limit, p.v_limit, y)
     if code != VOLTAGE_ABSURD:
@@ -215,7 +214,7 @@ def mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, out) -> None:
         ok, iters, solve_cycles = True, 0, 0
         full = w.flags[0] >= p.N + 1
         if full:
-            ok, iters, solve_cycles = _solve(w, e, p, sol, x_T)
+            ok, iters, solve_cycles = _solve(w, e, p, sol, x_T, N, nx, nw, nc)
         else:
             x_T[:] = w.x_filt
         e.x[:] = x_T
@@ -276,13 +275,20 @@ def _sensed_phases(row) -> int:
 
 @numba.njit(cache=True)
 def run_mhe_loop(
-    dr_a, st_a, inputs, tables, rec, position, current, off_k, off_d, est, w, e, p, sol, stop
+    dr_a, st_a, inputs, tables, rec, position, current, off_k, off_d, est, w, e, p, sol, stop, N, nx, nw, nc
 ) -> None:  # fmt: skip
     """The whole run with the ``mhe`` estimator (its arrays ``w, e, p, sol`` of
     :func:`mhe_drive.estimators.mhe_compiled.compiled_step`); resets ``off_d[j] = (d_theta,
     d_omega)`` before the step of sample ``off_k[j]`` (ascending). ``stop = (what, k)``: the
     first sample whose feedback is not finite (:data:`STOP_FEEDBACK`), or whose step after a
-    reset sees fewer than two sensed phases (:data:`STOP_PHASES`); the run stops there."""
+    reset sees fewer than two sensed phases (:data:`STOP_PHASES`); the run stops there.
+
+    ``N, nx, nw, nc`` are ``sol.dims``, compiled as constants (one compilation per window
+    size): the solver's loops then run at fixed trip counts, which the compiler unrolls."""
+    numba.literally(N)
+    numba.literally(nx)
+    numba.literally(nw)
+    numba.literally(nc)
     dr = dr_a[0]
     st = st_a[0]
     i_abc = np.empty(3)
@@ -306,7 +312,7 @@ def run_mhe_loop(
         v_ab[1] = st.v_ab[1]
         ek = est[k]
         c0 = cycles()
-        mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, ek)
+        mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, ek, N, nx, nw, nc)
         ek[E_CYCLES] = cycles() - c0
         fb = _feedback(k, row, ek, position, current)
         th, om, i_a, i_b = fb

@@ -50,6 +50,8 @@ from solvers.kkt._dense_kernels import (
 )
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+#: small helpers inlined into their callers (constant shapes reach the loops that use them)
+_inline = njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
 # -- small dense linear algebra -----------------------------------------------------------
@@ -178,7 +180,7 @@ def _gwT_add(V: np.ndarray, M: np.ndarray, k: int, out: np.ndarray) -> None:
 # -- Riccati factorization and solve --------------------------------------------------------
 
 
-@_jit
+@_inline
 def _cholesky3(M: np.ndarray, L: np.ndarray, k: int) -> bool:
     """``M = L[k] L[k]'`` (lower); False when ``M`` is not numerically positive definite."""
     n = M.shape[0]
@@ -216,14 +218,33 @@ def riccati_factor(
     F: np.ndarray,
     Gm: np.ndarray,
     H: np.ndarray,
+    N: int,
+    nx: int,
+    nw: int,
+    nc: int,
 ) -> bool:
     """Backward pass: ``P_k`` into ``Pm``, ``K_k`` into ``Kg``, Cholesky factors of ``H_ww``
     into ``Lww`` and of ``P_0`` into ``L0``. ``F (nx, nx)``, ``Gm (nx, nw)``, ``H (nw, nw)``
-    are work arrays. False when a pivot is not positive (the LQ problem is not convex)."""
-    N = A.shape[0]
-    nx = Q.shape[1]
-    nw = B.shape[2]
-    nc = C.shape[1]
+    are work arrays. False when a pivot is not positive (the LQ problem is not convex).
+
+    The dimensions are arguments and the arrays are seen at those shapes (:func:`as_shape`):
+    a caller compiled for constant dimensions has its loops at fixed trip counts, which the
+    compiler unrolls (the operations and their order are the same for any caller)."""
+    N1 = N + 1
+    A = as_shape(A, (N, nx, nx))
+    B = as_shape(B, (N, nx, nw))
+    Q = as_shape(Q, (N1, nx, nx))
+    R = as_shape(R, (N, nw, nw))
+    C = as_shape(C, (N1, nc, nx))
+    Wx = as_shape(Wx, (N1, 2 * nx + 2 * nc))
+    Ww = as_shape(Ww, (N, 2 * nw))
+    Pm = as_shape(Pm, (N1, nx, nx))
+    Kg = as_shape(Kg, (N, nw, nx))
+    Lww = as_shape(Lww, (N, nw, nw))
+    L0 = as_shape(L0, (nx, nx))
+    F = as_shape(F, (nx, nx))
+    Gm = as_shape(Gm, (nx, nw))
+    H = as_shape(H, (nw, nw))
     for k in range(N, -1, -1):
         # Qt_k = Q_k + Gx' W Gx into Pm[k]
         for i in range(nx):
@@ -305,7 +326,7 @@ def riccati_factor(
                 v = 0.5 * (Pm[k, i, j] + Pm[k, j, i]) - acc
                 Pm[k, i, j] = v
                 Pm[k, j, i] = v
-    return _cholesky(Pm[0], L0)
+    return _cholesky(as_shape(Pm[0], (nx, nx)), L0)
 
 
 @_jit
@@ -326,13 +347,30 @@ def riccati_solve(
     dlam: np.ndarray,
     u: np.ndarray,
     hw: np.ndarray,
+    N: int,
+    nx: int,
+    nw: int,
 ) -> None:
     """Solve the LQ problem of the module docstring with a factorization from
     :func:`riccati_factor`; ``pv (N+1, nx)``, ``kff (N, nw)``, ``u (nx)``, ``hw (nw)`` are
-    work arrays."""
-    N = A.shape[0]
-    nx = Pm.shape[1]
-    nw = B.shape[2]
+    work arrays. The dimensions as in :func:`riccati_factor`."""
+    N1 = N + 1
+    A = as_shape(A, (N, nx, nx))
+    B = as_shape(B, (N, nx, nw))
+    Pm = as_shape(Pm, (N1, nx, nx))
+    Kg = as_shape(Kg, (N, nw, nx))
+    Lww = as_shape(Lww, (N, nw, nw))
+    L0 = as_shape(L0, (nx, nx))
+    g = as_shape(g, (N1, nx))
+    h = as_shape(h, (N, nw))
+    e = as_shape(e, (N, nx))
+    pv = as_shape(pv, (N1, nx))
+    kff = as_shape(kff, (N, nw))
+    dx = as_shape(dx, (N1, nx))
+    dw = as_shape(dw, (N, nw))
+    dlam = as_shape(dlam, (N, nx))
+    u = as_shape(u, (nx,))
+    hw = as_shape(hw, (nw,))
     for i in range(nx):
         pv[N, i] = g[N, i]
     for k in range(N - 1, -1, -1):
@@ -409,12 +447,10 @@ REGULARIZATION = 1e-9
 
 
 @_jit
-def _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H) -> bool:
+def _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H, N, nx, nw, nc) -> bool:
     """:func:`riccati_factor`, retried once with ``rho I`` added to every stage Hessian."""
-    if riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+    if riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H, N, nx, nw, nc):
         return True
-    nx = Q.shape[1]
-    nw = B.shape[2]
     rho = REGULARIZATION * max(1.0, _inf(Q), _inf(R))
     # Wx[:, :nx] and Ww[:, :nw] add to the diagonals of Qt and Rt (upper-bound rows).
     for k in range(Wx.shape[0]):
@@ -423,7 +459,7 @@ def _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H) -> boo
     for k in range(Ww.shape[0]):
         for i in range(nw):
             Ww[k, i] += rho
-    return riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H)
+    return riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H, N, nx, nw, nc)
 
 
 @_jit
@@ -498,16 +534,13 @@ def _inf(v: np.ndarray) -> float:
 @_jit
 def _newton_step(
     A, B, C, Pm, Kg, Lww, L0, sx, zx, sw, zw, mx, mw, rx, rw, re, rgx, rgw, rcx, rcw,
-    g, hh, tx, tw, pv, kff, dx, dw, dlam, dsx, dzx, dsw, dzw, u, hwv, vx, vw,
+    g, hh, tx, tw, pv, kff, dx, dw, dlam, dsx, dzx, dsw, dzw, u, hwv, vx, vw, N, nx, nw,
 ):  # fmt: skip
     """Newton step for the complementarity right-hand sides ``rcx, rcw``.
 
     ``t = S^-1 (Z r_g - r_c)``, LQ linear terms ``g = r_x + Gx't``, ``h = r_w + Gw't``,
     ``e = r_e``; then ``dz = W G d + t`` and ``ds = -r_g - G d``.
     """
-    N = A.shape[0]
-    nx = g.shape[1]
-    nw = hh.shape[1]
     for k in range(N + 1):
         for i in range(tx.shape[1]):
             tx[k, i] = mx[k, i] * (zx[k, i] * rgx[k, i] - rcx[k, i]) / sx[k, i]
@@ -520,7 +553,7 @@ def _newton_step(
         for i in range(nw):
             hh[k, i] = rw[k, i]
         _gwT_add(tw, mw, k, hh)
-    riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, re, pv, kff, dx, dw, dlam, u, hwv)
+    riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, re, pv, kff, dx, dw, dlam, u, hwv, N, nx, nw)
     for k in range(N + 1):
         _gx(C, dx, k, vx)
         for i in range(vx.size):
@@ -694,18 +727,21 @@ def _load_bound(h: np.ndarray, m: np.ndarray, src: np.ndarray, col: int, sign: f
                 m[k, col + i] = 0.0
 
 
-@_jit
+@_inline
 def _load3(dst: np.ndarray, src: np.ndarray) -> None:
-    for k in range(src.shape[0]):
-        for i in range(src.shape[1]):
-            for j in range(src.shape[2]):
+    """``dst[...] = src`` (same shapes, checked by the caller), over ``dst``'s shape: a view of
+    the buffer, whose shape is constant where the dimensions are."""
+    for k in range(dst.shape[0]):
+        for i in range(dst.shape[1]):
+            for j in range(dst.shape[2]):
                 dst[k, i, j] = src[k, i, j]
 
 
-@_jit
+@_inline
 def _load2(dst: np.ndarray, src: np.ndarray) -> None:
-    for k in range(src.shape[0]):
-        for i in range(src.shape[1]):
+    """:func:`_load3` of 2-D arrays."""
+    for k in range(dst.shape[0]):
+        for i in range(dst.shape[1]):
             dst[k, i] = src[k, i]
 
 
@@ -753,7 +789,7 @@ def load_stages(buf, off, N, nx, nw, nc, A, B, c, Q, q, R, r, C, x_ub, x_lb, d_u
         _load_bound(G_MW[IX_hw], G_MW[IX_mw], w_lb, nw, -1.0)
 
 
-@_jit
+@_inline
 def _v4(buf, off, i, a, b, c, d):
     return as_shape(buf[off[i] : off[i + 1]], (a, b, c, d))
 
@@ -805,17 +841,17 @@ def _dual_certificate(Q, q, R, r, A, B, C, mx, mw, dx, dw, vx, vw, eps) -> bool:
     return lin < -tol
 
 
-@_jit
+@_inline
 def _v1(buf, off, i, a):
     return as_shape(buf[off[i] : off[i + 1]], (a,))
 
 
-@_jit
+@_inline
 def _v2(buf, off, i, a, b):
     return as_shape(buf[off[i] : off[i + 1]], (a, b))
 
 
-@_jit
+@_inline
 def _v3(buf, off, i, a, b, c):
     return as_shape(buf[off[i] : off[i + 1]], (a, b, c))
 
@@ -919,7 +955,7 @@ def ipm_staged(
         # Riccati solve is the KKT solution.
         _copy(Wx, mx)
         _copy(Ww, mw)
-        if not _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+        if not _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H, N, nx, nw, nc):
             return NUMERICAL_ERROR, 0
         for k in range(N1):
             for i in range(nx):
@@ -933,7 +969,7 @@ def ipm_staged(
             for i in range(mww):
                 tw[k, i] = -hw[k, i]
             _gwT_add(tw, mw, k, hh)
-        riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, c, pv, kff, x, w, lam, u, hwv)
+        riccati_solve(A, B, Pm, Kg, Lww, L0, g, hh, c, pv, kff, x, w, lam, u, hwv, N, nx, nw)
         a_p = -np.inf
         a_d = -np.inf
         for k in range(N1):
@@ -1084,14 +1120,14 @@ def ipm_staged(
             for i in range(mww):
                 Ww[k, i] = mw[k, i] * zw[k, i] / sw[k, i]
                 rcw[k, i] = mw[k, i] * sw[k, i] * zw[k, i]
-        if not _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+        if not _factor_regularized(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H, N, nx, nw, nc):
             # A breakdown as the duals run off: accept the certificate at a looser tolerance.
             if ynorm > 0.0 and Ey_n / ynorm <= EPS_SINGULAR and (hz - cl) / ynorm < -EPS_SINGULAR:
                 return PRIMAL_INFEASIBLE, it
             return SOLVED_INACCURATE if inaccurate else NUMERICAL_ERROR, it
         _newton_step(
             A, B, C, Pm, Kg, Lww, L0, sx, zx, sw, zw, mx, mw, rx, rw, re, rgx, rgw, rcx, rcw,
-            g, hh, tx, tw, pv, kff, dx, dw, dlam, dsx, dzx, dsw, dzw, u, hwv, vx, vw,
+            g, hh, tx, tw, pv, kff, dx, dw, dlam, dsx, dzx, dsw, dzw, u, hwv, vx, vw, N, nx, nw,
         )  # fmt: skip
         a = _max_step(sx, dsx, 1.0)
         a = _max_step(sw, dsw, a)
@@ -1118,7 +1154,7 @@ def ipm_staged(
                 rcw[k, i] = mw[k, i] * (sw[k, i] * zw[k, i] + dsw_a[k, i] * dzw_a[k, i] - sigma * mu)
         _newton_step(
             A, B, C, Pm, Kg, Lww, L0, sx, zx, sw, zw, mx, mw, rx, rw, re, rgx, rgw, rcx, rcw,
-            g, hh, tx, tw, pv, kff, dx, dw, dlam, dsx, dzx, dsw, dzw, u, hwv, vx, vw,
+            g, hh, tx, tw, pv, kff, dx, dw, dlam, dsx, dzx, dsw, dzw, u, hwv, vx, vw, N, nx, nw,
         )  # fmt: skip
         # -- dual infeasibility (a ray of unbounded descent in the step or the iterate) ---
         if dres > d_tol and (
@@ -1212,7 +1248,7 @@ def _col_value(kind, k, i, C, cx, cw, col):
 
 
 @_jit
-def _riccati_column(A, B, C, Pm, Kg, Lww, L0, kind, kj, ij, pv, kff, u, hwv, cx, cw, cl, col):
+def _riccati_column(A, B, C, Pm, Kg, Lww, L0, kind, kj, ij, pv, kff, u, hwv, cx, cw, cl, col, N, nx, nw, nc):
     r"""Column ``col``: the solution ``c_j = -M F_j'`` of the LQ problem of the module
     docstring for the linear term ``F_j'`` of one bound row (``e = 0``), with the
     factorization of :func:`riccati_factor`.
@@ -1222,9 +1258,18 @@ def _riccati_column(A, B, C, Pm, Kg, Lww, L0, kind, kj, ij, pv, kff, u, hwv, cx,
     ``x_kj``; ``kff = -H_ww^{-1} e_i``, ``p = K' e_i`` for a row on ``w_kj``). The forward
     pass runs over the whole window (``dw_k = K_k dx_k`` past ``kj``).
     """
-    N = A.shape[0]
-    nx = Pm.shape[1]
-    nw = B.shape[2]
+    N1 = N + 1
+    A = as_shape(A, (N, nx, nx))
+    B = as_shape(B, (N, nx, nw))
+    C = as_shape(C, (N1, nc, nx))
+    Pm = as_shape(Pm, (N1, nx, nx))
+    Kg = as_shape(Kg, (N, nw, nx))
+    Lww = as_shape(Lww, (N, nw, nw))
+    L0 = as_shape(L0, (nx, nx))
+    pv = as_shape(pv, (N1, nx))
+    kff = as_shape(kff, (N, nw))
+    u = as_shape(u, (nx,))
+    hwv = as_shape(hwv, (nw,))
     # stage kj
     if kind == ROW_W:
         for i in range(nw):
@@ -1426,9 +1471,9 @@ def active_set_staged(
     for k in range(N):
         for i in range(mww):
             Ww[k, i] = 0.0
-    if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H):
+    if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H, N, nx, nw, nc):
         return FALLBACK, 0
-    riccati_solve(A, B, Pm, Kg, Lww, L0, q, r, c, pv, kff, x0, w0, l0, u, hwv)
+    riccati_solve(A, B, Pm, Kg, Lww, L0, q, r, c, pv, kff, x0, w0, l0, u, hwv, N, nx, nw)
 
     # row bounds (infinite where the mask is 0), stage by stage; an equality row is held
     j = 0
@@ -1470,8 +1515,9 @@ def active_set_staged(
             if ncol >= cap:
                 return FALLBACK, it
             _riccati_column(
-                A, B, C, Pm, Kg, Lww, L0, kinds[j], stage[j], index[j], pv, kff, u, hwv, cx, cw, cl, ncol
-            )
+                A, B, C, Pm, Kg, Lww, L0, kinds[j], stage[j], index[j], pv, kff, u, hwv, cx, cw, cl, ncol,
+                N, nx, nw, nc,
+            )  # fmt: skip
             col_of[j] = ncol
             ncol += 1
         # Schur complement S nu = F z_0 - f,  S_ab = -F_a c_b
