@@ -12,6 +12,7 @@ import numba
 import numpy as np
 
 from formulations.active_flux import luenberger_transition
+from solvers._views import as_shape
 from solvers.kkt._riccati_kernels import cholesky
 
 
@@ -26,7 +27,7 @@ def kalman_predict(F: np.ndarray, c: np.ndarray, x: np.ndarray, P: np.ndarray, Q
     return xn, Pn
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def kalman_predict_into(F, c, x, P, Q_w, xn, Pn, FP) -> None:  # fmt: skip
     """:func:`kalman_predict` into ``xn (n,)``, ``Pn (n, n)`` with the work array ``FP (n, n)``
     (none of them an input): no allocation in the per-sample path.
@@ -67,7 +68,7 @@ def kalman_update(xbar: np.ndarray, Pi: np.ndarray, y: np.ndarray, R_v: np.ndarr
     return x, P
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def kalman_update_into(xbar, Pi, y, R_v, x, P, K) -> None:  # fmt: skip
     """Measurement update with ``C = [I_2, 0]``: ``K = Pi C' S^-1``, ``S = C Pi C' + R_v``,
     into ``x (n,)``, ``P (n, n)`` with the gain in the work array ``K (n, >= 2)`` (none of
@@ -105,7 +106,7 @@ def spd_inverse(P: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def spd_inverse_into(P, out, L, Li) -> None:  # fmt: skip
     """``P^-1`` of a symmetric positive definite ``P`` into ``out`` by its Cholesky factor
     ``L`` (:func:`solvers.kkt._riccati_kernels.cholesky`, the stage factorization of the
@@ -140,14 +141,24 @@ def spd_inverse_into(P, out, L, Li) -> None:  # fmt: skip
 def advance_window(
     F_prev, c_prev, M_prev, m_prev, y, valid, first, Q_w, R_v, R_inv, x_filt, P_filt, prior_x, prior_P,
     A, c, Q, q, d_lb, d_ub, y_win, valid_win, v_lb, v_ub, has_v, full, prev1, use_prev1, arrival_scale,
-    work,
+    work, N, n,
 ):  # fmt: skip
     """One sample of :meth:`formulations.mhe.MHEWindow.advance`, in place: Kalman
     prediction on the arrival model ``x_T = M x_{T-1} + m`` and update (the arrival cost,
     001 eq. 20), shift of the window (stage transition ``F_prev, c_prev``) and rewrite of
-    its sample-dependent data. ``work (4, n, n)`` is scratch (no allocation per sample)."""
-    N = A.shape[0]
-    n = x_filt.shape[0]
+    its sample-dependent data. ``work (4, n, n)`` is scratch (no allocation per sample).
+
+    ``N`` is the window's length, ``n`` the state's size: the arrays are seen at the shapes
+    they give (:func:`solvers._views.as_shape`), constants where the caller has them as
+    such (the compiled sample loop), so that the loops have fixed trip counts."""
+    N1 = N + 1
+    F_prev, c_prev = as_shape(F_prev, (n, n)), as_shape(c_prev, (n,))
+    M_prev, m_prev = as_shape(M_prev, (n, n)), as_shape(m_prev, (n,))
+    x_filt, P_filt = as_shape(x_filt, (n,)), as_shape(P_filt, (n, n))
+    prior_x, prior_P = as_shape(prior_x, (N1, n)), as_shape(prior_P, (N1, n, n))
+    A, c = as_shape(A, (N, n, n)), as_shape(c, (N, n))
+    Q, q = as_shape(Q, (N1, n, n)), as_shape(q, (N1, n))
+    work = as_shape(work, (4, n, n))
     _shift(prior_x, prior_P, N)
     xbar = prior_x[N]
     Pi = prior_P[N]
@@ -198,7 +209,7 @@ def _put(x, P, x_src, P_src) -> None:  # fmt: skip
             P[i, j] = P_src[i, j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _window_costs(Q, q, d_lb, d_ub, y_win, valid_win, R_inv, v_lb, v_ub, has_v) -> None:  # fmt: skip
     """The measurement costs ``Q_k, q_k`` of every stage and, with ``has_v``, the voltage rows'
     bounds ``d_lb, d_ub``."""
@@ -222,7 +233,7 @@ def _window_costs(Q, q, d_lb, d_ub, y_win, valid_win, R_inv, v_lb, v_ub, has_v) 
                     d_ub[k, j] = np.inf
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _arrival_cost(Q, q, P0, mean, arrival_scale, work) -> None:  # fmt: skip
     """The arrival cost ``1/2 (x_0 - mean)' Pi^-1 (x_0 - mean)``, ``Pi^-1 = P0^-1 / arrival_scale``
     (symmetrized), added to ``Q_0, q_0``; ``work[1:4]`` scratch."""

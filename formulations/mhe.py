@@ -262,6 +262,8 @@ class MHEWindow:
             use_prev1,
             self.arrival_scale,
             self.work,
+            self.N,
+            NX,
         )
         self.flags[1] = 0.0
 

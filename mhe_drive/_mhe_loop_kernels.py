@@ -125,18 +125,19 @@ def _diverged(w, e, p) -> tuple[float, float]:
 
 
 @numba.njit(cache=True, inline="always")
-def _advance(w, e, p, y, valid) -> None:
+def _advance(w, e, p, y, valid, N, nx) -> None:
     """:meth:`formulations.mhe.MHEWindow.advance` (and the restaging of ``window_speed =
-    "latest"``) on the window's arrays."""
+    "latest"``) on the window's arrays (``N`` samples, ``nx`` states)."""
     flags = w.flags
     flags[0] += 1.0
     use_prev1 = p.prior_window and flags[2] != 0.0
     M, m = (e.A_plant, e.b_plant) if p.plant else (e.F, e.cF)
+    y_k = y if valid else w.zero_y
+    prev1 = w.prev[1] if use_prev1 else w.zero_x
     advance_window(
-        e.F, e.cF, M, m, y if valid else w.zero_y, valid, flags[1] != 0.0, w.Q_w, w.R_v, w.R_inv,
-        w.x_filt, w.P_filt, w.prior_x, w.prior_P, w.A, w.c, w.Q, w.q, w.d_lb, w.d_ub, w.y_win,
-        w.valid_win, w.v_lb, w.v_ub, p.has_v, flags[0] >= p.N + 1, w.prev[1] if use_prev1 else w.zero_x,
-        use_prev1, p.arrival_scale, w.work,
+        e.F, e.cF, M, m, y_k, valid, flags[1] != 0.0, w.Q_w, w.R_v, w.R_inv, w.x_filt, w.P_filt, w.prior_x,
+        w.prior_P, w.A, w.c, w.Q, w.q, w.d_lb, w.d_ub, w.y_win, w.valid_win, w.v_lb, w.v_ub, p.has_v,
+        flags[0] >= p.N + 1, prev1, use_prev1, p.arrival_scale, w.work, N, nx,
     )  # fmt: skip
     flags[1] = 0.0
     if p.latest and flags[0] >= p.N + 1:
@@ -209,7 +210,7 @@ def mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, out, N, nx, nw, nc) -> None:
         if rejected:
             y[:] = 0.0
         valid = code == CURRENTS_OK
-        _advance(w, e, p, y, valid)
+        _advance(w, e, p, y, valid, N, nx)
         x_T = e.x_T
         ok, iters, solve_cycles = True, 0, 0
         full = w.flags[0] >= p.N + 1

@@ -162,7 +162,7 @@ def measure_buffer(
     )  # fmt: skip
 
 
-@_jit
+@_inline
 def measure_staged(
     A: np.ndarray, B: np.ndarray, c: np.ndarray, Q: np.ndarray, q: np.ndarray,
     R: np.ndarray, r: np.ndarray, C: np.ndarray, hx: np.ndarray, mx: np.ndarray,
@@ -300,6 +300,62 @@ def measure_packed(
         _f2(buf, off, shp, 8), _f2(buf, off, shp, 9), _f2(buf, off, shp, 10), _f2(buf, off, shp, 11),
         _f2(buf, off, shp, 12), _f2(buf, off, shp, 13), _f2(buf, off, shp, 14), y, eps_abs, eps_rel, out,
     )  # fmt: skip
+
+
+@_jit
+def measure_window(
+    buf: np.ndarray,
+    off: np.ndarray,
+    shp: np.ndarray,
+    y: np.ndarray,
+    eps_abs: float,
+    eps_rel: float,
+    out: np.ndarray,
+    N: int,
+    nx: int,
+    nw: int,
+    nc: int,
+) -> int:
+    """:func:`measure_packed` on ``kkt-riccati``'s buffer when the caller knows the window's
+    dimensions (constants in a compiled loop): the fields are seen at the shapes these give
+    (checked against ``shp``; :func:`measure_packed` where they differ), so that the loops of
+    :func:`measure_staged` run at fixed trip counts. The same operations in the same order."""
+    N1 = N + 1
+    mx = 2 * nx + 2 * nc
+    if not (
+        _is(shp, 0, N, nx, nx) and _is(shp, 1, N, nx, nw) and _is(shp, 2, N, nx, 1)
+        and _is(shp, 3, N1, nx, nx) and _is(shp, 4, N1, nx, 1) and _is(shp, 5, N, nw, nw)
+        and _is(shp, 6, N, nw, 1) and _is(shp, 7, N1, nc, nx) and _is(shp, 8, N1, mx, 1)
+        and _is(shp, 9, N1, mx, 1) and _is(shp, 10, N, 2 * nw, 1) and _is(shp, 11, N, 2 * nw, 1)
+        and _is(shp, 12, N1, nx, 1) and _is(shp, 13, N, nw, 1) and _is(shp, 14, N, nx, 1)
+    ):  # fmt: skip
+        return measure_packed(buf, off, shp, y, eps_abs, eps_rel, out)
+    return measure_staged(
+        _g3(buf, off, 0, N, nx, nx), _g3(buf, off, 1, N, nx, nw), _g2(buf, off, 2, N, nx),
+        _g3(buf, off, 3, N1, nx, nx), _g2(buf, off, 4, N1, nx), _g3(buf, off, 5, N, nw, nw),
+        _g2(buf, off, 6, N, nw), _g3(buf, off, 7, N1, nc, nx), _g2(buf, off, 8, N1, mx),
+        _g2(buf, off, 9, N1, mx), _g2(buf, off, 10, N, 2 * nw), _g2(buf, off, 11, N, 2 * nw),
+        _g2(buf, off, 12, N1, nx), _g2(buf, off, 13, N, nw), _g2(buf, off, 14, N, nx), y, eps_abs, eps_rel,
+        out,
+    )  # fmt: skip
+
+
+@_inline
+def _is(shp: np.ndarray, i: int, a: int, b: int, c: int) -> bool:
+    """Whether field ``i`` of ``shp`` is ``(a, b, c)``."""
+    return shp[i, 0] == a and shp[i, 1] == b and shp[i, 2] == c
+
+
+@_inline
+def _g3(buf: np.ndarray, off: np.ndarray, i: int, a: int, b: int, c: int) -> np.ndarray:
+    """Field ``i`` of :func:`measure_window` at the shape ``(a, b, c)``."""
+    return as_shape(buf[off[i] : off[i] + a * b * c], (a, b, c))
+
+
+@_inline
+def _g2(buf: np.ndarray, off: np.ndarray, i: int, a: int, b: int) -> np.ndarray:
+    """Field ``i`` of :func:`measure_window` at the shape ``(a, b)``."""
+    return as_shape(buf[off[i] : off[i] + a * b], (a, b))
 
 
 @_inline

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from solvers._verify_kernels import INACCURATE, NONFINITE, PASS, blocks_positive_definite, measure_packed
+from solvers._verify_kernels import INACCURATE, NONFINITE, PASS, blocks_positive_definite, measure_window
 from solvers.kkt._dense_kernels import NUMERICAL_ERROR, SOLVED, SOLVED_INACCURATE
 from solvers.kkt._riccati_kernels import active_set_staged, ipm_staged, load_stages, multipliers_from_slacks
 
@@ -136,7 +136,8 @@ def solve_window(
     """``solve_fast()`` on the window in ``buf``: ``(code, iterations)``; the answer is in the
     buffer's iterate when the code is ok. ``tol = (eps_abs, eps_rel)``, ``slacks = (zx, zw,
     sx, sw)`` views of the buffer, ``measure = (off, shp, out)`` of
-    :func:`~solvers._verify_kernels.measure_packed` on it."""
+    :func:`~solvers._verify_kernels.measure_packed` on it (its form at the window's
+    dimensions, :func:`~solvers._verify_kernels.measure_window`)."""
     if state[NON_CONVEX_P]:
         return NON_CONVEX, 0
     warm = warm_start and state[HAVE_ITERATE] != 0.0
@@ -147,7 +148,7 @@ def solve_window(
     if not status_ok(code):
         return code, iters
     m_off, m_shp, m_out = measure
-    verdict = measure_packed(buf, m_off, m_shp, y, tol[0], tol[1], m_out)
+    verdict = measure_window(buf, m_off, m_shp, y, tol[0], tol[1], m_out, N, nx, nw, nc)
     if verdict == PASS:
         return code, iters
     if verdict == INACCURATE:
