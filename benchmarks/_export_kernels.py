@@ -9,6 +9,9 @@ the counter ran during the call.
 
 from __future__ import annotations
 
+import functools
+from typing import Any
+
 import numba
 import numpy as np
 
@@ -38,12 +41,8 @@ def time_mhe_steps(i_abc, v_prev, v_ab, w, e, p, sol, theta, counts, N, nx, nw, 
     """:func:`~mhe_drive._mhe_loop_kernels.mhe_step` over the rows of ``i_abc (n, 3)``,
     ``v_prev (n, 2)`` and ``v_ab (n, 2)`` on the estimator's arrays (its compiled step's
     ``w, e, p, sol``); writes each angle into ``theta`` and each step's cycle count into
-    ``counts``; ``N, nx, nw, nc`` are ``sol.dims``, constants as in the simulator's loop
-    (:func:`~mhe_drive._mhe_loop_kernels.run_mhe_loop`)."""
-    numba.literally(N)
-    numba.literally(nx)
-    numba.literally(nw)
-    numba.literally(nc)
+    ``counts``; ``N, nx, nw, nc`` are ``sol.dims``, literals from :func:`time_mhe_steps_at`
+    (constants, as in the simulator's loop, :func:`~mhe_drive._mhe_loop_kernels.mhe_loop_at`)."""
     i_k = np.empty(3)
     vp_k = np.empty(2)
     v_k = np.empty(2)
@@ -57,3 +56,15 @@ def time_mhe_steps(i_abc, v_prev, v_ab, w, e, p, sol, theta, counts, N, nx, nw, 
         c1 = cycles()
         theta[k] = out[E_THETA]
         counts[k] = c1 - c0
+
+
+@functools.cache
+def time_mhe_steps_at(N: int, nx: int, nw: int, nc: int) -> Any:
+    """:func:`time_mhe_steps` with the dimensions ``sol.dims`` as compile-time constants
+    (arguments as its, without the dimensions)."""
+
+    @numba.njit(cache=False)
+    def timed(i_abc, v_prev, v_ab, w, e, p, sol, theta, counts):  # type: ignore[no-untyped-def]
+        time_mhe_steps(i_abc, v_prev, v_ab, w, e, p, sol, theta, counts, N, nx, nw, nc)
+
+    return timed

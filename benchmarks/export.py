@@ -49,7 +49,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from benchmarks._export_kernels import time_af_steps, time_mhe_steps  # noqa: E402
+from benchmarks._export_kernels import time_af_steps, time_mhe_steps_at  # noqa: E402
 from benchmarks.m4 import firmware  # noqa: E402
 from mhe_drive._loop_kernels import read_cycles  # noqa: E402
 from mhe_drive.drive.parameters import MotorParameters  # noqa: E402
@@ -176,7 +176,7 @@ def numba_timer(name: str, run: Recorded, case: Case) -> tuple[NumbaTimer | None
         ins = run.inputs
         c0, t0 = read_cycles(), time.perf_counter()
         if s.kind == MHE:
-            time_mhe_steps(ins.i_abc, ins.v_ab_prev, ins.v_ab, *s.arrays, theta, counts, *s.arrays[3].dims)
+            time_mhe_steps_at(*s.arrays[3].dims)(ins.i_abc, ins.v_ab_prev, ins.v_ab, *s.arrays, theta, counts)
         else:
             time_af_steps(ins.i_abc, ins.v_ab_prev, *s.arrays, *s.flags, theta, counts)  # type: ignore[call-arg]
         wall, counted = time.perf_counter() - t0, read_cycles() - c0

@@ -24,7 +24,9 @@ delete this module's cache files too (``docs/notes/drive.md``).
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import Any
 
 import numba
 import numpy as np
@@ -284,12 +286,9 @@ def run_mhe_loop(
     first sample whose feedback is not finite (:data:`STOP_FEEDBACK`), or whose step after a
     reset sees fewer than two sensed phases (:data:`STOP_PHASES`); the run stops there.
 
-    ``N, nx, nw, nc`` are ``sol.dims``, compiled as constants (one compilation per window
-    size): the solver's loops then run at fixed trip counts, which the compiler unrolls."""
-    numba.literally(N)
-    numba.literally(nx)
-    numba.literally(nw)
-    numba.literally(nc)
+    ``N, nx, nw, nc`` are ``sol.dims``; called with them as literals (:func:`mhe_loop_at`)
+    the kernel is compiled for them as constants, and the solver's loops run at fixed trip
+    counts, which the compiler unrolls."""
     dr = dr_a[0]
     st = st_a[0]
     i_abc = np.empty(3)
@@ -323,3 +322,23 @@ def run_mhe_loop(
         v_prev[0] = v_ab[0]
         v_prev[1] = v_ab[1]
         _act(k, dr, st, u, tables, fb, row)
+
+
+@functools.cache
+def mhe_loop_at(N: int, nx: int, nw: int, nc: int) -> Any:
+    """:func:`run_mhe_loop` for the window dimensions ``(N, nx, nw, nc)`` as compile-time
+    constants: a small kernel (compiled once per process and size) passes them as literals,
+    so that numba compiles (and caches) ``run_mhe_loop`` for them. Its arguments are those of
+    :func:`run_mhe_loop` without the dimensions. (``numba.literally`` in the kernel itself
+    would type it again with plain integers at every call from Python before.)"""
+
+    @numba.njit(cache=False)
+    def run(  # type: ignore[no-untyped-def]
+        dr_a, st_a, inputs, tables, rec, position, current, off_k, off_d, est, w, e, p, sol, stop
+    ):  # fmt: skip
+        run_mhe_loop(
+            dr_a, st_a, inputs, tables, rec, position, current, off_k, off_d, est, w, e, p, sol, stop,
+            N, nx, nw, nc,
+        )  # fmt: skip
+
+    return run

@@ -141,7 +141,7 @@ def _run_kernel(step: CompiledStep, p: Packed, schedule: Schedule, est: np.ndarr
     elif step.kind == MHE:
         stop = np.array([MK.STOP_NONE, -1], dtype=np.int64)
         w, e, par, sol = step.arrays
-        MK.run_mhe_loop(*args, off_k, off_d, est, w, e, par, sol, stop, *sol.dims)
+        MK.mhe_loop_at(*sol.dims)(*args, off_k, off_d, est, w, e, par, sol, stop)
         what, k = int(stop[0]), int(stop[1])
     else:  # pragma: no cover - every kind of compiled_step is handled above
         raise MheDriveError(f"no compiled loop for {step.kind!r}")
