@@ -265,7 +265,7 @@ def test_bound_row_columns_equal_full_riccati_solves(stage: int) -> None:
     v["Wx"][:] = 0.0
     v["Ww"][:] = 0.0
     args = ("A", "B", "Q", "R", "C", "Wx", "Ww", "Pm", "Kg", "Lww", "L0", "F", "Gm", "H")
-    assert K.riccati_factor(*(v[a] for a in args))
+    assert K.riccati_factor(*(v[a] for a in args), *s._dims)
     kinds = [(K.ROW_X, 2), (K.ROW_C, 0)] + ([(K.ROW_W, 1)] if stage < N else [])
     for kind, i in kinds:
         g = np.zeros((N + 1, nx))
@@ -279,13 +279,13 @@ def test_bound_row_columns_equal_full_riccati_solves(stage: int) -> None:
         dx, dw, dl = np.zeros((N + 1, nx)), np.zeros((N, nw)), np.zeros((N, nx))
         K.riccati_solve(
             v["A"], v["B"], v["Pm"], v["Kg"], v["Lww"], v["L0"], g, h, np.zeros((N, nx)),
-            np.zeros((N + 1, nx)), np.zeros((N, nw)), dx, dw, dl, np.zeros(nx), np.zeros(nw),
+            np.zeros((N + 1, nx)), np.zeros((N, nw)), dx, dw, dl, np.zeros(nx), np.zeros(nw), N, nx, nw,
         )  # fmt: skip
         cx, cw, cl = np.full((2, N + 1, nx), np.nan), np.full((2, N, nw), np.nan), np.full((2, N, nx), np.nan)
         pv, kff = np.full((N + 1, nx), np.nan), np.full((N, nw), np.nan)
         K._riccati_column(
             v["A"], v["B"], v["C"], v["Pm"], v["Kg"], v["Lww"], v["L0"], kind, stage, i,
-            pv, kff, np.zeros(nx), np.zeros(nw), cx, cw, cl, 1,
+            pv, kff, np.zeros(nx), np.zeros(nw), cx, cw, cl, 1, *s._dims,
         )  # fmt: skip
         scale = 1.0 + np.max(np.abs(dx))
         assert np.max(np.abs(cx[1] - dx)) <= 1e-12 * scale
@@ -344,11 +344,11 @@ def test_riccati_recursion_is_stage_local() -> None:
     args = ("A", "B", "Q", "R", "C", "Wx", "Ww", "Pm", "Kg", "Lww", "L0", "F", "Gm", "H")
     v["Wx"][:] = 0.0
     v["Ww"][:] = 0.0
-    assert K.riccati_factor(*(v[a] for a in args))
+    assert K.riccati_factor(*(v[a] for a in args), *s._dims)
     P_before, K_before = v["Pm"].copy(), v["Kg"].copy()
     v["A"][0] += 0.1
     v["Q"][0] += np.eye(4)
-    assert K.riccati_factor(*(v[a] for a in args))
+    assert K.riccati_factor(*(v[a] for a in args), *s._dims)
     np.testing.assert_array_equal(v["Pm"][1:], P_before[1:])
     np.testing.assert_array_equal(v["Kg"][1:], K_before[1:])
     assert not np.array_equal(v["Kg"][0], K_before[0])
