@@ -24,7 +24,9 @@ delete this module's cache files too (``docs/notes/drive.md``).
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import Any
 
 import numba
 import numpy as np
@@ -125,18 +127,19 @@ def _diverged(w, e, p) -> tuple[float, float]:
 
 
 @numba.njit(cache=True, inline="always")
-def _advance(w, e, p, y, valid) -> None:
+def _advance(w, e, p, y, valid, N, nx) -> None:
     """:meth:`formulations.mhe.MHEWindow.advance` (and the restaging of ``window_speed =
-    "latest"``) on the window's arrays."""
+    "latest"``) on the window's arrays (``N`` samples, ``nx`` states)."""
     flags = w.flags
     flags[0] += 1.0
     use_prev1 = p.prior_window and flags[2] != 0.0
     M, m = (e.A_plant, e.b_plant) if p.plant else (e.F, e.cF)
+    y_k = y if valid else w.zero_y
+    prev1 = w.prev[1] if use_prev1 else w.zero_x
     advance_window(
-        e.F, e.cF, M, m, y if valid else w.zero_y, valid, flags[1] != 0.0, w.Q_w, w.R_v, w.R_inv,
-        w.x_filt, w.P_filt, w.prior_x, w.prior_P, w.A, w.c, w.Q, w.q, w.d_lb, w.d_ub, w.y_win,
-        w.valid_win, w.v_lb, w.v_ub, p.has_v, flags[0] >= p.N + 1, w.prev[1] if use_prev1 else w.zero_x,
-        use_prev1, p.arrival_scale,
+        e.F, e.cF, M, m, y_k, valid, flags[1] != 0.0, w.Q_w, w.R_v, w.R_inv, w.x_filt, w.P_filt, w.prior_x,
+        w.prior_P, w.A, w.c, w.Q, w.q, w.d_lb, w.d_ub, w.y_win, w.valid_win, w.v_lb, w.v_ub, p.has_v,
+        flags[0] >= p.N + 1, prev1, use_prev1, p.arrival_scale, w.work, N, nx,
     )  # fmt: skip
     flags[1] = 0.0
     if p.latest and flags[0] >= p.N + 1:
@@ -147,14 +150,13 @@ def _advance(w, e, p, y, valid) -> None:
 
 
 @numba.njit(cache=True, inline="always")
-def _load(w, e, p, sol) -> None:
+def _load(w, e, p, sol, N, nx, nw, nc) -> None:
     """``MHEEstimator._solve`` before the solve: the flux half-planes, then the solver set up
     (the first full window of a start) or the stage arrays that change loaded."""
     has_prev = w.flags[2] != 0.0
     if p.n_psi:
         prev = w.prev if has_prev else w.zero_win
         flux_halfplanes(prev, has_prev, e.F, e.cF, e.x, w.x_filt, w.C, w.d_lb, p.psi_min)
-    N, nx, nw, nc = sol.dims
     if e.s[S_SET_UP] == 0.0:
         setup_window(
             sol.buf, sol.off, N, nx, nw, nc, w.A, w.B, w.c, w.Q, w.q, w.R, w.r, w.C, w.x_ub, w.x_lb,
@@ -175,14 +177,13 @@ def _load(w, e, p, sol) -> None:
 
 
 @numba.njit(cache=True, inline="always")
-def _solve(w, e, p, sol, x_T) -> tuple[bool, int, int]:
+def _solve(w, e, p, sol, x_T, N, nx, nw, nc) -> tuple[bool, int, int]:
     """The window solved, ``x_T`` its newest state or, after a failed solve, the model
     prediction ``F x + c``; returns ``(ok, iterations, cycles of the solve)``."""
-    _load(w, e, p, sol)
-    N = sol.dims[0]
+    _load(w, e, p, sol, N, nx, nw, nc)
     c0 = cycles()
     code, iters = solve_window(
-        sol.buf, sol.off, N, sol.dims[1], sol.dims[2], sol.dims[3], sol.tol, sol.max_iter, sol.margin,
+        sol.buf, sol.off, N, nx, nw, nc, sol.tol, sol.max_iter, sol.margin,
         sol.active_set, sol.passes, sol.cap, sol.act, sol.y, sol.iw, sol.fw, sol.slacks, sol.warm_start,
         sol.measure, sol.state,
     )  # fmt: skip
@@ -199,10 +200,11 @@ def _solve(w, e, p, sol, x_T) -> tuple[bool, int, int]:
 
 
 @numba.njit(cache=True, inline="always")
-def mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, out) -> None:
+def mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, out, N, nx, nw, nc) -> None:
     """:meth:`~mhe_drive.estimators.mhe.MHEEstimator.step` while tracking: the estimate of
     this sample into ``out`` (a row of ``est``, columns of the module docstring but the
-    step's cycles)."""
+    step's cycles). ``N, nx, nw, nc`` are the solver's dimensions (``sol.dims``), compile-time
+    constants where the caller has them as literals (:func:`run_mhe_loop`)."""
     y = e.y
     code = _readings(i_abc, v_ab, v_prev, p.i_limit, p.v_limit, y)
     if code != VOLTAGE_ABSURD:
@@ -210,12 +212,12 @@ def mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, out) -> None:
         if rejected:
             y[:] = 0.0
         valid = code == CURRENTS_OK
-        _advance(w, e, p, y, valid)
+        _advance(w, e, p, y, valid, N, nx)
         x_T = e.x_T
         ok, iters, solve_cycles = True, 0, 0
         full = w.flags[0] >= p.N + 1
         if full:
-            ok, iters, solve_cycles = _solve(w, e, p, sol, x_T)
+            ok, iters, solve_cycles = _solve(w, e, p, sol, x_T, N, nx, nw, nc)
         else:
             x_T[:] = w.x_filt
         e.x[:] = x_T
@@ -276,13 +278,17 @@ def _sensed_phases(row) -> int:
 
 @numba.njit(cache=True)
 def run_mhe_loop(
-    dr_a, st_a, inputs, tables, rec, position, current, off_k, off_d, est, w, e, p, sol, stop
+    dr_a, st_a, inputs, tables, rec, position, current, off_k, off_d, est, w, e, p, sol, stop, N, nx, nw, nc
 ) -> None:  # fmt: skip
     """The whole run with the ``mhe`` estimator (its arrays ``w, e, p, sol`` of
     :func:`mhe_drive.estimators.mhe_compiled.compiled_step`); resets ``off_d[j] = (d_theta,
     d_omega)`` before the step of sample ``off_k[j]`` (ascending). ``stop = (what, k)``: the
     first sample whose feedback is not finite (:data:`STOP_FEEDBACK`), or whose step after a
-    reset sees fewer than two sensed phases (:data:`STOP_PHASES`); the run stops there."""
+    reset sees fewer than two sensed phases (:data:`STOP_PHASES`); the run stops there.
+
+    ``N, nx, nw, nc`` are ``sol.dims``; called with them as literals (:func:`mhe_loop_at`)
+    the kernel is compiled for them as constants, and the solver's loops run at fixed trip
+    counts, which the compiler unrolls."""
     dr = dr_a[0]
     st = st_a[0]
     i_abc = np.empty(3)
@@ -306,7 +312,7 @@ def run_mhe_loop(
         v_ab[1] = st.v_ab[1]
         ek = est[k]
         c0 = cycles()
-        mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, ek)
+        mhe_step(i_abc, v_prev, v_ab, w, e, p, sol, ek, N, nx, nw, nc)
         ek[E_CYCLES] = cycles() - c0
         fb = _feedback(k, row, ek, position, current)
         th, om, i_a, i_b = fb
@@ -316,3 +322,23 @@ def run_mhe_loop(
         v_prev[0] = v_ab[0]
         v_prev[1] = v_ab[1]
         _act(k, dr, st, u, tables, fb, row)
+
+
+@functools.cache
+def mhe_loop_at(N: int, nx: int, nw: int, nc: int) -> Any:
+    """:func:`run_mhe_loop` for the window dimensions ``(N, nx, nw, nc)`` as compile-time
+    constants: a small kernel (compiled once per process and size) passes them as literals,
+    so that numba compiles (and caches) ``run_mhe_loop`` for them. Its arguments are those of
+    :func:`run_mhe_loop` without the dimensions. (``numba.literally`` in the kernel itself
+    would type it again with plain integers at every call from Python before.)"""
+
+    @numba.njit(cache=False)
+    def run(  # type: ignore[no-untyped-def]
+        dr_a, st_a, inputs, tables, rec, position, current, off_k, off_d, est, w, e, p, sol, stop
+    ):  # fmt: skip
+        run_mhe_loop(
+            dr_a, st_a, inputs, tables, rec, position, current, off_k, off_d, est, w, e, p, sol, stop,
+            N, nx, nw, nc,
+        )  # fmt: skip
+
+    return run
