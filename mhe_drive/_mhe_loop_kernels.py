@@ -182,10 +182,11 @@ def _solve(w, e, p, sol, x_T, N, nx, nw, nc) -> tuple[bool, int, int]:
     prediction ``F x + c``; returns ``(ok, iterations, cycles of the solve)``."""
     _load(w, e, p, sol, N, nx, nw, nc)
     c0 = cycles()
+    # True: the window's B_k are the identity (formulations.mhe), the products with B skipped
     code, iters = solve_window(
         sol.buf, sol.off, N, nx, nw, nc, sol.tol, sol.max_iter, sol.margin,
         sol.active_set, sol.passes, sol.cap, sol.act, sol.y, sol.iw, sol.fw, sol.slacks, sol.warm_start,
-        sol.measure, sol.state,
+        sol.measure, sol.state, True,
     )  # fmt: skip
     c1 = cycles()
     ok = status_ok(code)

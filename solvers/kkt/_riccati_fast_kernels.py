@@ -103,7 +103,7 @@ def setup_window(
 @_inline
 def _run(
     buf, off, N, nx, nw, nc, tol, max_iter, margin, active_set, passes, cap, act, y, iw, fw, slacks, warm,
-    state,
+    state, b_eye,
 ):  # fmt: skip
     """``RiccatiKKTSolver._run``: ``(code, iterations)`` of the interior point's codes."""
     eps_abs, eps_rel = tol[0], tol[1]
@@ -112,7 +112,7 @@ def _run(
         if not warm:
             act[:] = 0
         code, iters = active_set_staged(
-            buf, off, N, nx, nw, nc, eps_abs, eps_rel, passes, cap, act, y, iw, fw
+            buf, off, N, nx, nw, nc, eps_abs, eps_rel, passes, cap, act, y, iw, fw, b_eye
         )  # fmt: skip
         if code == SOLVED:
             state[HAVE_ITERATE] = 1.0
@@ -131,19 +131,21 @@ def _run(
 @_inline
 def solve_window(
     buf, off, N, nx, nw, nc, tol, max_iter, margin, active_set, passes, cap, act, y, iw, fw, slacks,
-    warm_start, measure, state,
+    warm_start, measure, state, b_eye,
 ):  # fmt: skip
     """``solve_fast()`` on the window in ``buf``: ``(code, iterations)``; the answer is in the
     buffer's iterate when the code is ok. ``tol = (eps_abs, eps_rel)``, ``slacks = (zx, zw,
     sx, sw)`` views of the buffer, ``measure = (off, shp, out)`` of
     :func:`~solvers._verify_kernels.measure_packed` on it (its form at the window's
-    dimensions, :func:`~solvers._verify_kernels.measure_window`)."""
+    dimensions, :func:`~solvers._verify_kernels.measure_window`). ``b_eye``: every ``B_k`` of
+    the window is the identity, a constant of the caller
+    (:func:`~solvers.kkt._riccati_kernels.riccati_factor`)."""
     if state[NON_CONVEX_P]:
         return NON_CONVEX, 0
     warm = warm_start and state[HAVE_ITERATE] != 0.0
     code, iters = _run(
         buf, off, N, nx, nw, nc, tol, max_iter, margin, active_set, passes, cap, act, y, iw, fw, slacks, warm,
-        state,
+        state, b_eye,
     )  # fmt: skip
     if not status_ok(code):
         return code, iters

@@ -222,6 +222,7 @@ def riccati_factor(
     nx: int,
     nw: int,
     nc: int,
+    b_eye: bool = False,
 ) -> bool:
     """Backward pass: ``P_k`` into ``Pm``, ``K_k`` into ``Kg``, Cholesky factors of ``H_ww``
     into ``Lww`` and of ``P_0`` into ``L0``. ``F (nx, nx)``, ``Gm (nx, nw)``, ``H (nw, nw)``
@@ -229,7 +230,12 @@ def riccati_factor(
 
     The dimensions are arguments and the arrays are seen at those shapes (:func:`as_shape`):
     a caller compiled for constant dimensions has its loops at fixed trip counts, which the
-    compiler unrolls (the operations and their order are the same for any caller)."""
+    compiler unrolls (the operations and their order are the same for any caller).
+
+    ``b_eye`` (a constant of the caller: every ``B_k`` is the identity, ``nw = nx``) skips
+    the products with ``B``, as the exported C's ``KR_B_IDENTITY``: a sum over ``l`` of
+    ``B_li v_l`` with ``B = I`` adds only exact zeros besides ``v_i``, so ``0 + v_i`` (or
+    ``acc + v_i``) is the same float but for the sign of a zero result."""
     N1 = N + 1
     A = as_shape(A, (N, nx, nx))
     B = as_shape(B, (N, nx, nw))
@@ -267,17 +273,21 @@ def riccati_factor(
                 for l in range(nx):
                     acc += Pm[k + 1, i, l] * A[k, l, j]
                 F[i, j] = acc
-            for j in range(nw):
-                acc = 0.0
-                for l in range(nx):
-                    acc += Pm[k + 1, i, l] * B[k, l, j]
-                Gm[i, j] = acc
-        # H_ww = Rt_k + B'Gm (symmetrized)
+            if not b_eye:
+                for j in range(nw):
+                    acc = 0.0
+                    for l in range(nx):
+                        acc += Pm[k + 1, i, l] * B[k, l, j]
+                    Gm[i, j] = acc
+        # H_ww = Rt_k + B'Gm (symmetrized); Gm = 0 + P_{k+1} when B = I
         for i in range(nw):
             for j in range(nw):
                 acc = R[k, i, j]
-                for l in range(nx):
-                    acc += B[k, l, i] * Gm[l, j]
+                if b_eye:
+                    acc += 0.0 + Pm[k + 1, i, j]
+                else:
+                    for l in range(nx):
+                        acc += B[k, l, i] * Gm[l, j]
                 H[i, j] = acc
             H[i, i] += Ww[k, i] + Ww[k, nw + i]
         for i in range(nw):
@@ -296,6 +306,9 @@ def riccati_factor(
                 Pm[k, i, j] += acc
         for i in range(nw):
             for j in range(nx):
+                if b_eye:
+                    Kg[k, i, j] = 0.0 + F[i, j]
+                    continue
                 acc = 0.0
                 for l in range(nx):
                     acc += B[k, l, i] * F[l, j]
@@ -350,10 +363,11 @@ def riccati_solve(
     N: int,
     nx: int,
     nw: int,
+    b_eye: bool = False,
 ) -> None:
     """Solve the LQ problem of the module docstring with a factorization from
     :func:`riccati_factor`; ``pv (N+1, nx)``, ``kff (N, nw)``, ``u (nx)``, ``hw (nw)`` are
-    work arrays. The dimensions as in :func:`riccati_factor`."""
+    work arrays. The dimensions and ``b_eye`` as in :func:`riccati_factor`."""
     N1 = N + 1
     A = as_shape(A, (N, nx, nx))
     B = as_shape(B, (N, nx, nw))
@@ -381,8 +395,11 @@ def riccati_solve(
             u[i] = acc
         for i in range(nw):
             acc = h[k, i]
-            for l in range(nx):
-                acc += B[k, l, i] * u[l]
+            if b_eye:
+                acc += u[i]
+            else:
+                for l in range(nx):
+                    acc += B[k, l, i] * u[l]
             hw[i] = acc
         # kff = -(L L')^{-1} hw: _chol_solve written out on the stage slices, without
         # views (the faster of the two on the hot path, docs/notes/solvers.md)
@@ -428,8 +445,11 @@ def riccati_solve(
             acc = e[k, i]
             for j in range(nx):
                 acc += A[k, i, j] * dx[k, j]
-            for j in range(nw):
-                acc += B[k, i, j] * dw[k, j]
+            if b_eye:
+                acc += dw[k, i]
+            else:
+                for j in range(nw):
+                    acc += B[k, i, j] * dw[k, j]
             dx[k + 1, i] = acc
         for i in range(nx):
             acc = pv[k + 1, i]
@@ -1248,7 +1268,9 @@ def _col_value(kind, k, i, C, cx, cw, col):
 
 
 @_jit
-def _riccati_column(A, B, C, Pm, Kg, Lww, L0, kind, kj, ij, pv, kff, u, hwv, cx, cw, cl, col, N, nx, nw, nc):
+def _riccati_column(
+    A, B, C, Pm, Kg, Lww, L0, kind, kj, ij, pv, kff, u, hwv, cx, cw, cl, col, N, nx, nw, nc, b_eye=False
+):  # fmt: skip
     r"""Column ``col``: the solution ``c_j = -M F_j'`` of the LQ problem of the module
     docstring for the linear term ``F_j'`` of one bound row (``e = 0``), with the
     factorization of :func:`riccati_factor`.
@@ -1256,7 +1278,8 @@ def _riccati_column(A, B, C, Pm, Kg, Lww, L0, kind, kj, ij, pv, kff, u, hwv, cx,
     The right-hand side lives at stage ``kj`` alone, so ``p_k = 0`` and ``kff_k = 0`` for
     ``k > kj`` and the backward pass starts there (stage ``kj``: ``p = F_j'`` for a row on
     ``x_kj``; ``kff = -H_ww^{-1} e_i``, ``p = K' e_i`` for a row on ``w_kj``). The forward
-    pass runs over the whole window (``dw_k = K_k dx_k`` past ``kj``).
+    pass runs over the whole window (``dw_k = K_k dx_k`` past ``kj``). ``b_eye`` as in
+    :func:`riccati_factor`.
     """
     N1 = N + 1
     A = as_shape(A, (N, nx, nx))
@@ -1297,6 +1320,9 @@ def _riccati_column(A, B, C, Pm, Kg, Lww, L0, kind, kj, ij, pv, kff, u, hwv, cx,
     # backward over k < kj (g = h = e = 0 there)
     for k in range(kj - 1, -1, -1):
         for i in range(nw):
+            if b_eye:
+                hwv[i] = 0.0 + pv[k + 1, i]
+                continue
             acc = 0.0
             for l in range(nx):
                 acc += B[k, l, i] * pv[k + 1, l]
@@ -1346,8 +1372,11 @@ def _riccati_column(A, B, C, Pm, Kg, Lww, L0, kind, kj, ij, pv, kff, u, hwv, cx,
             acc = 0.0
             for j in range(nx):
                 acc += A[k, i, j] * cx[col, k, j]
-            for j in range(nw):
-                acc += B[k, i, j] * cw[col, k, j]
+            if b_eye:
+                acc += cw[col, k, i]
+            else:
+                for j in range(nw):
+                    acc += B[k, i, j] * cw[col, k, j]
             cx[col, k + 1, i] = acc
         pf = k + 1 <= kj
         for i in range(nx):
@@ -1373,6 +1402,7 @@ def active_set_staged(
     y: np.ndarray,
     iw: np.ndarray,
     fw: np.ndarray,
+    b_eye: bool = False,
 ) -> tuple[int, int]:
     r"""Primal-dual active-set method on the staged QP in ``buf`` (see ``ipm_staged``).
 
@@ -1396,6 +1426,7 @@ def active_set_staged(
     change means the KKT conditions hold exactly. Returns ``(SOLVED, iterations)`` or
     ``(FALLBACK, it)`` when the Riccati or Schur factorization fails, more than ``cap`` rows
     are held, or ``max_iter`` passes do not settle (the caller then runs the interior point).
+    ``b_eye``: every ``B_k`` is the identity (:func:`riccati_factor`).
     """
     N1 = N + 1
     mxw = 2 * nx + 2 * nc
@@ -1471,9 +1502,9 @@ def active_set_staged(
     for k in range(N):
         for i in range(mww):
             Ww[k, i] = 0.0
-    if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H, N, nx, nw, nc):
+    if not riccati_factor(A, B, Q, R, C, Wx, Ww, Pm, Kg, Lww, L0, F, Gm, H, N, nx, nw, nc, b_eye):
         return FALLBACK, 0
-    riccati_solve(A, B, Pm, Kg, Lww, L0, q, r, c, pv, kff, x0, w0, l0, u, hwv, N, nx, nw)
+    riccati_solve(A, B, Pm, Kg, Lww, L0, q, r, c, pv, kff, x0, w0, l0, u, hwv, N, nx, nw, b_eye)
 
     # row bounds (infinite where the mask is 0), stage by stage; an equality row is held
     j = 0
@@ -1516,7 +1547,7 @@ def active_set_staged(
                 return FALLBACK, it
             _riccati_column(
                 A, B, C, Pm, Kg, Lww, L0, kinds[j], stage[j], index[j], pv, kff, u, hwv, cx, cw, cl, ncol,
-                N, nx, nw, nc,
+                N, nx, nw, nc, b_eye,
             )  # fmt: skip
             col_of[j] = ncol
             ncol += 1
