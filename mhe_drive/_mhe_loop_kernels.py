@@ -328,12 +328,17 @@ def run_mhe_loop(
 @functools.cache
 def mhe_loop_at(N: int, nx: int, nw: int, nc: int) -> Any:
     """:func:`run_mhe_loop` for the window dimensions ``(N, nx, nw, nc)`` as compile-time
-    constants: a small kernel (compiled once per process and size) passes them as literals,
-    so that numba compiles (and caches) ``run_mhe_loop`` for them. Its arguments are those of
-    :func:`run_mhe_loop` without the dimensions. (``numba.literally`` in the kernel itself
-    would type it again with plain integers at every call from Python before.)"""
+    constants: a small kernel passes them as literals, so that numba compiles ``run_mhe_loop``
+    for them. Its arguments are those of :func:`run_mhe_loop` without the dimensions.
+    (``numba.literally`` in the kernel itself would type it again with plain integers at every
+    call from Python before.)
 
-    @numba.njit(cache=False)
+    The small kernel is cached on disk like the others (numba keys a closure's cache entry on
+    the values it closes over, so each size has its own): compiling it links and optimizes
+    ``run_mhe_loop``'s whole code again, 12-15 s a size, which every new process (each
+    sweep worker, each test process) paid while it was compiled in memory only."""
+
+    @numba.njit(cache=True)
     def run(  # type: ignore[no-untyped-def]
         dr_a, st_a, inputs, tables, rec, position, current, off_k, off_d, est, w, e, p, sol, stop
     ):  # fmt: skip
