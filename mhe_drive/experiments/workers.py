@@ -14,7 +14,8 @@ than running. Here:
   workers in milliseconds. :func:`start_fork_server_early` starts it (``mhe-drive run
   --jobs N``) before the main process reads the experiment, so that the two imports overlap;
 - each worker's initializer warms the estimators of the run's own cases
-  (:func:`estimator_specs`), instantly when the server already did;
+  (:func:`estimator_specs`) that the server has not (a worker inherits the server's record
+  of what it warmed), so it takes no time when the server warmed them all;
 - a Dask worker warms the same kernels once when it joins
   (:class:`~mhe_drive.experiments._dask_plugin.WarmKernels`, a worker plugin), not per task.
 
@@ -56,10 +57,21 @@ SPECS_VARIABLE = "MHE_DRIVE_WARM_ESTIMATORS"
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+#: What :func:`warm_kernels` has loaded in this process (``None`` for the drive loop alone,
+#: else an estimator's name and options as JSON); a worker forked from the fork server
+#: starts with the server's set, so its initializer skips what the server already warmed.
+_WARMED: set[tuple[str, str] | None] = set()
+
+
+def _warm_key(name: str, options: Mapping[str, Any]) -> tuple[str, str]:
+    return name, json.dumps(dict(options), sort_keys=True, default=repr)
+
+
 def warm_kernels(estimators: Iterable[tuple[str, Mapping[str, Any]]] = WARM_ESTIMATORS) -> float:
     """Load the compiled kernels of the drive loop and of ``estimators`` (name, options): a
     closed loop of :data:`WARM_SAMPLES` samples of drive ``andersson2018`` with each, sensor
-    fed. An estimator that cannot be built or run here is skipped (warming is only an
+    fed, unless this process (or the server it was forked from) has run it already. An
+    estimator that cannot be built or run here is skipped (warming is only an
     optimization). Returns the time it took [s]."""
     from mhe_drive.drive.profiles import get_profile
     from mhe_drive.drive.sets import drive_parameters
@@ -67,15 +79,21 @@ def warm_kernels(estimators: Iterable[tuple[str, Mapping[str, Any]]] = WARM_ESTI
     from mhe_drive.simulate import simulate
 
     t0 = time.perf_counter()
+    todo = [(name, options) for name, options in estimators if _warm_key(name, options) not in _WARMED]
+    if None in _WARMED and not todo:
+        return time.perf_counter() - t0
     drive = drive_parameters("andersson2018")
     profile = get_profile("andersson2018-reversal")
-    simulate(drive, profile, duration=WARM_SAMPLES * drive.Ts)
-    for name, options in estimators:
+    if None not in _WARMED:
+        simulate(drive, profile, duration=WARM_SAMPLES * drive.Ts)
+        _WARMED.add(None)
+    for name, options in todo:
         try:
             estimator = make_estimator(name, drive.motor, drive.Ts, **dict(options))
             simulate(drive, profile, duration=WARM_SAMPLES * drive.Ts, estimator=estimator)
         except Exception:  # noqa: BLE001, S112 - a case that needs it reports its own error
             continue
+        _WARMED.add(_warm_key(name, options))
     return time.perf_counter() - t0
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import sys
 import types
@@ -485,3 +486,26 @@ def test_simulated_runs_count_locked_samples_resets_and_flagged_samples() -> Non
     # locked reported on some samples only: the fraction is over those
     partial = lock_metrics({"locked": np.array([np.nan, 1.0, 0.0, 1.0])}, np.ones(4, dtype=bool))
     assert partial == {"locked_fraction": pytest.approx(2 / 3), "resets": 0.0}
+
+
+def test_warm_kernels_runs_each_estimator_once_per_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A second warm-up of the same estimators (a worker forked from a server that warmed
+    them) simulates nothing; one it has not seen, or one that failed, is run."""
+    from mhe_drive.experiments import workers
+
+    simulate_module = importlib.import_module("mhe_drive.simulate")
+
+    calls: list[object] = []
+
+    def counting(drive: object, profile: object, duration: float, estimator: object = None) -> None:
+        calls.append(estimator)
+
+    monkeypatch.setattr(workers, "_WARMED", set())
+    monkeypatch.setattr(simulate_module, "simulate", counting)
+    specs = [("af-observer", {}), ("no-such-estimator", {})]
+    workers.warm_kernels(specs)
+    assert len(calls) == 2  # the drive loop and the af-observer; the unknown one fails to build
+    workers.warm_kernels(specs)
+    assert len(calls) == 2
+    workers.warm_kernels([("af-observer", {"acquisition": False})])
+    assert len(calls) == 3
