@@ -53,6 +53,7 @@ def test_every_data_file_of_the_packages_is_listed_as_package_data() -> None:
     for path in data_files():
         package = ".".join(path.parent.relative_to(ROOT).parts)
         while package not in SETUPTOOLS["packages"]:
+            assert package, f"{path.relative_to(ROOT)} is in no listed package"
             package = package.rpartition(".")[0]
         base = ROOT.joinpath(*package.split("."))
         patterns = SETUPTOOLS["package-data"].get(package, [])
